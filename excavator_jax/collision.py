@@ -1,0 +1,241 @@
+"""Collisions as events: analytic signed distances between the arm and the scene.
+
+On a CPU, MJX's contact solver is far too slow for lookahead (BRIEF §5), so the solver runs
+contact-free and this module decides what touches what. The arm is a chain of spheres swept along
+the boom and the stick plus the bucket sphere; the rock is a sphere, the rover and the truck's bed
+and cab are yawed boxes, the dump area is a box above the truck's bed, and the terrain is the
+heightfield under each arm sphere. Every function is pure, batched by broadcasting over leading
+axes, and differentiable almost everywhere. Positive clearance means apart, negative penetration.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+
+from excavator_jax import terrain as terrain_lib
+from excavator_jax.scene import ArmGeometry
+
+#: Things the arm can collide with, in the order of the ``collided_with`` flags.
+COLLIDERS: tuple[str, ...] = ("rock", "rover", "truck", "terrain")
+
+#: Spheres swept along each arm link: (count along the boom, count along the stick).
+_BOOM_SPHERES = 9
+_STICK_SPHERES = 5
+
+
+@dataclasses.dataclass(frozen=True)
+class ObjectGeometry:
+    """Sizes of the scene objects, read from the MJCF asset (metres, truck/rover frames).
+
+    Attributes:
+      truck_boxes: ((centre_xyz, half_sizes_xyz), ...) of the truck's bed and cab, truck frame.
+      dump_centre: centre of the dump-area box in the truck frame.
+      dump_half: half sizes of the dump-area box.
+      rover_half: half sizes of the rover's box; its centre sits ``rover_half[2]`` above ground.
+      rock_embed: the rock's centre height as a fraction of its radius (partly buried).
+      machine_radius: radius of the excavator's footprint (undercarriage and swinging cab).
+    """
+
+    truck_boxes: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...]
+    dump_centre: tuple[float, float, float]
+    dump_half: tuple[float, float, float]
+    rover_half: tuple[float, float, float]
+    rock_embed: float = 0.8
+    machine_radius: float = 3.0
+
+
+def object_geometry(model: mujoco.MjModel) -> ObjectGeometry:
+    """Read the truck, dump-area and rover sizes from the compiled model."""
+
+    def box(name):
+        g = model.geom(name)
+        return tuple(float(v) for v in g.pos), tuple(float(v) for v in g.size)
+
+    dump = model.site("dump_area")
+    return ObjectGeometry(
+        truck_boxes=(box("truck_bed"), box("truck_cab")),
+        dump_centre=tuple(float(v) for v in dump.pos),
+        dump_half=tuple(float(v) for v in dump.size),
+        rover_half=tuple(float(v) for v in model.geom("rover").size),
+    )
+
+
+class ScenePoses(NamedTuple):
+    """Where the scene objects are at one instant (leading axes broadcast).
+
+    Attributes:
+      rock_centre: ``(..., 3)`` metres; rock_radius: ``(...)`` metres.
+      rover_centre: ``(..., 3)`` metres; rover_yaw: ``(...)`` radians (its heading).
+      truck_centre: ``(..., 3)`` metres (on the ground); truck_yaw: ``(...)`` radians.
+    """
+
+    rock_centre: jax.Array
+    rock_radius: jax.Array
+    rover_centre: jax.Array
+    rover_yaw: jax.Array
+    truck_centre: jax.Array
+    truck_yaw: jax.Array
+
+
+def rotate_z(v: jax.Array, yaw: jax.Array) -> jax.Array:
+    """Rotate ``(..., 3)`` vectors by ``yaw`` radians about z (yaw broadcasts over leading axes)."""
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    x = c * v[..., 0] - s * v[..., 1]
+    y = s * v[..., 0] + c * v[..., 1]
+    z = jnp.broadcast_to(v[..., 2], x.shape)
+    return jnp.stack([x, y, z], axis=-1)
+
+
+def box_sdf(p: jax.Array, centre: jax.Array, yaw: jax.Array, half: jax.Array) -> jax.Array:
+    """Signed distance from points to a box yawed about z.
+
+    Args:
+      p: ``(..., 3)`` points, world frame, metres.
+      centre: ``(..., 3)`` box centre; ``yaw``: ``(...)`` radians; ``half``: ``(3,)`` half sizes.
+
+    Returns:
+      ``(...)`` signed distance, metres (negative inside).
+    """
+    local = rotate_z(p - centre, -yaw)
+    q = jnp.abs(local) - half
+    outside = jnp.sqrt(jnp.sum(jnp.square(jnp.maximum(q, 0.0)), axis=-1) + 1e-12)
+    inside = jnp.minimum(jnp.max(q, axis=-1), 0.0)
+    return outside + inside
+
+
+def segment_point_distance(a: jax.Array, b: jax.Array, p: jax.Array) -> jax.Array:
+    """Distance from ``p`` to the segment ``a``–``b`` (all ``(..., 3)``), metres."""
+    ab = b - a
+    t = jnp.clip(jnp.sum((p - a) * ab, -1) / (jnp.sum(ab * ab, -1) + 1e-9), 0.0, 1.0)
+    closest = a + t[..., None] * ab
+    return jnp.sqrt(jnp.sum(jnp.square(p - closest), -1) + 1e-12)
+
+
+def arm_spheres(points: jax.Array, arm: ArmGeometry) -> tuple[jax.Array, jax.Array]:
+    """Spheres covering the arm: along the boom, along the stick, and the bucket.
+
+    Args:
+      points: ``(..., 4, 3)`` arm reference points from ``scene.arm_points``.
+      arm: the arm's geometry (radii).
+
+    Returns:
+      centres ``(..., S, 3)`` and radii ``(S,)``, metres, with ``S = 9 + 5 + 1``.
+    """
+    boom_base, stick_base, stick_tip, bucket = (points[..., i, :] for i in range(4))
+    tb = jnp.linspace(0.0, 1.0, _BOOM_SPHERES)[:, None]
+    ts = jnp.linspace(0.0, 1.0, _STICK_SPHERES)[:, None]
+    boom = boom_base[..., None, :] + tb * (stick_base - boom_base)[..., None, :]
+    stick = stick_base[..., None, :] + ts * (stick_tip - stick_base)[..., None, :]
+    centres = jnp.concatenate([boom, stick, bucket[..., None, :]], axis=-2)
+    radii = jnp.concatenate(
+        [
+            jnp.full((_BOOM_SPHERES,), arm.boom_radius),
+            jnp.full((_STICK_SPHERES,), arm.stick_radius),
+            jnp.full((1,), arm.bucket_radius),
+        ]
+    )
+    return centres, radii
+
+
+def truck_box_poses(poses: ScenePoses, objects: ObjectGeometry) -> list[tuple[jax.Array, jax.Array]]:
+    """World centres ``(..., 3)`` and half sizes ``(3,)`` of the truck's collision boxes."""
+    out = []
+    for centre, half in objects.truck_boxes:
+        offset = rotate_z(jnp.asarray(centre, jnp.float32), poses.truck_yaw)
+        out.append((poses.truck_centre + offset, jnp.asarray(half, jnp.float32)))
+    return out
+
+
+def dump_sdf(p: jax.Array, poses: ScenePoses, objects: ObjectGeometry) -> jax.Array:
+    """Signed distance from ``(..., 3)`` points to the dump-area box, metres (negative inside)."""
+    centre = poses.truck_centre + rotate_z(jnp.asarray(objects.dump_centre), poses.truck_yaw)
+    return box_sdf(p, centre, poses.truck_yaw, jnp.asarray(objects.dump_half))
+
+
+def object_clearances(
+    points: jax.Array, poses: ScenePoses, arm: ArmGeometry, objects: ObjectGeometry
+) -> jax.Array:
+    """Signed clearance of the whole arm from the rock, the rover and the truck.
+
+    Args:
+      points: ``(..., 4, 3)`` arm reference points (``scene.arm_points``).
+      poses: object poses, leading axes broadcastable with ``points``' leading axes.
+      arm, objects: geometry.
+
+    Returns:
+      ``(..., 3)`` clearance in metres (rock, rover, truck); negative means penetration.
+    """
+    centres, radii = arm_spheres(points, arm)
+
+    # Broadcast an object's leading axes over the arm's spheres: vectors and scalars.
+    def vec(x):
+        return x[..., None, :]
+
+    def scal(x):
+        return x[..., None]
+
+    boom_base, stick_base, stick_tip, bucket = (points[..., i, :] for i in range(4))
+    rc = poses.rock_centre
+    rock = jnp.minimum(
+        jnp.minimum(
+            segment_point_distance(boom_base, stick_base, rc) - arm.boom_radius,
+            segment_point_distance(stick_base, stick_tip, rc) - arm.stick_radius,
+        ),
+        jnp.sqrt(jnp.sum(jnp.square(bucket - rc), -1) + 1e-12) - arm.bucket_radius,
+    ) - poses.rock_radius
+
+    half = jnp.asarray(objects.rover_half, jnp.float32)
+    rover = jnp.min(
+        box_sdf(centres, vec(poses.rover_centre), scal(poses.rover_yaw), half)
+        - radii,
+        -1,
+    )
+    truck = jnp.min(
+        jnp.stack(
+            [
+                jnp.min(box_sdf(centres, vec(c), scal(poses.truck_yaw), h) - radii, -1)
+                for c, h in truck_box_poses(poses, objects)
+            ],
+            -1,
+        ),
+        -1,
+    )
+    return jnp.stack([rock, rover, truck], axis=-1)
+
+
+def terrain_clearance(
+    points: jax.Array,
+    heights: jax.Array,
+    arm: ArmGeometry,
+    terrain_config: terrain_lib.TerrainConfig = terrain_lib.TerrainConfig(),
+) -> jax.Array:
+    """Lowest gap between the arm's spheres and the heightfield under them, ``(...)`` metres."""
+    centres, radii = arm_spheres(points, arm)
+    ground = terrain_lib.height_at(heights, centres[..., :2], terrain_config)
+    return jnp.min(centres[..., 2] - radii - ground, -1)
+
+
+def arm_clearances(
+    points: jax.Array,
+    poses: ScenePoses,
+    heights: jax.Array,
+    arm: ArmGeometry,
+    objects: ObjectGeometry,
+    terrain_config: terrain_lib.TerrainConfig = terrain_lib.TerrainConfig(),
+) -> jax.Array:
+    """Signed clearance of the whole arm from each of ``COLLIDERS``, ``(..., 4)`` metres.
+
+    Args:
+      points: ``(..., 4, 3)`` arm reference points (``scene.arm_points``).
+      poses: object poses, leading axes broadcastable with ``points``' leading axes.
+      heights: ``(rows, cols)`` terrain heights, metres.
+      arm, objects, terrain_config: geometry.
+    """
+    objs = object_clearances(points, poses, arm, objects)
+    ground = terrain_clearance(points, heights, arm, terrain_config)
+    return jnp.concatenate([objs, ground[..., None]], axis=-1)

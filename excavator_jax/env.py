@@ -1,0 +1,358 @@
+"""The excavator swing environment: pure ``reset``/``step`` over an MJX scene, Brax-style.
+
+One decision holds one of seven discrete actions (``ACTIONS``) for ``decision_dt`` seconds,
+integrated by MJX in ``substeps`` contact-free physics steps (velocity servos, lunar gravity).
+After every substep the arm's signed clearances to the rock, the rover, the truck and the terrain
+are evaluated (``collision``): an episode ends on a collision (failure), when the bucket's centre
+enters the dump area without a collision (success), or after ``max_decisions`` decisions
+(timeout). A finished episode stays frozen, so batches of different lengths step together.
+
+Positions are computed in closed form from ``qpos`` (``scene.arm_points``); ``data``'s own
+kinematic fields (``xpos``, ``site_xpos``) are those MJX computed at the start of the last
+substep, so call ``mjx.kinematics`` when you need them current.
+
+Everything is a pure function of arrays: ``jax.jit(env.step)`` and ``jax.vmap(env.step)`` work,
+and the environment object only carries static configuration (the compiled model and geometry).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+
+from excavator_jax import collision, terrain
+from excavator_jax.scenarios import Scenarios, scene_poses, validate_scenarios
+from excavator_jax.scene import Scene, arm_points, make_scene, mjx
+
+#: The discrete actions, in index order.
+ACTIONS: tuple[str, ...] = (
+    "boom_up",
+    "boom_down",
+    "stick_in",
+    "stick_out",
+    "swing_left",
+    "swing_right",
+    "no_op",
+)
+NOOP = 6
+
+#: Commanded joint velocity of each action as a fraction of the joint's speed limit, ``(7, 3)``
+#: over (swing, boom, stick). Stick "in" folds the stick towards the machine (angle decreases);
+#: swing "left" is counter-clockwise seen from above.
+ACTION_DIRECTIONS = np.array(
+    [
+        [0, 1, 0],
+        [0, -1, 0],
+        [0, 0, -1],
+        [0, 0, 1],
+        [1, 0, 0],
+        [-1, 0, 0],
+        [0, 0, 0],
+    ],
+    dtype=np.float32,
+)
+
+#: Layout of the observation vector (what an operator sees), in order, with sizes.
+OBS_FIELDS: tuple[tuple[str, int], ...] = (
+    ("qpos", 3),  # swing, boom, stick angles, radians
+    ("qvel", 3),  # their rates, rad/s
+    ("rock_rel", 3),  # rock centre minus bucket centre, metres
+    ("rock_radius", 1),  # metres
+    ("rover_rel", 3),  # rover centre minus bucket centre, metres
+    ("rover_vel", 2),  # rover velocity, m/s
+    ("dump_rel", 3),  # dump-area centre minus bucket centre, metres
+)
+OBS_SIZE = sum(size for _, size in OBS_FIELDS)
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Static settings of the environment.
+
+    Attributes:
+      decision_dt: seconds one action is held.
+      max_decisions: episode limit (the paper's 150 timesteps).
+      mask_margin: metres of clearance an action must keep at the end of the next decision to
+        be allowed. It covers what the one-pose check cannot see: the servos' lag (the arm
+        keeps moving for a few hundredths of a second after an action ends) and the swept
+        motion between the decision's substeps.
+      terrain: terrain grid and crater model.
+    """
+
+    decision_dt: float = 0.1
+    max_decisions: int = 150
+    mask_margin: float = 0.15
+    terrain: terrain.TerrainConfig = terrain.TerrainConfig()
+
+
+@struct.dataclass
+class State:
+    """Environment state of one episode (add leading axes with ``vmap``).
+
+    Attributes:
+      data: the ``mjx.Data`` of the scene.
+      obs: ``(OBS_SIZE,)`` observation, see ``OBS_FIELDS``.
+      mask: ``(7,)`` bool, actions allowed in this state.
+      done: episode over (success, collision or timeout).
+      success: the bucket reached the dump area without a collision.
+      collided: an arm part penetrated a collider.
+      collided_with: ``(4,)`` bool over ``collision.COLLIDERS``.
+      timed_out: reached ``max_decisions`` without success or collision.
+      t: decisions taken, int32.
+      path_length: metres the bucket's centre has travelled.
+      min_clearance: smallest clearance so far from the rock and the rover, metres.
+      scenario: the episode's scene parameters.
+      heights: ``(rows, cols)`` terrain heights, metres.
+    """
+
+    data: mjx.Data
+    obs: jax.Array
+    mask: jax.Array
+    done: jax.Array
+    success: jax.Array
+    collided: jax.Array
+    collided_with: jax.Array
+    timed_out: jax.Array
+    t: jax.Array
+    path_length: jax.Array
+    min_clearance: jax.Array
+    scenario: Scenarios
+    heights: jax.Array
+
+    @property
+    def qpos(self) -> jax.Array:
+        return self.data.qpos
+
+
+
+class Env:
+    """The lunar excavator swing environment.
+
+    Build with ``make_env()``. ``reset(scenario) -> State``, ``step(state, action) -> State`` and
+    ``action_mask(state) -> bool[7]`` are pure and jit-/vmap-able.
+    """
+
+    num_actions = len(ACTIONS)
+    observation_size = OBS_SIZE
+
+    def __init__(self, scene: Scene, config: EnvConfig, dem: np.ndarray | None = None):
+        self.scene = scene
+        self.config = config
+        self.objects = collision.object_geometry(scene.mj_model)
+        self.arm = scene.geometry
+        timestep = float(scene.mj_model.opt.timestep)
+        self.substeps = int(round(config.decision_dt / timestep))
+        if self.substeps < 1 or abs(self.substeps * timestep - config.decision_dt) > 1e-6:
+            raise ValueError(
+                f"decision_dt: {config.decision_dt} s is not a multiple of the model's "
+                f"timestep {timestep} s"
+            )
+        self.dem = None if dem is None else terrain.validate_dem(dem, config.terrain)
+        self._velocities = jnp.asarray(ACTION_DIRECTIONS) * self.arm.speed
+
+    @property
+    def mj_model(self) -> mujoco.MjModel:
+        return self.scene.mj_model
+
+    @property
+    def mjx_model(self) -> mjx.Model:
+        return self.scene.mjx_model
+
+    def time_s(self, state: State) -> jax.Array:
+        """Seconds since the start of the episode."""
+        return state.t.astype(jnp.float32) * self.config.decision_dt
+
+    # -- pieces shared by reset, step, the mask and the lookahead ---------------------------
+
+    def poses(self, scenario: Scenarios, time_s: jax.Array) -> collision.ScenePoses:
+        """Object poses of ``scenario`` at ``time_s`` seconds."""
+        return scene_poses(scenario, time_s, self.objects)
+
+    def terrain_heights(self, scenario: Scenarios) -> jax.Array:
+        """The episode's ``(rows, cols)`` terrain: the user DEM, or generated from its seed."""
+        if self.dem is not None:
+            return jnp.asarray(self.dem)
+        return terrain.generate_heightfield(scenario.terrain_seed, self.config.terrain)
+
+    def clearances(self, qpos, scenario, heights, time_s) -> jax.Array:
+        """``(..., 4)`` arm clearances over ``collision.COLLIDERS`` at joint angles ``qpos``."""
+        points = arm_points(qpos, self.arm)
+        poses = self.poses(scenario, time_s)
+        return collision.arm_clearances(
+            points, poses, heights, self.arm, self.objects, self.config.terrain
+        )
+
+    def _observe(self, data: mjx.Data, scenario: Scenarios, time_s) -> jax.Array:
+        poses = self.poses(scenario, time_s)
+        bucket = arm_points(data.qpos, self.arm)[3]
+        dump = poses.truck_centre + collision.rotate_z(
+            jnp.asarray(self.objects.dump_centre), poses.truck_yaw
+        )
+        heading = scenario.rover_heading
+        rover_vel = scenario.rover_speed * jnp.stack([jnp.cos(heading), jnp.sin(heading)])
+        return jnp.concatenate(
+            [
+                data.qpos,
+                data.qvel,
+                poses.rock_centre - bucket,
+                scenario.rock_radius[None],
+                poses.rover_centre - bucket,
+                rover_vel,
+                dump - bucket,
+            ]
+        ).astype(jnp.float32)
+
+    def _mask(self, qpos, scenario, heights, t) -> jax.Array:
+        """Actions that stay within the joint ranges and collision-free over the next decision."""
+        dt = self.config.decision_dt
+        q_next = qpos + self._velocities * dt  # (7, 3)
+        within = jnp.all((q_next >= self.arm.lower) & (q_next <= self.arm.upper), -1)
+        time_next = (t + 1).astype(jnp.float32) * dt
+        clear = self.clearances(q_next, scenario, heights, time_next)  # (7, 4)
+        safe = jnp.all(clear > self.config.mask_margin, axis=-1)
+        return (within & safe).at[NOOP].set(True)
+
+    # -- the environment API ----------------------------------------------------------------
+
+    def reset(self, scenario: Scenarios) -> State:
+        """Start an episode of ``scenario`` (a single one; vmap for batches)."""
+        if not isinstance(scenario.rock_radius, jax.core.Tracer):
+            validate_scenarios(jax.tree.map(lambda x: np.asarray(x)[None], scenario), "scenario")
+        scenario = jax.tree.map(jnp.asarray, scenario)
+        heights = self.terrain_heights(scenario)
+        data = mjx.make_data(self.scene.mjx_model)
+        data = data.replace(qpos=scenario.start_qpos.astype(jnp.float32))
+        data = data.replace(mocap_pos=self._mocap_pos(scenario, 0.0))
+        data = data.replace(mocap_quat=self._mocap_quat(scenario))
+        t = jnp.zeros((), jnp.int32)
+        clear = self.clearances(data.qpos, scenario, heights, 0.0)
+        false = jnp.zeros((), bool)
+        return State(
+            data=data,
+            obs=self._observe(data, scenario, 0.0),
+            mask=self._mask(data.qpos, scenario, heights, t),
+            done=false,
+            success=false,
+            collided=false,
+            collided_with=jnp.zeros((len(collision.COLLIDERS),), bool),
+            timed_out=false,
+            t=t,
+            path_length=jnp.zeros((), jnp.float32),
+            min_clearance=jnp.min(clear[:2]),
+            scenario=scenario,
+            heights=heights,
+        )
+
+    def _mocap_pos(self, scenario: Scenarios, time_s) -> jax.Array:
+        poses = self.poses(scenario, time_s)
+        rows = {
+            self.scene.mocap_truck: poses.truck_centre,
+            self.scene.mocap_rock: poses.rock_centre,
+            self.scene.mocap_rover: poses.rover_centre,
+        }
+        return jnp.stack([rows[i] for i in range(3)])
+
+    def _mocap_quat(self, scenario: Scenarios) -> jax.Array:
+        def yaw_quat(yaw):
+            return jnp.stack([jnp.cos(yaw / 2), 0.0 * yaw, 0.0 * yaw, jnp.sin(yaw / 2)])
+
+        rows = {
+            self.scene.mocap_truck: yaw_quat(scenario.truck_yaw),
+            self.scene.mocap_rock: yaw_quat(0.0 * scenario.truck_yaw),
+            self.scene.mocap_rover: yaw_quat(scenario.rover_heading),
+        }
+        return jnp.stack([rows[i] for i in range(3)])
+
+    def action_mask(self, state: State) -> jax.Array:
+        """``(7,)`` bool: actions allowed in ``state`` (no-op always)."""
+        return state.mask
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """Hold ``action`` (int in 0..6) for one decision; a finished episode stays unchanged."""
+        if not isinstance(action, jax.core.Tracer):
+            a = np.asarray(action)
+            if a.shape != () or not np.issubdtype(a.dtype, np.integer) or not 0 <= a < 7:
+                raise ValueError(f"action: expected an integer in 0..6, got {action!r}")
+        action = jnp.asarray(action, jnp.int32)
+        scenario, heights = state.scenario, state.heights
+        model = self.scene.mjx_model
+        sub_dt = self.config.decision_dt / self.substeps
+        t0 = state.t.astype(jnp.float32) * self.config.decision_dt
+        data = state.data.replace(ctrl=self._velocities[action])
+        bucket0 = arm_points(data.qpos, self.arm)[3]
+
+        def substep(carry, k):
+            data, bucket, length, collided_with, inside, min_clear = carry
+            data = data.replace(mocap_pos=self._mocap_pos(scenario, t0 + k * sub_dt))
+            data = mjx.step(model, data)
+            # Hydraulic end stops: the mask keeps commanded motion within range; servo lag is
+            # absorbed here.
+            qpos = jnp.clip(data.qpos, self.arm.lower, self.arm.upper)
+            data = data.replace(qpos=qpos)
+            time_k = t0 + (k + 1) * sub_dt
+            points = arm_points(qpos, self.arm)
+            poses = self.poses(scenario, time_k)
+            clear = collision.arm_clearances(
+                points, poses, heights, self.arm, self.objects, self.config.terrain
+            )
+            hit = clear < 0.0
+            in_dump = collision.dump_sdf(points[3], poses, self.objects) < 0.0
+            length = length + jnp.linalg.norm(points[3] - bucket)
+            collided_with = collided_with | hit
+            # Arrival counts only if nothing was hit up to and including this substep.
+            inside = inside | (in_dump & ~jnp.any(collided_with))
+            min_clear = jnp.minimum(min_clear, jnp.min(clear[:2]))
+            return (data, points[3], length, collided_with, inside, min_clear), None
+
+        init = (data, bucket0, state.path_length, state.collided_with, jnp.zeros((), bool),
+                state.min_clearance)
+        (data, _, length, collided_with, inside, min_clear), _ = jax.lax.scan(
+            substep, init, jnp.arange(self.substeps, dtype=jnp.float32)
+        )
+        t = state.t + 1
+        collided = jnp.any(collided_with)
+        success = inside & ~collided
+        timed_out = ~success & ~collided & (t >= self.config.max_decisions)
+        time_s = t.astype(jnp.float32) * self.config.decision_dt
+        new = State(
+            data=data,
+            obs=self._observe(data, scenario, time_s),
+            mask=self._mask(data.qpos, scenario, heights, t),
+            done=success | collided | timed_out,
+            success=success,
+            collided=collided,
+            collided_with=collided_with,
+            timed_out=timed_out,
+            t=t,
+            path_length=length,
+            min_clearance=min_clear,
+            scenario=scenario,
+            heights=heights,
+        )
+        frozen = jax.tree.map(
+            lambda old, nw: jnp.where(state.done, old, nw),
+            state.replace(scenario=None, heights=None),
+            new.replace(scenario=None, heights=None),
+        )
+        return frozen.replace(scenario=scenario, heights=heights)
+
+
+def make_env(
+    config: EnvConfig = EnvConfig(), dem: np.ndarray | str | None = None, scene: Scene | None = None
+) -> Env:
+    """Build the environment.
+
+    Args:
+      config: static settings.
+      dem: optional user terrain, an array or a ``.npy`` path of ``(rows, cols)`` heights in
+        metres, used for every scenario instead of the generated terrain.
+      scene: optionally a pre-built ``Scene`` (from ``scene.make_scene``).
+    """
+    if isinstance(dem, str):
+        dem = terrain.load_dem(dem, config.terrain)
+    return Env(scene or make_scene(), config, dem)
