@@ -1,0 +1,184 @@
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import excavator_jax as ex
+from excavator_jax import collision
+from excavator_jax.env import ACTION_DIRECTIONS, NOOP
+
+
+def test_api_shape(env, scenarios, reset_fn):
+    assert env.num_actions == 7 and len(ex.ACTIONS) == 7
+    assert env.mj_model.nu == 3
+    states = reset_fn(scenarios)
+    chex.assert_shape(states.obs, (len(scenarios), ex.OBS_SIZE))
+    chex.assert_shape(states.mask, (len(scenarios), 7))
+    chex.assert_type(states.t, jnp.int32)
+    assert not np.any(states.done)
+    assert np.all(states.mask[:, NOOP])
+
+
+@settings(max_examples=4, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1))
+def test_random_masked_episodes_respect_invariants(env, scenarios, reset_fn, random_rollout_fn, seed):
+    states = reset_fn(scenarios)
+    final, (qpos, t, done, success, collided, actions) = random_rollout_fn(
+        states, jax.random.key(seed)
+    )
+    lo, hi = np.asarray(env.arm.lower), np.asarray(env.arm.upper)
+    assert np.all(qpos >= lo - 1e-6) and np.all(qpos <= hi + 1e-6)
+    assert np.all(t <= env.config.max_decisions)
+    assert np.all(final.done)  # every episode is over by 150 decisions
+    assert not np.any(success & collided)
+    # Exactly one outcome per finished episode.
+    outcomes = final.success.astype(int) + final.collided.astype(int) + final.timed_out.astype(int)
+    assert np.all(outcomes == 1)
+    # Frozen after done: t stops growing.
+    t = np.asarray(t)
+    assert np.all(np.diff(t, axis=0) >= 0)
+    assert np.all(t[-1] == final.t)
+
+
+def _scenario(scenarios, **changes):
+    one = scenarios[0]
+    return one.replace(**{k: np.asarray(v, np.float32) for k, v in changes.items()})
+
+
+def _bucket(env, scenario):
+    return np.asarray(ex.arm_points(jnp.asarray(scenario.start_qpos), env.arm)[3])
+
+
+@pytest.fixture(scope="module")
+def step1(env):
+    return jax.jit(env.step)
+
+
+@pytest.fixture(scope="module")
+def reset1(env):
+    return jax.jit(env.reset)
+
+
+def test_bucket_inside_rock_collides(env, scenarios, reset1, step1):
+    s = scenarios[0]
+    b = _bucket(env, s)
+    s = _scenario(scenarios, rock_xy=b[:2], rock_radius=max(1.0, b[2] / env.objects.rock_embed))
+    out = step1(reset1(s), NOOP)
+    assert bool(out.collided) and bool(out.collided_with[0]) and not bool(out.success)
+    assert bool(out.done)
+
+
+def test_bucket_inside_rover_collides(env, scenarios, reset1, step1):
+    s = scenarios[0]
+    b = _bucket(env, s)
+    s = _scenario(scenarios, rover_xy=b[:2], rover_speed=0.0)
+    out = step1(reset1(s), NOOP)
+    assert bool(out.collided) and bool(out.collided_with[1])
+    assert not bool(out.success)
+
+
+def test_bucket_inside_dump_area_succeeds(env, scenarios, reset1, step1):
+    s = scenarios[0]
+    # Raise the arm to the dump area's height, then put the dump area's centre on the bucket.
+    boom = np.linspace(0.0, 0.9, 91)
+    q = np.stack([np.zeros_like(boom), boom, np.full_like(boom, -1.2)], -1).astype(np.float32)
+    z = np.asarray(ex.arm_points(jnp.asarray(q), env.arm)[:, 3, 2])
+    s = s.replace(start_qpos=q[np.argmin(np.abs(z - env.objects.dump_centre[2]))])
+    b = _bucket(env, s)
+    yaw = 0.3
+    offset = np.asarray(collision.rotate_z(jnp.asarray(env.objects.dump_centre), yaw))
+    s = s.replace(
+        truck_xy=(b[:2] - offset[:2]).astype(np.float32),
+        truck_yaw=np.float32(yaw),
+        rock_xy=np.asarray([-8.0, -8.0], np.float32),
+        rover_xy=np.asarray([-30.0, 30.0], np.float32),
+        rover_speed=np.float32(0.0),
+    )
+    # The dump's centre is at its height above ground: put the bucket there.
+    dz = env.objects.dump_centre[2] - b[2]
+    assert abs(dz) < env.objects.dump_half[2], "test layout: bucket height must be in the dump band"
+    out = step1(reset1(s), NOOP)
+    assert bool(out.success) and not bool(out.collided) and bool(out.done)
+
+
+def test_far_from_everything_is_neither(env, scenarios, reset1, step1):
+    s = _scenario(
+        scenarios,
+        rock_xy=[-9.0, -9.0],
+        rover_xy=[-30.0, 30.0],
+        rover_speed=0.0,
+        truck_xy=[-9.0, 9.0],
+    )
+    out = step1(reset1(s), NOOP)
+    assert not bool(out.collided) and not bool(out.success) and not bool(out.done)
+    assert int(out.t) == 1
+
+
+def test_mask_excludes_joint_limits_and_keeps_noop(env, scenarios, reset1):
+    upper = np.asarray(env.arm.upper)
+    s = scenarios[0].replace(start_qpos=np.asarray([0.0, upper[1] - 0.001, -1.0], np.float32))
+    s = s.replace(rock_xy=np.asarray([-9.0, -9.0], np.float32))
+    mask = np.asarray(env.action_mask(reset1(s)))
+    assert not mask[ex.ACTIONS.index("boom_up")]
+    assert mask[NOOP] and mask[ex.ACTIONS.index("boom_down")]
+
+
+def test_mask_excludes_an_imminent_collision(env, scenarios, reset1):
+    boom_down = ex.ACTIONS.index("boom_down")
+    base = scenarios[0].replace(
+        start_qpos=np.asarray([0.0, 0.7, -1.2], np.float32),
+        rover_xy=np.asarray([-30.0, 30.0], np.float32),
+        rover_speed=np.float32(0.0),
+    )
+    q_next = base.start_qpos + ACTION_DIRECTIONS[boom_down] * np.asarray(env.arm.speed) * 0.1
+    b_next = np.asarray(ex.arm_points(jnp.asarray(q_next), env.arm)[3])
+    # A rock right under where the bucket will be after lowering the boom, its top 0.1 m above
+    # the bucket's lowest point there (the rock's centre sits at rock_embed * radius).
+    radius = (b_next[2] - env.arm.bucket_radius + 0.1) / (1 + env.objects.rock_embed)
+    far = base.replace(rock_xy=np.asarray([-9.0, -9.0], np.float32))
+    near = base.replace(rock_xy=b_next[:2].astype(np.float32), rock_radius=np.float32(radius))
+    assert bool(env.action_mask(reset1(far))[boom_down])
+    mask = np.asarray(env.action_mask(reset1(near)))
+    assert not mask[boom_down] and mask[NOOP]
+
+
+def test_vmapped_batch_equals_one_by_one(env, scenarios, reset_fn, step_fn, reset1, step1):
+    actions = np.array([0, 4, 5, 2, 3, 6, 1, 4])
+    batch = step_fn(step_fn(reset_fn(scenarios), actions), actions)
+    for i in range(len(scenarios)):
+        one = step1(step1(reset1(scenarios[i]), int(actions[i])), int(actions[i]))
+        np.testing.assert_allclose(batch.data.qpos[i], one.data.qpos, atol=1e-5)
+        np.testing.assert_allclose(batch.obs[i], one.obs, atol=1e-4)
+        np.testing.assert_array_equal(batch.mask[i], one.mask)
+        assert bool(batch.done[i]) == bool(one.done)
+        np.testing.assert_allclose(batch.path_length[i], one.path_length, rtol=1e-4, atol=1e-5)
+
+
+def test_reset_and_step_compile_once_per_shape(env, scenarios):
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def step(state, action):
+        return env.step(state, action)
+
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def reset(s):
+        return env.reset(s)
+
+    state = reset(scenarios[0])
+    for a in [0, 3, 6, 4]:
+        state = step(state, jnp.int32(a))
+    reset(scenarios[1])
+    chex.clear_trace_counter()
+
+
+def test_bad_actions_and_scenarios_are_rejected(env, scenarios, reset1):
+    state = reset1(scenarios[0])
+    for bad in (7, -1, 2.5):
+        with pytest.raises(ValueError, match="action"):
+            env.step(state, bad)
+    with pytest.raises(ValueError, match="rock_radius"):
+        env.reset(scenarios[0].replace(rock_radius=np.float32(np.nan)))
