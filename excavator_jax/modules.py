@@ -1,0 +1,123 @@
+"""Modules of the modular reward: which objects a subtask cares about, and how.
+
+A module is data, not code. Each module ``n`` contributes ``r_n * u_n * sum_o gamma_n ** d_o`` to
+``Q(s, a)``, where ``d_o`` is the chosen psychological distance to each of its objects after taking
+action ``a``. The weight ``r_n`` and discount ``gamma_n`` are inferred; the objects, the sign of the
+unit reward and the distance kind are configuration. Users add a module by constructing another
+:class:`Module`; nothing in the library has to change.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from excavator_jax.dataset import DISTANCES, OBJECTS
+
+__all__ = ["Module", "default_modules", "module_from_dict", "module_to_dict"]
+
+
+@dataclass(frozen=True)
+class Module:
+    """One subtask of the modular reward.
+
+    Attributes:
+      name: Human-readable identifier, e.g. ``"obstacle_avoidance"``.
+      objects: Names from :data:`excavator_jax.dataset.OBJECTS` whose distances this module sums.
+      unit_reward: Sign and size of the per-object reward: ``+1.0`` for a target, ``-1.0`` for an
+        obstacle. Any finite value is accepted.
+      distance: Which psychological distance the module discounts, one of
+        :data:`excavator_jax.dataset.DISTANCES` (``"spatial"``, metres; ``"temporal"``, decisions).
+    """
+
+    name: str
+    objects: tuple[str, ...]
+    unit_reward: float
+    distance: str
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"Module.name must be a non-empty string, got {self.name!r}")
+        objects = self.objects
+        if isinstance(objects, str) or not isinstance(objects, (tuple, list)):
+            raise ValueError(
+                f"Module.objects of {self.name!r} must be a tuple of object names, got {objects!r}"
+            )
+        # Lists from JSON are accepted and frozen into a tuple so the module stays hashable.
+        object.__setattr__(self, "objects", tuple(objects))
+        if not self.objects:
+            raise ValueError(f"Module.objects of {self.name!r} is empty; name at least one object")
+        for obj in self.objects:
+            if obj not in OBJECTS:
+                raise ValueError(
+                    f"Module.objects of {self.name!r}: unknown object {obj!r}; "
+                    f"known objects are {OBJECTS}"
+                )
+        if len(set(self.objects)) != len(self.objects):
+            raise ValueError(f"Module.objects of {self.name!r} repeats an object: {self.objects}")
+        if self.distance not in DISTANCES:
+            raise ValueError(
+                f"Module.distance of {self.name!r}: unknown distance {self.distance!r}; "
+                f"known distances are {DISTANCES}"
+            )
+        try:
+            unit_reward = float(self.unit_reward)
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"Module.unit_reward of {self.name!r} must be a number, got {self.unit_reward!r}"
+            ) from None
+        if not math.isfinite(unit_reward):
+            raise ValueError(
+                f"Module.unit_reward of {self.name!r} must be finite, got {unit_reward}"
+            )
+        object.__setattr__(self, "unit_reward", unit_reward)
+
+    @property
+    def object_indices(self) -> tuple[int, ...]:
+        """Indices of :attr:`objects` along the last axis of the feature tensors."""
+        return tuple(OBJECTS.index(obj) for obj in self.objects)
+
+
+def default_modules() -> tuple[Module, ...]:
+    """The paper's two modules.
+
+    Returns:
+      ``(obstacle_avoidance, targeted_placement)``: avoid the rock and the rover by temporal
+      distance (time to collision) and approach the dump area by spatial distance.
+    """
+    return (
+        Module("obstacle_avoidance", ("rock", "rover"), -1.0, "temporal"),
+        Module("targeted_placement", ("dump",), +1.0, "spatial"),
+    )
+
+
+def module_to_dict(module: Module) -> dict[str, Any]:
+    """A JSON-ready dict of a module (lists and floats only)."""
+    return {
+        "name": module.name,
+        "unit_reward": float(module.unit_reward),
+        "distance": module.distance,
+        "objects": list(module.objects),
+    }
+
+
+def module_from_dict(d: dict[str, Any]) -> Module:
+    """Inverse of :func:`module_to_dict`; validates like the constructor.
+
+    Raises:
+      ValueError: When a key is missing or unknown, or a field is invalid.
+    """
+    fields = ("name", "objects", "unit_reward", "distance")
+    missing = [k for k in fields if k not in d]
+    if missing:
+        raise ValueError(f"module dict is missing field(s) {missing}: {d!r}")
+    extra = sorted(set(d) - set(fields))
+    if extra:
+        raise ValueError(f"module dict has unknown field(s) {extra}: {d!r}")
+    return Module(
+        name=d["name"],
+        objects=tuple(d["objects"]),
+        unit_reward=d["unit_reward"],
+        distance=d["distance"],
+    )

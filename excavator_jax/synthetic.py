@@ -1,0 +1,84 @@
+"""Synthetic feature datasets drawn from the modular policy itself, for calibration.
+
+Recovering ``theta`` from demonstrations that the modular policy generated is a calibration test of
+the likelihood and the sampler, not the paper's experiment (there the expert is not this model).
+Distances are random rather than simulated, so these datasets need no simulator.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from excavator_jax.dataset import OBJECTS, FeatureDataset
+from excavator_jax.likelihood import design_tensor, log_policy
+from excavator_jax.modules import Module
+
+__all__ = ["SyntheticConfig", "synthetic_dataset"]
+
+
+@dataclass(frozen=True)
+class SyntheticConfig:
+    """Sizes and distance ranges of a synthetic dataset.
+
+    Attributes:
+      episodes: ``E``.
+      steps: ``T``, timesteps per episode (the last ``min_pad`` may be padding).
+      actions: ``A``.
+      max_spatial: Spatial distances are uniform on ``[0, max_spatial]`` metres.
+      max_temporal: Temporal distances are uniform on ``[0, max_temporal]`` decisions.
+      mask_prob: Probability that an action is masked (the demonstrated one never is).
+      max_pad: Each episode ends with a uniform ``0..max_pad`` padding steps (``valid = False``).
+    """
+
+    episodes: int = 40
+    steps: int = 50
+    actions: int = 7
+    max_spatial: float = 5.0
+    max_temporal: float = 8.0
+    mask_prob: float = 0.2
+    max_pad: int = 5
+
+
+def synthetic_dataset(
+    key: jax.Array,
+    params: dict[str, jax.Array],
+    modules: Sequence[Module],
+    config: SyntheticConfig = SyntheticConfig(),
+) -> FeatureDataset:
+    """Random distances and masks, actions drawn from the modular policy with ``params``.
+
+    Args:
+      key: PRNG key.
+      params: ``{"r": (N,), "gamma": (N,), "eta": ()}``, the true ``theta``.
+      modules: The ``N`` modules.
+      config: Sizes and ranges.
+
+    Returns:
+      A :class:`FeatureDataset` of shapes ``(E, T, A, K)`` etc. Every timestep keeps at least one
+      allowed action; the demonstrated action is always allowed.
+    """
+    e, t, a, k = config.episodes, config.steps, config.actions, len(OBJECTS)
+    k_sp, k_tm, k_mask, k_act, k_pad = jax.random.split(key, 5)
+    spatial = jax.random.uniform(k_sp, (e, t, a, k), maxval=config.max_spatial)
+    temporal = jax.random.uniform(k_tm, (e, t, a, k), maxval=config.max_temporal)
+    mask = jax.random.uniform(k_mask, (e, t, a)) >= config.mask_prob
+    mask = mask.at[..., 0].set(mask[..., 0] | ~mask.any(-1))  # never an empty row
+    pad = jax.random.randint(k_pad, (e,), 0, config.max_pad + 1)
+    valid = jnp.arange(t)[None, :] < (t - pad)[:, None]
+    # Draw actions on the full grid (every row valid), then mark padding.
+    placeholder = jnp.argmax(mask, axis=-1).astype(jnp.int32)  # an allowed action
+    full = FeatureDataset(spatial, temporal, mask, placeholder, jnp.ones((e, t), bool))
+    logp = log_policy(params, design_tensor(full, modules))  # (E * T, A)
+    actions = jax.random.categorical(k_act, logp).reshape(e, t).astype(jnp.int32)
+    return FeatureDataset(
+        spatial=np.asarray(spatial, np.float32),
+        temporal=np.asarray(temporal, np.float32),
+        mask=np.asarray(mask),
+        actions=np.asarray(actions),
+        valid=np.asarray(valid),
+    )
