@@ -33,7 +33,9 @@ from excavator_jax.modules import Module, default_modules
 
 __all__ = [
     "Design",
+    "LeanDesign",
     "design_tensor",
+    "lean_design",
     "log_likelihood_fn",
     "log_likelihood_from_log_gamma",
     "log_policy",
@@ -133,7 +135,7 @@ def design_tensor(dataset: FeatureDataset, modules: Sequence[Module] | None = No
         raise ValueError("modules is empty: the reward needs at least one module")
     for m in modules:
         if not isinstance(m, Module):
-            raise ValueError(f"modules must hold Module instances, got {m!r}")
+            raise TypeError(f"modules must hold Module instances, got {m!r}")
     spatial, temporal, mask, actions, valid = _check_dataset(dataset)
     num_actions = mask.shape[-1]
 
@@ -225,12 +227,54 @@ def q_values(
     return _q_from_log_gamma(params["r"], jnp.log(params["gamma"]), dist, weights, unit_rewards)
 
 
-def _masked_log_softmax_parts(z: jax.Array, mask: jax.Array) -> jax.Array:
-    """``(M,)`` log-sum-exp of ``z`` over allowed actions, written out by hand."""
-    zm = jnp.where(mask, z, _MASKED)
-    zmax = jax.lax.stop_gradient(jnp.max(zm, axis=-1, keepdims=True))
-    # exp(_MASKED - zmax) is exactly 0, and so is its derivative: masked actions drop out.
-    return zmax[:, 0] + jnp.log(jnp.sum(jnp.exp(zm - zmax), axis=-1))
+class LeanDesign(NamedTuple):
+    """The design relaid out for the hot path: one row per real object, timesteps last.
+
+    Built once on the host by :func:`lean_design`. Timesteps on the last (fastest) axis keep every
+    op a long vectorised loop; dropping padding objects and unrolling the short sum over objects
+    avoids a small-dimension contraction. On a 2-core CPU this is 2-4x faster per gradient than
+    evaluating the ``(N, M, A, O)`` layout directly.
+
+    Attributes:
+      dist: ``(P, A, M)`` distances of the ``P`` real (module, object) pairs.
+      owner: ``P`` ints, the module of each pair.
+      unit_reward: ``(N,)`` unit rewards.
+      bias: ``(A, M)`` 0 on allowed actions, a large negative finite number on masked ones.
+      actions_onehot: ``(A, M)`` one-hot demonstrated actions.
+    """
+
+    dist: jax.Array
+    owner: tuple[int, ...]
+    unit_reward: jax.Array
+    bias: jax.Array
+    actions_onehot: jax.Array
+
+
+def lean_design(design: Design) -> LeanDesign:
+    """Relays a :class:`Design` out as a :class:`LeanDesign` (host-side, outside ``jit``)."""
+    dist = np.asarray(design.dist)  # (N, M, A, O)
+    weight = np.asarray(design.obj_weight)  # (N, O)
+    pairs = [(n, o) for n in range(weight.shape[0]) for o in range(weight.shape[1]) if weight[n, o]]
+    dtype = design.dist.dtype
+    mask = np.asarray(design.mask).T
+    return LeanDesign(
+        dist=jnp.asarray(np.stack([dist[n, :, :, o].T for n, o in pairs]), dtype),
+        owner=tuple(n for n, _ in pairs),
+        unit_reward=design.unit_reward,
+        bias=jnp.asarray(np.where(mask, 0.0, _MASKED), dtype),
+        actions_onehot=jnp.asarray(np.asarray(design.actions_onehot).T, dtype),
+    )
+
+
+def _log_sum_exp_allowed(z: jax.Array, bias: jax.Array, axis: int) -> jax.Array:
+    """Log-sum-exp of ``z`` over allowed actions, written out by hand.
+
+    ``bias`` is 0 on allowed and ``_MASKED`` on masked actions, so ``exp(z + bias - max)`` is
+    exactly 0 on masked ones, and so is its derivative: they drop out without ``inf * 0``.
+    """
+    zm = z + bias
+    zmax = jax.lax.stop_gradient(jnp.max(zm, axis=axis, keepdims=True))
+    return jnp.squeeze(zmax, axis) + jnp.log(jnp.sum(jnp.exp(zm - zmax), axis=axis))
 
 
 def log_policy(params: Params, design: Design) -> jax.Array:
@@ -246,32 +290,35 @@ def log_policy(params: Params, design: Design) -> jax.Array:
     """
     q = q_values(params, design.dist, design.obj_weight, design.unit_reward)
     z = q / params["eta"]
-    logp = z - _masked_log_softmax_parts(z, design.mask)[:, None]
+    bias = jnp.where(design.mask, 0.0, _MASKED).astype(z.dtype)
+    logp = z - _log_sum_exp_allowed(z, bias, axis=-1)[:, None]
     return jnp.where(design.mask, logp, -jnp.inf)
 
 
 def log_likelihood_from_log_gamma(
-    r: jax.Array, log_gamma: jax.Array, eta: jax.Array, design: Design
+    r: jax.Array, log_gamma: jax.Array, eta: jax.Array, lean: LeanDesign
 ) -> jax.Array:
-    """The log-likelihood with ``log gamma`` as input, the lean path used by inference.
+    """The log-likelihood with ``log gamma`` as input: the lean path used by inference.
 
     Taking ``log gamma`` directly (e.g. ``jax.nn.log_sigmoid`` of an unconstrained coordinate)
-    avoids computing ``log(sigmoid(z))``, which loses precision for ``gamma`` near 1.
+    avoids ``log(sigmoid(z))``, which loses precision for ``gamma`` near 1.
 
     Args:
       r: ``(N,)`` module weights on the simplex.
       log_gamma: ``(N,)`` log discounts, negative.
       eta: ``()`` softmax temperature, positive.
-      design: From :func:`design_tensor`.
+      lean: From :func:`lean_design`.
 
     Returns:
       ``()`` ``sum_m log pi(a_m | s_m)``.
     """
-    q = _q_from_log_gamma(r, log_gamma, design.dist, design.obj_weight, design.unit_reward)
+    coeff = r * lean.unit_reward  # (N,)
+    q = 0.0
+    for p, n in enumerate(lean.owner):  # a handful of (module, object) pairs: unrolled
+        q = q + coeff[n] * jnp.exp(lean.dist[p] * log_gamma[n])  # (A, M)
     z = q / eta
-    lse = _masked_log_softmax_parts(z, design.mask)
     # The demonstrated action is always allowed, so the one-hot never meets a masked entry.
-    return jnp.sum(design.actions_onehot * z) - jnp.sum(lse)
+    return jnp.sum(lean.actions_onehot * z) - jnp.sum(_log_sum_exp_allowed(z, lean.bias, axis=0))
 
 
 def _is_concrete(tree: Any) -> bool:
@@ -292,7 +339,7 @@ def validate_params(params: Params, num_modules: int) -> None:
       ValueError: Naming the offending parameter.
     """
     if not isinstance(params, dict):
-        raise ValueError(f"params must be a dict with keys r, gamma, eta, got {type(params)}")
+        raise TypeError(f"params must be a dict with keys r, gamma, eta, got {type(params)}")
     missing = [k for k in ("r", "gamma", "eta") if k not in params]
     if missing:
         raise ValueError(f"params is missing {missing}; expected keys r, gamma, eta")
@@ -334,12 +381,13 @@ def log_likelihood_fn(design: Design) -> Callable[[Params], jax.Array]:
       returning ``()`` ``sum_t log pi(a_t | s_t)`` over the valid timesteps.
     """
     num_modules = design.dist.shape[0]
+    lean = lean_design(design)
 
     def log_likelihood(params: Params) -> jax.Array:
         if _is_concrete(params):
             validate_params(params, num_modules)
         return log_likelihood_from_log_gamma(
-            params["r"], jnp.log(params["gamma"]), params["eta"], design
+            params["r"], jnp.log(params["gamma"]), params["eta"], lean
         )
 
     return log_likelihood

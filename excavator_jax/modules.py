@@ -41,7 +41,7 @@ class Module:
             raise ValueError(f"Module.name must be a non-empty string, got {self.name!r}")
         objects = self.objects
         if isinstance(objects, str) or not isinstance(objects, (tuple, list)):
-            raise ValueError(
+            raise TypeError(
                 f"Module.objects of {self.name!r} must be a tuple of object names, got {objects!r}"
             )
         # Lists from JSON are accepted and frozen into a tuple so the module stays hashable.
