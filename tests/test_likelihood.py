@@ -1,0 +1,328 @@
+"""The modular-IRL likelihood: shapes, a reference implementation, gradients, bad input, edges."""
+
+import sys
+import types
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from excavator_jax.dataset import OBJECTS, FeatureDataset
+from excavator_jax.likelihood import (
+    design_tensor,
+    lean_design,
+    log_likelihood_fn,
+    log_policy,
+    make_log_likelihood,
+    q_values,
+    validate_params,
+)
+from excavator_jax.modules import Module, default_modules
+from excavator_jax.synthetic import SyntheticConfig, synthetic_dataset
+
+TRUE = {"r": jnp.array([0.3, 0.7]), "gamma": jnp.array([0.6, 0.8]), "eta": jnp.array(0.1)}
+SMALL = SyntheticConfig(episodes=5, steps=8, max_pad=3)
+
+
+def _params(r, gamma, eta=0.1):
+    return {"r": jnp.asarray(r), "gamma": jnp.asarray(gamma), "eta": jnp.asarray(eta)}
+
+
+@pytest.fixture(scope="module")
+def dataset():
+    return synthetic_dataset(jax.random.key(0), TRUE, default_modules(), SMALL)
+
+
+@pytest.fixture(scope="module")
+def design(dataset):
+    return design_tensor(dataset)
+
+
+@pytest.fixture(scope="module")
+def jitted_log_policy():
+    return jax.jit(log_policy)
+
+
+def test_design_shapes(dataset, design):
+    m = int(np.asarray(dataset.valid).sum())
+    a = SMALL.actions
+    chex.assert_shape(design.dist, (2, m, a, 2))
+    chex.assert_shape(design.obj_weight, (2, 2))
+    chex.assert_shape(design.unit_reward, (2,))
+    chex.assert_shape([design.mask, design.actions_onehot], (m, a))
+    np.testing.assert_array_equal(design.obj_weight, [[1, 1], [1, 0]])
+    np.testing.assert_array_equal(design.unit_reward, [-1.0, 1.0])
+    np.testing.assert_array_equal(np.asarray(design.actions_onehot).sum(-1), 1.0)
+    lean = lean_design(design)
+    chex.assert_shape(lean.dist, (3, a, m))
+    assert lean.owner == (0, 0, 1)
+
+
+def test_design_gathers_the_right_distances(dataset, design):
+    valid = np.asarray(dataset.valid)
+    mask = np.asarray(dataset.mask)[valid]
+    temporal = np.asarray(dataset.temporal)[valid]
+    spatial = np.asarray(dataset.spatial)[valid]
+    rock, rover, dump = (OBJECTS.index(o) for o in ("rock", "rover", "dump"))
+    d = np.asarray(design.dist)
+    np.testing.assert_allclose(d[0, :, :, 0], np.where(mask, temporal[..., rock], 0))
+    np.testing.assert_allclose(d[0, :, :, 1], np.where(mask, temporal[..., rover], 0))
+    np.testing.assert_allclose(d[1, :, :, 0], np.where(mask, spatial[..., dump], 0))
+
+
+def test_q_values_match_a_direct_loop(design):
+    q = np.asarray(q_values(TRUE, design.dist, design.obj_weight, design.unit_reward))
+    d = np.asarray(design.dist, np.float64)
+    r, g = np.asarray(TRUE["r"]), np.asarray(TRUE["gamma"])
+    expected = -r[0] * (g[0] ** d[0, ..., 0] + g[0] ** d[0, ..., 1]) + r[1] * g[1] ** d[1, ..., 0]
+    np.testing.assert_allclose(q, expected, rtol=1e-5, atol=1e-6)
+
+
+def test_log_policy_normalises_over_allowed_actions(design, jitted_log_policy):
+    logp = np.asarray(jitted_log_policy(TRUE, design))
+    chex.assert_shape(logp, design.mask.shape)
+    mask = np.asarray(design.mask)
+    assert np.all(np.isneginf(logp[~mask]))
+    np.testing.assert_allclose(np.exp(np.where(mask, logp, -np.inf)).sum(-1), 1.0, rtol=1e-5)
+
+
+def test_lean_log_likelihood_matches_the_reference(design, jitted_log_policy):
+    ref = float(jnp.sum(jnp.where(design.actions_onehot > 0, jitted_log_policy(TRUE, design), 0)))
+    np.testing.assert_allclose(float(log_likelihood_fn(design)(TRUE)), ref, rtol=1e-5)
+
+
+def test_gradient_matches_central_differences_in_x64(dataset):
+    with jax.enable_x64(True):
+        design = design_tensor(dataset)
+        assert design.dist.dtype == jnp.float64
+        f = jax.jit(log_likelihood_fn(design))
+        params = _params([0.35, 0.65], [0.55, 0.85], 0.12)
+        grad = jax.grad(f)(params)
+        h = 1e-6
+        for name in ("r", "gamma", "eta"):
+            base = np.asarray(params[name], np.float64)
+            for idx in np.ndindex(base.shape):
+                step = np.zeros_like(base)
+                step[idx] = h
+                up = f({**params, name: jnp.asarray(base + step)})
+                down = f({**params, name: jnp.asarray(base - step)})
+                fd = float(up - down) / (2 * h)
+                ad = float(np.asarray(grad[name])[idx])
+                assert abs(ad - fd) <= 1e-5 * max(abs(fd), 1.0), (name, idx, ad, fd)
+    assert jnp.ones(1).dtype == jnp.float32  # x64 restored
+
+
+def test_log_likelihood_does_not_retrace(design):
+    f = log_likelihood_fn(design)
+
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def value_and_grad(params):
+        return jax.value_and_grad(f)(params)
+
+    for r0 in (0.2, 0.4, 0.6):
+        value_and_grad(_params([r0, 1 - r0], [0.5, 0.7], 0.15))
+
+
+@settings(max_examples=20, deadline=None)
+@given(
+    r0=st.floats(0.0, 1.0),
+    gammas=st.tuples(st.floats(1e-4, 1 - 1e-4), st.floats(1e-4, 1 - 1e-4)),
+    eta=st.floats(0.02, 2.0),
+)
+def test_log_likelihood_is_a_negative_finite_number(design, jitted_log_policy, r0, gammas, eta):
+    params = _params([r0, 1 - r0], list(gammas), eta)
+    logp = np.asarray(jitted_log_policy(params, design))
+    allowed = np.asarray(design.mask)
+    assert np.all(np.isfinite(logp[allowed])) and np.all(logp[allowed] <= 1e-6)
+
+
+# ---- bad input ---------------------------------------------------------------------------------
+
+
+def _edit(dataset, **changes):
+    arrays = {k: np.array(v) for k, v in dataset._asdict().items()}
+    return arrays, lambda: FeatureDataset(**arrays)
+
+
+@pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
+def test_non_finite_feature_names_episode_and_timestep(dataset, value):
+    arrays, build = _edit(dataset)
+    arrays["mask"][1, 2, 3] = True
+    arrays["temporal"][1, 2, 3, OBJECTS.index("rover")] = value
+    with pytest.raises(ValueError, match=r"episode 1, timestep 2, action 3"):
+        design_tensor(build())
+
+
+def test_negative_distance_is_rejected(dataset):
+    arrays, build = _edit(dataset)
+    arrays["mask"][0, 1, 4] = True
+    arrays["spatial"][0, 1, 4, OBJECTS.index("dump")] = -0.5
+    with pytest.raises(ValueError, match=r"negative.*episode 0, timestep 1, action 4"):
+        design_tensor(build())
+
+
+def test_non_finite_feature_on_padding_or_masked_action_is_ignored(dataset):
+    arrays, build = _edit(dataset)
+    arrays["valid"][2, -1] = False
+    arrays["spatial"][2, -1] = np.nan
+    e, t = 0, 0
+    a = int(np.flatnonzero(~arrays["mask"][e, t])[0]) if (~arrays["mask"][e, t]).any() else None
+    if a is None:
+        arrays["mask"][e, t, (arrays["actions"][e, t] + 1) % SMALL.actions] = False
+        a = (arrays["actions"][e, t] + 1) % SMALL.actions
+    arrays["temporal"][e, t, a] = np.inf
+    design = design_tensor(build())
+    assert np.isfinite(float(log_likelihood_fn(design)(TRUE)))
+
+
+def test_all_actions_masked_names_episode_and_timestep(dataset):
+    arrays, build = _edit(dataset)
+    arrays["mask"][3, 4] = False
+    with pytest.raises(ValueError, match=r"episode 3, timestep 4 .*all of its actions are masked"):
+        design_tensor(build())
+
+
+def test_forbidden_demonstrated_action_names_episode_timestep_action(dataset):
+    arrays, build = _edit(dataset)
+    arrays["actions"][2, 1] = 5
+    arrays["mask"][2, 1] = True
+    arrays["mask"][2, 1, 5] = False
+    with pytest.raises(ValueError, match=r"action 5 at episode 2, timestep 1 is forbidden"):
+        design_tensor(build())
+
+
+def test_out_of_range_action_is_rejected(dataset):
+    arrays, build = _edit(dataset)
+    arrays["actions"][0, 0] = SMALL.actions
+    with pytest.raises(ValueError, match=r"out of range"):
+        design_tensor(build())
+
+
+def test_mismatched_shapes_are_rejected(dataset):
+    arrays, build = _edit(dataset)
+    arrays["mask"] = arrays["mask"][:, :, :-1]
+    with pytest.raises(ValueError, match="mask"):
+        design_tensor(build())
+
+
+@pytest.mark.parametrize(
+    ("params", "name"),
+    [
+        (_params([0.6, 0.6], [0.5, 0.5]), "simplex"),
+        (_params([1.2, -0.2], [0.5, 0.5]), r"params\['r'\]"),
+        (_params([np.nan, 0.5], [0.5, 0.5]), r"params\['r'\]"),
+        (_params([0.5, 0.5], [0.0, 0.5]), r"params\['gamma'\]"),
+        (_params([0.5, 0.5], [0.5, 1.0]), r"params\['gamma'\]"),
+        (_params([0.5, 0.5], [0.5, 0.5], 0.0), r"params\['eta'\]"),
+        (_params([0.5, 0.5], [0.5, 0.5], -1.0), r"params\['eta'\]"),
+        (_params([0.5, 0.5], [0.5, 0.5], np.inf), r"params\['eta'\]"),
+        (_params([0.3, 0.3, 0.4], [0.5, 0.5]), r"params\['r'\].*shape"),
+        (_params([0.5, 0.5], [0.5]), r"params\['gamma'\].*shape"),
+        (_params([0.5, 0.5], [0.5, 0.5], [0.1]), r"params\['eta'\].*scalar"),
+    ],
+)
+def test_params_outside_their_domain_raise(design, params, name):
+    with pytest.raises(ValueError, match=name):
+        log_likelihood_fn(design)(params)
+
+
+def test_missing_param_raises():
+    with pytest.raises(ValueError, match="missing"):
+        validate_params({"r": jnp.array([1.0]), "gamma": jnp.array([0.5])}, 1)
+
+
+# ---- numerical robustness --------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def value_and_grad_fn():
+    """One jitted value-and-gradient for every robustness case (the design is an argument)."""
+    from excavator_jax.likelihood import log_likelihood_from_log_gamma
+
+    def f(params, lean):
+        return log_likelihood_from_log_gamma(
+            params["r"], jnp.log(params["gamma"]), params["eta"], lean
+        )
+
+    return jax.jit(jax.value_and_grad(f))
+
+
+def _assert_finite(value_and_grad_fn, params, design):
+    validate_params(params, 2)
+    value, grad = value_and_grad_fn(params, lean_design(design))
+    assert np.isfinite(float(value))
+    for leaf in jax.tree.leaves(grad):
+        assert np.all(np.isfinite(np.asarray(leaf)))
+    return float(value), grad
+
+
+@pytest.mark.parametrize("gamma", [1e-6, 1 - 1e-6])
+def test_finite_for_extreme_gamma(design, value_and_grad_fn, gamma):
+    _assert_finite(value_and_grad_fn, _params([0.4, 0.6], [gamma, gamma]), design)
+
+
+@pytest.mark.parametrize("r", [[1.0, 0.0], [0.0, 1.0]])
+def test_finite_at_simplex_corners(design, value_and_grad_fn, r):
+    _assert_finite(value_and_grad_fn, _params(r, [0.6, 0.8]), design)
+
+
+@pytest.mark.parametrize("distance", [0.0, 1e4])
+@pytest.mark.parametrize("gamma", [1e-6, 0.5, 1 - 1e-6])
+def test_finite_for_extreme_distances(dataset, value_and_grad_fn, distance, gamma):
+    arrays, build = _edit(dataset)
+    arrays["spatial"][...] = distance
+    arrays["temporal"][:, ::2] = distance
+    _assert_finite(value_and_grad_fn, _params([0.5, 0.5], [gamma, gamma]), design_tensor(build()))
+
+
+def test_single_allowed_action_contributes_nothing(dataset, value_and_grad_fn):
+    arrays, build = _edit(dataset)
+    arrays["mask"][...] = False
+    np.put_along_axis(arrays["mask"], arrays["actions"][..., None], True, axis=-1)
+    value, grad = _assert_finite(value_and_grad_fn, TRUE, design_tensor(build()))
+    assert value == 0.0
+    for leaf in jax.tree.leaves(grad):
+        np.testing.assert_array_equal(np.asarray(leaf), 0.0)
+
+
+def test_single_allowed_action_in_one_row(dataset, value_and_grad_fn):
+    arrays, build = _edit(dataset)
+    arrays["mask"][0, 0] = False
+    arrays["mask"][0, 0, arrays["actions"][0, 0]] = True
+    _assert_finite(value_and_grad_fn, TRUE, design_tensor(build()))
+
+
+# ---- make_log_likelihood --------------------------------------------------------------------
+
+
+def test_make_log_likelihood_from_features(dataset, design):
+    f = make_log_likelihood(dataset)
+    np.testing.assert_allclose(float(f(TRUE)), float(log_likelihood_fn(design)(TRUE)), rtol=1e-6)
+
+
+def test_make_log_likelihood_plugs_in_features_of_demos(dataset, design, monkeypatch):
+    seen = []
+    fake = types.ModuleType("excavator_jax.features")
+
+    def features_of_demos(demos):
+        seen.append(demos)
+        return dataset
+
+    fake.features_of_demos = features_of_demos
+    monkeypatch.setitem(sys.modules, "excavator_jax.features", fake)
+    f = make_log_likelihood("some demos", [*default_modules()])
+    assert seen == ["some demos"]
+    np.testing.assert_allclose(float(f(TRUE)), float(log_likelihood_fn(design)(TRUE)), rtol=1e-6)
+
+
+def test_user_defined_module(dataset):
+    modules = (*default_modules(), Module("rover_following", ("rover",), 1.0, "spatial"))
+    design = design_tensor(dataset, modules)
+    chex.assert_shape(design.dist, (3, design.mask.shape[0], SMALL.actions, 2))
+    params = _params([0.2, 0.5, 0.3], [0.6, 0.8, 0.7])
+    assert np.isfinite(float(log_likelihood_fn(design)(params)))

@@ -1,0 +1,74 @@
+"""Modules are validated data with a JSON round trip."""
+
+import json
+import math
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from excavator_jax.dataset import DISTANCES, OBJECTS
+from excavator_jax.modules import Module, default_modules, module_from_dict, module_to_dict
+
+
+def test_default_modules_are_the_papers_two():
+    avoid, place = default_modules()
+    assert avoid == Module("obstacle_avoidance", ("rock", "rover"), -1.0, "temporal")
+    assert place == Module("targeted_placement", ("dump",), 1.0, "spatial")
+    assert avoid.object_indices == (OBJECTS.index("rock"), OBJECTS.index("rover"))
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"objects": ("boulder",)}, "objects"),
+        ({"objects": ()}, "objects"),
+        ({"objects": ("rock", "rock")}, "objects"),
+        ({"distance": "euclidean"}, "distance"),
+        ({"unit_reward": math.nan}, "unit_reward"),
+        ({"unit_reward": math.inf}, "unit_reward"),
+        ({"unit_reward": "big"}, "unit_reward"),
+        ({"name": ""}, "name"),
+    ],
+)
+def test_invalid_module_names_the_field(kwargs, field):
+    base = {"name": "m", "objects": ("rock",), "unit_reward": 1.0, "distance": "spatial"}
+    with pytest.raises(ValueError, match=field):
+        Module(**{**base, **kwargs})
+
+
+def test_module_is_frozen_and_hashable():
+    m = default_modules()[0]
+    with pytest.raises(AttributeError):
+        m.unit_reward = 2.0
+    assert len({m, default_modules()[0]}) == 1
+
+
+def test_objects_from_a_list_become_a_tuple():
+    m = Module("m", ["rock", "dump"], 1.0, "spatial")
+    assert m.objects == ("rock", "dump")
+
+
+@given(
+    objects=st.lists(st.sampled_from(OBJECTS), min_size=1, max_size=3, unique=True),
+    reward=st.floats(-10, 10, allow_nan=False),
+    distance=st.sampled_from(DISTANCES),
+    name=st.text(min_size=1, max_size=12),
+)
+def test_json_round_trip(objects, reward, distance, name):
+    m = Module(name, tuple(objects), reward, distance)
+    assert module_from_dict(json.loads(json.dumps(module_to_dict(m)))) == m
+
+
+def test_from_dict_rejects_missing_and_unknown_fields():
+    d = module_to_dict(default_modules()[1])
+    with pytest.raises(ValueError, match="missing"):
+        module_from_dict({k: v for k, v in d.items() if k != "distance"})
+    with pytest.raises(ValueError, match="unknown"):
+        module_from_dict({**d, "colour": "red"})
+
+
+def test_a_user_module_is_just_data():
+    # A third module the library has never heard of: approach the rover spatially.
+    m = Module("rover_following", ("rover",), 1.0, "spatial")
+    assert module_from_dict(module_to_dict(m)) == m
