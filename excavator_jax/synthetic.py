@@ -59,8 +59,9 @@ def synthetic_dataset(
       config: Sizes and ranges.
 
     Returns:
-      A :class:`FeatureDataset` of shapes ``(E, T, A, K)`` etc. Every timestep keeps at least one
-      allowed action; the demonstrated action is always allowed.
+      A :class:`FeatureDataset` of numpy arrays, shapes ``(E, T, A, K)`` etc. Every timestep keeps
+      at least one allowed action; the demonstrated action is always allowed. (The policy
+      evaluation inside is jitted, an exception to the library's rule, since this runs once.)
     """
     e, t, a, k = config.episodes, config.steps, config.actions, len(OBJECTS)
     k_sp, k_tm, k_mask, k_act, k_pad = jax.random.split(key, 5)
@@ -73,7 +74,8 @@ def synthetic_dataset(
     # Draw actions on the full grid (every row valid), then mark padding.
     placeholder = jnp.argmax(mask, axis=-1).astype(jnp.int32)  # an allowed action
     full = FeatureDataset(spatial, temporal, mask, placeholder, jnp.ones((e, t), bool))
-    logp = log_policy(params, design_tensor(full, modules))  # (E * T, A)
+    # Jitted here because this is a one-shot host utility: op-by-op dispatch costs seconds.
+    logp = jax.jit(log_policy)(params, design_tensor(full, modules))  # (E * T, A)
     actions = jax.random.categorical(k_act, logp).reshape(e, t).astype(jnp.int32)
     return FeatureDataset(
         spatial=np.asarray(spatial, np.float32),

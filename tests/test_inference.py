@@ -1,0 +1,301 @@
+"""Inference: coordinates and Jacobians, the prior pushforward, diagnostics, posterior recovery."""
+
+import json
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from excavator_jax.inference import (
+    FitResult,
+    Prior,
+    data_info,
+    ess_bulk,
+    fit_map,
+    fit_nuts,
+    fit_to_json,
+    log_jacobian,
+    log_posterior_fn,
+    log_prior_fn,
+    params_from_json,
+    plot_traces,
+    rhat,
+    run_nuts,
+    summarize,
+    to_constrained,
+    to_unconstrained,
+)
+from excavator_jax.likelihood import design_tensor
+from excavator_jax.modules import Module, default_modules
+from excavator_jax.synthetic import SyntheticConfig, synthetic_dataset
+
+TRUE = {"r": jnp.array([0.3, 0.7]), "gamma": jnp.array([0.6, 0.8]), "eta": jnp.array(0.1)}
+
+
+# ---- coordinates -------------------------------------------------------------------------------
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    logits=st.lists(st.floats(-5, 5), min_size=2, max_size=2),
+    gamma_logit=st.lists(st.floats(-6, 6), min_size=3, max_size=3),
+    log_eta=st.floats(-4, 2),
+)
+def test_round_trip(logits, gamma_logit, log_eta):
+    z = {
+        "r_logits": jnp.asarray(logits),
+        "gamma_logit": jnp.asarray(gamma_logit),
+        "log_eta": jnp.asarray(log_eta),
+    }
+    theta = to_constrained(z)
+    np.testing.assert_allclose(float(theta["r"].sum()), 1.0, rtol=1e-6)
+    back = to_unconstrained(theta, sample_eta=True)
+    for k, value in z.items():
+        np.testing.assert_allclose(back[k], value, atol=2e-3)
+
+
+def test_fixed_eta_comes_from_the_argument():
+    z = {"r_logits": jnp.zeros(1), "gamma_logit": jnp.zeros(2)}
+    assert float(to_constrained(z, eta=0.25)["eta"]) == 0.25
+    assert "log_eta" not in to_unconstrained(to_constrained(z))
+
+
+def test_log_jacobian_matches_slogdet_of_jacfwd():
+    with jax.enable_x64(True):
+        z = {
+            "r_logits": jnp.array([0.3, -1.2, 0.8]),
+            "gamma_logit": jnp.array([-2.0, 0.1, 1.5, 3.0]),
+            "log_eta": jnp.array(-1.7),
+        }
+
+        def simplex(x):  # R^{N-1} -> first N-1 weights: a square, invertible map
+            return to_constrained({**z, "r_logits": x})["r"][:-1]
+
+        def gamma(x):
+            return to_constrained({**z, "gamma_logit": x})["gamma"]
+
+        def eta(x):
+            return to_constrained({**z, "log_eta": x[0]})["eta"][None]
+
+        @jax.jit
+        def logdets(z):
+            return [
+                jnp.linalg.slogdet(jax.jacfwd(simplex)(z["r_logits"]))[1],
+                jnp.linalg.slogdet(jax.jacfwd(gamma)(z["gamma_logit"]))[1],
+                jnp.linalg.slogdet(jax.jacfwd(eta)(z["log_eta"][None]))[1],
+            ]
+
+        parts = logdets(z)
+        without_eta = {k: v for k, v in z.items() if k != "log_eta"}
+        ours = jax.jit(lambda z, w: (log_jacobian(z), log_jacobian(w)))(z, without_eta)
+        np.testing.assert_allclose(float(ours[0]), float(sum(parts)), rtol=1e-12)
+        np.testing.assert_allclose(float(ours[1]), float(parts[0] + parts[1]), rtol=1e-12)
+
+
+@pytest.mark.parametrize(("field", "value"), [("alpha", 0.0), ("gamma_b", -1.0), ("eta", np.nan)])
+def test_invalid_prior(field, value):
+    with pytest.raises(ValueError, match=field):
+        Prior(**{field: value})
+
+
+def test_prior_pushforward_matches_dirichlet_beta_lognormal():
+    """NUTS on the unconstrained prior alone must reproduce the constrained prior's moments."""
+    prior = Prior(alpha=2.0, gamma_a=2.0, gamma_b=3.0, eta_log_mean=-2.0, eta_log_std=0.5)
+    n, chains = 3, 2
+    init = {
+        "r_logits": jnp.zeros((chains, n - 1)),
+        "gamma_logit": jnp.zeros((chains, n)),
+        "log_eta": jnp.full((chains,), -2.0),
+    }
+    trace = run_nuts(log_prior_fn(prior), jax.random.key(3), init, warmup=200, samples=1500)
+    theta = jax.vmap(jax.vmap(to_constrained))(trace.position)
+    r = np.asarray(theta["r"]).reshape(-1, n)
+    g = np.asarray(theta["gamma"]).reshape(-1, n)
+    log_eta = np.log(np.asarray(theta["eta"]).ravel())
+    a0 = n * prior.alpha  # Dirichlet(2, 2, 2): mean 1/3, var (1/3)(2/3)/(a0 + 1)
+    np.testing.assert_allclose(r.mean(0), 1 / n, atol=0.03)
+    np.testing.assert_allclose(r.var(0), (1 / n) * (1 - 1 / n) / (a0 + 1), rtol=0.25)
+    a, b = prior.gamma_a, prior.gamma_b  # Beta(2, 3): mean 0.4, var 0.04
+    np.testing.assert_allclose(g.mean(0), a / (a + b), atol=0.03)
+    np.testing.assert_allclose(g.var(0), a * b / ((a + b) ** 2 * (a + b + 1)), rtol=0.25)
+    np.testing.assert_allclose(log_eta.mean(), prior.eta_log_mean, atol=0.06)
+    np.testing.assert_allclose(log_eta.std(), prior.eta_log_std, rtol=0.15)
+    assert trace.is_divergent.sum() == 0
+
+
+# ---- diagnostics -------------------------------------------------------------------------------
+
+
+def test_rhat_and_ess_of_iid_chains():
+    x = np.random.default_rng(0).normal(size=(4, 1000))
+    assert rhat(x) < 1.01
+    assert 0.8 * x.size < ess_bulk(x) < 1.25 * x.size
+
+
+def test_rhat_flags_chains_with_shifted_means():
+    x = np.random.default_rng(1).normal(size=(4, 500))
+    x[3] += 3.0
+    assert rhat(x) > 1.3  # rank normalisation compresses the shift; converged chains give < 1.01
+
+
+def test_rhat_flags_chains_with_different_scales():
+    """Only the folded (tail) R-hat sees equal means with unequal spreads."""
+    x = np.random.default_rng(2).normal(size=(4, 1000))
+    x[0] *= 4.0
+    assert rhat(x) > 1.1
+
+
+@pytest.mark.parametrize("rho", [0.5, 0.9])
+def test_ess_of_ar1_chains(rho):
+    rng = np.random.default_rng(3)
+    chains, n = 4, 5000
+    x = np.zeros((chains, n))
+    x[:, 0] = rng.normal(size=chains) / np.sqrt(1 - rho**2)
+    noise = rng.normal(size=(chains, n))
+    for t in range(1, n):
+        x[:, t] = rho * x[:, t - 1] + noise[:, t]
+    expected = chains * n * (1 - rho) / (1 + rho)
+    assert abs(ess_bulk(x) - expected) < 0.25 * expected
+
+
+def test_constant_draws_give_nan():
+    assert np.isnan(rhat(np.ones((2, 100))))
+    assert np.isnan(ess_bulk(np.ones((2, 100))))
+
+
+# ---- fitting -----------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def recovery_data():
+    config = SyntheticConfig(episodes=40, steps=50)
+    return synthetic_dataset(jax.random.key(11), TRUE, default_modules(), config)
+
+
+@pytest.fixture(scope="module")
+def fit(recovery_data):
+    return fit_nuts(recovery_data, chains=2, warmup=200, samples=200, seed=1, progress=False)
+
+
+def test_fit_result_shapes(fit):
+    assert isinstance(fit, FitResult)
+    assert set(fit.samples) == {"r", "gamma"}
+    chex.assert_shape([fit.samples["r"], fit.samples["gamma"]], (2, 200, 2))
+    np.testing.assert_allclose(fit.samples["r"].sum(-1), 1.0, rtol=1e-5)
+    np.testing.assert_allclose(fit.params["r"].sum(), 1.0, rtol=1e-12)
+    assert float(fit.params["eta"]) == Prior().eta
+    for key in ("rhat_max", "ess_bulk_min", "divergences", "chains", "warmup", "samples"):
+        assert key in fit.diagnostics
+    assert 0.5 < fit.diagnostics["acceptance"] <= 1.0
+    assert set(fit.timing) == {"features", "compile", "sampling", "total"}
+    assert fit.timing["total"] >= fit.timing["compile"] + fit.timing["sampling"]
+
+
+def test_posterior_recovers_theta(fit):
+    assert fit.diagnostics["rhat_max"] < 1.05
+    assert fit.diagnostics["divergences"] == 0
+    for name in ("r", "gamma"):
+        s = fit.summary[name]
+        truth = np.asarray(TRUE[name])
+        assert np.all(s["q05"] <= truth) and np.all(truth <= s["q95"]), (name, s, truth)
+        assert np.all(s["q95"] - s["q05"] < 0.2)  # informative, not just wide
+
+
+def test_map_recovers_theta(recovery_data):
+    theta = fit_map(recovery_data, steps=400)
+    np.testing.assert_allclose(theta["r"], TRUE["r"], atol=0.05)
+    np.testing.assert_allclose(theta["gamma"], TRUE["gamma"], atol=0.05)
+    np.testing.assert_allclose(theta["r"].sum(), 1.0, rtol=1e-5)
+
+
+def test_log_posterior_does_not_retrace(recovery_data):
+    f = log_posterior_fn(design_tensor(recovery_data))
+
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def value_and_grad(position):
+        return jax.value_and_grad(f)(position)
+
+    for x in (-0.5, 0.0, 0.5):
+        value, _ = value_and_grad({"r_logits": jnp.full(1, x), "gamma_logit": jnp.full(2, x)})
+        assert np.isfinite(float(value))
+
+
+def test_log_posterior_with_sampled_eta_and_a_third_module():
+    modules = (*default_modules(), Module("rover_following", ("rover",), 1.0, "spatial"))
+    theta = {"r": jnp.array([0.3, 0.5, 0.2]), "gamma": jnp.array([0.6, 0.8, 0.7]), "eta": 0.1}
+    data = synthetic_dataset(jax.random.key(5), theta, modules, SyntheticConfig(10, 10))
+    f = log_posterior_fn(design_tensor(data, modules))
+    position = to_unconstrained(theta, sample_eta=True)
+    value, grad = jax.jit(jax.value_and_grad(f))(position)
+    assert np.isfinite(float(value))
+    chex.assert_shape([grad["r_logits"], grad["gamma_logit"], grad["log_eta"]], [(2,), (3,), ()])
+    # Prior and Jacobian of log eta enter: moving eta changes the density beyond the likelihood.
+    assert float(grad["log_eta"]) != 0.0
+
+
+def test_fit_to_json_with_sampled_eta(fit, recovery_data):
+    samples = {**fit.samples, "eta": np.full(fit.samples["r"].shape[:2], 0.12)}
+    result = fit._replace(samples=samples, summary=summarize(samples))
+    record = fit_to_json(result, default_modules(), data_info(recovery_data))
+    assert set(record["posterior"]) == {"r", "gamma", "eta"}
+    assert record["posterior"]["eta"]["mean"] == pytest.approx(0.12)
+    json.dumps(record)
+
+
+# ---- serialisation and plots -------------------------------------------------------------------
+
+
+def test_fit_to_json_and_back(fit, recovery_data, tmp_path):
+    record = fit_to_json(fit, default_modules(), data_info(recovery_data))
+    assert set(record) == {"modules", "params", "posterior", "diagnostics", "timing_s", "data"}
+    assert set(record["params"]) == {"r", "gamma", "eta"}
+    assert set(record["posterior"]["r"]) == {"mean", "q05", "q95"}
+    assert set(record["diagnostics"]) == {
+        "rhat_max",
+        "ess_bulk_min",
+        "divergences",
+        "chains",
+        "warmup",
+        "samples",
+    }
+    assert set(record["timing_s"]) == {"features", "compile", "sampling", "total"}
+    assert record["data"]["episodes"] == 40
+    assert record["data"]["timesteps"] == int(np.asarray(recovery_data.valid).sum())
+    path = tmp_path / "fit.json"
+    path.write_text(json.dumps(record))
+    params, modules = params_from_json(json.loads(path.read_text()))
+    assert modules == default_modules()
+    np.testing.assert_allclose(params["r"], fit.params["r"], rtol=1e-6)
+
+
+def test_params_only_file_defaults_the_modules():
+    params, modules = params_from_json(
+        {"params": {"r": [0.4, 0.6], "gamma": [0.5, 0.9], "eta": 0.1}}
+    )
+    assert modules == default_modules()
+    np.testing.assert_allclose(params["gamma"], [0.5, 0.9])
+
+
+@pytest.mark.parametrize(
+    ("record", "match"),
+    [
+        ({}, "params"),
+        ({"params": {"r": [0.5, 0.6], "gamma": [0.5, 0.5], "eta": 0.1}}, "simplex"),
+        ({"params": {"r": [1.0], "gamma": [0.5], "eta": 0.1}}, "shape"),
+        ({"params": {"r": [0.5, 0.5], "gamma": [0.5, 0.5]}}, "missing"),
+    ],
+)
+def test_params_from_json_rejects_bad_files(record, match):
+    with pytest.raises(ValueError, match=match):
+        params_from_json(record)
+
+
+def test_plot_traces_writes_a_png(fit, tmp_path):
+    path = tmp_path / "traces.png"
+    plot_traces(fit, str(path))
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
