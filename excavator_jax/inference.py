@@ -505,7 +505,7 @@ def run_nuts(
     bar.set_postfix_str("compile")
     warmup_fn = jax.jit(_make_warmup_fn(logdensity_fn, warmup, chain_method))
     warmup_compiled = warmup_fn.lower(warm_keys, initial_positions).compile()
-    state_shapes, param_shapes = jax.eval_shape(warmup_fn, warm_keys, initial_positions)
+    state_shapes, param_shapes = warmup_compiled.out_info  # no second trace
     sample_fn = jax.jit(_make_sample_fn(logdensity_fn, block_size, chain_method))
     sample_compiled = sample_fn.lower(warm_keys, state_shapes, param_shapes).compile()
     t_compile = time.perf_counter() - t0
@@ -577,6 +577,24 @@ def _initial_positions(
     return position
 
 
+def _to_constrained_host(position: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """:func:`to_constrained` of ``(C, S, ...)`` draws in numpy float64, without ``eta`` if fixed.
+
+    Done on the host so that post-processing compiles nothing.
+    """
+    logits = np.asarray(position["r_logits"], np.float64)
+    logits = np.concatenate([logits, np.zeros(logits.shape[:-1] + (1,))], axis=-1)
+    logits = logits - logits.max(axis=-1, keepdims=True)
+    r = np.exp(logits)
+    out = {
+        "r": r / r.sum(axis=-1, keepdims=True),
+        "gamma": 1.0 / (1.0 + np.exp(-np.asarray(position["gamma_logit"], np.float64))),
+    }
+    if "log_eta" in position:
+        out["eta"] = np.exp(np.asarray(position["log_eta"], np.float64))
+    return out
+
+
 def _as_design(dataset: Any, modules: Sequence[Module] | None) -> Design:
     if isinstance(dataset, Design):
         return dataset
@@ -642,10 +660,7 @@ def fit_nuts(
         progress=progress,
         chain_method=chain_method,
     )
-    constrained = jax.vmap(jax.vmap(lambda p: to_constrained(p, prior.eta)))(trace.position)
-    samples_out = {k: np.asarray(v) for k, v in constrained.items()}
-    if not sample_eta:
-        del samples_out["eta"]
+    samples_out = _to_constrained_host(trace.position)
     summary = summarize(samples_out)
     rhats = np.concatenate([np.ravel(s["rhat"]) for s in summary.values()])
     esses = np.concatenate([np.ravel(s["ess_bulk"]) for s in summary.values()])
