@@ -138,7 +138,8 @@ def test_log_likelihood_is_a_negative_finite_number(design, jitted_log_policy, r
     params = _params([r0, 1 - r0], list(gammas), eta)
     logp = np.asarray(jitted_log_policy(params, design))
     allowed = np.asarray(design.mask)
-    assert np.all(np.isfinite(logp[allowed])) and np.all(logp[allowed] <= 1e-6)
+    # Log-probabilities are <= 0 up to float32 rounding of Q / eta (|Q / eta| <= 100 here).
+    assert np.all(np.isfinite(logp[allowed])) and np.all(logp[allowed] <= 5e-5)
 
 
 # ---- bad input ---------------------------------------------------------------------------------
