@@ -18,6 +18,7 @@ and the environment object only carries static configuration (the compiled model
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -356,3 +357,9 @@ def make_env(
     if isinstance(dem, str):
         dem = terrain.load_dem(dem, config.terrain)
     return Env(scene or make_scene(), config, dem)
+
+
+@functools.lru_cache(maxsize=1)
+def default_env() -> Env:
+    """The environment with default settings, built once per process and shared."""
+    return make_env()

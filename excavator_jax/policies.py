@@ -46,3 +46,56 @@ def random_policy() -> Policy:
         return masked_sample(key, jnp.zeros(state.mask.shape), state.mask), carry
 
     return Policy("random", lambda state, key: (), act)
+
+
+def module_q_values(params, spatial: jax.Array, temporal: jax.Array, modules) -> jax.Array:
+    """``Q(s, a)`` of the modular reward for one state's lookahead features.
+
+    Args:
+      params: ``{"r": (N,), "gamma": (N,), ...}`` constrained.
+      spatial, temporal: ``(7, K)`` from ``features.lookahead``.
+      modules: the N modules.
+
+    Returns:
+      ``(7,)`` action values.
+    """
+    from excavator_jax.likelihood import q_values
+
+    feats = {"spatial": spatial, "temporal": temporal}
+    width = max(len(m.objects) for m in modules)
+    rows, weights = [], []
+    for m in modules:
+        cols = [feats[m.distance][:, k] for k in m.object_indices]
+        cols += [jnp.zeros_like(cols[0])] * (width - len(cols))
+        rows.append(jnp.stack(cols, -1))
+        weights.append([1.0] * len(m.object_indices) + [0.0] * (width - len(m.object_indices)))
+    dist = jnp.stack(rows)[:, None]  # (N, 1, 7, O)
+    unit = jnp.asarray([m.unit_reward for m in modules], spatial.dtype)
+    return q_values(params, dist, jnp.asarray(weights, spatial.dtype), unit)[0]
+
+
+def irl_policy(env, params, modules=None, *, greedy: bool = False, lookahead_config=None) -> Policy:
+    """The modular-IRL agent: lookahead features of the state, then ``softmax(Q / eta)``.
+
+    Args:
+      env: the environment (geometry for the lookahead).
+      params: ``{"r", "gamma", "eta"}`` constrained (a fit's point estimate, or known θ).
+      modules: the reward's modules (the paper's two if None).
+      greedy: act by ``argmax Q`` instead of sampling.
+      lookahead_config: ``features.LookaheadConfig`` (closed-form kinematics by default).
+    """
+    from excavator_jax.features import LookaheadConfig, lookahead
+    from excavator_jax.modules import default_modules
+
+    modules = tuple(default_modules() if modules is None else modules)
+    config = lookahead_config or LookaheadConfig()
+    params = {k: jnp.asarray(v, jnp.float32) for k, v in params.items()}
+
+    def act(carry, state, key):
+        spatial, temporal = lookahead(env, state.data.qpos, state.scenario, state.t, config)
+        logits = module_q_values(params, spatial, temporal, modules) / params["eta"]
+        if greedy:
+            return masked_argmax(logits, state.mask), carry
+        return masked_sample(key, logits, state.mask), carry
+
+    return Policy("irl", lambda state, key: (), act)

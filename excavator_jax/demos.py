@@ -1,0 +1,280 @@
+"""Demonstration sets: record a policy's episodes, save them, load and validate them.
+
+A demonstration set holds, per episode, the scenario, the states needed to recompute the
+lookahead features (joint angles per decision; the rover's and the objects' poses follow from the
+scenario and the decision index), the observations (for behaviour cloning), the actions, the
+environment's action masks, the episode length and the outcome, plus metadata: who or what
+demonstrated, the seed, and the format version. Episodes are padded to ``max_decisions``.
+
+The file format is a ``.npz`` archive (``FORMAT_VERSION``); scenario fields are stored under
+``scenario.<field>`` and the metadata as JSON in ``meta_json``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from typing import Any, NamedTuple
+
+import jax
+import numpy as np
+from tqdm.auto import tqdm
+
+from excavator_jax import fileio
+from excavator_jax.env import OBS_SIZE, Env, default_env
+from excavator_jax.policies import Policy
+from excavator_jax.rollout import episode_keys, make_rollout_fn
+from excavator_jax.scenarios import FIELDS, Scenarios, validate_scenarios
+
+FORMAT_VERSION = 1
+_SCENARIO_PREFIX = "scenario."
+
+
+class Demos(NamedTuple):
+    """A set of demonstrated episodes (numpy arrays, leading axis ``E``, time axis ``T``).
+
+    Attributes:
+      scenarios: ``Scenarios`` of the episodes, ``(E,)``.
+      qpos: ``(E, T, 3)`` joint angles before each decision, radians.
+      obs: ``(E, T, OBS_SIZE)`` observations before each decision.
+      actions: ``(E, T)`` int32 demonstrated actions (6, no-op, on padding).
+      masks: ``(E, T, 7)`` bool allowed actions.
+      lengths: ``(E,)`` int32 decisions in each episode.
+      success, collided: ``(E,)`` bool outcomes.
+      path_length: ``(E,)`` float32 metres the bucket travelled.
+      styles: ``(E,)`` int32 demonstrator style index (-1: none).
+      meta: dict with ``demonstrator``, ``seed``, ``format_version`` and anything else.
+    """
+
+    scenarios: Scenarios
+    qpos: np.ndarray
+    obs: np.ndarray
+    actions: np.ndarray
+    masks: np.ndarray
+    lengths: np.ndarray
+    success: np.ndarray
+    collided: np.ndarray
+    path_length: np.ndarray
+    styles: np.ndarray
+    meta: dict
+
+    @property
+    def valid(self) -> np.ndarray:
+        """``(E, T)`` bool: True on recorded (non-padding) timesteps."""
+        return np.arange(self.actions.shape[1])[None, :] < self.lengths[:, None]
+
+    def __len__(self) -> int:
+        return int(self.actions.shape[0])
+
+
+_ROLLOUTS: dict = {}
+
+
+def _rollout_fn(env: Env, policy: Policy):
+    key = (id(env), policy.name, id(policy.act_fn), id(policy.init_fn))
+    if key not in _ROLLOUTS:
+        _ROLLOUTS[key] = (env, policy, jax.jit(make_rollout_fn(env, policy)))
+    return _ROLLOUTS[key][2]
+
+
+def run_chunks(env: Env, policy: Policy, scenarios: Scenarios, seed: int, chunk_size: int,
+               progress: bool = True, desc: str = "episodes"):
+    """Roll every scenario out in chunks of ``chunk_size``; yields ``(start, stop, final, traj)``.
+
+    The last chunk is padded (by repeating scenarios) so one compiled function serves all chunks;
+    the padding is cut off before yielding. Results depend only on ``seed`` and each episode's
+    index, not on the chunk size.
+    """
+    n = len(scenarios)
+    fn = _rollout_fn(env, policy)
+    keys = episode_keys(seed, n)
+    size = min(chunk_size, n)
+    starts = range(0, n, size)
+    for start in tqdm(starts, desc=desc, disable=not progress, unit="chunk", leave=False):
+        stop = min(start + size, n)
+        idx = np.resize(np.arange(start, stop), size)
+        final, traj = fn(scenarios[idx], keys[idx])
+        final, traj = jax.tree.map(lambda x: x[: stop - start], (final, traj))
+        yield start, stop, final, traj
+
+
+def collect_demos(
+    policy: Policy,
+    scenarios: Scenarios,
+    seed: int,
+    *,
+    env: Env | None = None,
+    chunk_size: int = 64,
+    styles: np.ndarray | None = None,
+    meta: dict | None = None,
+    progress: bool = True,
+) -> Demos:
+    """Roll ``policy`` out on every scenario (vmapped) and record the episodes.
+
+    Args:
+      policy: any ``Policy``.
+      scenarios: the episodes' layouts, ``(E,)``.
+      seed: seed of the episodes' keys; the same seed gives the same demos.
+      env: the environment (the default one if None).
+      chunk_size: episodes per jitted call.
+      styles: optional ``(E,)`` style index per episode, stored in the demos.
+      meta: extra metadata (``demonstrator`` defaults to the policy's name).
+      progress: show a progress bar over chunks.
+    """
+    env = env or default_env()
+    scenarios = validate_scenarios(scenarios)
+    parts = []
+    for _, _, final, traj in run_chunks(env, policy, scenarios, seed, chunk_size, progress, "demos"):
+        parts.append(jax.tree.map(np.asarray, (final, traj)))
+    finals = [p[0] for p in parts]
+    trajs = [p[1] for p in parts]
+    cat = lambda xs: np.concatenate(xs, axis=0)  # noqa: E731
+    lengths = cat([f.t for f in finals]).astype(np.int32)
+    actions = cat([t.action for t in trajs]).astype(np.int32)
+    valid = np.arange(actions.shape[1])[None, :] < lengths[:, None]
+    info = {"demonstrator": policy.name, "seed": int(seed), "format_version": FORMAT_VERSION}
+    info.update(meta or {})
+    return Demos(
+        scenarios=scenarios,
+        qpos=cat([t.qpos for t in trajs]).astype(np.float32),
+        obs=cat([t.obs for t in trajs]).astype(np.float32),
+        actions=np.where(valid, actions, 6).astype(np.int32),
+        masks=cat([t.mask for t in trajs]).astype(bool),
+        lengths=lengths,
+        success=cat([f.success for f in finals]).astype(bool),
+        collided=cat([f.collided for f in finals]).astype(bool),
+        path_length=cat([f.path_length for f in finals]).astype(np.float32),
+        styles=(np.full(len(lengths), -1) if styles is None else np.asarray(styles)).astype(np.int32),
+        meta=info,
+    )
+
+
+_ARRAYS = ("qpos", "obs", "actions", "masks", "lengths", "success", "collided", "path_length", "styles")
+
+
+def save_demos(path: str, demos: Demos) -> None:
+    """Write ``demos`` to ``path`` (``.npz``) atomically."""
+    validate_demos(demos)
+    arrays: dict[str, Any] = {name: getattr(demos, name) for name in _ARRAYS}
+    for field, value in dataclasses.asdict(demos.scenarios).items():
+        arrays[_SCENARIO_PREFIX + field] = np.asarray(value)
+    meta = dict(demos.meta, format_version=FORMAT_VERSION)
+    arrays["meta_json"] = np.asarray(json.dumps(meta, sort_keys=True))
+    with fileio.atomic_open(path) as f:
+        np.savez(f, **arrays)
+
+
+def concat_demos(*sets: Demos) -> Demos:
+    """Join demonstration sets episode-wise (the first set's metadata is kept)."""
+    scen = jax.tree.map(lambda *xs: np.concatenate(xs), *[d.scenarios for d in sets])
+    fields = {name: np.concatenate([getattr(d, name) for d in sets]) for name in _ARRAYS}
+    return Demos(scenarios=scen, meta=dict(sets[0].meta), **fields)
+
+
+def _fail(where: str, message: str):
+    raise ValueError(f"{where}: {message}")
+
+
+def validate_demos(demos: Demos, where: str = "demos") -> Demos:
+    """Check shapes, dtypes, finiteness, action range and masks; return ``demos``.
+
+    Raises:
+      ValueError: naming the field, episode and timestep that are wrong.
+    """
+    validate_scenarios(demos.scenarios, f"{where}.scenarios")
+    e = len(demos.scenarios)
+    actions = np.asarray(demos.actions)
+    if actions.ndim != 2 or actions.shape[0] != e:
+        _fail(where, f"actions: expected shape ({e}, T), got {actions.shape}")
+    if not np.issubdtype(actions.dtype, np.integer):
+        _fail(where, f"actions: expected integers, got dtype {actions.dtype}")
+    t = actions.shape[1]
+    expected = {
+        "qpos": ((e, t, 3), np.floating),
+        "obs": ((e, t, OBS_SIZE), np.floating),
+        "masks": ((e, t, 7), np.bool_),
+        "lengths": ((e,), np.integer),
+        "success": ((e,), np.bool_),
+        "collided": ((e,), np.bool_),
+        "path_length": ((e,), np.floating),
+        "styles": ((e,), np.integer),
+    }
+    for name, (shape, kind) in expected.items():
+        value = np.asarray(getattr(demos, name))
+        if value.shape != shape:
+            _fail(where, f"{name}: expected shape {shape}, got {value.shape}")
+        if not np.issubdtype(value.dtype, kind):
+            _fail(where, f"{name}: expected dtype {np.dtype(kind).name}, got {value.dtype}")
+    lengths = np.asarray(demos.lengths)
+    if np.any((lengths < 1) | (lengths > t)):
+        ep = int(np.argmax((lengths < 1) | (lengths > t)))
+        _fail(where, f"lengths: episode {ep} has length {lengths[ep]}, expected 1..{t}")
+    valid = np.arange(t)[None, :] < lengths[:, None]
+    for name in ("qpos", "obs"):
+        value = np.asarray(getattr(demos, name))
+        bad = valid & ~np.all(np.isfinite(value), axis=-1)
+        if bad.any():
+            ep, ts = np.argwhere(bad)[0]
+            _fail(where, f"{name}: NaN or inf at episode {ep}, timestep {ts}")
+    bad = valid & ((actions < 0) | (actions > 6))
+    if bad.any():
+        ep, ts = np.argwhere(bad)[0]
+        _fail(where, f"actions: {actions[ep, ts]} at episode {ep}, timestep {ts} outside 0..6")
+    masks = np.asarray(demos.masks)
+    allowed = np.take_along_axis(masks, np.clip(actions, 0, 6)[..., None], -1)[..., 0]
+    bad = valid & ~allowed
+    if bad.any():
+        ep, ts = np.argwhere(bad)[0]
+        _fail(
+            where,
+            f"actions: {actions[ep, ts]} at episode {ep}, timestep {ts} was not allowed by its mask",
+        )
+    if not isinstance(demos.meta, dict):
+        _fail(where, "meta: expected a dict")
+    return demos
+
+
+def load_demos(path: str) -> Demos:
+    """Read and validate a demonstration file written by ``save_demos``.
+
+    Raises:
+      ValueError: the file is missing or unreadable, has another format version, lacks a key, or
+        any field is invalid (the message names the episode and timestep).
+    """
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in data.files}
+    except FileNotFoundError:
+        raise ValueError(f"demos: no such file {path!r}") from None
+    except Exception as err:  # zip, header and pickle errors all mean: not a demo file
+        raise ValueError(f"demos: cannot read {path!r} as .npz ({type(err).__name__}: {err})") from None
+    where = f"demos {path!r}"
+    if "meta_json" not in arrays:
+        _fail(where, "missing key meta_json (not a demonstration file?)")
+    try:
+        meta = json.loads(str(arrays.pop("meta_json")))
+    except json.JSONDecodeError as err:
+        _fail(where, f"meta_json is not valid JSON ({err})")
+    version = meta.get("format_version") if isinstance(meta, dict) else None
+    if version != FORMAT_VERSION:
+        _fail(where, f"format_version {version}, expected {FORMAT_VERSION}")
+    missing = [k for k in _ARRAYS if k not in arrays]
+    missing += [_SCENARIO_PREFIX + f for f in FIELDS if _SCENARIO_PREFIX + f not in arrays]
+    if missing:
+        _fail(where, f"missing key(s) {', '.join(missing)}")
+    scen = {f: arrays[_SCENARIO_PREFIX + f] for f in FIELDS}
+    scenarios = validate_scenarios(scen, f"{where}.scenarios")
+    demos = Demos(scenarios=scenarios, meta=meta, **{k: arrays[k] for k in _ARRAYS})
+    return validate_demos(demos, where)
+
+
+__all__ = [
+    "FORMAT_VERSION",
+    "Demos",
+    "collect_demos",
+    "concat_demos",
+    "load_demos",
+    "run_chunks",
+    "save_demos",
+    "validate_demos",
+]

@@ -1,0 +1,202 @@
+"""Lookahead features: the psychological distances of every action, from a brief forward rollout.
+
+For a state and each of the seven actions, the arm is rolled forward ``horizon`` decisions holding
+that action (joint stops clamp it; the rover moves along its straight path) and two distances
+come out per scene object (``dataset.OBJECTS``: rock, rover, dump area):
+
+* **spatial** (metres): Euclidean distance from the bucket to the object's surface after the
+  first decision of the action (0 when touching or, for the dump area, inside it);
+* **temporal** (decisions): time until the first contact of the arm with the object (for the
+  dump area: the bucket's arrival in it) along the lookahead, linearly interpolated between
+  lookahead steps, so that it is differentiable almost everywhere; ``horizon + 1`` (the cap) when
+  it does not happen within the lookahead, 0 when it already holds now.
+
+The rollout runs either through ``mjx.kinematics`` on the MJX model (``kinematics="mjx"``, used
+for demonstration datasets and for gradients with respect to the model) or through the same
+kinematic chain in closed form (``"closed_form"``, used by agents acting thousands of episodes at
+once). Both give the same numbers (tests check it).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import TYPE_CHECKING
+
+import jax
+import jax.numpy as jnp
+
+from excavator_jax import collision
+from excavator_jax.dataset import OBJECTS, FeatureDataset
+from excavator_jax.env import ACTION_DIRECTIONS, Env
+from excavator_jax.scene import arm_points, mjx, mjx_arm_points
+
+if TYPE_CHECKING:
+    from excavator_jax.demos import Demos
+
+
+@dataclasses.dataclass(frozen=True)
+class LookaheadConfig:
+    """Settings of the lookahead rollout.
+
+    Attributes:
+      horizon: decisions simulated holding each action (0.8 s at the default 0.1 s decisions).
+      kinematics: ``"closed_form"`` or ``"mjx"`` (see the module docstring).
+    """
+
+    horizon: int = 8
+    kinematics: str = "closed_form"
+
+    @property
+    def cap(self) -> float:
+        """Temporal distance reported when nothing happens within the horizon, decisions."""
+        return float(self.horizon + 1)
+
+
+def _first_crossing(s: jax.Array, cap: float) -> jax.Array:
+    """Interpolated index of the first step where ``s`` drops to ≤ 0.
+
+    Args:
+      s: ``(..., H + 1)`` signed distances at lookahead steps 0..H (step 0 is now).
+      cap: value when ``s`` stays positive.
+
+    Returns:
+      ``(...)`` decisions until the crossing: 0 if ``s[..., 0] <= 0``.
+    """
+    positive = s > 0
+    alive = jnp.cumprod(positive, axis=-1)  # all positive up to and including k
+    before, after = s[..., :-1], s[..., 1:]
+    first = alive[..., :-1] * (1 - positive[..., 1:])  # (..., H): one-hot of the first crossing
+    frac = jnp.clip(before / jnp.where(first > 0, before - after, 1.0), 0.0, 1.0)
+    steps = jnp.arange(s.shape[-1] - 1, dtype=s.dtype)
+    crossed = jnp.sum(first * (steps + frac), -1)
+    never = alive[..., -1]
+    out = jnp.where(never > 0, cap, crossed)
+    return jnp.where(positive[..., 0], out, 0.0)
+
+
+def _bucket_surface_distances(bucket, poses, env: Env) -> jax.Array:
+    """``(..., 3)`` distances, metres, from the bucket sphere to rock, rover, dump area (≥ 0)."""
+    r = env.arm.bucket_radius
+    rock = jnp.linalg.norm(bucket - poses.rock_centre, axis=-1) - poses.rock_radius - r
+    rover = collision.box_sdf(
+        bucket, poses.rover_centre, poses.rover_yaw, jnp.asarray(env.objects.rover_half)
+    ) - r
+    dump = collision.dump_sdf(bucket, poses, env.objects)
+    return jnp.maximum(jnp.stack([rock, rover, dump], -1), 0.0)
+
+
+def _signed_events(points, poses, env: Env) -> jax.Array:
+    """``(..., 3)``: arm clearance from rock and rover, and the bucket's dump-area distance."""
+    clear = collision.object_clearances(points, poses, env.arm, env.objects)
+    dump = collision.dump_sdf(points[..., 3, :], poses, env.objects)
+    return jnp.concatenate([clear[..., :2], dump[..., None]], -1)
+
+
+def lookahead(
+    env: Env,
+    qpos: jax.Array,
+    scenario,
+    t: jax.Array,
+    config: LookaheadConfig = LookaheadConfig(),
+    mjx_model: mjx.Model | None = None,
+) -> tuple[jax.Array, jax.Array]:
+    """Spatial and temporal distances of all actions from one state.
+
+    Args:
+      env: the environment (geometry and speeds).
+      qpos: ``(3,)`` joint angles, radians.
+      scenario: the episode's ``Scenarios`` (single).
+      t: decisions taken so far (sets the rover's position).
+      config: horizon and kinematics backend.
+      mjx_model: with ``kinematics="mjx"``, optionally a modified MJX model (gradients).
+
+    Returns:
+      ``(spatial, temporal)``, each ``(7, K)`` with ``K = len(OBJECTS)``: metres and decisions.
+    """
+    dt = env.config.decision_dt
+    h = config.horizon
+    steps = jnp.arange(h + 1, dtype=jnp.float32)  # 0 = now
+    velocity = jnp.asarray(ACTION_DIRECTIONS) * env.arm.speed  # (7, 3)
+    q = qpos[None, None, :] + velocity[:, None, :] * (steps[None, :, None] * dt)
+    q = jnp.clip(q, env.arm.lower, env.arm.upper)  # (7, H+1, 3)
+    if config.kinematics == "mjx":
+        fk = jax.vmap(jax.vmap(lambda qq: mjx_arm_points(env.scene, qq, mjx_model)))
+        points = fk(q)
+    elif config.kinematics == "closed_form":
+        points = arm_points(q, env.arm)
+    else:
+        raise ValueError(f"kinematics: expected 'closed_form' or 'mjx', got {config.kinematics!r}")
+    times = (jnp.asarray(t, jnp.float32) + steps) * dt  # (H+1,)
+    poses = env.poses(scenario, times)  # leading (H+1,), broadcast over actions
+    spatial = _bucket_surface_distances(points[:, 1, 3, :], jax.tree.map(lambda x: x[1], poses), env)
+    events = _signed_events(points, poses, env)  # (7, H+1, 3)
+    temporal = _first_crossing(jnp.moveaxis(events, -1, -2), config.cap)  # (7, 3)
+    return spatial, temporal
+
+
+def features_of_states(
+    env: Env,
+    qpos: jax.Array,
+    t: jax.Array,
+    scenario,
+    config: LookaheadConfig = LookaheadConfig(),
+) -> tuple[jax.Array, jax.Array]:
+    """Lookahead features of a batch of states of one episode.
+
+    Args:
+      qpos: ``(T, 3)``; t: ``(T,)`` decisions; scenario: single ``Scenarios``.
+
+    Returns:
+      spatial, temporal: ``(T, 7, K)``.
+    """
+    return jax.vmap(lambda q, tt: lookahead(env, q, scenario, tt, config))(qpos, t)
+
+
+def make_features_fn(env: Env, config: LookaheadConfig = LookaheadConfig(kinematics="mjx")):
+    """``f(qpos (E, T, 3), t (E, T), scenarios (E,)) -> (spatial, temporal)`` of ``(E, T, 7, K)``.
+
+    One call computes the features of every action at every timestep of every episode; jit it.
+    """
+
+    def features(qpos, t, scenarios):
+        return jax.vmap(lambda q, tt, s: features_of_states(env, q, tt, s, config))(
+            qpos, t, scenarios
+        )
+
+    return features
+
+
+_FEATURE_FNS: dict = {}
+
+
+def features_of_demos(
+    demos: Demos, env: Env | None = None, config: LookaheadConfig = LookaheadConfig(kinematics="mjx")
+) -> FeatureDataset:
+    """The ``FeatureDataset`` of a demonstration set (one jitted call, cached per settings)."""
+    from excavator_jax.env import default_env
+
+    env = env or default_env()
+    key = (id(env), config)
+    if key not in _FEATURE_FNS:
+        _FEATURE_FNS[key] = (env, jax.jit(make_features_fn(env, config)))
+    fn = _FEATURE_FNS[key][1]
+    num_t = demos.actions.shape[1]
+    t = jnp.broadcast_to(jnp.arange(num_t, dtype=jnp.int32), demos.actions.shape)
+    spatial, temporal = fn(jnp.asarray(demos.qpos[:, :num_t]), t, demos.scenarios)
+    return FeatureDataset(
+        spatial=spatial,
+        temporal=temporal,
+        mask=jnp.asarray(demos.masks),
+        actions=jnp.asarray(demos.actions),
+        valid=jnp.asarray(demos.valid),
+    )
+
+
+__all__ = [
+    "OBJECTS",
+    "LookaheadConfig",
+    "features_of_demos",
+    "features_of_states",
+    "lookahead",
+    "make_features_fn",
+]
