@@ -50,6 +50,60 @@ def _cmd_scenarios(args) -> None:
     print(f"wrote {len(batch)} scenarios (seed {args.seed}) to {args.out}")
 
 
+def _cmd_demos(args) -> None:
+    from excavator_jax import demos, fileio, policies, scenarios
+    from excavator_jax.env import default_env
+
+    fileio.check_writable(args.out)
+    batch = scenarios.load_scenarios(args.scenarios)
+    env = default_env()
+    policy = policies.policy_from_spec(args.policy, env)
+    recorded = demos.collect_demos(policy, batch, args.seed, env=env, meta={"policy": args.policy})
+    demos.save_demos(args.out, recorded)
+    rate = float(recorded.success.mean())
+    print(f"wrote {len(recorded)} episodes by {args.policy} (success {rate:.0%}) to {args.out}")
+
+
+def _cmd_fit(args) -> None:
+    import time
+
+    from excavator_jax import demos, features, fileio, inference
+    from excavator_jax.modules import default_modules
+
+    fileio.check_writable(args.out)
+    start = time.perf_counter()
+    recorded = demos.load_demos(args.demos)
+    t0 = time.perf_counter()
+    dataset = features.features_of_demos(recorded)
+    dataset = type(dataset)(*(__import__("numpy").asarray(x) for x in dataset))
+    t_features = time.perf_counter() - t0
+    modules = default_modules()
+    result = inference.fit_nuts(
+        dataset,
+        modules,
+        chains=args.chains,
+        warmup=args.warmup,
+        samples=args.samples,
+        seed=args.seed,
+    )
+    timing = dict(result.timing, features=t_features, total=time.perf_counter() - start)
+    result = result._replace(timing=timing)
+    record = inference.fit_to_json(result, modules, inference.data_info(dataset))
+    fileio.write_json(args.out, record)
+    traces = _beside(args.out, "_traces.png")
+    inference.plot_traces(result, traces)
+    d = record["diagnostics"]
+    print(
+        f"wrote {args.out} (R-hat max {d['rhat_max']:.3f}, ESS min {d['ess_bulk_min']:.0f}, "
+        f"{d['divergences']} divergences) and {traces}"
+    )
+
+
+def _beside(path: str, suffix: str) -> str:
+    root, _ = os.path.splitext(path)
+    return root + suffix
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="excavator-jax", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -59,6 +113,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_seed, default=0, help="LHS seed (default 0)")
     p.add_argument("--out", required=True, help="output .npz file")
     p.set_defaults(func=_cmd_scenarios)
+
+    from excavator_jax.policies import SPEC_HELP
+
+    p = sub.add_parser("demos", help="record a policy's episodes as a demonstration set")
+    p.add_argument("--scenarios", required=True, help="scenario .npz (excavator-jax scenarios)")
+    p.add_argument("--policy", required=True, help=f"policy spec: {SPEC_HELP}")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the episodes (default 0)")
+    p.add_argument("--out", required=True, help="output demonstration .npz")
+    p.set_defaults(func=_cmd_demos)
+
+    p = sub.add_parser("fit", help="fit the modular-IRL posterior to demonstrations with NUTS")
+    p.add_argument("--demos", required=True, help="demonstration .npz (excavator-jax demos)")
+    p.add_argument("--out", required=True, help="output fit .json (trace plot beside it)")
+    p.add_argument("--chains", type=_positive_int, default=4)
+    p.add_argument("--warmup", type=_positive_int, default=500)
+    p.add_argument("--samples", type=_positive_int, default=1000)
+    p.add_argument("--seed", type=_seed, default=0)
+    p.set_defaults(func=_cmd_fit)
     return parser
 
 

@@ -192,11 +192,76 @@ def features_of_demos(
     )
 
 
+
+
+#: Scene parameters ``make_scene_log_likelihood`` can differentiate with respect to.
+SCENE_PARAMETERS: tuple[str, ...] = (
+    "rock_xy",
+    "rock_radius",
+    "rover_xy",
+    "rover_heading",
+    "rover_speed",
+    "truck_xy",
+    "truck_yaw",
+)
+
+
+def make_scene_log_likelihood(demos: Demos, params, modules=None, env: Env | None = None,
+                              config: LookaheadConfig = LookaheadConfig(kinematics="mjx")):
+    """The demonstrations' log-likelihood as a function of scene parameters, through the MJX lookahead.
+
+    For fixed demonstrations (joint angles, actions, masks) and fixed θ, the features are
+    recomputed from the scene with the given parameters replaced, so ``jax.grad`` tells how the
+    fit would change had the rock (or the rover, or the truck) been elsewhere.
+
+    Args:
+      demos: a demonstration set.
+      params: θ, ``{"r", "gamma", "eta"}`` constrained.
+      modules: the reward's modules (the paper's two if None).
+      env: the environment (the default one if None).
+      config: lookahead settings (MJX kinematics by default).
+
+    Returns:
+      ``f(overrides) -> scalar`` where ``overrides`` maps names in ``SCENE_PARAMETERS`` to arrays
+      shaped like the demos' scenario fields (``(E, 2)`` or ``(E,)``).
+    """
+    from excavator_jax.env import default_env
+    from excavator_jax.modules import default_modules
+    from excavator_jax.policies import module_q_values
+
+    env = env or default_env()
+    modules = tuple(default_modules() if modules is None else modules)
+    base = jax.tree.map(jnp.asarray, demos.scenarios)
+    num_t = demos.actions.shape[1]
+    qpos = jnp.asarray(demos.qpos[:, :num_t])
+    t = jnp.broadcast_to(jnp.arange(num_t, dtype=jnp.int32), demos.actions.shape)
+    mask = jnp.asarray(demos.masks)
+    onehot = jax.nn.one_hot(jnp.asarray(demos.actions), 7)
+    valid = jnp.asarray(demos.valid)
+    theta = {k: jnp.asarray(v, jnp.float32) for k, v in params.items()}
+    features = make_features_fn(env, config)
+
+    def log_likelihood(overrides):
+        unknown = set(overrides) - set(SCENE_PARAMETERS)
+        if unknown:
+            raise ValueError(f"scene parameters: unknown {sorted(unknown)}; expected {SCENE_PARAMETERS}")
+        scenarios = base.replace(**overrides)
+        spatial, temporal = features(qpos, t, scenarios)
+        q = jax.vmap(jax.vmap(lambda s, tt: module_q_values(theta, s, tt, modules)))(spatial, temporal)
+        logits = jnp.where(mask, q / theta["eta"], -1e30)
+        logp = jax.nn.log_softmax(logits, axis=-1)
+        return jnp.sum(jnp.where(valid, jnp.sum(onehot * logp, -1), 0.0))
+
+    return log_likelihood
+
+
 __all__ = [
     "OBJECTS",
+    "SCENE_PARAMETERS",
     "LookaheadConfig",
     "features_of_demos",
     "features_of_states",
     "lookahead",
     "make_features_fn",
+    "make_scene_log_likelihood",
 ]

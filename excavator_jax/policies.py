@@ -99,3 +99,54 @@ def irl_policy(env, params, modules=None, *, greedy: bool = False, lookahead_con
         return masked_sample(key, logits, state.mask), carry
 
     return Policy("irl", lambda state, key: (), act)
+
+
+#: Policy specs understood by ``policy_from_spec`` (and the CLI's ``--policy``).
+SPEC_HELP = "random | expert | irl:FIT.json | bc:DIR"
+
+
+def policy_from_spec(spec: str, env, *, greedy: bool = False) -> Policy:
+    """Build a policy from a spec string: ``random``, ``expert``, ``irl:FIT.json`` or ``bc:DIR``.
+
+    An ``irl:`` file may be a whole fit (``excavator-jax fit`` output) or hold only ``params``
+    (and optionally ``modules``), so that known θ can generate demonstrations.
+
+    Raises:
+      ValueError: an unknown spec, or a file that is missing or invalid.
+    """
+    import json
+    import os
+
+    if not isinstance(spec, str) or not spec:
+        raise ValueError(f"policy: expected a spec ({SPEC_HELP}), got {spec!r}")
+    kind, _, arg = spec.partition(":")
+    if kind == "random" and not arg:
+        return random_policy()
+    if kind == "expert" and not arg:
+        from excavator_jax import expert
+
+        return expert.expert_policy(env)
+    if kind == "irl" and arg:
+        from excavator_jax.inference import params_from_json
+
+        try:
+            with open(arg) as f:
+                record = json.load(f)
+        except FileNotFoundError:
+            raise ValueError(f"policy {spec!r}: no such file {arg!r}") from None
+        except (OSError, json.JSONDecodeError, UnicodeDecodeError) as err:
+            raise ValueError(f"policy {spec!r}: cannot read {arg!r} as JSON ({err})") from None
+        if not isinstance(record, dict):
+            raise ValueError(f"policy {spec!r}: expected a JSON object with 'params'")
+        try:
+            params, modules = params_from_json(record)
+        except (KeyError, TypeError) as err:
+            raise ValueError(f"policy {spec!r}: invalid fit file ({err})") from None
+        return irl_policy(env, params, modules, greedy=greedy)
+    if kind == "bc" and arg:
+        if not os.path.isdir(arg):
+            raise ValueError(f"policy {spec!r}: no such checkpoint folder {arg!r}")
+        from excavator_jax import bc
+
+        return bc.bc_policy(arg, greedy=greedy)
+    raise ValueError(f"policy: unknown spec {spec!r}; expected {SPEC_HELP}")

@@ -1,0 +1,50 @@
+"""The command line end to end, on small sizes (in-process: the compiled functions are shared)."""
+
+import json
+import os
+
+import pytest
+
+from excavator_jax.cli import main
+
+
+def test_scenarios_demos_fit(tmp_path, capsys):
+    s, d, f = (str(tmp_path / n) for n in ("s.npz", "d.npz", "fit.json"))
+    assert main(["scenarios", "--n", "3", "--seed", "4", "--out", s]) == 0
+    assert main(["demos", "--scenarios", s, "--policy", "random", "--seed", "1", "--out", d]) == 0
+    assert main(["fit", "--demos", d, "--out", f, "--chains", "2", "--warmup", "100", "--samples", "100"]) == 0
+    record = json.loads(open(f).read())
+    assert list(record) == ["modules", "params", "posterior", "diagnostics", "timing_s", "data"]
+    assert set(record["diagnostics"]) >= {"rhat_max", "ess_bulk_min", "divergences", "chains", "warmup", "samples"}
+    assert set(record["timing_s"]) == {"features", "compile", "sampling", "total"}
+    assert record["data"]["episodes"] == 3
+    assert os.path.exists(str(tmp_path / "fit_traces.png"))
+    # The fit is a policy spec.
+    d2 = str(tmp_path / "d2.npz")
+    assert main(["demos", "--scenarios", s, "--policy", f"irl:{f}", "--out", d2]) == 0
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["scenarios", "--n", "0", "--out", "{tmp}/x.npz"],
+        ["scenarios", "--n", "3", "--out", "{tmp}/missing/x.npz"],
+        ["scenarios", "--n", "three", "--out", "{tmp}/x.npz"],
+        ["demos", "--scenarios", "{tmp}/absent.npz", "--policy", "random", "--out", "{tmp}/x.npz"],
+        ["demos", "--scenarios", "{tmp}/garbage.npz", "--policy", "random", "--out", "{tmp}/x.npz"],
+        ["demos", "--scenarios", "{tmp}/ok.npz", "--policy", "bogus", "--out", "{tmp}/x.npz"],
+        ["fit", "--demos", "{tmp}/garbage.npz", "--out", "{tmp}/x.json"],
+        ["nonexistent-command"],
+    ],
+)
+def test_bad_input_one_line_exit_2_no_output(tmp_path, capsys, argv):
+    (tmp_path / "garbage.npz").write_bytes(b"garbage")
+    if "{tmp}/ok.npz" in argv:
+        assert main(["scenarios", "--n", "2", "--out", str(tmp_path / "ok.npz")]) == 0
+        capsys.readouterr()
+    argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("error:")
+    assert "Traceback" not in err
+    assert not os.path.exists(tmp_path / "x.npz") and not os.path.exists(tmp_path / "x.json")
