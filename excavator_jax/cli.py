@@ -99,6 +99,26 @@ def _cmd_fit(args) -> None:
     )
 
 
+def _cmd_evaluate(args) -> None:
+    from excavator_jax import evaluate, fileio, policies, scenarios
+    from excavator_jax.env import default_env
+
+    fileio.check_writable(args.out)
+    batch = scenarios.load_scenarios(args.scenarios)
+    env = default_env()
+    policy = policies.policy_from_spec(args.policy, env, greedy=args.greedy)
+    summary, results = evaluate.evaluate(
+        policy, batch, args.seed, env=env, chunk_size=args.chunk_size
+    )
+    summary["policy"] = args.policy
+    csv_path = evaluate.write_evaluation(args.out, summary, results)
+    lo, hi = summary["success_ci95"]
+    print(
+        f"{args.policy}: success {summary['success_rate']:.1%} (95% CI {lo:.1%}-{hi:.1%}) on "
+        f"{summary['n_episodes']} episodes; wrote {args.out} and {csv_path}"
+    )
+
+
 def _beside(path: str, suffix: str) -> str:
     root, _ = os.path.splitext(path)
     return root + suffix
@@ -131,6 +151,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--samples", type=_positive_int, default=1000)
     p.add_argument("--seed", type=_seed, default=0)
     p.set_defaults(func=_cmd_fit)
+
+    p = sub.add_parser("evaluate", help="evaluate a policy on scenarios (vmapped, chunked)")
+    p.add_argument("--policy", required=True, help=f"policy spec: {SPEC_HELP}")
+    p.add_argument("--scenarios", required=True, help="scenario .npz")
+    p.add_argument("--out", required=True, help="output .json (per-episode CSV beside it)")
+    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--chunk-size", type=_positive_int, default=256, help="episodes per jitted call")
+    p.add_argument("--greedy", action="store_true", help="IRL/BC act by argmax instead of sampling")
+    p.set_defaults(func=_cmd_evaluate)
     return parser
 
 

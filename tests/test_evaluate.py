@@ -1,0 +1,79 @@
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from excavator_jax import evaluate, policies
+from excavator_jax.cli import main
+
+
+def test_wilson_interval_known_values():
+    from scipy.stats import binomtest
+
+    for k, n in [(22, 30), (9, 30), (730, 1000)]:
+        ref = binomtest(k, n).proportion_ci(method="wilson")
+        lo, hi = evaluate.wilson_interval(k, n)
+        assert lo == pytest.approx(ref.low, abs=1e-9) and hi == pytest.approx(ref.high, abs=1e-9)
+    assert evaluate.wilson_interval(0, 10)[0] == 0.0
+    assert evaluate.wilson_interval(10, 10)[1] == pytest.approx(1.0)
+
+
+@pytest.fixture(scope="module")
+def random_eval(env, scenarios):
+    return evaluate.evaluate(policies.random_policy(), scenarios, 3, env=env, chunk_size=8, progress=False)
+
+
+def test_summary_has_the_contract_keys(random_eval):
+    summary, results = random_eval
+    for key in ("policy", "n_episodes", "success_rate", "success_ci95", "collision_rate",
+                "timeout_rate", "path_length_m", "decisions", "timing_s"):
+        assert key in summary
+    assert summary["n_episodes"] == 8
+    outcomes = results.success.astype(int) + results.collided + results.timed_out
+    assert np.all(outcomes == 1)
+    assert summary["timeout_rate"] == pytest.approx(results.timed_out.mean())
+    assert set(summary["decisions"]) == {"mean", "median"}
+
+
+def test_deterministic_across_chunk_sizes(env, scenarios, random_eval):
+    _, a = random_eval
+    _, b = evaluate.evaluate(policies.random_policy(), scenarios, 3, env=env, chunk_size=3, progress=False)
+    assert evaluate.episodes_csv(a) == evaluate.episodes_csv(b)
+
+
+def test_cli_evaluate_writes_json_and_csv(tmp_path, capsys):
+    s, e = str(tmp_path / "s.npz"), str(tmp_path / "e.json")
+    assert main(["scenarios", "--n", "3", "--out", s]) == 0
+    assert main(["evaluate", "--policy", "random", "--scenarios", s, "--out", e, "--chunk-size", "2"]) == 0
+    summary = json.loads(open(e).read())
+    assert summary["n_episodes"] == 3 and summary["policy"] == "random"
+    rows = open(str(tmp_path / "e_episodes.csv")).read().splitlines()
+    assert len(rows) == 4 and rows[0].startswith("episode,success")
+
+
+def test_two_forced_devices_match_one(tmp_path):
+    """Sharded over two CPU devices, the results equal the single-device run."""
+    script = textwrap.dedent(
+        """
+        import os, sys
+        if sys.argv[1] == "2":
+            os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
+        import jax
+        import excavator_jax as ex
+        from excavator_jax import evaluate, policies
+        assert len(jax.devices()) == int(sys.argv[1])
+        sc = ex.sample_scenarios(4, seed=5)
+        _, res = evaluate.evaluate(policies.random_policy(), sc, 1, chunk_size=4, progress=False)
+        print(evaluate.episodes_csv(res), end="")
+        """
+    )
+    env = dict(os.environ, EXCAVATOR_JAX_CACHE="off")
+    out = [
+        subprocess.run([sys.executable, "-c", script, k], capture_output=True, text=True, env=env, check=True).stdout
+        for k in ("1", "2")
+    ]
+    assert out[0] == out[1] and out[0].count("\n") == 5
