@@ -1,0 +1,391 @@
+"""The paper's protocol end to end, and more: ``excavator-jax reproduce``.
+
+Stages (each shown with a progress bar and timed):
+
+1. scenarios: the paper's 70 LHS episodes (40 train, 30 eval) and further LHS episodes;
+2. expert demonstrations on the 40 training scenarios, from several demonstrator styles;
+3. the modular-IRL posterior by NUTS (trace plot like the paper's Figure 2);
+4. the BC grid search (the paper's 81 configurations) and the chosen model;
+5. evaluation of the IRL, BC and expert agents on the 30 eval episodes, and of IRL and BC on the
+   further LHS episodes (the expert on a subset);
+6. ``results.json`` and ``report.md`` with figures.
+
+Every stage writes its output into ``DIR/stages``; a rerun with the same arguments continues from
+the finished stages (so a killed run resumes), and its results equal an uninterrupted run's.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import platform
+import time
+from importlib import metadata
+from typing import Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from excavator_jax import demos as demos_lib
+from excavator_jax import evaluate, features, fileio, inference, plots, policies
+from excavator_jax.env import default_env
+from excavator_jax.modules import default_modules
+from excavator_jax.scenarios import load_scenarios, paper_split, sample_scenarios, save_scenarios
+
+
+@dataclasses.dataclass(frozen=True)
+class ReproduceConfig:
+    """Counts of the protocol. ``quick()`` keeps every stage and output at smaller sizes."""
+
+    lhs_episodes: int = 10_000
+    expert_lhs_episodes: int = 1_000
+    styles: int = 3
+    chains: int = 4
+    warmup: int = 500
+    samples: int = 1_000
+    bc_grid: str = "paper"
+    chunk_size: int = 256
+
+    @staticmethod
+    def quick() -> ReproduceConfig:
+        return ReproduceConfig(
+            lhs_episodes=64, expert_lhs_episodes=16, styles=2, chains=2, warmup=200, samples=200,
+            bc_grid="quick", chunk_size=64,
+        )
+
+
+def _versions() -> dict[str, str]:
+    out = {}
+    for pkg in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "blackjax", "optax", "flax", "numpy", "scipy"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = "absent"
+    out["python"] = platform.python_version()
+    out["machine"] = f"{platform.machine()}, {os.cpu_count()} cores, {platform.system()}"
+    return out
+
+
+class _Stages:
+    """Stage bookkeeping: output paths under ``DIR/stages``, timings, and resume."""
+
+    def __init__(self, out_dir: str, args: dict):
+        self.dir = os.path.join(out_dir, "stages")
+        os.makedirs(self.dir, exist_ok=True)
+        self.timing: dict[str, float] = {}
+        stamp = os.path.join(self.dir, "args.json")
+        if os.path.exists(stamp):
+            with open(stamp) as f:
+                if json.load(f) != args:
+                    # Different arguments: the finished stages are not ours to reuse.
+                    for name in os.listdir(self.dir):
+                        _remove(os.path.join(self.dir, name))
+        fileio.write_json(stamp, args)
+
+    def path(self, name: str) -> str:
+        return os.path.join(self.dir, name)
+
+    def done(self, name: str) -> bool:
+        return os.path.exists(self.path(name))
+
+
+def _remove(path: str) -> None:
+    if os.path.isdir(path):
+        for name in os.listdir(path):
+            _remove(os.path.join(path, name))
+        os.rmdir(path)
+    else:
+        os.remove(path)
+
+
+def _timed(stages: _Stages, name: str, bar: tqdm):
+    class _Timer:
+        def __enter__(self):
+            bar.set_postfix_str(name)
+            self.t = time.perf_counter()
+
+        def __exit__(self, *exc):
+            if exc[0] is None:
+                stages.timing[name] = round(time.perf_counter() - self.t, 3)
+                bar.update(1)
+
+    return _Timer()
+
+
+def _eval_json(stages, name, policy, scenarios, seed, env, config):
+    path = stages.path(f"eval_{name}.json")
+    if not os.path.exists(path):
+        summary, results = evaluate.evaluate(
+            policy, scenarios, seed, env=env, chunk_size=config.chunk_size
+        )
+        summary["timing_s"] = {"total": round(summary["timing_s"]["total"], 3)}
+        summary["success"] = results.success.astype(int).tolist()
+        evaluate.write_evaluation(path, summary, results)
+    with open(path) as f:
+        return json.load(f)
+
+
+def reproduce(
+    out_dir: str = "results", *, quick: bool = False, seed: int = 0, progress: bool = True
+) -> dict[str, Any]:
+    """Run the protocol; write ``results.json``, ``report.md`` and figures into ``out_dir``.
+
+    Returns:
+      The ``results.json`` record.
+    """
+    from excavator_jax import bc, expert
+
+    config = ReproduceConfig.quick() if quick else ReproduceConfig()
+    os.makedirs(out_dir, exist_ok=True)
+    fileio.check_writable(os.path.join(out_dir, "results.json"))
+    args = {"quick": quick, "seed": seed, "config": dataclasses.asdict(config)}
+    stages = _Stages(out_dir, args)
+    env = default_env()
+    start = time.perf_counter()
+    bar = tqdm(total=8, desc="reproduce", disable=not progress, unit="stage")
+
+    with _timed(stages, "scenarios", bar):
+        if not stages.done("lhs.npz"):
+            train, test = paper_split(seed)
+            save_scenarios(stages.path("train.npz"), train)
+            save_scenarios(stages.path("eval.npz"), test)
+            save_scenarios(stages.path("lhs.npz"), sample_scenarios(config.lhs_episodes, seed + 1))
+        train = load_scenarios(stages.path("train.npz"))
+        test = load_scenarios(stages.path("eval.npz"))
+        lhs = load_scenarios(stages.path("lhs.npz"))
+
+    with _timed(stages, "expert_demos", bar):
+        if not stages.done("demos.npz"):
+            recorded = expert.collect_expert_demos(env, train, seed, styles=config.styles)
+            demos_lib.save_demos(stages.path("demos.npz"), recorded)
+        recorded = demos_lib.load_demos(stages.path("demos.npz"))
+
+    with _timed(stages, "fit", bar):
+        fit_path = stages.path("fit.json")
+        if not os.path.exists(fit_path):
+            t0 = time.perf_counter()
+            dataset = features.features_of_demos(recorded, env)
+            dataset = type(dataset)(*(np.asarray(x) for x in dataset))
+            t_features = time.perf_counter() - t0
+            result = inference.fit_nuts(
+                dataset, default_modules(), chains=config.chains, warmup=config.warmup,
+                samples=config.samples, seed=seed, progress=progress,
+            )
+            timing = dict(result.timing, features=t_features, total=time.perf_counter() - t0)
+            result = result._replace(timing=timing)
+            record = inference.fit_to_json(result, default_modules(), inference.data_info(dataset))
+            inference.plot_traces(result, os.path.join(out_dir, "fig_traces.png"))
+            fileio.write_json(fit_path, record)
+        with open(fit_path) as f:
+            fit = json.load(f)
+
+    with _timed(stages, "bc", bar):
+        bc_dir = stages.path("bc")
+        grid_path = stages.path("bc_grid.json")
+        if not os.path.exists(grid_path):
+            grid = bc.train_bc_from_demos(recorded, bc_dir, grid=config.bc_grid, seed=seed)
+            fileio.write_json(grid_path, grid)
+        with open(grid_path) as f:
+            bc_grid = json.load(f)
+
+    irl = policies.policy_from_spec(f"irl:{fit_path}", env)
+    bc_agent = policies.policy_from_spec(f"bc:{bc_dir}", env)
+    agents = {"irl": irl, "bc": bc_agent, "expert": expert.expert_policy(env)}
+
+    with _timed(stages, "evaluate_paper", bar):
+        paper = {name: _eval_json(stages, f"paper_{name}", p, test, seed, env, config)
+                 for name, p in agents.items()}
+
+    with _timed(stages, "evaluate_lhs", bar):
+        lhs_eval = {
+            "irl": _eval_json(stages, "lhs_irl", irl, lhs, seed, env, config),
+            "bc": _eval_json(stages, "lhs_bc", bc_agent, lhs, seed, env, config),
+            "expert": _eval_json(
+                stages, "lhs_expert", agents["expert"], lhs[: config.expert_lhs_episodes], seed, env,
+                config,
+            ),
+        }
+
+    with _timed(stages, "figures", bar):
+        _figures(out_dir, env, test, lhs, paper, lhs_eval, agents, seed)
+
+    bar.close()
+    timing = dict(stages.timing, total=round(time.perf_counter() - start, 3))
+    strip = lambda d: {k: v for k, v in d.items() if k != "success"}  # noqa: E731
+    results = {
+        "protocol": {
+            "train_episodes": len(train),
+            "eval_episodes": len(test),
+            "lhs_episodes": len(lhs),
+            "expert_lhs_episodes": min(config.expert_lhs_episodes, len(lhs)),
+            "styles": config.styles,
+            "seed": seed,
+            "scenario_seeds": {"paper_split": seed, "lhs": seed + 1},
+            "quick": quick,
+        },
+        "paper": {k: strip(v) for k, v in paper.items()},
+        "lhs": {k: strip(v) for k, v in lhs_eval.items()},
+        "fit": fit,
+        "bc_grid": bc_grid,
+        "timing_s": timing,
+        "versions": _versions(),
+    }
+    fileio.write_json(os.path.join(out_dir, "results.json"), results)
+    with fileio.atomic_open(os.path.join(out_dir, "report.md"), "w") as f:
+        f.write(report_markdown(results))
+    return results
+
+
+def _figures(out_dir, env, test, lhs, paper, lhs_eval, agents, seed):
+    # Figure 3: expert vs IRL in one evaluation episode both agents finish.
+    both = [i for i in range(len(test))
+            if paper["expert"]["success"][i] and paper["irl"]["success"][i]]
+    index = both[0] if both else 0
+    one = test[index: index + 1]
+    paths = {}
+    for name in ("expert", "irl"):
+        d = demos_lib.collect_demos(agents[name], one, seed, progress=False)
+        paths[name] = plots.bucket_path(env, d.qpos[0], int(d.lengths[0]))
+    plots.plot_trajectories(env, test[index], paths, os.path.join(out_dir, "fig_trajectories.png"),
+                            f"evaluation episode {index}")
+    # Figure 4: IRL failures (timeouts first: the paper's failure mode).
+    failed = [i for i in range(len(test)) if not paper["irl"]["success"][i]][:4]
+    cases = []
+    if failed:
+        idx = np.asarray(failed)
+        d = demos_lib.collect_demos(agents["irl"], test[idx], seed, progress=False)
+        for j, i in enumerate(failed):
+            n = int(d.lengths[j])
+            outcome = "collision" if d.collided[j] else "timeout"
+            cases.append((test[i], d.qpos[j, :n], f"episode {i}: {outcome}"))
+    plots.plot_failures(env, cases, os.path.join(out_dir, "fig_failures.png"))
+    # Success against scene difficulty on the LHS episodes.
+    rock_r = np.hypot(lhs.rock_xy[:, 0], lhs.rock_xy[:, 1])
+    from excavator_jax.scene import arm_points
+
+    bucket_r = np.hypot(*np.asarray(arm_points(np.asarray(lhs.start_qpos), env.arm)[:, 3, :2]).T)
+    measures = {
+        "rock's radial offset from the bucket's start radius (m)": np.abs(rock_r - bucket_r),
+        "rover speed (m/s)": np.asarray(lhs.rover_speed),
+    }
+    bins = {}
+    for label, x in measures.items():
+        edges = np.quantile(x, np.linspace(0, 1, 6))
+        centres = 0.5 * (edges[1:] + edges[:-1])
+        rates = {}
+        for agent in ("irl", "bc"):
+            ok = np.asarray(lhs_eval[agent]["success"], float)
+            which = np.clip(np.digitize(x, edges[1:-1]), 0, 4)
+            rates[agent] = np.array([ok[which == b].mean() if np.any(which == b) else np.nan
+                                     for b in range(5)])
+        bins[label] = (centres, rates)
+    plots.plot_difficulty(bins, os.path.join(out_dir, "fig_difficulty.png"))
+
+
+def _rate(s: dict) -> str:
+    lo, hi = s["success_ci95"]
+    return f"{s['success_rate']:.0%} [{lo:.0%}, {hi:.0%}]"
+
+
+def _path(s: dict) -> str:
+    p = s["path_length_m"]
+    return "–" if p["mean"] is None else f"{p['mean']:.2f} ({p['sd']:.2f})"
+
+
+def report_markdown(results: dict) -> str:
+    """The report: every number in it comes from ``results``."""
+    paper, lhs, fit, grid = results["paper"], results["lhs"], results["fit"], results["bc_grid"]
+    proto = results["protocol"]
+    lines = [
+        "# excavator_jax reproduction report",
+        "",
+        f"Protocol: {proto['train_episodes']} training and {proto['eval_episodes']} evaluation LHS "
+        f"episodes (seed {proto['seed']}), expert demonstrations from {proto['styles']} styles, "
+        f"plus {proto['lhs_episodes']} further LHS episodes"
+        + (" (quick run: reduced counts)." if proto["quick"] else "."),
+        "",
+        "## The paper's table, side by side (30 evaluation episodes)",
+        "",
+        "| agent | success, paper | success, ours [95 % CI] | path length m, paper | path length m, ours |",
+        "| --- | --- | --- | --- | --- |",
+        f"| IRL | 73 % | {_rate(paper['irl'])} | 15.71 (3.91) | {_path(paper['irl'])} |",
+        f"| BC | 30 % | {_rate(paper['bc'])} | 17.98 (4.61) | {_path(paper['bc'])} |",
+        f"| expert | – | {_rate(paper['expert'])} | – | {_path(paper['expert'])} |",
+        "",
+        "Path length: mean (SD) over successful episodes.",
+        "",
+        f"## {proto['lhs_episodes']} further LHS episodes",
+        "",
+        "| agent | episodes | success [95 % CI] | collisions | timeouts | path length m | median decisions |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for name in ("irl", "bc", "expert"):
+        s = lhs[name]
+        lines.append(
+            f"| {name} | {s['n_episodes']} | {_rate(s)} | {s['collision_rate']:.1%} | "
+            f"{s['timeout_rate']:.1%} | {_path(s)} | {s['decisions']['median']:.0f} |"
+        )
+    post = fit["posterior"]
+    diag = fit["diagnostics"]
+    lines += [
+        "",
+        "## Posterior (NUTS)",
+        "",
+        "| module | r mean [q05, q95] | γ mean [q05, q95] |",
+        "| --- | --- | --- |",
+    ]
+    for i, m in enumerate(fit["modules"]):
+        r, g = post["r"], post["gamma"]
+        lines.append(
+            f"| {m['name']} ({m['distance']}: {', '.join(m['objects'])}) | "
+            f"{r['mean'][i]:.3f} [{r['q05'][i]:.3f}, {r['q95'][i]:.3f}] | "
+            f"{g['mean'][i]:.3f} [{g['q05'][i]:.3f}, {g['q95'][i]:.3f}] |"
+        )
+    lines += [
+        "",
+        f"η = {fit['params']['eta']}; R̂ max {diag['rhat_max']:.4f}, bulk ESS min "
+        f"{diag['ess_bulk_min']:.0f}, {diag['divergences']} divergences, {diag['chains']} chains × "
+        f"({diag['warmup']} warm-up + {diag['samples']} draws), on {fit['data']['timesteps']} "
+        f"timesteps of {fit['data']['episodes']} episodes.",
+        "",
+        "![chains](fig_traces.png)",
+        "",
+        "## BC grid search",
+        "",
+        f"Selected: {json.dumps(grid['best'])}",
+        "",
+        "| dropout | learning rate | width | depth | val. loss | val. accuracy |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for row in grid["table"]:
+        lines.append(
+            f"| {row['dropout']} | {row['learning_rate']:g} | {row['width']} | {row['depth']} | "
+            f"{row['val_loss']:.4f} | {row['val_accuracy']:.3f} |"
+        )
+    lines += [
+        "",
+        "## Figures",
+        "",
+        "Expert and IRL agent in one evaluation episode (the paper's Figure 3):",
+        "",
+        "![trajectories](fig_trajectories.png)",
+        "",
+        "IRL failures (the paper's Figure 4):",
+        "",
+        "![failures](fig_failures.png)",
+        "",
+        "Success rate against scene difficulty on the further LHS episodes:",
+        "",
+        "![difficulty](fig_difficulty.png)",
+        "",
+        "## Timing (s)",
+        "",
+        "| stage | seconds |",
+        "| --- | --- |",
+    ]
+    lines += [f"| {k} | {v} |" for k, v in results["timing_s"].items()]
+    v = results["versions"]
+    lines += ["", f"Machine: {v['machine']}; " + ", ".join(f"{k} {val}" for k, val in v.items()
+                                                          if k != "machine"), ""]
+    return "\n".join(lines)
