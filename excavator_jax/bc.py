@@ -86,7 +86,7 @@ class BCConfig:
     depth: int = 3
     dropout: float = 0.1
     learning_rate: float = 1e-4
-    batch_size: int = 64
+    batch_size: int = 128
     max_epochs: int = 100
     patience: int = 10
     val_fraction: float = 0.2
@@ -215,7 +215,7 @@ class MLP(nnx.Module):
         self.obs_mean = ObsStat(mean.astype(jnp.float32))
         self.obs_std = ObsStat(std.astype(jnp.float32))
         sizes = [in_features] + [width] * depth
-        self.hidden = nnx.List([nnx.Linear(a, b, rngs=rngs) for a, b in zip(sizes[:-1], sizes[1:])])
+        self.hidden = nnx.List([nnx.Linear(a, b, rngs=rngs) for a, b in itertools.pairwise(sizes)])
         self.head = nnx.Linear(width, num_actions, rngs=rngs)
 
     def __call__(
@@ -695,7 +695,13 @@ def grid_search(
     grid: BCGrid | Literal["none"] = PAPER_GRID,
     base: BCConfig = BCConfig(),
     *,
-    vectorized: bool = True,
+    # Measured with experiments/bench_bc_grid.py on a 2-core CPU (paper grid, 2,000 timesteps):
+    # the loop beat vmap overall (about 160 s vs 220 s for all 81 configurations, and 2x on the
+    # width-256 depth-4 group), because a vmapped while_loop runs every member until the slowest
+    # stops (lr 1e-5 never stops early) and batched matmuls gain nothing on a saturated CPU. vmap
+    # only won on the smallest shapes. So the loop is the default; vmap is kept for accelerators,
+    # where it is expected to win but has not been measured here.
+    vectorized: bool = False,
     progress: bool = True,
 ) -> GridResult:
     """Train every configuration of ``grid`` and select the best on held-out episodes.
@@ -704,10 +710,10 @@ def grid_search(
     losses are comparable. Selection criterion: the lowest validation cross-entropy at each run's
     restored (best) epoch; ties broken by the higher validation accuracy, then by grid order.
 
-    Configurations of one network shape (width, depth) are trained together under ``jax.vmap``
-    when ``vectorized`` (the default; dropout rate and learning rate are vmapped arrays), or one
-    after another with one compiled program per shape otherwise. ``vmap`` is the default because it
-    was faster on a 2-core CPU: ``experiments/bench_bc_grid.py`` measures the ratio.
+    Configurations of one network shape (width, depth) share one compiled program: dropout rate,
+    learning rate and seed are array arguments. With ``vectorized=True`` a shape group is trained
+    together under ``jax.vmap``; with ``vectorized=False`` (the default) its members run one after
+    another.
 
     Args:
       obs, actions, mask, episode_ids: The demonstrations, as for ``train_bc``.
@@ -715,7 +721,8 @@ def grid_search(
         only.
       base: Supplies every field the grid does not vary (batch size, epochs, patience, split,
         seed).
-      vectorized: Train each shape group under ``vmap`` (True) or in a Python loop (False).
+      vectorized: Train each shape group under ``vmap`` (True) or one configuration after another
+        (False, faster on CPU; see the comment in the signature).
       progress: Show a tqdm progress bar over shape groups.
 
     Returns:
@@ -846,7 +853,7 @@ def load_bc(directory: str | os.PathLike) -> tuple[MLP, BCConfig]:
     leaves = []
     for path, var in flat:
         value = arrays["/".join(map(str, path))]
-        if value.shape != var[...].shape:
+        if value.shape != var.shape:
             raise ValueError(f"params.npz: {path} has shape {value.shape}, expected {var.shape}")
         leaves.append(var.replace(jnp.asarray(value)))
     state = nnx.from_flat_state([(p, v) for (p, _), v in zip(flat, leaves)])
