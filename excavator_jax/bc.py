@@ -616,7 +616,7 @@ def train_bc(obs, actions, mask, episode_ids, config: BCConfig = BCConfig()):
     demos = _validate(obs, actions, mask, episode_ids)
     prep = _prepare(demos, config.val_fraction, config.seed)
     shape = _shape_of(config, demos.obs.shape[1], prep.n_train)
-    init, run = _compiled(shape, vectorized=False)
+    init, run = _compiled(shape, False)
     init_key, train_key = _keys(config)
     lr = jnp.float32(config.learning_rate)
     model_state, opt_state = init(init_key, lr, prep.obs_mean, prep.obs_std)
