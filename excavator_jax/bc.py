@@ -9,10 +9,10 @@ bookkeeping) is one ``lax.while_loop`` over epochs around one ``lax.scan`` over 
 compiles once per network shape and runs without returning to Python.
 
 The hyperparameter grid search of the paper (dropout x learning rate x width x depth, 81
-configurations) trains every configuration of one network shape together under ``jax.vmap``:
-dropout rate and learning rate are traced arrays (dropout written by hand with
-``jax.random.bernoulli``, the learning rate injected into Adam's state with
-``optax.inject_hyperparams``), so one compiled program serves the whole shape group.
+configurations) compiles one program per network shape: dropout rate and learning rate are traced
+arrays (dropout written by hand with ``jax.random.bernoulli``, the learning rate injected into
+Adam's state with ``optax.inject_hyperparams``), so the configurations of one shape can run one
+after another without recompiling, or together under ``jax.vmap`` (``vectorized=True``).
 
 Data contract (per demonstrated timestep, ``N`` timesteps in all, ``D`` observation features):
 
@@ -578,17 +578,19 @@ def _history(out: _RunOut, i: int | None = None) -> dict[str, Any]:
     """Host-side history of run ``i`` of a (possibly batched) ``_RunOut``, trimmed to its epochs."""
     pick = (lambda a: np.asarray(a)) if i is None else (lambda a: np.asarray(a)[i])
     epochs = int(pick(out.epochs))
-    best_epoch = int(pick(out.best_epoch))
+    best_epoch = int(pick(out.best_epoch))  # -1 only if every validation loss was NaN
     val_loss = pick(out.val_loss)[:epochs]
     val_acc = pick(out.val_accuracy)[:epochs]
+    best_val_loss = float(val_loss[best_epoch]) if best_epoch >= 0 else float("nan")
+    best_val_acc = float(val_acc[best_epoch]) if best_epoch >= 0 else float("nan")
     return {
         "train_loss": pick(out.train_loss)[:epochs],
         "val_loss": val_loss,
         "val_accuracy": val_acc,
         "epochs": epochs,
         "best_epoch": best_epoch,
-        "best_val_loss": float(val_loss[best_epoch]),
-        "best_val_accuracy": float(val_acc[best_epoch]),
+        "best_val_loss": best_val_loss,
+        "best_val_accuracy": best_val_acc,
         "final_train_loss": float(pick(out.final_train_loss)),
     }
 
@@ -754,9 +756,12 @@ def grid_search(
             states[i], histories[i] = state, history
 
     table = [_row(c, h) for c, h in zip(configs, histories)]
-    best_i = min(
-        range(len(configs)), key=lambda i: (table[i]["val_loss"], -table[i]["val_accuracy"])
-    )
+
+    def rank(i):  # a diverged run (NaN loss) ranks last
+        loss, acc = table[i]["val_loss"], table[i]["val_accuracy"]
+        return (np.nan_to_num(loss, nan=np.inf), -np.nan_to_num(acc, nan=-np.inf))
+
+    best_i = min(range(len(configs)), key=rank)
     best_config = configs[best_i]
     shape = _shape_of(best_config, in_features, prep.n_train)
     model = nnx.merge(_graphdefs(shape)[0], states[best_i])

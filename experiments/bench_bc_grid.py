@@ -5,10 +5,10 @@ scales, a 7-action mask with the demonstrated action always allowed, and an expe
 allowed action maximising a fixed linear function of the observation. The script reports
 
 - the wall time of the whole ``grid_search`` over ``PAPER_GRID`` (compilation included; target
-  under 2 minutes on a 2-core CPU), and
+  under 2 minutes on a 2-core CPU), once with shape groups looped and once under ``vmap``, and
 - for one shape group (width 256, depth 4, the most expensive), the ratio of training its 9
   configurations one after another to training them together under ``vmap`` (both warmed up, so
-  compile time is excluded), measured in the same process.
+  compile time is excluded; interleaved repeats, fastest kept), measured in the same process.
 
 Run: ``python experiments/bench_bc_grid.py`` (``--help`` for sizes).
 """
@@ -36,7 +36,8 @@ class BenchConfig:
     allowed_prob: float = 0.6  # chance that each action is allowed at a timestep
     seed: int = 0
     batch_size: int = bc.BCConfig.batch_size  # of every configuration
-    vectorized: int = 0  # full grid: 1 = shape groups under vmap, 0 = one after another
+    repeats: int = 1  # of the interleaved vmap-vs-loop timing of one shape group
+    full_vmap: int = 0  # 1: also time the whole grid under vmap (another 2-4 minutes)
     group_width: int = 256  # shape group for the vmap-vs-loop comparison
     group_depth: int = 4
 
@@ -72,29 +73,40 @@ def make_bench(config: BenchConfig):
         return result, time.perf_counter() - start
 
     def bench():
-        full, full_s = timed(
-            lambda: bc.grid_search(
-                *data, grid=bc.PAPER_GRID, base=base, vectorized=bool(config.vectorized)
+        grids = {}
+        for vectorized in (False, True)[: 1 + config.full_vmap]:  # compilation included
+            result, seconds = timed(
+                lambda v=vectorized: bc.grid_search(
+                    *data, grid=bc.PAPER_GRID, base=base, vectorized=v
+                )
             )
-        )
-        # The full grid compiled one of the two paths for this shape; compile the other too, so
-        # that both timings below exclude compilation.
-        bc.grid_search(
-            *data, grid=group, base=base, vectorized=not config.vectorized, progress=False
-        )
-        _, vmap_s = timed(lambda: bc.grid_search(*data, grid=group, base=base, progress=False))
-        _, loop_s = timed(
-            lambda: bc.grid_search(*data, grid=group, base=base, vectorized=False, progress=False)
-        )
+            grids[vectorized] = (result, seconds)
+        if not config.full_vmap:  # compile the vmap path for the group, untimed
+            bc.grid_search(*data, grid=group, base=base, vectorized=True, progress=False)
+        # Both paths are compiled now. The CPU may be shared, so interleave the two paths and
+        # keep each one's fastest repeat.
+        group_s = {False: [], True: []}
+        for _ in range(config.repeats):
+            for vectorized in (False, True):
+                _, seconds = timed(
+                    lambda v=vectorized: bc.grid_search(
+                        *data, grid=group, base=base, vectorized=v, progress=False
+                    )
+                )
+                group_s[vectorized].append(seconds)
+        full = grids[False][0]
         return {
             "samples": len(data[1]),
             "configurations": len(full.table),
-            "grid_wall_s": full_s,
+            "grid_loop_s": grids[False][1],
+            "grid_vmap_s": grids[True][1] if True in grids else float("nan"),
             "group": f"width {config.group_width}, depth {config.group_depth}",
-            "group_vmap_s": vmap_s,
-            "group_loop_s": loop_s,
-            "loop_over_vmap": loop_s / vmap_s,
+            "group_vmap_s": min(group_s[True]),
+            "group_loop_s": min(group_s[False]),
+            "group_repeats": group_s,
+            "loop_over_vmap": min(group_s[False]) / min(group_s[True]),
             "best": full.best,
+            "same_selection": grids[True][0].config == full.config if True in grids else None,
             "epochs_run": [row["epochs"] for row in full.table],
         }
 
@@ -112,10 +124,14 @@ def main():
     print(f"devices: {jax.devices()}")
     r = make_bench(config)()
     print(f"dataset: {r['samples']} timesteps, {config.features} features")
-    print(f"paper grid: {r['configurations']} configurations in {r['grid_wall_s']:.1f} s (wall)")
+    print(
+        f"paper grid: {r['configurations']} configurations, wall time (compilation included):"
+        f" loop {r['grid_loop_s']:.1f} s, vmap {r['grid_vmap_s']:.1f} s;"
+        f" same selection: {r['same_selection']}"
+    )
     print(
         f"shape group {r['group']}: vmap {r['group_vmap_s']:.2f} s, loop {r['group_loop_s']:.2f} s,"
-        f" loop/vmap = {r['loop_over_vmap']:.2f}"
+        f" loop/vmap = {r['loop_over_vmap']:.2f} (fastest of {config.repeats}; all: {r['group_repeats']})"
     )
     print(f"epochs run per configuration: {r['epochs_run']}")
     print(f"selected: {r['best']}")
