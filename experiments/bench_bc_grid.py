@@ -5,12 +5,13 @@ scales, a 7-action mask with the demonstrated action always allowed, and an expe
 allowed action maximising a fixed linear function of the observation. The script reports
 
 - the wall time of the whole ``grid_search`` over ``PAPER_GRID`` (compilation included; target
-  under 2 minutes on a 2-core CPU), once with shape groups looped and once under ``vmap``, and
+  under 2 minutes on a 2-core CPU) with shape groups looped (optionally also under ``vmap``), and
 - for one shape group (width 256, depth 4, the most expensive), the ratio of training its 9
   configurations one after another to training them together under ``vmap`` (both warmed up, so
   compile time is excluded; interleaved repeats, fastest kept), measured in the same process.
 
-Run: ``python experiments/bench_bc_grid.py`` (``--help`` for sizes).
+Run, with the package installed (``pip install -e .``): ``python experiments/bench_bc_grid.py``
+(``--help`` for sizes; ``--full-vmap 1`` also times the whole grid under ``vmap``).
 """
 
 from __future__ import annotations
