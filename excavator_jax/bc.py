@@ -917,3 +917,65 @@ def bc_action_fn(model: MLP, *, sample: bool = False):
     if sample:
         return lambda rng_key, obs, mask: bc_sample(rng_key, graphdef, state, obs, mask)
     return lambda obs, mask: bc_greedy(graphdef, state, obs, mask)
+
+
+#: A four-configuration grid for quick runs (same stages and outputs as the paper grid).
+QUICK_GRID = BCGrid(dropout=(0.1,), learning_rate=(1e-3, 1e-4), width=(64, 256), depth=(3,))
+
+_GRIDS = {"paper": PAPER_GRID, "quick": QUICK_GRID}
+
+
+def _json_safe(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_json_safe(v) for v in x]
+    if isinstance(x, np.generic | np.ndarray):
+        return x.tolist()
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    return x
+
+
+def train_bc_from_demos(demos, directory: str, grid: str = "paper", seed: int = 0,
+                        progress: bool = True) -> dict[str, Any]:
+    """Grid-search (``"paper"``, ``"quick"`` or ``"none"``) and train BC on a demonstration set.
+
+    The chosen model is saved to ``directory`` (``load_bc`` / policy spec ``bc:DIR``).
+
+    Returns:
+      ``{"best": ..., "table": [...]}``, JSON-ready.
+    """
+    if grid not in (*_GRIDS, "none"):
+        raise ValueError(f"grid: expected one of paper, quick, none; got {grid!r}")
+    valid = demos.valid
+    episode_ids = np.broadcast_to(np.arange(valid.shape[0])[:, None], valid.shape)[valid]
+    result = grid_search(
+        demos.obs[valid],
+        demos.actions[valid],
+        demos.masks[valid],
+        episode_ids,
+        grid=_GRIDS.get(grid, "none"),
+        base=BCConfig(seed=seed),
+        progress=progress,
+    )
+    save_bc(result.model, result.config, directory)
+    return _json_safe({"best": result.best, "table": result.table})
+
+
+def bc_policy(directory: str, *, greedy: bool = True):
+    """The BC agent of a checkpoint folder as a ``Policy`` (greedy by default: argmax of the
+    masked logits, the usual way to deploy behaviour cloning; ``greedy=False`` samples)."""
+    from excavator_jax.policies import Policy
+
+    model, _ = load_bc(directory)
+    graphdef, state = nnx.split(model)
+
+    def act(carry, env_state, key):
+        if greedy:
+            action = bc_greedy(graphdef, state, env_state.obs, env_state.mask)
+        else:
+            action = bc_sample(key, graphdef, state, env_state.obs, env_state.mask)
+        return action.astype(jnp.int32), carry
+
+    return Policy("bc", lambda env_state, key: (), act)

@@ -148,5 +148,8 @@ def policy_from_spec(spec: str, env, *, greedy: bool = False) -> Policy:
             raise ValueError(f"policy {spec!r}: no such checkpoint folder {arg!r}")
         from excavator_jax import bc
 
-        return bc.bc_policy(arg, greedy=greedy)
+        try:
+            return bc.bc_policy(arg)
+        except (OSError, KeyError) as err:
+            raise ValueError(f"policy {spec!r}: cannot load the checkpoint ({err})") from None
     raise ValueError(f"policy: unknown spec {spec!r}; expected {SPEC_HELP}")
