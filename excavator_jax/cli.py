@@ -119,6 +119,19 @@ def _cmd_evaluate(args) -> None:
     )
 
 
+def _cmd_reproduce(args) -> None:
+    from excavator_jax import reproduce
+
+    results = reproduce.reproduce(args.out, quick=args.quick, seed=args.seed)
+    paper = results["paper"]
+    print(
+        f"IRL {paper['irl']['success_rate']:.0%}, BC {paper['bc']['success_rate']:.0%}, expert "
+        f"{paper['expert']['success_rate']:.0%} on {paper['irl']['n_episodes']} evaluation "
+        f"episodes; wrote {args.out}/results.json and {args.out}/report.md "
+        f"({results['timing_s']['total']:.0f} s)"
+    )
+
+
 def _beside(path: str, suffix: str) -> str:
     root, _ = os.path.splitext(path)
     return root + suffix
@@ -160,6 +173,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--chunk-size", type=_positive_int, default=256, help="episodes per jitted call")
     p.add_argument("--greedy", action="store_true", help="IRL/BC act by argmax instead of sampling")
     p.set_defaults(func=_cmd_evaluate)
+
+    p = sub.add_parser("reproduce", help="the paper's protocol end to end, with a report")
+    p.add_argument("--out", default="results", help="output folder (default results/)")
+    p.add_argument("--quick", action="store_true", help="smaller counts, same stages and outputs")
+    p.add_argument("--seed", type=_seed, default=0)
+    p.set_defaults(func=_cmd_reproduce)
     return parser
 
 
