@@ -1,0 +1,338 @@
+"""The expert demonstrator: a receding-horizon sampling planner on the environment's own model.
+
+It stands in for the paper's human operator. At every decision it scores a few hundred
+candidate action sequences over ``horizon`` decisions and takes the first action of a good one:
+
+* candidates: structured ones ("hold action a for k decisions, then b"), the previous best plan
+  shifted by one decision (the warm start, kept in the policy's carry), random segment mutations
+  of it, and random three-segment plans;
+* rollouts are cheap: joint angles are integrated as ``qpos + ACTION_DIRECTIONS[a] * speed * dt``
+  clipped to the joint ranges (the servos track within a few hundredths of a second), and the arm
+  is placed by the closed-form kinematics (``scene.arm_points``); clearances come from
+  ``env.clearances`` with the rover on its predicted straight path (``env.poses``). No MJX
+  physics runs inside the planner;
+* cost: the bucket's signed distance to the dump area (its minimum over the plan, its mean and
+  its final value), a bonus for arriving (larger when earlier), a quadratic penalty on clearance
+  from the rock and the rover below the style's safety margin, a heavy penalty on any predicted
+  collision (rock, rover, truck or terrain), and a small cost per change of action;
+* the choice: the best cost of each allowed first action, then a Boltzmann draw over those
+  (``ExpertStyle.temperature``): human-like variability, not the argmax every time.
+
+This is deliberately not the modular-IRL family (a softmax of discounted "psychological
+distances"): it optimises a cost over explicit model rollouts and knows the arm's body, which
+the IRL model has no notion of.
+
+Per-demonstrator styles (``ExpertStyle``) vary the safety margin, a preferred side of the rock
+and the aggressiveness; ``expert_styles(k, seed)`` draws k distinct ones. Everything is pure and
+deterministic given the keys passed in.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from excavator_jax import collision
+from excavator_jax.env import ACTION_DIRECTIONS, NOOP, Env, State
+from excavator_jax.policies import Policy
+from excavator_jax.scene import arm_points
+
+_NUM_ACTIONS = len(ACTION_DIRECTIONS)
+
+
+@struct.dataclass
+class ExpertStyle:
+    """One demonstrator's habits (a frozen pytree: styles can be passed traced, or vmapped).
+
+    Attributes:
+      safety_margin: metres of clearance from the rock and the rover below which the plan is
+        penalised.
+      detour_side: preferred side of the rock while passing it: +1 radially outside (beyond the
+        rock, seen from the machine), -1 inside (between the machine and the rock), 0 none.
+      aggressiveness: multiplies the progress weight (hurry) and divides the temperature.
+      temperature: Boltzmann temperature of the final choice among first actions, in cost units
+        (about metres of distance to the dump area).
+    """
+
+    safety_margin: float = 0.5
+    detour_side: float = 0.0
+    aggressiveness: float = 1.0
+    temperature: float = 0.05
+
+
+@dataclasses.dataclass(frozen=True)
+class ExpertConfig:
+    """Static settings of the planner (sizes, weights; metres and decisions).
+
+    Attributes:
+      horizon: decisions per candidate plan.
+      switch_steps: switch points k of the structured "a for k, then b" candidates.
+      num_mutations: random segment mutations of the warm-started plan.
+      num_random: random three-segment plans.
+      min_weight, mean_weight, final_weight: weights of the minimum, mean and final positive
+        part of the bucket's signed distance to the dump area along the plan, per metre.
+      arrival_bonus: cost removed when the plan's bucket enters the dump area.
+      early_bonus: further cost removed per decision of the horizon left at arrival.
+      clearance_weight: per square metre of rock/rover clearance below the safety margin, per
+        decision.
+      contact_margin: metres of truck and terrain clearance below which the plan is penalised as
+        for the rock and the rover (covers servo lag and the model's own tolerance).
+      collision_cost: cost of a plan that penetrates any collider before it arrives.
+      change_cost: cost per change of action along the plan (from the last action taken).
+      side_weight: per metre of radial offset on the non-preferred side while near the rock.
+      side_range: metres of horizontal distance from the rock's surface within which the side
+        preference applies.
+    """
+
+    horizon: int = 16
+    switch_steps: tuple[int, ...] = (1, 3, 6, 10)
+    num_mutations: int = 40
+    num_random: int = 20
+    min_weight: float = 1.0
+    mean_weight: float = 1.0
+    final_weight: float = 1.0
+    arrival_bonus: float = 10.0
+    early_bonus: float = 0.5
+    clearance_weight: float = 10.0
+    contact_margin: float = 0.15
+    collision_cost: float = 1000.0
+    change_cost: float = 0.02
+    side_weight: float = 0.3
+    side_range: float = 2.0
+
+    @property
+    def num_candidates(self) -> int:
+        structured = _NUM_ACTIONS * _NUM_ACTIONS * len(self.switch_steps)
+        return structured + 1 + self.num_mutations + self.num_random
+
+
+class ExpertCarry(NamedTuple):
+    """The planner's memory over one episode.
+
+    Attributes:
+      plan: ``(horizon,)`` int32, the plan chosen at the last decision (its first action taken).
+      last_action: int32, the action taken at the last decision (``NOOP`` at the start).
+    """
+
+    plan: jax.Array
+    last_action: jax.Array
+
+
+def expert_styles(k: int, seed: int) -> list[ExpertStyle]:
+    """``k`` distinct demonstrator styles, the same for the same ``seed``.
+
+    Margins are drawn in [0.3, 0.9] m, aggressiveness in [0.7, 1.4], temperature in
+    [0.02, 0.08], and detour sides cycle through -1, 0, +1 from a random start.
+    """
+    if int(k) != k or k < 1:
+        raise ValueError(f"k: expected a positive integer number of styles, got {k!r}")
+    rng = np.random.default_rng(seed)
+    margins = rng.uniform(0.3, 0.9, k)
+    aggressiveness = rng.uniform(0.7, 1.4, k)
+    temperature = rng.uniform(0.02, 0.08, k)
+    sides = (np.arange(k) + rng.integers(3)) % 3 - 1
+    return [
+        ExpertStyle(
+            safety_margin=float(margins[i]),
+            detour_side=float(sides[i]),
+            aggressiveness=float(aggressiveness[i]),
+            temperature=float(temperature[i]),
+        )
+        for i in range(int(k))
+    ]
+
+
+def _structured_plans(config: ExpertConfig) -> jax.Array:
+    """``(7 * 7 * len(switch_steps), horizon)`` plans: a for k decisions, then b."""
+    h = np.arange(config.horizon)
+    rows = [
+        np.where(h < k, a, b)
+        for a in range(_NUM_ACTIONS)
+        for b in range(_NUM_ACTIONS)
+        for k in config.switch_steps
+    ]
+    return jnp.asarray(np.stack(rows), jnp.int32)
+
+
+def candidate_plans(carry: ExpertCarry, key: jax.Array, config: ExpertConfig) -> jax.Array:
+    """All candidate plans of one decision, ``(num_candidates, horizon)`` int32.
+
+    Row order: the structured plans, the shifted warm start, its mutations, random plans.
+    """
+    horizon = config.horizon
+    h = jnp.arange(horizon)
+    warm = jnp.concatenate([carry.plan[1:], carry.plan[-1:]])
+    k_mut, k_rand = jax.random.split(key)
+
+    def mutate(k):
+        k1, k2, k3 = jax.random.split(k, 3)
+        start = jax.random.randint(k1, (), 0, horizon)
+        length = jax.random.randint(k2, (), 1, horizon + 1)
+        action = jax.random.randint(k3, (), 0, _NUM_ACTIONS)
+        return jnp.where((h >= start) & (h < start + length), action, warm)
+
+    def three_segments(k):
+        k1, k2 = jax.random.split(k)
+        actions = jax.random.randint(k1, (3,), 0, _NUM_ACTIONS)
+        cuts = jnp.sort(jax.random.randint(k2, (2,), 0, horizon + 1))
+        return jnp.where(h < cuts[0], actions[0], jnp.where(h < cuts[1], actions[1], actions[2]))
+
+    mutations = jax.vmap(mutate)(jax.random.split(k_mut, config.num_mutations))
+    randoms = jax.vmap(three_segments)(jax.random.split(k_rand, config.num_random))
+    return jnp.concatenate(
+        [_structured_plans(config), warm[None], mutations, randoms], axis=0
+    ).astype(jnp.int32)
+
+
+def plan_cost_fn(env: Env, config: ExpertConfig = ExpertConfig()):
+    """Build ``cost(style, plans, last_action, state) -> (K,)``, the cost of each plan.
+
+    ``plans`` is ``(K, horizon)`` int32. The rollout checks each decision's end pose and its
+    midpoint (the environment checks at its physics substeps).
+    """
+    dt = env.config.decision_dt
+    step = jnp.asarray(ACTION_DIRECTIONS) * env.arm.speed * dt  # (7, 3) radians per decision
+    lower, upper = env.arm.lower, env.arm.upper
+    horizon = config.horizon
+
+    def one(style: ExpertStyle, plan, last_action, qpos, scenario, heights, t0):
+        def integrate(q, a):
+            q_next = jnp.clip(q + step[a], lower, upper)
+            return q_next, q_next
+
+        _, q_end = jax.lax.scan(integrate, qpos, plan)  # (H, 3)
+        q_start = jnp.concatenate([qpos[None], q_end[:-1]])
+        # Poses checked: each decision's midpoint then its end, (2H, 3) in time order.
+        qs = jnp.stack([(q_start + q_end) / 2, q_end], axis=1).reshape(2 * horizon, 3)
+        times = t0 + dt * (jnp.arange(2 * horizon, dtype=jnp.float32) + 1.0) / 2.0
+        points = arm_points(qs, env.arm)  # (2H, 4, 3)
+        poses = env.poses(scenario, times)
+        clear = collision.arm_clearances(
+            points, poses, heights, env.arm, env.objects, env.config.terrain
+        )  # (2H, 4)
+        bucket = points[:, 3]
+        dump = collision.dump_sdf(bucket, poses, env.objects)  # (2H,)
+
+        arrived = dump < 0.0
+        first = jnp.where(jnp.any(arrived), jnp.argmax(arrived), 2 * horizon)
+        live = jnp.arange(2 * horizon) <= first  # the episode ends at arrival
+
+        gap = jnp.maximum(dump, 0.0)
+        ends = gap[1::2]
+        progress = (
+            config.min_weight * jnp.min(gap)
+            + config.mean_weight * jnp.mean(ends)
+            + config.final_weight * jnp.where(first < 2 * horizon, 0.0, ends[-1])
+        )
+        progress = style.aggressiveness * progress
+        bonus = jnp.where(
+            first < 2 * horizon,
+            config.arrival_bonus + config.early_bonus * (2 * horizon - first) / 2.0,
+            0.0,
+        )
+
+        margins = jnp.stack(
+            [
+                style.safety_margin,
+                style.safety_margin,
+                config.contact_margin,
+                config.contact_margin,
+            ]
+        )
+        shortfall = jnp.maximum(margins - clear, 0.0)
+        clearance = (
+            config.clearance_weight
+            * jnp.sum(jnp.where(live[:, None], jnp.square(shortfall), 0.0))
+            / 2.0
+        )
+        hit = jnp.any(live[:, None] & (clear < 0.0))
+
+        # Side of the rock: signed radial offset of the bucket from the rock, horizontally.
+        rock = poses.rock_centre
+        radial_bucket = jnp.linalg.norm(bucket[:, :2], axis=-1)
+        radial_rock = jnp.linalg.norm(rock[:, :2], axis=-1)
+        near = jnp.linalg.norm(bucket[:, :2] - rock[:, :2], axis=-1) - poses.rock_radius
+        wrong = jnp.maximum(-style.detour_side * (radial_bucket - radial_rock), 0.0)
+        side = config.side_weight * jnp.mean(
+            jnp.where(live & (near < config.side_range), wrong, 0.0)
+        )
+
+        previous = jnp.concatenate([last_action[None], plan[:-1]])
+        changes = config.change_cost * jnp.sum(plan != previous)
+        return (
+            progress
+            - bonus
+            + clearance
+            + jnp.where(hit, config.collision_cost, 0.0)
+            + side
+            + changes
+        )
+
+    def cost(style: ExpertStyle, plans, last_action, state: State):
+        t0 = env.time_s(state)
+        return jax.vmap(one, in_axes=(None, 0, None, None, None, None, None))(
+            style, plans, last_action, state.qpos, state.scenario, state.heights, t0
+        )
+
+    return cost
+
+
+def expert_act_fn(env: Env, config: ExpertConfig = ExpertConfig()):
+    """Build ``act(style, carry, state, key) -> (action, carry)``, the style an argument.
+
+    ``expert_policy`` closes it over one style; this form lets one compiled function serve many
+    styles (pass ``ExpertStyle`` with array fields, or vmap over them).
+    """
+    cost_fn = plan_cost_fn(env, config)
+
+    def act(style: ExpertStyle, carry: ExpertCarry, state: State, key: jax.Array):
+        k_plans, k_choice = jax.random.split(key)
+        plans = candidate_plans(carry, k_plans, config)
+        costs = cost_fn(style, plans, carry.last_action, state)
+        first = plans[:, 0]
+        allowed = state.mask[first]
+        costs = jnp.where(allowed, costs, jnp.inf)
+        # Best plan per first action; a Boltzmann draw over the allowed first actions.
+        per_action = jnp.where(first[None, :] == jnp.arange(_NUM_ACTIONS)[:, None], costs, jnp.inf)
+        best_cost = jnp.min(per_action, axis=1)  # (7,)
+        best_plan = jnp.argmin(per_action, axis=1)  # (7,)
+        feasible = jnp.isfinite(best_cost)
+        temperature = style.temperature / style.aggressiveness
+        shifted = best_cost - jnp.min(jnp.where(feasible, best_cost, jnp.inf))
+        logits = jnp.where(feasible, -shifted / temperature, -jnp.inf)
+        drawn = jax.random.categorical(k_choice, logits).astype(jnp.int32)
+        action = jnp.where(jnp.any(feasible), drawn, NOOP).astype(jnp.int32)
+        noop_plan = jnp.full((config.horizon,), NOOP, jnp.int32)
+        plan = jnp.where(jnp.any(feasible), plans[best_plan[action]], noop_plan)
+        return action, ExpertCarry(plan=plan, last_action=action)
+
+    return act
+
+
+def expert_init(state: State, key: jax.Array, config: ExpertConfig = ExpertConfig()) -> ExpertCarry:
+    """The carry at the start of an episode: an all-no-op warm start."""
+    del state, key
+    return ExpertCarry(
+        plan=jnp.full((config.horizon,), NOOP, jnp.int32),
+        last_action=jnp.asarray(NOOP, jnp.int32),
+    )
+
+
+def expert_policy(
+    env: Env, style: ExpertStyle = ExpertStyle(), config: ExpertConfig = ExpertConfig()
+) -> Policy:
+    """The expert as a ``Policy`` for one episode (vmap its functions for batches)."""
+    act = expert_act_fn(env, config)
+
+    def init_fn(state, key):
+        return expert_init(state, key, config)
+
+    def act_fn(carry, state, key):
+        return act(style, carry, state, key)
+
+    return Policy("expert", init_fn, act_fn)

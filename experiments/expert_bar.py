@@ -1,0 +1,172 @@
+"""The expert's bar: success, collisions, timeouts and episode lengths of its demonstrations.
+
+Rolls the expert (``excavator_jax.expert``) out with a jitted ``lax.scan`` over the episode's
+150 decisions under ``vmap`` over a chunk of episodes, on the paper's 40 training scenarios
+(``paper_split(0)[0]``) and on ``--n`` further LHS scenarios (``sample_scenarios(n, seed=1)``).
+The bar: success >= 95 % and a median episode of <= 60 decisions. The wall time of the 40 is
+measured after compilation.
+
+Run from the repository root::
+
+    python -m experiments.expert_bar [--n 1000] [--chunk 40] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import asdict, dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import excavator_jax as ex
+from excavator_jax import collision
+from excavator_jax.expert import ExpertConfig, ExpertStyle, expert_policy
+
+
+@dataclass(frozen=True)
+class BarConfig:
+    """What to roll out."""
+
+    n: int = 1000
+    chunk: int = 40
+    seed: int = 0
+    lhs_seed: int = 1
+    success_bar: float = 0.95
+    median_bar: float = 60.0
+
+
+def make_rollout(env: ex.Env, policy):
+    """``rollout(scenarios, key) -> (final State, actions (T, B))``, jitted, for one chunk.
+
+    The scan skips the work of a decision once every episode of the chunk is done.
+    """
+    steps = env.config.max_decisions
+
+    def rollout(scenarios, key):
+        states = jax.vmap(env.reset)(scenarios)
+        batch = states.t.shape[0]
+        k_init, k_run = jax.random.split(key)
+        carry = jax.vmap(policy.init_fn)(states, jax.random.split(k_init, batch))
+
+        def decide(states, carry, k):
+            actions, carry = jax.vmap(policy.act_fn)(carry, states, jax.random.split(k, batch))
+            return jax.vmap(env.step)(states, actions), carry, actions
+
+        def body(loop, k):
+            states, carry = loop
+            states, carry, actions = jax.lax.cond(
+                jnp.all(states.done),
+                lambda s, c, k: (s, c, jnp.full((batch,), ex.NOOP, jnp.int32)),
+                decide,
+                states,
+                carry,
+                k,
+            )
+            return (states, carry), actions
+
+        (states, _), actions = jax.lax.scan(body, (states, carry), jax.random.split(k_run, steps))
+        return states, actions
+
+    return jax.jit(rollout)
+
+
+def summarise(final: ex.State) -> dict:
+    """Outcome rates and lengths of finished episodes (host numpy)."""
+    success = np.asarray(final.success)
+    collided_with = np.asarray(final.collided_with)
+    t = np.asarray(final.t)
+    length = np.asarray(final.path_length)
+    return {
+        "episodes": int(success.size),
+        "success": float(success.mean()),
+        "collision": float(np.asarray(final.collided).mean()),
+        "collided_with": {
+            name: float(collided_with[:, i].mean()) for i, name in enumerate(collision.COLLIDERS)
+        },
+        "timeout": float(np.asarray(final.timed_out).mean()),
+        "median_decisions": float(np.median(t)),
+        "median_decisions_success": float(np.median(t[success])) if success.any() else None,
+        "mean_path_length_m": float(length.mean()),
+        "mean_path_length_success_m": float(length[success].mean()) if success.any() else None,
+        "failures": [int(i) for i in np.flatnonzero(~success)],
+    }
+
+
+def make_run(config: BarConfig, style: ExpertStyle = ExpertStyle(), expert=ExpertConfig()):
+    """``run() -> dict``: the bar's figures on the 40 training scenarios and on ``n`` LHS ones."""
+    env = ex.make_env()
+    rollout = make_rollout(env, expert_policy(env, style, expert))
+
+    def roll(scenarios, key):
+        finals = []
+        for start in range(0, len(scenarios), config.chunk):
+            part = scenarios[start : start + config.chunk]
+            pad = config.chunk - len(part)
+            if pad:  # pad with copies of the first to keep one compiled shape
+                part = jax.tree.map(lambda x: np.concatenate([x, np.repeat(x[:1], pad, 0)]), part)
+            final, _ = rollout(part, jax.random.fold_in(key, start))
+            finals.append(jax.tree.map(lambda x: np.asarray(x)[: config.chunk - pad], final))
+        return jax.tree.map(lambda *xs: np.concatenate(xs), *finals)
+
+    def run() -> dict:
+        key = jax.random.key(config.seed)
+        train = ex.paper_split(0)[0]
+        t0 = time.perf_counter()
+        jax.block_until_ready(rollout(_pad(train, config.chunk), key))
+        compile_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        final = roll(train, key)
+        wall_40 = time.perf_counter() - t0
+        out = {
+            "config": asdict(config),
+            "style": {k: float(v) for k, v in asdict(style).items()},
+            "expert": asdict(expert),
+            "compile_and_first_run_s": compile_s,
+            "train40": {**summarise(final), "wall_s_after_compile": wall_40},
+        }
+        if config.n:
+            lhs = ex.sample_scenarios(config.n, seed=config.lhs_seed)
+            t0 = time.perf_counter()
+            final = roll(lhs, jax.random.fold_in(key, 1))
+            out["lhs"] = {**summarise(final), "wall_s": time.perf_counter() - t0}
+        for name in ("train40", "lhs"):
+            if name in out:
+                part = out[name]
+                part["meets_bar"] = bool(
+                    part["success"] >= config.success_bar
+                    and part["median_decisions"] <= config.median_bar
+                )
+        return out
+
+    return run
+
+
+def _pad(scenarios, size):
+    pad = size - len(scenarios)
+    if pad <= 0:
+        return scenarios[:size]
+    return jax.tree.map(lambda x: np.concatenate([x, np.repeat(x[:1], pad, 0)]), scenarios)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, default=BarConfig.n, help="further LHS scenarios")
+    parser.add_argument("--chunk", type=int, default=BarConfig.chunk, help="episodes per vmap")
+    parser.add_argument("--seed", type=int, default=BarConfig.seed)
+    parser.add_argument("--json", default=None, help="write the figures to this file")
+    args = parser.parse_args()
+    config = BarConfig(n=args.n, chunk=args.chunk, seed=args.seed)
+    out = make_run(config)()
+    text = json.dumps(out, indent=2)
+    print(text)
+    if args.json:
+        with open(args.json, "w") as f:
+            f.write(text + "\n")
+
+
+if __name__ == "__main__":
+    main()
