@@ -324,9 +324,16 @@ def expert_init(state: State, key: jax.Array, config: ExpertConfig = ExpertConfi
 
 
 def expert_policy(
-    env: Env, style: ExpertStyle = ExpertStyle(), config: ExpertConfig = ExpertConfig()
+    env: Env, style: ExpertStyle | None = None, config: ExpertConfig = ExpertConfig()
 ) -> Policy:
-    """The expert as a ``Policy`` for one episode (vmap its functions for batches)."""
+    """The expert as a ``Policy`` for one episode (vmap its functions for batches).
+
+    Args:
+      env: the environment the expert plans on.
+      style: the demonstrator's habits; ``ExpertStyle()`` when None.
+      config: the planner's settings.
+    """
+    style = ExpertStyle() if style is None else style
     act = expert_act_fn(env, config)
 
     def init_fn(state, key):

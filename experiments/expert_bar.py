@@ -96,8 +96,12 @@ def summarise(final: ex.State) -> dict:
     }
 
 
-def make_run(config: BarConfig, style: ExpertStyle = ExpertStyle(), expert=ExpertConfig()):
+def make_run(
+    config: BarConfig, style: ExpertStyle | None = None, expert: ExpertConfig | None = None
+):
     """``run() -> dict``: the bar's figures on the 40 training scenarios and on ``n`` LHS ones."""
+    style = ExpertStyle() if style is None else style
+    expert = ExpertConfig() if expert is None else expert
     env = ex.make_env()
     rollout = make_rollout(env, expert_policy(env, style, expert))
 
@@ -105,11 +109,9 @@ def make_run(config: BarConfig, style: ExpertStyle = ExpertStyle(), expert=Exper
         finals = []
         for start in range(0, len(scenarios), config.chunk):
             part = scenarios[start : start + config.chunk]
-            pad = config.chunk - len(part)
-            if pad:  # pad with copies of the first to keep one compiled shape
-                part = jax.tree.map(lambda x: np.concatenate([x, np.repeat(x[:1], pad, 0)]), part)
-            final, _ = rollout(part, jax.random.fold_in(key, start))
-            finals.append(jax.tree.map(lambda x: np.asarray(x)[: config.chunk - pad], final))
+            size = len(part)
+            final, _ = rollout(_pad(part, config.chunk), jax.random.fold_in(key, start))
+            finals.append(jax.tree.map(lambda x, size=size: np.asarray(x)[:size], final))
         return jax.tree.map(lambda *xs: np.concatenate(xs), *finals)
 
     def run() -> dict:
@@ -146,6 +148,7 @@ def make_run(config: BarConfig, style: ExpertStyle = ExpertStyle(), expert=Exper
 
 
 def _pad(scenarios, size):
+    """Pad to ``size`` episodes with copies of the first, so that one compiled shape serves."""
     pad = size - len(scenarios)
     if pad <= 0:
         return scenarios[:size]

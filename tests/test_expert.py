@@ -1,0 +1,159 @@
+"""The expert demonstrator: allowed actions, determinism, styles, success, and its cost model.
+
+One compiled rollout (the style a traced argument) serves every test that rolls episodes out.
+"""
+
+import dataclasses
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import excavator_jax as ex
+from excavator_jax.expert import (
+    ExpertCarry,
+    ExpertConfig,
+    ExpertStyle,
+    candidate_plans,
+    expert_act_fn,
+    expert_init,
+    expert_policy,
+    expert_styles,
+)
+
+EPISODES = 4
+CONFIG = ExpertConfig()
+
+
+def _style(**kw) -> ExpertStyle:
+    """A style with float32 array fields, so that styles share one compiled function."""
+    style = dataclasses.replace(ExpertStyle(), **kw)
+    return jax.tree.map(lambda v: jnp.asarray(v, jnp.float32), style)
+
+
+@pytest.fixture(scope="module")
+def rollout_fn(env):
+    """``f(style, scenarios, key) -> (final, actions (T, B), masks (T, B, 7), live (T, B))``."""
+    act = expert_act_fn(env, CONFIG)
+    steps = env.config.max_decisions
+
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def rollout(style, scenarios, key):
+        states = jax.vmap(env.reset)(scenarios)
+        batch = states.t.shape[0]
+        carry = jax.vmap(lambda s: expert_init(s, key, CONFIG))(states)
+
+        def decide(states, carry, k):
+            keys = jax.random.split(k, batch)
+            actions, carry = jax.vmap(act, in_axes=(None, 0, 0, 0))(style, carry, states, keys)
+            return jax.vmap(env.step)(states, actions), carry, actions
+
+        def body(loop, k):
+            states, carry = loop
+            before = states
+            states, carry, actions = jax.lax.cond(
+                jnp.all(states.done),
+                lambda s, c, k: (s, c, jnp.full((batch,), ex.NOOP, jnp.int32)),
+                decide,
+                states,
+                carry,
+                k,
+            )
+            return (states, carry), (actions, before.mask, ~before.done)
+
+        (final, _), trajectory = jax.lax.scan(
+            body, (states, carry), jax.random.split(key, steps)
+        )
+        return (final, *trajectory)
+
+    return rollout
+
+
+@pytest.fixture(scope="module")
+def episodes(scenarios):
+    return scenarios[:EPISODES]
+
+
+@pytest.fixture(scope="module")
+def default_run(rollout_fn, episodes):
+    return jax.device_get(rollout_fn(_style(), episodes, jax.random.key(0)))
+
+
+def test_expert_only_picks_allowed_actions(default_run):
+    final, actions, masks, live = default_run
+    chex.assert_shape(actions, (150, EPISODES))
+    chosen = np.take_along_axis(masks, actions[..., None], axis=-1)[..., 0]
+    assert live.sum() > 0
+    assert np.all(chosen[live]), "a masked action was taken"
+
+
+def test_expert_succeeds_quickly(default_run):
+    final, *_ = default_run
+    assert int(final.success.sum()) >= EPISODES - 1, (final.success, final.collided_with)
+    assert np.all(final.done)
+    # An expert needs about a third of the 150-decision limit.
+    assert np.median(final.t[final.success]) <= 70, final.t
+
+
+def test_expert_is_deterministic_per_key(rollout_fn, episodes, default_run):
+    again = jax.device_get(rollout_fn(_style(), episodes, jax.random.key(0)))
+    np.testing.assert_array_equal(again[1], default_run[1])
+    np.testing.assert_array_equal(again[0].t, default_run[0].t)
+
+
+def test_safety_margin_changes_behaviour(rollout_fn, episodes, default_run):
+    """The expert knows its arm's clearance (the modular-IRL model has no notion of it): a wider
+    margin keeps the arm further from the rock and the rover, with the same keys."""
+    bold = jax.device_get(rollout_fn(_style(safety_margin=0.2), episodes, jax.random.key(0)))
+    careful = jax.device_get(rollout_fn(_style(safety_margin=1.2), episodes, jax.random.key(0)))
+    assert not np.array_equal(bold[1], careful[1])
+    both = bold[0].success & careful[0].success
+    assert both.sum() >= 2
+    assert np.mean(careful[0].min_clearance[both]) > np.mean(bold[0].min_clearance[both]) + 0.2
+
+
+@pytest.fixture(scope="module")
+def act_fn(env):
+    policy = expert_policy(env, ExpertStyle(), CONFIG)
+    return jax.jit(jax.vmap(policy.act_fn)), policy
+
+
+def test_masked_first_actions_are_never_chosen(act_fn, reset_fn, episodes):
+    act, policy = act_fn
+    states = reset_fn(episodes)
+    carry = jax.vmap(policy.init_fn)(states, jax.random.split(jax.random.key(1), EPISODES))
+    keys = jax.random.split(jax.random.key(2), EPISODES)
+    # Only swing-left allowed: it is chosen whatever its cost.
+    only = jnp.zeros((EPISODES, 7), bool).at[:, 4].set(True)
+    actions, new = act(carry, states.replace(mask=only), keys)
+    np.testing.assert_array_equal(actions, 4)
+    assert np.all(new.plan[:, 0] == 4) and np.all(new.last_action == 4)
+    # Nothing allowed: no-op.
+    actions, _ = act(carry, states.replace(mask=jnp.zeros((EPISODES, 7), bool)), keys)
+    np.testing.assert_array_equal(actions, ex.NOOP)
+
+
+def test_candidate_plans_shape_and_warm_start():
+    plan = jnp.arange(CONFIG.horizon, dtype=jnp.int32) % 7
+    carry = ExpertCarry(plan=plan, last_action=jnp.int32(0))
+    plans = candidate_plans(carry, jax.random.key(0), CONFIG)
+    chex.assert_shape(plans, (CONFIG.num_candidates, CONFIG.horizon))
+    assert plans.dtype == jnp.int32
+    assert np.all((plans >= 0) & (plans < 7))
+    warm = np.concatenate([plan[1:], plan[-1:]])
+    assert any(np.array_equal(row, warm) for row in np.asarray(plans))
+    np.testing.assert_array_equal(plans, candidate_plans(carry, jax.random.key(0), CONFIG))
+
+
+def test_expert_styles_are_distinct_and_deterministic():
+    styles = expert_styles(6, seed=3)
+    assert styles == expert_styles(6, seed=3)
+    assert styles != expert_styles(6, seed=4)
+    assert len(set(styles)) == 6
+    assert {s.detour_side for s in styles} == {-1.0, 0.0, 1.0}
+    assert all(0.3 <= s.safety_margin <= 0.9 and s.temperature > 0 for s in styles)
+    with pytest.raises(ValueError, match="k:"):
+        expert_styles(0, seed=0)
