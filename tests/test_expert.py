@@ -64,9 +64,7 @@ def rollout_fn(env):
             )
             return (states, carry), (actions, before.mask, ~before.done)
 
-        (final, _), trajectory = jax.lax.scan(
-            body, (states, carry), jax.random.split(key, steps)
-        )
+        (final, _), trajectory = jax.lax.scan(body, (states, carry), jax.random.split(key, steps))
         return (final, *trajectory)
 
     return rollout
@@ -139,13 +137,14 @@ def test_masked_first_actions_are_never_chosen(act_fn, reset_fn, episodes):
 def test_candidate_plans_shape_and_warm_start():
     plan = jnp.arange(CONFIG.horizon, dtype=jnp.int32) % 7
     carry = ExpertCarry(plan=plan, last_action=jnp.int32(0))
-    plans = candidate_plans(carry, jax.random.key(0), CONFIG)
+    plans_fn = jax.jit(candidate_plans, static_argnums=2)
+    plans = plans_fn(carry, jax.random.key(0), CONFIG)
     chex.assert_shape(plans, (CONFIG.num_candidates, CONFIG.horizon))
     assert plans.dtype == jnp.int32
     assert np.all((plans >= 0) & (plans < 7))
     warm = np.concatenate([plan[1:], plan[-1:]])
     assert any(np.array_equal(row, warm) for row in np.asarray(plans))
-    np.testing.assert_array_equal(plans, candidate_plans(carry, jax.random.key(0), CONFIG))
+    np.testing.assert_array_equal(plans, plans_fn(carry, jax.random.key(0), CONFIG))
 
 
 def test_expert_styles_are_distinct_and_deterministic():
