@@ -81,7 +81,7 @@ def default_run(rollout_fn, episodes):
 
 
 def test_expert_only_picks_allowed_actions(default_run):
-    final, actions, masks, live = default_run
+    _, actions, masks, live = default_run
     chex.assert_shape(actions, (150, EPISODES))
     chosen = np.take_along_axis(masks, actions[..., None], axis=-1)[..., 0]
     assert live.sum() > 0
