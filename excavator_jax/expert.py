@@ -90,9 +90,9 @@ class ExpertConfig:
     """
 
     horizon: int = 16
-    switch_steps: tuple[int, ...] = (1, 3, 6, 10)
-    num_mutations: int = 40
-    num_random: int = 20
+    switch_steps: tuple[int, ...] = (2, 5, 10)
+    num_mutations: int = 32
+    num_random: int = 16
     min_weight: float = 1.0
     mean_weight: float = 1.0
     final_weight: float = 1.0
