@@ -57,8 +57,17 @@ def _cmd_demos(args) -> None:
     fileio.check_writable(args.out)
     batch = scenarios.load_scenarios(args.scenarios)
     env = default_env()
-    policy = policies.policy_from_spec(args.policy, env)
-    recorded = demos.collect_demos(policy, batch, args.seed, env=env, meta={"policy": args.policy})
+    if args.styles is not None:
+        if args.policy != "expert":
+            raise ValueError(f"--styles: only the expert policy has styles, got --policy {args.policy}")
+        from excavator_jax import expert
+
+        recorded = expert.collect_expert_demos(env, batch, args.seed, styles=args.styles)
+    else:
+        policy = policies.policy_from_spec(args.policy, env)
+        recorded = demos.collect_demos(
+            policy, batch, args.seed, env=env, meta={"policy": args.policy}
+        )
     demos.save_demos(args.out, recorded)
     rate = float(recorded.success.mean())
     print(f"wrote {len(recorded)} episodes by {args.policy} (success {rate:.0%}) to {args.out}")
@@ -153,6 +162,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenarios", required=True, help="scenario .npz (excavator-jax scenarios)")
     p.add_argument("--policy", required=True, help=f"policy spec: {SPEC_HELP}")
     p.add_argument("--seed", type=_seed, default=0, help="seed of the episodes (default 0)")
+    p.add_argument(
+        "--styles", type=_positive_int, default=None,
+        help="with --policy expert: K distinct demonstrator styles across the scenarios",
+    )
     p.add_argument("--out", required=True, help="output demonstration .npz")
     p.set_defaults(func=_cmd_demos)
 

@@ -17,6 +17,7 @@ import json
 from typing import Any, NamedTuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
@@ -71,7 +72,7 @@ _ROLLOUTS: dict = {}
 
 
 def _rollout_fn(env: Env, policy: Policy):
-    key = (id(env), policy.name, id(policy.act_fn), id(policy.init_fn))
+    key = (id(env), policy.name, id(policy.act_fn), id(policy.init_fn), id(policy.contexts))
     if key not in _ROLLOUTS:
         _ROLLOUTS[key] = (env, policy, jax.jit(make_rollout_fn(env, policy)))
     return _ROLLOUTS[key][2]
@@ -93,7 +94,7 @@ def run_chunks(env: Env, policy: Policy, scenarios: Scenarios, seed: int, chunk_
     for start in tqdm(starts, desc=desc, disable=not progress, unit="chunk", leave=False):
         stop = min(start + size, n)
         idx = np.resize(np.arange(start, stop), size)
-        final, traj = fn(scenarios[idx], keys[idx])
+        final, traj = fn(scenarios[idx], keys[idx], jnp.asarray(idx))
         final, traj = jax.tree.map(lambda x: x[: stop - start], (final, traj))
         yield start, stop, final, traj
 
@@ -117,12 +118,16 @@ def collect_demos(
       seed: seed of the episodes' keys; the same seed gives the same demos.
       env: the environment (the default one if None).
       chunk_size: episodes per jitted call.
-      styles: optional ``(E,)`` style index per episode, stored in the demos.
+      styles: optional ``(E,)`` style index per episode, stored in the demos (by default, for a
+        policy with ``contexts``, episode ``i``'s context index ``i % K``).
       meta: extra metadata (``demonstrator`` defaults to the policy's name).
       progress: show a progress bar over chunks.
     """
     env = env or default_env()
     scenarios = validate_scenarios(scenarios)
+    if styles is None and policy.contexts is not None:
+        count = jax.tree.leaves(policy.contexts)[0].shape[0]
+        styles = np.arange(len(scenarios)) % count
     parts = []
     for _, _, final, traj in run_chunks(env, policy, scenarios, seed, chunk_size, progress, "demos"):
         parts.append(jax.tree.map(np.asarray, (final, traj)))

@@ -343,3 +343,43 @@ def expert_policy(
         return act(style, carry, state, key)
 
     return Policy("expert", init_fn, act_fn)
+
+
+def styled_expert_policy(
+    env: Env, styles: list[ExpertStyle], config: ExpertConfig = ExpertConfig()
+) -> Policy:
+    """Several demonstrators at once: episode ``i`` is planned with ``styles[i % len(styles)]``.
+
+    One compiled planner serves every style (the style is an argument, kept in the carry).
+    """
+    act = expert_act_fn(env, config)
+    stacked = jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x, jnp.float32) for x in xs]), *styles)
+
+    def init_fn(state, key, style):
+        return style, expert_init(state, key, config)
+
+    def act_fn(carry, state, key):
+        style, inner = carry
+        action, inner = act(style, inner, state, key)
+        return action, (style, inner)
+
+    return Policy("expert", init_fn, act_fn, contexts=stacked)
+
+
+def collect_expert_demos(env: Env, scenarios, seed: int, *, styles: int = 3, progress: bool = True):
+    """Expert demonstrations from ``styles`` distinct demonstrators across the scenarios.
+
+    Episode ``i`` is demonstrated by style ``i % styles``; the demos' ``styles`` field and
+    metadata (``meta["styles"]``: the style parameters) say which style made each episode.
+    """
+    import dataclasses as _dc
+
+    from excavator_jax.demos import collect_demos
+
+    chosen = expert_styles(styles, seed)
+    policy = styled_expert_policy(env, chosen)
+    meta = {
+        "policy": f"expert --styles {styles}",
+        "styles": [{k: float(v) for k, v in _dc.asdict(s).items()} for s in chosen],
+    }
+    return collect_demos(policy, scenarios, seed, env=env, chunk_size=40, meta=meta, progress=progress)

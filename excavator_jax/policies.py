@@ -22,11 +22,17 @@ from excavator_jax.env import State
 
 
 class Policy(NamedTuple):
-    """A named pair of pure functions; see the module docstring."""
+    """A named pair of pure functions; see the module docstring.
+
+    ``contexts`` (optional): a pytree with leading axis ``K`` of per-episode settings, e.g. the
+    styles of several demonstrators. With it, ``init_fn(state, key, context)`` receives episode
+    ``i``'s context ``contexts[i % K]`` (and usually keeps it in the carry).
+    """
 
     name: str
-    init_fn: Callable[[State, jax.Array], Any]
+    init_fn: Callable[..., Any]
     act_fn: Callable[[Any, State, jax.Array], tuple[jax.Array, Any]]
+    contexts: Any = None
 
 
 def masked_sample(key: jax.Array, logits: jax.Array, mask: jax.Array) -> jax.Array:
