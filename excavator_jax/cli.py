@@ -94,6 +94,7 @@ def _cmd_fit(args) -> None:
         warmup=args.warmup,
         samples=args.samples,
         seed=args.seed,
+        sample_eta=args.sample_eta,
     )
     timing = dict(result.timing, features=t_features, total=time.perf_counter() - start)
     result = result._replace(timing=timing)
@@ -176,6 +177,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--warmup", type=_positive_int, default=500)
     p.add_argument("--samples", type=_positive_int, default=1000)
     p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument(
+        "--sample-eta", action="store_true",
+        help="sample the softmax temperature eta too (default: fixed at 0.1)",
+    )
     p.set_defaults(func=_cmd_fit)
 
     p = sub.add_parser("evaluate", help="evaluate a policy on scenarios (vmapped, chunked)")

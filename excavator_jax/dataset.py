@@ -24,7 +24,8 @@ class FeatureDataset(NamedTuple):
 
     Attributes:
       spatial: ``(E, T, A, K)`` float32, metres. Euclidean distance from the bucket's reference
-        point to object ``k`` (its surface; 0 inside) after taking action ``a`` for one decision.
+        point to object ``k`` (its surface; 0 inside) after holding action ``a`` through the
+        lookahead (``features.LookaheadConfig.spatial_step``).
       temporal: ``(E, T, A, K)`` float32, decisions. Time until first contact with object ``k``
         (for the dump area: arrival) while holding action ``a``, linearly interpolated between
         lookahead steps; ``horizon + 1`` when it does not happen within the lookahead.

@@ -4,8 +4,11 @@ For a state and each of the seven actions, the arm is rolled forward ``horizon``
 that action (joint stops clamp it; the rover moves along its straight path) and two distances
 come out per scene object (``dataset.OBJECTS``: rock, rover, dump area):
 
-* **spatial** (metres): Euclidean distance from the bucket to the object's surface after the
-  first decision of the action (0 when touching or, for the dump area, inside it);
+* **spatial** (metres): Euclidean distance from the bucket to the object's surface where the
+  action leads, at the end of the lookahead (``spatial_step``; 0 when touching or, for the dump
+  area, inside it). One decision moves the bucket only a few decimetres, too little for the
+  distances of different actions to differ much; the end of the lookahead is where the action
+  is heading;
 * **temporal** (decisions): time until the first contact of the arm with the object (for the
   dump area: the bucket's arrival in it) along the lookahead, linearly interpolated between
   lookahead steps, so that it is differentiable almost everywhere; ``horizon + 1`` (the cap) when
@@ -41,10 +44,13 @@ class LookaheadConfig:
     Attributes:
       horizon: decisions simulated holding each action (0.8 s at the default 0.1 s decisions).
       kinematics: ``"closed_form"`` or ``"mjx"`` (see the module docstring).
+      spatial_step: lookahead step at which the spatial distance is taken (``None``: the end of
+        the horizon; 1: right after one decision).
     """
 
     horizon: int = 8
     kinematics: str = "closed_form"
+    spatial_step: int | None = None
 
     @property
     def cap(self) -> float:
@@ -128,7 +134,8 @@ def lookahead(
         raise ValueError(f"kinematics: expected 'closed_form' or 'mjx', got {config.kinematics!r}")
     times = (jnp.asarray(t, jnp.float32) + steps) * dt  # (H+1,)
     poses = env.poses(scenario, times)  # leading (H+1,), broadcast over actions
-    spatial = _bucket_surface_distances(points[:, 1, 3, :], jax.tree.map(lambda x: x[1], poses), env)
+    k = h if config.spatial_step is None else config.spatial_step
+    spatial = _bucket_surface_distances(points[:, k, 3, :], jax.tree.map(lambda x: x[k], poses), env)
     events = _signed_events(points, poses, env)  # (7, H+1, 3)
     temporal = _first_crossing(jnp.moveaxis(events, -1, -2), config.cap)  # (7, 3)
     return spatial, temporal

@@ -4,7 +4,8 @@ Stages (each shown with a progress bar and timed):
 
 1. scenarios: the paper's 70 LHS episodes (40 train, 30 eval) and further LHS episodes;
 2. expert demonstrations on the 40 training scenarios, from several demonstrator styles;
-3. the modular-IRL posterior by NUTS (trace plot like the paper's Figure 2);
+3. the modular-IRL posterior by NUTS, η sampled with r and γ (trace plot like the paper's
+   Figure 2);
 4. the BC grid search (the paper's 81 configurations) and the chosen model;
 5. evaluation of the IRL, BC and expert agents on the 30 eval episodes, and of IRL and BC on the
    further LHS episodes (the expert on a subset);
@@ -170,7 +171,7 @@ def reproduce(
             t_features = time.perf_counter() - t0
             result = inference.fit_nuts(
                 dataset, default_modules(), chains=config.chains, warmup=config.warmup,
-                samples=config.samples, seed=seed, progress=progress,
+                samples=config.samples, seed=seed, progress=progress, sample_eta=True,
             )
             timing = dict(result.timing, features=t_features, total=time.perf_counter() - t0)
             result = result._replace(timing=timing)
