@@ -99,7 +99,7 @@ def _jitted(env: Env):
             env,
             jax.jit(env.reset),
             jax.jit(env.step),
-            jax.jit(env._mocap_pos),  # noqa: SLF001 - the same poses reset/step give MJX
+            jax.jit(env._mocap_pos),  # the poses reset and step give MJX
         )
     return _JITTED[key][1:]
 
@@ -269,8 +269,8 @@ def viewer_model_data(env: Env, scenario: Scenarios):
     model.hfield_data[adr : adr + rows * cols] = terrain.to_hfield_data(heights)
     data = mujoco.MjData(model)
     data.qpos[:] = np.asarray(scenario.start_qpos)
-    data.mocap_pos[:] = np.asarray(env._mocap_pos(scenario, 0.0))  # noqa: SLF001
-    data.mocap_quat[:] = np.asarray(env._mocap_quat(scenario))  # noqa: SLF001
+    data.mocap_pos[:] = np.asarray(env._mocap_pos(scenario, 0.0))
+    data.mocap_quat[:] = np.asarray(env._mocap_quat(scenario))
     mujoco.mj_forward(model, data)
     return model, data
 
