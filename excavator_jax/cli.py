@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import textwrap
 
 
 class UsageError(Exception):
@@ -142,6 +143,55 @@ def _cmd_reproduce(args) -> None:
     )
 
 
+def _index(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a scenario index, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative scenario index, got {value}")
+    return value
+
+
+def _cmd_teleop(args) -> None:
+    from excavator_jax import demos, fileio, scenarios, teleop
+    from excavator_jax.env import default_env
+
+    fileio.check_writable(args.out)
+    exists = os.path.exists(args.out)
+    if exists and not args.append:
+        raise ValueError(f"--out: {args.out} exists (pass --append to add the episode to it)")
+    batch = scenarios.load_scenarios(args.scenarios)
+    if args.index >= len(batch):
+        raise ValueError(f"--index: {args.index} is out of range for {len(batch)} scenarios")
+    old = demos.load_demos(args.out) if exists else None
+    if not teleop.has_display():
+        raise ValueError(
+            "teleop: no display found (set DISPLAY, or run on a machine with a screen)"
+        )
+    env = default_env()
+    if old is not None and old.actions.shape[1] != env.config.max_decisions:
+        raise ValueError(
+            f"--append: {args.out} has {old.actions.shape[1]} decisions per episode, "
+            f"expected {env.config.max_decisions}"
+        )
+    meta = {"scenarios": os.path.basename(args.scenarios), "index": args.index}
+    recorded = teleop.run_viewer(
+        env, batch[args.index], args.seed, meta=meta, operator=args.operator
+    )
+    if recorded is None:
+        raise ValueError(f"teleop: aborted before the episode ended; nothing written to {args.out}")
+    total = recorded if old is None else demos.concat_demos(old, recorded)
+    demos.save_demos(args.out, total)
+    outcome = (
+        "success" if recorded.success[0] else "collision" if recorded.collided[0] else "timeout"
+    )
+    print(
+        f"wrote episode {len(total) - 1} ({outcome}, {int(recorded.lengths[0])} decisions) "
+        f"to {args.out} ({len(total)} episodes)"
+    )
+
+
 def _beside(path: str, suffix: str) -> str:
     root, _ = os.path.splitext(path)
     return root + suffix
@@ -197,6 +247,31 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="smaller counts, same stages and outputs")
     p.add_argument("--seed", type=_seed, default=0)
     p.set_defaults(func=_cmd_reproduce)
+
+    from excavator_jax import teleop
+
+    p = sub.add_parser(
+        "teleop",
+        help="drive one scenario from the keyboard in the MuJoCo viewer and record it as demos",
+        description=textwrap.fill(
+            f"Opens the MuJoCo viewer on one scenario: {teleop.OVERHEAD_SECONDS:g} s of overhead "
+            "view, then one decision per decision_dt of wall time with the held key until the "
+            "episode ends, recorded as a demonstration episode. A key stays held until another "
+            "action key or Space replaces it. Needs a display."
+        )
+        + "\n\nkeys:\n"
+        + teleop.keys_help(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--scenarios", required=True, help="scenario .npz (excavator-jax scenarios)")
+    p.add_argument(
+        "--index", type=_index, required=True, help="which scenario of the file (from 0)"
+    )
+    p.add_argument("--out", required=True, help="output demonstration .npz")
+    p.add_argument("--append", action="store_true", help="add the episode to an existing --out")
+    p.add_argument("--seed", type=_seed, default=0, help="seed stored with the episode (default 0)")
+    p.add_argument("--operator", default=None, help="operator name stored in the metadata")
+    p.set_defaults(func=_cmd_teleop)
     return parser
 
 
