@@ -181,8 +181,7 @@ def _cmd_teleop(args) -> None:
     )
     if recorded is None:
         raise ValueError(f"teleop: aborted before the episode ended; nothing written to {args.out}")
-    total = recorded if old is None else demos.concat_demos(old, recorded)
-    demos.save_demos(args.out, total)
+    total = teleop.save_episode(args.out, recorded, append=args.append)
     outcome = (
         "success" if recorded.success[0] else "collision" if recorded.collided[0] else "timeout"
     )

@@ -248,6 +248,30 @@ def run_scripted(
     return recorder.to_demos(meta, operator)
 
 
+def save_episode(path: str, episode: demos_lib.Demos, append: bool = False) -> demos_lib.Demos:
+    """Write ``episode`` to ``path`` atomically; with ``append``, after the episodes already there.
+
+    Returns the demos written. Nothing a user gave is lost: an existing file is only ever
+    extended, and only when ``append`` is set.
+
+    Raises:
+      ValueError: ``path`` exists and ``append`` is False; the existing file is not a valid
+        demonstration set or has another episode length.
+    """
+    if os.path.exists(path):
+        if not append:
+            raise ValueError(f"--out: {path} exists (pass --append to add the episode to it)")
+        old = demos_lib.load_demos(path)
+        if old.actions.shape[1] != episode.actions.shape[1]:
+            raise ValueError(
+                f"--append: {path} has {old.actions.shape[1]} decisions per episode, "
+                f"expected {episode.actions.shape[1]}"
+            )
+        episode = demos_lib.concat_demos(old, episode)
+    demos_lib.save_demos(path, episode)
+    return episode
+
+
 def viewer_model_data(env: Env, scenario: Scenarios):
     """A host ``(MjModel, MjData)`` pair showing ``scenario`` at time 0.
 
@@ -341,5 +365,6 @@ __all__ = [
     "keys_help",
     "run_scripted",
     "run_viewer",
+    "save_episode",
     "viewer_model_data",
 ]
