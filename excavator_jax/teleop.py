@@ -339,6 +339,7 @@ def run_viewer(
             time.sleep(0.02)
         with viewer.lock():
             mujoco.mjv_defaultFreeCamera(model, viewer.cam)
+            viewer.cam.type = mujoco.mjtCamera.mjCAMERA_FREE
         next_tick = time.perf_counter()
         while viewer.is_running() and not recorder.finished:
             recorder.tick()
