@@ -749,7 +749,7 @@ def grid_search(
         groups.setdefault((c.width, c.depth), []).append(i)
     states: list[Any] = [None] * len(configs)
     histories: list[Any] = [None] * len(configs)
-    for (width, depth), members in tqdm(
+    for (_width, _depth), members in tqdm(
         groups.items(), desc="BC grid (shape groups)", disable=not progress
     ):
         results = _train_group([configs[i] for i in members], prep, in_features, vectorized)
@@ -937,8 +937,9 @@ def _json_safe(x: Any) -> Any:
     return x
 
 
-def train_bc_from_demos(demos, directory: str, grid: str = "paper", seed: int = 0,
-                        progress: bool = True) -> dict[str, Any]:
+def train_bc_from_demos(
+    demos, directory: str, grid: str = "paper", seed: int = 0, progress: bool = True
+) -> dict[str, Any]:
     """Grid-search (``"paper"``, ``"quick"`` or ``"none"``) and train BC on a demonstration set.
 
     The chosen model is saved to ``directory`` (``load_bc`` / policy spec ``bc:DIR``).

@@ -60,7 +60,9 @@ def _cmd_demos(args) -> None:
     env = default_env()
     if args.styles is not None:
         if args.policy != "expert":
-            raise ValueError(f"--styles: only the expert policy has styles, got --policy {args.policy}")
+            raise ValueError(
+                f"--styles: only the expert policy has styles, got --policy {args.policy}"
+            )
         from excavator_jax import expert
 
         recorded = expert.collect_expert_demos(env, batch, args.seed, styles=args.styles)
@@ -213,7 +215,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", required=True, help=f"policy spec: {SPEC_HELP}")
     p.add_argument("--seed", type=_seed, default=0, help="seed of the episodes (default 0)")
     p.add_argument(
-        "--styles", type=_positive_int, default=None,
+        "--styles",
+        type=_positive_int,
+        default=None,
         help="with --policy expert: K distinct demonstrator styles across the scenarios",
     )
     p.add_argument("--out", required=True, help="output demonstration .npz")
@@ -227,7 +231,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--samples", type=_positive_int, default=1000)
     p.add_argument("--seed", type=_seed, default=0)
     p.add_argument(
-        "--sample-eta", action="store_true",
+        "--sample-eta",
+        action="store_true",
         help="sample the softmax temperature eta too (default: fixed at 0.1)",
     )
     p.set_defaults(func=_cmd_fit)

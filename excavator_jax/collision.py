@@ -142,7 +142,9 @@ def arm_spheres(points: jax.Array, arm: ArmGeometry) -> tuple[jax.Array, jax.Arr
     return centres, radii
 
 
-def truck_box_poses(poses: ScenePoses, objects: ObjectGeometry) -> list[tuple[jax.Array, jax.Array]]:
+def truck_box_poses(
+    poses: ScenePoses, objects: ObjectGeometry
+) -> list[tuple[jax.Array, jax.Array]]:
     """World centres ``(..., 3)`` and half sizes ``(3,)`` of the truck's collision boxes."""
     out = []
     for centre, half in objects.truck_boxes:
@@ -181,18 +183,20 @@ def object_clearances(
 
     boom_base, stick_base, stick_tip, bucket = (points[..., i, :] for i in range(4))
     rc = poses.rock_centre
-    rock = jnp.minimum(
+    rock = (
         jnp.minimum(
-            segment_point_distance(boom_base, stick_base, rc) - arm.boom_radius,
-            segment_point_distance(stick_base, stick_tip, rc) - arm.stick_radius,
-        ),
-        jnp.sqrt(jnp.sum(jnp.square(bucket - rc), -1) + 1e-12) - arm.bucket_radius,
-    ) - poses.rock_radius
+            jnp.minimum(
+                segment_point_distance(boom_base, stick_base, rc) - arm.boom_radius,
+                segment_point_distance(stick_base, stick_tip, rc) - arm.stick_radius,
+            ),
+            jnp.sqrt(jnp.sum(jnp.square(bucket - rc), -1) + 1e-12) - arm.bucket_radius,
+        )
+        - poses.rock_radius
+    )
 
     half = jnp.asarray(objects.rover_half, jnp.float32)
     rover = jnp.min(
-        box_sdf(centres, vec(poses.rover_centre), scal(poses.rover_yaw), half)
-        - radii,
+        box_sdf(centres, vec(poses.rover_centre), scal(poses.rover_yaw), half) - radii,
         -1,
     )
     truck = jnp.min(

@@ -78,8 +78,15 @@ def _rollout_fn(env: Env, policy: Policy):
     return _ROLLOUTS[key][2]
 
 
-def run_chunks(env: Env, policy: Policy, scenarios: Scenarios, seed: int, chunk_size: int,
-               progress: bool = True, desc: str = "episodes"):
+def run_chunks(
+    env: Env,
+    policy: Policy,
+    scenarios: Scenarios,
+    seed: int,
+    chunk_size: int,
+    progress: bool = True,
+    desc: str = "episodes",
+):
     """Roll every scenario out in chunks of ``chunk_size``; yields ``(start, stop, final, traj)``.
 
     The last chunk is padded (by repeating scenarios) so one compiled function serves all chunks;
@@ -95,7 +102,8 @@ def run_chunks(env: Env, policy: Policy, scenarios: Scenarios, seed: int, chunk_
         stop = min(start + size, n)
         idx = np.resize(np.arange(start, stop), size)
         final, traj = fn(scenarios[idx], keys[idx], jnp.asarray(idx))
-        final, traj = jax.tree.map(lambda x: x[: stop - start], (final, traj))
+        count = stop - start
+        final, traj = jax.tree.map(lambda x, n=count: x[:n], (final, traj))
         yield start, stop, final, traj
 
 
@@ -129,11 +137,13 @@ def collect_demos(
         count = jax.tree.leaves(policy.contexts)[0].shape[0]
         styles = np.arange(len(scenarios)) % count
     parts = []
-    for _, _, final, traj in run_chunks(env, policy, scenarios, seed, chunk_size, progress, "demos"):
+    for _, _, final, traj in run_chunks(
+        env, policy, scenarios, seed, chunk_size, progress, "demos"
+    ):
         parts.append(jax.tree.map(np.asarray, (final, traj)))
     finals = [p[0] for p in parts]
     trajs = [p[1] for p in parts]
-    cat = lambda xs: np.concatenate(xs, axis=0)  # noqa: E731
+    cat = lambda xs: np.concatenate(xs, axis=0)
     lengths = cat([f.t for f in finals]).astype(np.int32)
     actions = cat([t.action for t in trajs]).astype(np.int32)
     valid = np.arange(actions.shape[1])[None, :] < lengths[:, None]
@@ -149,12 +159,24 @@ def collect_demos(
         success=cat([f.success for f in finals]).astype(bool),
         collided=cat([f.collided for f in finals]).astype(bool),
         path_length=cat([f.path_length for f in finals]).astype(np.float32),
-        styles=(np.full(len(lengths), -1) if styles is None else np.asarray(styles)).astype(np.int32),
+        styles=(np.full(len(lengths), -1) if styles is None else np.asarray(styles)).astype(
+            np.int32
+        ),
         meta=info,
     )
 
 
-_ARRAYS = ("qpos", "obs", "actions", "masks", "lengths", "success", "collided", "path_length", "styles")
+_ARRAYS = (
+    "qpos",
+    "obs",
+    "actions",
+    "masks",
+    "lengths",
+    "success",
+    "collided",
+    "path_length",
+    "styles",
+)
 
 
 def save_demos(path: str, demos: Demos) -> None:
@@ -246,13 +268,7 @@ def load_demos(path: str) -> Demos:
       ValueError: the file is missing or unreadable, has another format version, lacks a key, or
         any field is invalid (the message names the episode and timestep).
     """
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in data.files}
-    except FileNotFoundError:
-        raise ValueError(f"demos: no such file {path!r}") from None
-    except Exception as err:  # zip, header and pickle errors all mean: not a demo file
-        raise ValueError(f"demos: cannot read {path!r} as .npz ({type(err).__name__}: {err})") from None
+    arrays = fileio.read_npz(path, "demos")
     where = f"demos {path!r}"
     if "meta_json" not in arrays:
         _fail(where, "missing key meta_json (not a demonstration file?)")

@@ -130,7 +130,6 @@ class State:
         return self.data.qpos
 
 
-
 class Env:
     """The lunar excavator swing environment.
 
@@ -310,8 +309,14 @@ class Env:
             min_clear = jnp.minimum(min_clear, jnp.min(clear[:2]))
             return (data, points[3], length, collided_with, inside, min_clear), None
 
-        init = (data, bucket0, state.path_length, state.collided_with, jnp.zeros((), bool),
-                state.min_clearance)
+        init = (
+            data,
+            bucket0,
+            state.path_length,
+            state.collided_with,
+            jnp.zeros((), bool),
+            state.min_clearance,
+        )
         (data, _, length, collided_with, inside, min_clear), _ = jax.lax.scan(
             substep, init, jnp.arange(self.substeps, dtype=jnp.float32)
         )

@@ -90,7 +90,9 @@ def rollout_episodes(
         sharding = NamedSharding(mesh, PartitionSpec("episodes"))
         scenarios = _ShardedScenarios(scenarios, sharding)
     parts = []
-    for _, _, final, _ in run_chunks(env, policy, scenarios, seed, chunk_size, progress, "evaluate"):
+    for _, _, final, _ in run_chunks(
+        env, policy, scenarios, seed, chunk_size, progress, "evaluate"
+    ):
         parts.append(
             EpisodeResults(
                 success=np.asarray(final.success),
@@ -124,7 +126,7 @@ def summarize(results: EpisodeResults, policy_name: str, timing: dict | None = N
     k = int(results.success.sum())
     ok = results.success
     paths = results.path_length
-    rnd = lambda x: round(float(x), DIGITS)  # noqa: E731
+    rnd = lambda x: round(float(x), DIGITS)
 
     def stats(x):
         if x.size == 0:
@@ -145,7 +147,8 @@ def summarize(results: EpisodeResults, policy_name: str, timing: dict | None = N
             "median": float(np.median(results.decisions)),
         },
         "collisions_with": {
-            name: int(results.collided_with[:, i].sum()) for i, name in enumerate(collision.COLLIDERS)
+            name: int(results.collided_with[:, i].sum())
+            for i, name in enumerate(collision.COLLIDERS)
         },
         "min_clearance_m": {"median": rnd(np.median(results.min_clearance))},
         "timing_s": dict(timing or {}),
@@ -179,8 +182,16 @@ def episodes_csv(results: EpisodeResults) -> str:
     writer = csv.writer(out, lineterminator="\n")
     names = [f"collided_{c}" for c in collision.COLLIDERS]
     writer.writerow(
-        ["episode", "success", "collided", "timed_out", *names, "decisions", "path_length_m",
-         "min_clearance_m"]
+        [
+            "episode",
+            "success",
+            "collided",
+            "timed_out",
+            *names,
+            "decisions",
+            "path_length_m",
+            "min_clearance_m",
+        ]
     )
     for i in range(results.success.size):
         writer.writerow(

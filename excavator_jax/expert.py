@@ -353,7 +353,9 @@ def styled_expert_policy(
     One compiled planner serves every style (the style is an argument, kept in the carry).
     """
     act = expert_act_fn(env, config)
-    stacked = jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x, jnp.float32) for x in xs]), *styles)
+    stacked = jax.tree.map(
+        lambda *xs: jnp.stack([jnp.asarray(x, jnp.float32) for x in xs]), *styles
+    )
 
     def init_fn(state, key, style):
         return style, expert_init(state, key, config)
@@ -382,4 +384,6 @@ def collect_expert_demos(env: Env, scenarios, seed: int, *, styles: int = 3, pro
         "policy": f"expert --styles {styles}",
         "styles": [{k: float(v) for k, v in _dc.asdict(s).items()} for s in chosen],
     }
-    return collect_demos(policy, scenarios, seed, env=env, chunk_size=40, meta=meta, progress=progress)
+    return collect_demos(
+        policy, scenarios, seed, env=env, chunk_size=40, meta=meta, progress=progress
+    )

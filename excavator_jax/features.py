@@ -84,9 +84,12 @@ def _bucket_surface_distances(bucket, poses, env: Env) -> jax.Array:
     """``(..., 3)`` distances, metres, from the bucket sphere to rock, rover, dump area (≥ 0)."""
     r = env.arm.bucket_radius
     rock = jnp.linalg.norm(bucket - poses.rock_centre, axis=-1) - poses.rock_radius - r
-    rover = collision.box_sdf(
-        bucket, poses.rover_centre, poses.rover_yaw, jnp.asarray(env.objects.rover_half)
-    ) - r
+    rover = (
+        collision.box_sdf(
+            bucket, poses.rover_centre, poses.rover_yaw, jnp.asarray(env.objects.rover_half)
+        )
+        - r
+    )
     dump = collision.dump_sdf(bucket, poses, env.objects)
     return jnp.maximum(jnp.stack([rock, rover, dump], -1), 0.0)
 
@@ -135,7 +138,9 @@ def lookahead(
     times = (jnp.asarray(t, jnp.float32) + steps) * dt  # (H+1,)
     poses = env.poses(scenario, times)  # leading (H+1,), broadcast over actions
     k = h if config.spatial_step is None else config.spatial_step
-    spatial = _bucket_surface_distances(points[:, k, 3, :], jax.tree.map(lambda x: x[k], poses), env)
+    spatial = _bucket_surface_distances(
+        points[:, k, 3, :], jax.tree.map(lambda x: x[k], poses), env
+    )
     events = _signed_events(points, poses, env)  # (7, H+1, 3)
     temporal = _first_crossing(jnp.moveaxis(events, -1, -2), config.cap)  # (7, 3)
     return spatial, temporal
@@ -177,7 +182,9 @@ _FEATURE_FNS: dict = {}
 
 
 def features_of_demos(
-    demos: Demos, env: Env | None = None, config: LookaheadConfig = LookaheadConfig(kinematics="mjx")
+    demos: Demos,
+    env: Env | None = None,
+    config: LookaheadConfig = LookaheadConfig(kinematics="mjx"),
 ) -> FeatureDataset:
     """The ``FeatureDataset`` of a demonstration set (one jitted call, cached per settings)."""
     from excavator_jax.env import default_env
@@ -199,8 +206,6 @@ def features_of_demos(
     )
 
 
-
-
 #: Scene parameters ``make_scene_log_likelihood`` can differentiate with respect to.
 SCENE_PARAMETERS: tuple[str, ...] = (
     "rock_xy",
@@ -213,8 +218,13 @@ SCENE_PARAMETERS: tuple[str, ...] = (
 )
 
 
-def make_scene_log_likelihood(demos: Demos, params, modules=None, env: Env | None = None,
-                              config: LookaheadConfig = LookaheadConfig(kinematics="mjx")):
+def make_scene_log_likelihood(
+    demos: Demos,
+    params,
+    modules=None,
+    env: Env | None = None,
+    config: LookaheadConfig = LookaheadConfig(kinematics="mjx"),
+):
     """The demonstrations' log-likelihood as a function of scene parameters, through the MJX lookahead.
 
     For fixed demonstrations (joint angles, actions, masks) and fixed θ, the features are
@@ -251,10 +261,14 @@ def make_scene_log_likelihood(demos: Demos, params, modules=None, env: Env | Non
     def log_likelihood(overrides):
         unknown = set(overrides) - set(SCENE_PARAMETERS)
         if unknown:
-            raise ValueError(f"scene parameters: unknown {sorted(unknown)}; expected {SCENE_PARAMETERS}")
+            raise ValueError(
+                f"scene parameters: unknown {sorted(unknown)}; expected {SCENE_PARAMETERS}"
+            )
         scenarios = base.replace(**overrides)
         spatial, temporal = features(qpos, t, scenarios)
-        q = jax.vmap(jax.vmap(lambda s, tt: module_q_values(theta, s, tt, modules)))(spatial, temporal)
+        q = jax.vmap(jax.vmap(lambda s, tt: module_q_values(theta, s, tt, modules)))(
+            spatial, temporal
+        )
         logits = jnp.where(mask, q / theta["eta"], -1e30)
         logp = jax.nn.log_softmax(logits, axis=-1)
         return jnp.sum(jnp.where(valid, jnp.sum(onehot * logp, -1), 0.0))

@@ -47,3 +47,20 @@ def write_json(path: str, obj: Any) -> None:
     with atomic_open(path, "w") as f:
         json.dump(obj, f, indent=2, sort_keys=False)
         f.write("\n")
+
+
+def read_npz(path: str, what: str) -> dict[str, Any]:
+    """All arrays of a ``.npz`` file (no pickles), or a ``ValueError`` naming ``what`` and why."""
+    import numpy as np
+
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {k: data[k] for k in data.files}
+    except FileNotFoundError:
+        raise ValueError(f"{what}: no such file {path!r}") from None
+    except IsADirectoryError:
+        raise ValueError(f"{what}: {path!r} is a folder, not a .npz file") from None
+    except Exception as err:  # zip, header and pickle errors all mean: not such a file
+        raise ValueError(
+            f"{what}: cannot read {path!r} as .npz ({type(err).__name__}: {err})"
+        ) from None

@@ -8,11 +8,11 @@ from __future__ import annotations
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from excavator_jax import collision, fileio  # noqa: E402
-from excavator_jax.scene import arm_points  # noqa: E402
+from excavator_jax import collision, fileio
+from excavator_jax.scene import arm_points
 
 COLOURS = {"expert": "tab:green", "irl": "tab:blue", "bc": "tab:orange", "random": "tab:grey"}
 
@@ -25,15 +25,24 @@ def _save(fig, path: str) -> None:
 
 def _scene_top(ax, env, scenario) -> None:
     poses = env.poses(scenario, 0.0)
-    rock = plt.Circle(np.asarray(scenario.rock_xy), float(scenario.rock_radius), color="saddlebrown",
-                      alpha=0.6, label="rock")
+    rock = plt.Circle(
+        np.asarray(scenario.rock_xy),
+        float(scenario.rock_radius),
+        color="saddlebrown",
+        alpha=0.6,
+        label="rock",
+    )
     ax.add_patch(rock)
     for centre, half in collision.truck_box_poses(poses, env.objects):
-        _box(ax, np.asarray(centre)[:2], np.asarray(half)[:2], float(scenario.truck_yaw), "slategrey")
+        _box(
+            ax, np.asarray(centre)[:2], np.asarray(half)[:2], float(scenario.truck_yaw), "slategrey"
+        )
     dump = np.asarray(poses.truck_centre) + np.asarray(
         collision.rotate_z(np.asarray(env.objects.dump_centre), scenario.truck_yaw)
     )
-    _box(ax, dump[:2], np.asarray(env.objects.dump_half)[:2], float(scenario.truck_yaw), "limegreen")
+    _box(
+        ax, dump[:2], np.asarray(env.objects.dump_half)[:2], float(scenario.truck_yaw), "limegreen"
+    )
     heading = float(scenario.rover_heading)
     start = np.asarray(scenario.rover_xy)
     end = start + float(scenario.rover_speed) * 15.0 * np.array([np.cos(heading), np.sin(heading)])
@@ -53,7 +62,9 @@ def bucket_path(env, qpos: np.ndarray, length: int) -> np.ndarray:
     return np.asarray(arm_points(np.asarray(qpos[:length]), env.arm)[:, 3])
 
 
-def plot_trajectories(env, scenario, paths: dict[str, np.ndarray], path: str, title: str = "") -> None:
+def plot_trajectories(
+    env, scenario, paths: dict[str, np.ndarray], path: str, title: str = ""
+) -> None:
     """Bucket paths of several agents in one episode, from above and from the side."""
     fig, (top, side) = plt.subplots(1, 2, figsize=(11, 5))
     _scene_top(top, env, scenario)
@@ -69,8 +80,12 @@ def plot_trajectories(env, scenario, paths: dict[str, np.ndarray], path: str, ti
     top.set_ylabel("y (m)")
     top.legend(fontsize=7, loc="best")
     top.set_title("from above")
-    side.axhline(env.objects.dump_centre[2] - env.objects.dump_half[2], color="limegreen", ls=":",
-                 label="dump area floor")
+    side.axhline(
+        env.objects.dump_centre[2] - env.objects.dump_half[2],
+        color="limegreen",
+        ls=":",
+        label="dump area floor",
+    )
     side.set_xlabel("swing azimuth (rad)")
     side.set_ylabel("bucket height (m)")
     side.set_title("from the side (height along the swing)")

@@ -51,14 +51,30 @@ class ReproduceConfig:
     @staticmethod
     def quick() -> ReproduceConfig:
         return ReproduceConfig(
-            lhs_episodes=64, expert_lhs_episodes=16, styles=2, chains=2, warmup=200, samples=200,
-            bc_grid="quick", chunk_size=64,
+            lhs_episodes=64,
+            expert_lhs_episodes=16,
+            styles=2,
+            chains=2,
+            warmup=200,
+            samples=200,
+            bc_grid="quick",
+            chunk_size=64,
         )
 
 
 def _versions() -> dict[str, str]:
     out = {}
-    for pkg in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "blackjax", "optax", "flax", "numpy", "scipy"):
+    for pkg in (
+        "jax",
+        "jaxlib",
+        "mujoco",
+        "mujoco-mjx",
+        "blackjax",
+        "optax",
+        "flax",
+        "numpy",
+        "scipy",
+    ):
         try:
             out[pkg] = metadata.version(pkg)
         except metadata.PackageNotFoundError:
@@ -170,8 +186,14 @@ def reproduce(
             dataset = type(dataset)(*(np.asarray(x) for x in dataset))
             t_features = time.perf_counter() - t0
             result = inference.fit_nuts(
-                dataset, default_modules(), chains=config.chains, warmup=config.warmup,
-                samples=config.samples, seed=seed, progress=progress, sample_eta=True,
+                dataset,
+                default_modules(),
+                chains=config.chains,
+                warmup=config.warmup,
+                samples=config.samples,
+                seed=seed,
+                progress=progress,
+                sample_eta=True,
             )
             timing = dict(result.timing, features=t_features, total=time.perf_counter() - t0)
             result = result._replace(timing=timing)
@@ -195,15 +217,22 @@ def reproduce(
     agents = {"irl": irl, "bc": bc_agent, "expert": expert.expert_policy(env)}
 
     with _timed(stages, "evaluate_paper", bar):
-        paper = {name: _eval_json(stages, f"paper_{name}", p, test, seed, env, config)
-                 for name, p in agents.items()}
+        paper = {
+            name: _eval_json(stages, f"paper_{name}", p, test, seed, env, config)
+            for name, p in agents.items()
+        }
 
     with _timed(stages, "evaluate_lhs", bar):
         lhs_eval = {
             "irl": _eval_json(stages, "lhs_irl", irl, lhs, seed, env, config),
             "bc": _eval_json(stages, "lhs_bc", bc_agent, lhs, seed, env, config),
             "expert": _eval_json(
-                stages, "lhs_expert", agents["expert"], lhs[: config.expert_lhs_episodes], seed, env,
+                stages,
+                "lhs_expert",
+                agents["expert"],
+                lhs[: config.expert_lhs_episodes],
+                seed,
+                env,
                 config,
             ),
         }
@@ -213,7 +242,7 @@ def reproduce(
 
     bar.close()
     timing = dict(stages.timing, total=round(time.perf_counter() - start, 3))
-    strip = lambda d: {k: v for k, v in d.items() if k != "success"}  # noqa: E731
+    strip = lambda d: {k: v for k, v in d.items() if k != "success"}
     results = {
         "protocol": {
             "train_episodes": len(train),
@@ -240,16 +269,22 @@ def reproduce(
 
 def _figures(out_dir, env, test, lhs, paper, lhs_eval, agents, seed):
     # Figure 3: expert vs IRL in one evaluation episode both agents finish.
-    both = [i for i in range(len(test))
-            if paper["expert"]["success"][i] and paper["irl"]["success"][i]]
+    both = [
+        i for i in range(len(test)) if paper["expert"]["success"][i] and paper["irl"]["success"][i]
+    ]
     index = both[0] if both else 0
-    one = test[index: index + 1]
+    one = test[index : index + 1]
     paths = {}
     for name in ("expert", "irl"):
         d = demos_lib.collect_demos(agents[name], one, seed, progress=False)
         paths[name] = plots.bucket_path(env, d.qpos[0], int(d.lengths[0]))
-    plots.plot_trajectories(env, test[index], paths, os.path.join(out_dir, "fig_trajectories.png"),
-                            f"evaluation episode {index}")
+    plots.plot_trajectories(
+        env,
+        test[index],
+        paths,
+        os.path.join(out_dir, "fig_trajectories.png"),
+        f"evaluation episode {index}",
+    )
     # Figure 4: IRL failures (timeouts first: the paper's failure mode).
     failed = [i for i in range(len(test)) if not paper["irl"]["success"][i]][:4]
     cases = []
@@ -278,8 +313,9 @@ def _figures(out_dir, env, test, lhs, paper, lhs_eval, agents, seed):
         for agent in ("irl", "bc"):
             ok = np.asarray(lhs_eval[agent]["success"], float)
             which = np.clip(np.digitize(x, edges[1:-1]), 0, 4)
-            rates[agent] = np.array([ok[which == b].mean() if np.any(which == b) else np.nan
-                                     for b in range(5)])
+            rates[agent] = np.array(
+                [ok[which == b].mean() if np.any(which == b) else np.nan for b in range(5)]
+            )
         bins[label] = (centres, rates)
     plots.plot_difficulty(bins, os.path.join(out_dir, "fig_difficulty.png"))
 
@@ -387,6 +423,10 @@ def report_markdown(results: dict) -> str:
     ]
     lines += [f"| {k} | {v} |" for k, v in results["timing_s"].items()]
     v = results["versions"]
-    lines += ["", f"Machine: {v['machine']}; " + ", ".join(f"{k} {val}" for k, val in v.items()
-                                                          if k != "machine"), ""]
+    lines += [
+        "",
+        f"Machine: {v['machine']}; "
+        + ", ".join(f"{k} {val}" for k, val in v.items() if k != "machine"),
+        "",
+    ]
     return "\n".join(lines)

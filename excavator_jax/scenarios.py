@@ -148,9 +148,7 @@ def _lhs_to_scenarios(u: np.ndarray, config: ScenarioConfig, dump_offset: np.nda
     direction = np.stack([np.cos(heading), np.sin(heading)], -1)
     normal = np.stack([-np.sin(heading), np.cos(heading)], -1)
     rover_xy = offset[:, None] * normal - (speed * t_close)[:, None] * direction
-    start = np.stack(
-        [swing0, span(12, config.start_boom), span(13, config.start_stick)], -1
-    )
+    start = np.stack([swing0, span(12, config.start_boom), span(13, config.start_stick)], -1)
     seeds = np.floor(u[:, 14] * (2**31 - 1)).astype(np.int32)
     f32 = partial(np.asarray, dtype=np.float32)
     return Scenarios(
@@ -226,7 +224,9 @@ def _violations(
 ) -> np.ndarray:
     """Boolean ``(m,)``: True where a drawn scenario breaks a constraint."""
     rover_r = float(np.hypot(objects.rover_half[0], objects.rover_half[1]))
-    vel = sc.rover_speed[:, None] * np.stack([np.cos(sc.rover_heading), np.sin(sc.rover_heading)], -1)
+    vel = sc.rover_speed[:, None] * np.stack(
+        [np.cos(sc.rover_heading), np.sin(sc.rover_heading)], -1
+    )
     truck_r = [
         (
             sc.truck_xy
@@ -255,8 +255,10 @@ def _violations(
     # Reach: some boom/stick pose puts the bucket centre inside the dump area's radial/height band.
     dump_c = sc.truck_xy + np.stack(
         [
-            np.cos(sc.truck_yaw) * objects.dump_centre[0] - np.sin(sc.truck_yaw) * objects.dump_centre[1],
-            np.sin(sc.truck_yaw) * objects.dump_centre[0] + np.cos(sc.truck_yaw) * objects.dump_centre[1],
+            np.cos(sc.truck_yaw) * objects.dump_centre[0]
+            - np.sin(sc.truck_yaw) * objects.dump_centre[1],
+            np.sin(sc.truck_yaw) * objects.dump_centre[0]
+            + np.cos(sc.truck_yaw) * objects.dump_centre[1],
         ],
         -1,
     )
@@ -372,11 +374,18 @@ def validate_scenarios(scenarios: Scenarios | dict, name: str = "scenarios") -> 
         if not (np.issubdtype(value.dtype, np.number) or value.dtype == bool):
             raise ValueError(f"{name}.{field}: expected numbers, got dtype {value.dtype}")
         if value.ndim != 1 + len(shape) or value.shape[1:] != shape:
-            raise ValueError(f"{name}.{field}: expected shape (n, {', '.join(map(str, shape))})".replace(", )", ")") + f", got {value.shape}")
+            raise ValueError(
+                f"{name}.{field}: expected shape (n, {', '.join(map(str, shape))})".replace(
+                    ", )", ")"
+                )
+                + f", got {value.shape}"
+            )
         if count is None:
             count = value.shape[0]
         elif value.shape[0] != count:
-            raise ValueError(f"{name}.{field}: has {value.shape[0]} episodes, other fields have {count}")
+            raise ValueError(
+                f"{name}.{field}: has {value.shape[0]} episodes, other fields have {count}"
+            )
         if not np.all(np.isfinite(value)):
             episode = int(np.argwhere(~np.isfinite(value.reshape(count, -1)))[0, 0])
             raise ValueError(f"{name}.{field}: NaN or inf in episode {episode}")
@@ -411,13 +420,7 @@ def load_scenarios(path: str) -> Scenarios:
     Raises:
       ValueError: when the file is missing, unreadable, or any field is invalid.
     """
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            fields = {k: data[k] for k in data.files}
-    except FileNotFoundError:
-        raise ValueError(f"scenarios: no such file {path!r}") from None
-    except Exception as err:  # zipfile, pickle and format errors all mean: not a scenario file
-        raise ValueError(f"scenarios: cannot read {path!r} as .npz ({type(err).__name__}: {err})") from None
+    fields = fileio.read_npz(path, "scenarios")
     version = fields.pop("format_version", None)
     if version is None or version.shape != () or int(version) != FORMAT_VERSION:
         raise ValueError(

@@ -100,14 +100,18 @@ def terrain_height(
     heights = jnp.sum(_crater_profile(dist, diameters, config), axis=-1)
     # Separable modes: sin(kx·x + φx)·sin(ky·y + φy), cheap on a grid (outer products).
     waves = jnp.sin(x * freqs[0] + phases[0]) * jnp.sin(y * freqs[1] + phases[1])
-    heights = heights + config.roughness * 2.0 / jnp.sqrt(config.roughness_modes) * jnp.sum(waves * amps, -1)
+    heights = heights + config.roughness * 2.0 / jnp.sqrt(config.roughness_modes) * jnp.sum(
+        waves * amps, -1
+    )
     r = jnp.sqrt(jnp.square(x[..., 0]) + jnp.square(y[..., 0]))
     pad = jnp.clip((r - config.pad_radius) / 2.0, 0.0, 1.0)
     limit = config.max_abs_height
     return jnp.clip(heights * pad, -limit, limit).astype(jnp.float32)
 
 
-def generate_heightfield(seed: jax.Array | int, config: TerrainConfig = TerrainConfig()) -> jax.Array:
+def generate_heightfield(
+    seed: jax.Array | int, config: TerrainConfig = TerrainConfig()
+) -> jax.Array:
     """Draw a cratered lunar-like heightfield on the grid.
 
     Args:
@@ -154,7 +158,9 @@ def load_dem(path: str, config: TerrainConfig = TerrainConfig()) -> np.ndarray:
     return validate_dem(heights, config)
 
 
-def height_at(heights: jax.Array, xy: jax.Array, config: TerrainConfig = TerrainConfig()) -> jax.Array:
+def height_at(
+    heights: jax.Array, xy: jax.Array, config: TerrainConfig = TerrainConfig()
+) -> jax.Array:
     """Terrain height under points, by bilinear interpolation (clamped at the grid's edge).
 
     Args:

@@ -67,7 +67,10 @@ def make_bench(episodes: int, repeats: int):
             t0 = time.perf_counter()
             ex.sample_scenarios(10_000, seed=100 + r)
             sampler.append(time.perf_counter() - t0)
-        out["sample_10000_scenarios_s"] = {"first": sampler[0], "median_after": float(np.median(sampler[1:]))}
+        out["sample_10000_scenarios_s"] = {
+            "first": sampler[0],
+            "median_after": float(np.median(sampler[1:])),
+        }
         return out
 
     return run

@@ -63,14 +63,23 @@ def make_recovery(config: RecoveryConfig):
 
     def one(i, rng):
         r, gamma = draw_theta(rng)
-        traj = demonstrate(jnp.asarray(r), jnp.asarray(gamma), episode_keys(config.seed + i, config.episodes))
+        traj = demonstrate(
+            jnp.asarray(r), jnp.asarray(gamma), episode_keys(config.seed + i, config.episodes)
+        )
         num_t = traj.action.shape[1]
         t = jnp.broadcast_to(jnp.arange(num_t, dtype=jnp.int32), traj.action.shape)
         spatial, temporal = features_fn(traj.qpos, t, scenarios)
-        data = FeatureDataset(*(np.asarray(x) for x in (spatial, temporal, traj.mask, traj.action, traj.active)))
+        data = FeatureDataset(
+            *(np.asarray(x) for x in (spatial, temporal, traj.mask, traj.action, traj.active))
+        )
         fit = inference.fit_nuts(
-            data, modules, chains=config.chains, warmup=config.warmup, samples=config.samples,
-            seed=config.seed + i, progress=False,
+            data,
+            modules,
+            chains=config.chains,
+            warmup=config.warmup,
+            samples=config.samples,
+            seed=config.seed + i,
+            progress=False,
         )
         lo_q, hi_q = (1 - config.interval) / 2, 1 - (1 - config.interval) / 2
         truth = {"r": r, "gamma": gamma}
@@ -83,7 +92,10 @@ def make_recovery(config: RecoveryConfig):
             for c in comps:
                 out["covered"][f"{name}[{c}]"] = bool(lo[c] <= value[c] <= hi[c])
                 out["abs_error"][f"{name}[{c}]"] = float(abs(draws[:, c].mean() - value[c]))
-        out["diagnostics"] = {k: float(fit.diagnostics[k]) for k in ("rhat_max", "ess_bulk_min", "divergences", "acceptance")}
+        out["diagnostics"] = {
+            k: float(fit.diagnostics[k])
+            for k in ("rhat_max", "ess_bulk_min", "divergences", "acceptance")
+        }
         out["timesteps"] = int(np.asarray(traj.active).sum())
         return out
 
@@ -96,7 +108,9 @@ def make_recovery(config: RecoveryConfig):
             "config": dataclasses.asdict(config),
             "coverage": {n: float(np.mean([row["covered"][n] for row in rows])) for n in names},
             "coverage_all": float(np.mean([v for row in rows for v in row["covered"].values()])),
-            "mean_abs_error": {n: float(np.mean([row["abs_error"][n] for row in rows])) for n in names},
+            "mean_abs_error": {
+                n: float(np.mean([row["abs_error"][n] for row in rows])) for n in names
+            },
             "rhat_max": max(row["diagnostics"]["rhat_max"] for row in rows),
             "divergences_max": max(row["diagnostics"]["divergences"] for row in rows),
             "rows": rows,

@@ -8,8 +8,12 @@ from excavator_jax import bc, demos, evaluate, policies
 
 
 def test_bc_from_demos_acts_within_the_mask(env, scenarios, tmp_path):
-    recorded = demos.collect_demos(policies.random_policy(), scenarios[:4], 0, env=env, progress=False)
-    out = bc.train_bc_from_demos(recorded, str(tmp_path / "bc"), grid="none", seed=0, progress=False)
+    recorded = demos.collect_demos(
+        policies.random_policy(), scenarios[:4], 0, env=env, progress=False
+    )
+    out = bc.train_bc_from_demos(
+        recorded, str(tmp_path / "bc"), grid="none", seed=0, progress=False
+    )
     json.dumps(out)
     assert set(out) == {"best", "table"} and len(out["table"]) == 1
     policy = policies.policy_from_spec(f"bc:{tmp_path / 'bc'}", env)

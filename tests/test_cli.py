@@ -12,10 +12,34 @@ def test_scenarios_demos_fit(tmp_path, capsys):
     s, d, f = (str(tmp_path / n) for n in ("s.npz", "d.npz", "fit.json"))
     assert main(["scenarios", "--n", "3", "--seed", "4", "--out", s]) == 0
     assert main(["demos", "--scenarios", s, "--policy", "random", "--seed", "1", "--out", d]) == 0
-    assert main(["fit", "--demos", d, "--out", f, "--chains", "2", "--warmup", "100", "--samples", "100"]) == 0
+    assert (
+        main(
+            [
+                "fit",
+                "--demos",
+                d,
+                "--out",
+                f,
+                "--chains",
+                "2",
+                "--warmup",
+                "100",
+                "--samples",
+                "100",
+            ]
+        )
+        == 0
+    )
     record = json.loads(open(f).read())
     assert list(record) == ["modules", "params", "posterior", "diagnostics", "timing_s", "data"]
-    assert set(record["diagnostics"]) >= {"rhat_max", "ess_bulk_min", "divergences", "chains", "warmup", "samples"}
+    assert set(record["diagnostics"]) >= {
+        "rhat_max",
+        "ess_bulk_min",
+        "divergences",
+        "chains",
+        "warmup",
+        "samples",
+    }
     assert set(record["timing_s"]) == {"features", "compile", "sampling", "total"}
     assert record["data"]["episodes"] == 3
     assert os.path.exists(str(tmp_path / "fit_traces.png"))

@@ -10,7 +10,9 @@ from excavator_jax import policies
 
 @pytest.fixture(scope="module")
 def recorded(env, scenarios):
-    return demos_lib.collect_demos(policies.random_policy(), scenarios[:4], 7, env=env, progress=False)
+    return demos_lib.collect_demos(
+        policies.random_policy(), scenarios[:4], 7, env=env, progress=False
+    )
 
 
 def _leaves(d):
@@ -65,7 +67,11 @@ def _rewrite(tmp_path, recorded, **changes):
 def test_bad_files_get_clear_errors(tmp_path, recorded):
     actions = recorded.actions.copy()
     ep, ts = 1, 0
-    forbidden = int(np.flatnonzero(~recorded.masks[ep, ts])[0]) if not recorded.masks[ep, ts].all() else None
+    forbidden = (
+        int(np.flatnonzero(~recorded.masks[ep, ts])[0])
+        if not recorded.masks[ep, ts].all()
+        else None
+    )
     if forbidden is not None:
         actions[ep, ts] = forbidden
         with pytest.raises(ValueError, match="episode 1, timestep 0 was not allowed"):

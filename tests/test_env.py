@@ -24,7 +24,9 @@ def test_api_shape(env, scenarios, reset_fn):
 
 @settings(max_examples=4, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1))
-def test_random_masked_episodes_respect_invariants(env, scenarios, reset_fn, random_rollout_fn, seed):
+def test_random_masked_episodes_respect_invariants(
+    env, scenarios, reset_fn, random_rollout_fn, seed
+):
     states = reset_fn(scenarios)
     final, (qpos, t, done, success, collided, actions) = random_rollout_fn(
         states, jax.random.key(seed)

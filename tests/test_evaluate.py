@@ -24,13 +24,24 @@ def test_wilson_interval_known_values():
 
 @pytest.fixture(scope="module")
 def random_eval(env, scenarios):
-    return evaluate.evaluate(policies.random_policy(), scenarios, 3, env=env, chunk_size=8, progress=False)
+    return evaluate.evaluate(
+        policies.random_policy(), scenarios, 3, env=env, chunk_size=8, progress=False
+    )
 
 
 def test_summary_has_the_contract_keys(random_eval):
     summary, results = random_eval
-    for key in ("policy", "n_episodes", "success_rate", "success_ci95", "collision_rate",
-                "timeout_rate", "path_length_m", "decisions", "timing_s"):
+    for key in (
+        "policy",
+        "n_episodes",
+        "success_rate",
+        "success_ci95",
+        "collision_rate",
+        "timeout_rate",
+        "path_length_m",
+        "decisions",
+        "timing_s",
+    ):
         assert key in summary
     assert summary["n_episodes"] == 8
     outcomes = results.success.astype(int) + results.collided + results.timed_out
@@ -41,14 +52,19 @@ def test_summary_has_the_contract_keys(random_eval):
 
 def test_deterministic_across_chunk_sizes(env, scenarios, random_eval):
     _, a = random_eval
-    _, b = evaluate.evaluate(policies.random_policy(), scenarios, 3, env=env, chunk_size=3, progress=False)
+    _, b = evaluate.evaluate(
+        policies.random_policy(), scenarios, 3, env=env, chunk_size=3, progress=False
+    )
     assert evaluate.episodes_csv(a) == evaluate.episodes_csv(b)
 
 
 def test_cli_evaluate_writes_json_and_csv(tmp_path, capsys):
     s, e = str(tmp_path / "s.npz"), str(tmp_path / "e.json")
     assert main(["scenarios", "--n", "3", "--out", s]) == 0
-    assert main(["evaluate", "--policy", "random", "--scenarios", s, "--out", e, "--chunk-size", "2"]) == 0
+    assert (
+        main(["evaluate", "--policy", "random", "--scenarios", s, "--out", e, "--chunk-size", "2"])
+        == 0
+    )
     summary = json.loads(open(e).read())
     assert summary["n_episodes"] == 3 and summary["policy"] == "random"
     rows = open(str(tmp_path / "e_episodes.csv")).read().splitlines()
@@ -73,7 +89,9 @@ def test_two_forced_devices_match_one(tmp_path):
     )
     env = dict(os.environ, EXCAVATOR_JAX_CACHE="off")
     out = [
-        subprocess.run([sys.executable, "-c", script, k], capture_output=True, text=True, env=env, check=True).stdout
+        subprocess.run(
+            [sys.executable, "-c", script, k], capture_output=True, text=True, env=env, check=True
+        ).stdout
         for k in ("1", "2")
     ]
     assert out[0] == out[1] and out[0].count("\n") == 5

@@ -15,7 +15,9 @@ THETA = {"r": np.array([0.4, 0.6]), "gamma": np.array([0.6, 0.8]), "eta": 0.1}
 @pytest.fixture(scope="module")
 def small_demos(env, scenarios):
     """Four short random-policy episodes (the demos' own validity is checked in test_demos)."""
-    return demos_lib.collect_demos(policies.random_policy(), scenarios[:4], 0, env=env, progress=False)
+    return demos_lib.collect_demos(
+        policies.random_policy(), scenarios[:4], 0, env=env, progress=False
+    )
 
 
 def test_first_crossing_interpolates_and_caps():
@@ -47,7 +49,9 @@ def test_spatial_distance_of_noop_is_the_current_distance(env, scenarios):
     spatial, temporal = features.lookahead(env, q, s, 0)
     bucket = ex.arm_points(q, env.arm)[3]
     poses = env.poses(s, env.config.decision_dt)
-    rock = float(jnp.linalg.norm(bucket - poses.rock_centre) - poses.rock_radius - env.arm.bucket_radius)
+    rock = float(
+        jnp.linalg.norm(bucket - poses.rock_centre) - poses.rock_radius - env.arm.bucket_radius
+    )
     assert float(spatial[ex.NOOP, 0]) == pytest.approx(max(rock, 0.0), abs=1e-4)
     assert np.all(np.asarray(temporal) >= 0) and np.all(np.asarray(temporal) <= 9.0)
     # Moving towards the dump area shortens the spatial distance to it for some action.

@@ -16,7 +16,9 @@ def _load():
 
 def test_known_theta_is_recovered_from_environment_demos():
     rec = _load()
-    config = rec.RecoveryConfig(thetas=1, episodes=10, chains=2, warmup=150, samples=150, interval=0.99)
+    config = rec.RecoveryConfig(
+        thetas=1, episodes=10, chains=2, warmup=150, samples=150, interval=0.99
+    )
     result = rec.make_recovery(config)()
     row = result["rows"][0]
     assert row["timesteps"] > 300

@@ -44,8 +44,10 @@ def test_constraints_hold_for_every_drawn_scenario(env, scenarios, reset_fn):
         assert d_rock.min() >= cfg.rover_path_clearance - 1e-3
         assert d_machine.min() >= cfg.rover_path_clearance - 1e-3
         assert d_rock[0] >= cfg.rover_min_distance - 1e-3
-        for (c, h) in collision.truck_box_poses(env.poses(s, 0.0), objects):
-            d_truck = np.linalg.norm(rover - np.asarray(c[:2]), axis=-1) - np.hypot(*h[:2]) - rover_r
+        for c, h in collision.truck_box_poses(env.poses(s, 0.0), objects):
+            d_truck = (
+                np.linalg.norm(rover - np.asarray(c[:2]), axis=-1) - np.hypot(*h[:2]) - rover_r
+            )
             assert d_truck.min() >= cfg.rover_path_clearance - 1e-3
         # The rover crosses the workspace.
         assert np.linalg.norm(rover, axis=-1).min() <= cfg.rover_offset[1] + 1e-3
@@ -60,7 +62,9 @@ def test_constraints_hold_for_every_drawn_scenario(env, scenarios, reset_fn):
     for i in range(len(scenarios)):
         s = scenarios[i]
         poses = env.poses(s, 0.0)
-        dump = poses.truck_centre + collision.rotate_z(jnp.asarray(objects.dump_centre), poses.truck_yaw)
+        dump = poses.truck_centre + collision.rotate_z(
+            jnp.asarray(objects.dump_centre), poses.truck_yaw
+        )
         az = np.arctan2(dump[1], dump[0])
         q = np.stack([np.full(bb.size, az), bb.ravel(), kk.ravel()], -1)
         pts = ex.arm_points(jnp.asarray(q, jnp.float32), env.arm)

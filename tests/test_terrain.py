@@ -42,7 +42,7 @@ def test_bilinear_query_hits_the_grid_nodes(i, j):
 
 def test_height_query_is_differentiable():
     h = gen(3)
-    f = lambda xy: terrain.height_at(h, xy, CFG)  # noqa: E731
+    f = lambda xy: terrain.height_at(h, xy, CFG)
     xy = jnp.array([5.13, -4.27])
     g = jax.grad(f)(xy)
     eps = 1e-3
