@@ -178,7 +178,23 @@ def make_features_fn(env: Env, config: LookaheadConfig = LookaheadConfig(kinemat
     return features
 
 
+def make_rows_features_fn(env: Env, config: LookaheadConfig = LookaheadConfig(kinematics="mjx")):
+    """``f(qpos (M, 3), t (M,), scenarios (M,)) -> (spatial, temporal)`` of ``(M, 7, K)``.
+
+    One row per state, each with its own scenario: the layout for demonstration sets, where only
+    the recorded (non-padding) timesteps need features.
+    """
+
+    def features(qpos, t, scenarios):
+        return jax.vmap(lambda q, tt, s: lookahead(env, q, s, tt, config))(qpos, t, scenarios)
+
+    return features
+
+
 _FEATURE_FNS: dict = {}
+
+#: Rows are padded to a multiple of this, so datasets of similar size share one compilation.
+_ROW_BLOCK = 512
 
 
 def features_of_demos(
@@ -186,23 +202,38 @@ def features_of_demos(
     env: Env | None = None,
     config: LookaheadConfig = LookaheadConfig(kinematics="mjx"),
 ) -> FeatureDataset:
-    """The ``FeatureDataset`` of a demonstration set (one jitted call, cached per settings)."""
+    """The ``FeatureDataset`` of a demonstration set, in one jitted call (cached per settings).
+
+    Only recorded timesteps are computed; padding timesteps hold zeros (and ``valid`` False).
+    """
+    import numpy as np
+
     from excavator_jax.env import default_env
 
     env = env or default_env()
     key = (id(env), config)
     if key not in _FEATURE_FNS:
-        _FEATURE_FNS[key] = (env, jax.jit(make_features_fn(env, config)))
+        _FEATURE_FNS[key] = (env, jax.jit(make_rows_features_fn(env, config)))
     fn = _FEATURE_FNS[key][1]
-    num_t = demos.actions.shape[1]
-    t = jnp.broadcast_to(jnp.arange(num_t, dtype=jnp.int32), demos.actions.shape)
-    spatial, temporal = fn(jnp.asarray(demos.qpos[:, :num_t]), t, demos.scenarios)
+    valid = np.asarray(demos.valid)
+    episode, step = np.nonzero(valid)
+    rows = int(np.ceil(max(episode.size, 1) / _ROW_BLOCK) * _ROW_BLOCK)
+    episode_p, step_p = np.resize(episode, rows), np.resize(step, rows)
+    scenarios = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[episode_p]), demos.scenarios)
+    spatial_rows, temporal_rows = fn(
+        jnp.asarray(demos.qpos[episode_p, step_p]), jnp.asarray(step_p, jnp.int32), scenarios
+    )
+    shape = valid.shape + tuple(spatial_rows.shape[1:])
+    spatial = np.zeros(shape, np.float32)
+    temporal = np.zeros(shape, np.float32)
+    spatial[episode, step] = np.asarray(spatial_rows)[: episode.size]
+    temporal[episode, step] = np.asarray(temporal_rows)[: episode.size]
     return FeatureDataset(
         spatial=spatial,
         temporal=temporal,
-        mask=jnp.asarray(demos.masks),
-        actions=jnp.asarray(demos.actions),
-        valid=jnp.asarray(demos.valid),
+        mask=np.asarray(demos.masks),
+        actions=np.asarray(demos.actions),
+        valid=valid,
     )
 
 
@@ -284,5 +315,6 @@ __all__ = [
     "features_of_states",
     "lookahead",
     "make_features_fn",
+    "make_rows_features_fn",
     "make_scene_log_likelihood",
 ]
