@@ -132,6 +132,24 @@ def _cmd_evaluate(args) -> None:
     )
 
 
+def _cmd_train_bc(args) -> None:
+    from excavator_jax import bc, demos, fileio
+
+    parent = os.path.dirname(os.path.abspath(args.out))
+    fileio.check_writable(os.path.join(parent, "x"))
+    if os.path.exists(args.out) and not os.path.isdir(args.out):
+        raise ValueError(f"--out: {args.out!r} exists and is not a folder")
+    recorded = demos.load_demos(args.demos)
+    os.makedirs(args.out, exist_ok=True)
+    grid = bc.train_bc_from_demos(recorded, args.out, grid=args.grid, seed=args.seed)
+    fileio.write_json(os.path.join(args.out, "grid.json"), grid)
+    best = grid["best"]
+    print(
+        f"BC width {best['width']} depth {best['depth']} dropout {best['dropout']} lr "
+        f"{best['learning_rate']:g}: val. accuracy {best['val_accuracy']:.3f}; saved to {args.out}"
+    )
+
+
 def _cmd_reproduce(args) -> None:
     from excavator_jax import reproduce
 
@@ -245,6 +263,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--chunk-size", type=_positive_int, default=256, help="episodes per jitted call")
     p.add_argument("--greedy", action="store_true", help="IRL/BC act by argmax instead of sampling")
     p.set_defaults(func=_cmd_evaluate)
+
+    p = sub.add_parser("train-bc", help="train the behaviour-cloning baseline (grid search)")
+    p.add_argument("--demos", required=True, help="demonstration .npz")
+    p.add_argument("--out", required=True, help="checkpoint folder (policy spec bc:DIR)")
+    p.add_argument(
+        "--grid",
+        choices=("paper", "quick", "none"),
+        default="paper",
+        help="paper: the 81-configuration grid; quick: 4 configurations; none: the paper's choice",
+    )
+    p.add_argument("--seed", type=_seed, default=0)
+    p.set_defaults(func=_cmd_train_bc)
 
     p = sub.add_parser("reproduce", help="the paper's protocol end to end, with a report")
     p.add_argument("--out", default="results", help="output folder (default results/)")

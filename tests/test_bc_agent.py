@@ -23,3 +23,24 @@ def test_bc_from_demos_acts_within_the_mask(env, scenarios, tmp_path):
     assert np.all(chosen[again.valid])
     summary, _ = evaluate.evaluate(policy, scenarios[4:6], 1, env=env, progress=False)
     assert summary["n_episodes"] == 2
+
+
+def test_cli_train_bc(env, scenarios, tmp_path, capsys):
+    from excavator_jax.cli import main
+
+    recorded = demos.collect_demos(
+        policies.random_policy(), scenarios[:3], 2, env=env, progress=False
+    )
+    path = str(tmp_path / "d.npz")
+    demos.save_demos(path, recorded)
+    out = str(tmp_path / "bc")
+    assert main(["train-bc", "--demos", path, "--out", out, "--grid", "none"]) == 0
+    grid = json.loads(open(tmp_path / "bc" / "grid.json").read())
+    assert set(grid) == {"best", "table"}
+    assert policies.policy_from_spec(f"bc:{out}", env).name == "bc"
+    assert (
+        main(["train-bc", "--demos", str(tmp_path / "absent.npz"), "--out", str(tmp_path / "b2")])
+        == 2
+    )
+    assert "no such file" in capsys.readouterr().err
+    assert not (tmp_path / "b2").exists()
