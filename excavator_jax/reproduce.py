@@ -268,16 +268,21 @@ def reproduce(
 
 
 def _figures(out_dir, env, test, lhs, paper, lhs_eval, agents, seed):
+    # Re-record the evaluation episodes with the evaluation's own keys (same seed, same episode
+    # indices), so the figures show the very episodes the tables count.
+    recorded = {
+        name: demos_lib.collect_demos(agents[name], test, seed, env=env, progress=False)
+        for name in ("expert", "irl")
+    }
     # Figure 3: expert vs IRL in one evaluation episode both agents finish.
     both = [
-        i for i in range(len(test)) if paper["expert"]["success"][i] and paper["irl"]["success"][i]
+        i for i in range(len(test)) if recorded["expert"].success[i] and recorded["irl"].success[i]
     ]
     index = both[0] if both else 0
-    one = test[index : index + 1]
-    paths = {}
-    for name in ("expert", "irl"):
-        d = demos_lib.collect_demos(agents[name], one, seed, progress=False)
-        paths[name] = plots.bucket_path(env, d.qpos[0], int(d.lengths[0]))
+    paths = {
+        name: plots.bucket_path(env, d.qpos[index], int(d.lengths[index]))
+        for name, d in recorded.items()
+    }
     plots.plot_trajectories(
         env,
         test[index],
@@ -285,16 +290,12 @@ def _figures(out_dir, env, test, lhs, paper, lhs_eval, agents, seed):
         os.path.join(out_dir, "fig_trajectories.png"),
         f"evaluation episode {index}",
     )
-    # Figure 4: IRL failures (timeouts first: the paper's failure mode).
-    failed = [i for i in range(len(test)) if not paper["irl"]["success"][i]][:4]
+    # Figure 4: IRL failures.
+    d = recorded["irl"]
     cases = []
-    if failed:
-        idx = np.asarray(failed)
-        d = demos_lib.collect_demos(agents["irl"], test[idx], seed, progress=False)
-        for j, i in enumerate(failed):
-            n = int(d.lengths[j])
-            outcome = "collision" if d.collided[j] else "timeout"
-            cases.append((test[i], d.qpos[j, :n], f"episode {i}: {outcome}"))
+    for i in [i for i in range(len(test)) if not d.success[i]][:4]:
+        outcome = "collision" if d.collided[i] else "timeout"
+        cases.append((test[i], d.qpos[i, : int(d.lengths[i])], f"episode {i}: {outcome}"))
     plots.plot_failures(env, cases, os.path.join(out_dir, "fig_failures.png"))
     # Success against scene difficulty on the LHS episodes.
     rock_r = np.hypot(lhs.rock_xy[:, 0], lhs.rock_xy[:, 1])
