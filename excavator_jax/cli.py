@@ -113,18 +113,18 @@ def _cmd_fit(args) -> None:
 
 
 def _cmd_evaluate(args) -> None:
-    from excavator_jax import evaluate, fileio, policies, scenarios
+    from excavator_jax import evaluation, fileio, policies, scenarios
     from excavator_jax.env import default_env
 
     fileio.check_writable(args.out)
     batch = scenarios.load_scenarios(args.scenarios)
     env = default_env()
     policy = policies.policy_from_spec(args.policy, env, greedy=args.greedy)
-    summary, results = evaluate.evaluate(
+    summary, results = evaluation.evaluate(
         policy, batch, args.seed, env=env, chunk_size=args.chunk_size
     )
     summary["policy"] = args.policy
-    csv_path = evaluate.write_evaluation(args.out, summary, results)
+    csv_path = evaluation.write_evaluation(args.out, summary, results)
     lo, hi = summary["success_ci95"]
     print(
         f"{args.policy}: success {summary['success_rate']:.1%} (95% CI {lo:.1%}-{hi:.1%}) on "

@@ -29,7 +29,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from excavator_jax import demos as demos_lib
-from excavator_jax import evaluate, features, fileio, inference, plots, policies
+from excavator_jax import evaluation, features, fileio, inference, plots, policies
 from excavator_jax.env import default_env
 from excavator_jax.modules import default_modules
 from excavator_jax.scenarios import load_scenarios, paper_split, sample_scenarios, save_scenarios
@@ -133,12 +133,12 @@ def _timed(stages: _Stages, name: str, bar: tqdm):
 def _eval_json(stages, name, policy, scenarios, seed, env, config):
     path = stages.path(f"eval_{name}.json")
     if not os.path.exists(path):
-        summary, results = evaluate.evaluate(
+        summary, results = evaluation.evaluate(
             policy, scenarios, seed, env=env, chunk_size=config.chunk_size
         )
         summary["timing_s"] = {"total": round(summary["timing_s"]["total"], 3)}
         summary["success"] = results.success.astype(int).tolist()
-        evaluate.write_evaluation(path, summary, results)
+        evaluation.write_evaluation(path, summary, results)
     with open(path) as f:
         return json.load(f)
 

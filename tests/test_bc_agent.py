@@ -4,7 +4,7 @@ import json
 
 import numpy as np
 
-from excavator_jax import bc, demos, evaluate, policies
+from excavator_jax import bc, demos, evaluation, policies
 
 
 def test_bc_from_demos_acts_within_the_mask(env, scenarios, tmp_path):
@@ -21,7 +21,7 @@ def test_bc_from_demos_acts_within_the_mask(env, scenarios, tmp_path):
     again = demos.collect_demos(policy, scenarios[4:6], 1, env=env, progress=False)
     chosen = np.take_along_axis(again.masks, again.actions[..., None], -1)[..., 0]
     assert np.all(chosen[again.valid])
-    summary, _ = evaluate.evaluate(policy, scenarios[4:6], 1, env=env, progress=False)
+    summary, _ = evaluation.evaluate(policy, scenarios[4:6], 1, env=env, progress=False)
     assert summary["n_episodes"] == 2
 
 

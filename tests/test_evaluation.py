@@ -7,7 +7,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from excavator_jax import evaluate, policies
+from excavator_jax import evaluation, policies
 from excavator_jax.cli import main
 
 
@@ -16,15 +16,15 @@ def test_wilson_interval_known_values():
 
     for k, n in [(22, 30), (9, 30), (730, 1000)]:
         ref = binomtest(k, n).proportion_ci(method="wilson")
-        lo, hi = evaluate.wilson_interval(k, n)
+        lo, hi = evaluation.wilson_interval(k, n)
         assert lo == pytest.approx(ref.low, abs=1e-9) and hi == pytest.approx(ref.high, abs=1e-9)
-    assert evaluate.wilson_interval(0, 10)[0] == 0.0
-    assert evaluate.wilson_interval(10, 10)[1] == pytest.approx(1.0)
+    assert evaluation.wilson_interval(0, 10)[0] == 0.0
+    assert evaluation.wilson_interval(10, 10)[1] == pytest.approx(1.0)
 
 
 @pytest.fixture(scope="module")
 def random_eval(env, scenarios):
-    return evaluate.evaluate(
+    return evaluation.evaluate(
         policies.random_policy(), scenarios, 3, env=env, chunk_size=8, progress=False
     )
 
@@ -52,10 +52,10 @@ def test_summary_has_the_contract_keys(random_eval):
 
 def test_deterministic_across_chunk_sizes(env, scenarios, random_eval):
     _, a = random_eval
-    _, b = evaluate.evaluate(
+    _, b = evaluation.evaluate(
         policies.random_policy(), scenarios, 3, env=env, chunk_size=3, progress=False
     )
-    assert evaluate.episodes_csv(a) == evaluate.episodes_csv(b)
+    assert evaluation.episodes_csv(a) == evaluation.episodes_csv(b)
 
 
 def test_cli_evaluate_writes_json_and_csv(tmp_path, capsys):
@@ -80,11 +80,11 @@ def test_two_forced_devices_match_one(tmp_path):
             os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
         import jax
         import excavator_jax as ex
-        from excavator_jax import evaluate, policies
+        from excavator_jax import evaluation, policies
         assert len(jax.devices()) == int(sys.argv[1])
         sc = ex.sample_scenarios(4, seed=5)
-        _, res = evaluate.evaluate(policies.random_policy(), sc, 1, chunk_size=4, progress=False)
-        print(evaluate.episodes_csv(res), end="")
+        _, res = evaluation.evaluate(policies.random_policy(), sc, 1, chunk_size=4, progress=False)
+        print(evaluation.episodes_csv(res), end="")
         """
     )
     env = dict(os.environ, EXCAVATOR_JAX_CACHE="off")
