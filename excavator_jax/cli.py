@@ -77,31 +77,18 @@ def _cmd_demos(args) -> None:
 
 
 def _cmd_fit(args) -> None:
-    import time
-
     from excavator_jax import demos, features, fileio, inference
-    from excavator_jax.modules import default_modules
 
     fileio.check_writable(args.out)
-    start = time.perf_counter()
     recorded = demos.load_demos(args.demos)
-    t0 = time.perf_counter()
-    dataset = features.features_of_demos(recorded)
-    dataset = type(dataset)(*(__import__("numpy").asarray(x) for x in dataset))
-    t_features = time.perf_counter() - t0
-    modules = default_modules()
-    result = inference.fit_nuts(
-        dataset,
-        modules,
+    result, record = features.fit_demos(
+        recorded,
         chains=args.chains,
         warmup=args.warmup,
         samples=args.samples,
         seed=args.seed,
         sample_eta=args.sample_eta,
     )
-    timing = dict(result.timing, features=t_features, total=time.perf_counter() - start)
-    result = result._replace(timing=timing)
-    record = inference.fit_to_json(result, modules, inference.data_info(dataset))
     fileio.write_json(args.out, record)
     traces = _beside(args.out, "_traces.png")
     inference.plot_traces(result, traces)

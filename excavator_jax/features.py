@@ -313,8 +313,37 @@ __all__ = [
     "LookaheadConfig",
     "features_of_demos",
     "features_of_states",
+    "fit_demos",
     "lookahead",
     "make_features_fn",
     "make_rows_features_fn",
     "make_scene_log_likelihood",
 ]
+
+
+def fit_demos(demos: Demos, modules=None, *, env: Env | None = None, **nuts_kwargs):
+    """Features of a demonstration set, then the NUTS fit, timed as the fit JSON reports it.
+
+    Args:
+      demos: a demonstration set.
+      modules: the reward's modules (the paper's two if None).
+      env: the environment (the default one if None).
+      **nuts_kwargs: passed to ``inference.fit_nuts`` (chains, warmup, samples, seed, ...).
+
+    Returns:
+      ``(FitResult, record)`` where ``record`` is the fit JSON (``inference.fit_to_json``) with
+      ``timing_s.features`` and ``timing_s.total`` covering the feature computation too.
+    """
+    import time
+
+    from excavator_jax import inference
+    from excavator_jax.modules import default_modules
+
+    modules = tuple(default_modules() if modules is None else modules)
+    start = time.perf_counter()
+    dataset = features_of_demos(demos, env)
+    t_features = time.perf_counter() - start
+    result = inference.fit_nuts(dataset, modules, **nuts_kwargs)
+    timing = dict(result.timing, features=t_features, total=time.perf_counter() - start)
+    result = result._replace(timing=timing)
+    return result, inference.fit_to_json(result, modules, inference.data_info(dataset))

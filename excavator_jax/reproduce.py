@@ -31,7 +31,6 @@ from tqdm.auto import tqdm
 from excavator_jax import demos as demos_lib
 from excavator_jax import evaluation, features, fileio, inference, plots, policies
 from excavator_jax.env import default_env
-from excavator_jax.modules import default_modules
 from excavator_jax.scenarios import load_scenarios, paper_split, sample_scenarios, save_scenarios
 
 
@@ -181,13 +180,9 @@ def reproduce(
     with _timed(stages, "fit", bar):
         fit_path = stages.path("fit.json")
         if not os.path.exists(fit_path):
-            t0 = time.perf_counter()
-            dataset = features.features_of_demos(recorded, env)
-            dataset = type(dataset)(*(np.asarray(x) for x in dataset))
-            t_features = time.perf_counter() - t0
-            result = inference.fit_nuts(
-                dataset,
-                default_modules(),
+            result, record = features.fit_demos(
+                recorded,
+                env=env,
                 chains=config.chains,
                 warmup=config.warmup,
                 samples=config.samples,
@@ -195,9 +190,6 @@ def reproduce(
                 progress=progress,
                 sample_eta=True,
             )
-            timing = dict(result.timing, features=t_features, total=time.perf_counter() - t0)
-            result = result._replace(timing=timing)
-            record = inference.fit_to_json(result, default_modules(), inference.data_info(dataset))
             inference.plot_traces(result, os.path.join(out_dir, "fig_traces.png"))
             fileio.write_json(fit_path, record)
         with open(fit_path) as f:
