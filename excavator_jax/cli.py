@@ -32,14 +32,23 @@ def _positive_int(text: str) -> int:
     return value
 
 
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer seed, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative seed, got {value}")
-    return value
+def _non_negative_int(what: str):
+    """An argparse type for a non-negative integer, naming ``what`` in its errors."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer {what}, got {text!r}") from None
+        if value < 0:
+            raise argparse.ArgumentTypeError(f"expected a non-negative {what}, got {value}")
+        return value
+
+    return parse
+
+
+_seed = _non_negative_int("seed")
+_index = _non_negative_int("scenario index")
 
 
 def _cmd_scenarios(args) -> None:
@@ -148,16 +157,6 @@ def _cmd_reproduce(args) -> None:
         f"episodes; wrote {args.out}/results.json and {args.out}/report.md "
         f"({results['timing_s']['total']:.0f} s)"
     )
-
-
-def _index(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a scenario index, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative scenario index, got {value}")
-    return value
 
 
 def _cmd_teleop(args) -> None:
