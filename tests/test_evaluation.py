@@ -19,7 +19,7 @@ def test_wilson_interval_known_values():
         lo, hi = evaluation.wilson_interval(k, n)
         assert lo == pytest.approx(ref.low, abs=1e-9) and hi == pytest.approx(ref.high, abs=1e-9)
     assert evaluation.wilson_interval(0, 10)[0] == 0.0
-    assert evaluation.wilson_interval(10, 10)[1] == pytest.approx(1.0)
+    assert evaluation.wilson_interval(10, 10)[1] == 1.0
 
 
 @pytest.fixture(scope="module")

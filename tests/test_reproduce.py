@@ -1,0 +1,36 @@
+"""`excavator-jax reproduce --quick` end to end: every stage, every output, and a resumed rerun."""
+
+import json
+import os
+
+from excavator_jax.cli import main
+
+
+def test_reproduce_quick_writes_results_report_and_resumes(tmp_path, capsys):
+    out = str(tmp_path / "results")
+    assert main(["reproduce", "--quick", "--out", out]) == 0
+    results = json.loads(open(os.path.join(out, "results.json")).read())
+    assert list(results) == ["protocol", "paper", "lhs", "fit", "bc_grid", "timing_s", "versions"]
+    assert set(results["paper"]) == {"irl", "bc", "expert"} == set(results["lhs"])
+    for summary in results["paper"].values():
+        assert summary["n_episodes"] == 30
+        lo, hi = summary["success_ci95"]
+        assert 0.0 <= lo <= summary["success_rate"] <= hi <= 1.0
+    assert results["protocol"]["train_episodes"] == 40
+    assert set(results["bc_grid"]) == {"best", "table"}
+    report = open(os.path.join(out, "report.md")).read()
+    for figure in (
+        "fig_traces.png",
+        "fig_trajectories.png",
+        "fig_failures.png",
+        "fig_difficulty.png",
+    ):
+        assert figure in report and os.path.exists(os.path.join(out, figure))
+    # Every success rate in the report's paper table comes from this run.
+    assert f"{results['paper']['irl']['success_rate']:.0%}" in report
+    # A rerun with the same arguments continues from the finished stages: same results.
+    assert main(["reproduce", "--quick", "--out", out]) == 0
+    again = json.loads(open(os.path.join(out, "results.json")).read())
+    for key in ("protocol", "paper", "lhs", "fit", "bc_grid"):
+        assert again[key] == results[key]
+    assert again["timing_s"]["total"] < results["timing_s"]["total"]
