@@ -22,33 +22,25 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{self.prog}: {message}")
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
-
-
-def _non_negative_int(what: str):
-    """An argparse type for a non-negative integer, naming ``what`` in its errors."""
+def _int_at_least(minimum: int, what: str):
+    """An argparse type for an integer ``>= minimum``, naming ``what`` in its errors."""
+    kind = "positive" if minimum == 1 else "non-negative"
 
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected an integer {what}, got {text!r}") from None
-        if value < 0:
-            raise argparse.ArgumentTypeError(f"expected a non-negative {what}, got {value}")
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"expected a {kind} {what}, got {value}")
         return value
 
     return parse
 
 
-_seed = _non_negative_int("seed")
-_index = _non_negative_int("scenario index")
+_positive_int = _int_at_least(1, "count")
+_seed = _int_at_least(0, "seed")
+_index = _int_at_least(0, "scenario index")
 
 
 def _cmd_scenarios(args) -> None:
