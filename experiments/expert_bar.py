@@ -1,7 +1,7 @@
 """The expert's bar: success, collisions, timeouts and episode lengths of its demonstrations.
 
-Rolls the expert (``excavator_jax.expert``) out with a jitted ``lax.scan`` over the episode's
-150 decisions under ``vmap`` over a chunk of episodes, on the paper's 40 training scenarios
+Rolls the expert (``excavator_jax.expert``) out with the library's chunked rollout
+(``demos.run_chunks``: a jitted ``lax.scan`` over 150 decisions under ``vmap`` over a chunk), on the paper's 40 training scenarios
 (``paper_split(0)[0]``) and on ``--n`` further LHS scenarios (``sample_scenarios(n, seed=1)``).
 The bar: success >= 95 % and a median episode of <= 60 decisions. The wall time of the 40 is
 measured after compilation.
@@ -19,11 +19,11 @@ import time
 from dataclasses import asdict, dataclass
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 import excavator_jax as ex
 from excavator_jax import collision
+from excavator_jax.demos import run_chunks
 from excavator_jax.expert import ExpertConfig, ExpertStyle, expert_policy
 
 
@@ -37,41 +37,6 @@ class BarConfig:
     lhs_seed: int = 1
     success_bar: float = 0.95
     median_bar: float = 60.0
-
-
-def make_rollout(env: ex.Env, policy):
-    """``rollout(scenarios, key) -> (final State, actions (T, B))``, jitted, for one chunk.
-
-    The scan skips the work of a decision once every episode of the chunk is done.
-    """
-    steps = env.config.max_decisions
-
-    def rollout(scenarios, key):
-        states = jax.vmap(env.reset)(scenarios)
-        batch = states.t.shape[0]
-        k_init, k_run = jax.random.split(key)
-        carry = jax.vmap(policy.init_fn)(states, jax.random.split(k_init, batch))
-
-        def decide(states, carry, k):
-            actions, carry = jax.vmap(policy.act_fn)(carry, states, jax.random.split(k, batch))
-            return jax.vmap(env.step)(states, actions), carry, actions
-
-        def body(loop, k):
-            states, carry = loop
-            states, carry, actions = jax.lax.cond(
-                jnp.all(states.done),
-                lambda s, c, k: (s, c, jnp.full((batch,), ex.NOOP, jnp.int32)),
-                decide,
-                states,
-                carry,
-                k,
-            )
-            return (states, carry), actions
-
-        (states, _), actions = jax.lax.scan(body, (states, carry), jax.random.split(k_run, steps))
-        return states, actions
-
-    return jax.jit(rollout)
 
 
 def summarise(final: ex.State) -> dict:
@@ -103,25 +68,22 @@ def make_run(
     style = ExpertStyle() if style is None else style
     expert = ExpertConfig() if expert is None else expert
     env = ex.make_env()
-    rollout = make_rollout(env, expert_policy(env, style, expert))
+    policy = expert_policy(env, style, expert)
 
-    def roll(scenarios, key):
-        finals = []
-        for start in range(0, len(scenarios), config.chunk):
-            part = scenarios[start : start + config.chunk]
-            size = len(part)
-            final, _ = rollout(_pad(part, config.chunk), jax.random.fold_in(key, start))
-            finals.append(jax.tree.map(lambda x, size=size: np.asarray(x)[:size], final))
+    def roll(scenarios, seed):
+        finals = [
+            jax.tree.map(np.asarray, final)
+            for _, _, final, _ in run_chunks(env, policy, scenarios, seed, config.chunk, False)
+        ]
         return jax.tree.map(lambda *xs: np.concatenate(xs), *finals)
 
     def run() -> dict:
-        key = jax.random.key(config.seed)
         train = ex.paper_split(0)[0]
         t0 = time.perf_counter()
-        jax.block_until_ready(rollout(_pad(train, config.chunk), key))
+        roll(train, config.seed)  # compiles the chunk's rollout
         compile_s = time.perf_counter() - t0
         t0 = time.perf_counter()
-        final = roll(train, key)
+        final = roll(train, config.seed)
         wall_40 = time.perf_counter() - t0
         out = {
             "config": asdict(config),
@@ -133,7 +95,7 @@ def make_run(
         if config.n:
             lhs = ex.sample_scenarios(config.n, seed=config.lhs_seed)
             t0 = time.perf_counter()
-            final = roll(lhs, jax.random.fold_in(key, 1))
+            final = roll(lhs, config.seed + 1)
             out["lhs"] = {**summarise(final), "wall_s": time.perf_counter() - t0}
         for name in ("train40", "lhs"):
             if name in out:
@@ -145,14 +107,6 @@ def make_run(
         return out
 
     return run
-
-
-def _pad(scenarios, size):
-    """Pad to ``size`` episodes with copies of the first, so that one compiled shape serves."""
-    pad = size - len(scenarios)
-    if pad <= 0:
-        return scenarios[:size]
-    return jax.tree.map(lambda x: np.concatenate([x, np.repeat(x[:1], pad, 0)]), scenarios)
 
 
 def main() -> None:

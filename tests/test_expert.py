@@ -17,11 +17,11 @@ from excavator_jax.expert import (
     ExpertConfig,
     ExpertStyle,
     candidate_plans,
-    expert_act_fn,
-    expert_init,
     expert_policy,
     expert_styles,
+    styled_expert_policy,
 )
+from excavator_jax.rollout import make_rollout_fn
 
 EPISODES = 4
 CONFIG = ExpertConfig()
@@ -35,37 +35,19 @@ def _style(**kw) -> ExpertStyle:
 
 @pytest.fixture(scope="module")
 def rollout_fn(env):
-    """``f(style, scenarios, key) -> (final, actions (T, B), masks (T, B, 7), live (T, B))``."""
-    act = expert_act_fn(env, CONFIG)
-    steps = env.config.max_decisions
+    """``f(style, scenarios, key) -> (final, actions (T, B), masks (T, B, 7), live (T, B))``.
+
+    The library's rollout with the style a traced argument, so every style shares one compile.
+    """
 
     @jax.jit
     @chex.assert_max_traces(n=1)
     def rollout(style, scenarios, key):
-        states = jax.vmap(env.reset)(scenarios)
-        batch = states.t.shape[0]
-        carry = jax.vmap(lambda s: expert_init(s, key, CONFIG))(states)
-
-        def decide(states, carry, k):
-            keys = jax.random.split(k, batch)
-            actions, carry = jax.vmap(act, in_axes=(None, 0, 0, 0))(style, carry, states, keys)
-            return jax.vmap(env.step)(states, actions), carry, actions
-
-        def body(loop, k):
-            states, carry = loop
-            before = states
-            states, carry, actions = jax.lax.cond(
-                jnp.all(states.done),
-                lambda s, c, k: (s, c, jnp.full((batch,), ex.NOOP, jnp.int32)),
-                decide,
-                states,
-                carry,
-                k,
-            )
-            return (states, carry), (actions, before.mask, ~before.done)
-
-        (final, _), trajectory = jax.lax.scan(body, (states, carry), jax.random.split(key, steps))
-        return (final, *trajectory)
+        policy = styled_expert_policy(env, [style], CONFIG)
+        batch = scenarios.rock_radius.shape[0]
+        keys = jax.random.split(key, batch)
+        final, traj = make_rollout_fn(env, policy)(scenarios, keys, jnp.arange(batch))
+        return final, traj.action.T, jnp.swapaxes(traj.mask, 0, 1), traj.active.T
 
     return rollout
 
