@@ -160,7 +160,11 @@ def dump_sdf(p: jax.Array, poses: ScenePoses, objects: ObjectGeometry) -> jax.Ar
 
 
 def object_clearances(
-    points: jax.Array, poses: ScenePoses, arm: ArmGeometry, objects: ObjectGeometry
+    points: jax.Array,
+    poses: ScenePoses,
+    arm: ArmGeometry,
+    objects: ObjectGeometry,
+    spheres: tuple[jax.Array, jax.Array] | None = None,
 ) -> jax.Array:
     """Signed clearance of the whole arm from the rock, the rover and the truck.
 
@@ -168,11 +172,12 @@ def object_clearances(
       points: ``(..., 4, 3)`` arm reference points (``scene.arm_points``).
       poses: object poses, leading axes broadcastable with ``points``' leading axes.
       arm, objects: geometry.
+      spheres: ``arm_spheres(points, arm)`` when the caller already has them.
 
     Returns:
       ``(..., 3)`` clearance in metres (rock, rover, truck); negative means penetration.
     """
-    centres, radii = arm_spheres(points, arm)
+    centres, radii = arm_spheres(points, arm) if spheres is None else spheres
 
     # Broadcast an object's leading axes over the arm's spheres: vectors and scalars.
     def vec(x):
@@ -217,9 +222,10 @@ def terrain_clearance(
     heights: jax.Array,
     arm: ArmGeometry,
     terrain_config: terrain_lib.TerrainConfig = terrain_lib.TerrainConfig(),
+    spheres: tuple[jax.Array, jax.Array] | None = None,
 ) -> jax.Array:
     """Lowest gap between the arm's spheres and the heightfield under them, ``(...)`` metres."""
-    centres, radii = arm_spheres(points, arm)
+    centres, radii = arm_spheres(points, arm) if spheres is None else spheres
     ground = terrain_lib.height_at(heights, centres[..., :2], terrain_config)
     return jnp.min(centres[..., 2] - radii - ground, -1)
 
@@ -240,6 +246,7 @@ def arm_clearances(
       heights: ``(rows, cols)`` terrain heights, metres.
       arm, objects, terrain_config: geometry.
     """
-    objs = object_clearances(points, poses, arm, objects)
-    ground = terrain_clearance(points, heights, arm, terrain_config)
+    spheres = arm_spheres(points, arm)
+    objs = object_clearances(points, poses, arm, objects, spheres)
+    ground = terrain_clearance(points, heights, arm, terrain_config, spheres)
     return jnp.concatenate([objs, ground[..., None]], axis=-1)

@@ -288,8 +288,8 @@ def _make_start_check(arm, objects, terrain_config):
             pts = arm_points(s.start_qpos, arm)
             # Terrain evaluated exactly at the arm's spheres (no grid): the margin covers the
             # grid's interpolation error.
-            objs = collision.object_clearances(pts, poses, arm, objects)
             centres, radii = collision.arm_spheres(pts, arm)
+            objs = collision.object_clearances(pts, poses, arm, objects, (centres, radii))
             ground = terrain.terrain_height(
                 s.terrain_seed, centres[:, 0], centres[:, 1], terrain_config
             )
