@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import sys
 import textwrap
 
@@ -100,6 +101,24 @@ def _cmd_fit(args) -> None:
     )
 
 
+def _spec_digest(spec: str) -> str:
+    """SHA-256 of the files a policy spec names (``irl:FILE``, ``bc:DIR``); empty for none."""
+    import hashlib
+
+    _, _, path = spec.partition(":")
+    digest = hashlib.sha256()
+    if os.path.isdir(path):
+        files = sorted(os.path.join(path, name) for name in os.listdir(path))
+    else:
+        files = [path] if os.path.isfile(path) else []
+    for name in files:
+        if os.path.isfile(name):
+            digest.update(os.path.basename(name).encode())
+            with open(name, "rb") as f:
+                digest.update(f.read())
+    return digest.hexdigest() if files else ""
+
+
 def _cmd_evaluate(args) -> None:
     from excavator_jax import evaluation, fileio, policies, scenarios
     from excavator_jax.env import default_env
@@ -108,11 +127,22 @@ def _cmd_evaluate(args) -> None:
     batch = scenarios.load_scenarios(args.scenarios)
     env = default_env()
     policy = policies.policy_from_spec(args.policy, env, greedy=args.greedy)
+    # Finished chunks wait here, so that a killed run resumes; removed once the outputs exist.
+    partial = args.out + ".partial"
+    stamp = {"spec": args.policy, "greedy": args.greedy, "files": _spec_digest(args.policy)}
     summary, results = evaluation.evaluate(
-        policy, batch, args.seed, env=env, chunk_size=args.chunk_size
+        policy,
+        batch,
+        args.seed,
+        env=env,
+        chunk_size=args.chunk_size,
+        slots=args.slots,
+        checkpoint=partial,
+        stamp=stamp,
     )
     summary["policy"] = args.policy
     csv_path = evaluation.write_evaluation(args.out, summary, results)
+    shutil.rmtree(partial, ignore_errors=True)
     lo, hi = summary["success_ci95"]
     print(
         f"{args.policy}: success {summary['success_rate']:.1%} (95% CI {lo:.1%}-{hi:.1%}) on "
@@ -238,7 +268,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenarios", required=True, help="scenario .npz")
     p.add_argument("--out", required=True, help="output .json (per-episode CSV beside it)")
     p.add_argument("--seed", type=_seed, default=0)
-    p.add_argument("--chunk-size", type=_positive_int, default=256, help="episodes per jitted call")
+    p.add_argument(
+        "--chunk-size",
+        type=_positive_int,
+        default=1024,
+        help="episodes per jitted call; a killed run resumes from the finished chunks",
+    )
+    p.add_argument("--slots", type=_positive_int, default=256, help="episodes stepped in parallel")
     p.add_argument("--greedy", action="store_true", help="IRL/BC act by argmax instead of sampling")
     p.set_defaults(func=_cmd_evaluate)
 

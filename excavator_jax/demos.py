@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from typing import Any, NamedTuple
 
 import jax
@@ -24,7 +25,7 @@ from tqdm.auto import tqdm
 from excavator_jax import fileio
 from excavator_jax.env import OBS_SIZE, Env, default_env
 from excavator_jax.policies import Policy
-from excavator_jax.rollout import episode_keys, make_rollout_fn
+from excavator_jax.rollout import episode_keys, make_pool_rollout_fn
 from excavator_jax.scenarios import FIELDS, Scenarios, validate_scenarios
 
 FORMAT_VERSION = 1
@@ -70,12 +71,76 @@ class Demos(NamedTuple):
 
 _ROLLOUTS: dict = {}
 
+#: Parallel slots of the episode pool (``rollout.make_pool_rollout_fn``) for large sets; small
+#: sets get the next power of two at or above their size, but at least ``MIN_SLOTS``, so that
+#: sets of similar size share one compiled function.
+SLOTS = 256
+MIN_SLOTS = 64
 
-def _rollout_fn(env: Env, policy: Policy):
-    key = (id(env), policy.name, id(policy.act_fn), id(policy.init_fn), id(policy.contexts))
+
+def _rollout_fn(env: Env, policy: Policy, slots: int, sharding=None):
+    key = (id(env), policy.name, id(policy.act_fn), id(policy.init_fn), slots, sharding)
     if key not in _ROLLOUTS:
-        _ROLLOUTS[key] = (env, policy, jax.jit(make_rollout_fn(env, policy)))
+        fn = make_pool_rollout_fn(env, policy, slots, slot_sharding=sharding)
+        _ROLLOUTS[key] = (env, policy, jax.jit(fn))
     return _ROLLOUTS[key][2]
+
+
+def pool_slots(n: int, chunk_size: int, slots: int = SLOTS, devices: int = 1) -> int:
+    """Slots of the episode pool for ``n`` episodes in chunks of ``chunk_size`` (see ``SLOTS``)."""
+    fit = max(MIN_SLOTS, 1 << max(0, int(n) - 1).bit_length())
+    pool = min(slots, fit, chunk_size)
+    return int(math.ceil(pool / devices) * devices)
+
+
+class ChunkRunner:
+    """Roll out the episodes of ``scenarios`` chunk by chunk: ``runner(start)`` runs one chunk.
+
+    Every chunk is one call of one compiled function: a queue of ``chunk_size`` episodes through
+    a pool of ``pool_slots(...)`` parallel slots (the last chunk's queue is only partly used).
+    Results depend only on ``seed`` and each episode's index (its key and its context), not on
+    the chunk size, the slots or the devices. With a ``mesh`` the pool's slots are sharded over
+    its ``"episodes"`` axis.
+    """
+
+    def __init__(
+        self,
+        env: Env,
+        policy: Policy,
+        scenarios: Scenarios,
+        seed: int,
+        chunk_size: int,
+        *,
+        slots: int = SLOTS,
+        mesh=None,
+    ):
+        self.n = len(scenarios)
+        self.size = int(chunk_size)
+        self.starts = range(0, self.n, self.size)
+        devices = 1 if mesh is None else mesh.size
+        self.slots = pool_slots(self.n, self.size, slots, devices)
+        sharding = None
+        if mesh is not None:
+            from jax.sharding import NamedSharding, PartitionSpec
+
+            sharding = NamedSharding(mesh, PartitionSpec("episodes"))
+        self._fn = _rollout_fn(env, policy, self.slots, sharding)
+        self._scenarios = scenarios
+        self._keys = episode_keys(seed, self.n)
+        self._contexts = policy.contexts
+        if policy.contexts is not None:
+            count = jax.tree.leaves(policy.contexts)[0].shape[0]
+            self._context_of = lambda idx: jax.tree.map(lambda c: c[idx % count], policy.contexts)
+
+    def __call__(self, start: int):
+        """``(Outcome, Trajectory)`` of episodes ``start .. start + chunk_size`` (numpy)."""
+        stop = min(start + self.size, self.n)
+        idx = np.resize(np.arange(start, stop), self.size)
+        contexts = None if self._contexts is None else self._context_of(jnp.asarray(idx))
+        out, traj = self._fn(
+            self._scenarios[idx], self._keys[idx], contexts, jnp.asarray(stop - start)
+        )
+        return jax.tree.map(lambda x: np.asarray(x[: stop - start]), (out, traj))
 
 
 def run_chunks(
@@ -86,25 +151,17 @@ def run_chunks(
     chunk_size: int,
     progress: bool = True,
     desc: str = "episodes",
+    *,
+    slots: int = SLOTS,
 ):
-    """Roll every scenario out in chunks of ``chunk_size``; yields ``(start, stop, final, traj)``.
+    """Roll every scenario out, chunk by chunk; yields ``(start, stop, outcome, trajectory)``.
 
-    The last chunk is padded (by repeating scenarios) so one compiled function serves all chunks;
-    the padding is cut off before yielding. Results depend only on ``seed`` and each episode's
-    index, not on the chunk size.
+    See ``ChunkRunner``: results depend only on ``seed`` and each episode's index.
     """
-    n = len(scenarios)
-    fn = _rollout_fn(env, policy)
-    keys = episode_keys(seed, n)
-    size = min(chunk_size, n)
-    starts = range(0, n, size)
-    for start in tqdm(starts, desc=desc, disable=not progress, unit="chunk", leave=False):
-        stop = min(start + size, n)
-        idx = np.resize(np.arange(start, stop), size)
-        final, traj = fn(scenarios[idx], keys[idx], jnp.asarray(idx))
-        count = stop - start
-        final, traj = jax.tree.map(lambda x, n=count: x[:n], (final, traj))
-        yield start, stop, final, traj
+    runner = ChunkRunner(env, policy, scenarios, seed, chunk_size, slots=slots)
+    for start in tqdm(runner.starts, desc=desc, disable=not progress, unit="chunk", leave=False):
+        out, traj = runner(start)
+        yield start, min(start + runner.size, runner.n), out, traj
 
 
 def collect_demos(
@@ -295,6 +352,8 @@ __all__ = [
     "collect_demos",
     "concat_demos",
     "load_demos",
+    "ChunkRunner",
+    "pool_slots",
     "run_chunks",
     "save_demos",
     "validate_demos",

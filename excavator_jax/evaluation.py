@@ -1,11 +1,13 @@
 """Evaluate a policy on many LHS episodes: one jitted call per chunk, with confidence intervals.
 
-``evaluate(policy, scenarios, seed)`` rolls every episode to its end (``vmap`` over episodes,
-``lax.scan`` over the 150 decisions), in chunks that bound memory, and returns per-episode
-results and a summary: success rate with a Wilson 95 % interval, collision and timeout rates,
-bucket path length (mean and SD over successful episodes, and over all), decisions.
+``evaluate(policy, scenarios, seed)`` rolls every episode to its end, in chunks that bound
+memory (each chunk a queue of episodes through a pool of parallel slots, see
+``rollout.make_pool_rollout_fn``), and returns per-episode results and a summary: success rate
+with a Wilson 95 % interval, collision and timeout rates, bucket path length (mean and SD over
+successful episodes, and over all), decisions. With a ``checkpoint`` folder the finished chunks
+are kept, so a killed evaluation resumes.
 
-With more than one JAX device the episodes of a chunk are sharded over a one-axis
+With more than one JAX device the pool's slots are sharded over a one-axis
 ``jax.sharding.Mesh`` (``"episodes"``); the same code runs on GPUs, TPUs and, after
 ``jax.distributed.initialize()``, on many hosts.
 """
@@ -13,19 +15,25 @@ With more than one JAX device the episodes of a chunk are sharded over a one-axi
 from __future__ import annotations
 
 import csv
+import dataclasses
+import hashlib
 import io
+import json
 import math
+import os
 import time
 from typing import Any, NamedTuple
 
 import jax
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from jax.sharding import Mesh
+from tqdm.auto import tqdm
 
 from excavator_jax import collision, fileio
-from excavator_jax.demos import run_chunks
+from excavator_jax.demos import SLOTS, ChunkRunner
 from excavator_jax.env import Env, default_env
 from excavator_jax.policies import Policy
+from excavator_jax.rollout import Trajectory
 from excavator_jax.scenarios import Scenarios, validate_scenarios
 
 #: Digits kept for continuous per-episode figures in the outputs (sub-millimetre), so that
@@ -74,53 +82,145 @@ def _mesh() -> Mesh | None:
     return Mesh(np.asarray(devices), ("episodes",))
 
 
+#: Episodes per jitted call of ``evaluate`` (and per resumable chunk of the CLI).
+CHUNK_SIZE = 1024
+
+
+def _results(out) -> EpisodeResults:
+    return EpisodeResults(
+        success=out.success,
+        collided=out.collided,
+        timed_out=out.timed_out,
+        collided_with=out.collided_with,
+        decisions=out.t,
+        path_length=out.path_length,
+        min_clearance=out.min_clearance,
+    )
+
+
+def _scenario_digest(scenarios: Scenarios) -> str:
+    digest = hashlib.sha256()
+    for name, value in sorted(dataclasses.asdict(scenarios).items()):
+        digest.update(name.encode())
+        digest.update(np.ascontiguousarray(value).tobytes())
+    return digest.hexdigest()
+
+
+class _Checkpoint:
+    """Finished chunks kept in a folder, so that a killed evaluation resumes where it stopped.
+
+    ``stamp`` identifies the run (policy, scenarios, seed, chunk size, and whatever the caller
+    adds); chunks of a run with another stamp are discarded. Each chunk file appears atomically.
+    """
+
+    def __init__(self, folder: str, stamp: dict):
+        self.folder = folder
+        os.makedirs(folder, exist_ok=True)
+        path = os.path.join(folder, "stamp.json")
+        previous = None
+        if os.path.exists(path):
+            try:
+                with open(path) as f:
+                    previous = json.load(f)
+            except (OSError, ValueError):
+                previous = None
+        if previous != stamp:
+            self.clear(keep_folder=True)
+            fileio.write_json(path, stamp)
+
+    def _path(self, start: int) -> str:
+        return os.path.join(self.folder, f"chunk_{start:08d}.npz")
+
+    def load(self, start: int):
+        path = self._path(start)
+        if not os.path.exists(path):
+            return None
+        try:
+            arrays = fileio.read_npz(path, "evaluation chunk")
+        except ValueError:
+            return None  # unreadable: run the chunk again
+        results = EpisodeResults(*(arrays[f] for f in EpisodeResults._fields))
+        traj = None
+        if "traj.qpos" in arrays:
+            traj = Trajectory(*(arrays[f"traj.{f}"] for f in Trajectory._fields))
+        return results, traj
+
+    def save(self, start: int, results: EpisodeResults, traj) -> None:
+        arrays = dict(results._asdict())
+        if traj is not None:
+            arrays.update({f"traj.{f}": v for f, v in traj._asdict().items()})
+        with fileio.atomic_open(self._path(start)) as f:
+            np.savez(f, **arrays)
+
+    def clear(self, keep_folder: bool = False) -> None:
+        for name in os.listdir(self.folder):
+            os.remove(os.path.join(self.folder, name))
+        if not keep_folder:
+            os.rmdir(self.folder)
+
+
 def rollout_episodes(
     policy: Policy,
     scenarios: Scenarios,
     seed: int,
     *,
     env: Env | None = None,
-    chunk_size: int = 256,
+    chunk_size: int = CHUNK_SIZE,
+    slots: int = SLOTS,
     progress: bool = True,
-) -> EpisodeResults:
-    """Roll every scenario out to the end and collect per-episode outcomes."""
+    trajectories: bool = False,
+    checkpoint: str | None = None,
+    stamp: dict | None = None,
+):
+    """Roll every scenario out to the end and collect per-episode outcomes.
+
+    Args:
+      policy, scenarios, seed: what to run; episode ``i``'s randomness comes from ``seed`` and
+        ``i`` alone.
+      env: the environment (the default one if None).
+      chunk_size: episodes per jitted call; ``slots``: parallel episodes within it (see
+        ``demos.ChunkRunner``).
+      progress: a progress bar over chunks.
+      trajectories: also return the recorded ``Trajectory`` of every episode.
+      checkpoint: a folder for finished chunks: a rerun with the same arguments (and ``stamp``)
+        skips them, so a killed evaluation resumes. The caller removes it when done.
+      stamp: JSON-able facts that identify the run beyond what this function sees (e.g. the
+        policy's file), compared on resume.
+
+    Returns:
+      ``EpisodeResults``, or ``(EpisodeResults, Trajectory)`` with ``trajectories``.
+    """
     env = env or default_env()
     scenarios = validate_scenarios(scenarios)
-    mesh = _mesh()
-    if mesh is not None:
-        # Chunks must split evenly over the devices.
-        chunk_size = int(math.ceil(chunk_size / mesh.size) * mesh.size)
-        sharding = NamedSharding(mesh, PartitionSpec("episodes"))
-        scenarios = _ShardedScenarios(scenarios, sharding)
-    parts = []
-    for _, _, final, _ in run_chunks(
-        env, policy, scenarios, seed, chunk_size, progress, "evaluate"
+    runner = ChunkRunner(env, policy, scenarios, seed, chunk_size, slots=slots, mesh=_mesh())
+    store = None
+    if checkpoint is not None:
+        run = {
+            "policy": policy.name,
+            "seed": int(seed),
+            "episodes": runner.n,
+            "chunk_size": runner.size,
+            "scenarios": _scenario_digest(scenarios),
+            "trajectories": bool(trajectories),
+            **(stamp or {}),
+        }
+        store = _Checkpoint(checkpoint, run)
+    parts, trajs = [], []
+    for start in tqdm(
+        runner.starts, desc="evaluate", disable=not progress, unit="chunk", leave=False
     ):
-        parts.append(
-            EpisodeResults(
-                success=np.asarray(final.success),
-                collided=np.asarray(final.collided),
-                timed_out=np.asarray(final.timed_out),
-                collided_with=np.asarray(final.collided_with),
-                decisions=np.asarray(final.t),
-                path_length=np.asarray(final.path_length),
-                min_clearance=np.asarray(final.min_clearance),
-            )
-        )
-    return EpisodeResults(*(np.concatenate(xs) for xs in zip(*parts)))
-
-
-class _ShardedScenarios:
-    """Scenarios whose chunks are placed sharded over the mesh's episode axis."""
-
-    def __init__(self, scenarios: Scenarios, sharding: NamedSharding):
-        self._s, self._sharding = scenarios, sharding
-
-    def __len__(self):
-        return len(self._s)
-
-    def __getitem__(self, index):
-        return jax.device_put(self._s[index], self._sharding)
+        done = store.load(start) if store is not None else None
+        if done is None:
+            out, traj = runner(start)
+            done = (_results(out), traj if trajectories else None)
+            if store is not None:
+                store.save(start, *done)
+        parts.append(done[0])
+        trajs.append(done[1])
+    results = EpisodeResults(*(np.concatenate(xs) for xs in zip(*parts)))
+    if not trajectories:
+        return results
+    return results, Trajectory(*(np.concatenate(xs) for xs in zip(*trajs)))
 
 
 def summarize(results: EpisodeResults, policy_name: str, timing: dict | None = None) -> dict:
@@ -164,17 +264,29 @@ def evaluate(
     seed: int,
     *,
     env: Env | None = None,
-    chunk_size: int = 256,
+    chunk_size: int = CHUNK_SIZE,
+    slots: int = SLOTS,
     progress: bool = True,
+    checkpoint: str | None = None,
+    stamp: dict | None = None,
 ) -> tuple[dict, EpisodeResults]:
     """Evaluate ``policy`` on ``scenarios``; returns ``(summary, per-episode results)``.
 
     The same policy, scenarios and seed give identical per-episode outcomes whatever the chunk
-    size (each episode's randomness comes from its own key).
+    size, the slots and the devices (each episode's randomness comes from its own key). See
+    ``rollout_episodes`` for the arguments.
     """
     start = time.perf_counter()
     results = rollout_episodes(
-        policy, scenarios, seed, env=env, chunk_size=chunk_size, progress=progress
+        policy,
+        scenarios,
+        seed,
+        env=env,
+        chunk_size=chunk_size,
+        slots=slots,
+        progress=progress,
+        checkpoint=checkpoint,
+        stamp=stamp,
     )
     return summarize(results, policy.name, {"total": time.perf_counter() - start}), results
 
@@ -222,6 +334,7 @@ def write_evaluation(path: str, summary: dict, results: EpisodeResults) -> str:
 
 
 __all__: list[Any] = [
+    "CHUNK_SIZE",
     "DIGITS",
     "EpisodeResults",
     "episodes_csv",

@@ -1,7 +1,7 @@
 """The expert demonstrator: a receding-horizon sampling planner on the environment's own model.
 
-It stands in for the paper's human operator. At every decision it scores a few hundred
-candidate action sequences over ``horizon`` decisions and takes the first action of a good one:
+It stands in for the paper's human operator. At every decision it scores 82 candidate action
+sequences (by default) over ``horizon`` decisions and takes the first action of a good one:
 
 * candidates: structured ones ("hold action a for k decisions, then b"), the previous best plan
   shifted by one decision (the warm start, kept in the policy's carry), random segment mutations
@@ -30,6 +30,7 @@ deterministic given the keys passed in.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import jax
@@ -69,6 +70,10 @@ class ExpertStyle:
 class ExpertConfig:
     """Static settings of the planner (sizes, weights; metres and decisions).
 
+    The default sizes (82 plans of 12 decisions) were chosen by measurement: on the 40 training
+    and 100 LHS scenarios they succeed as often as 196 plans of 16 decisions (all 140 episodes,
+    median 41 and 36.5 decisions), at a third of the cost per decision.
+
     Attributes:
       horizon: decisions per candidate plan.
       switch_steps: switch points k of the structured "a for k, then b" candidates.
@@ -89,9 +94,9 @@ class ExpertConfig:
         preference applies.
     """
 
-    horizon: int = 16
-    switch_steps: tuple[int, ...] = (2, 5, 10)
-    num_mutations: int = 32
+    horizon: int = 12
+    switch_steps: tuple[int, ...] = (4,)
+    num_mutations: int = 16
     num_random: int = 16
     min_weight: float = 1.0
     mean_weight: float = 1.0
@@ -345,17 +350,11 @@ def expert_policy(
     return Policy("expert", init_fn, act_fn)
 
 
-def styled_expert_policy(
-    env: Env, styles: list[ExpertStyle], config: ExpertConfig = ExpertConfig()
-) -> Policy:
-    """Several demonstrators at once: episode ``i`` is planned with ``styles[i % len(styles)]``.
-
-    One compiled planner serves every style (the style is an argument, kept in the carry).
-    """
+@functools.cache
+def _styled_functions(env: Env, config: ExpertConfig):
+    """``(init_fn, act_fn)`` of the styled expert, built once per environment and config, so
+    every styled expert of them runs the same compiled rollout whatever its styles."""
     act = expert_act_fn(env, config)
-    stacked = jax.tree.map(
-        lambda *xs: jnp.stack([jnp.asarray(x, jnp.float32) for x in xs]), *styles
-    )
 
     def init_fn(state, key, style):
         return style, expert_init(state, key, config)
@@ -365,10 +364,35 @@ def styled_expert_policy(
         action, inner = act(style, inner, state, key)
         return action, (style, inner)
 
+    return init_fn, act_fn
+
+
+def styled_expert_policy(
+    env: Env, styles: list[ExpertStyle], config: ExpertConfig = ExpertConfig()
+) -> Policy:
+    """Several demonstrators at once: episode ``i`` is planned with ``styles[i % len(styles)]``.
+
+    One compiled planner serves every style (the style is an argument, kept in the carry), and
+    every list of styles: demonstrations from three styles and an evaluation of the default
+    expert (``styles=[ExpertStyle()]``) share one compiled rollout.
+    """
+    init_fn, act_fn = _styled_functions(env, config)
+    stacked = jax.tree.map(
+        lambda *xs: jnp.stack([jnp.asarray(x, jnp.float32) for x in xs]), *styles
+    )
     return Policy("expert", init_fn, act_fn, contexts=stacked)
 
 
-def collect_expert_demos(env: Env, scenarios, seed: int, *, styles: int = 3, progress: bool = True):
+def collect_expert_demos(
+    env: Env,
+    scenarios,
+    seed: int,
+    *,
+    styles: int = 3,
+    progress: bool = True,
+    chunk_size: int = 64,
+    config: ExpertConfig = ExpertConfig(),
+):
     """Expert demonstrations from ``styles`` distinct demonstrators across the scenarios.
 
     Episode ``i`` is demonstrated by style ``i % styles``; the demos' ``styles`` field and
@@ -379,11 +403,11 @@ def collect_expert_demos(env: Env, scenarios, seed: int, *, styles: int = 3, pro
     from excavator_jax.demos import collect_demos
 
     chosen = expert_styles(styles, seed)
-    policy = styled_expert_policy(env, chosen)
+    policy = styled_expert_policy(env, chosen, config)
     meta = {
         "policy": f"expert --styles {styles}",
         "styles": [{k: float(v) for k, v in _dc.asdict(s).items()} for s in chosen],
     }
     return collect_demos(
-        policy, scenarios, seed, env=env, chunk_size=40, meta=meta, progress=progress
+        policy, scenarios, seed, env=env, chunk_size=chunk_size, meta=meta, progress=progress
     )

@@ -131,7 +131,9 @@ def policy_from_spec(spec: str, env, *, greedy: bool = False) -> Policy:
     if kind == "expert" and not arg:
         from excavator_jax import expert
 
-        return expert.expert_policy(env)
+        # The default demonstrator as a one-style expert: the same compiled rollout as styled
+        # demonstrations.
+        return expert.styled_expert_policy(env, [expert.ExpertStyle()])
     if kind == "irl" and arg:
         from excavator_jax.inference import params_from_json
 

@@ -45,7 +45,8 @@ class ReproduceConfig:
     warmup: int = 500
     samples: int = 1_000
     bc_grid: str = "paper"
-    chunk_size: int = 256
+    chunk_size: int = 1024
+    slots: int = 256
 
     @staticmethod
     def quick() -> ReproduceConfig:
@@ -58,6 +59,7 @@ class ReproduceConfig:
             samples=200,
             bc_grid="quick",
             chunk_size=64,
+            slots=64,
         )
 
 
@@ -129,15 +131,33 @@ def _timed(stages: _Stages, name: str, bar: tqdm):
     return _Timer()
 
 
-def _eval_json(stages, name, policy, scenarios, seed, env, config):
+def _eval_json(stages, name, policy, scenarios, seed, env, config, trajectories=False):
+    """Evaluate (resuming from finished chunks) into ``DIR/stages/eval_NAME.json`` and its CSV;
+    with ``trajectories`` the joint paths go to ``traj_NAME.npz`` for the figures."""
     path = stages.path(f"eval_{name}.json")
     if not os.path.exists(path):
-        summary, results = evaluation.evaluate(
-            policy, scenarios, seed, env=env, chunk_size=config.chunk_size
+        partial = stages.path(f"eval_{name}.partial")
+        start = time.perf_counter()
+        out = evaluation.rollout_episodes(
+            policy,
+            scenarios,
+            seed,
+            env=env,
+            chunk_size=config.chunk_size,
+            slots=config.slots,
+            trajectories=trajectories,
+            checkpoint=partial,
         )
-        summary["timing_s"] = {"total": round(summary["timing_s"]["total"], 3)}
+        results, traj = out if trajectories else (out, None)
+        if traj is not None:
+            with fileio.atomic_open(stages.path(f"traj_{name}.npz")) as f:
+                np.savez(f, qpos=traj.qpos, lengths=results.decisions)
+        timing = {"total": round(time.perf_counter() - start, 3)}
+        summary = evaluation.summarize(results, policy.name, timing)
         summary["success"] = results.success.astype(int).tolist()
+        summary["collided"] = results.collided.astype(int).tolist()
         evaluation.write_evaluation(path, summary, results)
+        _remove(partial)
     with open(path) as f:
         return json.load(f)
 
@@ -173,7 +193,9 @@ def reproduce(
 
     with _timed(stages, "expert_demos", bar):
         if not stages.done("demos.npz"):
-            recorded = expert.collect_expert_demos(env, train, seed, styles=config.styles)
+            recorded = expert.collect_expert_demos(
+                env, train, seed, styles=config.styles, chunk_size=config.chunk_size
+            )
             demos_lib.save_demos(stages.path("demos.npz"), recorded)
         recorded = demos_lib.load_demos(stages.path("demos.npz"))
 
@@ -206,11 +228,16 @@ def reproduce(
 
     irl = policies.policy_from_spec(f"irl:{fit_path}", env)
     bc_agent = policies.policy_from_spec(f"bc:{bc_dir}", env)
-    agents = {"irl": irl, "bc": bc_agent, "expert": expert.expert_policy(env)}
+    # The default demonstrator, as a one-style expert: the same compiled rollout as the demos.
+    agents = {
+        "irl": irl,
+        "bc": bc_agent,
+        "expert": expert.styled_expert_policy(env, [expert.ExpertStyle()]),
+    }
 
     with _timed(stages, "evaluate_paper", bar):
         paper = {
-            name: _eval_json(stages, f"paper_{name}", p, test, seed, env, config)
+            name: _eval_json(stages, f"paper_{name}", p, test, seed, env, config, True)
             for name, p in agents.items()
         }
 
@@ -230,11 +257,11 @@ def reproduce(
         }
 
     with _timed(stages, "figures", bar):
-        _figures(out_dir, env, test, lhs, paper, lhs_eval, agents, seed)
+        _figures(out_dir, stages, env, test, lhs, paper, lhs_eval)
 
     bar.close()
     timing = dict(stages.timing, total=round(time.perf_counter() - start, 3))
-    strip = lambda d: {k: v for k, v in d.items() if k != "success"}
+    strip = lambda d: {k: v for k, v in d.items() if k not in ("success", "collided")}
     results = {
         "protocol": {
             "train_episodes": len(train),
@@ -259,22 +286,17 @@ def reproduce(
     return results
 
 
-def _figures(out_dir, env, test, lhs, paper, lhs_eval, agents, seed):
-    # Re-record the evaluation episodes with the evaluation's own keys (same seed, same episode
-    # indices), so the figures show the very episodes the tables count.
-    recorded = {
-        name: demos_lib.collect_demos(agents[name], test, seed, env=env, progress=False)
-        for name in ("expert", "irl")
-    }
+def _figures(out_dir, stages, env, test, lhs, paper, lhs_eval):
+    # The evaluation episodes' own joint paths, as the evaluation recorded them.
+    qpos = {}
+    for name in ("expert", "irl"):
+        with np.load(stages.path(f"traj_paper_{name}.npz")) as f:
+            qpos[name] = (f["qpos"], f["lengths"])
+    ok = {name: np.asarray(paper[name]["success"], bool) for name in ("expert", "irl")}
     # Figure 3: expert vs IRL in one evaluation episode both agents finish.
-    both = [
-        i for i in range(len(test)) if recorded["expert"].success[i] and recorded["irl"].success[i]
-    ]
-    index = both[0] if both else 0
-    paths = {
-        name: plots.bucket_path(env, d.qpos[index], int(d.lengths[index]))
-        for name, d in recorded.items()
-    }
+    both = np.flatnonzero(ok["expert"] & ok["irl"])
+    index = int(both[0]) if both.size else 0
+    paths = {name: plots.bucket_path(env, q[index], int(n[index])) for name, (q, n) in qpos.items()}
     plots.plot_trajectories(
         env,
         test[index],
@@ -283,11 +305,12 @@ def _figures(out_dir, env, test, lhs, paper, lhs_eval, agents, seed):
         f"evaluation episode {index}",
     )
     # Figure 4: IRL failures.
-    d = recorded["irl"]
+    q, lengths = qpos["irl"]
+    collided = np.asarray(paper["irl"]["collided"], bool)
     cases = []
-    for i in [i for i in range(len(test)) if not d.success[i]][:4]:
-        outcome = "collision" if d.collided[i] else "timeout"
-        cases.append((test[i], d.qpos[i, : int(d.lengths[i])], f"episode {i}: {outcome}"))
+    for i in np.flatnonzero(~ok["irl"])[:4]:
+        outcome = "collision" if collided[i] else "timeout"
+        cases.append((test[int(i)], q[i, : int(lengths[i])], f"episode {i}: {outcome}"))
     plots.plot_failures(env, cases, os.path.join(out_dir, "fig_failures.png"))
     # Success against scene difficulty on the LHS episodes.
     rock_r = np.hypot(lhs.rock_xy[:, 0], lhs.rock_xy[:, 1])

@@ -1,19 +1,23 @@
 """The expert's bar: success, collisions, timeouts and episode lengths of its demonstrations.
 
-Rolls the expert (``excavator_jax.expert``) out with the library's chunked rollout
-(``demos.run_chunks``: a jitted ``lax.scan`` over 150 decisions under ``vmap`` over a chunk), on the paper's 40 training scenarios
-(``paper_split(0)[0]``) and on ``--n`` further LHS scenarios (``sample_scenarios(n, seed=1)``).
+Rolls the expert (``excavator_jax.expert``) out with the library's rollout (``demos.run_chunks``:
+a queue of episodes through a pool of parallel slots, one jitted call per chunk), on the paper's
+40 training scenarios (``paper_split(0)[0]``) and on ``--n`` further LHS scenarios (``sample_scenarios(n, seed=1)``).
 The bar: success >= 95 % and a median episode of <= 60 decisions. The wall time of the 40 is
 measured after compilation.
 
 Run from the repository root::
 
     python -m experiments.expert_bar [--n 1000] [--chunk 40] [--json out.json]
+
+The planner's sizes can be varied (``--horizon 16 --switch-steps 2,5,10 --mutations 32`` is the
+larger planner the default was compared with).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from dataclasses import asdict, dataclass
@@ -115,9 +119,26 @@ def main() -> None:
     parser.add_argument("--chunk", type=int, default=BarConfig.chunk, help="episodes per vmap")
     parser.add_argument("--seed", type=int, default=BarConfig.seed)
     parser.add_argument("--json", default=None, help="write the figures to this file")
+    default = ExpertConfig()
+    parser.add_argument("--horizon", type=int, default=default.horizon, help="plan decisions")
+    parser.add_argument(
+        "--switch-steps",
+        type=lambda text: tuple(int(k) for k in text.split(",")),
+        default=default.switch_steps,
+        help="switch points of the structured plans, e.g. 2,5,10",
+    )
+    parser.add_argument("--mutations", type=int, default=default.num_mutations)
+    parser.add_argument("--random", type=int, default=default.num_random)
     args = parser.parse_args()
     config = BarConfig(n=args.n, chunk=args.chunk, seed=args.seed)
-    out = make_run(config)()
+    expert = dataclasses.replace(
+        default,
+        horizon=args.horizon,
+        switch_steps=args.switch_steps,
+        num_mutations=args.mutations,
+        num_random=args.random,
+    )
+    out = make_run(config, expert=expert)()
     text = json.dumps(out, indent=2)
     print(text)
     if args.json:

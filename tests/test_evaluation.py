@@ -1,5 +1,6 @@
 import json
 import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -95,3 +96,58 @@ def test_two_forced_devices_match_one(tmp_path):
         for k in ("1", "2")
     ]
     assert out[0] == out[1] and out[0].count("\n") == 5
+
+
+_KILLED_AFTER_ONE_CHUNK = textwrap.dedent(
+    """
+    import os, signal, sys
+    from excavator_jax import demos, evaluation
+    from excavator_jax.cli import main
+
+    if sys.argv[1] == "kill":
+        save = evaluation._Checkpoint.save
+        def save_then_die(self, *args):
+            save(self, *args)
+            os.kill(os.getpid(), signal.SIGKILL)  # kill -9 once one chunk is on disk
+        evaluation._Checkpoint.save = save_then_die
+    else:
+        run = demos.ChunkRunner.__call__
+        def counted(self, start):
+            print("ran chunk", start, file=sys.stderr)
+            return run(self, start)
+        demos.ChunkRunner.__call__ = counted
+    sys.exit(main(sys.argv[2:]))
+    """
+)
+
+
+def test_evaluate_resumes_after_kill_9(tmp_path, scenarios, random_eval):
+    """Killed mid-run, a rerun with the same arguments finishes the remaining chunks only, and
+    its outputs equal an uninterrupted run's."""
+    from excavator_jax.scenarios import save_scenarios
+
+    s, e = str(tmp_path / "s.npz"), str(tmp_path / "e.json")
+    save_scenarios(s, scenarios)
+    args = ["evaluate", "--policy", "random", "--scenarios", s, "--out", e, "--seed", "3"]
+    args += ["--chunk-size", "2", "--slots", "2"]
+    env = dict(os.environ, EXCAVATOR_JAX_CACHE=str(tmp_path / "cache"))
+    run = lambda mode: subprocess.run(
+        [sys.executable, "-c", _KILLED_AFTER_ONE_CHUNK, mode, *args],
+        capture_output=True,
+        text=True,
+        env=env,
+    )
+    killed = run("kill")
+    assert killed.returncode == -9
+    assert not os.path.exists(e)
+    assert sorted(os.listdir(e + ".partial")) == ["chunk_00000000.npz", "stamp.json"]
+    resumed = run("resume")
+    assert resumed.returncode == 0, resumed.stderr
+    # (The progress bar shares standard error: find the marks within its lines.)
+    assert re.findall(r"ran chunk (\d+)", resumed.stderr) == ["2", "4", "6"]
+    assert not os.path.exists(e + ".partial")
+    summary, results = random_eval
+    assert open(str(tmp_path / "e_episodes.csv")).read() == evaluation.episodes_csv(results)
+    written = json.loads(open(e).read())
+    for key in ("success_rate", "success_ci95", "path_length_m", "decisions", "n_episodes"):
+        assert written[key] == summary[key]

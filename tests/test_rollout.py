@@ -1,0 +1,41 @@
+"""The episode pool: the same episodes as the plain ``lax.scan`` rollout, however they are queued."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from excavator_jax import policies
+from excavator_jax.rollout import episode_keys, make_pool_rollout_fn, make_rollout_fn
+
+
+@pytest.fixture(scope="module")
+def both(env, scenarios):
+    policy = policies.random_policy()
+    keys = episode_keys(5, len(scenarios))
+    plain = jax.jit(make_rollout_fn(env, policy))(scenarios, keys, jnp.arange(len(scenarios)))
+    # Three slots for eight episodes, at most two restarted per decision: episodes wait in the
+    # queue and slots wait for a restart.
+    pool = jax.jit(make_pool_rollout_fn(env, policy, slots=3, refill=2))
+    return plain, pool, keys
+
+
+def test_pool_reproduces_the_plain_rollout(both, scenarios):
+    (final, traj), pool, keys = both
+    out, pooled = pool(scenarios, keys, None, jnp.asarray(len(scenarios)))
+    for name in ("success", "collided", "timed_out", "collided_with", "t"):
+        np.testing.assert_array_equal(getattr(out, name), getattr(final, name), err_msg=name)
+    for name in ("path_length", "min_clearance"):
+        np.testing.assert_allclose(getattr(out, name), getattr(final, name), atol=1e-4)
+    for name in ("mask", "action", "active"):
+        np.testing.assert_array_equal(getattr(pooled, name), getattr(traj, name), err_msg=name)
+    for name in ("qpos", "obs", "bucket"):
+        np.testing.assert_allclose(getattr(pooled, name), getattr(traj, name), atol=1e-4)
+
+
+def test_pool_runs_only_the_counted_episodes(both, scenarios):
+    (final, _), pool, keys = both
+    out, traj = pool(scenarios, keys, None, jnp.asarray(5))
+    np.testing.assert_array_equal(out.t[:5], final.t[:5])
+    assert np.all(np.asarray(out.t[5:]) == 0)
+    assert not np.any(np.asarray(traj.active[5:]))
