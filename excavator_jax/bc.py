@@ -31,8 +31,7 @@ import functools
 import itertools
 import json
 import os
-import tempfile
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any, Literal, NamedTuple
 
 import jax
@@ -41,6 +40,8 @@ import numpy as np
 import optax
 from flax import nnx
 from tqdm.auto import tqdm
+
+from excavator_jax import fileio
 
 #: Number of discrete actions: boom up/down, stick in/out, cab left/right, no movement.
 NUM_ACTIONS: int = 7
@@ -784,19 +785,6 @@ def _flat_arrays(model: MLP) -> dict[str, np.ndarray]:
     }
 
 
-def _atomic_write(path: str, write: Callable[[Any], None], mode: str) -> None:
-    directory = os.path.dirname(path)
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix=".tmp-", suffix=os.path.basename(path))
-    try:
-        with os.fdopen(fd, mode) as f:
-            write(f)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-
-
 def save_bc(model: MLP, config: BCConfig, directory: str | os.PathLike) -> None:
     """Write ``config.json`` (hyperparameters and input size) and ``params.npz`` (every variable,
     parameters and observation statistics) into ``directory``, each atomically.
@@ -818,12 +806,10 @@ def save_bc(model: MLP, config: BCConfig, directory: str | os.PathLike) -> None:
         "config": dataclasses.asdict(config),
     }
     arrays = _flat_arrays(model)
-    _atomic_write(os.path.join(directory, "params.npz"), lambda f: np.savez(f, **arrays), mode="wb")
-    _atomic_write(
-        os.path.join(directory, "config.json"),
-        lambda f: json.dump(meta, f, indent=2, sort_keys=True),
-        mode="w",
-    )
+    with fileio.atomic_open(os.path.join(directory, "params.npz"), "wb") as f:
+        np.savez(f, **arrays)
+    with fileio.atomic_open(os.path.join(directory, "config.json"), "w") as f:
+        json.dump(meta, f, indent=2, sort_keys=True)
 
 
 def load_bc(directory: str | os.PathLike) -> tuple[MLP, BCConfig]:

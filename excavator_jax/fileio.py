@@ -16,10 +16,35 @@ from typing import IO, Any
 
 
 def check_writable(path: str) -> None:
-    """Raise ``ValueError`` naming ``path`` if its folder is missing or not writable."""
-    folder = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(folder):
+    """Raise ``ValueError`` naming ``path`` unless a file can be written there.
+
+    The folder must exist, be a folder and be writable, and ``path`` itself must not be a folder.
+    Called before any work, so that a long computation never ends in a failed write.
+    """
+    if os.path.isdir(path):
+        raise ValueError(f"{path}: is a folder, expected a file name")
+    _check_folder(path, os.path.dirname(os.path.abspath(path)))
+
+
+def check_writable_folder(path: str) -> None:
+    """Raise ``ValueError`` naming ``path`` unless it is, or can be made, a writable folder.
+
+    For outputs that are folders (a checkpoint, a report): ``path`` may be missing (its parent
+    must then be a writable folder) or an existing writable folder, never a file.
+    """
+    if os.path.exists(path):
+        if not os.path.isdir(path):
+            raise ValueError(f"{path}: exists and is not a folder")
+        _check_folder(path, os.path.abspath(path))
+    else:
+        _check_folder(path, os.path.dirname(os.path.abspath(path)))
+
+
+def _check_folder(path: str, folder: str) -> None:
+    if not os.path.exists(folder):
         raise ValueError(f"{path}: output folder {folder!r} does not exist")
+    if not os.path.isdir(folder):
+        raise ValueError(f"{path}: {folder!r} is a file, not a folder")
     if not os.access(folder, os.W_OK):
         raise ValueError(f"{path}: output folder {folder!r} is not writable")
 
@@ -29,7 +54,10 @@ def atomic_open(path: str, mode: str = "wb") -> Iterator[IO[Any]]:
     """Open a temporary file beside ``path``; on success rename it to ``path``."""
     check_writable(path)
     folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.basename(path), dir=folder)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.basename(path), dir=folder)
+    except OSError as err:  # read-only file system, permissions, quota: name the output, not tmp
+        raise ValueError(f"{path}: cannot write in {folder!r} ({err.strerror or err})") from None
     try:
         with os.fdopen(fd, mode) as f:
             yield f
@@ -47,6 +75,25 @@ def write_json(path: str, obj: Any) -> None:
     with atomic_open(path, "w") as f:
         json.dump(obj, f, indent=2, sort_keys=False)
         f.write("\n")
+
+
+def save_figure(fig: Any, path: str, **savefig_kwargs: Any) -> None:
+    """Write a matplotlib figure as PNG, atomically (``savefig`` into the temporary file)."""
+    with atomic_open(path, "wb") as f:
+        fig.savefig(f, format="png", **savefig_kwargs)
+
+
+def read_json(path: str, what: str) -> Any:
+    """The parsed contents of a JSON file, or a ``ValueError`` naming ``what``, the file and why."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            return json.load(f)
+    except FileNotFoundError:
+        raise ValueError(f"{what}: no such file {path!r}") from None
+    except IsADirectoryError:
+        raise ValueError(f"{what}: {path!r} is a folder, not a JSON file") from None
+    except (OSError, ValueError) as err:  # ValueError: bad JSON or bad UTF-8
+        raise ValueError(f"{what}: cannot read {path!r} as JSON ({err})") from None
 
 
 def read_npz(path: str, what: str) -> dict[str, Any]:

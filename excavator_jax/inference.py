@@ -44,6 +44,7 @@ from scipy.special import ndtri
 from scipy.stats import rankdata
 from tqdm.auto import tqdm
 
+from excavator_jax import fileio
 from excavator_jax.dataset import FeatureDataset
 from excavator_jax.likelihood import (
     Design,
@@ -860,4 +861,4 @@ def plot_traces(result: FitResult, path: str) -> None:
     axes[0, 0].legend(loc="upper right", fontsize="small", ncol=value.shape[0])
     axes[-1, 0].set_xlabel("draw (after warm-up)")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fileio.save_figure(fig, path, dpi=120)

@@ -18,9 +18,10 @@ COLOURS = {"expert": "tab:green", "irl": "tab:blue", "bc": "tab:orange", "random
 
 
 def _save(fig, path: str) -> None:
-    with fileio.atomic_open(path, "wb") as f:
-        fig.savefig(f, format="png", dpi=110, bbox_inches="tight")
-    plt.close(fig)
+    try:
+        fileio.save_figure(fig, path, dpi=110, bbox_inches="tight")
+    finally:
+        plt.close(fig)
 
 
 def _scene_top(ax, env, scenario) -> None:
