@@ -817,37 +817,80 @@ def load_bc(directory: str | os.PathLike) -> tuple[MLP, BCConfig]:
 
     Returns:
       ``(model, config)``; the model gives identical logits to the one saved.
+
+    Raises:
+      ValueError: A file is missing or unreadable, has another version, or holds a field or a
+        variable of the wrong type, shape or value (NaN, inf); the message names the file.
     """
     directory = os.fspath(directory)
-    with open(os.path.join(directory, "config.json")) as f:
-        meta = json.load(f)
+    where = os.path.join(directory, "config.json")
+    meta = fileio.read_json(where, "BC checkpoint")
+    if not isinstance(meta, dict):
+        raise ValueError(f"{where}: expected a JSON object, got {type(meta).__name__}")
     if meta.get("version") != _CHECKPOINT_VERSION:
-        raise ValueError(f"config.json: unsupported checkpoint version {meta.get('version')!r}")
-    config = BCConfig(**meta["config"])
-    abstract = nnx.eval_shape(
-        lambda: MLP(
-            meta["in_features"],
-            width=config.width,
-            depth=config.depth,
-            rngs=nnx.Rngs(0),
-            num_actions=meta["num_actions"],
+        raise ValueError(
+            f"{where}: unsupported checkpoint version {meta.get('version')!r}, "
+            f"expected {_CHECKPOINT_VERSION}"
         )
-    )
+    missing = [k for k in ("in_features", "num_actions", "config") if k not in meta]
+    if missing:
+        raise ValueError(f"{where}: missing key(s) {', '.join(missing)}")
+    for key in ("in_features", "num_actions"):
+        value = meta[key]
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{where}: {key}: expected a positive integer, got {value!r}")
+    fields = meta["config"]
+    if not isinstance(fields, dict):
+        raise ValueError(f"{where}: config: expected an object, got {fields!r}")
+    known = {f.name for f in dataclasses.fields(BCConfig)}
+    for key, value in fields.items():
+        if key not in known:
+            raise ValueError(f"{where}: config: unknown field {key!r}")
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"{where}: config: {key}: expected a number, got {value!r}")
+    try:
+        config = BCConfig(**fields)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{where}: config: {err}") from None
+    arrays_path = os.path.join(directory, "params.npz")
+    arrays = fileio.read_npz(arrays_path, "BC checkpoint")
+    # Sizes come from config.json; check them against the arrays before building anything.
+    layers = sum(1 for k in arrays if k.startswith("hidden/") and k.endswith("/kernel"))
+    if config.depth != layers:
+        raise ValueError(
+            f"{where}: config: depth {config.depth}, but {arrays_path} holds {layers} hidden layers"
+        )
+    try:
+        abstract = nnx.eval_shape(
+            lambda: MLP(
+                meta["in_features"],
+                width=config.width,
+                depth=config.depth,
+                rngs=nnx.Rngs(0),
+                num_actions=meta["num_actions"],
+            )
+        )
+    except (TypeError, ValueError, OverflowError) as err:  # sizes no array can have
+        raise ValueError(f"{where}: sizes that give no model ({err})") from None
     graphdef, state = nnx.split(abstract)
-    with np.load(os.path.join(directory, "params.npz")) as npz:
-        arrays = {k: npz[k] for k in npz.files}
+    where = arrays_path
     flat = nnx.to_flat_state(state)
     expected = {"/".join(map(str, p)) for p, _ in flat}
     if expected != set(arrays):
         raise ValueError(
-            f"params.npz: variables {sorted(set(arrays) ^ expected)} missing or unexpected"
+            f"{where}: variables {sorted(set(arrays) ^ expected)} missing or unexpected"
         )
     leaves = []
     for path, var in flat:
-        value = arrays["/".join(map(str, path))]
+        name = "/".join(map(str, path))
+        value = arrays[name]
         if value.shape != var.shape:
-            raise ValueError(f"params.npz: {path} has shape {value.shape}, expected {var.shape}")
-        leaves.append(var.replace(jnp.asarray(value)))
+            raise ValueError(f"{where}: {name} has shape {value.shape}, expected {var.shape}")
+        if not np.issubdtype(value.dtype, np.floating):
+            raise ValueError(f"{where}: {name} has dtype {value.dtype}, expected floats")
+        if not np.all(np.isfinite(value)):
+            raise ValueError(f"{where}: {name} holds NaN or inf")
+        leaves.append(var.replace(jnp.asarray(value, var.dtype)))
     state = nnx.from_flat_state([(p, v) for (p, _), v in zip(flat, leaves)])
     return nnx.merge(graphdef, state), config
 
@@ -953,9 +996,16 @@ def train_bc_from_demos(
 def bc_policy(directory: str, *, greedy: bool = True):
     """The BC agent of a checkpoint folder as a ``Policy`` (greedy by default: argmax of the
     masked logits, the usual way to deploy behaviour cloning; ``greedy=False`` samples)."""
+    from excavator_jax.env import OBS_SIZE
     from excavator_jax.policies import Policy
 
     model, _ = load_bc(directory)
+    shape = (int(model.obs_mean[...].shape[-1]), int(model.head.out_features))
+    if shape != (OBS_SIZE, NUM_ACTIONS):
+        raise ValueError(
+            f"{os.path.join(directory, 'config.json')}: a model of {shape[0]} observation "
+            f"features and {shape[1]} actions, expected {OBS_SIZE} and {NUM_ACTIONS}"
+        )
     graphdef, state = nnx.split(model)
 
     def act(carry, env_state, key):

@@ -123,10 +123,7 @@ def _cmd_evaluate(args) -> None:
 def _cmd_train_bc(args) -> None:
     from excavator_jax import bc, demos, fileio
 
-    parent = os.path.dirname(os.path.abspath(args.out))
-    fileio.check_writable(os.path.join(parent, "x"))
-    if os.path.exists(args.out) and not os.path.isdir(args.out):
-        raise ValueError(f"--out: {args.out!r} exists and is not a folder")
+    fileio.check_writable_folder(args.out)
     recorded = demos.load_demos(args.demos)
     os.makedirs(args.out, exist_ok=True)
     grid = bc.train_bc_from_demos(recorded, args.out, grid=args.grid, seed=args.seed)
@@ -139,8 +136,9 @@ def _cmd_train_bc(args) -> None:
 
 
 def _cmd_reproduce(args) -> None:
-    from excavator_jax import reproduce
+    from excavator_jax import fileio, reproduce
 
+    fileio.check_writable_folder(args.out)
     results = reproduce.reproduce(args.out, quick=args.quick, seed=args.seed)
     paper = results["paper"]
     print(

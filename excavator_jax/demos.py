@@ -198,6 +198,10 @@ def concat_demos(*sets: Demos) -> Demos:
     return Demos(scenarios=scen, meta=dict(sets[0].meta), **fields)
 
 
+# numpy dtype kinds: "f" floats, "iu" integers (``np.integer`` would also admit timedelta64).
+_KIND_NAMES = {"f": "floats", "iu": "integers", "b": "dtype bool"}
+
+
 def _fail(where: str, message: str):
     raise ValueError(f"{where}: {message}")
 
@@ -213,29 +217,34 @@ def validate_demos(demos: Demos, where: str = "demos") -> Demos:
     actions = np.asarray(demos.actions)
     if actions.ndim != 2 or actions.shape[0] != e:
         _fail(where, f"actions: expected shape ({e}, T), got {actions.shape}")
-    if not np.issubdtype(actions.dtype, np.integer):
+    if actions.dtype.kind not in "iu":
         _fail(where, f"actions: expected integers, got dtype {actions.dtype}")
     t = actions.shape[1]
     expected = {
-        "qpos": ((e, t, 3), np.floating),
-        "obs": ((e, t, OBS_SIZE), np.floating),
-        "masks": ((e, t, 7), np.bool_),
-        "lengths": ((e,), np.integer),
-        "success": ((e,), np.bool_),
-        "collided": ((e,), np.bool_),
-        "path_length": ((e,), np.floating),
-        "styles": ((e,), np.integer),
+        "qpos": ((e, t, 3), "f"),
+        "obs": ((e, t, OBS_SIZE), "f"),
+        "masks": ((e, t, 7), "b"),
+        "lengths": ((e,), "iu"),
+        "success": ((e,), "b"),
+        "collided": ((e,), "b"),
+        "path_length": ((e,), "f"),
+        "styles": ((e,), "iu"),
     }
     for name, (shape, kind) in expected.items():
         value = np.asarray(getattr(demos, name))
         if value.shape != shape:
             _fail(where, f"{name}: expected shape {shape}, got {value.shape}")
-        if not np.issubdtype(value.dtype, kind):
-            _fail(where, f"{name}: expected dtype {np.dtype(kind).name}, got {value.dtype}")
+        if value.dtype.kind not in kind:
+            _fail(where, f"{name}: expected {_KIND_NAMES[kind]}, got dtype {value.dtype}")
     lengths = np.asarray(demos.lengths)
     if np.any((lengths < 1) | (lengths > t)):
         ep = int(np.argmax((lengths < 1) | (lengths > t)))
         _fail(where, f"lengths: episode {ep} has length {lengths[ep]}, expected 1..{t}")
+    path_length = np.asarray(demos.path_length)
+    bad = ~np.isfinite(path_length) | (path_length < 0)
+    if bad.any():
+        ep = int(np.argmax(bad))
+        _fail(where, f"path_length: {path_length[ep]} at episode {ep}, expected finite metres >= 0")
     valid = np.arange(t)[None, :] < lengths[:, None]
     for name in ("qpos", "obs"):
         value = np.asarray(getattr(demos, name))
@@ -277,8 +286,8 @@ def load_demos(path: str) -> Demos:
     except json.JSONDecodeError as err:
         _fail(where, f"meta_json is not valid JSON ({err})")
     version = meta.get("format_version") if isinstance(meta, dict) else None
-    if version != FORMAT_VERSION:
-        _fail(where, f"format_version {version}, expected {FORMAT_VERSION}")
+    if version != FORMAT_VERSION or isinstance(version, bool):
+        _fail(where, f"format_version {version!r}, expected {FORMAT_VERSION}")
     missing = [k for k in _ARRAYS if k not in arrays]
     missing += [_SCENARIO_PREFIX + f for f in FIELDS if _SCENARIO_PREFIX + f not in arrays]
     if missing:

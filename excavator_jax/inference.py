@@ -823,20 +823,43 @@ def params_from_json(d: dict[str, Any]) -> tuple[Params, tuple[Module, ...]]:
       ``(params, modules)`` with ``params`` as float arrays.
 
     Raises:
-      ValueError: When ``params`` is missing or outside its domain, or modules are invalid.
+      ValueError: When ``params`` is missing, not numbers or outside its domain, or ``modules``
+        is not a list of valid module dicts; the message names the entry.
     """
+    if not isinstance(d, dict):
+        raise ValueError(f"expected a JSON object with 'params', got {type(d).__name__}")
     if "params" not in d:
         raise ValueError("JSON record has no 'params'")
     if "modules" in d:
-        modules = tuple(module_from_dict(m) for m in d["modules"])
+        listed = d["modules"]
+        if not isinstance(listed, list) or not listed:
+            raise ValueError(
+                f"'modules': expected a non-empty list of module objects, got {listed!r}"
+            )
+        modules = []
+        for i, m in enumerate(listed):
+            if not isinstance(m, dict):
+                raise ValueError(f"'modules'[{i}]: expected a module object, got {m!r}")
+            try:
+                modules.append(module_from_dict(m))
+            except (TypeError, ValueError) as err:
+                raise ValueError(f"'modules'[{i}]: {err}") from None
+        modules = tuple(modules)
     else:
         modules = default_modules()
     raw = d["params"]
-    params = {
-        k: jnp.asarray(np.asarray(raw[k], np.float64)) for k in ("r", "gamma", "eta") if k in raw
-    }
+    if not isinstance(raw, dict):
+        raise ValueError(f"'params': expected an object with r, gamma, eta, got {raw!r}")
+    params = {}
+    for k in ("r", "gamma", "eta"):
+        if k not in raw:
+            continue
+        try:
+            params[k] = np.asarray(raw[k], np.float64)
+        except (TypeError, ValueError, OverflowError):
+            raise ValueError(f"params['{k}']: expected numbers, got {raw[k]!r}") from None
     validate_params(params, len(modules))
-    return params, modules
+    return {k: jnp.asarray(v) for k, v in params.items()}, modules
 
 
 def plot_traces(result: FitResult, path: str) -> None:

@@ -120,34 +120,27 @@ def policy_from_spec(spec: str, env, *, greedy: bool = False) -> Policy:
     Raises:
       ValueError: an unknown spec, or a file that is missing or invalid.
     """
-    import json
     import os
+
+    from excavator_jax import fileio
 
     if not isinstance(spec, str) or not spec:
         raise ValueError(f"policy: expected a spec ({SPEC_HELP}), got {spec!r}")
-    kind, _, arg = spec.partition(":")
-    if kind == "random" and not arg:
+    kind, sep, arg = spec.partition(":")
+    if kind == "random" and not sep:
         return random_policy()
-    if kind == "expert" and not arg:
+    if kind == "expert" and not sep:
         from excavator_jax import expert
 
         return expert.expert_policy(env)
     if kind == "irl" and arg:
         from excavator_jax.inference import params_from_json
 
-        try:
-            with open(arg) as f:
-                record = json.load(f)
-        except FileNotFoundError:
-            raise ValueError(f"policy {spec!r}: no such file {arg!r}") from None
-        except (OSError, json.JSONDecodeError, UnicodeDecodeError) as err:
-            raise ValueError(f"policy {spec!r}: cannot read {arg!r} as JSON ({err})") from None
-        if not isinstance(record, dict):
-            raise ValueError(f"policy {spec!r}: expected a JSON object with 'params'")
+        record = fileio.read_json(arg, f"policy {spec!r}")
         try:
             params, modules = params_from_json(record)
-        except (KeyError, TypeError) as err:
-            raise ValueError(f"policy {spec!r}: invalid fit file ({err})") from None
+        except ValueError as err:
+            raise ValueError(f"policy {spec!r}: invalid fit file: {err}") from None
         return irl_policy(env, params, modules, greedy=greedy)
     if kind == "bc" and arg:
         if not os.path.isdir(arg):
@@ -156,6 +149,6 @@ def policy_from_spec(spec: str, env, *, greedy: bool = False) -> Policy:
 
         try:
             return bc.bc_policy(arg)
-        except (OSError, KeyError) as err:
-            raise ValueError(f"policy {spec!r}: cannot load the checkpoint ({err})") from None
+        except ValueError as err:
+            raise ValueError(f"policy {spec!r}: {err}") from None
     raise ValueError(f"policy: unknown spec {spec!r}; expected {SPEC_HELP}")

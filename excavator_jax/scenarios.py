@@ -371,8 +371,8 @@ def validate_scenarios(scenarios: Scenarios | dict, name: str = "scenarios") -> 
     count = None
     for field, (shape, lo, hi) in FIELDS.items():
         value = np.asarray(fields[field])
-        if not (np.issubdtype(value.dtype, np.number) or value.dtype == bool):
-            raise ValueError(f"{name}.{field}: expected numbers, got dtype {value.dtype}")
+        if value.dtype.kind not in "iuf":  # integers or floats: no bool, complex, timedelta
+            raise ValueError(f"{name}.{field}: expected real numbers, got dtype {value.dtype}")
         if value.ndim != 1 + len(shape) or value.shape[1:] != shape:
             raise ValueError(
                 f"{name}.{field}: expected shape (n, {', '.join(map(str, shape))})".replace(
@@ -422,8 +422,11 @@ def load_scenarios(path: str) -> Scenarios:
     """
     fields = fileio.read_npz(path, "scenarios")
     version = fields.pop("format_version", None)
-    if version is None or version.shape != () or int(version) != FORMAT_VERSION:
+    if version is None:
+        raise ValueError(f"scenarios: {path!r} has no format_version (not a scenario file?)")
+    if version.shape != () or version.dtype.kind not in "iu" or int(version) != FORMAT_VERSION:
+        shown = version.tolist() if version.size < 8 else f"of shape {version.shape}"
         raise ValueError(
-            f"scenarios: {path!r} has format_version {version}, expected {FORMAT_VERSION}"
+            f"scenarios: {path!r} has format_version {shown!r}, expected {FORMAT_VERSION}"
         )
     return validate_scenarios(fields, name=os.path.basename(path))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
 import excavator_jax as ex
@@ -46,3 +47,27 @@ def random_rollout_fn(env):
         return jax.lax.scan(body, states, keys)
 
     return jax.jit(rollout)
+
+
+@pytest.fixture(scope="session")
+def still_demos(scenarios):
+    """A valid three-episode demonstration set made without a simulator: the arm holds still."""
+    from excavator_jax.demos import Demos
+    from excavator_jax.env import OBS_SIZE
+
+    batch = scenarios[:3]
+    e, t = len(batch), 150
+    start = np.asarray(batch.start_qpos, np.float32)
+    return Demos(
+        scenarios=batch,
+        qpos=np.repeat(start[:, None], t, axis=1),
+        obs=np.random.default_rng(0).normal(size=(e, t, OBS_SIZE)).astype(np.float32),
+        actions=np.full((e, t), 6, np.int32),
+        masks=np.ones((e, t, 7), bool),
+        lengths=np.arange(1, e + 1, dtype=np.int32) * 5,
+        success=np.zeros(e, bool),
+        collided=np.zeros(e, bool),
+        path_length=np.ones(e, np.float32),
+        styles=np.full(e, -1, np.int32),
+        meta={"demonstrator": "still", "seed": 0},
+    )
