@@ -1,0 +1,81 @@
+"""Two runs with the same seed write the same files (timings aside).
+
+The first run is in this process, the second a fresh interpreter with another hash seed, so
+nothing can be shared between them but the files on disk (and JAX's compilation cache).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+import excavator_jax
+from excavator_jax import demos
+from excavator_jax.cli import main
+
+
+def _twice(argv, folder, monkeypatch):
+    """Run the CLI in ``folder`` with ``--out a.json`` here, then ``--out b.json`` afresh."""
+    monkeypatch.chdir(folder)
+    assert main([*argv, "--out", "a.json"]) == 0
+    _fresh_process([*argv, "--out", "b.json"], folder)
+
+
+def _fresh_process(argv, cwd):
+    """Run the CLI in a new interpreter (hash seed 1) on this checkout's package."""
+    root = str(Path(excavator_jax.__file__).resolve().parents[1])
+    path = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)
+    env = dict(os.environ, PYTHONHASHSEED="1", PYTHONPATH=path)
+    subprocess.run(
+        [sys.executable, "-m", "excavator_jax.cli", *argv],
+        cwd=cwd,
+        env=env,
+        check=True,
+        capture_output=True,
+    )
+
+
+def _without_timing(path) -> str:
+    """The file's text with its ``timing_s`` entry removed, formatted as the CLI writes JSON."""
+    text = Path(path).read_text()
+    record = json.loads(text)
+    assert json.dumps(record, indent=2) + "\n" == text  # so the comparison below is byte-wise
+    record.pop("timing_s")
+    return json.dumps(record, indent=2) + "\n"
+
+
+def test_scenarios_twice_same_arrays(tmp_path):
+    for name in ("a.npz", "b.npz"):
+        assert main(["scenarios", "--n", "3", "--seed", "11", "--out", str(tmp_path / name)]) == 0
+    with np.load(tmp_path / "a.npz") as a, np.load(tmp_path / "b.npz") as b:
+        assert a.files == b.files
+        for key in a.files:
+            np.testing.assert_array_equal(a[key], b[key])
+            assert a[key].dtype == b[key].dtype
+    assert (tmp_path / "a.npz").read_bytes() == (tmp_path / "b.npz").read_bytes()
+
+
+def test_evaluate_twice_same_json_and_csv(tmp_path, monkeypatch, scenarios):
+    excavator_jax.save_scenarios(str(tmp_path / "s.npz"), scenarios[:4])
+    argv = ["evaluate", "--policy", "random", "--scenarios", "s.npz", "--seed", "3"]
+    argv += ["--chunk-size", "2"]
+    _twice(argv, tmp_path, monkeypatch)
+    assert _without_timing(tmp_path / "a.json") == _without_timing(tmp_path / "b.json")
+    a_csv = (tmp_path / "a_episodes.csv").read_bytes()
+    assert a_csv == (tmp_path / "b_episodes.csv").read_bytes()
+    assert a_csv.count(b"\n") == 5
+
+
+def test_fit_twice_same_json(tmp_path, monkeypatch, still_demos):
+    demos.save_demos(str(tmp_path / "d.npz"), still_demos)
+    argv = ["fit", "--demos", "d.npz", "--chains", "2", "--warmup", "20", "--samples", "20"]
+    argv += ["--seed", "2"]
+    _twice(argv, tmp_path, monkeypatch)
+    a = _without_timing(tmp_path / "a.json")
+    assert a == _without_timing(tmp_path / "b.json")
+    assert json.loads(a)["diagnostics"]["samples"] == 20
