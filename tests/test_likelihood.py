@@ -298,6 +298,58 @@ def test_single_allowed_action_in_one_row(dataset, value_and_grad_fn):
     _assert_finite(value_and_grad_fn, TRUE, design_tensor(build()))
 
 
+#: gamma at the ends of float32's open unit interval: the smallest normal number, a tiny one, and
+#: the largest float32 below 1.
+EDGE_GAMMAS = (
+    float(np.finfo(np.float32).tiny),
+    1e-30,
+    float(np.nextafter(np.float32(1), np.float32(0))),
+)
+
+
+def _edge_design(dataset, case):
+    """The dataset with every distance 0 or 1e30 m, or with one allowed action per timestep."""
+    arrays, build = _edit(dataset)
+    if case in ("zero", "huge"):
+        arrays["spatial"][...] = arrays["temporal"][...] = 0.0 if case == "zero" else 1e30
+    elif case == "single":
+        arrays["mask"][...] = False
+        np.put_along_axis(arrays["mask"], arrays["actions"][..., None], True, axis=-1)
+    return design_tensor(build())
+
+
+@pytest.mark.parametrize("case", ["as drawn", "zero", "huge", "single"])
+def test_finite_at_float32_edges_of_gamma_and_simplex_corners(dataset, value_and_grad_fn, case):
+    design = _edge_design(dataset, case)
+    for gamma in EDGE_GAMMAS:
+        for r in ([1.0, 0.0], [0.0, 1.0]):
+            value, grad = _assert_finite(value_and_grad_fn, _params(r, [gamma, gamma]), design)
+            if case == "single":  # every timestep is certain: log L = 0, flat in every parameter
+                # (up to float32 rounding: the sum of z over rows minus the sum of their log-sum-exp)
+                np.testing.assert_allclose(value, 0.0, atol=1e-6)
+                for leaf in jax.tree.leaves(grad):
+                    np.testing.assert_allclose(np.asarray(leaf), 0.0, atol=1e-6)
+
+
+@pytest.mark.parametrize("case", ["as drawn", "zero", "huge", "single"])
+def test_log_posterior_finite_at_extreme_unconstrained_positions(dataset, case):
+    """What NUTS differentiates: gamma = sigmoid(+-100) (within 1e-43 of 0 or 1) and r_logits
+    of +-100 (r at a corner to float32 precision), with eta fixed and sampled."""
+    from excavator_jax.inference import log_posterior_fn
+
+    value_and_grad = jax.jit(jax.value_and_grad(log_posterior_fn(_edge_design(dataset, case))))
+    for z in (-100.0, 100.0):
+        for r_logit in (-100.0, 100.0):
+            for sample_eta in (False, True):
+                position = {"r_logits": jnp.array([r_logit]), "gamma_logit": jnp.array([z, -z])}
+                if sample_eta:
+                    position["log_eta"] = jnp.float32(-4.0)
+                value, grad = value_and_grad(position)
+                assert np.isfinite(float(value)), (z, r_logit, sample_eta)
+                for leaf in jax.tree.leaves(grad):
+                    assert np.all(np.isfinite(np.asarray(leaf))), (z, r_logit, sample_eta)
+
+
 # ---- make_log_likelihood --------------------------------------------------------------------
 
 
