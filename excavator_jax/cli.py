@@ -175,7 +175,7 @@ def _cmd_reproduce(args) -> None:
         f"IRL {paper['irl']['success_rate']:.0%}, BC {paper['bc']['success_rate']:.0%}, expert "
         f"{paper['expert']['success_rate']:.0%} on {paper['irl']['n_episodes']} evaluation "
         f"episodes; wrote {args.out}/results.json and {args.out}/report.md "
-        f"({results['timing_s']['total']:.0f} s)"
+        f"({results['timing_s']['this_run']:.0f} s)"
     )
 
 

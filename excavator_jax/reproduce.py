@@ -59,7 +59,7 @@ class ReproduceConfig:
             samples=200,
             bc_grid="quick",
             chunk_size=64,
-            slots=64,
+            slots=32,
         )
 
 
@@ -86,12 +86,16 @@ def _versions() -> dict[str, str]:
 
 
 class _Stages:
-    """Stage bookkeeping: output paths under ``DIR/stages``, timings, and resume."""
+    """Stage bookkeeping: output paths under ``DIR/stages``, timings, and resume.
+
+    A stage's time is the seconds spent on it over every run that worked on it (kept in
+    ``stages/timing.json``), so a resumed run reports what its results cost, not only the time
+    the last run needed to pick them up.
+    """
 
     def __init__(self, out_dir: str, args: dict):
         self.dir = os.path.join(out_dir, "stages")
         os.makedirs(self.dir, exist_ok=True)
-        self.timing: dict[str, float] = {}
         stamp = os.path.join(self.dir, "args.json")
         if os.path.exists(stamp):
             with open(stamp) as f:
@@ -100,6 +104,14 @@ class _Stages:
                     for name in os.listdir(self.dir):
                         _remove(os.path.join(self.dir, name))
         fileio.write_json(stamp, args)
+        self.timing: dict[str, float] = {}
+        if os.path.exists(self.path("timing.json")):
+            with open(self.path("timing.json")) as f:
+                self.timing = json.load(f)
+
+    def add_time(self, name: str, seconds: float) -> None:
+        self.timing[name] = round(self.timing.get(name, 0.0) + seconds, 3)
+        fileio.write_json(self.path("timing.json"), self.timing)
 
     def path(self, name: str) -> str:
         return os.path.join(self.dir, name)
@@ -124,8 +136,9 @@ def _timed(stages: _Stages, name: str, bar: tqdm):
             self.t = time.perf_counter()
 
         def __exit__(self, *exc):
+            # Time spent on a stage counts even when the run dies in it (it is resumed).
+            stages.add_time(name, time.perf_counter() - self.t)
             if exc[0] is None:
-                stages.timing[name] = round(time.perf_counter() - self.t, 3)
                 bar.update(1)
 
     return _Timer()
@@ -260,7 +273,9 @@ def reproduce(
         _figures(out_dir, stages, env, test, lhs, paper, lhs_eval)
 
     bar.close()
-    timing = dict(stages.timing, total=round(time.perf_counter() - start, 3))
+    this_run = time.perf_counter() - start
+    stages.add_time("total", this_run)
+    timing = dict(stages.timing, this_run=round(this_run, 3))
     strip = lambda d: {k: v for k, v in d.items() if k not in ("success", "collided")}
     results = {
         "protocol": {
@@ -433,6 +448,9 @@ def report_markdown(results: dict) -> str:
         "![difficulty](fig_difficulty.png)",
         "",
         "## Timing (s)",
+        "",
+        "Seconds spent on each stage over every run that worked on it (a resumed run adds its",
+        "part); `total` is their run time, `this_run` the last invocation's.",
         "",
         "| stage | seconds |",
         "| --- | --- |",

@@ -128,9 +128,9 @@ def make_pool_rollout_fn(
     runs the first ``count`` queued episodes (``count`` is traced, so one compiled function
     serves any number up to ``C``). Each decision steps every slot at once (``vmap``); a slot
     whose episode has ended takes the next queued episode (at most ``refill`` slots are restarted
-    per decision, so the reset costs a fraction of a step), so no slot idles while episodes wait
-    and the call costs the episodes' total decisions, not ``C`` times the longest. The loop ends
-    when the queue is empty and every slot is done.
+    per decision, a quarter of the pool by default, so the reset costs a fraction of a step), so no
+    slot idles while episodes wait and the call costs the episodes' total decisions, not ``C``
+    times the longest. The loop ends when the queue is empty and every slot is done.
 
     Each episode's result depends only on its scenario, its key and its context, never on its
     slot or on the other episodes: decision ``t`` of an episode uses the ``t``-th of the keys
@@ -148,7 +148,7 @@ def make_pool_rollout_fn(
     def rollout(scenarios, keys, contexts, count):
         queue = keys.shape[0]
         pool = min(slots, queue)
-        batch = max(1, min(pool, refill or max(1, pool // 8)))
+        batch = max(1, min(pool, refill or max(1, pool // 4)))
         split = jax.vmap(jax.random.split)(keys)
         k_init, k_steps = split[:, 0], split[:, 1]
         step_keys = jax.vmap(lambda k: jax.random.split(k, horizon))(k_steps)  # (C, T)
@@ -169,10 +169,12 @@ def make_pool_rollout_fn(
                 )
             return states, carries
 
-        first = jnp.arange(pool)
-        states, carries = start(jnp.minimum(first, queue - 1))
-        slot_episode = jnp.where(first < count, first, -1)  # -1: the slot holds no live episode
-        states = states.replace(done=states.done | (slot_episode < 0))
+        # The slots start empty (a placeholder state, done) and fill from the queue ``batch`` at
+        # a time inside the loop: one reset in the compiled program instead of two.
+        shapes = jax.eval_shape(start, jnp.zeros((pool,), jnp.int32))
+        states, carries = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
+        states = states.replace(done=jnp.ones((pool,), bool))
+        slot_episode = jnp.full((pool,), -1)  # -1: the slot holds no live episode
         states, carries = spread((states, carries))
         row = lambda x: jnp.zeros((queue, horizon) + x.shape[1:], x.dtype)
         traj = Trajectory(
@@ -239,7 +241,7 @@ def make_pool_rollout_fn(
             _, _, slot_episode, queued, _, _ = c
             return jnp.any(slot_episode >= 0) | (queued < count)
 
-        init = (states, carries, slot_episode, jnp.minimum(count, pool), traj, out)
+        init = (states, carries, slot_episode, jnp.zeros((), jnp.int32), traj, out)
         *_, traj, out = jax.lax.while_loop(more, body, init)
         # After its end an episode's rows repeat its final state (recorded at row ``t``).
         last = jnp.minimum(out.t, horizon - 1)

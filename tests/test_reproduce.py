@@ -33,4 +33,8 @@ def test_reproduce_quick_writes_results_report_and_resumes(tmp_path, capsys):
     again = json.loads(open(os.path.join(out, "results.json")).read())
     for key in ("protocol", "paper", "lhs", "fit", "bc_grid"):
         assert again[key] == results[key]
-    assert again["timing_s"]["total"] < results["timing_s"]["total"]
+    # The rerun only picked the results up; each stage's time still says what it cost.
+    assert again["timing_s"]["this_run"] < results["timing_s"]["this_run"]
+    for stage, seconds in results["timing_s"].items():
+        if stage != "this_run":
+            assert again["timing_s"][stage] >= seconds
