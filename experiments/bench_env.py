@@ -21,13 +21,39 @@ import excavator_jax as ex
 from excavator_jax.scene import mjx
 
 
-def make_bench(episodes: int, repeats: int):
-    env = ex.make_env()
-    scenarios = ex.sample_scenarios(episodes, seed=0)
+def make_random_step(env):
+    """``f(state, key) -> state``: one decision of a uniformly random allowed action."""
 
     def policy_step(state, key):
         logits = jnp.where(state.mask, 0.0, -jnp.inf)
         return env.step(state, jax.random.categorical(key, logits))
+
+    return policy_step
+
+
+def time_batched(fn, states, episodes: int, repeats: int) -> dict:
+    """``{"per_s", "compile_s"}`` of ``jit(vmap(fn))(states, keys)``: episodes per second.
+
+    Compiled ahead of time and run once before the ``repeats`` timed runs (median).
+    """
+    f = jax.jit(jax.vmap(fn))
+    keys = jax.random.split(jax.random.key(0), episodes)
+    t0 = time.perf_counter()
+    compiled = f.lower(states, keys).compile()
+    compile_s = time.perf_counter() - t0
+    jax.block_until_ready(compiled(states, keys))
+    runs = []
+    for r in range(repeats):
+        keys = jax.random.split(jax.random.key(r + 1), episodes)
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(states, keys))
+        runs.append(time.perf_counter() - t0)
+    return {"per_s": episodes / float(np.median(runs)), "compile_s": compile_s}
+
+
+def make_bench(episodes: int, repeats: int):
+    env = ex.make_env()
+    scenarios = ex.sample_scenarios(episodes, seed=0)
 
     def physics(state, key):
         data = state.data.replace(ctrl=jnp.zeros(3))
@@ -39,19 +65,7 @@ def make_bench(episodes: int, repeats: int):
         return env._mask(state.data.qpos, state.scenario, state.heights, state.t)
 
     def timed(fn, states, label):
-        f = jax.jit(jax.vmap(fn))
-        keys = jax.random.split(jax.random.key(0), episodes)
-        t0 = time.perf_counter()
-        compiled = f.lower(states, keys).compile()
-        compile_s = time.perf_counter() - t0
-        jax.block_until_ready(compiled(states, keys))
-        runs = []
-        for r in range(repeats):
-            keys = jax.random.split(jax.random.key(r + 1), episodes)
-            t0 = time.perf_counter()
-            jax.block_until_ready(compiled(states, keys))
-            runs.append(time.perf_counter() - t0)
-        return {label: {"per_s": episodes / float(np.median(runs)), "compile_s": compile_s}}
+        return {label: time_batched(fn, states, episodes, repeats)}
 
     def run():
         out = {"episodes": episodes, "repeats": repeats, "devices": str(jax.devices())}
@@ -59,7 +73,7 @@ def make_bench(episodes: int, repeats: int):
         states = jax.jit(jax.vmap(env.reset))(scenarios)
         jax.block_until_ready(states)
         out["reset_first_call_s"] = time.perf_counter() - t0
-        out.update(timed(policy_step, states, "decisions"))
+        out.update(timed(make_random_step(env), states, "decisions"))
         out.update(timed(physics, states, "physics_only"))
         out.update(timed(mask, states, "mask_only"))
         sampler = []
