@@ -151,6 +151,36 @@ def _cmd_reproduce(args) -> None:
     )
 
 
+def _load_bench():
+    """``experiments/bench.py`` of the repository this package was installed from (editable)."""
+    import importlib
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    if not os.path.isfile(os.path.join(root, "experiments", "bench.py")):
+        raise ValueError(
+            f"bench: no experiments/bench.py beside the package in {root!r} "
+            "(the benchmarks need a source checkout: pip install -e .)"
+        )
+    if root not in sys.path:
+        sys.path.insert(0, root)
+    return importlib.import_module("experiments.bench")
+
+
+def _cmd_bench(args) -> None:
+    from excavator_jax import fileio
+
+    fileio.check_writable(args.out)
+    bench = _load_bench()
+    config = bench.config_for(args.quick, args.seed, args.episodes)
+    record = bench.run_bench(args.out, config, quick=args.quick)
+    e, n, v = record["eval_irl"], record["nuts"], record["env"]
+    print(
+        f"eval_irl {e['ratio']:.2f}x (JAX {e['jax_s']:.2f} s, native {e['native_s']:.2f} s), "
+        f"nuts {n['ratio']:.2f}x, env {v['ratio']:.2f}x; wrote {args.out} and "
+        f"{bench.scaling_png(args.out)}"
+    )
+
+
 def _cmd_teleop(args) -> None:
     from excavator_jax import demos, fileio, scenarios, teleop
     from excavator_jax.env import default_env
@@ -259,6 +289,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="smaller counts, same stages and outputs")
     p.add_argument("--seed", type=_seed, default=0)
     p.set_defaults(func=_cmd_reproduce)
+
+    p = sub.add_parser("bench", help="time the library against native MuJoCo and NumPyro peers")
+    p.add_argument("--out", default="bench.json", help="output .json (scaling plot beside it)")
+    p.add_argument("--quick", action="store_true", help="tiny sizes, same stages and outputs")
+    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument(
+        "--episodes", type=_positive_int, default=None, help="episodes of eval_irl (default 1000)"
+    )
+    p.set_defaults(func=_cmd_bench)
 
     from excavator_jax import teleop
 

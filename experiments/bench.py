@@ -1,0 +1,413 @@
+"""Benchmarks against native peers: ``excavator-jax bench [--out B.json] [--quick] [--seed N]``.
+
+Each comparison runs both sides in this one process, warms both up (compilation, first calls),
+then takes the median of ``repeats`` timed runs:
+
+* ``eval_irl``: the IRL agent (greedy ``argmax Q``, lookahead horizon 8, θ of the README's
+  reproduce fit) on the same LHS episodes, by ``excavator_jax.evaluation.evaluate`` and by the
+  NumPy + ``mujoco.batch`` peer of ``experiments/native_peer.py`` on all cores; seconds and
+  success rates of both; ``ratio`` = native seconds / JAX seconds (the library's speed-up);
+* ``nuts``: BlackJAX NUTS (``excavator_jax.inference.run_nuts``) vs NumPyro's NUTS kernel on the
+  same log-density (``inference.log_posterior_fn`` of ``experiments/bench_nuts``' synthetic
+  dataset), the same initial positions, chains, warm-up and draws, both compiled ahead of time
+  and their chains run by ``lax.map``; effective samples per second = the smallest bulk ESS over
+  the parameters / seconds of warm-up + sampling; ``ratio`` = BlackJAX / NumPyro;
+* ``env``: batched decisions per second of a uniformly random allowed action, one decision from
+  the reset states of the same episodes, ``jit(vmap(env.step))`` vs the peer's ``step``;
+  ``ratio`` = JAX / native;
+* ``scaling``: wall time of ``eval_irl`` on both sides against the number of episodes and against
+  the lookahead horizon, plotted to ``<out>_scaling.png``.
+
+``machine`` records the cores, the platform, the package versions, the load average at start and
+end, and the settings of the run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import importlib.metadata
+import importlib.util
+import os
+import platform
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from excavator_jax import evaluation, fileio, inference, policies, terrain
+from excavator_jax.env import Env, default_env
+from excavator_jax.features import LookaheadConfig
+from excavator_jax.likelihood import design_tensor
+from excavator_jax.scenarios import sample_scenarios
+from experiments import bench_env, bench_nuts, native_peer
+
+#: θ of the README's ``excavator-jax reproduce`` fit (posterior means, η sampled).
+THETA = {"r": [0.20, 0.80], "gamma": [0.79, 0.964], "eta": 0.017}
+
+#: Packages whose versions ``machine`` records.
+PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "blackjax", "numpyro", "numpy")
+
+
+@dataclasses.dataclass(frozen=True)
+class BenchConfig:
+    """Sizes of the comparisons.
+
+    Attributes:
+      episodes: LHS episodes of ``eval_irl``.
+      repeats: timed runs per measurement (the median is reported), after a warm-up.
+      seed: seed of the scenarios and of the samplers.
+      chunk_size: the JAX side's episodes per jitted call (``evaluate``'s default).
+      env_episodes: episodes stepped together in ``env``.
+      nuts: dataset and sampler sizes of ``nuts`` (``experiments/bench_nuts``).
+      scaling_episodes: episode counts of the scaling curve.
+      scaling_horizons: lookahead horizons (decisions) of the scaling curve.
+      horizon_episodes: episodes per point of the horizon curve.
+    """
+
+    episodes: int = 1000
+    repeats: int = 3
+    seed: int = 0
+    chunk_size: int = 256
+    env_episodes: int = 1024
+    nuts: bench_nuts.BenchConfig = bench_nuts.BenchConfig()
+    scaling_episodes: tuple[int, ...] = (100, 300, 1000, 3000, 10000)
+    scaling_horizons: tuple[int, ...] = (2, 4, 8, 16)
+    horizon_episodes: int = 300
+
+
+def quick_config(seed: int = 0) -> BenchConfig:
+    """Tiny sizes, every stage and output (for the tests): one compiled chunk shape throughout."""
+    return BenchConfig(
+        episodes=8,
+        repeats=3,
+        seed=seed,
+        chunk_size=8,
+        env_episodes=8,
+        nuts=bench_nuts.BenchConfig(episodes=4, steps=10, chains=2, warmup=30, samples=40),
+        scaling_episodes=(8, 16),
+        scaling_horizons=(4, 8),
+        horizon_episodes=8,
+    )
+
+
+def _median_time(fn, repeats: int) -> tuple[float, object]:
+    """Median seconds of ``repeats`` calls of ``fn()``, and the last call's result."""
+    runs, out = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        runs.append(time.perf_counter() - t0)
+    return statistics.median(runs), out
+
+
+def heightfields(env: Env, scenarios) -> np.ndarray:
+    """``(E, rows, cols)`` terrains of the scenarios (the peer's scenario data)."""
+    gen = jax.jit(jax.vmap(lambda s: terrain.generate_heightfield(s, env.config.terrain)))
+    return np.asarray(gen(jnp.asarray(scenarios.terrain_seed)))
+
+
+def make_agents(env: Env, config: BenchConfig):
+    """``agents(horizon) -> (run_jax, prepare_native)``: the greedy IRL agent on both sides.
+
+    ``run_jax(scenarios)`` evaluates every episode to its end with ``evaluate`` and returns the
+    success rate; ``prepare_native(scenarios)`` builds the peer for the scenarios (untimed) and
+    returns the timed ``run() -> success rate``. ``warm_up(horizon, n, scenarios)`` runs the JAX
+    side once where that horizon and chunk shape have not run yet (the compilation). One policy
+    per horizon is kept, so that its compiled chunks are reused.
+    """
+    cache, warmed = {}, set()
+
+    def agents(horizon: int = 8):
+        if horizon not in cache:
+            cache[horizon] = _make_eval_pair(env, config, horizon)
+        return cache[horizon]
+
+    def warm_up(horizon: int, scenarios) -> None:
+        key = (horizon, min(config.chunk_size, len(scenarios)))
+        if key not in warmed:
+            agents(horizon)[0](scenarios)
+            warmed.add(key)
+
+    return agents, warm_up
+
+
+def _make_eval_pair(env: Env, config: BenchConfig, horizon: int):
+    lookahead = LookaheadConfig(horizon=horizon)
+    policy = policies.irl_policy(env, THETA, greedy=True, lookahead_config=lookahead)
+
+    def run_jax(scenarios) -> float:
+        summary, _ = evaluation.evaluate(
+            policy, scenarios, config.seed, env=env, chunk_size=config.chunk_size, progress=False
+        )
+        return summary["success_rate"]
+
+    def prepare_native(scenarios):
+        peer = native_peer.make_native(
+            env, scenarios, heightfields(env, scenarios), lookahead=lookahead
+        )
+        return lambda: float(peer.evaluate(THETA).success.mean())
+
+    return run_jax, prepare_native
+
+
+def bench_eval_irl(agents, warm_up, config: BenchConfig, scenarios) -> dict:
+    run_jax, prepare_native = agents(8)
+    run_native = prepare_native(scenarios)
+    warm_up(8, scenarios)  # compiles the chunk
+    run_native()
+    jax_s, jax_success = _median_time(lambda: run_jax(scenarios), config.repeats)
+    native_s, native_success = _median_time(run_native, config.repeats)
+    return {
+        "jax_s": jax_s,
+        "native_s": native_s,
+        "ratio": native_s / jax_s,
+        "jax_success": jax_success,
+        "native_success": native_success,
+    }
+
+
+def make_numpyro_nuts(logdensity_fn, warmup: int, samples: int):
+    """``f(keys (C,), positions (C, ...)) -> draws (C, samples, ...)`` by NumPyro's NUTS kernel.
+
+    NumPyro's own kernel and Stan-style warm-up (``numpyro.infer.hmc.hmc(algo="NUTS")``, its
+    defaults: step size and diagonal mass matrix adapted, target acceptance 0.8, tree depth 10),
+    chains by ``lax.map`` like the BlackJAX side. ``MCMC.run`` would recompile on every call, so
+    the kernel is driven by a ``lax.scan`` compiled once.
+    """
+    from numpyro.infer.hmc import hmc
+
+    init_kernel, sample_kernel = hmc(potential_fn=lambda p: -logdensity_fn(p), algo="NUTS")
+
+    def one_chain(key, position):
+        state = init_kernel(position, num_warmup=warmup, rng_key=key)
+
+        def body(state, _):
+            state = sample_kernel(state)
+            return state, state.z
+
+        _, draws = jax.lax.scan(body, state, None, length=warmup + samples)
+        return jax.tree.map(lambda x: x[warmup:], draws)
+
+    return jax.jit(lambda keys, positions: jax.lax.map(lambda a: one_chain(*a), (keys, positions)))
+
+
+def initial_positions(key: jax.Array, chains: int, modules: int) -> dict:
+    """Uniform(-1, 1) unconstrained starts, ``(C, ...)``, as ``inference.fit_nuts`` draws them."""
+    k_r, k_g = jax.random.split(key)
+    return {
+        "r_logits": jax.random.uniform(k_r, (chains, modules - 1), minval=-1.0, maxval=1.0),
+        "gamma_logit": jax.random.uniform(k_g, (chains, modules), minval=-1.0, maxval=1.0),
+    }
+
+
+def min_ess(draws: dict) -> float:
+    """Smallest bulk ESS over the scalar components of ``{name: (C, S, ...)}`` draws."""
+    values = []
+    for x in jax.tree.leaves(draws):
+        x = np.asarray(x).reshape(x.shape[0], x.shape[1], -1)
+        values += [inference.ess_bulk(x[:, :, i]) for i in range(x.shape[2])]
+    return float(np.nanmin(values))
+
+
+def bench_nuts_pair(config: BenchConfig) -> dict:
+    c = config.nuts
+    logdensity = inference.log_posterior_fn(design_tensor(bench_nuts.make_dataset(c)))
+    positions = initial_positions(jax.random.key(config.seed), c.chains, len(c.r))
+    numpyro_fn = make_numpyro_nuts(logdensity, c.warmup, c.samples)
+    keys = jax.random.split(jax.random.key(config.seed), c.chains)
+    numpyro_compiled = numpyro_fn.lower(keys, positions).compile()
+    jax.block_until_ready(numpyro_compiled(keys, positions))  # warm-up
+
+    def blackjax(seed):
+        trace = inference.run_nuts(
+            logdensity,
+            jax.random.key(seed),
+            positions,
+            warmup=c.warmup,
+            samples=c.samples,
+            chain_method="map",
+        )
+        return min_ess(trace.position) / trace.timing["sampling"]
+
+    def numpyro(seed):
+        keys = jax.random.split(jax.random.key(seed), c.chains)
+        t0 = time.perf_counter()
+        draws = jax.block_until_ready(numpyro_compiled(keys, positions))
+        return min_ess(draws) / (time.perf_counter() - t0)
+
+    blackjax(config.seed)  # warm-up (each run_nuts compiles ahead of time, untimed)
+    seeds = [config.seed + 1 + r for r in range(config.repeats)]
+    bj = statistics.median(blackjax(s) for s in seeds)
+    npy = statistics.median(numpyro(s) for s in seeds)
+    return {"blackjax_ess_per_s": bj, "numpyro_ess_per_s": npy, "ratio": bj / npy}
+
+
+def bench_env_pair(env: Env, config: BenchConfig) -> dict:
+    n = config.env_episodes
+    scenarios = sample_scenarios(n, config.seed + 1)
+    states = jax.jit(jax.vmap(env.reset))(scenarios)
+    jax_rate = bench_env.time_batched(bench_env.make_random_step(env), states, n, config.repeats)
+    peer = native_peer.make_native(env, scenarios, heightfields(env, scenarios))
+    start = peer.reset()
+    rng = np.random.default_rng(config.seed)
+
+    def native_decision():
+        return peer.step(start, peer.random_actions(start, rng))
+
+    native_decision()  # warm-up
+    native_s, _ = _median_time(native_decision, config.repeats)
+    native_rate = n / native_s
+    return {
+        "jax_steps_per_s": jax_rate["per_s"],
+        "native_steps_per_s": native_rate,
+        "ratio": jax_rate["per_s"] / native_rate,
+    }
+
+
+def bench_scaling(agents, warm_up, config: BenchConfig, progress=print) -> dict:
+    """Seconds of both sides against episodes (horizon 8) and against the horizon."""
+    out = {"episodes": {"n": [], "jax_s": [], "native_s": []}}
+    run_jax, prepare_native = agents(8)
+    for n in config.scaling_episodes:
+        scenarios = sample_scenarios(n, config.seed + 2)
+        run_native = prepare_native(scenarios)
+        warm_up(8, scenarios)
+        jax_s, _ = _median_time(lambda s=scenarios: run_jax(s), config.repeats)
+        native_s, _ = _median_time(run_native, config.repeats)
+        for key, value in (("n", n), ("jax_s", jax_s), ("native_s", native_s)):
+            out["episodes"][key].append(value)
+        progress(f"  scaling: {n} episodes, JAX {jax_s:.2f} s, native {native_s:.2f} s")
+    n = config.horizon_episodes
+    out["horizon"] = {"h": [], "episodes": n, "jax_s": [], "native_s": []}
+    scenarios = sample_scenarios(n, config.seed + 3)
+    for h in config.scaling_horizons:
+        run_jax, prepare_native = agents(h)
+        run_native = prepare_native(scenarios)
+        warm_up(h, scenarios)
+        run_native()
+        jax_s, _ = _median_time(lambda r=run_jax: r(scenarios), config.repeats)
+        native_s, _ = _median_time(run_native, config.repeats)
+        for key, value in (("h", h), ("jax_s", jax_s), ("native_s", native_s)):
+            out["horizon"][key].append(value)
+        progress(f"  scaling: horizon {h}, JAX {jax_s:.2f} s, native {native_s:.2f} s")
+    return out
+
+
+def plot_scaling(scaling: dict, path: str) -> None:
+    """Two panels: seconds against episodes (log-log) and against the horizon."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    ep, hz = scaling["episodes"], scaling["horizon"]
+    for side, label in (("jax_s", "excavator_jax (JAX)"), ("native_s", "native MuJoCo + NumPy")):
+        a.loglog(ep["n"], ep[side], "o-", label=label)
+        b.plot(hz["h"], hz[side], "o-", label=label)
+    a.set(xlabel="episodes", ylabel="wall time, s", title="IRL-agent evaluation, horizon 8")
+    b.set(
+        xlabel="lookahead horizon, decisions",
+        ylabel="wall time, s",
+        title=f"{hz['episodes']} episodes",
+    )
+    for ax in (a, b):
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend()
+    fig.tight_layout()
+    with fileio.atomic_open(path, "wb") as f:
+        fig.savefig(f, format="png", dpi=120)
+    plt.close(fig)
+
+
+def machine_info(config: BenchConfig, quick: bool) -> dict:
+    versions = {}
+    for name in PACKAGES:
+        try:
+            versions[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            versions[name] = None
+    settings = dataclasses.asdict(config)
+    settings.update(
+        quick=quick,
+        theta=THETA,
+        decision_rule="greedy argmax Q over the allowed actions",
+        eval_horizon=8,
+        native_threads=native_peer.cores(),
+    )
+    return {
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "cores": native_peer.cores(),
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "python": platform.python_version(),
+        "jax_devices": [str(d) for d in jax.devices()],
+        "packages": versions,
+        "load_average_start": list(os.getloadavg()),
+        "settings": settings,
+    }
+
+
+def scaling_png(out: str) -> str:
+    root, _ = os.path.splitext(out)
+    return root + "_scaling.png"
+
+
+def run_bench(out: str, config: BenchConfig, *, quick: bool = False, progress=print) -> dict:
+    """Run the four comparisons, write ``out`` (JSON) and the scaling plot beside it."""
+    fileio.check_writable(out)
+    if importlib.util.find_spec("numpyro") is None:
+        raise ValueError("bench: the NumPyro comparison needs numpyro (pip install -e '.[bench]')")
+    machine = machine_info(config, quick)
+    env = default_env()
+    scenarios = sample_scenarios(config.episodes, config.seed)
+    progress(f"eval_irl: {config.episodes} episodes")
+    agents, warm_up = make_agents(env, config)
+    eval_irl = bench_eval_irl(agents, warm_up, config, scenarios)
+    progress(f"  {eval_irl}")
+    progress("nuts")
+    nuts = bench_nuts_pair(config)
+    progress(f"  {nuts}")
+    progress(f"env: {config.env_episodes} episodes")
+    env_figures = bench_env_pair(env, config)
+    progress(f"  {env_figures}")
+    progress("scaling")
+    scaling = bench_scaling(agents, warm_up, config, progress)
+    png = scaling_png(out)
+    plot_scaling(scaling, png)
+    scaling["plot"] = os.path.basename(png)
+    machine["load_average_end"] = list(os.getloadavg())
+    record = {
+        "eval_irl": eval_irl,
+        "nuts": nuts,
+        "env": env_figures,
+        "scaling": scaling,
+        "machine": machine,
+    }
+    fileio.write_json(out, record)
+    return record
+
+
+def config_for(quick: bool, seed: int, episodes: int | None = None) -> BenchConfig:
+    """The default or the quick sizes, with the seed (and optionally the episodes) given."""
+    config = quick_config(seed) if quick else BenchConfig(seed=seed)
+    return config if episodes is None else dataclasses.replace(config, episodes=episodes)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="bench.json")
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--episodes", type=int, default=None)
+    args = parser.parse_args(argv)
+    config = config_for(args.quick, args.seed, args.episodes)
+    return run_bench(args.out, config, quick=args.quick)
+
+
+if __name__ == "__main__":
+    main()

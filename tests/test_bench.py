@@ -1,0 +1,119 @@
+"""``excavator-jax bench``: the native peer agrees with the library, and the command's contract."""
+
+import json
+import math
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from excavator_jax import cli, policies
+from excavator_jax.cli import main
+from experiments import bench, native_peer
+
+CONTRACT = {
+    "eval_irl": {"jax_s", "native_s", "ratio", "jax_success", "native_success"},
+    "nuts": {"blackjax_ess_per_s", "numpyro_ess_per_s", "ratio"},
+    "env": {"jax_steps_per_s", "native_steps_per_s", "ratio"},
+    "scaling": None,
+    "machine": None,
+}
+
+
+@pytest.fixture(scope="module")
+def peer(env, scenarios):
+    return native_peer.make_native(env, scenarios, bench.heightfields(env, scenarios), nthread=2)
+
+
+def test_peer_steps_like_the_env(env, scenarios, reset_fn, step_fn, peer):
+    """The same actions in give the same joint angles, masks, events and greedy choices out."""
+    policy = policies.irl_policy(env, bench.THETA, greedy=True)
+    act = jax.jit(jax.vmap(lambda s: policy.act_fn((), s, jax.random.key(0))[0]))
+    rng = np.random.default_rng(0)
+    js, ns = reset_fn(scenarios), peer.reset()
+    np.testing.assert_array_equal(np.asarray(js.mask), ns.mask)
+    np.testing.assert_allclose(np.asarray(js.obs), ns.obs, atol=1e-4)
+    for t in range(env.config.max_decisions):
+        greedy = peer.greedy_actions(ns, bench.THETA)
+        active = ~ns.done
+        np.testing.assert_array_equal(np.asarray(act(js))[active], greedy[active])
+        # Every third decision a random allowed action, so the arm also goes where IRL would not.
+        actions = peer.random_actions(ns, rng) if t % 3 == 2 else greedy
+        js, ns = step_fn(js, jnp.asarray(actions)), peer.step(ns, actions)
+        np.testing.assert_allclose(np.asarray(js.qpos), ns.qpos, atol=1e-4)
+        np.testing.assert_array_equal(np.asarray(js.mask), ns.mask)
+        np.testing.assert_array_equal(np.asarray(js.done), ns.done)
+    for field in ("success", "collided", "timed_out", "collided_with", "t"):
+        np.testing.assert_array_equal(np.asarray(getattr(js, field)), getattr(ns, field))
+    np.testing.assert_allclose(np.asarray(js.path_length), ns.path_length, atol=1e-3)
+    assert ns.done.all() and ns.success.any()
+
+
+def test_peer_clearances_match_collision(env, scenarios):
+    """Signed distances at random (often penetrating) poses: the peer's vs ``collision``'s."""
+    g = native_peer.geometry_of(env)
+    rng = np.random.default_rng(1)
+    n = len(scenarios)
+    q = rng.uniform(g.lower, g.upper, size=(n, 64, 3)).astype(np.float32)
+    times = np.full((n, 1), 3.0, np.float32)
+    heights = bench.heightfields(env, scenarios)
+    sc = {k: np.asarray(getattr(scenarios, k)) for k in ("rock_xy", "rock_radius", "rover_xy")}
+    sc.update({k: np.asarray(getattr(scenarios, k)) for k in ("rover_heading", "rover_speed")})
+    sc.update(truck_xy=np.asarray(scenarios.truck_xy), truck_yaw=np.asarray(scenarios.truck_yaw))
+    points = native_peer.arm_points(q, g)
+    p = native_peer.poses(sc, times, g)
+    mine = np.stack(
+        [
+            *native_peer.object_clearances(points, p, g),
+            native_peer.terrain_clearance(points, heights, np.arange(n), g),
+        ],
+        -1,
+    )
+    theirs = jax.vmap(lambda qq, s, h: env.clearances(qq, s, h, 3.0))(
+        jnp.asarray(q), scenarios, jnp.asarray(heights)
+    )
+    np.testing.assert_allclose(mine, np.asarray(theirs), atol=1e-4)
+    assert (mine < 0).any() and (mine > 0).any()
+
+
+def test_bench_quick_writes_the_contract(tmp_path, capsys):
+    out = str(tmp_path / "B.json")
+    assert main(["bench", "--quick", "--out", out]) == 0
+    record = json.loads(open(out).read())
+    assert list(record) == list(CONTRACT)
+    for name, keys in CONTRACT.items():
+        if keys is not None:
+            assert set(record[name]) == keys
+            for key, value in record[name].items():
+                assert isinstance(value, float) and math.isfinite(value), (name, key)
+                assert 0.0 <= value <= 1.0 if key.endswith("success") else value > 0, (name, key)
+    e = record["eval_irl"]
+    assert e["ratio"] == pytest.approx(e["native_s"] / e["jax_s"])
+    assert abs(e["jax_success"] - e["native_success"]) <= 1 / 8  # the same agent on 8 episodes
+    scaling = record["scaling"]
+    assert scaling["episodes"]["n"] == [8, 16] and len(scaling["episodes"]["native_s"]) == 2
+    assert scaling["horizon"]["h"] == [4, 8] and len(scaling["horizon"]["jax_s"]) == 2
+    machine = record["machine"]
+    assert machine["cores"] >= 1 and machine["packages"]["numpyro"]
+    assert len(machine["load_average_start"]) == len(machine["load_average_end"]) == 3
+    png = tmp_path / "B_scaling.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "wrote" in capsys.readouterr().out
+
+
+def test_bench_bad_output_path_is_one_line(tmp_path, capsys):
+    out = str(tmp_path / "missing" / "B.json")
+    assert main(["bench", "--quick", "--out", out]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and err.count("\n") == 1 and "missing" in err
+    assert not os.path.exists(out)
+
+
+def test_bench_needs_the_source_checkout(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(cli, "__file__", str(tmp_path / "excavator_jax" / "cli.py"))
+    assert main(["bench", "--quick", "--out", str(tmp_path / "B.json")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "experiments/bench.py" in err
+    assert not (tmp_path / "B.json").exists()
