@@ -66,6 +66,9 @@ class BenchConfig:
       scaling_episodes: episode counts of the scaling curve.
       scaling_horizons: lookahead horizons (decisions) of the scaling curve.
       horizon_episodes: episodes per point of the horizon curve.
+      single_run_above: scaling points with more episodes than this are timed once (after the
+        warm-up of their compiled chunk), to keep the whole run within about half an hour on
+        two cores; the others take the median of ``repeats``.
     """
 
     episodes: int = 1000
@@ -77,6 +80,7 @@ class BenchConfig:
     scaling_episodes: tuple[int, ...] = (100, 300, 1000, 3000, 10000)
     scaling_horizons: tuple[int, ...] = (2, 4, 8, 16)
     horizon_episodes: int = 300
+    single_run_above: int = 1000
 
 
 def quick_config(seed: int = 0) -> BenchConfig:
@@ -89,7 +93,7 @@ def quick_config(seed: int = 0) -> BenchConfig:
         env_episodes=8,
         nuts=bench_nuts.BenchConfig(episodes=4, steps=10, chains=2, warmup=30, samples=40),
         scaling_episodes=(8, 16),
-        scaling_horizons=(4, 8),
+        scaling_horizons=(8,),
         horizon_episodes=8,
     )
 
@@ -270,15 +274,17 @@ def bench_env_pair(env: Env, config: BenchConfig) -> dict:
 
 def bench_scaling(agents, warm_up, config: BenchConfig, progress=print) -> dict:
     """Seconds of both sides against episodes (horizon 8) and against the horizon."""
-    out = {"episodes": {"n": [], "jax_s": [], "native_s": []}}
+    out = {"episodes": {"n": [], "jax_s": [], "native_s": [], "repeats": []}}
     run_jax, prepare_native = agents(8)
     for n in config.scaling_episodes:
         scenarios = sample_scenarios(n, config.seed + 2)
         run_native = prepare_native(scenarios)
         warm_up(8, scenarios)
-        jax_s, _ = _median_time(lambda s=scenarios: run_jax(s), config.repeats)
-        native_s, _ = _median_time(run_native, config.repeats)
-        for key, value in (("n", n), ("jax_s", jax_s), ("native_s", native_s)):
+        repeats = 1 if n > config.single_run_above else config.repeats
+        jax_s, _ = _median_time(lambda s=scenarios: run_jax(s), repeats)
+        native_s, _ = _median_time(run_native, repeats)
+        row = (("n", n), ("jax_s", jax_s), ("native_s", native_s), ("repeats", repeats))
+        for key, value in row:
             out["episodes"][key].append(value)
         progress(f"  scaling: {n} episodes, JAX {jax_s:.2f} s, native {native_s:.2f} s")
     n = config.horizon_episodes
@@ -360,6 +366,9 @@ def scaling_png(out: str) -> str:
 def run_bench(out: str, config: BenchConfig, *, quick: bool = False, progress=print) -> dict:
     """Run the four comparisons, write ``out`` (JSON) and the scaling plot beside it."""
     fileio.check_writable(out)
+    start = time.perf_counter()
+    say = progress
+    progress = lambda text: say(f"[{time.perf_counter() - start:6.0f} s] {text}")
     if importlib.util.find_spec("numpyro") is None:
         raise ValueError("bench: the NumPyro comparison needs numpyro (pip install -e '.[bench]')")
     machine = machine_info(config, quick)

@@ -94,7 +94,7 @@ def test_bench_quick_writes_the_contract(tmp_path, capsys):
     assert abs(e["jax_success"] - e["native_success"]) <= 1 / 8  # the same agent on 8 episodes
     scaling = record["scaling"]
     assert scaling["episodes"]["n"] == [8, 16] and len(scaling["episodes"]["native_s"]) == 2
-    assert scaling["horizon"]["h"] == [4, 8] and len(scaling["horizon"]["jax_s"]) == 2
+    assert scaling["horizon"]["h"] == [8] and len(scaling["horizon"]["jax_s"]) == 1
     machine = record["machine"]
     assert machine["cores"] >= 1 and machine["packages"]["numpyro"]
     assert len(machine["load_average_start"]) == len(machine["load_average_end"]) == 3
