@@ -66,9 +66,6 @@ class BenchConfig:
       scaling_episodes: episode counts of the scaling curve.
       scaling_horizons: lookahead horizons (decisions) of the scaling curve.
       horizon_episodes: episodes per point of the horizon curve.
-      single_run_above: scaling points with more episodes than this are timed once (after the
-        warm-up of their compiled chunk), to keep the whole run within about half an hour on
-        two cores; the others take the median of ``repeats``.
     """
 
     episodes: int = 1000
@@ -80,7 +77,6 @@ class BenchConfig:
     scaling_episodes: tuple[int, ...] = (100, 300, 1000, 3000, 10000)
     scaling_horizons: tuple[int, ...] = (2, 4, 8, 16)
     horizon_episodes: int = 300
-    single_run_above: int = 1000
 
 
 def quick_config(seed: int = 0) -> BenchConfig:
@@ -280,10 +276,9 @@ def bench_scaling(agents, warm_up, config: BenchConfig, progress=print) -> dict:
         scenarios = sample_scenarios(n, config.seed + 2)
         run_native = prepare_native(scenarios)
         warm_up(8, scenarios)
-        repeats = 1 if n > config.single_run_above else config.repeats
-        jax_s, _ = _median_time(lambda s=scenarios: run_jax(s), repeats)
-        native_s, _ = _median_time(run_native, repeats)
-        row = (("n", n), ("jax_s", jax_s), ("native_s", native_s), ("repeats", repeats))
+        jax_s, _ = _median_time(lambda s=scenarios: run_jax(s), config.repeats)
+        native_s, _ = _median_time(run_native, config.repeats)
+        row = (("n", n), ("jax_s", jax_s), ("native_s", native_s), ("repeats", config.repeats))
         for key, value in row:
             out["episodes"][key].append(value)
         progress(f"  scaling: {n} episodes, JAX {jax_s:.2f} s, native {native_s:.2f} s")
