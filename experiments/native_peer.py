@@ -23,8 +23,8 @@ Semantics, matched to ``excavator_jax.env`` and ``excavator_jax.features``:
 
 Geometry is computed in float32, as in the library; MuJoCo integrates in float64 (MJX in float32).
 Finished episodes are not stepped. Terrains are scenario data here: the heightfields come from the
-library's generator once, outside the timed loop (they are a few milliseconds of the JAX side's
-own timed ``reset``).
+library's generator once, outside the timed loop (the JAX side generates them inside its timed
+``reset``).
 """
 
 from __future__ import annotations
