@@ -39,6 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from excavator_jax import evaluation, fileio, inference, policies, terrain
+from excavator_jax.demos import SLOTS, pool_slots
 from excavator_jax.env import Env, default_env
 from excavator_jax.features import LookaheadConfig
 from excavator_jax.likelihood import design_tensor
@@ -61,6 +62,7 @@ class BenchConfig:
       repeats: timed runs per measurement (the median is reported), after a warm-up.
       seed: seed of the scenarios and of the samplers.
       chunk_size: the JAX side's episodes per jitted call (``evaluate``'s default).
+      slots: the JAX side's episodes stepped in parallel within a call (``evaluate``'s default).
       env_episodes: episodes stepped together in ``env``.
       nuts: dataset and sampler sizes of ``nuts`` (``experiments/bench_nuts``).
       scaling_episodes: episode counts of the scaling curve.
@@ -71,7 +73,8 @@ class BenchConfig:
     episodes: int = 1000
     repeats: int = 3
     seed: int = 0
-    chunk_size: int = 256
+    chunk_size: int = evaluation.CHUNK_SIZE
+    slots: int = SLOTS
     env_episodes: int = 1024
     nuts: bench_nuts.BenchConfig = bench_nuts.BenchConfig()
     scaling_episodes: tuple[int, ...] = (100, 300, 1000, 3000, 10000)
@@ -86,6 +89,7 @@ def quick_config(seed: int = 0) -> BenchConfig:
         repeats=3,
         seed=seed,
         chunk_size=8,
+        slots=8,
         env_episodes=8,
         nuts=bench_nuts.BenchConfig(episodes=4, steps=10, chains=2, warmup=30, samples=40),
         scaling_episodes=(8, 16),
@@ -127,7 +131,7 @@ def make_agents(env: Env, config: BenchConfig):
         return cache[horizon]
 
     def warm_up(horizon: int, scenarios) -> None:
-        key = (horizon, min(config.chunk_size, len(scenarios)))
+        key = (horizon, pool_slots(len(scenarios), config.chunk_size, config.slots))
         if key not in warmed:
             agents(horizon)[0](scenarios)
             warmed.add(key)
@@ -141,7 +145,13 @@ def _make_eval_pair(env: Env, config: BenchConfig, horizon: int):
 
     def run_jax(scenarios) -> float:
         summary, _ = evaluation.evaluate(
-            policy, scenarios, config.seed, env=env, chunk_size=config.chunk_size, progress=False
+            policy,
+            scenarios,
+            config.seed,
+            env=env,
+            chunk_size=config.chunk_size,
+            slots=config.slots,
+            progress=False,
         )
         return summary["success_rate"]
 
