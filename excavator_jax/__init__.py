@@ -6,25 +6,56 @@ The data flow, one module a step: ``scenarios`` (LHS layouts) → ``env`` (the M
 IRL) → ``inference`` (BlackJAX NUTS) → ``policies`` → ``evaluation``.
 """
 
-from excavator_jax.cache import enable_compilation_cache
-from excavator_jax.demos import Demos, collect_demos, load_demos, save_demos
-from excavator_jax.env import ACTIONS, NOOP, OBS_FIELDS, OBS_SIZE, Env, EnvConfig, State, make_env
-from excavator_jax.evaluation import evaluate
-from excavator_jax.features import LookaheadConfig, features_of_demos, make_scene_log_likelihood
-from excavator_jax.inference import fit_map, fit_nuts
-from excavator_jax.likelihood import make_log_likelihood
-from excavator_jax.modules import Module, default_modules
-from excavator_jax.policies import Policy, irl_policy, policy_from_spec, random_policy
-from excavator_jax.scenarios import (
-    ScenarioConfig,
-    Scenarios,
-    load_scenarios,
-    paper_split,
-    sample_scenarios,
-    save_scenarios,
-    validate_scenarios,
-)
-from excavator_jax.scene import Scene, arm_points, make_scene
+import importlib
+import importlib.util
+
+# The public names and the modules they live in. They are imported on first use (PEP 562), so
+# ``import excavator_jax`` (and the command line) starts without JAX's backend: the command line
+# can still choose the number of CPU devices.
+_EXPORTS = {
+    "enable_compilation_cache": "cache",
+    **dict.fromkeys(("Demos", "collect_demos", "load_demos", "save_demos"), "demos"),
+    **dict.fromkeys(
+        ("ACTIONS", "NOOP", "OBS_FIELDS", "OBS_SIZE", "Env", "EnvConfig", "State", "make_env"),
+        "env",
+    ),
+    "evaluate": "evaluation",
+    **dict.fromkeys(
+        ("LookaheadConfig", "features_of_demos", "make_scene_log_likelihood"), "features"
+    ),
+    **dict.fromkeys(("fit_map", "fit_nuts"), "inference"),
+    "make_log_likelihood": "likelihood",
+    **dict.fromkeys(("Module", "default_modules"), "modules"),
+    **dict.fromkeys(("Policy", "irl_policy", "policy_from_spec", "random_policy"), "policies"),
+    **dict.fromkeys(
+        (
+            "ScenarioConfig",
+            "Scenarios",
+            "load_scenarios",
+            "paper_split",
+            "sample_scenarios",
+            "save_scenarios",
+            "validate_scenarios",
+        ),
+        "scenarios",
+    ),
+    **dict.fromkeys(("Scene", "arm_points", "make_scene"), "scene"),
+}
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        value = getattr(importlib.import_module(f"excavator_jax.{_EXPORTS[name]}"), name)
+        globals()[name] = value
+        return value
+    if not name.startswith("_") and importlib.util.find_spec(f"excavator_jax.{name}") is not None:
+        return importlib.import_module(f"excavator_jax.{name}")  # a submodule, e.g. ex.evaluation
+    raise AttributeError(f"module 'excavator_jax' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_EXPORTS))
+
 
 __version__ = "0.1.0"
 

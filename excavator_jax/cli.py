@@ -360,11 +360,34 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _use_host_cores() -> None:
+    """Give JAX one CPU device per core (before its backend starts), so that evaluations and
+    demos run one episode pool per core (``demos.ChunkRunner``); results are the same on any
+    number of devices. ``EXCAVATOR_JAX_CPU_DEVICES=N`` sets the count (1: a single device); a
+    device count already in ``XLA_FLAGS`` is left alone."""
+    if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
+        return
+    text = os.environ.get("EXCAVATOR_JAX_CPU_DEVICES", str(os.cpu_count() or 1))
+    try:
+        count = int(text)
+    except ValueError:
+        raise UsageError(f"EXCAVATOR_JAX_CPU_DEVICES: expected an integer, got {text!r}") from None
+    if count < 1:
+        raise UsageError(f"EXCAVATOR_JAX_CPU_DEVICES: expected a positive count, got {count}")
+    import jax
+
+    try:
+        jax.config.update("jax_num_cpu_devices", count)
+    except RuntimeError:
+        pass  # the backend is already running (main called in-process): keep its devices
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``excavator-jax`` console script; returns the exit status."""
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
     try:
         args = build_parser().parse_args(argv)
+        _use_host_cores()
         from excavator_jax.cache import enable_compilation_cache
 
         enable_compilation_cache()

@@ -78,12 +78,38 @@ SLOTS = 256
 MIN_SLOTS = 64
 
 
-def _rollout_fn(env: Env, policy: Policy, slots: int, sharding=None):
-    key = (id(env), policy.name, id(policy.act_fn), id(policy.init_fn), slots, sharding)
+def _rollout_fn(env: Env, policy: Policy, slots: int, mesh=None):
+    """The jitted pool rollout; with a ``mesh``, one independent pool per device (``shard_map``):
+    each device runs its own slice of the queue with its own slots and its own loop, so no device
+    waits for another between decisions."""
+    key = (id(env), policy.name, id(policy.act_fn), id(policy.init_fn), slots, mesh)
     if key not in _ROLLOUTS:
-        fn = make_pool_rollout_fn(env, policy, slots, slot_sharding=sharding)
+        if mesh is None:
+            fn = make_pool_rollout_fn(env, policy, slots)
+        else:
+            from jax.sharding import PartitionSpec
+
+            local = make_pool_rollout_fn(env, policy, slots // mesh.size)
+            split = PartitionSpec("episodes")
+            fn = jax.shard_map(
+                lambda s, k, c, count: local(s, k, c, count[0]),
+                mesh=mesh,
+                in_specs=(split, split, split, split),
+                out_specs=split,
+                check_vma=False,
+            )
         _ROLLOUTS[key] = (env, policy, jax.jit(fn))
     return _ROLLOUTS[key][2]
+
+
+def default_mesh():
+    """A one-axis mesh (``"episodes"``) over every JAX device, or ``None`` with one device."""
+    devices = jax.devices()
+    if len(devices) < 2:
+        return None
+    from jax.sharding import Mesh
+
+    return Mesh(np.asarray(devices), ("episodes",))
 
 
 def pool_slots(n: int, chunk_size: int, slots: int = SLOTS, devices: int = 1) -> int:
@@ -98,9 +124,11 @@ class ChunkRunner:
 
     Every chunk is one call of one compiled function: a queue of ``chunk_size`` episodes through
     a pool of ``pool_slots(...)`` parallel slots (the last chunk's queue is only partly used).
-    Results depend only on ``seed`` and each episode's index (its key and its context), not on
-    the chunk size, the slots or the devices. With a ``mesh`` the pool's slots are sharded over
-    its ``"episodes"`` axis.
+    With a ``mesh`` of D devices (by default every device JAX sees; on a CPU, force several with
+    ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` to use N cores), the queue is split
+    into D contiguous parts, each run by its own pool on its own device. Results depend only on
+    ``seed`` and each episode's index (its key and its context), not on the chunk size, the slots
+    or the devices.
     """
 
     def __init__(
@@ -112,19 +140,15 @@ class ChunkRunner:
         chunk_size: int,
         *,
         slots: int = SLOTS,
-        mesh=None,
+        mesh="default",
     ):
+        mesh = default_mesh() if isinstance(mesh, str) and mesh == "default" else mesh
+        self.devices = 1 if mesh is None else mesh.size
         self.n = len(scenarios)
-        self.size = int(chunk_size)
+        self.size = int(math.ceil(int(chunk_size) / self.devices) * self.devices)
         self.starts = range(0, self.n, self.size)
-        devices = 1 if mesh is None else mesh.size
-        self.slots = pool_slots(self.n, self.size, slots, devices)
-        sharding = None
-        if mesh is not None:
-            from jax.sharding import NamedSharding, PartitionSpec
-
-            sharding = NamedSharding(mesh, PartitionSpec("episodes"))
-        self._fn = _rollout_fn(env, policy, self.slots, sharding)
+        self.slots = pool_slots(self.n, self.size, slots, self.devices)
+        self._fn = _rollout_fn(env, policy, self.slots, mesh)
         self._scenarios = scenarios
         self._keys = episode_keys(seed, self.n)
         self._contexts = policy.contexts
@@ -137,9 +161,11 @@ class ChunkRunner:
         stop = min(start + self.size, self.n)
         idx = np.resize(np.arange(start, stop), self.size)
         contexts = None if self._contexts is None else self._context_of(jnp.asarray(idx))
-        out, traj = self._fn(
-            self._scenarios[idx], self._keys[idx], contexts, jnp.asarray(stop - start)
-        )
+        # Episodes of the queue each device runs: its part of the chunk, up to ``stop``.
+        part = self.size // self.devices
+        counts = np.clip(stop - start - part * np.arange(self.devices), 0, part)
+        count = jnp.asarray(counts if self.devices > 1 else counts[0], jnp.int32)
+        out, traj = self._fn(self._scenarios[idx], self._keys[idx], contexts, count)
         return jax.tree.map(lambda x: np.asarray(x[: stop - start]), (out, traj))
 
 
@@ -362,6 +388,7 @@ __all__ = [
     "concat_demos",
     "load_demos",
     "ChunkRunner",
+    "default_mesh",
     "pool_slots",
     "run_chunks",
     "save_demos",

@@ -7,9 +7,10 @@ with a Wilson 95 % interval, collision and timeout rates, bucket path length (me
 successful episodes, and over all), decisions. With a ``checkpoint`` folder the finished chunks
 are kept, so a killed evaluation resumes.
 
-With more than one JAX device the pool's slots are sharded over a one-axis
-``jax.sharding.Mesh`` (``"episodes"``); the same code runs on GPUs, TPUs and, after
-``jax.distributed.initialize()``, on many hosts.
+With more than one JAX device each chunk is split over a one-axis ``jax.sharding.Mesh``
+(``"episodes"``), one independent pool per device; the same code runs on GPUs, TPUs and, after
+``jax.distributed.initialize()``, on many hosts. On a CPU, several host devices
+(``XLA_FLAGS=--xla_force_host_platform_device_count=N``) put N cores to work.
 """
 
 from __future__ import annotations
@@ -24,9 +25,7 @@ import os
 import time
 from typing import Any, NamedTuple
 
-import jax
 import numpy as np
-from jax.sharding import Mesh
 from tqdm.auto import tqdm
 
 from excavator_jax import collision, fileio
@@ -73,13 +72,6 @@ def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tup
     lo = 0.0 if successes == 0 else max(0.0, centre - half)
     hi = 1.0 if successes == n else min(1.0, centre + half)
     return (lo, hi)
-
-
-def _mesh() -> Mesh | None:
-    devices = jax.devices()
-    if len(devices) < 2:
-        return None
-    return Mesh(np.asarray(devices), ("episodes",))
 
 
 #: Episodes per jitted call of ``evaluate`` (and per resumable chunk of the CLI).
@@ -192,7 +184,7 @@ def rollout_episodes(
     """
     env = env or default_env()
     scenarios = validate_scenarios(scenarios)
-    runner = ChunkRunner(env, policy, scenarios, seed, chunk_size, slots=slots, mesh=_mesh())
+    runner = ChunkRunner(env, policy, scenarios, seed, chunk_size, slots=slots)
     store = None
     if checkpoint is not None:
         run = {

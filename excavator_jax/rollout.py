@@ -119,9 +119,7 @@ def _outcome(states: State) -> Outcome:
     return Outcome(*(getattr(states, name) for name in Outcome._fields))
 
 
-def make_pool_rollout_fn(
-    env: Env, policy: Policy, slots: int = 256, refill: int | None = None, slot_sharding=None
-):
+def make_pool_rollout_fn(env: Env, policy: Policy, slots: int = 256, refill: int | None = None):
     """Episodes from a queue through a fixed pool of ``slots`` parallel slots, in one call.
 
     ``f(scenarios (C,), keys (C,), contexts (C, ...) | None, count) -> (Outcome (C,), Trajectory)``
@@ -137,9 +135,7 @@ def make_pool_rollout_fn(
     split from the episode's key, as in ``make_rollout_fn``, whose results this reproduces.
     ``contexts`` are the per-episode contexts already picked (``None`` when the policy has
     none). The trajectory is recorded as ``make_rollout_fn`` records it: after an episode's end
-    every row repeats its final state with the no-op action. ``slot_sharding`` (a sharding of
-    the slot axis, e.g. ``NamedSharding(mesh, PartitionSpec("episodes"))``) spreads the slots
-    over devices; the queue stays replicated.
+    every row repeats its final state with the no-op action.
     """
     from excavator_jax.scene import arm_points
 
@@ -153,11 +149,6 @@ def make_pool_rollout_fn(
         k_init, k_steps = split[:, 0], split[:, 1]
         step_keys = jax.vmap(lambda k: jax.random.split(k, horizon))(k_steps)  # (C, T)
         take = lambda tree, idx: jax.tree.map(lambda x: x[idx], tree)
-
-        def spread(tree):
-            if slot_sharding is None:
-                return tree
-            return jax.tree.map(lambda x: jax.lax.with_sharding_constraint(x, slot_sharding), tree)
 
         def start(episodes):
             states = jax.vmap(env.reset)(take(scenarios, episodes))
@@ -175,7 +166,6 @@ def make_pool_rollout_fn(
         states, carries = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
         states = states.replace(done=jnp.ones((pool,), bool))
         slot_episode = jnp.full((pool,), -1)  # -1: the slot holds no live episode
-        states, carries = spread((states, carries))
         row = lambda x: jnp.zeros((queue, horizon) + x.shape[1:], x.dtype)
         traj = Trajectory(
             qpos=row(states.data.qpos),
@@ -234,7 +224,6 @@ def make_pool_rollout_fn(
             final_rows = jnp.where(ended & (states.t < horizon), slot_episode, queue)
             traj = record(traj, final_rows, jnp.minimum(states.t, horizon - 1), states, ~ended)
             slot_episode = jnp.where(ended, -1, slot_episode)
-            states, carries = spread((states, carries))
             return states, carries, slot_episode, queued, traj, out
 
         def more(c):

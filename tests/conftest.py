@@ -9,6 +9,11 @@ import pytest
 
 import excavator_jax as ex
 
+# Start JAX's backend now, with one CPU device: the command line, called in-process by the tests,
+# would otherwise give it one device per core for the rest of the session. (Subprocess runs of the
+# command line do get one device per core.)
+jax.devices()
+
 
 @pytest.fixture(scope="session")
 def env():

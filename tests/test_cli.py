@@ -2,6 +2,8 @@
 
 import json
 import os
+import subprocess
+import sys
 
 import pytest
 
@@ -72,3 +74,20 @@ def test_bad_input_one_line_exit_2_no_output(tmp_path, capsys, argv):
     assert len(err.splitlines()) == 1 and err.startswith("error:")
     assert "Traceback" not in err
     assert not os.path.exists(tmp_path / "x.npz") and not os.path.exists(tmp_path / "x.json")
+
+
+def test_command_line_gives_jax_one_cpu_device_per_core_or_as_asked(tmp_path):
+    script = (
+        "from excavator_jax.cli import _use_host_cores; _use_host_cores(); "
+        "import jax; print(len(jax.devices('cpu')))"
+    )
+    env = lambda count: dict(os.environ, EXCAVATOR_JAX_CPU_DEVICES=count)
+    run = lambda *args, count: subprocess.run(
+        [sys.executable, *args], capture_output=True, text=True, env=env(count)
+    )
+    assert run("-c", script, count="3").stdout.strip() == "3"
+    assert run("-c", script, count="1").stdout.strip() == "1"
+    out = str(tmp_path / "s.npz")
+    bad = run("-m", "excavator_jax.cli", "scenarios", "--n", "1", "--out", out, count="many")
+    assert bad.returncode == 2 and not os.path.exists(out)
+    assert bad.stderr.count("\n") == 1 and "EXCAVATOR_JAX_CPU_DEVICES" in bad.stderr

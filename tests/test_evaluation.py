@@ -130,7 +130,10 @@ def test_evaluate_resumes_after_kill_9(tmp_path, scenarios, random_eval):
     save_scenarios(s, scenarios)
     args = ["evaluate", "--policy", "random", "--scenarios", s, "--out", e, "--seed", "3"]
     args += ["--chunk-size", "2", "--slots", "2"]
-    env = dict(os.environ, EXCAVATOR_JAX_CACHE=str(tmp_path / "cache"))
+    # Two CPU devices, one pool each: chunks of two episodes whatever the machine's cores.
+    env = dict(
+        os.environ, EXCAVATOR_JAX_CACHE=str(tmp_path / "cache"), EXCAVATOR_JAX_CPU_DEVICES="2"
+    )
     run = lambda mode: subprocess.run(
         [sys.executable, "-c", _KILLED_AFTER_ONE_CHUNK, mode, *args],
         capture_output=True,
