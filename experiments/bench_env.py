@@ -16,8 +16,10 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import NamedSharding, PartitionSpec
 
 import excavator_jax as ex
+from excavator_jax.demos import default_mesh
 from excavator_jax.scene import mjx
 
 
@@ -37,14 +39,22 @@ def time_batched(fn, states, episodes: int, repeats: int) -> dict:
     Compiled ahead of time and run once before the ``repeats`` timed runs (median).
     """
     f = jax.jit(jax.vmap(fn))
-    keys = jax.random.split(jax.random.key(0), episodes)
+    # With several devices (e.g. one CPU device per core, as the command line sets up) the
+    # episodes are split over them: each device steps its own part.
+    mesh = default_mesh()
+    place = lambda x: x
+    if mesh is not None and episodes % mesh.size == 0:
+        sharding = NamedSharding(mesh, PartitionSpec("episodes"))
+        place = lambda x: jax.device_put(x, sharding)
+    states = place(states)
+    keys = place(jax.random.split(jax.random.key(0), episodes))
     t0 = time.perf_counter()
     compiled = f.lower(states, keys).compile()
     compile_s = time.perf_counter() - t0
     jax.block_until_ready(compiled(states, keys))
     runs = []
     for r in range(repeats):
-        keys = jax.random.split(jax.random.key(r + 1), episodes)
+        keys = place(jax.random.split(jax.random.key(r + 1), episodes))
         t0 = time.perf_counter()
         jax.block_until_ready(compiled(states, keys))
         runs.append(time.perf_counter() - t0)
