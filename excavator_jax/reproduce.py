@@ -412,7 +412,7 @@ def report_markdown(results: dict) -> str:
         )
     lines += [
         "",
-        f"η = {fit['params']['eta']}; R̂ max {diag['rhat_max']:.4f}, bulk ESS min "
+        f"η = {fit['params']['eta']:.4g}; R̂ max {diag['rhat_max']:.4f}, bulk ESS min "
         f"{diag['ess_bulk_min']:.0f}, {diag['divergences']} divergences, {diag['chains']} chains × "
         f"({diag['warmup']} warm-up + {diag['samples']} draws), on {fit['data']['timesteps']} "
         f"timesteps of {fit['data']['episodes']} episodes.",
