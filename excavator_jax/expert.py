@@ -70,9 +70,9 @@ class ExpertStyle:
 class ExpertConfig:
     """Static settings of the planner (sizes, weights; metres and decisions).
 
-    The default sizes (82 plans of 12 decisions) were chosen by measurement: on the 40 training
-    and 100 LHS scenarios they succeed as often as 196 plans of 16 decisions (all 140 episodes,
-    median 41 and 36.5 decisions), at a third of the cost per decision.
+    The default sizes (82 plans of 12 decisions) were chosen by measurement: they succeeded on all
+    40 training and 100 LHS scenarios (median 41 and 36.5 decisions), as 196 plans of 16 decisions
+    did on the 40 and 200 LHS scenarios, in about 0.4 of the time per LHS episode.
 
     Attributes:
       horizon: decisions per candidate plan.
