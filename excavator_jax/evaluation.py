@@ -117,7 +117,9 @@ class _Checkpoint:
             except (OSError, ValueError):
                 previous = None
         if previous != stamp:
-            self.clear(keep_folder=True)
+            # Another run's chunks: not ours to reuse.
+            for name in os.listdir(folder):
+                os.remove(os.path.join(folder, name))
             fileio.write_json(path, stamp)
 
     def _path(self, start: int) -> str:
@@ -143,12 +145,6 @@ class _Checkpoint:
             arrays.update({f"traj.{f}": v for f, v in traj._asdict().items()})
         with fileio.atomic_open(self._path(start)) as f:
             np.savez(f, **arrays)
-
-    def clear(self, keep_folder: bool = False) -> None:
-        for name in os.listdir(self.folder):
-            os.remove(os.path.join(self.folder, name))
-        if not keep_folder:
-            os.rmdir(self.folder)
 
 
 def rollout_episodes(
