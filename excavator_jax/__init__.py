@@ -3,7 +3,7 @@ excavator swing task (after Kim & Ham).
 
 The data flow, one module a step: ``scenarios`` (LHS layouts) → ``env`` (the MJX scene, pure
 ``reset``/``step``) → ``features`` (lookahead psychological distances) → ``likelihood`` (modular
-IRL) → ``inference`` (BlackJAX NUTS) → ``policies`` → ``evaluation``.
+IRL) → ``inference`` (BlackJAX NUTS) → ``irl`` (the agent, θ as data) → ``evaluation``.
 """
 
 import importlib
@@ -16,17 +16,34 @@ _EXPORTS = {
     "enable_compilation_cache": "cache",
     **dict.fromkeys(("Demos", "collect_demos", "load_demos", "save_demos"), "demos"),
     **dict.fromkeys(
-        ("ACTIONS", "NOOP", "OBS_FIELDS", "OBS_SIZE", "Env", "EnvConfig", "State", "make_env"),
+        (
+            "ACTIONS",
+            "NOOP",
+            "NUM_ACTIONS",
+            "OBS_FIELDS",
+            "OBS_SIZE",
+            "Env",
+            "EnvConfig",
+            "State",
+            "hold_action",
+            "hold_action",
+            "make_env",
+        ),
         "env",
     ),
-    "evaluate": "evaluation",
+    "InputError": "errors",
+    **dict.fromkeys(("evaluate", "evaluate_draws"), "evaluation"),
+    "FeatureDataset": "dataset",
+    "fit_demos": "pipeline",
     **dict.fromkeys(
         ("LookaheadConfig", "features_of_demos", "make_scene_log_likelihood"), "features"
     ),
     **dict.fromkeys(("fit_map", "fit_nuts"), "inference"),
     "make_log_likelihood": "likelihood",
     **dict.fromkeys(("Module", "default_modules"), "modules"),
-    **dict.fromkeys(("Policy", "irl_policy", "policy_from_spec", "random_policy"), "policies"),
+    **dict.fromkeys(("Policy", "random_policy"), "policy"),
+    "irl_policy": "irl",
+    "policy_from_spec": "policies",
     **dict.fromkeys(
         (
             "ScenarioConfig",
@@ -62,11 +79,14 @@ __version__ = "0.1.0"
 __all__ = [
     "ACTIONS",
     "NOOP",
+    "NUM_ACTIONS",
     "OBS_FIELDS",
     "OBS_SIZE",
     "Demos",
     "Env",
     "EnvConfig",
+    "FeatureDataset",
+    "InputError",
     "LookaheadConfig",
     "Module",
     "Policy",
@@ -79,12 +99,15 @@ __all__ = [
     "default_modules",
     "enable_compilation_cache",
     "evaluate",
+    "evaluate_draws",
     "features_of_demos",
+    "fit_demos",
     "fit_map",
     "fit_nuts",
     "irl_policy",
     "load_demos",
     "load_scenarios",
+    "hold_action",
     "make_env",
     "make_log_likelihood",
     "make_scene",

@@ -13,6 +13,8 @@ import shutil
 import sys
 import textwrap
 
+from excavator_jax.errors import InputError
+
 
 class UsageError(Exception):
     """A problem with what the user asked for: reported in one line, exit status 2."""
@@ -62,14 +64,16 @@ def _cmd_demos(args) -> None:
     env = default_env()
     if args.styles is not None:
         if args.policy != "expert":
-            raise ValueError(
+            raise InputError(
                 f"--styles: only the expert policy has styles, got --policy {args.policy}"
             )
         from excavator_jax import expert
 
-        recorded = expert.collect_expert_demos(env, batch, args.seed, styles=args.styles)
+        recorded = expert.collect_expert_demos(
+            env, batch, args.seed, styles=args.styles, decoding=args.decoding or "sample"
+        )
     else:
-        policy = policies.policy_from_spec(args.policy, env)
+        policy = policies.policy_from_spec(args.policy, env, decoding=args.decoding)
         recorded = demos.collect_demos(
             policy, batch, args.seed, env=env, meta={"policy": args.policy}
         )
@@ -79,11 +83,12 @@ def _cmd_demos(args) -> None:
 
 
 def _cmd_fit(args) -> None:
-    from excavator_jax import demos, features, fileio, inference
+    from excavator_jax import demos, fileio, inference, pipeline
 
     fileio.check_writable(args.out)
+    fileio.check_writable(inference.draws_path(args.out))
     recorded = demos.load_demos(args.demos)
-    result, record = features.fit_demos(
+    result, record = pipeline.fit_demos(
         recorded,
         chains=args.chains,
         warmup=args.warmup,
@@ -91,13 +96,13 @@ def _cmd_fit(args) -> None:
         seed=args.seed,
         sample_eta=args.sample_eta,
     )
-    fileio.write_json(args.out, record)
+    draws = inference.write_fit(args.out, result, record)
     traces = _beside(args.out, "_traces.png")
     inference.plot_traces(result, traces)
     d = record["diagnostics"]
     print(
         f"wrote {args.out} (R-hat max {d['rhat_max']:.3f}, ESS min {d['ess_bulk_min']:.0f}, "
-        f"{d['divergences']} divergences) and {traces}"
+        f"{d['divergences']} divergences), {draws} and {traces}"
     )
 
 
@@ -119,34 +124,58 @@ def _spec_digest(spec: str) -> str:
     return digest.hexdigest() if files else ""
 
 
+def _decoding(args) -> str | None:
+    """``--decoding``, with ``--greedy`` as its alias; None: the agent's own default."""
+    if args.greedy and args.decoding not in (None, "greedy"):
+        raise UsageError(f"--greedy contradicts --decoding {args.decoding}")
+    return "greedy" if args.greedy else args.decoding
+
+
+def _irl_draws(spec: str, count: int):
+    """θ of ``count`` posterior draws of the fit an ``irl:FIT.json`` spec names, and its modules."""
+    from excavator_jax import fileio, inference
+
+    kind, _, path = spec.partition(":")
+    if kind != "irl" or not path:
+        raise UsageError(f"--draws: only an irl:FIT.json policy has posterior draws, got {spec}")
+    record = fileio.read_json(path, f"policy {spec!r}")
+    try:
+        _, modules = inference.params_from_json(record)
+    except InputError as err:
+        raise InputError(f"policy {spec!r}: invalid fit file: {err}") from None
+    draws = inference.load_draws(path, record, len(modules))
+    return inference.thin_draws(draws, count), modules
+
+
 def _cmd_evaluate(args) -> None:
     from excavator_jax import evaluation, fileio, policies, scenarios
     from excavator_jax.env import default_env
 
     fileio.check_writable(args.out)
+    decoding = _decoding(args)
     batch = scenarios.load_scenarios(args.scenarios)
     env = default_env()
-    policy = policies.policy_from_spec(args.policy, env, greedy=args.greedy)
     # Finished chunks wait here, so that a killed run resumes; removed once the outputs exist.
     partial = args.out + ".partial"
-    stamp = {"spec": args.policy, "greedy": args.greedy, "files": _spec_digest(args.policy)}
-    summary, results = evaluation.evaluate(
-        policy,
-        batch,
-        args.seed,
-        env=env,
-        chunk_size=args.chunk_size,
-        slots=args.slots,
-        checkpoint=partial,
-        stamp=stamp,
-    )
+    stamp = {"spec": args.policy, "files": _spec_digest(args.policy)}
+    options = dict(chunk_size=args.chunk_size, slots=args.slots, checkpoint=partial, stamp=stamp)
+    draw = None
+    if args.draws is not None:
+        thetas, modules = _irl_draws(args.policy, args.draws)
+        summary, results, draw = evaluation.evaluate_draws(
+            env, thetas, batch, args.seed, modules, decoding or "sample", **options
+        )
+    else:
+        policy = policies.policy_from_spec(args.policy, env, decoding=decoding)
+        summary, results = evaluation.evaluate(policy, batch, args.seed, env=env, **options)
     summary["policy"] = args.policy
-    csv_path = evaluation.write_evaluation(args.out, summary, results)
+    csv_path = evaluation.write_evaluation(args.out, summary, results, draw)
     shutil.rmtree(partial, ignore_errors=True)
     lo, hi = summary["success_ci95"]
+    runs = f" ({args.draws} draws each)" if args.draws is not None else ""
     print(
-        f"{args.policy}: success {summary['success_rate']:.1%} (95% CI {lo:.1%}-{hi:.1%}) on "
-        f"{summary['n_episodes']} episodes; wrote {args.out} and {csv_path}"
+        f"{args.policy} ({summary['decoding']}): success {summary['success_rate']:.1%} (95% CI "
+        f"{lo:.1%}-{hi:.1%}) on {len(batch)} episodes{runs}; wrote {args.out} and {csv_path}"
     )
 
 
@@ -185,7 +214,7 @@ def _load_bench():
 
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     if not os.path.isfile(os.path.join(root, "experiments", "bench.py")):
-        raise ValueError(
+        raise InputError(
             f"bench: no experiments/bench.py beside the package in {root!r} "
             "(the benchmarks need a source checkout: pip install -e .)"
         )
@@ -216,18 +245,18 @@ def _cmd_teleop(args) -> None:
     fileio.check_writable(args.out)
     exists = os.path.exists(args.out)
     if exists and not args.append:
-        raise ValueError(f"--out: {args.out} exists (pass --append to add the episode to it)")
+        raise InputError(f"--out: {args.out} exists (pass --append to add the episode to it)")
     batch = scenarios.load_scenarios(args.scenarios)
     if args.index >= len(batch):
-        raise ValueError(f"--index: {args.index} is out of range for {len(batch)} scenarios")
+        raise InputError(f"--index: {args.index} is out of range for {len(batch)} scenarios")
     old = demos.load_demos(args.out) if exists else None
     if not teleop.has_display():
-        raise ValueError(
+        raise InputError(
             "teleop: no display found (set DISPLAY, or run on a machine with a screen)"
         )
     env = default_env()
     if old is not None and old.actions.shape[1] != env.config.max_decisions:
-        raise ValueError(
+        raise InputError(
             f"--append: {args.out} has {old.actions.shape[1]} decisions per episode, "
             f"expected {env.config.max_decisions}"
         )
@@ -236,7 +265,7 @@ def _cmd_teleop(args) -> None:
         env, batch[args.index], args.seed, meta=meta, operator=args.operator
     )
     if recorded is None:
-        raise ValueError(f"teleop: aborted before the episode ended; nothing written to {args.out}")
+        raise InputError(f"teleop: aborted before the episode ended; nothing written to {args.out}")
     total = teleop.save_episode(args.out, recorded, append=args.append)
     outcome = (
         "success" if recorded.success[0] else "collision" if recorded.collided[0] else "timeout"
@@ -263,6 +292,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_scenarios)
 
     from excavator_jax.policies import SPEC_HELP
+    from excavator_jax.policy import DECODINGS
 
     p = sub.add_parser("demos", help="record a policy's episodes as a demonstration set")
     p.add_argument("--scenarios", required=True, help="scenario .npz (excavator-jax scenarios)")
@@ -273,6 +303,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=_positive_int,
         default=None,
         help="with --policy expert: K distinct demonstrator styles across the scenarios",
+    )
+    p.add_argument(
+        "--decoding",
+        choices=DECODINGS,
+        default=None,
+        help="greedy (best action) or sample; default: the policy's own (see evaluate --help)",
     )
     p.add_argument("--out", required=True, help="output demonstration .npz")
     p.set_defaults(func=_cmd_demos)
@@ -303,7 +339,21 @@ def build_parser() -> argparse.ArgumentParser:
         help="episodes per jitted call; a killed run resumes from the finished chunks",
     )
     p.add_argument("--slots", type=_positive_int, default=256, help="episodes stepped in parallel")
-    p.add_argument("--greedy", action="store_true", help="IRL/BC act by argmax instead of sampling")
+    p.add_argument(
+        "--decoding",
+        choices=DECODINGS,
+        default=None,
+        help="greedy (the best allowed action) or sample (a draw from the softmax), for every "
+        "agent; default: the agent's own (irl, expert: sample; bc: greedy), written to E.json",
+    )
+    p.add_argument("--greedy", action="store_true", help="alias of --decoding greedy")
+    p.add_argument(
+        "--draws",
+        type=_positive_int,
+        default=None,
+        help="with --policy irl:FIT.json: evaluate S posterior draws (evenly thinned over chains "
+        "and iterations) each on every scenario, in one compiled program",
+    )
     p.set_defaults(func=_cmd_evaluate)
 
     p = sub.add_parser("train-bc", help="train the behaviour-cloning baseline (grid search)")
@@ -362,7 +412,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _use_host_cores() -> None:
     """Give JAX one CPU device per core (before its backend starts), so that evaluations and
-    demos run one episode pool per core (``demos.ChunkRunner``); results are the same on any
+    demos run one episode pool per core (``rollout.ChunkRunner``); results are the same on any
     number of devices. ``EXCAVATOR_JAX_CPU_DEVICES=N`` sets the count (1: a single device); a
     device count already in ``XLA_FLAGS`` is left alone."""
     if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
@@ -392,7 +442,7 @@ def main(argv: list[str] | None = None) -> int:
 
         enable_compilation_cache()
         args.func(args)
-    except (UsageError, ValueError, OSError) as err:
+    except (UsageError, InputError) as err:
         print(f"error: {err}".replace("\n", " "), file=sys.stderr)
         return 2
     except KeyboardInterrupt:

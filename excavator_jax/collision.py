@@ -23,9 +23,9 @@ from excavator_jax.scene import ArmGeometry
 #: Things the arm can collide with, in the order of the ``collided_with`` flags.
 COLLIDERS: tuple[str, ...] = ("rock", "rover", "truck", "terrain")
 
-#: Spheres swept along each arm link: (count along the boom, count along the stick).
-_BOOM_SPHERES = 9
-_STICK_SPHERES = 5
+#: Spheres swept along each arm link (the boom, the stick); the bucket is one more sphere.
+BOOM_SPHERES = 9
+STICK_SPHERES = 5
 
 
 @dataclasses.dataclass(frozen=True)
@@ -127,15 +127,15 @@ def arm_spheres(points: jax.Array, arm: ArmGeometry) -> tuple[jax.Array, jax.Arr
       centres ``(..., S, 3)`` and radii ``(S,)``, metres, with ``S = 9 + 5 + 1``.
     """
     boom_base, stick_base, stick_tip, bucket = (points[..., i, :] for i in range(4))
-    tb = jnp.linspace(0.0, 1.0, _BOOM_SPHERES)[:, None]
-    ts = jnp.linspace(0.0, 1.0, _STICK_SPHERES)[:, None]
+    tb = jnp.linspace(0.0, 1.0, BOOM_SPHERES)[:, None]
+    ts = jnp.linspace(0.0, 1.0, STICK_SPHERES)[:, None]
     boom = boom_base[..., None, :] + tb * (stick_base - boom_base)[..., None, :]
     stick = stick_base[..., None, :] + ts * (stick_tip - stick_base)[..., None, :]
     centres = jnp.concatenate([boom, stick, bucket[..., None, :]], axis=-2)
     radii = jnp.concatenate(
         [
-            jnp.full((_BOOM_SPHERES,), arm.boom_radius),
-            jnp.full((_STICK_SPHERES,), arm.stick_radius),
+            jnp.full((BOOM_SPHERES,), arm.boom_radius),
+            jnp.full((STICK_SPHERES,), arm.stick_radius),
             jnp.full((1,), arm.bucket_radius),
         ]
     )

@@ -14,18 +14,18 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 from typing import Any, NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
-from tqdm.auto import tqdm
 
 from excavator_jax import fileio
-from excavator_jax.env import OBS_SIZE, Env, default_env
-from excavator_jax.policies import Policy
-from excavator_jax.rollout import episode_keys, make_pool_rollout_fn
+from excavator_jax.env import NOOP, NUM_ACTIONS, OBS_SIZE, Env, default_env
+from excavator_jax.errors import InputError
+from excavator_jax.policy import Policy, num_contexts
+
+# The chunk runner lived here before it moved to ``rollout``; these names stay importable.
+from excavator_jax.rollout import SLOTS, ChunkRunner, default_mesh, pool_slots, run_chunks
 from excavator_jax.scenarios import FIELDS, Scenarios, validate_scenarios
 
 FORMAT_VERSION = 1
@@ -39,8 +39,8 @@ class Demos(NamedTuple):
       scenarios: ``Scenarios`` of the episodes, ``(E,)``.
       qpos: ``(E, T, 3)`` joint angles before each decision, radians.
       obs: ``(E, T, OBS_SIZE)`` observations before each decision.
-      actions: ``(E, T)`` int32 demonstrated actions (6, no-op, on padding).
-      masks: ``(E, T, 7)`` bool allowed actions.
+      actions: ``(E, T)`` int32 demonstrated actions (``NOOP`` on padding).
+      masks: ``(E, T, NUM_ACTIONS)`` bool allowed actions.
       lengths: ``(E,)`` int32 decisions in each episode.
       success, collided: ``(E,)`` bool outcomes.
       path_length: ``(E,)`` float32 metres the bucket travelled.
@@ -69,127 +69,6 @@ class Demos(NamedTuple):
         return int(self.actions.shape[0])
 
 
-_ROLLOUTS: dict = {}
-
-#: Parallel slots of the episode pool (``rollout.make_pool_rollout_fn``) for large sets; small
-#: sets get the next power of two at or above their size, but at least ``MIN_SLOTS``, so that
-#: sets of similar size share one compiled function.
-SLOTS = 256
-MIN_SLOTS = 64
-
-
-def _rollout_fn(env: Env, policy: Policy, slots: int, mesh=None):
-    """The jitted pool rollout; with a ``mesh``, one independent pool per device (``shard_map``):
-    each device runs its own slice of the queue with its own slots and its own loop, so no device
-    waits for another between decisions."""
-    key = (id(env), policy.name, id(policy.act_fn), id(policy.init_fn), slots, mesh)
-    if key not in _ROLLOUTS:
-        if mesh is None:
-            fn = make_pool_rollout_fn(env, policy, slots)
-        else:
-            from jax.sharding import PartitionSpec
-
-            local = make_pool_rollout_fn(env, policy, slots // mesh.size)
-            split = PartitionSpec("episodes")
-            fn = jax.shard_map(
-                lambda s, k, c, count: local(s, k, c, count[0]),
-                mesh=mesh,
-                in_specs=(split, split, split, split),
-                out_specs=split,
-                check_vma=False,
-            )
-        _ROLLOUTS[key] = (env, policy, jax.jit(fn))
-    return _ROLLOUTS[key][2]
-
-
-def default_mesh():
-    """A one-axis mesh (``"episodes"``) over every JAX device, or ``None`` with one device."""
-    devices = jax.devices()
-    if len(devices) < 2:
-        return None
-    from jax.sharding import Mesh
-
-    return Mesh(np.asarray(devices), ("episodes",))
-
-
-def pool_slots(n: int, chunk_size: int, slots: int = SLOTS, devices: int = 1) -> int:
-    """Slots of the episode pool for ``n`` episodes in chunks of ``chunk_size`` (see ``SLOTS``)."""
-    fit = max(MIN_SLOTS, 1 << max(0, int(n) - 1).bit_length())
-    pool = min(slots, fit, chunk_size)
-    return int(math.ceil(pool / devices) * devices)
-
-
-class ChunkRunner:
-    """Roll out the episodes of ``scenarios`` chunk by chunk: ``runner(start)`` runs one chunk.
-
-    Every chunk is one call of one compiled function: a queue of ``chunk_size`` episodes through
-    a pool of ``pool_slots(...)`` parallel slots (the last chunk's queue is only partly used).
-    With a ``mesh`` of D devices (by default every device JAX sees; on a CPU, force several with
-    ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` to use N cores), the queue is split
-    into D contiguous parts, each run by its own pool on its own device. Results depend only on
-    ``seed`` and each episode's index (its key and its context), not on the chunk size, the slots
-    or the devices.
-    """
-
-    def __init__(
-        self,
-        env: Env,
-        policy: Policy,
-        scenarios: Scenarios,
-        seed: int,
-        chunk_size: int,
-        *,
-        slots: int = SLOTS,
-        mesh="default",
-    ):
-        mesh = default_mesh() if isinstance(mesh, str) and mesh == "default" else mesh
-        self.devices = 1 if mesh is None else mesh.size
-        self.n = len(scenarios)
-        self.size = int(math.ceil(int(chunk_size) / self.devices) * self.devices)
-        self.starts = range(0, self.n, self.size)
-        self.slots = pool_slots(self.n, self.size, slots, self.devices)
-        self._fn = _rollout_fn(env, policy, self.slots, mesh)
-        self._scenarios = scenarios
-        self._keys = episode_keys(seed, self.n)
-        self._contexts = policy.contexts
-        if policy.contexts is not None:
-            count = jax.tree.leaves(policy.contexts)[0].shape[0]
-            self._context_of = lambda idx: jax.tree.map(lambda c: c[idx % count], policy.contexts)
-
-    def __call__(self, start: int):
-        """``(Outcome, Trajectory)`` of episodes ``start .. start + chunk_size`` (numpy)."""
-        stop = min(start + self.size, self.n)
-        idx = np.resize(np.arange(start, stop), self.size)
-        contexts = None if self._contexts is None else self._context_of(jnp.asarray(idx))
-        # Episodes of the queue each device runs: its part of the chunk, up to ``stop``.
-        part = self.size // self.devices
-        counts = np.clip(stop - start - part * np.arange(self.devices), 0, part)
-        count = jnp.asarray(counts if self.devices > 1 else counts[0], jnp.int32)
-        out, traj = self._fn(self._scenarios[idx], self._keys[idx], contexts, count)
-        return jax.tree.map(lambda x: np.asarray(x[: stop - start]), (out, traj))
-
-
-def run_chunks(
-    env: Env,
-    policy: Policy,
-    scenarios: Scenarios,
-    seed: int,
-    chunk_size: int,
-    progress: bool = True,
-    desc: str = "episodes",
-    *,
-    slots: int = SLOTS,
-):
-    """Roll every scenario out, chunk by chunk; yields ``(start, stop, outcome, trajectory)``.
-
-    See ``ChunkRunner``: results depend only on ``seed`` and each episode's index.
-    """
-    runner = ChunkRunner(env, policy, scenarios, seed, chunk_size, slots=slots)
-    for start in tqdm(runner.starts, desc=desc, disable=not progress, unit="chunk", leave=False):
-        out, traj = runner(start)
-        yield start, min(start + runner.size, runner.n), out, traj
-
-
 def collect_demos(
     policy: Policy,
     scenarios: Scenarios,
@@ -208,7 +87,7 @@ def collect_demos(
       scenarios: the episodes' layouts, ``(E,)``.
       seed: seed of the episodes' keys; the same seed gives the same demos.
       env: the environment (the default one if None).
-      chunk_size: episodes per jitted call.
+      chunk_size: episodes per jitted call (``rollout.ChunkRunner``).
       styles: optional ``(E,)`` style index per episode, stored in the demos (by default, for a
         policy with ``contexts``, episode ``i``'s context index ``i % K``).
       meta: extra metadata (``demonstrator`` defaults to the policy's name).
@@ -216,8 +95,8 @@ def collect_demos(
     """
     env = env or default_env()
     scenarios = validate_scenarios(scenarios)
-    if styles is None and policy.contexts is not None:
-        count = jax.tree.leaves(policy.contexts)[0].shape[0]
+    count = num_contexts(policy)
+    if styles is None and count is not None:
         styles = np.arange(len(scenarios)) % count
     parts = []
     for _, _, final, traj in run_chunks(
@@ -236,7 +115,7 @@ def collect_demos(
         scenarios=scenarios,
         qpos=cat([t.qpos for t in trajs]).astype(np.float32),
         obs=cat([t.obs for t in trajs]).astype(np.float32),
-        actions=np.where(valid, actions, 6).astype(np.int32),
+        actions=np.where(valid, actions, NOOP).astype(np.int32),
         masks=cat([t.mask for t in trajs]).astype(bool),
         lengths=lengths,
         success=cat([f.success for f in finals]).astype(bool),
@@ -286,14 +165,14 @@ _KIND_NAMES = {"f": "floats", "iu": "integers", "b": "dtype bool"}
 
 
 def _fail(where: str, message: str):
-    raise ValueError(f"{where}: {message}")
+    raise InputError(f"{where}: {message}")
 
 
 def validate_demos(demos: Demos, where: str = "demos") -> Demos:
     """Check shapes, dtypes, finiteness, action range and masks; return ``demos``.
 
     Raises:
-      ValueError: naming the field, episode and timestep that are wrong.
+      InputError: naming the field, episode and timestep that are wrong.
     """
     validate_scenarios(demos.scenarios, f"{where}.scenarios")
     e = len(demos.scenarios)
@@ -306,7 +185,7 @@ def validate_demos(demos: Demos, where: str = "demos") -> Demos:
     expected = {
         "qpos": ((e, t, 3), "f"),
         "obs": ((e, t, OBS_SIZE), "f"),
-        "masks": ((e, t, 7), "b"),
+        "masks": ((e, t, NUM_ACTIONS), "b"),
         "lengths": ((e,), "iu"),
         "success": ((e,), "b"),
         "collided": ((e,), "b"),
@@ -335,12 +214,16 @@ def validate_demos(demos: Demos, where: str = "demos") -> Demos:
         if bad.any():
             ep, ts = np.argwhere(bad)[0]
             _fail(where, f"{name}: NaN or inf at episode {ep}, timestep {ts}")
-    bad = valid & ((actions < 0) | (actions > 6))
+    bad = valid & ((actions < 0) | (actions >= NUM_ACTIONS))
     if bad.any():
         ep, ts = np.argwhere(bad)[0]
-        _fail(where, f"actions: {actions[ep, ts]} at episode {ep}, timestep {ts} outside 0..6")
+        _fail(
+            where,
+            f"actions: {actions[ep, ts]} at episode {ep}, timestep {ts} outside "
+            f"0..{NUM_ACTIONS - 1}",
+        )
     masks = np.asarray(demos.masks)
-    allowed = np.take_along_axis(masks, np.clip(actions, 0, 6)[..., None], -1)[..., 0]
+    allowed = np.take_along_axis(masks, np.clip(actions, 0, NUM_ACTIONS - 1)[..., None], -1)[..., 0]
     bad = valid & ~allowed
     if bad.any():
         ep, ts = np.argwhere(bad)[0]
@@ -357,7 +240,7 @@ def load_demos(path: str) -> Demos:
     """Read and validate a demonstration file written by ``save_demos``.
 
     Raises:
-      ValueError: the file is missing or unreadable, has another format version, lacks a key, or
+      InputError: the file is missing or unreadable, has another format version, lacks a key, or
         any field is invalid (the message names the episode and timestep).
     """
     arrays = fileio.read_npz(path, "demos")
@@ -383,6 +266,7 @@ def load_demos(path: str) -> Demos:
 
 __all__ = [
     "FORMAT_VERSION",
+    "SLOTS",
     "Demos",
     "collect_demos",
     "concat_demos",

@@ -17,8 +17,8 @@ and the environment object only carries static configuration (the compiled model
 
 from __future__ import annotations
 
-import dataclasses
 import functools
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -27,6 +27,8 @@ import numpy as np
 from flax import struct
 
 from excavator_jax import collision, terrain
+from excavator_jax.config import EnvConfig
+from excavator_jax.errors import InputError
 from excavator_jax.scenarios import Scenarios, scene_poses, validate_scenarios
 from excavator_jax.scene import Scene, arm_points, make_scene, mjx
 
@@ -40,23 +42,23 @@ ACTIONS: tuple[str, ...] = (
     "swing_right",
     "no_op",
 )
-NOOP = 6
+NUM_ACTIONS: int = len(ACTIONS)
+NOOP: int = ACTIONS.index("no_op")
 
-#: Commanded joint velocity of each action as a fraction of the joint's speed limit, ``(7, 3)``
-#: over (swing, boom, stick). Stick "in" folds the stick towards the machine (angle decreases);
+#: Commanded joint velocity of each action as a fraction of the joint's speed limit, over
+#: (swing, boom, stick). Stick "in" folds the stick towards the machine (angle decreases);
 #: swing "left" is counter-clockwise seen from above.
-ACTION_DIRECTIONS = np.array(
-    [
-        [0, 1, 0],
-        [0, -1, 0],
-        [0, 0, -1],
-        [0, 0, 1],
-        [1, 0, 0],
-        [-1, 0, 0],
-        [0, 0, 0],
-    ],
-    dtype=np.float32,
-)
+_DIRECTIONS: dict[str, tuple[int, int, int]] = {
+    "boom_up": (0, 1, 0),
+    "boom_down": (0, -1, 0),
+    "stick_in": (0, 0, -1),
+    "stick_out": (0, 0, 1),
+    "swing_left": (1, 0, 0),
+    "swing_right": (-1, 0, 0),
+    "no_op": (0, 0, 0),
+}
+#: ``(NUM_ACTIONS, 3)`` float32, the rows of ``_DIRECTIONS`` in the order of ``ACTIONS``.
+ACTION_DIRECTIONS = np.array([_DIRECTIONS[a] for a in ACTIONS], dtype=np.float32)
 
 #: Layout of the observation vector (what an operator sees), in order, with sizes.
 OBS_FIELDS: tuple[tuple[str, int], ...] = (
@@ -71,26 +73,6 @@ OBS_FIELDS: tuple[tuple[str, int], ...] = (
 OBS_SIZE = sum(size for _, size in OBS_FIELDS)
 
 
-@dataclasses.dataclass(frozen=True)
-class EnvConfig:
-    """Static settings of the environment.
-
-    Attributes:
-      decision_dt: seconds one action is held.
-      max_decisions: episode limit (the paper's 150 timesteps).
-      mask_margin: metres of clearance an action must keep at the end of the next decision to
-        be allowed. It covers what the one-pose check cannot see: the servos' lag (the arm
-        keeps moving for a few hundredths of a second after an action ends) and the swept
-        motion between the decision's substeps.
-      terrain: terrain grid and crater model.
-    """
-
-    decision_dt: float = 0.1
-    max_decisions: int = 150
-    mask_margin: float = 0.15
-    terrain: terrain.TerrainConfig = terrain.TerrainConfig()
-
-
 @struct.dataclass
 class State:
     """Environment state of one episode (add leading axes with ``vmap``).
@@ -98,7 +80,7 @@ class State:
     Attributes:
       data: the ``mjx.Data`` of the scene.
       obs: ``(OBS_SIZE,)`` observation, see ``OBS_FIELDS``.
-      mask: ``(7,)`` bool, actions allowed in this state.
+      mask: ``(NUM_ACTIONS,)`` bool, actions allowed in this state.
       done: episode over (success, collision or timeout).
       success: the bucket reached the dump area without a collision.
       collided: an arm part penetrated a collider.
@@ -130,14 +112,55 @@ class State:
         return self.data.qpos
 
 
+def hold_action(
+    env: Env, qpos: jax.Array, actions: jax.Array, decisions
+) -> tuple[jax.Array, jax.Array]:
+    """Joint angles after holding actions for a number of decisions, and whether they stay in range.
+
+    The one "hold action a for k decisions" of the library: the mask (k = 1), the lookahead
+    (k = 0..horizon) and the expert's plans (one decision at a time) all move the arm with it.
+    Commanded motion is integrated as ``qpos + direction * speed * k * decision_dt`` and stopped
+    at the joint ranges (the hydraulic end stops); the servos track the command within a few
+    hundredths of a second, which the mask's margin covers.
+
+    Args:
+      env: the environment (speeds, ranges, ``decision_dt``).
+      qpos: ``(..., 3)`` joint angles, radians.
+      actions: int action indices, broadcastable against ``qpos``'s leading axes.
+      decisions: number of decisions held (float or int, broadcastable like ``actions``).
+
+    Returns:
+      ``(q, within)``: ``(..., 3)`` angles clipped to the joint ranges, and ``(...)`` bool, True
+      where the unclipped motion stays within every range.
+    """
+    velocity = env.velocities[actions]  # (..., 3)
+    target = qpos + velocity * (
+        jnp.asarray(decisions, jnp.float32)[..., None] * env.config.decision_dt
+    )
+    q = jnp.clip(target, env.arm.lower, env.arm.upper)
+    within = jnp.all((target >= env.arm.lower) & (target <= env.arm.upper), axis=-1)
+    return q, within
+
+
+class _Substep(NamedTuple):
+    """What ``Env.step`` carries from one physics substep to the next."""
+
+    data: mjx.Data
+    bucket: jax.Array  # (3,) bucket centre, metres
+    path_length: jax.Array  # () metres so far
+    collided_with: jax.Array  # (len(COLLIDERS),) bool
+    arrived: jax.Array  # () bool: entered the dump area with nothing hit so far
+    min_clearance: jax.Array  # () metres, rock and rover
+
+
 class Env:
     """The lunar excavator swing environment.
 
     Build with ``make_env()``. ``reset(scenario) -> State``, ``step(state, action) -> State`` and
-    ``action_mask(state) -> bool[7]`` are pure and jit-/vmap-able.
+    ``action_mask(state) -> bool[NUM_ACTIONS]`` are pure and jit-/vmap-able.
     """
 
-    num_actions = len(ACTIONS)
+    num_actions = NUM_ACTIONS
     observation_size = OBS_SIZE
 
     def __init__(self, scene: Scene, config: EnvConfig, dem: np.ndarray | None = None):
@@ -148,12 +171,12 @@ class Env:
         timestep = float(scene.mj_model.opt.timestep)
         self.substeps = int(round(config.decision_dt / timestep))
         if self.substeps < 1 or abs(self.substeps * timestep - config.decision_dt) > 1e-6:
-            raise ValueError(
+            raise InputError(
                 f"decision_dt: {config.decision_dt} s is not a multiple of the model's "
                 f"timestep {timestep} s"
             )
         self.dem = None if dem is None else terrain.validate_dem(dem, config.terrain)
-        self._velocities = jnp.asarray(ACTION_DIRECTIONS) * self.arm.speed
+        self.velocities = jnp.asarray(ACTION_DIRECTIONS) * self.arm.speed  # (NUM_ACTIONS, 3) rad/s
 
     @property
     def mj_model(self) -> mujoco.MjModel:
@@ -209,11 +232,9 @@ class Env:
 
     def _mask(self, qpos, scenario, heights, t) -> jax.Array:
         """Actions that stay within the joint ranges and collision-free over the next decision."""
-        dt = self.config.decision_dt
-        q_next = qpos + self._velocities * dt  # (7, 3)
-        within = jnp.all((q_next >= self.arm.lower) & (q_next <= self.arm.upper), -1)
-        time_next = (t + 1).astype(jnp.float32) * dt
-        clear = self.clearances(q_next, scenario, heights, time_next)  # (7, 4)
+        q_next, within = hold_action(self, qpos, jnp.arange(NUM_ACTIONS), 1)  # (A, 3), (A,)
+        time_next = (t + 1).astype(jnp.float32) * self.config.decision_dt
+        clear = self.clearances(q_next, scenario, heights, time_next)  # (A, len(COLLIDERS))
         safe = jnp.all(clear > self.config.mask_margin, axis=-1)
         return (within & safe).at[NOOP].set(True)
 
@@ -269,26 +290,28 @@ class Env:
         return jnp.stack([rows[i] for i in range(3)])
 
     def action_mask(self, state: State) -> jax.Array:
-        """``(7,)`` bool: actions allowed in ``state`` (no-op always)."""
+        """``(NUM_ACTIONS,)`` bool: actions allowed in ``state`` (no-op always)."""
         return state.mask
 
     def step(self, state: State, action: jax.Array) -> State:
-        """Hold ``action`` (int in 0..6) for one decision; a finished episode stays unchanged."""
+        """Hold ``action`` (an index into ``ACTIONS``) for one decision; a finished episode stays
+        unchanged."""
         if not isinstance(action, jax.core.Tracer):
             a = np.asarray(action)
-            if a.shape != () or not np.issubdtype(a.dtype, np.integer) or not 0 <= a < 7:
-                raise ValueError(f"action: expected an integer in 0..6, got {action!r}")
+            if a.shape != () or not np.issubdtype(a.dtype, np.integer) or not 0 <= a < NUM_ACTIONS:
+                raise InputError(
+                    f"action: expected an integer in 0..{NUM_ACTIONS - 1}, got {action!r}"
+                )
         action = jnp.asarray(action, jnp.int32)
         scenario, heights = state.scenario, state.heights
         model = self.scene.mjx_model
         sub_dt = self.config.decision_dt / self.substeps
         t0 = state.t.astype(jnp.float32) * self.config.decision_dt
-        data = state.data.replace(ctrl=self._velocities[action])
+        data = state.data.replace(ctrl=self.velocities[action])
         bucket0 = arm_points(data.qpos, self.arm)[3]
 
-        def substep(carry, k):
-            data, bucket, length, collided_with, inside, min_clear = carry
-            data = data.replace(mocap_pos=self._mocap_pos(scenario, t0 + k * sub_dt))
+        def substep(c: _Substep, k):
+            data = c.data.replace(mocap_pos=self._mocap_pos(scenario, t0 + k * sub_dt))
             data = mjx.step(model, data)
             # Hydraulic end stops: the mask keeps commanded motion within range; servo lag is
             # absorbed here.
@@ -300,26 +323,34 @@ class Env:
             clear = collision.arm_clearances(
                 points, poses, heights, self.arm, self.objects, self.config.terrain
             )
-            hit = clear < 0.0
             in_dump = collision.dump_sdf(points[3], poses, self.objects) < 0.0
-            length = length + jnp.linalg.norm(points[3] - bucket)
-            collided_with = collided_with | hit
-            # Arrival counts only if nothing was hit up to and including this substep.
-            inside = inside | (in_dump & ~jnp.any(collided_with))
-            min_clear = jnp.minimum(min_clear, jnp.min(clear[:2]))
-            return (data, points[3], length, collided_with, inside, min_clear), None
+            collided_with = c.collided_with | (clear < 0.0)
+            return _Substep(
+                data=data,
+                bucket=points[3],
+                path_length=c.path_length + jnp.linalg.norm(points[3] - c.bucket),
+                collided_with=collided_with,
+                # Arrival counts only if nothing was hit up to and including this substep.
+                arrived=c.arrived | (in_dump & ~jnp.any(collided_with)),
+                min_clearance=jnp.minimum(c.min_clearance, jnp.min(clear[:2])),
+            ), None
 
-        init = (
-            data,
-            bucket0,
-            state.path_length,
-            state.collided_with,
-            jnp.zeros((), bool),
-            state.min_clearance,
+        init = _Substep(
+            data=data,
+            bucket=bucket0,
+            path_length=state.path_length,
+            collided_with=state.collided_with,
+            arrived=jnp.zeros((), bool),
+            min_clearance=state.min_clearance,
         )
-        (data, _, length, collided_with, inside, min_clear), _ = jax.lax.scan(
-            substep, init, jnp.arange(self.substeps, dtype=jnp.float32)
+        end, _ = jax.lax.scan(substep, init, jnp.arange(self.substeps, dtype=jnp.float32))
+        data, length, collided_with, min_clear = (
+            end.data,
+            end.path_length,
+            end.collided_with,
+            end.min_clearance,
         )
+        inside = end.arrived
         t = state.t + 1
         collided = jnp.any(collided_with)
         success = inside & ~collided

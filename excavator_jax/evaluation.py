@@ -29,10 +29,10 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from excavator_jax import collision, fileio
-from excavator_jax.demos import SLOTS, ChunkRunner
 from excavator_jax.env import Env, default_env
-from excavator_jax.policies import Policy
-from excavator_jax.rollout import Trajectory
+from excavator_jax.irl import irl_policy
+from excavator_jax.policy import Policy
+from excavator_jax.rollout import SLOTS, ChunkRunner, Trajectory, episode_keys
 from excavator_jax.scenarios import Scenarios, validate_scenarios
 
 #: Digits kept for continuous per-episode figures in the outputs (sub-millimetre), so that
@@ -159,6 +159,7 @@ def rollout_episodes(
     trajectories: bool = False,
     checkpoint: str | None = None,
     stamp: dict | None = None,
+    keys=None,
 ):
     """Roll every scenario out to the end and collect per-episode outcomes.
 
@@ -167,24 +168,26 @@ def rollout_episodes(
         ``i`` alone.
       env: the environment (the default one if None).
       chunk_size: episodes per jitted call; ``slots``: parallel episodes within it (see
-        ``demos.ChunkRunner``).
+        ``rollout.ChunkRunner``).
       progress: a progress bar over chunks.
       trajectories: also return the recorded ``Trajectory`` of every episode.
       checkpoint: a folder for finished chunks: a rerun with the same arguments (and ``stamp``)
         skips them, so a killed evaluation resumes. The caller removes it when done.
       stamp: JSON-able facts that identify the run beyond what this function sees (e.g. the
         policy's file), compared on resume.
+      keys: ``(n,)`` episode keys instead of those of ``seed`` (``rollout.ChunkRunner``).
 
     Returns:
       ``EpisodeResults``, or ``(EpisodeResults, Trajectory)`` with ``trajectories``.
     """
     env = env or default_env()
     scenarios = validate_scenarios(scenarios)
-    runner = ChunkRunner(env, policy, scenarios, seed, chunk_size, slots=slots)
+    runner = ChunkRunner(env, policy, scenarios, seed, chunk_size, slots=slots, keys=keys)
     store = None
     if checkpoint is not None:
         run = {
             "policy": policy.name,
+            "decoding": policy.decoding,
             "seed": int(seed),
             "episodes": runner.n,
             "chunk_size": runner.size,
@@ -211,7 +214,12 @@ def rollout_episodes(
     return results, Trajectory(*(np.concatenate(xs) for xs in zip(*trajs)))
 
 
-def summarize(results: EpisodeResults, policy_name: str, timing: dict | None = None) -> dict:
+def summarize(
+    results: EpisodeResults,
+    policy_name: str,
+    timing: dict | None = None,
+    decoding: str | None = None,
+) -> dict:
     """The evaluation summary (the ``evaluate`` JSON's contract keys, plus a few more)."""
     n = int(results.success.size)
     k = int(results.success.sum())
@@ -226,6 +234,7 @@ def summarize(results: EpisodeResults, policy_name: str, timing: dict | None = N
 
     return {
         "policy": policy_name,
+        "decoding": decoding,
         "n_episodes": n,
         "success_rate": k / n,
         "success_ci95": list(wilson_interval(k, n)),
@@ -276,17 +285,96 @@ def evaluate(
         checkpoint=checkpoint,
         stamp=stamp,
     )
-    return summarize(results, policy.name, {"total": time.perf_counter() - start}), results
+    timing = {"total": time.perf_counter() - start}
+    return summarize(results, policy.name, timing, policy.decoding), results
 
 
-def episodes_csv(results: EpisodeResults) -> str:
-    """The per-episode table as CSV text."""
+def draws_summary(success: np.ndarray, draw: np.ndarray, n_draws: int) -> dict:
+    """``{"n", "success_rate": {"mean", "sd", "q05", "q95"}}``: the spread over posterior draws
+    of each draw's success rate (over the scenarios it ran on)."""
+    rates = np.array([success[draw == d].mean() for d in range(n_draws)])
+    rnd = lambda x: round(float(x), DIGITS)
+    return {
+        "n": int(n_draws),
+        "success_rate": {
+            "mean": rnd(rates.mean()),
+            "sd": rnd(rates.std(ddof=1) if n_draws > 1 else 0.0),
+            "q05": rnd(np.quantile(rates, 0.05)),
+            "q95": rnd(np.quantile(rates, 0.95)),
+        },
+    }
+
+
+def evaluate_draws(
+    env: Env,
+    draws: dict,
+    scenarios: Scenarios,
+    seed: int,
+    modules=None,
+    decoding: str = "sample",
+    *,
+    chunk_size: int = CHUNK_SIZE,
+    slots: int = SLOTS,
+    progress: bool = True,
+    checkpoint: str | None = None,
+    stamp: dict | None = None,
+) -> tuple[dict, EpisodeResults, np.ndarray]:
+    """Posterior-predictive evaluation: every θ of ``draws`` on every scenario, in one program.
+
+    The IRL agent carries the ``S`` draws as its contexts; run ``j`` plays scenario ``j // S``
+    with draw ``j % S``, so one compiled rollout runs all ``n × S`` episodes. Every draw meets
+    scenario ``i`` with the same key (common random numbers), the key a plain ``evaluate`` with
+    ``seed`` gives episode ``i``: with one draw the results equal ``evaluate``'s.
+
+    Args:
+      env: the environment.
+      draws: θ with a leading axis ``S`` on every leaf (``inference.thin_draws``).
+      scenarios: ``(n,)`` scenarios.
+      seed: seed of the episodes' keys.
+      modules: the reward's modules (the paper's two if None).
+      decoding: ``"sample"`` or ``"greedy"``.
+      chunk_size, slots, progress, checkpoint, stamp: as for :func:`rollout_episodes`.
+
+    Returns:
+      ``(summary, results, draw)``: the summary over all ``n × S`` runs with ``"draws"``
+      (:func:`draws_summary`), per-run results ordered scenario-major, and each run's draw index.
+    """
+    start = time.perf_counter()
+    scenarios = validate_scenarios(scenarios)
+    policy = irl_policy(env, draws, modules, decoding=decoding)
+    n_draws = int(np.shape(policy.contexts["eta"])[0])
+    n = len(scenarios)
+    scenario_of = np.repeat(np.arange(n), n_draws)
+    results = rollout_episodes(
+        policy,
+        scenarios[scenario_of],
+        seed,
+        env=env,
+        chunk_size=chunk_size,
+        slots=slots,
+        progress=progress,
+        checkpoint=checkpoint,
+        stamp=dict(stamp or {}, draws=n_draws),
+        keys=episode_keys(seed, n)[scenario_of],
+    )
+    draw = np.tile(np.arange(n_draws), n)
+    timing = {"total": time.perf_counter() - start}
+    summary = summarize(results, policy.name, timing, policy.decoding)
+    summary["draws"] = draws_summary(results.success, draw, n_draws)
+    return summary, results, draw
+
+
+def episodes_csv(results: EpisodeResults, draw: np.ndarray | None = None) -> str:
+    """The per-episode table as CSV text; with ``draw`` (posterior-predictive runs, ordered
+    scenario-major) ``episode`` is the scenario's index and a ``draw`` column follows it."""
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
     names = [f"collided_{c}" for c in collision.COLLIDERS]
+    n_draws = 1 if draw is None else int(np.max(draw)) + 1
     writer.writerow(
         [
             "episode",
+            *(["draw"] if draw is not None else []),
             "success",
             "collided",
             "timed_out",
@@ -299,7 +387,8 @@ def episodes_csv(results: EpisodeResults) -> str:
     for i in range(results.success.size):
         writer.writerow(
             [
-                i,
+                i // n_draws,
+                *([int(draw[i])] if draw is not None else []),
                 int(results.success[i]),
                 int(results.collided[i]),
                 int(results.timed_out[i]),
@@ -312,11 +401,13 @@ def episodes_csv(results: EpisodeResults) -> str:
     return out.getvalue()
 
 
-def write_evaluation(path: str, summary: dict, results: EpisodeResults) -> str:
+def write_evaluation(
+    path: str, summary: dict, results: EpisodeResults, draw: np.ndarray | None = None
+) -> str:
     """Write the summary JSON to ``path`` and the per-episode CSV beside it; returns the CSV path."""
     csv_path = path[: -len(".json")] + "_episodes.csv" if path.endswith(".json") else path + ".csv"
     with fileio.atomic_open(csv_path, "w") as f:
-        f.write(episodes_csv(results))
+        f.write(episodes_csv(results, draw))
     fileio.write_json(path, summary)
     return csv_path
 
@@ -325,8 +416,10 @@ __all__: list[Any] = [
     "CHUNK_SIZE",
     "DIGITS",
     "EpisodeResults",
+    "draws_summary",
     "episodes_csv",
     "evaluate",
+    "evaluate_draws",
     "rollout_episodes",
     "summarize",
     "wilson_interval",

@@ -30,7 +30,6 @@ deterministic given the keys passed in.
 from __future__ import annotations
 
 import dataclasses
-import functools
 from typing import NamedTuple
 
 import jax
@@ -39,11 +38,11 @@ import numpy as np
 from flax import struct
 
 from excavator_jax import collision
-from excavator_jax.env import ACTION_DIRECTIONS, NOOP, Env, State
-from excavator_jax.policies import Policy
+from excavator_jax.demos import Demos, collect_demos
+from excavator_jax.env import NOOP, NUM_ACTIONS, Env, State, hold_action
+from excavator_jax.errors import InputError
+from excavator_jax.policy import Policy, check_decoding
 from excavator_jax.scene import arm_points
-
-_NUM_ACTIONS = len(ACTION_DIRECTIONS)
 
 
 @struct.dataclass
@@ -112,7 +111,7 @@ class ExpertConfig:
 
     @property
     def num_candidates(self) -> int:
-        structured = _NUM_ACTIONS * _NUM_ACTIONS * len(self.switch_steps)
+        structured = NUM_ACTIONS * NUM_ACTIONS * len(self.switch_steps)
         return structured + 1 + self.num_mutations + self.num_random
 
 
@@ -135,7 +134,7 @@ def expert_styles(k: int, seed: int) -> list[ExpertStyle]:
     [0.02, 0.08], and detour sides cycle through -1, 0, +1 from a random start.
     """
     if int(k) != k or k < 1:
-        raise ValueError(f"k: expected a positive integer number of styles, got {k!r}")
+        raise InputError(f"k: expected a positive integer number of styles, got {k!r}")
     rng = np.random.default_rng(seed)
     margins = rng.uniform(0.3, 0.9, k)
     aggressiveness = rng.uniform(0.7, 1.4, k)
@@ -153,12 +152,12 @@ def expert_styles(k: int, seed: int) -> list[ExpertStyle]:
 
 
 def _structured_plans(config: ExpertConfig) -> jax.Array:
-    """``(7 * 7 * len(switch_steps), horizon)`` plans: a for k decisions, then b."""
+    """``(A * A * len(switch_steps), horizon)`` plans: a for k decisions, then b."""
     h = np.arange(config.horizon)
     rows = [
         np.where(h < k, a, b)
-        for a in range(_NUM_ACTIONS)
-        for b in range(_NUM_ACTIONS)
+        for a in range(NUM_ACTIONS)
+        for b in range(NUM_ACTIONS)
         for k in config.switch_steps
     ]
     return jnp.asarray(np.stack(rows), jnp.int32)
@@ -178,12 +177,12 @@ def candidate_plans(carry: ExpertCarry, key: jax.Array, config: ExpertConfig) ->
         k1, k2, k3 = jax.random.split(k, 3)
         start = jax.random.randint(k1, (), 0, horizon)
         length = jax.random.randint(k2, (), 1, horizon + 1)
-        action = jax.random.randint(k3, (), 0, _NUM_ACTIONS)
+        action = jax.random.randint(k3, (), 0, NUM_ACTIONS)
         return jnp.where((h >= start) & (h < start + length), action, warm)
 
     def three_segments(k):
         k1, k2 = jax.random.split(k)
-        actions = jax.random.randint(k1, (3,), 0, _NUM_ACTIONS)
+        actions = jax.random.randint(k1, (3,), 0, NUM_ACTIONS)
         cuts = jnp.sort(jax.random.randint(k2, (2,), 0, horizon + 1))
         return jnp.where(h < cuts[0], actions[0], jnp.where(h < cuts[1], actions[1], actions[2]))
 
@@ -201,13 +200,11 @@ def plan_cost_fn(env: Env, config: ExpertConfig = ExpertConfig()):
     midpoint (the environment checks at its physics substeps).
     """
     dt = env.config.decision_dt
-    step = jnp.asarray(ACTION_DIRECTIONS) * env.arm.speed * dt  # (7, 3) radians per decision
-    lower, upper = env.arm.lower, env.arm.upper
     horizon = config.horizon
 
     def one(style: ExpertStyle, plan, last_action, qpos, scenario, heights, t0):
         def integrate(q, a):
-            q_next = jnp.clip(q + step[a], lower, upper)
+            q_next, _ = hold_action(env, q, a, 1)
             return q_next, q_next
 
         _, q_end = jax.lax.scan(integrate, qpos, plan)  # (H, 3)
@@ -287,11 +284,13 @@ def plan_cost_fn(env: Env, config: ExpertConfig = ExpertConfig()):
     return cost
 
 
-def expert_act_fn(env: Env, config: ExpertConfig = ExpertConfig()):
+def expert_act_fn(env: Env, config: ExpertConfig = ExpertConfig(), decoding: str = "sample"):
     """Build ``act(style, carry, state, key) -> (action, carry)``, the style an argument.
 
-    ``expert_policy`` closes it over one style; this form lets one compiled function serve many
-    styles (pass ``ExpertStyle`` with array fields, or vmap over them).
+    The style is an argument, so one compiled function serves many styles (pass
+    ``ExpertStyle`` with array fields, or vmap over them). ``decoding="sample"`` (the default)
+    draws the first action from the Boltzmann choice over the allowed ones; ``"greedy"`` takes
+    the cheapest.
     """
     cost_fn = plan_cost_fn(env, config)
 
@@ -303,14 +302,17 @@ def expert_act_fn(env: Env, config: ExpertConfig = ExpertConfig()):
         allowed = state.mask[first]
         costs = jnp.where(allowed, costs, jnp.inf)
         # Best plan per first action; a Boltzmann draw over the allowed first actions.
-        per_action = jnp.where(first[None, :] == jnp.arange(_NUM_ACTIONS)[:, None], costs, jnp.inf)
-        best_cost = jnp.min(per_action, axis=1)  # (7,)
-        best_plan = jnp.argmin(per_action, axis=1)  # (7,)
+        per_action = jnp.where(first[None, :] == jnp.arange(NUM_ACTIONS)[:, None], costs, jnp.inf)
+        best_cost = jnp.min(per_action, axis=1)  # (A,)
+        best_plan = jnp.argmin(per_action, axis=1)  # (A,)
         feasible = jnp.isfinite(best_cost)
         temperature = style.temperature / style.aggressiveness
         shifted = best_cost - jnp.min(jnp.where(feasible, best_cost, jnp.inf))
         logits = jnp.where(feasible, -shifted / temperature, -jnp.inf)
-        drawn = jax.random.categorical(k_choice, logits).astype(jnp.int32)
+        if decoding == "greedy":
+            drawn = jnp.argmax(logits).astype(jnp.int32)
+        else:
+            drawn = jax.random.categorical(k_choice, logits).astype(jnp.int32)
         action = jnp.where(jnp.any(feasible), drawn, NOOP).astype(jnp.int32)
         noop_plan = jnp.full((config.horizon,), NOOP, jnp.int32)
         plan = jnp.where(jnp.any(feasible), plans[best_plan[action]], noop_plan)
@@ -328,59 +330,74 @@ def expert_init(state: State, key: jax.Array, config: ExpertConfig = ExpertConfi
     )
 
 
-def expert_policy(
-    env: Env, style: ExpertStyle | None = None, config: ExpertConfig = ExpertConfig()
-) -> Policy:
-    """The expert as a ``Policy`` for one episode (vmap its functions for batches).
+@dataclasses.dataclass(frozen=True)
+class ExpertInit:
+    """``init_fn`` of the expert: ``(params, state, key, style) -> (style, ExpertCarry)``."""
 
-    Args:
-      env: the environment the expert plans on.
-      style: the demonstrator's habits; ``ExpertStyle()`` when None.
-      config: the planner's settings.
+    config: ExpertConfig
+
+    def __call__(self, params, state: State, key: jax.Array, style: ExpertStyle):
+        del params
+        return style, expert_init(state, key, self.config)
+
+
+@dataclasses.dataclass(frozen=True)
+class ExpertAct:
+    """``act_fn`` of the expert: ``(params, (style, carry), state, key) -> (action, carry)``.
+
+    A frozen dataclass, so that experts of the same environment, planner and decoding share one
+    compiled rollout whatever their styles (the style travels in the carry).
     """
-    style = ExpertStyle() if style is None else style
-    act = expert_act_fn(env, config)
 
-    def init_fn(state, key):
-        return expert_init(state, key, config)
+    env: Env
+    config: ExpertConfig
+    decoding: str
 
-    def act_fn(carry, state, key):
-        return act(style, carry, state, key)
-
-    return Policy("expert", init_fn, act_fn)
-
-
-@functools.cache
-def _styled_functions(env: Env, config: ExpertConfig):
-    """``(init_fn, act_fn)`` of the styled expert, built once per environment and config, so
-    every styled expert of them runs the same compiled rollout whatever its styles."""
-    act = expert_act_fn(env, config)
-
-    def init_fn(state, key, style):
-        return style, expert_init(state, key, config)
-
-    def act_fn(carry, state, key):
+    def __call__(self, params, carry, state: State, key: jax.Array):
+        del params
         style, inner = carry
+        act = expert_act_fn(self.env, self.config, self.decoding)
         action, inner = act(style, inner, state, key)
         return action, (style, inner)
 
-    return init_fn, act_fn
-
 
 def styled_expert_policy(
-    env: Env, styles: list[ExpertStyle], config: ExpertConfig = ExpertConfig()
+    env: Env,
+    styles: list[ExpertStyle],
+    config: ExpertConfig = ExpertConfig(),
+    *,
+    decoding: str = "sample",
 ) -> Policy:
     """Several demonstrators at once: episode ``i`` is planned with ``styles[i % len(styles)]``.
 
-    One compiled planner serves every style (the style is an argument, kept in the carry), and
-    every list of styles: demonstrations from three styles and an evaluation of the default
-    expert (``styles=[ExpertStyle()]``) share one compiled rollout.
+    One compiled planner serves every style (the style is the episode's context, kept in the
+    carry), and every list of styles: demonstrations from three styles and an evaluation of the
+    default expert (``styles=[ExpertStyle()]``) share one compiled rollout.
     """
-    init_fn, act_fn = _styled_functions(env, config)
+    decoding = check_decoding(decoding)
     stacked = jax.tree.map(
         lambda *xs: jnp.stack([jnp.asarray(x, jnp.float32) for x in xs]), *styles
     )
-    return Policy("expert", init_fn, act_fn, contexts=stacked)
+    return Policy(
+        "expert",
+        ExpertInit(config),
+        ExpertAct(env, config, decoding),
+        contexts=stacked,
+        decoding=decoding,
+    )
+
+
+def expert_policy(
+    env: Env,
+    style: ExpertStyle | None = None,
+    config: ExpertConfig = ExpertConfig(),
+    *,
+    decoding: str = "sample",
+) -> Policy:
+    """The expert with one style (``ExpertStyle()`` when None) as a ``Policy``."""
+    return styled_expert_policy(
+        env, [ExpertStyle() if style is None else style], config, decoding=decoding
+    )
 
 
 def collect_expert_demos(
@@ -392,21 +409,18 @@ def collect_expert_demos(
     progress: bool = True,
     chunk_size: int = 64,
     config: ExpertConfig = ExpertConfig(),
-):
+    decoding: str = "sample",
+) -> Demos:
     """Expert demonstrations from ``styles`` distinct demonstrators across the scenarios.
 
     Episode ``i`` is demonstrated by style ``i % styles``; the demos' ``styles`` field and
     metadata (``meta["styles"]``: the style parameters) say which style made each episode.
     """
-    import dataclasses as _dc
-
-    from excavator_jax.demos import collect_demos
-
     chosen = expert_styles(styles, seed)
-    policy = styled_expert_policy(env, chosen, config)
+    policy = styled_expert_policy(env, chosen, config, decoding=decoding)
     meta = {
         "policy": f"expert --styles {styles}",
-        "styles": [{k: float(v) for k, v in _dc.asdict(s).items()} for s in chosen],
+        "styles": [{k: float(v) for k, v in dataclasses.asdict(s).items()} for s in chosen],
     }
     return collect_demos(
         policy, scenarios, seed, env=env, chunk_size=chunk_size, meta=meta, progress=progress

@@ -23,18 +23,19 @@ once). Both give the same numbers (tests check it).
 from __future__ import annotations
 
 import dataclasses
-from typing import TYPE_CHECKING
+import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from excavator_jax import collision
 from excavator_jax.dataset import OBJECTS, FeatureDataset
-from excavator_jax.env import ACTION_DIRECTIONS, Env
+from excavator_jax.env import NUM_ACTIONS, Env, default_env, hold_action
+from excavator_jax.errors import InputError
+from excavator_jax.likelihood import masked_log_softmax, pair_distances, pair_owners, q_values
+from excavator_jax.modules import default_modules
 from excavator_jax.scene import arm_points, mjx, mjx_arm_points
-
-if TYPE_CHECKING:
-    from excavator_jax.demos import Demos
 
 
 @dataclasses.dataclass(frozen=True)
@@ -120,29 +121,29 @@ def lookahead(
       mjx_model: with ``kinematics="mjx"``, optionally a modified MJX model (gradients).
 
     Returns:
-      ``(spatial, temporal)``, each ``(7, K)`` with ``K = len(OBJECTS)``: metres and decisions.
+      ``(spatial, temporal)``, each ``(NUM_ACTIONS, K)`` with ``K = len(OBJECTS)``: metres and
+      decisions.
     """
     dt = env.config.decision_dt
     h = config.horizon
     steps = jnp.arange(h + 1, dtype=jnp.float32)  # 0 = now
-    velocity = jnp.asarray(ACTION_DIRECTIONS) * env.arm.speed  # (7, 3)
-    q = qpos[None, None, :] + velocity[:, None, :] * (steps[None, :, None] * dt)
-    q = jnp.clip(q, env.arm.lower, env.arm.upper)  # (7, H+1, 3)
+    actions = jnp.arange(NUM_ACTIONS)[:, None]
+    q, _ = hold_action(env, qpos, actions, steps[None, :])  # (A, H+1, 3)
     if config.kinematics == "mjx":
         fk = jax.vmap(jax.vmap(lambda qq: mjx_arm_points(env.scene, qq, mjx_model)))
         points = fk(q)
     elif config.kinematics == "closed_form":
         points = arm_points(q, env.arm)
     else:
-        raise ValueError(f"kinematics: expected 'closed_form' or 'mjx', got {config.kinematics!r}")
+        raise InputError(f"kinematics: expected 'closed_form' or 'mjx', got {config.kinematics!r}")
     times = (jnp.asarray(t, jnp.float32) + steps) * dt  # (H+1,)
     poses = env.poses(scenario, times)  # leading (H+1,), broadcast over actions
     k = h if config.spatial_step is None else config.spatial_step
     spatial = _bucket_surface_distances(
         points[:, k, 3, :], jax.tree.map(lambda x: x[k], poses), env
     )
-    events = _signed_events(points, poses, env)  # (7, H+1, 3)
-    temporal = _first_crossing(jnp.moveaxis(events, -1, -2), config.cap)  # (7, 3)
+    events = _signed_events(points, poses, env)  # (A, H+1, 3)
+    temporal = _first_crossing(jnp.moveaxis(events, -1, -2), config.cap)  # (A, 3)
     return spatial, temporal
 
 
@@ -159,13 +160,13 @@ def features_of_states(
       qpos: ``(T, 3)``; t: ``(T,)`` decisions; scenario: single ``Scenarios``.
 
     Returns:
-      spatial, temporal: ``(T, 7, K)``.
+      spatial, temporal: ``(T, NUM_ACTIONS, K)``.
     """
     return jax.vmap(lambda q, tt: lookahead(env, q, scenario, tt, config))(qpos, t)
 
 
 def make_features_fn(env: Env, config: LookaheadConfig = LookaheadConfig(kinematics="mjx")):
-    """``f(qpos (E, T, 3), t (E, T), scenarios (E,)) -> (spatial, temporal)`` of ``(E, T, 7, K)``.
+    """``f(qpos (E, T, 3), t (E, T), scenarios (E,)) -> (spatial, temporal)``, ``(E, T, A, K)``.
 
     One call computes the features of every action at every timestep of every episode; jit it.
     """
@@ -179,7 +180,7 @@ def make_features_fn(env: Env, config: LookaheadConfig = LookaheadConfig(kinemat
 
 
 def make_rows_features_fn(env: Env, config: LookaheadConfig = LookaheadConfig(kinematics="mjx")):
-    """``f(qpos (M, 3), t (M,), scenarios (M,)) -> (spatial, temporal)`` of ``(M, 7, K)``.
+    """``f(qpos (M, 3), t (M,), scenarios (M,)) -> (spatial, temporal)`` of ``(M, A, K)``.
 
     One row per state, each with its own scenario: the layout for demonstration sets, where only
     the recorded (non-padding) timesteps need features.
@@ -191,37 +192,39 @@ def make_rows_features_fn(env: Env, config: LookaheadConfig = LookaheadConfig(ki
     return features
 
 
-_FEATURE_FNS: dict = {}
-
 #: Rows are padded to a multiple of this, so datasets of similar size share one compilation.
 _ROW_BLOCK = 512
 
 
+@functools.partial(jax.jit, static_argnames=("env", "config"))
+def _rows_features(qpos, t, scenarios, *, env: Env, config: LookaheadConfig):
+    return make_rows_features_fn(env, config)(qpos, t, scenarios)
+
+
 def features_of_demos(
-    demos: Demos,
+    demos,
     env: Env | None = None,
     config: LookaheadConfig = LookaheadConfig(kinematics="mjx"),
 ) -> FeatureDataset:
-    """The ``FeatureDataset`` of a demonstration set, in one jitted call (cached per settings).
+    """The ``FeatureDataset`` of a demonstration set, in one jitted call.
 
-    Only recorded timesteps are computed; padding timesteps hold zeros (and ``valid`` False).
+    ``demos`` is anything with the fields of ``demos.Demos`` this needs: ``scenarios`` ``(E,)``,
+    ``qpos`` ``(E, T, 3)``, ``masks`` ``(E, T, A)``, ``actions`` and ``valid`` ``(E, T)``. Only
+    recorded timesteps are computed; padding timesteps hold zeros (and ``valid`` False). One
+    compiled function serves every set of similar size (rows padded to a multiple of 512).
     """
-    import numpy as np
-
-    from excavator_jax.env import default_env
-
     env = env or default_env()
-    key = (id(env), config)
-    if key not in _FEATURE_FNS:
-        _FEATURE_FNS[key] = (env, jax.jit(make_rows_features_fn(env, config)))
-    fn = _FEATURE_FNS[key][1]
     valid = np.asarray(demos.valid)
     episode, step = np.nonzero(valid)
     rows = int(np.ceil(max(episode.size, 1) / _ROW_BLOCK) * _ROW_BLOCK)
     episode_p, step_p = np.resize(episode, rows), np.resize(step, rows)
     scenarios = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[episode_p]), demos.scenarios)
-    spatial_rows, temporal_rows = fn(
-        jnp.asarray(demos.qpos[episode_p, step_p]), jnp.asarray(step_p, jnp.int32), scenarios
+    spatial_rows, temporal_rows = _rows_features(
+        jnp.asarray(demos.qpos[episode_p, step_p]),
+        jnp.asarray(step_p, jnp.int32),
+        scenarios,
+        env=env,
+        config=config,
     )
     shape = valid.shape + tuple(spatial_rows.shape[1:])
     spatial = np.zeros(shape, np.float32)
@@ -250,7 +253,7 @@ SCENE_PARAMETERS: tuple[str, ...] = (
 
 
 def make_scene_log_likelihood(
-    demos: Demos,
+    demos,
     params,
     modules=None,
     env: Env | None = None,
@@ -273,10 +276,6 @@ def make_scene_log_likelihood(
       ``f(overrides) -> scalar`` where ``overrides`` maps names in ``SCENE_PARAMETERS`` to arrays
       shaped like the demos' scenario fields (``(E, 2)`` or ``(E,)``).
     """
-    from excavator_jax.env import default_env
-    from excavator_jax.modules import default_modules
-    from excavator_jax.policies import module_q_values
-
     env = env or default_env()
     modules = tuple(default_modules() if modules is None else modules)
     base = jax.tree.map(jnp.asarray, demos.scenarios)
@@ -284,24 +283,24 @@ def make_scene_log_likelihood(
     qpos = jnp.asarray(demos.qpos[:, :num_t])
     t = jnp.broadcast_to(jnp.arange(num_t, dtype=jnp.int32), demos.actions.shape)
     mask = jnp.asarray(demos.masks)
-    onehot = jax.nn.one_hot(jnp.asarray(demos.actions), 7)
+    onehot = jax.nn.one_hot(jnp.asarray(demos.actions), NUM_ACTIONS)
     valid = jnp.asarray(demos.valid)
     theta = {k: jnp.asarray(v, jnp.float32) for k, v in params.items()}
+    unit = jnp.asarray([m.unit_reward for m in modules], jnp.float32)
+    owner = pair_owners(modules)
     features = make_features_fn(env, config)
 
     def log_likelihood(overrides):
         unknown = set(overrides) - set(SCENE_PARAMETERS)
         if unknown:
-            raise ValueError(
+            raise InputError(
                 f"scene parameters: unknown {sorted(unknown)}; expected {SCENE_PARAMETERS}"
             )
         scenarios = base.replace(**overrides)
         spatial, temporal = features(qpos, t, scenarios)
-        q = jax.vmap(jax.vmap(lambda s, tt: module_q_values(theta, s, tt, modules)))(
-            spatial, temporal
-        )
-        logits = jnp.where(mask, q / theta["eta"], -1e30)
-        logp = jax.nn.log_softmax(logits, axis=-1)
+        dist = pair_distances(modules, spatial, temporal)  # (P, E, T, A)
+        q = q_values(theta["r"], jnp.log(theta["gamma"]), dist, owner, unit)  # (E, T, A)
+        logp = masked_log_softmax(q / theta["eta"], mask)
         return jnp.sum(jnp.where(valid, jnp.sum(onehot * logp, -1), 0.0))
 
     return log_likelihood
@@ -313,37 +312,8 @@ __all__ = [
     "LookaheadConfig",
     "features_of_demos",
     "features_of_states",
-    "fit_demos",
     "lookahead",
     "make_features_fn",
     "make_rows_features_fn",
     "make_scene_log_likelihood",
 ]
-
-
-def fit_demos(demos: Demos, modules=None, *, env: Env | None = None, **nuts_kwargs):
-    """Features of a demonstration set, then the NUTS fit, timed as the fit JSON reports it.
-
-    Args:
-      demos: a demonstration set.
-      modules: the reward's modules (the paper's two if None).
-      env: the environment (the default one if None).
-      **nuts_kwargs: passed to ``inference.fit_nuts`` (chains, warmup, samples, seed, ...).
-
-    Returns:
-      ``(FitResult, record)`` where ``record`` is the fit JSON (``inference.fit_to_json``) with
-      ``timing_s.features`` and ``timing_s.total`` covering the feature computation too.
-    """
-    import time
-
-    from excavator_jax import inference
-    from excavator_jax.modules import default_modules
-
-    modules = tuple(default_modules() if modules is None else modules)
-    start = time.perf_counter()
-    dataset = features_of_demos(demos, env)
-    t_features = time.perf_counter() - start
-    result = inference.fit_nuts(dataset, modules, **nuts_kwargs)
-    timing = dict(result.timing, features=t_features, total=time.perf_counter() - start)
-    result = result._replace(timing=timing)
-    return result, inference.fit_to_json(result, modules, inference.data_info(dataset))

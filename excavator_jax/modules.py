@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from excavator_jax.dataset import DISTANCES, OBJECTS
+from excavator_jax.errors import InputError
 
 __all__ = ["Module", "default_modules", "module_from_dict", "module_to_dict"]
 
@@ -38,7 +39,7 @@ class Module:
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
-            raise ValueError(f"Module.name must be a non-empty string, got {self.name!r}")
+            raise InputError(f"Module.name must be a non-empty string, got {self.name!r}")
         objects = self.objects
         if isinstance(objects, str) or not isinstance(objects, (tuple, list)):
             raise TypeError(
@@ -47,28 +48,28 @@ class Module:
         # Lists from JSON are accepted and frozen into a tuple so the module stays hashable.
         object.__setattr__(self, "objects", tuple(objects))
         if not self.objects:
-            raise ValueError(f"Module.objects of {self.name!r} is empty; name at least one object")
+            raise InputError(f"Module.objects of {self.name!r} is empty; name at least one object")
         for obj in self.objects:
             if obj not in OBJECTS:
-                raise ValueError(
+                raise InputError(
                     f"Module.objects of {self.name!r}: unknown object {obj!r}; "
                     f"known objects are {OBJECTS}"
                 )
         if len(set(self.objects)) != len(self.objects):
-            raise ValueError(f"Module.objects of {self.name!r} repeats an object: {self.objects}")
+            raise InputError(f"Module.objects of {self.name!r} repeats an object: {self.objects}")
         if self.distance not in DISTANCES:
-            raise ValueError(
+            raise InputError(
                 f"Module.distance of {self.name!r}: unknown distance {self.distance!r}; "
                 f"known distances are {DISTANCES}"
             )
         try:
             unit_reward = float(self.unit_reward)
         except (TypeError, ValueError):
-            raise ValueError(
+            raise InputError(
                 f"Module.unit_reward of {self.name!r} must be a number, got {self.unit_reward!r}"
             ) from None
         if not math.isfinite(unit_reward):
-            raise ValueError(
+            raise InputError(
                 f"Module.unit_reward of {self.name!r} must be finite, got {unit_reward}"
             )
         object.__setattr__(self, "unit_reward", unit_reward)
@@ -106,15 +107,15 @@ def module_from_dict(d: dict[str, Any]) -> Module:
     """Inverse of :func:`module_to_dict`; validates like the constructor.
 
     Raises:
-      ValueError: When a key is missing or unknown, or a field is invalid.
+      InputError: When a key is missing or unknown, or a field is invalid.
     """
     fields = ("name", "objects", "unit_reward", "distance")
     missing = [k for k in fields if k not in d]
     if missing:
-        raise ValueError(f"module dict is missing field(s) {missing}: {d!r}")
+        raise InputError(f"module dict is missing field(s) {missing}: {d!r}")
     extra = sorted(set(d) - set(fields))
     if extra:
-        raise ValueError(f"module dict has unknown field(s) {extra}: {d!r}")
+        raise InputError(f"module dict has unknown field(s) {extra}: {d!r}")
     return Module(
         name=d["name"],
         objects=tuple(d["objects"]),

@@ -28,8 +28,8 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
+from excavator_jax import bc, evaluation, expert, fileio, inference, pipeline, plots, policies
 from excavator_jax import demos as demos_lib
-from excavator_jax import evaluation, features, fileio, inference, plots, policies
 from excavator_jax.env import default_env
 from excavator_jax.scenarios import load_scenarios, paper_split, sample_scenarios, save_scenarios
 
@@ -166,7 +166,7 @@ def _eval_json(stages, name, policy, scenarios, seed, env, config, trajectories=
             with fileio.atomic_open(stages.path(f"traj_{name}.npz")) as f:
                 np.savez(f, qpos=traj.qpos, lengths=results.decisions)
         timing = {"total": round(time.perf_counter() - start, 3)}
-        summary = evaluation.summarize(results, policy.name, timing)
+        summary = evaluation.summarize(results, policy.name, timing, policy.decoding)
         summary["success"] = results.success.astype(int).tolist()
         summary["collided"] = results.collided.astype(int).tolist()
         evaluation.write_evaluation(path, summary, results)
@@ -183,8 +183,6 @@ def reproduce(
     Returns:
       The ``results.json`` record.
     """
-    from excavator_jax import bc, expert
-
     config = ReproduceConfig.quick() if quick else ReproduceConfig()
     os.makedirs(out_dir, exist_ok=True)
     fileio.check_writable(os.path.join(out_dir, "results.json"))
@@ -215,7 +213,7 @@ def reproduce(
     with _timed(stages, "fit", bar):
         fit_path = stages.path("fit.json")
         if not os.path.exists(fit_path):
-            result, record = features.fit_demos(
+            result, record = pipeline.fit_demos(
                 recorded,
                 env=env,
                 chains=config.chains,
@@ -226,7 +224,7 @@ def reproduce(
                 sample_eta=True,
             )
             inference.plot_traces(result, os.path.join(out_dir, "fig_traces.png"))
-            fileio.write_json(fit_path, record)
+            inference.write_fit(fit_path, result, record)
         with open(fit_path) as f:
             fit = json.load(f)
 

@@ -1,24 +1,57 @@
-"""Whole episodes in one jitted call.
+"""Whole episodes in one jitted call, and the chunk runner that feeds them.
 
-* ``make_pool_rollout_fn(env, policy, slots)``: a queue of episodes through a fixed pool of
-  parallel slots (``vmap`` over the slots inside a ``lax.while_loop`` over decisions); a slot
-  whose episode ends takes the next queued one, so a call costs the episodes' total decisions.
-  Demonstration recording (``demos``) and evaluation (``evaluate``) both run on it.
-* ``make_rollout_fn(env, policy)``: the plain form, ``vmap`` over episodes inside a ``lax.scan``
-  over the 150 decisions; a chunk costs what its longest episode needs.
+* :func:`make_pool_rollout_fn`: a queue of episodes through a fixed pool of parallel slots
+  (``vmap`` over the slots inside a ``lax.while_loop`` over decisions); a slot whose episode ends
+  takes the next queued one, so a call costs the episodes' total decisions.
+* :func:`run_pool`: that rollout compiled once per (environment, policy functions, slots,
+  mesh) — the policy's ``params`` and ``contexts`` are traced arguments, so new weights, new θ or
+  a batch of θ reuse the compiled program. With a mesh, one independent pool per device.
+* :class:`ChunkRunner`: a set of episodes run chunk by chunk through :func:`run_pool`;
+  demonstration recording (``demos``) and evaluation (``evaluation``) both run on it.
+* :func:`make_rollout_fn`: the plain form, ``vmap`` over episodes inside a ``lax.scan`` over the
+  150 decisions; a chunk costs what its longest episode needs. The reference the pool is tested
+  against.
 
 Both give each episode the same keys, so they produce the same episodes.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+import functools
+import math
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+from tqdm.auto import tqdm
 
-from excavator_jax.env import Env, State
-from excavator_jax.policies import Policy
+from excavator_jax.env import NOOP, Env, State
+from excavator_jax.policy import Policy, num_contexts
+from excavator_jax.scenarios import Scenarios
+from excavator_jax.scene import arm_points
+
+__all__ = [
+    "MIN_SLOTS",
+    "SLOTS",
+    "ChunkRunner",
+    "Outcome",
+    "State",
+    "Trajectory",
+    "default_mesh",
+    "episode_keys",
+    "make_pool_rollout_fn",
+    "make_rollout_fn",
+    "pool_slots",
+    "run_chunks",
+    "run_pool",
+]
+
+#: Parallel slots of the episode pool for large sets; small sets get the next power of two at or
+#: above their size, but at least ``MIN_SLOTS``, so that sets of similar size share one compiled
+#: function.
+SLOTS = 256
+MIN_SLOTS = 64
 
 
 class Trajectory(NamedTuple):
@@ -27,7 +60,7 @@ class Trajectory(NamedTuple):
     Attributes:
       qpos: ``(E, T, 3)`` joint angles before the decision, radians.
       obs: ``(E, T, OBS_SIZE)`` observation before the decision.
-      mask: ``(E, T, 7)`` allowed actions before the decision.
+      mask: ``(E, T, NUM_ACTIONS)`` allowed actions before the decision.
       action: ``(E, T)`` int32 action taken.
       active: ``(E, T)`` bool, the episode was not yet over when the decision was taken.
       bucket: ``(E, T, 3)`` bucket centre before the decision, metres.
@@ -41,40 +74,70 @@ class Trajectory(NamedTuple):
     bucket: jax.Array
 
 
+class Outcome(NamedTuple):
+    """How each episode ended, ``(E,)`` per field (the names of ``State``'s outcome fields).
+
+    Attributes:
+      success, collided, timed_out: bool outcomes (exactly one is true).
+      collided_with: ``(E, len(COLLIDERS))`` bool over ``collision.COLLIDERS``.
+      t: int32 decisions taken.
+      path_length: metres the bucket travelled.
+      min_clearance: metres, smallest clearance of the arm from the rock and the rover.
+    """
+
+    success: jax.Array
+    collided: jax.Array
+    timed_out: jax.Array
+    collided_with: jax.Array
+    t: jax.Array
+    path_length: jax.Array
+    min_clearance: jax.Array
+
+
+def _outcome(states: State) -> Outcome:
+    return Outcome(*(getattr(states, name) for name in Outcome._fields))
+
+
+def _take(tree, idx):
+    return jax.tree.map(lambda x: x[idx], tree)
+
+
+def _contexts_of(policy: Policy, index: jax.Array):
+    """Episode ``index``'s contexts, ``contexts[index % K]`` (None without contexts)."""
+    count = num_contexts(policy)
+    return None if count is None else _take(policy.contexts, index % count)
+
+
 def make_rollout_fn(env: Env, policy: Policy):
     """``f(scenarios (E,), keys (E,), index (E,)) -> (final State (E,), Trajectory)``.
 
     Each episode's key is split into one key per decision (and one for the policy's init), so an
     episode's result depends only on its own scenario, key and index, never on its chunk.
-    ``index`` (the episodes' positions in the whole set) picks each episode's context when the
-    policy has ``contexts`` (episode ``i`` gets context ``i % K``). Once every episode of the
-    chunk is over, the remaining decisions are skipped (``lax.cond``), so a chunk costs what its
-    longest episode needs.
+    ``index`` (the episodes' positions in the whole set) picks each episode's context
+    (``contexts[index % K]``). Once every episode of the chunk is over, the remaining decisions
+    are skipped (``lax.cond``), so a chunk costs what its longest episode needs.
     """
-    from excavator_jax.scene import arm_points
-
     horizon = env.config.max_decisions
+    params = policy.params
 
     def rollout(scenarios, keys, index):
         states = jax.vmap(env.reset)(scenarios)
         split = jax.vmap(jax.random.split)(keys)
         k_init, k_steps = split[:, 0], split[:, 1]
-        if policy.contexts is None:
-            carries = jax.vmap(policy.init_fn)(states, k_init)
-        else:
-            count = jax.tree.leaves(policy.contexts)[0].shape[0]
-            ctx = jax.tree.map(lambda c: c[index % count], policy.contexts)
-            carries = jax.vmap(policy.init_fn)(states, k_init, ctx)
+        contexts = _contexts_of(policy, index)
+        init = jax.vmap(policy.init_fn, in_axes=(None, 0, 0, 0))
+        carries = init(params, states, k_init, contexts)
         step_keys = jnp.swapaxes(jax.vmap(lambda k: jax.random.split(k, horizon))(k_steps), 0, 1)
+        act = jax.vmap(policy.act_fn, in_axes=(None, 0, 0, 0))
 
         def decide(c, ks):
             states, carries = c
-            actions, carries = jax.vmap(policy.act_fn)(carries, states, ks)
-            actions = jnp.where(states.done, 6, actions).astype(jnp.int32)
+            actions, carries = act(params, carries, states, ks)
+            actions = jnp.where(states.done, NOOP, actions).astype(jnp.int32)
             return (jax.vmap(env.step)(states, actions), carries), actions
 
         def skip(c, ks):
-            return c, jnp.full(c[0].done.shape, 6, jnp.int32)
+            return c, jnp.full(c[0].done.shape, NOOP, jnp.int32)
 
         def body(c, ks):
             states = c[0]
@@ -95,100 +158,82 @@ def make_rollout_fn(env: Env, policy: Policy):
     return rollout
 
 
-class Outcome(NamedTuple):
-    """How each episode ended, ``(E,)`` per field (the names of ``State``'s outcome fields).
+class _Pool(NamedTuple):
+    """The carry of the pool's ``while_loop``."""
 
-    Attributes:
-      success, collided, timed_out: bool outcomes (exactly one is true).
-      collided_with: ``(E, 4)`` bool over ``collision.COLLIDERS``.
-      t: int32 decisions taken.
-      path_length: metres the bucket travelled.
-      min_clearance: metres, smallest clearance of the arm from the rock and the rover.
-    """
-
-    success: jax.Array
-    collided: jax.Array
-    timed_out: jax.Array
-    collided_with: jax.Array
-    t: jax.Array
-    path_length: jax.Array
-    min_clearance: jax.Array
+    states: State  # (S,) the slots' episodes
+    carries: Any  # (S, ...) the policy's memory per slot
+    slot_episode: jax.Array  # (S,) int32 queue index of each slot's episode; -1: none
+    queued: jax.Array  # () int32 episodes taken from the queue so far
+    traj: Trajectory  # (C, T, ...) every queued episode's record
+    out: Outcome  # (C,) every queued episode's outcome
 
 
-def _outcome(states: State) -> Outcome:
-    return Outcome(*(getattr(states, name) for name in Outcome._fields))
-
-
-def make_pool_rollout_fn(env: Env, policy: Policy, slots: int = 256, refill: int | None = None):
+def make_pool_rollout_fn(env: Env, init_fn, act_fn, slots: int = SLOTS, refill: int | None = None):
     """Episodes from a queue through a fixed pool of ``slots`` parallel slots, in one call.
 
-    ``f(scenarios (C,), keys (C,), contexts (C, ...) | None, count) -> (Outcome (C,), Trajectory)``
-    runs the first ``count`` queued episodes (``count`` is traced, so one compiled function
-    serves any number up to ``C``). Each decision steps every slot at once (``vmap``); a slot
-    whose episode has ended takes the next queued episode (at most ``refill`` slots are restarted
-    per decision, a quarter of the pool by default, so the reset costs a fraction of a step), so no
-    slot idles while episodes wait and the call costs the episodes' total decisions, not ``C``
-    times the longest. The loop ends when the queue is empty and every slot is done.
+    ``f(params, scenarios (C,), keys (C,), contexts (C, ...) | None, count) -> (Outcome (C,),
+    Trajectory)`` runs the first ``count`` queued episodes (``count`` is traced, so one compiled
+    function serves any number up to ``C``) with the policy ``(init_fn, act_fn)`` and its shared
+    ``params``. Each decision steps every slot at once (``vmap``); a slot whose episode has ended
+    takes the next queued episode (at most ``refill`` slots are restarted per decision, a quarter
+    of the pool by default, so the reset costs a fraction of a step), so no slot idles while
+    episodes wait and the call costs the episodes' total decisions, not ``C`` times the longest.
+    The loop ends when the queue is empty and every slot is done.
 
     Each episode's result depends only on its scenario, its key and its context, never on its
     slot or on the other episodes: decision ``t`` of an episode uses the ``t``-th of the keys
-    split from the episode's key, as in ``make_rollout_fn``, whose results this reproduces.
+    split from the episode's key, as in :func:`make_rollout_fn`, whose results this reproduces.
     ``contexts`` are the per-episode contexts already picked (``None`` when the policy has
-    none). The trajectory is recorded as ``make_rollout_fn`` records it: after an episode's end
-    every row repeats its final state with the no-op action.
+    none). The trajectory is recorded as :func:`make_rollout_fn` records it: after an episode's
+    end every row repeats its final state with the no-op action.
     """
-    from excavator_jax.scene import arm_points
-
     horizon = env.config.max_decisions
+    init = jax.vmap(init_fn, in_axes=(None, 0, 0, 0))
+    act = jax.vmap(act_fn, in_axes=(None, 0, 0, 0))
 
-    def rollout(scenarios, keys, contexts, count):
+    def rollout(params, scenarios, keys, contexts, count):
         queue = keys.shape[0]
         pool = min(slots, queue)
         batch = max(1, min(pool, refill or max(1, pool // 4)))
         split = jax.vmap(jax.random.split)(keys)
         k_init, k_steps = split[:, 0], split[:, 1]
         step_keys = jax.vmap(lambda k: jax.random.split(k, horizon))(k_steps)  # (C, T)
-        take = lambda tree, idx: jax.tree.map(lambda x: x[idx], tree)
 
         def start(episodes):
-            states = jax.vmap(env.reset)(take(scenarios, episodes))
-            if contexts is None:
-                carries = jax.vmap(policy.init_fn)(states, k_init[episodes])
-            else:
-                carries = jax.vmap(policy.init_fn)(
-                    states, k_init[episodes], take(contexts, episodes)
-                )
-            return states, carries
+            states = jax.vmap(env.reset)(_take(scenarios, episodes))
+            ctx = None if contexts is None else _take(contexts, episodes)
+            return states, init(params, states, k_init[episodes], ctx)
 
         # The slots start empty (a placeholder state, done) and fill from the queue ``batch`` at
         # a time inside the loop: one reset in the compiled program instead of two.
         shapes = jax.eval_shape(start, jnp.zeros((pool,), jnp.int32))
         states, carries = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
         states = states.replace(done=jnp.ones((pool,), bool))
-        slot_episode = jnp.full((pool,), -1)  # -1: the slot holds no live episode
         row = lambda x: jnp.zeros((queue, horizon) + x.shape[1:], x.dtype)
         traj = Trajectory(
             qpos=row(states.data.qpos),
             obs=row(states.obs),
             mask=row(states.mask),
-            action=jnp.full((queue, horizon), 6, jnp.int32),
+            action=jnp.full((queue, horizon), NOOP, jnp.int32),
             active=jnp.zeros((queue, horizon), bool),
             bucket=row(states.data.qpos),
         )
         out = jax.tree.map(lambda x: jnp.zeros((queue,) + x.shape[1:], x.dtype), _outcome(states))
 
-        def restart(c):
-            states, carries, slot_episode, queued = c
-            idle = jnp.nonzero(slot_episode < 0, size=batch, fill_value=pool)[0]
-            episodes = queued + jnp.arange(batch)
+        def restart(c: _Pool) -> _Pool:
+            idle = jnp.nonzero(c.slot_episode < 0, size=batch, fill_value=pool)[0]
+            episodes = c.queued + jnp.arange(batch)
             ok = (idle < pool) & (episodes < count)
             where = jnp.where(ok, idle, pool)  # out of range: dropped
             new_states, new_carries = start(jnp.minimum(episodes, queue - 1))
             put = lambda old, new: old.at[where].set(new, mode="drop")
-            states = jax.tree.map(put, states, new_states)
-            carries = jax.tree.map(put, carries, new_carries)
-            slot_episode = slot_episode.at[where].set(episodes, mode="drop")
-            return states, carries, slot_episode, queued + jnp.sum(ok)
+            return c._replace(
+                states=jax.tree.map(put, c.states, new_states),
+                carries=jax.tree.map(put, c.carries, new_carries),
+                slot_episode=c.slot_episode.at[where].set(episodes, mode="drop"),
+                queued=c.queued + jnp.sum(ok),
+            )
 
         def record(traj, episodes, t, states, active):
             put = lambda buf, x: buf.at[episodes, t].set(x, mode="drop")
@@ -200,38 +245,48 @@ def make_pool_rollout_fn(env: Env, policy: Policy, slots: int = 256, refill: int
                 bucket=put(traj.bucket, arm_points(states.data.qpos, env.arm)[..., 3, :]),
             )
 
-        def body(c):
-            states, carries, slot_episode, queued, traj, out = c
-            waiting = jnp.any(slot_episode < 0) & (queued < count)
-            states, carries, slot_episode, queued = jax.lax.cond(
-                waiting, restart, lambda c: c, (states, carries, slot_episode, queued)
-            )
-            live = slot_episode >= 0
-            rows = jnp.where(live, slot_episode, queue)
-            t = jnp.minimum(states.t, horizon - 1)
-            ks = step_keys[jnp.maximum(slot_episode, 0), t]
-            actions, carries = jax.vmap(policy.act_fn)(carries, states, ks)
-            actions = jnp.where(live, actions, 6).astype(jnp.int32)
-            traj = record(traj, rows, t, states, live)
+        def body(c: _Pool) -> _Pool:
+            waiting = jnp.any(c.slot_episode < 0) & (c.queued < count)
+            c = jax.lax.cond(waiting, restart, lambda c: c, c)
+            live = c.slot_episode >= 0
+            rows = jnp.where(live, c.slot_episode, queue)
+            t = jnp.minimum(c.states.t, horizon - 1)
+            ks = step_keys[jnp.maximum(c.slot_episode, 0), t]
+            actions, carries = act(params, c.carries, c.states, ks)
+            actions = jnp.where(live, actions, NOOP).astype(jnp.int32)
+            traj = record(c.traj, rows, t, c.states, live)
             traj = traj._replace(action=traj.action.at[rows, t].set(actions, mode="drop"))
-            states = jax.vmap(env.step)(states, actions)
+            states = jax.vmap(env.step)(c.states, actions)
             ended = live & states.done
-            ended_rows = jnp.where(ended, slot_episode, queue)
+            ended_rows = jnp.where(ended, c.slot_episode, queue)
             out = jax.tree.map(
-                lambda buf, x: buf.at[ended_rows].set(x, mode="drop"), out, _outcome(states)
+                lambda buf, x: buf.at[ended_rows].set(x, mode="drop"), c.out, _outcome(states)
             )
             # The final state's row; the rows after it are filled once the loop is over.
-            final_rows = jnp.where(ended & (states.t < horizon), slot_episode, queue)
+            final_rows = jnp.where(ended & (states.t < horizon), c.slot_episode, queue)
             traj = record(traj, final_rows, jnp.minimum(states.t, horizon - 1), states, ~ended)
-            slot_episode = jnp.where(ended, -1, slot_episode)
-            return states, carries, slot_episode, queued, traj, out
+            return _Pool(
+                states=states,
+                carries=carries,
+                slot_episode=jnp.where(ended, -1, c.slot_episode),
+                queued=c.queued,
+                traj=traj,
+                out=out,
+            )
 
-        def more(c):
-            _, _, slot_episode, queued, _, _ = c
-            return jnp.any(slot_episode >= 0) | (queued < count)
+        def more(c: _Pool):
+            return jnp.any(c.slot_episode >= 0) | (c.queued < count)
 
-        init = (states, carries, slot_episode, jnp.zeros((), jnp.int32), traj, out)
-        *_, traj, out = jax.lax.while_loop(more, body, init)
+        init_pool = _Pool(
+            states=states,
+            carries=carries,
+            slot_episode=jnp.full((pool,), -1),
+            queued=jnp.zeros((), jnp.int32),
+            traj=traj,
+            out=out,
+        )
+        end = jax.lax.while_loop(more, body, init_pool)
+        out, traj = end.out, end.traj
         # After its end an episode's rows repeat its final state (recorded at row ``t``).
         last = jnp.minimum(out.t, horizon - 1)
         after = jnp.arange(horizon)[None, :] > out.t[:, None]
@@ -248,17 +303,138 @@ def make_pool_rollout_fn(env: Env, policy: Policy, slots: int = 256, refill: int
     return rollout
 
 
+@functools.partial(jax.jit, static_argnames=("env", "init_fn", "act_fn", "slots", "mesh"))
+def run_pool(params, scenarios, keys, contexts, count, *, env, init_fn, act_fn, slots, mesh=None):
+    """The pool rollout, compiled once per ``(env, init_fn, act_fn, slots, mesh)``.
+
+    ``params``, ``scenarios``, ``keys``, ``contexts`` and ``count`` are traced: new weights or
+    new θ run the same program. With a ``mesh`` (one axis, ``"episodes"``) the queue is split
+    into one contiguous part per device, each run by its own pool of ``slots / devices`` slots and
+    its own loop, so no device waits for another between decisions; ``count`` then holds one
+    count per device, and ``params`` are replicated.
+    """
+    if mesh is None:
+        return make_pool_rollout_fn(env, init_fn, act_fn, slots)(
+            params, scenarios, keys, contexts, count
+        )
+    from jax.sharding import PartitionSpec
+
+    local = make_pool_rollout_fn(env, init_fn, act_fn, slots // mesh.size)
+    split = PartitionSpec("episodes")
+    fn = jax.shard_map(
+        lambda p, s, k, c, n: local(p, s, k, c, n[0]),
+        mesh=mesh,
+        in_specs=(PartitionSpec(), split, split, split, split),
+        out_specs=split,
+        check_vma=False,
+    )
+    return fn(params, scenarios, keys, contexts, count)
+
+
 def episode_keys(seed: int, n: int) -> jax.Array:
     """One key per episode, ``(n,)``: episode ``i``'s key depends only on ``seed`` and ``i``."""
     base = jax.random.key(seed)
     return jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(n))
 
 
-__all__ = [
-    "Outcome",
-    "State",
-    "Trajectory",
-    "episode_keys",
-    "make_pool_rollout_fn",
-    "make_rollout_fn",
-]
+def default_mesh():
+    """A one-axis mesh (``"episodes"``) over every JAX device, or ``None`` with one device."""
+    devices = jax.devices()
+    if len(devices) < 2:
+        return None
+    from jax.sharding import Mesh
+
+    return Mesh(np.asarray(devices), ("episodes",))
+
+
+def pool_slots(n: int, chunk_size: int, slots: int = SLOTS, devices: int = 1) -> int:
+    """Slots of the episode pool for ``n`` episodes in chunks of ``chunk_size`` (see ``SLOTS``)."""
+    fit = max(MIN_SLOTS, 1 << max(0, int(n) - 1).bit_length())
+    pool = min(slots, fit, chunk_size)
+    return int(math.ceil(pool / devices) * devices)
+
+
+class ChunkRunner:
+    """Roll out the episodes of ``scenarios`` chunk by chunk: ``runner(start)`` runs one chunk.
+
+    Every chunk is one call of :func:`run_pool`: a queue of ``chunk_size`` episodes through a
+    pool of ``pool_slots(...)`` parallel slots (the last chunk's queue is only partly used). With
+    a ``mesh`` of D devices (by default every device JAX sees; on a CPU, the command line gives
+    JAX one device per core), the queue is split into D contiguous parts, each run by its own pool
+    on its own device. Results depend only on each episode's key and context, not on the chunk
+    size, the slots or the devices.
+
+    Args:
+      env, policy, scenarios: what to run, ``(n,)`` scenarios.
+      seed: episode ``i``'s key is ``episode_keys(seed, n)[i]``, unless ``keys`` are given.
+      chunk_size: episodes per call.
+      slots: parallel episodes of the pool (at most).
+      mesh: a one-axis ``"episodes"`` mesh, ``None`` for one device, or ``"default"``.
+      keys: ``(n,)`` keys, one per episode, instead of those of ``seed`` (e.g. the same key for
+        every posterior draw run on one scenario).
+    """
+
+    def __init__(
+        self,
+        env: Env,
+        policy: Policy,
+        scenarios: Scenarios,
+        seed: int,
+        chunk_size: int,
+        *,
+        slots: int = SLOTS,
+        mesh="default",
+        keys: jax.Array | None = None,
+    ):
+        mesh = default_mesh() if isinstance(mesh, str) and mesh == "default" else mesh
+        self.env, self.policy, self.mesh = env, policy, mesh
+        self.devices = 1 if mesh is None else mesh.size
+        self.n = len(scenarios)
+        self.size = int(math.ceil(int(chunk_size) / self.devices) * self.devices)
+        self.starts = range(0, self.n, self.size)
+        self.slots = pool_slots(self.n, self.size, slots, self.devices)
+        self._scenarios = scenarios
+        self._keys = episode_keys(seed, self.n) if keys is None else keys
+
+    def __call__(self, start: int):
+        """``(Outcome, Trajectory)`` of episodes ``start .. start + chunk_size`` (numpy)."""
+        stop = min(start + self.size, self.n)
+        idx = np.resize(np.arange(start, stop), self.size)
+        # Episodes of the queue each device runs: its part of the chunk, up to ``stop``.
+        part = self.size // self.devices
+        counts = np.clip(stop - start - part * np.arange(self.devices), 0, part)
+        count = jnp.asarray(counts if self.devices > 1 else counts[0], jnp.int32)
+        out, traj = run_pool(
+            self.policy.params,
+            self._scenarios[idx],
+            self._keys[idx],
+            _contexts_of(self.policy, jnp.asarray(idx)),
+            count,
+            env=self.env,
+            init_fn=self.policy.init_fn,
+            act_fn=self.policy.act_fn,
+            slots=self.slots,
+            mesh=self.mesh,
+        )
+        return jax.tree.map(lambda x: np.asarray(x[: stop - start]), (out, traj))
+
+
+def run_chunks(
+    env: Env,
+    policy: Policy,
+    scenarios: Scenarios,
+    seed: int,
+    chunk_size: int,
+    progress: bool = True,
+    desc: str = "episodes",
+    *,
+    slots: int = SLOTS,
+):
+    """Roll every scenario out, chunk by chunk; yields ``(start, stop, outcome, trajectory)``.
+
+    See :class:`ChunkRunner`: results depend only on ``seed`` and each episode's index.
+    """
+    runner = ChunkRunner(env, policy, scenarios, seed, chunk_size, slots=slots)
+    for start in tqdm(runner.starts, desc=desc, disable=not progress, unit="chunk", leave=False):
+        out, traj = runner(start)
+        yield start, min(start + runner.size, runner.n), out, traj

@@ -27,6 +27,8 @@ from flax import struct
 from scipy.stats import qmc
 
 from excavator_jax import collision, fileio, terrain
+from excavator_jax.config import EnvConfig
+from excavator_jax.errors import InputError
 from excavator_jax.scene import ArmGeometry, arm_points, make_scene
 
 
@@ -89,7 +91,7 @@ class ScenarioConfig:
     The rock lies on the swing arc between the start and the dump area, at fraction
     ``rock_arc_fraction`` of the way, radius ``rock_radial`` from the swing axis. The rover's
     straight path passes ``rover_offset`` from the swing axis at ``rover_closest_time`` (a
-    fraction of ``episode_seconds``, the 150 decisions of an episode).
+    fraction of the episode's duration, ``EnvConfig.episode_seconds``).
     """
 
     swing_angle: tuple[float, float] = (1.2, 2.4)
@@ -104,7 +106,6 @@ class ScenarioConfig:
     start_swing: tuple[float, float] = (-0.4, 0.4)
     start_boom: tuple[float, float] = (0.0, 0.6)
     start_stick: tuple[float, float] = (-1.6, -0.7)
-    episode_seconds: float = 15.0
     rover_min_distance: float = 3.0
     rover_path_clearance: float = 0.5
     start_clearance: float = 0.3
@@ -119,7 +120,9 @@ def _wrap(angle: np.ndarray) -> np.ndarray:
     return (angle + np.pi) % (2 * np.pi) - np.pi
 
 
-def _lhs_to_scenarios(u: np.ndarray, config: ScenarioConfig, dump_offset: np.ndarray) -> Scenarios:
+def _lhs_to_scenarios(
+    u: np.ndarray, config: ScenarioConfig, dump_offset: np.ndarray, episode_seconds: float
+) -> Scenarios:
     """Map ``(m, _DIMS)`` unit-cube samples to scene parameters."""
 
     def span(col, bounds):
@@ -144,7 +147,7 @@ def _lhs_to_scenarios(u: np.ndarray, config: ScenarioConfig, dump_offset: np.nda
     heading = _wrap(span(9, (-np.pi, np.pi)))
     speed = span(10, config.rover_speed)
     offset = span(7, config.rover_offset)
-    t_close = config.episode_seconds * span(8, config.rover_closest_time)
+    t_close = episode_seconds * span(8, config.rover_closest_time)
     direction = np.stack([np.cos(heading), np.sin(heading)], -1)
     normal = np.stack([-np.sin(heading), np.cos(heading)], -1)
     rover_xy = offset[:, None] * normal - (speed * t_close)[:, None] * direction
@@ -221,6 +224,7 @@ def _violations(
     config: ScenarioConfig,
     reach: np.ndarray,
     start_clearance_fn,
+    episode_seconds: float,
 ) -> np.ndarray:
     """Boolean ``(m,)``: True where a drawn scenario breaks a constraint."""
     rover_r = float(np.hypot(objects.rover_half[0], objects.rover_half[1]))
@@ -247,7 +251,7 @@ def _violations(
     for centre, radius in others:
         start_gap = np.linalg.norm(sc.rover_xy - centre, axis=-1) - radius - rover_r
         path_gap = _path_clearance_to_disc(
-            sc.rover_xy, vel, config.episode_seconds, centre, radius + rover_r
+            sc.rover_xy, vel, episode_seconds, centre, radius + rover_r
         )
         bad |= start_gap < config.rover_min_distance
         bad |= path_gap < config.rover_path_clearance
@@ -308,7 +312,7 @@ def sample_scenarios(
     n: int,
     seed: int,
     config: ScenarioConfig = ScenarioConfig(),
-    terrain_config: terrain.TerrainConfig = terrain.TerrainConfig(),
+    env_config: EnvConfig = EnvConfig(),
 ) -> Scenarios:
     """Draw exactly ``n`` valid scenarios by LHS with rejection and re-drawing.
 
@@ -316,17 +320,19 @@ def sample_scenarios(
       n: number of scenarios, ≥ 1.
       seed: seed of the LHS draws; the same seed gives identical scenarios.
       config: LHS ranges and constraint margins.
-      terrain_config: terrain grid (for the start pose's terrain clearance).
+      env_config: the environment's settings: the episode's duration (the rover's path) and the
+        terrain grid (the start pose's terrain clearance).
 
     Returns:
       ``Scenarios`` with leading axis ``n`` (numpy arrays).
     """
     if int(n) != n or n < 1:
-        raise ValueError(f"n: expected a positive integer number of scenarios, got {n!r}")
+        raise InputError(f"n: expected a positive integer number of scenarios, got {n!r}")
     n = int(n)
     scene = make_scene()
     arm = scene.geometry
     objects = collision.object_geometry(scene.mj_model)
+    terrain_config = env_config.terrain
     key = (arm, objects, terrain_config)
     if key not in _CHECKS:
         _CHECKS[key] = _make_start_check(arm, objects, terrain_config)
@@ -339,8 +345,9 @@ def sample_scenarios(
     batch = max(64, int(n * 2.5))
     while have < n:
         sampler = qmc.LatinHypercube(d=_DIMS, seed=rng)
-        drawn = _lhs_to_scenarios(sampler.random(batch), config, dump_offset)
-        bad = _violations(drawn, arm, objects, config, reach, check)
+        seconds = env_config.episode_seconds
+        drawn = _lhs_to_scenarios(sampler.random(batch), config, dump_offset, seconds)
+        bad = _violations(drawn, arm, objects, config, reach, check, seconds)
         good = drawn[np.flatnonzero(~bad)]
         kept.append(good)
         have += len(good)
@@ -358,23 +365,23 @@ def validate_scenarios(scenarios: Scenarios | dict, name: str = "scenarios") -> 
     """Check shapes, dtypes, finiteness and bounds of every field; return numpy ``Scenarios``.
 
     Raises:
-      ValueError: naming the field (and the first offending episode) that is wrong.
+      InputError: naming the field (and the first offending episode) that is wrong.
     """
     fields = dataclasses.asdict(scenarios) if isinstance(scenarios, Scenarios) else dict(scenarios)
     missing = [f for f in FIELDS if f not in fields]
     if missing:
-        raise ValueError(f"{name}: missing field(s) {', '.join(missing)}")
+        raise InputError(f"{name}: missing field(s) {', '.join(missing)}")
     extra = [f for f in fields if f not in FIELDS]
     if extra:
-        raise ValueError(f"{name}: unknown field(s) {', '.join(extra)}")
+        raise InputError(f"{name}: unknown field(s) {', '.join(extra)}")
     out = {}
     count = None
     for field, (shape, lo, hi) in FIELDS.items():
         value = np.asarray(fields[field])
         if value.dtype.kind not in "iuf":  # integers or floats: no bool, complex, timedelta
-            raise ValueError(f"{name}.{field}: expected real numbers, got dtype {value.dtype}")
+            raise InputError(f"{name}.{field}: expected real numbers, got dtype {value.dtype}")
         if value.ndim != 1 + len(shape) or value.shape[1:] != shape:
-            raise ValueError(
+            raise InputError(
                 f"{name}.{field}: expected shape (n, {', '.join(map(str, shape))})".replace(
                     ", )", ")"
                 )
@@ -383,27 +390,27 @@ def validate_scenarios(scenarios: Scenarios | dict, name: str = "scenarios") -> 
         if count is None:
             count = value.shape[0]
         elif value.shape[0] != count:
-            raise ValueError(
+            raise InputError(
                 f"{name}.{field}: has {value.shape[0]} episodes, other fields have {count}"
             )
         if not np.all(np.isfinite(value)):
             episode = int(np.argwhere(~np.isfinite(value.reshape(count, -1)))[0, 0])
-            raise ValueError(f"{name}.{field}: NaN or inf in episode {episode}")
+            raise InputError(f"{name}.{field}: NaN or inf in episode {episode}")
         outside = (value < lo) | (value > hi)
         if np.any(outside):
             episode = int(np.argwhere(outside.reshape(count, -1))[0, 0])
-            raise ValueError(
+            raise InputError(
                 f"{name}.{field}: value {value.reshape(count, -1)[episode].tolist()} in episode "
                 f"{episode} outside the bounds [{lo:.6g}, {hi:.6g}]"
             )
         if field == "terrain_seed":
             if not np.all(value == np.round(value)):
-                raise ValueError(f"{name}.terrain_seed: expected integers")
+                raise InputError(f"{name}.terrain_seed: expected integers")
             out[field] = value.astype(np.int32)
         else:
             out[field] = value.astype(np.float32)
     if count == 0:
-        raise ValueError(f"{name}: holds no episodes")
+        raise InputError(f"{name}: holds no episodes")
     return Scenarios(**out)
 
 
@@ -418,15 +425,15 @@ def load_scenarios(path: str) -> Scenarios:
     """Read and validate scenarios saved by ``save_scenarios``.
 
     Raises:
-      ValueError: when the file is missing, unreadable, or any field is invalid.
+      InputError: when the file is missing, unreadable, or any field is invalid.
     """
     fields = fileio.read_npz(path, "scenarios")
     version = fields.pop("format_version", None)
     if version is None:
-        raise ValueError(f"scenarios: {path!r} has no format_version (not a scenario file?)")
+        raise InputError(f"scenarios: {path!r} has no format_version (not a scenario file?)")
     if version.shape != () or version.dtype.kind not in "iu" or int(version) != FORMAT_VERSION:
         shown = version.tolist() if version.size < 8 else f"of shape {version.shape}"
-        raise ValueError(
+        raise InputError(
             f"scenarios: {path!r} has format_version {shown!r}, expected {FORMAT_VERSION}"
         )
     return validate_scenarios(fields, name=os.path.basename(path))

@@ -16,6 +16,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from excavator_jax.errors import InputError
+
 
 @dataclasses.dataclass(frozen=True)
 class TerrainConfig:
@@ -130,19 +132,19 @@ def validate_dem(heights: np.ndarray, config: TerrainConfig = TerrainConfig()) -
     """Check a user DEM and return it as float32.
 
     Raises:
-      ValueError: naming what is wrong (shape, non-finite values, heights out of range).
+      InputError: naming what is wrong (shape, non-finite values, heights out of range).
     """
     heights = np.asarray(heights)
     if heights.shape != (config.rows, config.cols):
-        raise ValueError(
+        raise InputError(
             f"dem: expected shape ({config.rows}, {config.cols}) heights in metres, got {heights.shape}"
         )
     if not np.issubdtype(heights.dtype, np.number):
-        raise ValueError(f"dem: expected numeric heights, got dtype {heights.dtype}")
+        raise InputError(f"dem: expected numeric heights, got dtype {heights.dtype}")
     if not np.all(np.isfinite(heights)):
-        raise ValueError("dem: contains NaN or inf heights")
+        raise InputError("dem: contains NaN or inf heights")
     if np.max(np.abs(heights)) > config.max_abs_height:
-        raise ValueError(
+        raise InputError(
             f"dem: heights must lie within ±{config.max_abs_height} m, "
             f"got range [{heights.min():.3g}, {heights.max():.3g}]"
         )
@@ -154,7 +156,7 @@ def load_dem(path: str, config: TerrainConfig = TerrainConfig()) -> np.ndarray:
     try:
         heights = np.load(path, allow_pickle=False)
     except (OSError, ValueError) as err:
-        raise ValueError(f"dem: cannot read {path!r} as a .npy array ({err})") from None
+        raise InputError(f"dem: cannot read {path!r} as a .npy array ({err})") from None
     return validate_dem(heights, config)
 
 

@@ -39,13 +39,11 @@ import mujoco
 import mujoco.batch
 import numpy as np
 
+from excavator_jax.collision import BOOM_SPHERES, STICK_SPHERES
 from excavator_jax.env import ACTION_DIRECTIONS, NOOP, Env
 from excavator_jax.features import LookaheadConfig
 from excavator_jax.modules import Module, default_modules
 from excavator_jax.scenarios import Scenarios
-
-#: Spheres along the boom and along the stick (as ``excavator_jax.collision``).
-BOOM_SPHERES, STICK_SPHERES = 9, 5
 
 F32 = np.float32
 

@@ -30,7 +30,8 @@ def peer(env, scenarios):
 def test_peer_steps_like_the_env(env, scenarios, reset_fn, step_fn, peer):
     """The same actions in give the same joint angles, masks, events and greedy choices out."""
     policy = policies.irl_policy(env, bench.THETA, greedy=True)
-    act = jax.jit(jax.vmap(lambda s: policy.act_fn((), s, jax.random.key(0))[0]))
+    theta = jax.tree.map(lambda c: c[0], policy.contexts)
+    act = jax.jit(jax.vmap(lambda s: policy.act_fn(None, theta, s, jax.random.key(0))[0]))
     rng = np.random.default_rng(0)
     js, ns = reset_fn(scenarios), peer.reset()
     np.testing.assert_array_equal(np.asarray(js.mask), ns.mask)

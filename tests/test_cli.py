@@ -5,6 +5,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from excavator_jax.cli import main
@@ -33,7 +34,20 @@ def test_scenarios_demos_fit(tmp_path, capsys):
         == 0
     )
     record = json.loads(open(f).read())
-    assert list(record) == ["modules", "params", "posterior", "diagnostics", "timing_s", "data"]
+    assert list(record) == [
+        "modules",
+        "params",
+        "posterior",
+        "diagnostics",
+        "timing_s",
+        "data",
+        "draws_file",
+    ]
+    assert record["draws_file"] == "fit_draws.npz"
+    with np.load(str(tmp_path / "fit_draws.npz")) as draws:
+        assert draws["r"].shape == draws["gamma"].shape == (2, 100, 2)
+        assert draws["eta"].shape == (2, 100)
+        np.testing.assert_allclose(draws["r"].mean((0, 1)), record["posterior"]["r"]["mean"])
     assert set(record["diagnostics"]) >= {
         "rhat_max",
         "ess_bulk_min",
@@ -48,6 +62,23 @@ def test_scenarios_demos_fit(tmp_path, capsys):
     # The fit is a policy spec.
     d2 = str(tmp_path / "d2.npz")
     assert main(["demos", "--scenarios", s, "--policy", f"irl:{f}", "--out", d2]) == 0
+    # Posterior-predictive evaluation: 4 draws on each of the 3 scenarios, one row per run.
+    e = str(tmp_path / "e.json")
+    argv = ["evaluate", "--policy", f"irl:{f}", "--scenarios", s, "--out", e, "--draws", "4"]
+    assert main(argv) == 0
+    summary = json.loads(open(e).read())
+    assert summary["decoding"] == "sample" and summary["n_episodes"] == 12
+    assert summary["draws"]["n"] == 4
+    assert set(summary["draws"]["success_rate"]) == {"mean", "sd", "q05", "q95"}
+    rows = open(str(tmp_path / "e_episodes.csv")).read().splitlines()
+    assert rows[0].startswith("episode,draw,success")
+    assert [r.split(",")[:2] for r in rows[1:6]] == [
+        ["0", "0"],
+        ["0", "1"],
+        ["0", "2"],
+        ["0", "3"],
+        ["1", "0"],
+    ]
 
 
 @pytest.mark.parametrize(
@@ -60,6 +91,51 @@ def test_scenarios_demos_fit(tmp_path, capsys):
         ["demos", "--scenarios", "{tmp}/garbage.npz", "--policy", "random", "--out", "{tmp}/x.npz"],
         ["demos", "--scenarios", "{tmp}/ok.npz", "--policy", "bogus", "--out", "{tmp}/x.npz"],
         ["fit", "--demos", "{tmp}/garbage.npz", "--out", "{tmp}/x.json"],
+        [
+            "evaluate",
+            "--policy",
+            "random",
+            "--scenarios",
+            "{tmp}/ok.npz",
+            "--out",
+            "{tmp}/x.json",
+            "--decoding",
+            "argmax",
+        ],
+        [
+            "evaluate",
+            "--policy",
+            "random",
+            "--scenarios",
+            "{tmp}/ok.npz",
+            "--out",
+            "{tmp}/x.json",
+            "--decoding",
+            "greedy",
+        ],
+        [
+            "evaluate",
+            "--policy",
+            "random",
+            "--scenarios",
+            "{tmp}/ok.npz",
+            "--out",
+            "{tmp}/x.json",
+            "--draws",
+            "4",
+        ],
+        [
+            "evaluate",
+            "--policy",
+            "random",
+            "--scenarios",
+            "{tmp}/ok.npz",
+            "--out",
+            "{tmp}/x.json",
+            "--greedy",
+            "--decoding",
+            "sample",
+        ],
         ["nonexistent-command"],
     ],
 )
@@ -74,6 +150,19 @@ def test_bad_input_one_line_exit_2_no_output(tmp_path, capsys, argv):
     assert len(err.splitlines()) == 1 and err.startswith("error:")
     assert "Traceback" not in err
     assert not os.path.exists(tmp_path / "x.npz") and not os.path.exists(tmp_path / "x.json")
+
+
+def test_a_bug_is_not_reported_as_bad_input(monkeypatch, tmp_path):
+    """Only ``InputError`` (and usage errors) become the one-line exit 2: anything else is a bug
+    of the library and keeps its traceback."""
+    from excavator_jax import scenarios
+
+    def broken(*args, **kwargs):
+        raise ValueError("an internal inconsistency")
+
+    monkeypatch.setattr(scenarios, "sample_scenarios", broken)
+    with pytest.raises(ValueError, match="internal inconsistency"):
+        main(["scenarios", "--n", "2", "--out", str(tmp_path / "x.npz")])
 
 
 def test_command_line_gives_jax_one_cpu_device_per_core_or_as_asked(tmp_path):

@@ -76,6 +76,10 @@ def test_fit_twice_same_json(tmp_path, monkeypatch, still_demos):
     argv = ["fit", "--demos", "d.npz", "--chains", "2", "--warmup", "20", "--samples", "20"]
     argv += ["--seed", "2"]
     _twice(argv, tmp_path, monkeypatch)
-    a = _without_timing(tmp_path / "a.json")
-    assert a == _without_timing(tmp_path / "b.json")
-    assert json.loads(a)["diagnostics"]["samples"] == 20
+    a, b = (json.loads(_without_timing(tmp_path / f"{n}.json")) for n in "ab")
+    assert (a.pop("draws_file"), b.pop("draws_file")) == ("a_draws.npz", "b_draws.npz")
+    assert a == b
+    assert a["diagnostics"]["samples"] == 20
+    with np.load(tmp_path / "a_draws.npz") as da, np.load(tmp_path / "b_draws.npz") as db:
+        for name in ("r", "gamma", "eta"):
+            np.testing.assert_array_equal(da[name], db[name])

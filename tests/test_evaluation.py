@@ -101,7 +101,7 @@ def test_two_forced_devices_match_one(tmp_path):
 _KILLED_AFTER_ONE_CHUNK = textwrap.dedent(
     """
     import os, signal, sys
-    from excavator_jax import demos, evaluation
+    from excavator_jax import evaluation, rollout
     from excavator_jax.cli import main
 
     if sys.argv[1] == "kill":
@@ -111,11 +111,11 @@ _KILLED_AFTER_ONE_CHUNK = textwrap.dedent(
             os.kill(os.getpid(), signal.SIGKILL)  # kill -9 once one chunk is on disk
         evaluation._Checkpoint.save = save_then_die
     else:
-        run = demos.ChunkRunner.__call__
+        run = rollout.ChunkRunner.__call__
         def counted(self, start):
             print("ran chunk", start, file=sys.stderr)
             return run(self, start)
-        demos.ChunkRunner.__call__ = counted
+        rollout.ChunkRunner.__call__ = counted
     sys.exit(main(sys.argv[2:]))
     """
 )

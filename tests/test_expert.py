@@ -98,21 +98,23 @@ def test_safety_margin_changes_behaviour(rollout_fn, episodes, default_run):
 @pytest.fixture(scope="module")
 def act_fn(env):
     policy = expert_policy(env, ExpertStyle(), CONFIG)
-    return jax.jit(jax.vmap(policy.act_fn)), policy
+    return jax.jit(jax.vmap(policy.act_fn, in_axes=(None, 0, 0, 0))), policy
 
 
 def test_masked_first_actions_are_never_chosen(act_fn, reset_fn, episodes):
     act, policy = act_fn
     states = reset_fn(episodes)
-    carry = jax.vmap(policy.init_fn)(states, jax.random.split(jax.random.key(1), EPISODES))
+    styles = jax.tree.map(lambda c: jnp.repeat(c, EPISODES, 0), policy.contexts)
+    init = jax.vmap(policy.init_fn, in_axes=(None, 0, 0, 0))
+    carry = init(None, states, jax.random.split(jax.random.key(1), EPISODES), styles)
     keys = jax.random.split(jax.random.key(2), EPISODES)
     # Only swing-left allowed: it is chosen whatever its cost.
     only = jnp.zeros((EPISODES, 7), bool).at[:, 4].set(True)
-    actions, new = act(carry, states.replace(mask=only), keys)
+    actions, (_, new) = act(None, carry, states.replace(mask=only), keys)
     np.testing.assert_array_equal(actions, 4)
     assert np.all(new.plan[:, 0] == 4) and np.all(new.last_action == 4)
     # Nothing allowed: no-op.
-    actions, _ = act(carry, states.replace(mask=jnp.zeros((EPISODES, 7), bool)), keys)
+    actions, _ = act(None, carry, states.replace(mask=jnp.zeros((EPISODES, 7), bool)), keys)
     np.testing.assert_array_equal(actions, ex.NOOP)
 
 

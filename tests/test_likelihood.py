@@ -1,8 +1,5 @@
 """The modular-IRL likelihood: shapes, a reference implementation, gradients, bad input, edges."""
 
-import sys
-import types
-
 import chex
 import jax
 import jax.numpy as jnp
@@ -13,11 +10,12 @@ from hypothesis import strategies as st
 
 from excavator_jax.dataset import OBJECTS, FeatureDataset
 from excavator_jax.likelihood import (
+    MASKED_LOGIT,
     design_tensor,
-    lean_design,
     log_likelihood_fn,
     log_policy,
     make_log_likelihood,
+    masked_log_softmax,
     q_values,
     validate_params,
 )
@@ -50,16 +48,18 @@ def jitted_log_policy():
 def test_design_shapes(dataset, design):
     m = int(np.asarray(dataset.valid).sum())
     a = SMALL.actions
-    chex.assert_shape(design.dist, (2, m, a, 2))
-    chex.assert_shape(design.obj_weight, (2, 2))
+    # Pairs: (obstacle avoidance, rock), (obstacle avoidance, rover), (targeted placement, dump).
+    chex.assert_shape(design.dist, (3, a, m))
+    assert design.owner == (0, 0, 1)
     chex.assert_shape(design.unit_reward, (2,))
-    chex.assert_shape([design.mask, design.actions_onehot], (m, a))
-    np.testing.assert_array_equal(design.obj_weight, [[1, 1], [1, 0]])
+    chex.assert_shape([design.bias, design.actions_onehot], (a, m))
+    chex.assert_shape(design.mask, (m, a))
     np.testing.assert_array_equal(design.unit_reward, [-1.0, 1.0])
-    np.testing.assert_array_equal(np.asarray(design.actions_onehot).sum(-1), 1.0)
-    lean = lean_design(design)
-    chex.assert_shape(lean.dist, (3, a, m))
-    assert lean.owner == (0, 0, 1)
+    np.testing.assert_array_equal(np.asarray(design.actions_onehot).sum(0), 1.0)
+    allowed = np.asarray(dataset.mask)[dataset.valid].T
+    bias = np.asarray(design.bias)
+    np.testing.assert_array_equal(bias[allowed], 0.0)
+    np.testing.assert_allclose(bias[~allowed], MASKED_LOGIT, rtol=1e-6)
 
 
 def test_design_gathers_the_right_distances(dataset, design):
@@ -69,17 +69,29 @@ def test_design_gathers_the_right_distances(dataset, design):
     spatial = np.asarray(dataset.spatial)[valid]
     rock, rover, dump = (OBJECTS.index(o) for o in ("rock", "rover", "dump"))
     d = np.asarray(design.dist)
-    np.testing.assert_allclose(d[0, :, :, 0], np.where(mask, temporal[..., rock], 0))
-    np.testing.assert_allclose(d[0, :, :, 1], np.where(mask, temporal[..., rover], 0))
-    np.testing.assert_allclose(d[1, :, :, 0], np.where(mask, spatial[..., dump], 0))
+    np.testing.assert_allclose(d[0].T, np.where(mask, temporal[..., rock], 0))
+    np.testing.assert_allclose(d[1].T, np.where(mask, temporal[..., rover], 0))
+    np.testing.assert_allclose(d[2].T, np.where(mask, spatial[..., dump], 0))
 
 
 def test_q_values_match_a_direct_loop(design):
-    q = np.asarray(q_values(TRUE, design.dist, design.obj_weight, design.unit_reward))
-    d = np.asarray(design.dist, np.float64)
     r, g = np.asarray(TRUE["r"]), np.asarray(TRUE["gamma"])
-    expected = -r[0] * (g[0] ** d[0, ..., 0] + g[0] ** d[0, ..., 1]) + r[1] * g[1] ** d[1, ..., 0]
+    q = np.asarray(
+        q_values(TRUE["r"], jnp.log(TRUE["gamma"]), design.dist, design.owner, design.unit_reward)
+    )
+    d = np.asarray(design.dist, np.float64)
+    expected = -r[0] * (g[0] ** d[0] + g[0] ** d[1]) + r[1] * g[1] ** d[2]
     np.testing.assert_allclose(q, expected, rtol=1e-5, atol=1e-6)
+
+
+def test_masked_log_softmax_normalises_over_allowed_actions():
+    logits = jnp.array([[1.0, 2.0, 3.0], [0.5, -1.0, 4.0]])
+    mask = jnp.array([[True, False, True], [False, False, True]])
+    out = np.asarray(masked_log_softmax(logits, mask))
+    expected = np.log(np.exp([1.0, 3.0]) / np.exp([1.0, 3.0]).sum())
+    np.testing.assert_allclose(out[0, [0, 2]], expected, rtol=1e-5)
+    np.testing.assert_allclose(out[1, 2], 0.0, atol=1e-7)
+    assert np.all(out[~np.asarray(mask)] < -1e29)
 
 
 def test_log_policy_normalises_over_allowed_actions(design, jitted_log_policy):
@@ -90,8 +102,9 @@ def test_log_policy_normalises_over_allowed_actions(design, jitted_log_policy):
     np.testing.assert_allclose(np.exp(np.where(mask, logp, -np.inf)).sum(-1), 1.0, rtol=1e-5)
 
 
-def test_lean_log_likelihood_matches_the_reference(design, jitted_log_policy):
-    ref = float(jnp.sum(jnp.where(design.actions_onehot > 0, jitted_log_policy(TRUE, design), 0)))
+def test_log_likelihood_matches_the_log_policy(design, jitted_log_policy):
+    onehot = np.asarray(design.actions_onehot).T > 0
+    ref = float(jnp.sum(jnp.where(onehot, jitted_log_policy(TRUE, design), 0)))
     np.testing.assert_allclose(float(log_likelihood_fn(design)(TRUE)), ref, rtol=1e-5)
 
 
@@ -245,9 +258,9 @@ def value_and_grad_fn():
     """One jitted value-and-gradient for every robustness case (the design is an argument)."""
     from excavator_jax.likelihood import log_likelihood_from_log_gamma
 
-    def f(params, lean):
+    def f(params, design):
         return log_likelihood_from_log_gamma(
-            params["r"], jnp.log(params["gamma"]), params["eta"], lean
+            params["r"], jnp.log(params["gamma"]), params["eta"], design
         )
 
     return jax.jit(jax.value_and_grad(f))
@@ -255,7 +268,7 @@ def value_and_grad_fn():
 
 def _assert_finite(value_and_grad_fn, params, design):
     validate_params(params, 2)
-    value, grad = value_and_grad_fn(params, lean_design(design))
+    value, grad = value_and_grad_fn(params, design)
     assert np.isfinite(float(value))
     for leaf in jax.tree.leaves(grad):
         assert np.all(np.isfinite(np.asarray(leaf)))
@@ -358,24 +371,15 @@ def test_make_log_likelihood_from_features(dataset, design):
     np.testing.assert_allclose(float(f(TRUE)), float(log_likelihood_fn(design)(TRUE)), rtol=1e-6)
 
 
-def test_make_log_likelihood_plugs_in_features_of_demos(dataset, design, monkeypatch):
-    seen = []
-    fake = types.ModuleType("excavator_jax.features")
-
-    def features_of_demos(demos):
-        seen.append(demos)
-        return dataset
-
-    fake.features_of_demos = features_of_demos
-    monkeypatch.setitem(sys.modules, "excavator_jax.features", fake)
-    f = make_log_likelihood("some demos", [*default_modules()])
-    assert seen == ["some demos"]
-    np.testing.assert_allclose(float(f(TRUE)), float(log_likelihood_fn(design)(TRUE)), rtol=1e-6)
+def test_make_log_likelihood_takes_features_only():
+    with pytest.raises(TypeError, match="FeatureDataset"):
+        make_log_likelihood("some demos", [*default_modules()])
 
 
 def test_user_defined_module(dataset):
     modules = (*default_modules(), Module("rover_following", ("rover",), 1.0, "spatial"))
     design = design_tensor(dataset, modules)
-    chex.assert_shape(design.dist, (3, design.mask.shape[0], SMALL.actions, 2))
+    chex.assert_shape(design.dist, (4, SMALL.actions, design.mask.shape[0]))
+    assert design.owner == (0, 0, 1, 2)
     params = _params([0.2, 0.5, 0.3], [0.6, 0.8, 0.7])
     assert np.isfinite(float(log_likelihood_fn(design)(params)))

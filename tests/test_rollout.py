@@ -16,13 +16,13 @@ def both(env, scenarios):
     plain = jax.jit(make_rollout_fn(env, policy))(scenarios, keys, jnp.arange(len(scenarios)))
     # Three slots for eight episodes, at most two restarted per decision: episodes wait in the
     # queue and slots wait for a restart.
-    pool = jax.jit(make_pool_rollout_fn(env, policy, slots=3, refill=2))
+    pool = jax.jit(make_pool_rollout_fn(env, policy.init_fn, policy.act_fn, slots=3, refill=2))
     return plain, pool, keys
 
 
 def test_pool_reproduces_the_plain_rollout(both, scenarios):
     (final, traj), pool, keys = both
-    out, pooled = pool(scenarios, keys, None, jnp.asarray(len(scenarios)))
+    out, pooled = pool(None, scenarios, keys, None, jnp.asarray(len(scenarios)))
     for name in ("success", "collided", "timed_out", "collided_with", "t"):
         np.testing.assert_array_equal(getattr(out, name), getattr(final, name), err_msg=name)
     for name in ("path_length", "min_clearance"):
@@ -35,7 +35,7 @@ def test_pool_reproduces_the_plain_rollout(both, scenarios):
 
 def test_pool_runs_only_the_counted_episodes(both, scenarios):
     (final, _), pool, keys = both
-    out, traj = pool(scenarios, keys, None, jnp.asarray(5))
+    out, traj = pool(None, scenarios, keys, None, jnp.asarray(5))
     np.testing.assert_array_equal(out.t[:5], final.t[:5])
     assert np.all(np.asarray(out.t[5:]) == 0)
     assert not np.any(np.asarray(traj.active[5:]))

@@ -32,7 +32,7 @@ def test_paper_split_sizes():
 def test_constraints_hold_for_every_drawn_scenario(env, scenarios, reset_fn):
     cfg = ScenarioConfig()
     objects = env.objects
-    times = jnp.linspace(0.0, cfg.episode_seconds, 151)
+    times = jnp.linspace(0.0, env.config.episode_seconds, env.config.max_decisions + 1)
     rover_r = float(np.hypot(*objects.rover_half[:2]))
     for i in range(len(scenarios)):
         s = scenarios[i]

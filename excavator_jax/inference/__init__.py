@@ -1,0 +1,64 @@
+"""Bayesian inference of the modular reward's parameters: BlackJAX NUTS, and a MAP fit.
+
+* ``posterior``: the unconstrained coordinates, the prior and the log posterior;
+* ``diagnostics``: rank-normalised split R-hat and bulk ESS;
+* ``nuts``: window adaptation and NUTS over chains (``run_nuts``);
+* ``fit``: ``fit_nuts`` (the posterior of a feature dataset) and ``fit_map``;
+* ``records``: the fit JSON, its draws, and trace plots.
+
+Inference takes features (``features.features_of_demos``), never demonstrations;
+``excavator_jax.pipeline.fit_demos`` chains the two. Every public name is importable from
+``excavator_jax.inference`` as before the split.
+"""
+
+from excavator_jax.inference.diagnostics import ess_bulk, rhat, summarize
+from excavator_jax.inference.fit import FitResult, fit_map, fit_nuts
+from excavator_jax.inference.nuts import CHAIN_METHODS, NUTSTrace, run_nuts
+from excavator_jax.inference.posterior import (
+    DEFAULT_ETA,
+    Prior,
+    log_jacobian,
+    log_posterior_fn,
+    log_prior_fn,
+    to_constrained,
+    to_unconstrained,
+)
+from excavator_jax.inference.records import (
+    data_info,
+    draws_path,
+    fit_draws,
+    fit_to_json,
+    load_draws,
+    params_from_json,
+    plot_traces,
+    thin_draws,
+    write_fit,
+)
+
+__all__ = [
+    "CHAIN_METHODS",
+    "DEFAULT_ETA",
+    "FitResult",
+    "NUTSTrace",
+    "Prior",
+    "data_info",
+    "draws_path",
+    "fit_draws",
+    "ess_bulk",
+    "fit_map",
+    "fit_nuts",
+    "fit_to_json",
+    "load_draws",
+    "log_jacobian",
+    "log_posterior_fn",
+    "log_prior_fn",
+    "params_from_json",
+    "plot_traces",
+    "rhat",
+    "run_nuts",
+    "summarize",
+    "thin_draws",
+    "to_constrained",
+    "to_unconstrained",
+    "write_fit",
+]

@@ -1,0 +1,151 @@
+"""The modular-IRL agent, with θ as data.
+
+At every decision the agent computes the lookahead features of its state
+(``features.lookahead``), the modular ``Q`` of every action (``likelihood.q_values``, the same
+function the likelihood uses) and decodes ``Q / eta`` over the allowed actions, greedily or by
+sampling.
+
+θ = ``{"r": (N,), "gamma": (N,), "eta": ()}`` is not part of the program: it is the policy's
+per-episode *context*, a traced argument of the compiled rollout. One compiled rollout serves
+every θ of the same modules, lookahead and decoding, and a batch of θ (every leaf with a leading
+axis ``K``: posterior draws, ablations, a calibration study) runs in one call, episode ``i``
+acting with ``θ[i % K]``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from excavator_jax.env import Env, State
+from excavator_jax.errors import InputError
+from excavator_jax.features import LookaheadConfig, lookahead
+from excavator_jax.likelihood import pair_distances, pair_owners, q_values, validate_params
+from excavator_jax.modules import Module, default_modules
+from excavator_jax.policy import Policy, check_decoding, decode
+
+__all__ = ["IRLAct", "action_values", "carry_context", "irl_policy", "stack_thetas"]
+
+Theta = dict[str, jax.Array]
+
+
+def action_values(
+    theta: Theta, spatial: jax.Array, temporal: jax.Array, modules: Sequence[Module]
+) -> jax.Array:
+    """``Q(s, a)`` of the modular reward for one state's lookahead features.
+
+    Args:
+      theta: ``{"r": (N,), "gamma": (N,), ...}`` constrained.
+      spatial, temporal: ``(A, K)`` from ``features.lookahead``.
+      modules: the ``N`` modules.
+
+    Returns:
+      ``(A,)`` action values.
+    """
+    unit = jnp.asarray([m.unit_reward for m in modules], spatial.dtype)
+    dist = pair_distances(modules, spatial, temporal)  # (P, A)
+    return q_values(theta["r"], jnp.log(theta["gamma"]), dist, pair_owners(modules), unit)
+
+
+def carry_context(params, state: State, key: jax.Array, context):
+    """``init_fn`` of an agent whose carry is its episode's context (here: θ)."""
+    del params, state, key
+    return context
+
+
+@dataclasses.dataclass(frozen=True)
+class IRLAct:
+    """``act_fn`` of the IRL agent: ``(params, theta, state, key) -> (action, theta)``.
+
+    A frozen dataclass, so that two agents of the same environment, modules, lookahead and
+    decoding compare equal and share one compiled rollout; θ is the carry.
+    """
+
+    env: Env
+    modules: tuple[Module, ...]
+    lookahead: LookaheadConfig
+    decoding: str
+
+    def __call__(self, params, theta: Theta, state: State, key: jax.Array):
+        del params
+        spatial, temporal = lookahead(
+            self.env, state.data.qpos, state.scenario, state.t, self.lookahead
+        )
+        logits = action_values(theta, spatial, temporal, self.modules) / theta["eta"]
+        return decode(self.decoding, key, logits, state.mask), theta
+
+
+def stack_thetas(thetas, num_modules: int) -> Theta:
+    """θ as a batch: every leaf with a leading axis ``K``, float32, validated when concrete.
+
+    Args:
+      thetas: one θ (``r``, ``gamma`` of shape ``(N,)``, ``eta`` a scalar), a batch of them
+        (leaves with a leading axis ``K``), or a list of θ.
+      num_modules: ``N``.
+
+    Raises:
+      InputError: a θ outside its domain or of the wrong shape, naming which one.
+    """
+    if isinstance(thetas, (list, tuple)):
+        batch = [stack_thetas(t, num_modules) for t in thetas]
+        if not batch:
+            raise InputError("theta: an empty list of parameters")
+        return jax.tree.map(lambda *xs: jnp.concatenate(xs), *batch)
+    if not isinstance(thetas, dict):
+        raise InputError(f"theta: expected a dict with r, gamma, eta, got {type(thetas).__name__}")
+    missing = [k for k in ("r", "gamma", "eta") if k not in thetas]
+    if missing:
+        raise InputError(f"theta is missing {missing}; expected keys r, gamma, eta")
+    if any(isinstance(thetas[k], jax.core.Tracer) for k in ("r", "gamma", "eta")):
+        # Traced θ (inside jit, vmap or grad): its values are unknown here, only its shape.
+        traced = {k: jnp.asarray(thetas[k], jnp.float32) for k in ("r", "gamma", "eta")}
+        if traced["eta"].ndim == 0:
+            traced = {k: v[None] for k, v in traced.items()}
+        return traced
+    arrays = {k: np.asarray(thetas[k], np.float64) for k in ("r", "gamma", "eta")}
+    if arrays["eta"].ndim == 0:
+        arrays = {k: v[None] for k, v in arrays.items()}
+    if arrays["eta"].ndim != 1:
+        raise InputError(
+            f"theta['eta']: expected a scalar or (K,), got shape {arrays['eta'].shape}"
+        )
+    if len({v.shape[0] if v.ndim else None for v in arrays.values()}) != 1:
+        raise InputError("theta: r, gamma and eta have different leading sizes")
+    for i in range(arrays["eta"].shape[0]):
+        try:
+            validate_params({k: v[i] for k, v in arrays.items()}, num_modules)
+        except InputError as err:
+            raise InputError(f"theta {i}: {err}") from None
+    return {k: jnp.asarray(v, jnp.float32) for k, v in arrays.items()}
+
+
+def irl_policy(
+    env: Env,
+    params,
+    modules: Sequence[Module] | None = None,
+    *,
+    greedy: bool = False,
+    decoding: str | None = None,
+    lookahead_config: LookaheadConfig | None = None,
+) -> Policy:
+    """The modular-IRL agent: lookahead features of the state, then ``Q / eta`` decoded.
+
+    Args:
+      env: the environment (geometry for the lookahead).
+      params: θ = ``{"r", "gamma", "eta"}`` constrained (a fit's point estimate, known θ), or a
+        batch of θ (leaves with a leading axis ``K``, or a list): episode ``i`` uses ``θ[i % K]``.
+      modules: the reward's modules (the paper's two if None).
+      greedy: shorthand for ``decoding="greedy"``.
+      decoding: ``"sample"`` (the default: a draw from ``softmax(Q / eta)``) or ``"greedy"``
+        (``argmax Q``).
+      lookahead_config: ``features.LookaheadConfig`` (closed-form kinematics by default).
+    """
+    modules = tuple(default_modules() if modules is None else modules)
+    decoding = check_decoding(decoding or ("greedy" if greedy else "sample"))
+    act = IRLAct(env, modules, lookahead_config or LookaheadConfig(), decoding)
+    thetas = stack_thetas(params, len(modules))
+    return Policy("irl", carry_context, act, contexts=thetas, decoding=decoding)

@@ -1,0 +1,57 @@
+"""Demonstrations to a fit in one call: features, then NUTS, timed as the fit JSON reports it.
+
+``likelihood`` and ``inference`` take features, never demonstrations, so that they do not depend
+on the simulator; this module, one floor up, is the convenience that starts from a
+demonstration set. The command line's ``fit``, ``reproduce`` and ``study`` use it.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import Any
+
+from excavator_jax import inference
+from excavator_jax.demos import Demos
+from excavator_jax.env import Env
+from excavator_jax.features import features_of_demos
+from excavator_jax.likelihood import make_log_likelihood
+from excavator_jax.modules import Module, default_modules
+
+__all__ = ["fit_demos", "log_likelihood_of_demos"]
+
+
+def fit_demos(
+    demos: Demos,
+    modules: Sequence[Module] | None = None,
+    *,
+    env: Env | None = None,
+    **nuts_kwargs: Any,
+) -> tuple[inference.FitResult, dict[str, Any]]:
+    """Features of a demonstration set, then the NUTS fit.
+
+    Args:
+      demos: a demonstration set.
+      modules: the reward's modules (the paper's two if None).
+      env: the environment (the default one if None).
+      **nuts_kwargs: passed to ``inference.fit_nuts`` (chains, warmup, samples, seed, ...).
+
+    Returns:
+      ``(FitResult, record)`` where ``record`` is the fit JSON (``inference.fit_to_json``) with
+      ``timing_s.features`` and ``timing_s.total`` covering the feature computation too.
+    """
+    modules = tuple(default_modules() if modules is None else modules)
+    start = time.perf_counter()
+    dataset = features_of_demos(demos, env)
+    t_features = time.perf_counter() - start
+    result = inference.fit_nuts(dataset, modules, **nuts_kwargs)
+    timing = dict(result.timing, features=t_features, total=time.perf_counter() - start)
+    result = result._replace(timing=timing)
+    return result, inference.fit_to_json(result, modules, inference.data_info(dataset))
+
+
+def log_likelihood_of_demos(
+    demos: Demos, modules: Sequence[Module] | None = None, *, env: Env | None = None
+):
+    """``f(params) -> log L`` of a demonstration set (its features computed once)."""
+    return make_log_likelihood(features_of_demos(demos, env), modules)

@@ -1,0 +1,119 @@
+"""The policy interface every agent implements: random, expert, human, modular IRL, BC.
+
+A ``Policy`` is a pair of pure functions over one episode (``vmap`` them for batches) and the
+data they run on:
+
+* ``init_fn(params, state, key, context) -> carry``: per-episode memory (``()`` for memoryless
+  policies; a warm start for a planner; the episode's θ for the IRL agent);
+* ``act_fn(params, carry, state, key) -> (action, carry)``: the action (an int32 index into
+  ``env.ACTIONS``), chosen among ``state.mask``'s allowed actions, and the updated memory;
+* ``params``: a pytree every episode shares (a network's weights), or ``None``;
+* ``contexts``: a pytree whose leaves have a leading axis ``K`` (θ of several agents, posterior
+  draws, demonstrator styles), or ``None``; episode ``i`` of a run receives ``contexts[i % K]``
+  as its ``context``.
+
+``params`` and ``contexts`` are *traced* arguments of the compiled rollout; only the two
+functions (and the environment) are static. So an agent compiles once per program, whatever its
+weights, its θ or how many θ it carries, provided its functions compare equal: the library's
+agents build them as frozen dataclasses with ``__call__`` (``irl.IRLAct``), so two agents of the
+same settings share one compiled rollout.
+
+Every policy sees the same action mask, the environment's (``env.action_mask(state)``).
+Policies that choose by a score decode it with :func:`decode`: ``"greedy"`` takes the best
+allowed action, ``"sample"`` draws from the softmax over the allowed actions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from excavator_jax.env import NUM_ACTIONS, State
+from excavator_jax.errors import InputError
+from excavator_jax.likelihood import masked_logits
+
+__all__ = [
+    "DECODINGS",
+    "Policy",
+    "check_decoding",
+    "decode",
+    "masked_argmax",
+    "masked_sample",
+    "no_memory",
+    "num_contexts",
+    "random_policy",
+]
+
+#: How a policy turns scores into an action: the best allowed one, or a draw from their softmax.
+DECODINGS: tuple[str, ...] = ("greedy", "sample")
+
+
+class Policy(NamedTuple):
+    """A named pair of pure functions and the data they run on; see the module docstring.
+
+    Attributes:
+      name: what the outputs call the agent (``"irl"``, ``"bc"``, ``"expert"``, ...).
+      init_fn: ``(params, state, key, context) -> carry``.
+      act_fn: ``(params, carry, state, key) -> (action, carry)``.
+      params: pytree shared by every episode, or None.
+      contexts: pytree with leading axis ``K``, episode ``i`` gets ``contexts[i % K]``; or None.
+      decoding: ``"greedy"``, ``"sample"``, or another word for a policy with its own rule
+        (the expert's ``"boltzmann"``); reported with every evaluation.
+    """
+
+    name: str
+    init_fn: Callable[..., Any]
+    act_fn: Callable[..., tuple[jax.Array, Any]]
+    params: Any = None
+    contexts: Any = None
+    decoding: str = "sample"
+
+
+def num_contexts(policy: Policy) -> int | None:
+    """``K``, the number of contexts a policy carries, or None without contexts."""
+    if policy.contexts is None:
+        return None
+    return int(jax.tree.leaves(policy.contexts)[0].shape[0])
+
+
+def check_decoding(decoding: str) -> str:
+    """``decoding`` if it is one of :data:`DECODINGS`, else an ``InputError`` naming them."""
+    if decoding not in DECODINGS:
+        raise InputError(f"decoding: expected one of {', '.join(DECODINGS)}, got {decoding!r}")
+    return decoding
+
+
+def masked_sample(key: jax.Array, logits: jax.Array, mask: jax.Array) -> jax.Array:
+    """Sample an action from ``softmax(logits)`` restricted to ``mask``; int32 scalar."""
+    return jax.random.categorical(key, masked_logits(logits, mask)).astype(jnp.int32)
+
+
+def masked_argmax(logits: jax.Array, mask: jax.Array) -> jax.Array:
+    """The allowed action with the largest logit; int32 scalar."""
+    return jnp.argmax(masked_logits(logits, mask)).astype(jnp.int32)
+
+
+def decode(decoding: str, key: jax.Array, logits: jax.Array, mask: jax.Array) -> jax.Array:
+    """The action ``decoding`` (static: ``"greedy"`` or ``"sample"``) picks from ``logits``."""
+    if decoding == "greedy":
+        return masked_argmax(logits, mask)
+    return masked_sample(key, logits, mask)
+
+
+def no_memory(params, state: State, key: jax.Array, context) -> tuple:
+    """``init_fn`` of a memoryless policy: the empty carry."""
+    del params, state, key, context
+    return ()
+
+
+def _uniform_act(params, carry, state: State, key: jax.Array):
+    del params
+    return masked_sample(key, jnp.zeros((NUM_ACTIONS,)), state.mask), carry
+
+
+def random_policy() -> Policy:
+    """Uniform over the allowed actions."""
+    return Policy("random", no_memory, _uniform_act, decoding="sample")
