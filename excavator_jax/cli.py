@@ -70,12 +70,17 @@ def _cmd_demos(args) -> None:
         from excavator_jax import expert
 
         recorded = expert.collect_expert_demos(
-            env, batch, args.seed, styles=args.styles, decoding=args.decoding or "sample"
+            env,
+            batch,
+            args.seed,
+            styles=args.styles,
+            decoding=args.decoding or "sample",
+            mask=args.mask,
         )
     else:
         policy = policies.policy_from_spec(args.policy, env, decoding=args.decoding)
         recorded = demos.collect_demos(
-            policy, batch, args.seed, env=env, meta={"policy": args.policy}
+            policy, batch, args.seed, env=env, meta={"policy": args.policy}, mask=args.mask
         )
     demos.save_demos(args.out, recorded)
     rate = float(recorded.success.mean())
@@ -158,7 +163,13 @@ def _cmd_evaluate(args) -> None:
     # Finished chunks wait here, so that a killed run resumes; removed once the outputs exist.
     partial = args.out + ".partial"
     stamp = {"spec": args.policy, "files": _spec_digest(args.policy)}
-    options = dict(chunk_size=args.chunk_size, slots=args.slots, checkpoint=partial, stamp=stamp)
+    options = dict(
+        chunk_size=args.chunk_size,
+        slots=args.slots,
+        checkpoint=partial,
+        stamp=stamp,
+        mask=args.mask,
+    )
     draw = None
     if args.draws is not None:
         thetas, modules = _irl_draws(args.policy, args.draws)
@@ -174,7 +185,7 @@ def _cmd_evaluate(args) -> None:
     lo, hi = summary["success_ci95"]
     runs = f" ({args.draws} draws each)" if args.draws is not None else ""
     print(
-        f"{args.policy} ({summary['decoding']}): success {summary['success_rate']:.1%} (95% CI "
+        f"{args.policy} ({summary['decoding']}, mask {summary['mask']}): success {summary['success_rate']:.1%} (95% CI "
         f"{lo:.1%}-{hi:.1%}) on {len(batch)} episodes{runs}; wrote {args.out} and {csv_path}"
     )
 
@@ -281,6 +292,19 @@ def _beside(path: str, suffix: str) -> str:
     return root + suffix
 
 
+def _add_mask(parser, default: str) -> None:
+    from excavator_jax.config import MASKS
+
+    parser.add_argument(
+        "--mask",
+        choices=MASKS,
+        default=None,
+        help="action-mask variant: oracle (joint limits and every collider), no_rover, "
+        "no_obstacles (rock and rover left to the agent), limits (joint ranges only); "
+        f"default {default}",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="excavator-jax", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -310,6 +334,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="greedy (best action) or sample; default: the policy's own (see evaluate --help)",
     )
+    _add_mask(p, "oracle (a demonstrator is competent)")
     p.add_argument("--out", required=True, help="output demonstration .npz")
     p.set_defaults(func=_cmd_demos)
 
@@ -347,6 +372,7 @@ def build_parser() -> argparse.ArgumentParser:
         "agent; default: the agent's own (irl, expert: sample; bc: greedy), written to E.json",
     )
     p.add_argument("--greedy", action="store_true", help="alias of --decoding greedy")
+    _add_mask(p, "oracle")
     p.add_argument(
         "--draws",
         type=_positive_int,

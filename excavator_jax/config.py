@@ -9,8 +9,18 @@ from __future__ import annotations
 import dataclasses
 
 from excavator_jax import terrain
+from excavator_jax.errors import InputError
 
-__all__ = ["EnvConfig"]
+__all__ = ["MASKS", "EnvConfig"]
+
+#: The action-mask variants (``EnvConfig.mask``), from the most to the least protective:
+#:
+#: * ``"oracle"``: joint ranges and every collider, the rover at its true future position;
+#: * ``"no_rover"``: the rover is not masked (avoiding it is the agent's job);
+#: * ``"no_obstacles"``: neither the rock nor the rover is masked (the obstacles of the paper's
+#:   modules are left to the agent); joint ranges, truck and terrain still are;
+#: * ``"limits"``: joint ranges only.
+MASKS: tuple[str, ...] = ("oracle", "no_rover", "no_obstacles", "limits")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -25,12 +35,20 @@ class EnvConfig:
         keeps moving for a few hundredths of a second after an action ends) and the swept
         motion between the decision's substeps.
       terrain: terrain grid and crater model.
+      mask: which colliders the action mask keeps the arm away from, one of :data:`MASKS`
+        (``env.MASK_COLLIDERS`` lists them). It is the default of every episode; a run may give
+        each episode its own (``env.reset(scenario, mask=...)``), at no extra compilation.
     """
 
     decision_dt: float = 0.1
     max_decisions: int = 150
     mask_margin: float = 0.15
     terrain: terrain.TerrainConfig = terrain.TerrainConfig()
+    mask: str = "oracle"
+
+    def __post_init__(self) -> None:
+        if self.mask not in MASKS:
+            raise InputError(f"mask: expected one of {', '.join(MASKS)}, got {self.mask!r}")
 
     @property
     def episode_seconds(self) -> float:

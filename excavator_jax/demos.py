@@ -79,6 +79,7 @@ def collect_demos(
     styles: np.ndarray | None = None,
     meta: dict | None = None,
     progress: bool = True,
+    mask: str | None = None,
 ) -> Demos:
     """Roll ``policy`` out on every scenario (vmapped) and record the episodes.
 
@@ -92,6 +93,8 @@ def collect_demos(
         policy with ``contexts``, episode ``i``'s context index ``i % K``).
       meta: extra metadata (``demonstrator`` defaults to the policy's name).
       progress: show a progress bar over chunks.
+      mask: the action-mask variant (``env.MASKS``); the environment's ``EnvConfig.mask``
+        (``"oracle"`` by default: a demonstrator is competent) when None.
     """
     env = env or default_env()
     scenarios = validate_scenarios(scenarios)
@@ -100,7 +103,7 @@ def collect_demos(
         styles = np.arange(len(scenarios)) % count
     parts = []
     for _, _, final, traj in run_chunks(
-        env, policy, scenarios, seed, chunk_size, progress, "demos"
+        env, policy, scenarios, seed, chunk_size, progress, "demos", masks=mask
     ):
         parts.append(jax.tree.map(np.asarray, (final, traj)))
     finals = [p[0] for p in parts]
@@ -109,7 +112,13 @@ def collect_demos(
     lengths = cat([f.t for f in finals]).astype(np.int32)
     actions = cat([t.action for t in trajs]).astype(np.int32)
     valid = np.arange(actions.shape[1])[None, :] < lengths[:, None]
-    info = {"demonstrator": policy.name, "seed": int(seed), "format_version": FORMAT_VERSION}
+    info = {
+        "demonstrator": policy.name,
+        "seed": int(seed),
+        "decoding": policy.decoding,
+        "mask": env.config.mask if mask is None else mask,
+        "format_version": FORMAT_VERSION,
+    }
     info.update(meta or {})
     return Demos(
         scenarios=scenarios,

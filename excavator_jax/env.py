@@ -27,7 +27,7 @@ import numpy as np
 from flax import struct
 
 from excavator_jax import collision, terrain
-from excavator_jax.config import EnvConfig
+from excavator_jax.config import MASKS, EnvConfig
 from excavator_jax.errors import InputError
 from excavator_jax.scenarios import Scenarios, scene_poses, validate_scenarios
 from excavator_jax.scene import Scene, arm_points, make_scene, mjx
@@ -60,6 +60,27 @@ _DIRECTIONS: dict[str, tuple[int, int, int]] = {
 #: ``(NUM_ACTIONS, 3)`` float32, the rows of ``_DIRECTIONS`` in the order of ``ACTIONS``.
 ACTION_DIRECTIONS = np.array([_DIRECTIONS[a] for a in ACTIONS], dtype=np.float32)
 
+#: The colliders each action-mask variant (``EnvConfig.mask``) keeps the arm away from.
+MASK_COLLIDERS: dict[str, tuple[str, ...]] = {
+    "oracle": collision.COLLIDERS,
+    "no_rover": tuple(c for c in collision.COLLIDERS if c != "rover"),
+    "no_obstacles": tuple(c for c in collision.COLLIDERS if c not in ("rock", "rover")),
+    "limits": (),
+}
+assert set(MASK_COLLIDERS) == set(MASKS)
+
+
+def mask_colliders(mask) -> np.ndarray:
+    """``(len(COLLIDERS),)`` bool: the colliders mask variant ``mask`` (a name of ``MASKS``) checks.
+
+    Raises:
+      InputError: an unknown variant.
+    """
+    if mask not in MASK_COLLIDERS:
+        raise InputError(f"mask: expected one of {', '.join(MASKS)}, got {mask!r}")
+    return np.array([c in MASK_COLLIDERS[mask] for c in collision.COLLIDERS])
+
+
 #: Layout of the observation vector (what an operator sees), in order, with sizes.
 OBS_FIELDS: tuple[tuple[str, int], ...] = (
     ("qpos", 3),  # swing, boom, stick angles, radians
@@ -86,6 +107,8 @@ class State:
       collided: an arm part penetrated a collider.
       collided_with: ``(4,)`` bool over ``collision.COLLIDERS``.
       timed_out: reached ``max_decisions`` without success or collision.
+      masked: ``(len(COLLIDERS),)`` bool, the colliders this episode's action mask checks
+        (``MASK_COLLIDERS`` of its mask variant).
       t: decisions taken, int32.
       path_length: metres the bucket's centre has travelled.
       min_clearance: smallest clearance so far from the rock and the rover, metres.
@@ -101,6 +124,7 @@ class State:
     collided: jax.Array
     collided_with: jax.Array
     timed_out: jax.Array
+    masked: jax.Array
     t: jax.Array
     path_length: jax.Array
     min_clearance: jax.Array
@@ -230,20 +254,31 @@ class Env:
             ]
         ).astype(jnp.float32)
 
-    def _mask(self, qpos, scenario, heights, t) -> jax.Array:
-        """Actions that stay within the joint ranges and collision-free over the next decision."""
+    def _mask(self, qpos, scenario, heights, t, masked) -> jax.Array:
+        """Actions that stay within the joint ranges and keep ``mask_margin`` from the ``masked``
+        colliders at the end of the next decision."""
         q_next, within = hold_action(self, qpos, jnp.arange(NUM_ACTIONS), 1)  # (A, 3), (A,)
         time_next = (t + 1).astype(jnp.float32) * self.config.decision_dt
         clear = self.clearances(q_next, scenario, heights, time_next)  # (A, len(COLLIDERS))
-        safe = jnp.all(clear > self.config.mask_margin, axis=-1)
+        safe = jnp.all((clear > self.config.mask_margin) | ~masked, axis=-1)
         return (within & safe).at[NOOP].set(True)
 
     # -- the environment API ----------------------------------------------------------------
 
-    def reset(self, scenario: Scenarios) -> State:
-        """Start an episode of ``scenario`` (a single one; vmap for batches)."""
+    def reset(self, scenario: Scenarios, mask=None) -> State:
+        """Start an episode of ``scenario`` (a single one; vmap for batches).
+
+        Args:
+          scenario: the episode's layout.
+          mask: the episode's action-mask variant: a name of ``MASKS``, or a
+            ``(len(COLLIDERS),)`` bool array of the colliders to check (traced: episodes of one
+            batch may differ); ``EnvConfig.mask`` when None.
+        """
         if not isinstance(scenario.rock_radius, jax.core.Tracer):
             validate_scenarios(jax.tree.map(lambda x: np.asarray(x)[None], scenario), "scenario")
+        if mask is None or isinstance(mask, str):
+            mask = mask_colliders(self.config.mask if mask is None else mask)
+        masked = jnp.asarray(mask, bool)
         scenario = jax.tree.map(jnp.asarray, scenario)
         heights = self.terrain_heights(scenario)
         data = mjx.make_data(self.scene.mjx_model)
@@ -256,12 +291,13 @@ class Env:
         return State(
             data=data,
             obs=self._observe(data, scenario, 0.0),
-            mask=self._mask(data.qpos, scenario, heights, t),
+            mask=self._mask(data.qpos, scenario, heights, t, masked),
             done=false,
             success=false,
             collided=false,
             collided_with=jnp.zeros((len(collision.COLLIDERS),), bool),
             timed_out=false,
+            masked=masked,
             t=t,
             path_length=jnp.zeros((), jnp.float32),
             min_clearance=jnp.min(clear[:2]),
@@ -359,12 +395,13 @@ class Env:
         new = State(
             data=data,
             obs=self._observe(data, scenario, time_s),
-            mask=self._mask(data.qpos, scenario, heights, t),
+            mask=self._mask(data.qpos, scenario, heights, t, state.masked),
             done=success | collided | timed_out,
             success=success,
             collided=collided,
             collided_with=collided_with,
             timed_out=timed_out,
+            masked=state.masked,
             t=t,
             path_length=length,
             min_clearance=min_clear,

@@ -147,6 +147,15 @@ class _Checkpoint:
             np.savez(f, **arrays)
 
 
+def _mask_stamp(env: Env, mask) -> str | list:
+    """The mask variant of a run as it goes into stamps and summaries: a name, or a digest."""
+    if mask is None:
+        return env.config.mask
+    if isinstance(mask, str):
+        return mask
+    return hashlib.sha256(np.ascontiguousarray(np.asarray(mask)).tobytes()).hexdigest()
+
+
 def rollout_episodes(
     policy: Policy,
     scenarios: Scenarios,
@@ -160,6 +169,7 @@ def rollout_episodes(
     checkpoint: str | None = None,
     stamp: dict | None = None,
     keys=None,
+    mask=None,
 ):
     """Roll every scenario out to the end and collect per-episode outcomes.
 
@@ -176,18 +186,23 @@ def rollout_episodes(
       stamp: JSON-able facts that identify the run beyond what this function sees (e.g. the
         policy's file), compared on resume.
       keys: ``(n,)`` episode keys instead of those of ``seed`` (``rollout.ChunkRunner``).
+      mask: the action-mask variant (a name of ``env.MASKS``, or one per episode); the
+        environment's ``EnvConfig.mask`` when None.
 
     Returns:
       ``EpisodeResults``, or ``(EpisodeResults, Trajectory)`` with ``trajectories``.
     """
     env = env or default_env()
     scenarios = validate_scenarios(scenarios)
-    runner = ChunkRunner(env, policy, scenarios, seed, chunk_size, slots=slots, keys=keys)
+    runner = ChunkRunner(
+        env, policy, scenarios, seed, chunk_size, slots=slots, keys=keys, masks=mask
+    )
     store = None
     if checkpoint is not None:
         run = {
             "policy": policy.name,
             "decoding": policy.decoding,
+            "mask": _mask_stamp(env, mask),
             "seed": int(seed),
             "episodes": runner.n,
             "chunk_size": runner.size,
@@ -219,6 +234,7 @@ def summarize(
     policy_name: str,
     timing: dict | None = None,
     decoding: str | None = None,
+    mask: str | None = None,
 ) -> dict:
     """The evaluation summary (the ``evaluate`` JSON's contract keys, plus a few more)."""
     n = int(results.success.size)
@@ -235,6 +251,7 @@ def summarize(
     return {
         "policy": policy_name,
         "decoding": decoding,
+        "mask": mask,
         "n_episodes": n,
         "success_rate": k / n,
         "success_ci95": list(wilson_interval(k, n)),
@@ -266,6 +283,7 @@ def evaluate(
     progress: bool = True,
     checkpoint: str | None = None,
     stamp: dict | None = None,
+    mask=None,
 ) -> tuple[dict, EpisodeResults]:
     """Evaluate ``policy`` on ``scenarios``; returns ``(summary, per-episode results)``.
 
@@ -284,9 +302,12 @@ def evaluate(
         progress=progress,
         checkpoint=checkpoint,
         stamp=stamp,
+        mask=mask,
     )
     timing = {"total": time.perf_counter() - start}
-    return summarize(results, policy.name, timing, policy.decoding), results
+    env = env or default_env()
+    summary = summarize(results, policy.name, timing, policy.decoding, _mask_stamp(env, mask))
+    return summary, results
 
 
 def draws_summary(success: np.ndarray, draw: np.ndarray, n_draws: int) -> dict:
@@ -318,6 +339,7 @@ def evaluate_draws(
     progress: bool = True,
     checkpoint: str | None = None,
     stamp: dict | None = None,
+    mask=None,
 ) -> tuple[dict, EpisodeResults, np.ndarray]:
     """Posterior-predictive evaluation: every θ of ``draws`` on every scenario, in one program.
 
@@ -333,7 +355,8 @@ def evaluate_draws(
       seed: seed of the episodes' keys.
       modules: the reward's modules (the paper's two if None).
       decoding: ``"sample"`` or ``"greedy"``.
-      chunk_size, slots, progress, checkpoint, stamp: as for :func:`rollout_episodes`.
+      chunk_size, slots, progress, checkpoint, stamp, mask: as for :func:`rollout_episodes`
+        (a per-episode ``mask`` is given per scenario).
 
     Returns:
       ``(summary, results, draw)``: the summary over all ``n × S`` runs with ``"draws"``
@@ -356,10 +379,11 @@ def evaluate_draws(
         checkpoint=checkpoint,
         stamp=dict(stamp or {}, draws=n_draws),
         keys=episode_keys(seed, n)[scenario_of],
+        mask=mask if mask is None or isinstance(mask, str) else np.asarray(mask)[scenario_of],
     )
     draw = np.tile(np.arange(n_draws), n)
     timing = {"total": time.perf_counter() - start}
-    summary = summarize(results, policy.name, timing, policy.decoding)
+    summary = summarize(results, policy.name, timing, policy.decoding, _mask_stamp(env, mask))
     summary["draws"] = draws_summary(results.success, draw, n_draws)
     return summary, results, draw
 

@@ -410,6 +410,7 @@ def collect_expert_demos(
     chunk_size: int = 64,
     config: ExpertConfig = ExpertConfig(),
     decoding: str = "sample",
+    mask: str | None = None,
 ) -> Demos:
     """Expert demonstrations from ``styles`` distinct demonstrators across the scenarios.
 
@@ -423,5 +424,12 @@ def collect_expert_demos(
         "styles": [{k: float(v) for k, v in dataclasses.asdict(s).items()} for s in chosen],
     }
     return collect_demos(
-        policy, scenarios, seed, env=env, chunk_size=chunk_size, meta=meta, progress=progress
+        policy,
+        scenarios,
+        seed,
+        env=env,
+        chunk_size=chunk_size,
+        meta=meta,
+        progress=progress,
+        mask=mask,
     )

@@ -26,7 +26,9 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from excavator_jax.env import NOOP, Env, State
+from excavator_jax.collision import COLLIDERS
+from excavator_jax.env import NOOP, Env, State, mask_colliders
+from excavator_jax.errors import InputError
 from excavator_jax.policy import Policy, num_contexts
 from excavator_jax.scenarios import Scenarios
 from excavator_jax.scene import arm_points
@@ -40,6 +42,7 @@ __all__ = [
     "Trajectory",
     "default_mesh",
     "episode_keys",
+    "episode_masks",
     "make_pool_rollout_fn",
     "make_rollout_fn",
     "pool_slots",
@@ -172,8 +175,8 @@ class _Pool(NamedTuple):
 def make_pool_rollout_fn(env: Env, init_fn, act_fn, slots: int = SLOTS, refill: int | None = None):
     """Episodes from a queue through a fixed pool of ``slots`` parallel slots, in one call.
 
-    ``f(params, scenarios (C,), keys (C,), contexts (C, ...) | None, count) -> (Outcome (C,),
-    Trajectory)`` runs the first ``count`` queued episodes (``count`` is traced, so one compiled
+    ``f(params, scenarios (C,), keys (C,), contexts (C, ...) | None, count, masks=None) ->
+    (Outcome (C,), Trajectory)`` runs the first ``count`` queued episodes (``count`` is traced, so one compiled
     function serves any number up to ``C``) with the policy ``(init_fn, act_fn)`` and its shared
     ``params``. Each decision steps every slot at once (``vmap``); a slot whose episode has ended
     takes the next queued episode (at most ``refill`` slots are restarted per decision, a quarter
@@ -185,14 +188,15 @@ def make_pool_rollout_fn(env: Env, init_fn, act_fn, slots: int = SLOTS, refill: 
     slot or on the other episodes: decision ``t`` of an episode uses the ``t``-th of the keys
     split from the episode's key, as in :func:`make_rollout_fn`, whose results this reproduces.
     ``contexts`` are the per-episode contexts already picked (``None`` when the policy has
-    none). The trajectory is recorded as :func:`make_rollout_fn` records it: after an episode's
+    none); ``masks`` the per-episode mask variants, ``(C, len(COLLIDERS))`` bool (``None``: the
+    environment's ``EnvConfig.mask``). The trajectory is recorded as :func:`make_rollout_fn` records it: after an episode's
     end every row repeats its final state with the no-op action.
     """
     horizon = env.config.max_decisions
     init = jax.vmap(init_fn, in_axes=(None, 0, 0, 0))
     act = jax.vmap(act_fn, in_axes=(None, 0, 0, 0))
 
-    def rollout(params, scenarios, keys, contexts, count):
+    def rollout(params, scenarios, keys, contexts, count, masks=None):
         queue = keys.shape[0]
         pool = min(slots, queue)
         batch = max(1, min(pool, refill or max(1, pool // 4)))
@@ -201,7 +205,10 @@ def make_pool_rollout_fn(env: Env, init_fn, act_fn, slots: int = SLOTS, refill: 
         step_keys = jax.vmap(lambda k: jax.random.split(k, horizon))(k_steps)  # (C, T)
 
         def start(episodes):
-            states = jax.vmap(env.reset)(_take(scenarios, episodes))
+            if masks is None:
+                states = jax.vmap(env.reset)(_take(scenarios, episodes))
+            else:
+                states = jax.vmap(env.reset)(_take(scenarios, episodes), masks[episodes])
             ctx = None if contexts is None else _take(contexts, episodes)
             return states, init(params, states, k_init[episodes], ctx)
 
@@ -304,37 +311,56 @@ def make_pool_rollout_fn(env: Env, init_fn, act_fn, slots: int = SLOTS, refill: 
 
 
 @functools.partial(jax.jit, static_argnames=("env", "init_fn", "act_fn", "slots", "mesh"))
-def run_pool(params, scenarios, keys, contexts, count, *, env, init_fn, act_fn, slots, mesh=None):
+def run_pool(
+    params, scenarios, keys, contexts, masks, count, *, env, init_fn, act_fn, slots, mesh=None
+):
     """The pool rollout, compiled once per ``(env, init_fn, act_fn, slots, mesh)``.
 
-    ``params``, ``scenarios``, ``keys``, ``contexts`` and ``count`` are traced: new weights or
-    new θ run the same program. With a ``mesh`` (one axis, ``"episodes"``) the queue is split
+    ``params``, ``scenarios``, ``keys``, ``contexts``, ``masks`` and ``count`` are traced: new
+    weights, new θ or other mask variants run the same program. With a ``mesh`` (one axis, ``"episodes"``) the queue is split
     into one contiguous part per device, each run by its own pool of ``slots / devices`` slots and
     its own loop, so no device waits for another between decisions; ``count`` then holds one
     count per device, and ``params`` are replicated.
     """
     if mesh is None:
         return make_pool_rollout_fn(env, init_fn, act_fn, slots)(
-            params, scenarios, keys, contexts, count
+            params, scenarios, keys, contexts, count, masks
         )
     from jax.sharding import PartitionSpec
 
     local = make_pool_rollout_fn(env, init_fn, act_fn, slots // mesh.size)
     split = PartitionSpec("episodes")
     fn = jax.shard_map(
-        lambda p, s, k, c, n: local(p, s, k, c, n[0]),
+        lambda p, s, k, c, m, n: local(p, s, k, c, n[0], m),
         mesh=mesh,
-        in_specs=(PartitionSpec(), split, split, split, split),
+        in_specs=(PartitionSpec(), split, split, split, split, split),
         out_specs=split,
         check_vma=False,
     )
-    return fn(params, scenarios, keys, contexts, count)
+    return fn(params, scenarios, keys, contexts, masks, count)
 
 
 def episode_keys(seed: int, n: int) -> jax.Array:
     """One key per episode, ``(n,)``: episode ``i``'s key depends only on ``seed`` and ``i``."""
     base = jax.random.key(seed)
     return jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(n))
+
+
+def episode_masks(masks, n: int) -> np.ndarray | None:
+    """``(n, len(COLLIDERS))`` bool mask variants of ``n`` episodes (see ``ChunkRunner``)."""
+    if masks is None:
+        return None
+    if isinstance(masks, str):
+        return np.tile(mask_colliders(masks), (n, 1))
+    masks = np.asarray(masks)
+    if masks.dtype.kind in "US":
+        masks = np.stack([mask_colliders(str(m)) for m in masks.reshape(-1)])
+    if masks.shape != (n, len(COLLIDERS)) or masks.dtype.kind not in "bu":
+        raise InputError(
+            f"masks: expected {n} mask names or a ({n}, {len(COLLIDERS)}) bool array, got "
+            f"shape {masks.shape} of {masks.dtype}"
+        )
+    return masks.astype(bool)
 
 
 def default_mesh():
@@ -372,6 +398,8 @@ class ChunkRunner:
       mesh: a one-axis ``"episodes"`` mesh, ``None`` for one device, or ``"default"``.
       keys: ``(n,)`` keys, one per episode, instead of those of ``seed`` (e.g. the same key for
         every posterior draw run on one scenario).
+      masks: the episodes' action-mask variants: a name of ``env.MASKS`` for all, ``(n,)``
+        names, or ``(n, len(COLLIDERS))`` bool; ``None``: the environment's ``EnvConfig.mask``.
     """
 
     def __init__(
@@ -385,6 +413,7 @@ class ChunkRunner:
         slots: int = SLOTS,
         mesh="default",
         keys: jax.Array | None = None,
+        masks=None,
     ):
         mesh = default_mesh() if isinstance(mesh, str) and mesh == "default" else mesh
         self.env, self.policy, self.mesh = env, policy, mesh
@@ -395,6 +424,7 @@ class ChunkRunner:
         self.slots = pool_slots(self.n, self.size, slots, self.devices)
         self._scenarios = scenarios
         self._keys = episode_keys(seed, self.n) if keys is None else keys
+        self._masks = episode_masks(masks, self.n)
 
     def __call__(self, start: int):
         """``(Outcome, Trajectory)`` of episodes ``start .. start + chunk_size`` (numpy)."""
@@ -409,6 +439,7 @@ class ChunkRunner:
             self._scenarios[idx],
             self._keys[idx],
             _contexts_of(self.policy, jnp.asarray(idx)),
+            None if self._masks is None else jnp.asarray(self._masks[idx]),
             count,
             env=self.env,
             init_fn=self.policy.init_fn,
@@ -429,12 +460,13 @@ def run_chunks(
     desc: str = "episodes",
     *,
     slots: int = SLOTS,
+    masks=None,
 ):
     """Roll every scenario out, chunk by chunk; yields ``(start, stop, outcome, trajectory)``.
 
     See :class:`ChunkRunner`: results depend only on ``seed`` and each episode's index.
     """
-    runner = ChunkRunner(env, policy, scenarios, seed, chunk_size, slots=slots)
+    runner = ChunkRunner(env, policy, scenarios, seed, chunk_size, slots=slots, masks=masks)
     for start in tqdm(runner.starts, desc=desc, disable=not progress, unit="chunk", leave=False):
         out, traj = runner(start)
         yield start, min(start + runner.size, runner.n), out, traj
