@@ -39,10 +39,27 @@ def test_random_masked_episodes_respect_invariants(
     # Exactly one outcome per finished episode.
     outcomes = final.success.astype(int) + final.collided.astype(int) + final.timed_out.astype(int)
     assert np.all(outcomes == 1)
-    # Frozen after done: t stops growing.
-    t = np.asarray(t)
-    assert np.all(np.diff(t, axis=0) >= 0)
-    assert np.all(t[-1] == final.t)
+    # Frozen after done: from the decision an episode ended, its t and joint angles never change.
+    t, qpos, done = np.asarray(t), np.asarray(qpos), np.asarray(done)
+    ended = np.argmax(done, axis=0)  # first decision after which each episode is done
+    for e in range(t.shape[1]):
+        assert np.all(t[ended[e] :, e] == t[ended[e], e])
+        assert np.all(qpos[ended[e] :, e] == qpos[ended[e], e][None])
+    assert np.all(t[ended, np.arange(t.shape[1])] == final.t)
+
+
+def test_a_finished_episode_stays_frozen_whatever_the_action(env, scenarios, reset_fn, step_fn):
+    """Step finished episodes with every action: every field of the state stays as it was."""
+    # Make every episode finish at once: the rock on the bucket.
+    buckets = np.asarray(ex.arm_points(jnp.asarray(scenarios.start_qpos), env.arm)[:, 3])
+    radius = np.maximum(1.0, buckets[:, 2] / env.objects.rock_embed).astype(np.float32)
+    states = reset_fn(scenarios.replace(rock_xy=buckets[:, :2], rock_radius=radius))
+    done = step_fn(states, jnp.full(len(scenarios), NOOP))
+    assert np.all(done.done) and np.all(done.collided)
+    for action in range(ex.NUM_ACTIONS):
+        again = step_fn(done, jnp.full(len(scenarios), action))
+        for before, after in zip(jax.tree.leaves(done), jax.tree.leaves(again), strict=True):
+            np.testing.assert_array_equal(np.asarray(before), np.asarray(after))
 
 
 def _scenario(scenarios, **changes):
