@@ -210,9 +210,17 @@ def _cmd_bench(args) -> None:
 
 
 def _cmd_teleop(args) -> None:
+    import math
+
     from excavator_jax import demos, fileio, scenarios, teleop
     from excavator_jax.env import default_env
 
+    if not (math.isfinite(args.overview) and args.overview >= 0):
+        raise ValueError(
+            f"--overview: expected a non-negative number of seconds, got {args.overview}"
+        )
+    if not (math.isfinite(args.dead_zone) and 0 <= args.dead_zone < 1):
+        raise ValueError(f"--dead-zone: expected a value in [0, 1), got {args.dead_zone}")
     fileio.check_writable(args.out)
     exists = os.path.exists(args.out)
     if exists and not args.append:
@@ -233,10 +241,17 @@ def _cmd_teleop(args) -> None:
         )
     meta = {"scenarios": os.path.basename(args.scenarios), "index": args.index}
     recorded = teleop.run_viewer(
-        env, batch[args.index], args.seed, meta=meta, operator=args.operator
+        env,
+        batch[args.index],
+        args.seed,
+        overhead_s=args.overview,
+        dead_zone=args.dead_zone,
+        meta=meta,
+        operator=args.operator,
     )
-    if recorded is None:
-        raise ValueError(f"teleop: aborted before the episode ended; nothing written to {args.out}")
+    if recorded is None:  # not an error: the operator chose to stop (exit status 0)
+        print(f"teleop: aborted before the episode ended; nothing written to {args.out}")
+        return
     total = teleop.save_episode(args.out, recorded, append=args.append)
     outcome = (
         "success" if recorded.success[0] else "collision" if recorded.collided[0] else "timeout"
@@ -337,15 +352,24 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "teleop",
-        help="drive one scenario from the keyboard in the MuJoCo viewer and record it as demos",
+        help="drive one scenario from the keyboard or a gamepad and record it as demos",
         description=textwrap.fill(
-            f"Opens the MuJoCo viewer on one scenario: {teleop.OVERHEAD_SECONDS:g} s of overhead "
-            "view, then one decision per decision_dt of wall time with the held key until the "
-            "episode ends, recorded as a demonstration episode. A key stays held until another "
-            "action key or Space replaces it. Needs a display."
+            "Opens a window on one scenario: --overview seconds of overhead view (keys pressed "
+            "then are held from the first decision), then one decision per decision_dt of wall "
+            "time with the held action until the episode ends (success, collision or timeout), "
+            "recorded as a demonstration episode. A key stays held until another action key or "
+            "Space replaces it; a gamepad stick holds its action while pushed and no-op once "
+            "centred; the latest input wins. The window shows the held action, the decisions "
+            "and time left, the clearance to the nearest obstacle, and the outcome for "
+            "two seconds at the end. Exit status 0 after a recorded or an aborted episode (one "
+            "line on standard output either way). Needs a display."
         )
         + "\n\nkeys:\n"
-        + teleop.keys_help(),
+        + teleop.keys_help()
+        + "\n\ngamepad:\n"
+        + teleop.gamepad_help()
+        + "\n\nmouse (after the overview): drag to rotate the camera, right drag to pan, wheel "
+        "to zoom",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--scenarios", required=True, help="scenario .npz (excavator-jax scenarios)")
@@ -356,6 +380,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--append", action="store_true", help="add the episode to an existing --out")
     p.add_argument("--seed", type=_seed, default=0, help="seed stored with the episode (default 0)")
     p.add_argument("--operator", default=None, help="operator name stored in the metadata")
+    p.add_argument(
+        "--overview",
+        type=float,
+        default=teleop.OVERHEAD_SECONDS,
+        metavar="SECONDS",
+        help=f"seconds of overhead view before control starts (default {teleop.OVERHEAD_SECONDS:g})",
+    )
+    p.add_argument(
+        "--dead-zone",
+        type=float,
+        default=teleop.GAMEPAD_DEAD_ZONE,
+        help=f"gamepad stick deflection ignored, in [0, 1) (default {teleop.GAMEPAD_DEAD_ZONE:g})",
+    )
     p.set_defaults(func=_cmd_teleop)
     return parser
 

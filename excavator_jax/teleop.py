@@ -1,33 +1,38 @@
-"""Human teleoperation: drive the excavator from the keyboard and record the episode as demos.
+"""Human teleoperation: drive the excavator from the keyboard or a gamepad and record the episode.
 
 The operator first sees the scene from overhead for ``OVERHEAD_SECONDS`` (the paper's five
-seconds of overview), then controls the arm with the keys in ``KEYMAP``, one decision of
-``decision_dt`` seconds of wall time at a time, until the episode ends (success, collision or
-timeout). The episode is recorded exactly as ``rollout.Trajectory`` records a policy's: joint
-angles, observation and action mask *before* each decision, then the action taken, so a human
-demonstration is interchangeable with a policy's in ``demos``.
+seconds of overview), then controls the arm with the keys in ``KEYMAP`` or a gamepad's sticks
+(``gamepad_action``), one decision of ``decision_dt`` seconds of wall time at a time, until the
+episode ends (success, collision or timeout). The episode is recorded exactly as
+``rollout.Trajectory`` records a policy's: joint angles, observation and action mask *before*
+each decision, then the action taken, so a human demonstration is interchangeable with a
+policy's in ``demos``.
 
-The viewer only reports key presses, not releases, so an action key is latched: it stays held
-until another action key or Space (no-op) replaces it. A held action the mask forbids is
-replaced by no-op for that decision (counted in ``TeleopRecorder.fallbacks``) and stays held.
+An action key is latched: it stays held until another action key or Space (no-op) replaces it;
+keys pressed during the overview are held from the first decision. A gamepad stick pushed past
+the dead zone holds its action the same way, and letting it return to the centre holds no-op;
+whichever input changed last wins. A held action the mask forbids is replaced by no-op for that
+decision (counted in ``TeleopRecorder.fallbacks``) and stays held.
 
-Everything except the window is headless and testable: ``TeleopRecorder`` is the state machine
-the viewer's key callback drives, and ``run_scripted`` replays a key log through it.
+The window is the library's own (``teleop_window``): a GLFW window on the main thread, so no
+viewer shortcut can fire on an action key and nothing is left running when it closes. Everything
+else is headless and testable: ``TeleopRecorder`` is the state machine the window's callbacks
+drive, and ``run_scripted`` replays a key log through it.
 """
 
 from __future__ import annotations
 
 import copy
+import math
 import os
 import sys
-import time
 from collections.abc import Sequence
 
 import jax
 import numpy as np
 
+from excavator_jax import collision, terrain
 from excavator_jax import demos as demos_lib
-from excavator_jax import terrain
 from excavator_jax.env import ACTIONS, NOOP, Env, State
 from excavator_jax.scenarios import Scenarios, validate_scenarios
 
@@ -37,14 +42,16 @@ OVERHEAD_SECONDS = 5.0
 #: Pseudo-action of the abort keys: stop without recording anything.
 ABORT = -1
 
-#: GLFW key codes (what ``mujoco.viewer.launch_passive`` passes to ``key_callback``).
+#: Gamepad stick deflection (of 1) below which a stick counts as centred.
+GAMEPAD_DEAD_ZONE = 0.25
+
+#: GLFW key codes (what GLFW's key callback receives).
 _KEY_RIGHT, _KEY_LEFT, _KEY_DOWN, _KEY_UP = 262, 263, 264, 265
 _KEY_SPACE, _KEY_ESCAPE, _KEY_BACKSPACE = 32, 256, 259
 
 #: Key bindings: GLFW key code -> (key label, action index in ``ACTIONS``, or ``ABORT``).
-#: Letters are their uppercase ASCII codes. Note that MuJoCo's viewer keeps its own shortcuts
-#: too (most letters toggle a rendering flag, e.g. W wireframe); the arrow keys have none that
-#: matter while the viewer is driven from Python.
+#: Letters are their uppercase ASCII codes. These are the window's only keys: nothing else is
+#: bound, so a key does only what ``keys_help`` says.
 KEYMAP: dict[int, tuple[str, int]] = {
     ord("W"): ("W", 0),
     _KEY_UP: ("Up", 0),
@@ -70,15 +77,63 @@ def key_to_action(keycode: int | None) -> int | None:
     return None if binding is None else binding[1]
 
 
+def key_labels(action: int) -> str:
+    """The labels of the keys bound to ``action`` (an index in ``ACTIONS`` or ``ABORT``)."""
+    return " / ".join(label for label, a in KEYMAP.values() if a == action)
+
+
 def keys_help() -> str:
     """One line per action listing its keys, built from ``KEYMAP`` (for ``--help``)."""
     names = list(ACTIONS) + ["abort (nothing is written)"]
     lines = []
     for index, name in enumerate(names):
         action = ABORT if index == len(ACTIONS) else index
-        keys = [label for label, a in KEYMAP.values() if a == action]
-        lines.append(f"  {' / '.join(keys):<16} {name}")
+        lines.append(f"  {key_labels(action):<16} {name}")
     return "\n".join(lines)
+
+
+def gamepad_action(
+    left_x: float, left_y: float, right_y: float, dead_zone: float = GAMEPAD_DEAD_ZONE
+) -> int | None:
+    """The action a gamepad's sticks select, or None when both sticks are centred.
+
+    Left stick: x swings (left / right), y moves the boom (pushed forward: up); right stick: y
+    moves the stick (pushed forward: out, pulled back: in). Axes are GLFW's, in -1..1 with y
+    negative forward. Of the deflections beyond ``dead_zone``, the strongest wins (ties: swing,
+    then boom, then stick); a value that is not finite counts as centred.
+
+    Raises:
+      ValueError: ``dead_zone`` is not in [0, 1).
+    """
+    if not 0.0 <= dead_zone < 1.0:
+        raise ValueError(f"dead zone: expected a value in [0, 1), got {dead_zone!r}")
+
+    def value(v: float) -> float:
+        v = float(v)
+        return v if math.isfinite(v) else 0.0
+
+    lx, ly, ry = value(left_x), value(left_y), value(right_y)
+    candidates = (
+        (abs(lx), 4 if lx < 0 else 5),
+        (abs(ly), 0 if ly < 0 else 1),
+        (abs(ry), 3 if ry < 0 else 2),
+    )
+    strength, action = max(candidates, key=lambda c: c[0])
+    return action if strength > dead_zone else None
+
+
+def gamepad_help() -> str:
+    """The gamepad bindings, one line each (for ``--help``)."""
+    return "\n".join(
+        [
+            "  left stick x     swing_left / swing_right",
+            "  left stick y     boom_up (forward) / boom_down (back)",
+            "  right stick y    stick_out (forward) / stick_in (back)",
+            "  centred          no_op (once a pushed stick returns; an idle pad changes nothing)",
+            f"  one action per decision: the strongest deflection past the dead zone "
+            f"({GAMEPAD_DEAD_ZONE:g} by default) wins",
+        ]
+    )
 
 
 def has_display() -> bool:
@@ -92,7 +147,7 @@ _JITTED: dict = {}
 
 
 def _jitted(env: Env):
-    """``(reset, step, mocap_pos)`` jitted once per environment."""
+    """``(reset, step, mocap_pos, clearances)`` jitted once per environment."""
     key = id(env)
     if key not in _JITTED:
         _JITTED[key] = (
@@ -100,6 +155,7 @@ def _jitted(env: Env):
             jax.jit(env.reset),
             jax.jit(env.step),
             jax.jit(env._mocap_pos),  # the poses reset and step give MJX
+            jax.jit(env.clearances),
         )
     return _JITTED[key][1:]
 
@@ -107,16 +163,16 @@ def _jitted(env: Env):
 class TeleopRecorder:
     """Headless teleoperation state machine over one episode.
 
-    ``press(keycode)`` (the viewer's key callback) changes the held action or aborts; ``tick()``
-    takes one decision with the held action and records it. Key presses may come from another
-    thread: ``press`` only assigns attributes.
+    ``press(keycode)`` (the window's key callback) changes the held action or aborts,
+    ``stick(action)`` does the same for the gamepad; ``tick()`` takes one decision with the held
+    action and records it. ``press`` and ``stick`` only assign attributes.
 
     Attributes:
       env: the environment.
       scenario: the episode's scenario (a single one, numpy).
       seed: stored in the metadata (the environment itself is deterministic).
       state: the current ``env.State``.
-      held: the latched action index, or None before any action key.
+      held: the latched action index, or None before any action key or stick deflection.
       aborted: an abort key was pressed.
       fallbacks: decision indices at which the held action was masked and no-op was taken.
     """
@@ -128,11 +184,14 @@ class TeleopRecorder:
         self.env = env
         self.scenario = batch[0]
         self.seed = int(seed)
-        self._reset, self._step, _ = _jitted(env)
+        self._reset, self._step, _, self._clearances = _jitted(env)
         self.state: State = self._reset(self.scenario)
         self.held: int | None = None
         self.aborted = False
         self.fallbacks: list[int] = []
+        self.held_by: str | None = None  # "keyboard" or "gamepad": what set ``held``
+        self._stick: int | None = None
+        self._clear: tuple[int, np.ndarray] | None = None
         self._qpos: list[np.ndarray] = []
         self._obs: list[np.ndarray] = []
         self._mask: list[np.ndarray] = []
@@ -153,6 +212,22 @@ class TeleopRecorder:
         """Decisions taken so far."""
         return len(self._actions)
 
+    @property
+    def outcome(self) -> str | None:
+        """``"success"``, ``"collision"`` or ``"timeout"`` once the episode is over, else None."""
+        state = self.state
+        if not bool(state.done):
+            return None
+        return (
+            "success" if bool(state.success) else "collision" if bool(state.collided) else "timeout"
+        )
+
+    @property
+    def collided_with(self) -> list[str]:
+        """The colliders (``collision.COLLIDERS``) the arm hit."""
+        hit = np.asarray(self.state.collided_with)
+        return [name for name, h in zip(collision.COLLIDERS, hit, strict=True) if h]
+
     def press(self, keycode: int) -> None:
         """Handle a key press: latch its action, abort, or ignore an unbound key."""
         action = key_to_action(keycode)
@@ -160,6 +235,37 @@ class TeleopRecorder:
             self.aborted = True
         elif action is not None:
             self.held = action
+            self.held_by = "keyboard"
+
+    def stick(self, action: int | None) -> None:
+        """Handle the gamepad's action (``gamepad_action``) sampled before a decision.
+
+        A change latches the new action, and a return to the centre (None) latches no-op; a stick
+        held where it was changes nothing, so a key pressed meanwhile stays held.
+        """
+        if action is not None and not 0 <= action < len(ACTIONS):
+            raise ValueError(
+                f"gamepad action: expected None or 0..{len(ACTIONS) - 1}, got {action!r}"
+            )
+        if action != self._stick:
+            self._stick = action
+            self.held = NOOP if action is None else action
+            self.held_by = "gamepad"
+
+    def clearances(self) -> np.ndarray:
+        """``(4,)`` clearances (metres) of the arm from ``collision.COLLIDERS`` now."""
+        if self._clear is None or self._clear[0] != self.decisions:
+            state = self.state
+            values = self._clearances(
+                state.data.qpos, state.scenario, state.heights, self.env.time_s(state)
+            )
+            self._clear = (self.decisions, np.asarray(values, np.float64))
+        return self._clear[1]
+
+    def warm_up(self) -> None:
+        """Compile the step and the clearances now (not at the first decision); records nothing."""
+        jax.block_until_ready(self._step(self.state, np.int32(NOOP)))
+        self.clearances()
 
     def tick(self) -> int | None:
         """Take one decision with the held action; return the action taken (None if finished)."""
@@ -305,63 +411,49 @@ def run_viewer(
     seed: int = 0,
     *,
     overhead_s: float = OVERHEAD_SECONDS,
+    dead_zone: float = GAMEPAD_DEAD_ZONE,
     meta: dict | None = None,
     operator: str | None = None,
 ) -> demos_lib.Demos | None:
-    """Teleoperate one episode in MuJoCo's viewer; return its ``Demos``, or None if aborted.
+    """Teleoperate one episode in the library's window; return its ``Demos``, or None if aborted.
 
     Shows ``overhead_s`` seconds of the model's ``overhead`` camera, then switches to the free
-    camera and takes one decision per ``decision_dt`` seconds of wall time with the held key
-    until the episode ends. Closing the window or an abort key before the end records nothing.
+    camera and takes one decision per ``decision_dt`` seconds of wall time with the held action
+    until the episode ends, then shows the outcome for ``teleop_window.OUTCOME_SECONDS``.
+    Closing the window or an abort key before the end records nothing. The window is closed
+    and GLFW terminated before this returns, on every path.
 
     Raises:
-      ValueError: no display is available.
+      ValueError: no display is available or no window can be opened there; ``overhead_s`` is
+        negative; ``dead_zone`` is not in [0, 1).
     """
     if not has_display():
         raise ValueError(
             "teleop: no display found (set DISPLAY, or run on a machine with a screen)"
         )
-    import mujoco
-    import mujoco.viewer
+    if not (math.isfinite(overhead_s) and overhead_s >= 0):
+        raise ValueError(f"overview: expected a non-negative number of seconds, got {overhead_s!r}")
+    gamepad_action(0.0, 0.0, 0.0, dead_zone)  # checks the dead zone
+    from excavator_jax import teleop_window
 
-    recorder = TeleopRecorder(env, scenario, seed)
-    _, _, mocap_pos = _jitted(env)
-    model, data = viewer_model_data(env, recorder.scenario)
-    dt = env.config.decision_dt
-    with mujoco.viewer.launch_passive(model, data, key_callback=recorder.press) as viewer:
-        viewer.update_hfield(model.hfield("terrain").id)
-        with viewer.lock():
-            viewer.cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
-            viewer.cam.fixedcamid = model.camera("overhead").id
-        viewer.sync()
-        end = time.perf_counter() + overhead_s
-        while viewer.is_running() and not recorder.aborted and time.perf_counter() < end:
-            time.sleep(0.02)
-        with viewer.lock():
-            mujoco.mjv_defaultFreeCamera(model, viewer.cam)
-            viewer.cam.type = mujoco.mjtCamera.mjCAMERA_FREE
-        next_tick = time.perf_counter()
-        while viewer.is_running() and not recorder.finished:
-            recorder.tick()
-            state = recorder.state
-            with viewer.lock():
-                data.qpos[:] = np.asarray(state.data.qpos)
-                data.mocap_pos[:] = np.asarray(mocap_pos(recorder.scenario, env.time_s(state)))
-                mujoco.mj_forward(model, data)
-            viewer.sync()
-            next_tick += dt
-            time.sleep(max(0.0, next_tick - time.perf_counter()))
-    if not recorder.done:
+    recorder = teleop_window.run_window(
+        env, scenario, seed, overhead_s=overhead_s, dead_zone=dead_zone
+    )
+    if recorder is None or not recorder.done:
         return None
     return recorder.to_demos(meta, operator)
 
 
 __all__ = [
     "ABORT",
+    "GAMEPAD_DEAD_ZONE",
     "KEYMAP",
     "OVERHEAD_SECONDS",
     "TeleopRecorder",
+    "gamepad_action",
+    "gamepad_help",
     "has_display",
+    "key_labels",
     "key_to_action",
     "keys_help",
     "run_scripted",
