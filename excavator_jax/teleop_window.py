@@ -97,17 +97,30 @@ def outcome_text(recorder: teleop.TeleopRecorder) -> str:
     return f"TIMEOUT after {recorder.decisions} decisions"
 
 
-def help_text() -> tuple[str, str]:
-    """The key, gamepad and mouse bindings as ``(inputs, meanings)`` columns (from ``KEYMAP``)."""
+def help_text(compact: bool = False) -> tuple[str, str]:
+    """The key, gamepad and mouse bindings as ``(inputs, meanings)`` columns (from ``KEYMAP``);
+    ``compact``: the keys in one row (shown during control, to keep the scene in view)."""
     label = teleop.key_labels
+    noop = ACTIONS.index("no_op")
+    if compact:
+
+        def pair(a: int, b: int) -> str:  # "W/S Up/Down" from "W / Up" and "S / Down"
+            both = zip(label(a).split(" / "), label(b).split(" / "), strict=False)
+            return " ".join(f"{x}/{y}" for x, y in both)
+
+        keys = (
+            f"{pair(0, 1)}: boom   {pair(2, 3)}: stick   {pair(4, 5)}: swing   "
+            f"{label(noop)}: no-op   {label(teleop.ABORT).replace(' ', '')}: abort"
+        )
+        return "Keys", keys
     rows = [
         (f"{label(0)}, {label(1)}", "boom up, down"),
         (f"{label(2)}, {label(3)}", "stick in, out"),
         (f"{label(4)}, {label(5)}", "swing left, right"),
-        (label(ACTIONS.index("no_op")), "no-op"),
+        (label(noop), "no-op"),
         (label(teleop.ABORT), "abort (nothing is written)"),
         ("gamepad", "left stick: swing, boom; right stick: stick"),
-        ("mouse", "drag: rotate, right drag: pan, wheel: zoom"),
+        ("mouse", "after the overview: drag to rotate, right drag to pan, wheel to zoom"),
     ]
     return "\n".join(r[0] for r in rows), "\n".join(r[1] for r in rows)
 
@@ -204,11 +217,12 @@ class _Window:
             self.dirty = True
 
     def _button(self, window, button, action, mods) -> None:
+        # The cursor position comes from the motion events only: asking GLFW here would give
+        # the pointer's position now, past motion events still queued.
         if action == self.glfw.PRESS:
             self._buttons.add(button)
         else:
             self._buttons.discard(button)
-        self._cursor = self.glfw.get_cursor_pos(window)
 
     def _move(self, window, x, y) -> None:
         dx, dy = x - self._cursor[0], y - self._cursor[1]
@@ -227,8 +241,8 @@ class _Window:
         self.dirty = True
 
     def _scroll(self, window, xoffset, yoffset) -> None:
-        zoom = self.mujoco.mjtMouse.mjMOUSE_ZOOM
-        self.mujoco.mjv_moveCamera(self.model, zoom, 0.0, -0.05 * yoffset, self.camera)
+        zoom = self.mujoco.mjtMouse.mjMOUSE_ZOOM  # wheel up (yoffset > 0): closer
+        self.mujoco.mjv_moveCamera(self.model, zoom, 0.0, 0.05 * yoffset, self.camera)
         self.dirty = True
 
     def phase(self, name: str) -> None:
@@ -366,6 +380,7 @@ def run_window(
 
     font, grid = mujoco.mjtFont, mujoco.mjtGridPos
     help_overlay = (font.mjFONT_NORMAL, grid.mjGRID_BOTTOMLEFT, *help_text())
+    keys_overlay = (font.mjFONT_NORMAL, grid.mjGRID_BOTTOMLEFT, *help_text(compact=True))
     window = _Window(model, data, title, session.on_key)
     worker = threading.Thread(target=prepare, name="teleop-prepare")
     try:
@@ -422,9 +437,9 @@ def run_window(
                 data.mocap_pos[:] = np.asarray(mocap_pos(recorder.scenario, env.time_s(state)))
                 mujoco.mj_forward(model, data)
                 next_tick = max(next_tick + dt, now)
-                window.render([status(gamepad=gamepad), help_overlay])
+                window.render([status(gamepad=gamepad), keys_overlay])
             elif window.dirty and now - window.last_frame >= _FRAME_S:
-                window.render([status(gamepad=gamepad), help_overlay])
+                window.render([status(gamepad=gamepad), keys_overlay])
             window.wait(next_tick - time.perf_counter())
         if session.stop():
             return None
@@ -437,7 +452,7 @@ def run_window(
             if now >= close_at:
                 break
             if window.dirty:
-                window.render([status(gamepad=gamepad), help_overlay], outcome_text(recorder))
+                window.render([status(gamepad=gamepad), keys_overlay], outcome_text(recorder))
             window.wait(close_at - now)
         return recorder
     finally:
