@@ -1,4 +1,5 @@
-"""Teleoperation headless: key bindings, scripted episodes, the append path, the CLI's checks."""
+"""Teleoperation headless: key and gamepad bindings, scripted episodes, the overlay, the append
+path, the CLI's checks. The window itself is tested in test_teleop_window.py."""
 
 import os
 
@@ -6,7 +7,7 @@ import numpy as np
 import pytest
 
 import excavator_jax as ex
-from excavator_jax import cli, demos, teleop, terrain
+from excavator_jax import cli, demos, teleop, teleop_window, terrain
 from excavator_jax.env import ACTIONS, NOOP
 
 # Documented bindings (GLFW codes) -> action; the arrows are 262 right, 263 left, 264 down, 265 up.
@@ -169,13 +170,17 @@ def test_cli_append_with_a_stand_in_viewer(env, monkeypatch, capsys, tmp_path, s
     monkeypatch.setattr(teleop, "has_display", lambda: True)
     logs = iter([[ord("A")] * 2, [ord("Q")] * 3])
 
-    def scripted_viewer(env_, scenario, seed=0, *, meta=None, operator=None):
+    passed = []
+
+    def scripted_viewer(env_, scenario, seed=0, *, meta=None, operator=None, **options):
+        passed.append(options)
         return teleop.run_scripted(env, scenario, next(logs), seed, meta, operator)
 
     monkeypatch.setattr(teleop, "run_viewer", scripted_viewer)
     out = str(tmp_path / "d.npz")
     base = ["teleop", "--scenarios", scenario_file, "--out", out]
-    assert cli.main(base + ["--index", "0", "--seed", "4"]) == 0
+    assert cli.main(base + ["--index", "0", "--seed", "4", "--overview", "0.5"]) == 0
+    assert passed[0] == {"overhead_s": 0.5, "dead_zone": teleop.GAMEPAD_DEAD_ZONE}
     assert cli.main(base + ["--index", "1"]) == 2  # exists, no --append
     capsys.readouterr()
     assert cli.main(base + ["--index", "1", "--append", "--operator", "ana"]) == 0
@@ -198,3 +203,142 @@ def test_viewer_scene_is_set_from_the_scenario(env, scenario):
     expected = terrain.to_hfield_data(np.asarray(env.terrain_heights(scenario)))
     np.testing.assert_allclose(model.hfield_data[adr : adr + size], expected, atol=1e-6)
     assert model is not env.mj_model  # the environment's own model is left untouched
+
+
+def test_cli_abort_exits_0_and_writes_nothing(monkeypatch, capsys, tmp_path, scenario_file):
+    monkeypatch.setattr(teleop, "has_display", lambda: True)
+    monkeypatch.setattr(teleop, "run_viewer", lambda *args, **kwargs: None)  # aborted
+    out = str(tmp_path / "d.npz")
+    argv = ["teleop", "--scenarios", scenario_file, "--index", "0", "--out", out]
+    assert cli.main(argv + ["--dead-zone", "0.1"]) == 0
+    captured = capsys.readouterr()
+    assert (
+        captured.out.strip()
+        == f"teleop: aborted before the episode ended; nothing written to {out}"
+    )
+    assert captured.err == ""
+    assert not os.path.exists(out)
+
+
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--overview", "-1"], "--overview"),
+        (["--overview", "nan"], "--overview"),
+        (["--dead-zone", "1"], "--dead-zone"),
+        (["--dead-zone", "-0.1"], "--dead-zone"),
+    ],
+)
+def test_cli_rejects_bad_options(monkeypatch, capsys, tmp_path, scenario_file, flags, message):
+    monkeypatch.setattr(teleop, "has_display", lambda: True)
+    monkeypatch.setattr(teleop, "run_viewer", lambda *a, **k: pytest.fail("must not open"))
+    out = str(tmp_path / "d.npz")
+    argv = ["teleop", "--scenarios", scenario_file, "--index", "0", "--out", out]
+    assert cli.main(argv + flags) == 2
+    assert message in _one_error_line(capsys)
+    assert not os.path.exists(out)
+
+
+def test_cli_display_without_a_server(monkeypatch, capsys, tmp_path, scenario_file):
+    """DISPLAY names a display nobody serves: the window cannot open, one error line, exit 2."""
+    monkeypatch.setenv("DISPLAY", ":97531")
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    out = str(tmp_path / "d.npz")
+    argv = ["teleop", "--scenarios", scenario_file, "--index", "0", "--out", out]
+    assert cli.main(argv) == 2
+    assert "cannot open a window" in _one_error_line(capsys)
+    assert not os.path.exists(out)
+
+
+def test_gamepad_action():
+    dz = teleop.GAMEPAD_DEAD_ZONE
+    assert teleop.gamepad_action(0.0, 0.0, 0.0) is None
+    assert teleop.gamepad_action(dz, -dz, dz) is None  # at the dead zone: still centred
+    assert teleop.gamepad_action(-0.9, 0.0, 0.0) == 4  # left stick left: swing left
+    assert teleop.gamepad_action(0.9, 0.0, 0.0) == 5
+    assert teleop.gamepad_action(0.0, -0.9, 0.0) == 0  # left stick forward (GLFW y < 0): boom up
+    assert teleop.gamepad_action(0.0, 0.9, 0.0) == 1
+    assert teleop.gamepad_action(0.0, 0.0, -0.9) == 3  # right stick forward: stick out
+    assert teleop.gamepad_action(0.0, 0.0, 0.9) == 2
+    # The strongest deflection wins, one action per decision.
+    assert teleop.gamepad_action(0.5, -0.7, 0.6) == 0
+    assert teleop.gamepad_action(-0.8, 0.7, -0.79) == 4
+    assert teleop.gamepad_action(0.3, 0.1, 0.35, dead_zone=0.32) == 2
+    assert teleop.gamepad_action(0.3, 0.0, 0.0, dead_zone=0.32) is None
+    assert teleop.gamepad_action(float("nan"), 0.0, 0.6) == 2  # a broken axis counts as centred
+    for bad in (-0.1, 1.0, float("nan")):
+        with pytest.raises(ValueError, match="dead zone"):
+            teleop.gamepad_action(0.0, 0.0, 0.0, dead_zone=bad)
+    text = teleop.gamepad_help()
+    for name in ACTIONS[:-1]:
+        assert name in text
+
+
+def test_stick_latches_changes_and_keys_win_meanwhile(env, scenario):
+    rec = teleop.TeleopRecorder(env, scenario)
+    rec.stick(None)  # no pad, or a centred one: nothing changes
+    assert rec.held is None
+    rec.stick(5)
+    assert (rec.held, rec.held_by) == (5, "gamepad")
+    rec.press(ord("Q"))  # a key while the stick stays pushed: the key is held
+    rec.stick(5)
+    assert (rec.held, rec.held_by) == (2, "keyboard")
+    rec.stick(None)  # the stick springs back to the centre: no-op
+    assert rec.held == NOOP
+    rec.stick(0)
+    allowed = bool(np.asarray(rec.state.mask)[0])
+    assert rec.tick() == (0 if allowed else NOOP)
+    with pytest.raises(ValueError, match="gamepad action"):
+        rec.stick(7)
+
+
+def test_overlay_shows_action_decisions_time_clearance_and_outcome(env, scenario):
+    rec = teleop.TeleopRecorder(env, scenario)
+    left, right = teleop_window.overlay_text(rec, countdown_s=3.24)
+    rows = dict(zip(left.splitlines(), right.splitlines(), strict=True))
+    assert rows["Control starts in"].startswith("3.2 s")
+    assert rows["Held action"] == "none (no-op)"
+    assert rows["Decision"] == f"0 / {env.config.max_decisions}"
+    assert rows["Time left"] == f"{env.config.max_decisions * env.config.decision_dt:.1f} s"
+    clear = rec.clearances()
+    nearest = int(np.argmin(clear[:2]))
+    name = ("rock", "rover")[nearest]
+    assert rows["Nearest obstacle"] == f"{name} {clear[nearest]:.2f} m"
+    np.testing.assert_allclose(np.asarray(rec.state.min_clearance), clear[:2].min(), atol=1e-5)
+    rec.press(ord("D"))
+    for _ in range(3):
+        rec.tick()
+    left, right = teleop_window.overlay_text(rec, gamepad="Pad 1")
+    rows = dict(zip(left.splitlines(), right.splitlines(), strict=True))
+    assert "Control starts in" not in rows
+    assert rows["Held action"] == "swing right  [D / Right]"
+    assert rows["Decision"] == f"3 / {env.config.max_decisions}"
+    assert rows["Time left"] == f"{(env.config.max_decisions - 3) * env.config.decision_dt:.1f} s"
+    assert rows["Gamepad"] == "Pad 1"
+    assert teleop_window.outcome_text(rec) == "" and rec.outcome is None
+    while not rec.done:
+        rec.tick()
+    assert rec.outcome in ("success", "collision", "timeout")
+    banner = teleop_window.outcome_text(rec)
+    assert banner.lower().startswith(rec.outcome)
+    hit = rec.state.replace(
+        done=np.bool_(True),
+        success=np.bool_(False),
+        collided=np.bool_(True),
+        collided_with=np.array([False, True, False, False]),
+    )
+    rec.state = hit
+    assert teleop_window.outcome_text(rec) == "COLLISION with rover"
+
+
+def test_window_help_lists_every_binding():
+    keys, meanings = teleop_window.help_text()
+    for label, _ in teleop.KEYMAP.values():
+        assert label in keys
+    assert "gamepad" in keys and "mouse" in keys
+    assert len(keys.splitlines()) == len(meanings.splitlines())
+    # The one-row version shown during control names every key too.
+    title, row = teleop_window.help_text(compact=True)
+    assert title == "Keys" and "\n" not in row
+    for label, _ in teleop.KEYMAP.values():
+        assert label in row
