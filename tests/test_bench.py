@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from excavator_jax import cli, policies
+from excavator_jax import commands, policies
 from excavator_jax.cli import main
 from experiments import bench, native_peer
 
@@ -113,7 +113,7 @@ def test_bench_bad_output_path_is_one_line(tmp_path, capsys):
 
 
 def test_bench_needs_the_source_checkout(tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(cli, "__file__", str(tmp_path / "excavator_jax" / "cli.py"))
+    monkeypatch.setattr(commands, "__file__", str(tmp_path / "excavator_jax" / "commands.py"))
     assert main(["bench", "--quick", "--out", str(tmp_path / "B.json")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "experiments/bench.py" in err

@@ -87,7 +87,12 @@ def test_the_cycle_finder_finds_a_cycle():
 
 def test_the_registry_and_the_applications_are_imported_by_nothing_below_them():
     graph = import_graph()
-    tops = {"excavator_jax.policies", "excavator_jax.cli", "excavator_jax.reproduce"}
+    tops = {
+        "excavator_jax.policies",
+        "excavator_jax.cli",
+        "excavator_jax.commands",
+        "excavator_jax.reproduce",
+    }
     importers = {name for name, deps in graph.items() if deps & {"excavator_jax.policies"}}
     assert importers <= tops, importers
 
