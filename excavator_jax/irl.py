@@ -91,10 +91,18 @@ def stack_thetas(thetas, num_modules: int) -> Theta:
       InputError: a θ outside its domain or of the wrong shape, naming which one.
     """
     if isinstance(thetas, (list, tuple)):
-        batch = [stack_thetas(t, num_modules) for t in thetas]
-        if not batch:
-            raise InputError("theta: an empty list of parameters")
-        return jax.tree.map(lambda *xs: jnp.concatenate(xs), *batch)
+        if not thetas or not all(isinstance(t, dict) for t in thetas):
+            raise InputError("theta: expected a non-empty list of dicts with r, gamma, eta")
+        missing = {k for t in thetas for k in ("r", "gamma", "eta") if k not in t}
+        if missing:
+            raise InputError(f"theta is missing {sorted(missing)}; expected keys r, gamma, eta")
+        try:
+            thetas = {
+                k: np.stack([np.asarray(t[k], np.float64) for t in thetas])
+                for k in ("r", "gamma", "eta")
+            }
+        except ValueError:
+            raise InputError("theta: the θ of the list have different shapes") from None
     if not isinstance(thetas, dict):
         raise InputError(f"theta: expected a dict with r, gamma, eta, got {type(thetas).__name__}")
     missing = [k for k in ("r", "gamma", "eta") if k not in thetas]

@@ -289,7 +289,7 @@ class TeleopRecorder:
         """The recorded episode as a one-episode ``Demos``, padded to ``max_decisions``.
 
         Padding repeats the final (frozen) state's joint angles, observation and mask with
-        action 6, as a policy's rollout does.
+        action NOOP, as a policy's rollout does.
 
         Raises:
           InputError: no decision was taken yet.

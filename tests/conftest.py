@@ -17,7 +17,11 @@ jax.devices()
 
 @pytest.fixture(scope="session")
 def env():
-    return ex.make_env()
+    """The process's default environment: the one the in-process command line uses, so that the
+    tests and the command line share compiled rollouts."""
+    from excavator_jax.env import default_env
+
+    return default_env()
 
 
 @pytest.fixture(scope="session")

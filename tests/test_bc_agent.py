@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 
+import excavator_jax as ex
 from excavator_jax import bc, demos, evaluation, policies
 
 
@@ -22,7 +23,14 @@ def test_bc_from_demos_acts_within_the_mask(env, scenarios, tmp_path):
     chosen = np.take_along_axis(again.masks, again.actions[..., None], -1)[..., 0]
     assert np.all(chosen[again.valid])
     summary, _ = evaluation.evaluate(policy, scenarios[4:6], 1, env=env, progress=False)
-    assert summary["n_episodes"] == 2
+    assert summary["n_episodes"] == 2 and summary["decoding"] == "greedy"
+    # Sampled, the same network picks other actions than its argmax somewhere.
+    sampler = policies.policy_from_spec(f"bc:{tmp_path / 'bc'}", env, decoding="sample")
+    assert sampler.decoding == "sample" and sampler.act_fn != policy.act_fn
+    sampled = demos.collect_demos(sampler, scenarios[4:6], 1, env=env, progress=False)
+    assert not np.array_equal(sampled.actions, again.actions)
+    chosen = np.take_along_axis(sampled.masks, sampled.actions[..., None], -1)[..., 0]
+    assert np.all(chosen[sampled.valid])
 
 
 def test_cli_train_bc(env, scenarios, tmp_path, capsys):
@@ -38,6 +46,16 @@ def test_cli_train_bc(env, scenarios, tmp_path, capsys):
     grid = json.loads(open(tmp_path / "bc" / "grid.json").read())
     assert set(grid) == {"best", "table"}
     assert policies.policy_from_spec(f"bc:{out}", env).name == "bc"
+    s, e = str(tmp_path / "s.npz"), str(tmp_path / "e.json")
+    ex.save_scenarios(s, scenarios[:2])
+    argv = ["evaluate", "--policy", f"bc:{out}", "--scenarios", s, "--out", e]
+    assert main([*argv, "--decoding", "sample"]) == 0
+    assert json.loads(open(e).read())["decoding"] == "sample"
+    assert main(argv) == 0
+    assert json.loads(open(e).read())["decoding"] == "greedy"  # BC's own default
+    capsys.readouterr()
+    assert main([*argv, "--decoding", "softmax"]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
     assert (
         main(["train-bc", "--demos", str(tmp_path / "absent.npz"), "--out", str(tmp_path / "b2")])
         == 2

@@ -66,6 +66,24 @@ def test_features_of_demos_shapes_in_one_call(env, small_demos):
     np.testing.assert_array_equal(fd.valid, small_demos.valid)
 
 
+def test_features_of_demos_equal_the_lookahead_at_sampled_timesteps(env, small_demos):
+    """Each (episode, timestep) row of the dataset is the lookahead of that recorded state."""
+    fd = features.features_of_demos(small_demos, env)
+    config = LookaheadConfig(kinematics="mjx")  # what features_of_demos uses
+    one = jax.jit(lambda q, s, t: features.lookahead(env, q, s, t, config))
+    rng = np.random.default_rng(4)
+    episode, step = np.nonzero(small_demos.valid)
+    for i in rng.choice(episode.size, size=6, replace=False):
+        e, t = int(episode[i]), int(step[i])
+        spatial, temporal = one(
+            jnp.asarray(small_demos.qpos[e, t]), small_demos.scenarios[e], jnp.int32(t)
+        )
+        np.testing.assert_allclose(fd.spatial[e, t], spatial, atol=1e-5, err_msg=f"{e}, {t}")
+        np.testing.assert_allclose(fd.temporal[e, t], temporal, atol=1e-5, err_msg=f"{e}, {t}")
+    # Padding rows stay zero.
+    assert not np.any(fd.spatial[~small_demos.valid]) and not np.any(fd.temporal[~fd.valid])
+
+
 def test_scene_gradient_matches_finite_differences(env, small_demos):
 
     from excavator_jax.modules import Module

@@ -302,8 +302,8 @@ def train_bc(obs, actions, mask, episode_ids, config: BCConfig = BCConfig()):
 
     Args:
       obs: ``(N, D)`` float observations (finite).
-      actions: ``(N,)`` int demonstrated actions in ``0 .. 6``.
-      mask: ``(N, 7)`` bool allowed actions (the demonstrated action allowed).
+      actions: ``(N,)`` int demonstrated actions in ``0 .. NUM_ACTIONS - 1``.
+      mask: ``(N, NUM_ACTIONS)`` bool allowed actions (the demonstrated action allowed).
       episode_ids: ``(N,)`` int episode of each timestep (at least 2 distinct).
       config: Hyperparameters.
 

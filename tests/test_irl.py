@@ -1,0 +1,90 @@
+"""The IRL agent with θ as data: one compiled rollout for every θ, and for a batch of θ."""
+
+import jax
+import numpy as np
+import pytest
+
+import excavator_jax as ex
+from excavator_jax import evaluation, irl, rollout
+
+THETA = {"r": [0.2, 0.8], "gamma": [0.8, 0.96], "eta": 0.02}
+
+
+@pytest.fixture(scope="module")
+def episodes():
+    return ex.sample_scenarios(6, seed=21)
+
+
+class _Compiles:
+    """Counts XLA compilations (``jax.monitoring``'s backend-compile events) while active."""
+
+    def __init__(self):
+        self.count = 0
+        self.active = False
+        jax.monitoring.register_event_duration_secs_listener(self._listen)
+
+    def _listen(self, event, duration, **kwargs):
+        if self.active and event.endswith("backend_compile_duration"):
+            self.count += 1
+
+
+@pytest.fixture(scope="module")
+def compiles():
+    return _Compiles()
+
+
+def test_five_thetas_compile_the_rollout_once(env, episodes, compiles):
+    run = lambda theta: evaluation.evaluate(
+        irl.irl_policy(env, theta), episodes, 3, env=env, progress=False
+    )
+    first, _ = run(THETA)
+    programs = rollout.run_pool._cache_size()
+    compiles.active = True
+    rates = [run(dict(THETA, eta=eta))[0]["success_rate"] for eta in (0.01, 0.03, 0.05, 0.2)]
+    compiles.active = False
+    assert compiles.count == 0
+    assert rollout.run_pool._cache_size() == programs
+    assert first["decoding"] == "sample"
+    assert len(set([first["success_rate"], *rates])) > 1  # θ does change the agent
+
+
+def test_a_batch_of_thetas_equals_one_theta_at_a_time(env, episodes, compiles):
+    draws = {
+        "r": np.array([[0.2, 0.8], [0.5, 0.5], [0.05, 0.95]]),
+        "gamma": np.array([[0.8, 0.96], [0.6, 0.9], [0.9, 0.98]]),
+        "eta": np.array([0.02, 0.05, 0.01]),
+    }
+    programs = rollout.run_pool._cache_size()
+    summary, results, draw = evaluation.evaluate_draws(env, draws, episodes, 3, progress=False)
+    assert rollout.run_pool._cache_size() == programs  # the same program as one θ
+    assert summary["n_episodes"] == 18 and summary["draws"]["n"] == 3
+    np.testing.assert_array_equal(draw, np.tile([0, 1, 2], 6))
+    rates = []
+    for k in range(3):
+        theta = {name: value[k] for name, value in draws.items()}
+        _, alone = evaluation.evaluate(
+            irl.irl_policy(env, theta), episodes, 3, env=env, progress=False
+        )
+        np.testing.assert_array_equal(results.success[draw == k], alone.success)
+        np.testing.assert_array_equal(results.decisions[draw == k], alone.decisions)
+        rates.append(alone.success.mean())
+    assert summary["draws"]["success_rate"]["mean"] == pytest.approx(np.mean(rates), abs=1e-4)
+
+
+def test_a_batch_cycles_over_the_episodes(env, episodes):
+    """Episode ``i`` of a plain evaluation acts with ``θ[i % K]``."""
+    batch = irl.stack_thetas([THETA, dict(THETA, eta=0.5)], 2)
+    _, mixed = evaluation.evaluate(irl.irl_policy(env, batch), episodes, 3, env=env, progress=False)
+    _, cold = evaluation.evaluate(
+        irl.irl_policy(env, dict(THETA, eta=0.5)), episodes, 3, env=env, progress=False
+    )
+    np.testing.assert_array_equal(mixed.decisions[1::2], cold.decisions[1::2])
+
+
+def test_theta_outside_its_domain_names_which(env):
+    with pytest.raises(ex.InputError, match="theta 1: .*gamma"):
+        irl.irl_policy(env, [THETA, dict(THETA, gamma=[0.5, 1.5])])
+    with pytest.raises(ex.InputError, match="leading sizes"):
+        irl.irl_policy(env, {"r": [[0.5, 0.5]], "gamma": [[0.5, 0.5]], "eta": [0.1, 0.2]})
+    with pytest.raises(ex.InputError, match="decoding"):
+        irl.irl_policy(env, THETA, decoding="argmax")
