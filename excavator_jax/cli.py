@@ -153,6 +153,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_seed, default=0)
     p.set_defaults(func=commands.cmd_reproduce)
 
+    p = sub.add_parser(
+        "study", help="test the paper's claims over seeds, decodings and masks, with verdicts"
+    )
+    p.add_argument("--out", default="study", help="output folder (default study/)")
+    p.add_argument("--quick", action="store_true", help="small sizes, same stages and outputs")
+    p.add_argument(
+        "--seeds", type=_positive_int, default=None, help="pipeline seeds (default 5; quick 2)"
+    )
+    p.add_argument("--seed", type=_seed, default=0, help="the first pipeline seed (default 0)")
+    p.add_argument(
+        "--episodes",
+        type=_positive_int,
+        default=None,
+        help="held-out LHS episodes every agent plays (default 1000; quick 24)",
+    )
+    p.add_argument(
+        "--mask",
+        default=None,
+        help="comma-separated mask variants to evaluate (default: all of oracle, no_rover, "
+        "no_obstacles, limits)",
+    )
+    p.set_defaults(func=commands.cmd_study)
+
     p = sub.add_parser("bench", help="time the library against native MuJoCo and NumPyro peers")
     p.add_argument("--out", default="bench.json", help="output .json (scaling plot beside it)")
     p.add_argument("--quick", action="store_true", help="tiny sizes, same stages and outputs")

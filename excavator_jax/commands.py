@@ -191,6 +191,27 @@ def cmd_reproduce(args) -> None:
     )
 
 
+def cmd_study(args) -> None:
+    from excavator_jax import fileio, study
+
+    fileio.check_writable_folder(args.out)
+    masks = None if args.mask is None else tuple(m.strip() for m in args.mask.split(","))
+    record = study.run_study(
+        args.out,
+        quick=args.quick,
+        seeds=args.seeds,
+        seed=args.seed,
+        episodes=args.episodes,
+        masks=masks,
+    )
+    held = sum(v["verdict"] == "holds" for v in record["verdicts"])
+    print(
+        f"{len(record['verdicts'])} verdicts ({held} hold) over {record['protocol']['seeds']} "
+        f"seeds; wrote {args.out}/study.json and {args.out}/study.md "
+        f"({record['timing_s']['this_run']:.0f} s)"
+    )
+
+
 def _load_bench():
     """``experiments/bench.py`` of the repository this package was installed from (editable)."""
     import importlib

@@ -162,6 +162,13 @@ def save_demos(path: str, demos: Demos) -> None:
         np.savez(f, **arrays)
 
 
+def select_demos(demos: Demos, episodes) -> Demos:
+    """The episodes ``episodes`` (indices or a boolean mask) of a demonstration set."""
+    index = np.arange(len(demos))[np.asarray(episodes)]
+    fields = {name: np.asarray(getattr(demos, name))[index] for name in _ARRAYS}
+    return Demos(scenarios=demos.scenarios[index], meta=dict(demos.meta), **fields)
+
+
 def concat_demos(*sets: Demos) -> Demos:
     """Join demonstration sets episode-wise (the first set's metadata is kept)."""
     scen = jax.tree.map(lambda *xs: np.concatenate(xs), *[d.scenarios for d in sets])
@@ -285,5 +292,6 @@ __all__ = [
     "pool_slots",
     "run_chunks",
     "save_demos",
+    "select_demos",
     "validate_demos",
 ]

@@ -25,6 +25,7 @@ import os
 import time
 from typing import Any, NamedTuple
 
+import jax
 import numpy as np
 from tqdm.auto import tqdm
 
@@ -147,6 +148,14 @@ class _Checkpoint:
             np.savez(f, **arrays)
 
 
+def _tree_digest(*trees) -> str:
+    """SHA-256 of every array leaf (a policy's weights and contexts), for resume stamps."""
+    digest = hashlib.sha256()
+    for leaf in jax.tree.leaves(trees):
+        digest.update(np.ascontiguousarray(np.asarray(leaf)).tobytes())
+    return digest.hexdigest()
+
+
 def _mask_stamp(env: Env, mask) -> str | list:
     """The mask variant of a run as it goes into stamps and summaries: a name, or a digest."""
     if mask is None:
@@ -202,6 +211,7 @@ def rollout_episodes(
         run = {
             "policy": policy.name,
             "decoding": policy.decoding,
+            "policy_data": _tree_digest(policy.params, policy.contexts),
             "mask": _mask_stamp(env, mask),
             "seed": int(seed),
             "episodes": runner.n,

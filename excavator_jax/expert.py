@@ -41,7 +41,7 @@ from excavator_jax import collision
 from excavator_jax.demos import Demos, collect_demos
 from excavator_jax.env import NOOP, NUM_ACTIONS, Env, State, hold_action
 from excavator_jax.errors import InputError
-from excavator_jax.policy import Policy, check_decoding
+from excavator_jax.policy import Policy, greedy_flags
 from excavator_jax.scene import arm_points
 
 
@@ -284,17 +284,17 @@ def plan_cost_fn(env: Env, config: ExpertConfig = ExpertConfig()):
     return cost
 
 
-def expert_act_fn(env: Env, config: ExpertConfig = ExpertConfig(), decoding: str = "sample"):
+def expert_act_fn(env: Env, config: ExpertConfig = ExpertConfig()):
     """Build ``act(style, carry, state, key) -> (action, carry)``, the style an argument.
 
     The style is an argument, so one compiled function serves many styles (pass
-    ``ExpertStyle`` with array fields, or vmap over them). ``decoding="sample"`` (the default)
-    draws the first action from the Boltzmann choice over the allowed ones; ``"greedy"`` takes
-    the cheapest.
+    ``ExpertStyle`` with array fields, or vmap over them). The first action is drawn from the
+    Boltzmann choice over the allowed ones, or, where the traced ``greedy`` holds, is the
+    cheapest.
     """
     cost_fn = plan_cost_fn(env, config)
 
-    def act(style: ExpertStyle, carry: ExpertCarry, state: State, key: jax.Array):
+    def act(style: ExpertStyle, carry: ExpertCarry, state: State, key: jax.Array, greedy=False):
         k_plans, k_choice = jax.random.split(key)
         plans = candidate_plans(carry, k_plans, config)
         costs = cost_fn(style, plans, carry.last_action, state)
@@ -309,10 +309,8 @@ def expert_act_fn(env: Env, config: ExpertConfig = ExpertConfig(), decoding: str
         temperature = style.temperature / style.aggressiveness
         shifted = best_cost - jnp.min(jnp.where(feasible, best_cost, jnp.inf))
         logits = jnp.where(feasible, -shifted / temperature, -jnp.inf)
-        if decoding == "greedy":
-            drawn = jnp.argmax(logits).astype(jnp.int32)
-        else:
-            drawn = jax.random.categorical(k_choice, logits).astype(jnp.int32)
+        drawn = jax.random.categorical(k_choice, logits)
+        drawn = jnp.where(greedy, jnp.argmax(logits), drawn).astype(jnp.int32)
         action = jnp.where(jnp.any(feasible), drawn, NOOP).astype(jnp.int32)
         noop_plan = jnp.full((config.horizon,), NOOP, jnp.int32)
         plan = jnp.where(jnp.any(feasible), plans[best_plan[action]], noop_plan)
@@ -332,33 +330,35 @@ def expert_init(state: State, key: jax.Array, config: ExpertConfig = ExpertConfi
 
 @dataclasses.dataclass(frozen=True)
 class ExpertInit:
-    """``init_fn`` of the expert: ``(params, state, key, style) -> (style, ExpertCarry)``."""
+    """``init_fn`` of the expert: ``(params, state, key, context) -> (context, ExpertCarry)``.
+
+    The context is the episode's ``{"style": ExpertStyle, "greedy": bool}``.
+    """
 
     config: ExpertConfig
 
-    def __call__(self, params, state: State, key: jax.Array, style: ExpertStyle):
+    def __call__(self, params, state: State, key: jax.Array, context):
         del params
-        return style, expert_init(state, key, self.config)
+        return context, expert_init(state, key, self.config)
 
 
 @dataclasses.dataclass(frozen=True)
 class ExpertAct:
     """``act_fn`` of the expert: ``(params, (style, carry), state, key) -> (action, carry)``.
 
-    A frozen dataclass, so that experts of the same environment, planner and decoding share one
-    compiled rollout whatever their styles (the style travels in the carry).
+    A frozen dataclass, so that experts of the same environment and planner share one compiled
+    rollout whatever their styles and decodings (both travel in the carry).
     """
 
     env: Env
     config: ExpertConfig
-    decoding: str
 
     def __call__(self, params, carry, state: State, key: jax.Array):
         del params
-        style, inner = carry
-        act = expert_act_fn(self.env, self.config, self.decoding)
-        action, inner = act(style, inner, state, key)
-        return action, (style, inner)
+        context, inner = carry
+        act = expert_act_fn(self.env, self.config)
+        action, inner = act(context["style"], inner, state, key, context["greedy"])
+        return action, (context, inner)
 
 
 def styled_expert_policy(
@@ -367,6 +367,7 @@ def styled_expert_policy(
     config: ExpertConfig = ExpertConfig(),
     *,
     decoding: str = "sample",
+    episode_greedy=None,
 ) -> Policy:
     """Several demonstrators at once: episode ``i`` is planned with ``styles[i % len(styles)]``.
 
@@ -374,16 +375,17 @@ def styled_expert_policy(
     carry), and every list of styles: demonstrations from three styles and an evaluation of the
     default expert (``styles=[ExpertStyle()]``) share one compiled rollout.
     """
-    decoding = check_decoding(decoding)
     stacked = jax.tree.map(
         lambda *xs: jnp.stack([jnp.asarray(x, jnp.float32) for x in xs]), *styles
     )
+    # One flag per style: episode i takes both of index i % K.
+    flags, label = greedy_flags(decoding, len(styles), episode_greedy)
     return Policy(
         "expert",
         ExpertInit(config),
-        ExpertAct(env, config, decoding),
-        contexts=stacked,
-        decoding=decoding,
+        ExpertAct(env, config),
+        contexts={"style": stacked, "greedy": flags},
+        decoding=label,
     )
 
 
@@ -411,14 +413,18 @@ def collect_expert_demos(
     config: ExpertConfig = ExpertConfig(),
     decoding: str = "sample",
     mask: str | None = None,
+    episode_greedy=None,
 ) -> Demos:
     """Expert demonstrations from ``styles`` distinct demonstrators across the scenarios.
 
     Episode ``i`` is demonstrated by style ``i % styles``; the demos' ``styles`` field and
     metadata (``meta["styles"]``: the style parameters) say which style made each episode.
+    ``decoding`` and ``episode_greedy`` are those of ``styled_expert_policy``.
     """
     chosen = expert_styles(styles, seed)
-    policy = styled_expert_policy(env, chosen, config, decoding=decoding)
+    policy = styled_expert_policy(
+        env, chosen, config, decoding=decoding, episode_greedy=episode_greedy
+    )
     meta = {
         "policy": f"expert --styles {styles}",
         "styles": [{k: float(v) for k, v in dataclasses.asdict(s).items()} for s in chosen],

@@ -7,9 +7,9 @@ sampling.
 
 θ = ``{"r": (N,), "gamma": (N,), "eta": ()}`` is not part of the program: it is the policy's
 per-episode *context*, a traced argument of the compiled rollout. One compiled rollout serves
-every θ of the same modules, lookahead and decoding, and a batch of θ (every leaf with a leading
-axis ``K``: posterior draws, ablations, a calibration study) runs in one call, episode ``i``
-acting with ``θ[i % K]``.
+every θ of the same modules and lookahead, and a batch of θ (every leaf with a leading axis
+``K``: posterior draws, ablations, a calibration study) runs in one call, episode ``i`` acting
+with ``θ[i % K]``. The decoding is data too: each θ carries a ``greedy`` flag.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from excavator_jax.errors import InputError
 from excavator_jax.features import LookaheadConfig, lookahead
 from excavator_jax.likelihood import pair_distances, pair_owners, q_values, validate_params
 from excavator_jax.modules import Module, default_modules
-from excavator_jax.policy import Policy, check_decoding, decode
+from excavator_jax.policy import Policy, carry_context, decode, greedy_flags
 
 __all__ = ["IRLAct", "action_values", "carry_context", "irl_policy", "stack_thetas"]
 
@@ -51,24 +51,18 @@ def action_values(
     return q_values(theta["r"], jnp.log(theta["gamma"]), dist, pair_owners(modules), unit)
 
 
-def carry_context(params, state: State, key: jax.Array, context):
-    """``init_fn`` of an agent whose carry is its episode's context (here: θ)."""
-    del params, state, key
-    return context
-
-
 @dataclasses.dataclass(frozen=True)
 class IRLAct:
     """``act_fn`` of the IRL agent: ``(params, theta, state, key) -> (action, theta)``.
 
-    A frozen dataclass, so that two agents of the same environment, modules, lookahead and
-    decoding compare equal and share one compiled rollout; θ is the carry.
+    A frozen dataclass, so that two agents of the same environment, modules and lookahead
+    compare equal and share one compiled rollout, whatever their θ and decoding; the carry is
+    the episode's θ with its ``greedy`` flag.
     """
 
     env: Env
     modules: tuple[Module, ...]
     lookahead: LookaheadConfig
-    decoding: str
 
     def __call__(self, params, theta: Theta, state: State, key: jax.Array):
         del params
@@ -76,7 +70,7 @@ class IRLAct:
             self.env, state.data.qpos, state.scenario, state.t, self.lookahead
         )
         logits = action_values(theta, spatial, temporal, self.modules) / theta["eta"]
-        return decode(self.decoding, key, logits, state.mask), theta
+        return decode(key, logits, state.mask, theta["greedy"]), theta
 
 
 def stack_thetas(thetas, num_modules: int) -> Theta:
@@ -139,6 +133,7 @@ def irl_policy(
     greedy: bool = False,
     decoding: str | None = None,
     lookahead_config: LookaheadConfig | None = None,
+    episode_greedy=None,
 ) -> Policy:
     """The modular-IRL agent: lookahead features of the state, then ``Q / eta`` decoded.
 
@@ -151,9 +146,12 @@ def irl_policy(
       decoding: ``"sample"`` (the default: a draw from ``softmax(Q / eta)``) or ``"greedy"``
         (``argmax Q``).
       lookahead_config: ``features.LookaheadConfig`` (closed-form kinematics by default).
+      episode_greedy: instead of ``decoding``, ``(K,)`` bool, one per θ of the batch: which θ
+        decode greedily (a study of both decodings in one call).
     """
     modules = tuple(default_modules() if modules is None else modules)
-    decoding = check_decoding(decoding or ("greedy" if greedy else "sample"))
-    act = IRLAct(env, modules, lookahead_config or LookaheadConfig(), decoding)
+    act = IRLAct(env, modules, lookahead_config or LookaheadConfig())
     thetas = stack_thetas(params, len(modules))
-    return Policy("irl", carry_context, act, contexts=thetas, decoding=decoding)
+    decoding = decoding or ("greedy" if greedy else "sample")
+    flags, label = greedy_flags(decoding, thetas["eta"].shape[0], episode_greedy)
+    return Policy("irl", carry_context, act, contexts=dict(thetas, greedy=flags), decoding=label)

@@ -99,7 +99,7 @@ def policy_from_spec(
         if not os.path.isdir(arg):
             raise InputError(f"policy {spec!r}: no such checkpoint folder {arg!r}")
         try:
-            return bc.bc_policy(arg, decoding=decoding)
+            return bc.bc_policy(arg, decoding=decoding, env=env)
         except InputError as err:
             raise InputError(f"policy {spec!r}: {err}") from None
     raise InputError(f"policy: unknown spec {spec!r}; expected {SPEC_HELP}")

@@ -20,7 +20,10 @@ same settings share one compiled rollout.
 
 Every policy sees the same action mask, the environment's (``env.action_mask(state)``).
 Policies that choose by a score decode it with :func:`decode`: ``"greedy"`` takes the best
-allowed action, ``"sample"`` draws from the softmax over the allowed actions.
+allowed action, ``"sample"`` draws from the softmax over the allowed actions. The decoding is
+data too: each episode's context carries a bool ``greedy`` (:func:`greedy_flags`), so both
+decodings of an agent run one compiled program, and one call may mix them
+(``decoding="per_episode"``, :data:`PER_EPISODE`: each episode its own flag).
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from excavator_jax.env import NUM_ACTIONS, State
 from excavator_jax.errors import InputError
@@ -37,9 +41,12 @@ from excavator_jax.likelihood import masked_logits
 
 __all__ = [
     "DECODINGS",
+    "PER_EPISODE",
     "Policy",
+    "carry_context",
     "check_decoding",
     "decode",
+    "greedy_flags",
     "masked_argmax",
     "masked_sample",
     "no_memory",
@@ -49,6 +56,9 @@ __all__ = [
 
 #: How a policy turns scores into an action: the best allowed one, or a draw from their softmax.
 DECODINGS: tuple[str, ...] = ("greedy", "sample")
+
+#: The decoding label of a policy whose episodes each have their own ``greedy`` flag.
+PER_EPISODE = "per_episode"
 
 
 class Policy(NamedTuple):
@@ -86,6 +96,25 @@ def check_decoding(decoding: str) -> str:
     return decoding
 
 
+def greedy_flags(decoding: str, count: int, episode_greedy=None) -> tuple[jax.Array, str]:
+    """The contexts' ``greedy`` flags of a policy with ``count`` contexts, and its decoding label.
+
+    Args:
+      decoding: ``"greedy"`` or ``"sample"``, for every episode.
+      count: ``K``, the policy's number of contexts.
+      episode_greedy: instead, one flag per context (``(K,)`` bool, or a bool for all).
+
+    Returns:
+      ``((K,) bool, label)``: the label is ``decoding``, or ``"per_episode"`` for mixed flags.
+    """
+    if episode_greedy is None:
+        decoding = check_decoding(decoding)
+        return jnp.full((count,), decoding == "greedy"), decoding
+    flags = np.broadcast_to(np.asarray(episode_greedy, bool), (count,))
+    label = PER_EPISODE if flags.any() and not flags.all() else DECODINGS[0 if flags.all() else 1]
+    return jnp.asarray(flags), label
+
+
 def masked_sample(key: jax.Array, logits: jax.Array, mask: jax.Array) -> jax.Array:
     """Sample an action from ``softmax(logits)`` restricted to ``mask``; int32 scalar."""
     return jax.random.categorical(key, masked_logits(logits, mask)).astype(jnp.int32)
@@ -96,17 +125,24 @@ def masked_argmax(logits: jax.Array, mask: jax.Array) -> jax.Array:
     return jnp.argmax(masked_logits(logits, mask)).astype(jnp.int32)
 
 
-def decode(decoding: str, key: jax.Array, logits: jax.Array, mask: jax.Array) -> jax.Array:
-    """The action ``decoding`` (static: ``"greedy"`` or ``"sample"``) picks from ``logits``."""
-    if decoding == "greedy":
-        return masked_argmax(logits, mask)
-    return masked_sample(key, logits, mask)
+def decode(key: jax.Array, logits: jax.Array, mask: jax.Array, greedy) -> jax.Array:
+    """The allowed action with the largest logit where ``greedy`` (a traced bool) holds, else a
+    draw from the softmax over the allowed actions; int32 scalar. The draw uses ``key`` either
+    way, so a greedy and a sampling episode of one call see the same random numbers."""
+    best = masked_argmax(logits, mask)
+    return jnp.where(greedy, best, masked_sample(key, logits, mask)).astype(jnp.int32)
 
 
 def no_memory(params, state: State, key: jax.Array, context) -> tuple:
     """``init_fn`` of a memoryless policy: the empty carry."""
     del params, state, key, context
     return ()
+
+
+def carry_context(params, state: State, key: jax.Array, context):
+    """``init_fn`` of an agent whose carry is its episode's context (θ, a decoding flag)."""
+    del params, state, key
+    return context
 
 
 def _uniform_act(params, carry, state: State, key: jax.Array):

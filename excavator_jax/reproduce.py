@@ -20,9 +20,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import platform
 import time
-from importlib import metadata
 from typing import Any
 
 import numpy as np
@@ -32,6 +30,7 @@ from excavator_jax import bc, evaluation, expert, fileio, inference, pipeline, p
 from excavator_jax import demos as demos_lib
 from excavator_jax.env import default_env
 from excavator_jax.scenarios import load_scenarios, paper_split, sample_scenarios, save_scenarios
+from excavator_jax.stages import Stages, remove, timed, versions
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,87 +62,6 @@ class ReproduceConfig:
         )
 
 
-def _versions() -> dict[str, str]:
-    out = {}
-    for pkg in (
-        "jax",
-        "jaxlib",
-        "mujoco",
-        "mujoco-mjx",
-        "blackjax",
-        "optax",
-        "flax",
-        "numpy",
-        "scipy",
-    ):
-        try:
-            out[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:
-            out[pkg] = "absent"
-    out["python"] = platform.python_version()
-    out["machine"] = f"{platform.machine()}, {os.cpu_count()} cores, {platform.system()}"
-    return out
-
-
-class _Stages:
-    """Stage bookkeeping: output paths under ``DIR/stages``, timings, and resume.
-
-    A stage's time is the seconds spent on it over every run that worked on it (kept in
-    ``stages/timing.json``), so a resumed run reports what its results cost, not only the time
-    the last run needed to pick them up.
-    """
-
-    def __init__(self, out_dir: str, args: dict):
-        self.dir = os.path.join(out_dir, "stages")
-        os.makedirs(self.dir, exist_ok=True)
-        stamp = os.path.join(self.dir, "args.json")
-        if os.path.exists(stamp):
-            with open(stamp) as f:
-                if json.load(f) != args:
-                    # Different arguments: the finished stages are not ours to reuse.
-                    for name in os.listdir(self.dir):
-                        _remove(os.path.join(self.dir, name))
-        fileio.write_json(stamp, args)
-        self.timing: dict[str, float] = {}
-        if os.path.exists(self.path("timing.json")):
-            with open(self.path("timing.json")) as f:
-                self.timing = json.load(f)
-
-    def add_time(self, name: str, seconds: float) -> None:
-        self.timing[name] = round(self.timing.get(name, 0.0) + seconds, 3)
-        fileio.write_json(self.path("timing.json"), self.timing)
-
-    def path(self, name: str) -> str:
-        return os.path.join(self.dir, name)
-
-    def done(self, name: str) -> bool:
-        return os.path.exists(self.path(name))
-
-
-def _remove(path: str) -> None:
-    if os.path.isdir(path):
-        for name in os.listdir(path):
-            _remove(os.path.join(path, name))
-        os.rmdir(path)
-    else:
-        os.remove(path)
-
-
-def _timed(stages: _Stages, name: str, bar: tqdm):
-    class _Timer:
-        def __enter__(self):
-            bar.set_postfix_str(name)
-            self.t = time.perf_counter()
-
-        def __exit__(self, *exc):
-            # Time spent on a stage counts even when the run dies in it (it is resumed).
-            stages.add_time(name, time.perf_counter() - self.t)
-            if exc[0] is None:
-                bar.update(1)
-
-    return _Timer()
-
-
 def _eval_json(stages, name, policy, scenarios, seed, env, config, trajectories=False):
     """Evaluate (resuming from finished chunks) into ``DIR/stages/eval_NAME.json`` and its CSV;
     with ``trajectories`` the joint paths go to ``traj_NAME.npz`` for the figures."""
@@ -170,7 +88,7 @@ def _eval_json(stages, name, policy, scenarios, seed, env, config, trajectories=
         summary["success"] = results.success.astype(int).tolist()
         summary["collided"] = results.collided.astype(int).tolist()
         evaluation.write_evaluation(path, summary, results)
-        _remove(partial)
+        remove(partial)
     with open(path) as f:
         return json.load(f)
 
@@ -187,12 +105,12 @@ def reproduce(
     os.makedirs(out_dir, exist_ok=True)
     fileio.check_writable(os.path.join(out_dir, "results.json"))
     args = {"quick": quick, "seed": seed, "config": dataclasses.asdict(config)}
-    stages = _Stages(out_dir, args)
+    stages = Stages(out_dir, args)
     env = default_env()
     start = time.perf_counter()
     bar = tqdm(total=8, desc="reproduce", disable=not progress, unit="stage")
 
-    with _timed(stages, "scenarios", bar):
+    with timed(stages, "scenarios", bar):
         if not stages.done("lhs.npz"):
             train, test = paper_split(seed)
             save_scenarios(stages.path("train.npz"), train)
@@ -202,7 +120,7 @@ def reproduce(
         test = load_scenarios(stages.path("eval.npz"))
         lhs = load_scenarios(stages.path("lhs.npz"))
 
-    with _timed(stages, "expert_demos", bar):
+    with timed(stages, "expert_demos", bar):
         if not stages.done("demos.npz"):
             recorded = expert.collect_expert_demos(
                 env, train, seed, styles=config.styles, chunk_size=config.chunk_size
@@ -210,7 +128,7 @@ def reproduce(
             demos_lib.save_demos(stages.path("demos.npz"), recorded)
         recorded = demos_lib.load_demos(stages.path("demos.npz"))
 
-    with _timed(stages, "fit", bar):
+    with timed(stages, "fit", bar):
         fit_path = stages.path("fit.json")
         if not os.path.exists(fit_path):
             result, record = pipeline.fit_demos(
@@ -228,7 +146,7 @@ def reproduce(
         with open(fit_path) as f:
             fit = json.load(f)
 
-    with _timed(stages, "bc", bar):
+    with timed(stages, "bc", bar):
         bc_dir = stages.path("bc")
         grid_path = stages.path("bc_grid.json")
         if not os.path.exists(grid_path):
@@ -246,13 +164,13 @@ def reproduce(
         "expert": expert.styled_expert_policy(env, [expert.ExpertStyle()]),
     }
 
-    with _timed(stages, "evaluate_paper", bar):
+    with timed(stages, "evaluate_paper", bar):
         paper = {
             name: _eval_json(stages, f"paper_{name}", p, test, seed, env, config, True)
             for name, p in agents.items()
         }
 
-    with _timed(stages, "evaluate_lhs", bar):
+    with timed(stages, "evaluate_lhs", bar):
         lhs_eval = {
             "irl": _eval_json(stages, "lhs_irl", irl, lhs, seed, env, config),
             "bc": _eval_json(stages, "lhs_bc", bc_agent, lhs, seed, env, config),
@@ -267,7 +185,7 @@ def reproduce(
             ),
         }
 
-    with _timed(stages, "figures", bar):
+    with timed(stages, "figures", bar):
         _figures(out_dir, stages, env, test, lhs, paper, lhs_eval)
 
     bar.close()
@@ -291,7 +209,7 @@ def reproduce(
         "fit": fit,
         "bc_grid": bc_grid,
         "timing_s": timing,
-        "versions": _versions(),
+        "versions": versions(),
     }
     fileio.write_json(os.path.join(out_dir, "results.json"), results)
     with fileio.atomic_open(os.path.join(out_dir, "report.md"), "w") as f:

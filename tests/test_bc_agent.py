@@ -26,7 +26,8 @@ def test_bc_from_demos_acts_within_the_mask(env, scenarios, tmp_path):
     assert summary["n_episodes"] == 2 and summary["decoding"] == "greedy"
     # Sampled, the same network picks other actions than its argmax somewhere.
     sampler = policies.policy_from_spec(f"bc:{tmp_path / 'bc'}", env, decoding="sample")
-    assert sampler.decoding == "sample" and sampler.act_fn != policy.act_fn
+    assert sampler.decoding == "sample" and sampler.act_fn == policy.act_fn  # one program
+    assert not bool(sampler.contexts["greedy"][0]) and bool(policy.contexts["greedy"][0])
     sampled = demos.collect_demos(sampler, scenarios[4:6], 1, env=env, progress=False)
     assert not np.array_equal(sampled.actions, again.actions)
     chosen = np.take_along_axis(sampled.masks, sampled.actions[..., None], -1)[..., 0]

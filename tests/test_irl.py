@@ -88,3 +88,18 @@ def test_theta_outside_its_domain_names_which(env):
         irl.irl_policy(env, {"r": [[0.5, 0.5]], "gamma": [[0.5, 0.5]], "eta": [0.1, 0.2]})
     with pytest.raises(ex.InputError, match="decoding"):
         irl.irl_policy(env, THETA, decoding="argmax")
+
+
+def test_decodings_are_data_too(env, episodes, compiles):
+    """Greedy and sampling agents share the program; a call mixing them equals separate calls."""
+    programs = rollout.run_pool._cache_size()
+    run = lambda policy: evaluation.evaluate(policy, episodes, 3, env=env, progress=False)[1]
+    greedy = run(irl.irl_policy(env, THETA, decoding="greedy"))
+    sample = run(irl.irl_policy(env, THETA))
+    mixed_policy = irl.irl_policy(env, [THETA, THETA], episode_greedy=[True, False])
+    assert mixed_policy.decoding == "per_episode"
+    mixed = run(mixed_policy)
+    assert rollout.run_pool._cache_size() == programs
+    np.testing.assert_array_equal(mixed.decisions[0::2], greedy.decisions[0::2])
+    np.testing.assert_array_equal(mixed.decisions[1::2], sample.decisions[1::2])
+    assert not np.array_equal(greedy.decisions, sample.decisions)

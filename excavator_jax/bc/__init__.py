@@ -10,8 +10,16 @@
 Every public name is importable from ``excavator_jax.bc`` as before the split.
 """
 
-from excavator_jax.bc.agent import BCAct, bc_action_fn, bc_greedy, bc_logits, bc_policy, bc_sample
-from excavator_jax.bc.checkpoint import load_bc, save_bc
+from excavator_jax.bc.agent import (
+    BCAct,
+    bc_action_fn,
+    bc_greedy,
+    bc_logits,
+    bc_policy,
+    bc_sample,
+    lookahead_inputs,
+)
+from excavator_jax.bc.checkpoint import INPUTS, bc_inputs, load_bc, save_bc
 from excavator_jax.bc.data import split_episodes
 from excavator_jax.bc.grid import (
     PAPER_GRID,
@@ -19,6 +27,7 @@ from excavator_jax.bc.grid import (
     BCGrid,
     GridResult,
     grid_search,
+    train_bc_features_from_demos,
     train_bc_from_demos,
 )
 from excavator_jax.bc.model import MLP, NUM_ACTIONS, ObsStat, dropout, masked_logits
@@ -26,6 +35,7 @@ from excavator_jax.bc.train import BCConfig, train_bc
 from excavator_jax.likelihood import MASKED_LOGIT
 
 __all__ = [
+    "INPUTS",
     "MASKED_LOGIT",
     "MLP",
     "NUM_ACTIONS",
@@ -37,6 +47,7 @@ __all__ = [
     "GridResult",
     "ObsStat",
     "bc_action_fn",
+    "bc_inputs",
     "bc_greedy",
     "bc_logits",
     "bc_policy",
@@ -44,9 +55,11 @@ __all__ = [
     "dropout",
     "grid_search",
     "load_bc",
+    "lookahead_inputs",
     "masked_logits",
     "save_bc",
     "split_episodes",
     "train_bc",
+    "train_bc_features_from_demos",
     "train_bc_from_demos",
 ]

@@ -7,15 +7,27 @@ import os
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import nnx
 
-from excavator_jax.bc.checkpoint import load_bc
+from excavator_jax import features
+from excavator_jax.bc.checkpoint import bc_inputs, load_bc
 from excavator_jax.bc.model import MLP, NUM_ACTIONS
-from excavator_jax.env import OBS_SIZE, State
+from excavator_jax.dataset import OBJECTS
+from excavator_jax.env import OBS_SIZE, Env, State, default_env
 from excavator_jax.errors import InputError
-from excavator_jax.policy import Policy, check_decoding, decode, no_memory
+from excavator_jax.features import LookaheadConfig
+from excavator_jax.policy import Policy, carry_context, decode, greedy_flags
 
-__all__ = ["BCAct", "bc_action_fn", "bc_greedy", "bc_logits", "bc_policy", "bc_sample"]
+__all__ = [
+    "BCAct",
+    "bc_action_fn",
+    "bc_greedy",
+    "bc_logits",
+    "bc_policy",
+    "bc_sample",
+    "lookahead_inputs",
+]
 
 
 def bc_logits(graphdef: nnx.GraphDef, state: nnx.State, obs: jax.Array, mask: jax.Array):
@@ -67,23 +79,48 @@ def bc_action_fn(model: MLP, *, sample: bool = False):
 
 
 #: A four-configuration grid for quick runs (same stages and outputs as the paper grid).
+def lookahead_inputs(spatial: jax.Array, temporal: jax.Array) -> jax.Array:
+    """The input vector of a ``bc_features`` network: every action's spatial and temporal
+    lookahead distances, ``(..., A, K)`` each, flattened to ``(..., 2 * A * K)``."""
+    both = jnp.stack([spatial, temporal], axis=-3)  # (..., 2, A, K)
+    return both.reshape(both.shape[:-3] + (-1,))
+
+
 @dataclasses.dataclass(frozen=True)
 class BCAct:
     """``act_fn`` of the BC agent: ``(weights, carry, state, key) -> (action, carry)``.
 
-    The network's graph definition and the decoding are static; its weights (the policy's
-    ``params``) are traced, so every checkpoint of one shape shares one compiled rollout.
+    The network's graph definition and what it reads are static; its weights (the policy's
+    ``params``) and each episode's ``greedy`` flag (its context) are traced, so every checkpoint
+    of one shape shares one compiled rollout under either decoding. With ``lookahead`` set the network reads the lookahead features of the state (the
+    IRL agent's inputs) instead of the observation.
     """
 
     graphdef: nnx.GraphDef
-    decoding: str
+    env: Env | None = None
+    lookahead: LookaheadConfig | None = None
 
     def __call__(self, weights, carry, state: State, key: jax.Array):
-        logits = bc_logits(self.graphdef, weights, state.obs, state.mask)
-        return decode(self.decoding, key, logits, state.mask), carry
+        if self.lookahead is None:
+            inputs = state.obs
+        else:
+            spatial, temporal = features.lookahead(
+                self.env, state.data.qpos, state.scenario, state.t, self.lookahead
+            )
+            inputs = lookahead_inputs(spatial, temporal)
+        logits = bc_logits(self.graphdef, weights, inputs, state.mask)
+        return decode(key, logits, state.mask, carry["greedy"]), carry
 
 
-def bc_policy(directory: str, *, greedy: bool | None = None, decoding: str | None = None):
+def bc_policy(
+    directory: str,
+    *,
+    greedy: bool | None = None,
+    decoding: str | None = None,
+    env: Env | None = None,
+    lookahead_config: LookaheadConfig | None = None,
+    episode_greedy=None,
+):
     """The BC agent of a checkpoint folder as a ``Policy``.
 
     Args:
@@ -91,16 +128,33 @@ def bc_policy(directory: str, *, greedy: bool | None = None, decoding: str | Non
       greedy: shorthand for ``decoding="greedy"`` (True) or ``"sample"`` (False).
       decoding: ``"greedy"`` (the default: argmax of the masked logits, the usual way to deploy
         behaviour cloning) or ``"sample"`` (a draw from their softmax).
+      env: the environment, for a network that reads lookahead features (the default one if
+        None).
+      lookahead_config: the lookahead such a network reads (closed-form kinematics by default).
+      episode_greedy: instead of ``decoding``, ``(K,)`` bool: episode ``i`` decodes greedily
+        when ``episode_greedy[i % K]``.
     """
     if decoding is None:
         decoding = "sample" if greedy is False else "greedy"
-    decoding = check_decoding(decoding)
+    count = 1 if episode_greedy is None else np.size(episode_greedy)
+    flags, label = greedy_flags(decoding, count, episode_greedy)
+    inputs = bc_inputs(directory)
     model, _ = load_bc(directory)
+    if inputs == "lookahead":
+        env = env or default_env()
+        lookahead_config = lookahead_config or LookaheadConfig()
+        expected, name = 2 * NUM_ACTIONS * len(OBJECTS), "lookahead"
+    else:
+        env, lookahead_config = None, None
+        expected, name = OBS_SIZE, "observation"
     shape = (int(model.obs_mean[...].shape[-1]), int(model.head.out_features))
-    if shape != (OBS_SIZE, NUM_ACTIONS):
+    if shape != (expected, NUM_ACTIONS):
         raise InputError(
-            f"{os.path.join(directory, 'config.json')}: a model of {shape[0]} observation "
-            f"features and {shape[1]} actions, expected {OBS_SIZE} and {NUM_ACTIONS}"
+            f"{os.path.join(directory, 'config.json')}: a model of {shape[0]} input features "
+            f"and {shape[1]} actions, expected {expected} {name} features and {NUM_ACTIONS}"
         )
     graphdef, weights = nnx.split(model)
-    return Policy("bc", no_memory, BCAct(graphdef, decoding), params=weights, decoding=decoding)
+    act = BCAct(graphdef, env, lookahead_config)
+    name = "bc_features" if inputs == "lookahead" else "bc"
+    contexts = {"greedy": flags}
+    return Policy(name, carry_context, act, params=weights, contexts=contexts, decoding=label)

@@ -15,10 +15,14 @@ from excavator_jax.bc.model import MLP
 from excavator_jax.bc.train import BCConfig
 from excavator_jax.errors import InputError
 
-__all__ = ["load_bc", "save_bc"]
+__all__ = ["INPUTS", "bc_inputs", "load_bc", "save_bc"]
 
 #: Checkpoint format version written to ``config.json``.
 _CHECKPOINT_VERSION: int = 1
+
+#: What a BC network reads: the observation (the paper's BC), or the IRL agent's lookahead
+#: features of every action (``bc_features``: the lookahead without a learned reward).
+INPUTS: tuple[str, ...] = ("obs", "lookahead")
 
 
 def _flat_arrays(model: MLP) -> dict[str, np.ndarray]:
@@ -28,15 +32,20 @@ def _flat_arrays(model: MLP) -> dict[str, np.ndarray]:
     }
 
 
-def save_bc(model: MLP, config: BCConfig, directory: str | os.PathLike) -> None:
-    """Write ``config.json`` (hyperparameters and input size) and ``params.npz`` (every variable,
-    parameters and observation statistics) into ``directory``, each atomically.
+def save_bc(
+    model: MLP, config: BCConfig, directory: str | os.PathLike, inputs: str = "obs"
+) -> None:
+    """Write ``config.json`` (hyperparameters, input kind and size) and ``params.npz`` (every
+    variable, parameters and input statistics) into ``directory``, each atomically.
 
     Args:
       model: A trained ``MLP``.
       config: The configuration it was trained with (``width`` and ``depth`` must match).
       directory: Created if missing.
+      inputs: what the network reads, one of :data:`INPUTS`.
     """
+    if inputs not in INPUTS:
+        raise InputError(f"inputs: expected one of {', '.join(INPUTS)}, got {inputs!r}")
     directory = os.fspath(directory)
     os.makedirs(directory, exist_ok=True)
     in_features = int(model.obs_mean[...].shape[-1])
@@ -46,6 +55,7 @@ def save_bc(model: MLP, config: BCConfig, directory: str | os.PathLike) -> None:
         "version": _CHECKPOINT_VERSION,
         "in_features": in_features,
         "num_actions": int(model.head.out_features),
+        "inputs": inputs,
         "config": dataclasses.asdict(config),
     }
     arrays = _flat_arrays(model)
@@ -136,3 +146,14 @@ def load_bc(directory: str | os.PathLike) -> tuple[MLP, BCConfig]:
         leaves.append(var.replace(jnp.asarray(value, var.dtype)))
     state = nnx.from_flat_state([(p, v) for (p, _), v in zip(flat, leaves)])
     return nnx.merge(graphdef, state), config
+
+
+def bc_inputs(directory: str | os.PathLike) -> str:
+    """What the checkpoint's network reads (:data:`INPUTS`; ``"obs"`` for checkpoints that
+    predate the field)."""
+    where = os.path.join(os.fspath(directory), "config.json")
+    meta = fileio.read_json(where, "BC checkpoint")
+    inputs = meta.get("inputs", "obs") if isinstance(meta, dict) else "obs"
+    if inputs not in INPUTS:
+        raise InputError(f"{where}: inputs: expected one of {', '.join(INPUTS)}, got {inputs!r}")
+    return inputs

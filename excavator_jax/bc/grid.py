@@ -29,6 +29,7 @@ __all__ = [
     "BCGrid",
     "GridResult",
     "grid_search",
+    "train_bc_features_from_demos",
     "train_bc_from_demos",
 ]
 
@@ -225,11 +226,18 @@ def _json_safe(x: Any) -> Any:
 
 
 def train_bc_from_demos(
-    demos, directory: str, grid: str = "paper", seed: int = 0, progress: bool = True
+    demos,
+    directory: str,
+    grid: str = "paper",
+    seed: int = 0,
+    progress: bool = True,
+    base: BCConfig | None = None,
 ) -> dict[str, Any]:
     """Grid-search (``"paper"``, ``"quick"`` or ``"none"``) and train BC on a demonstration set.
 
-    The chosen model is saved to ``directory`` (``load_bc`` / policy spec ``bc:DIR``).
+    The chosen model is saved to ``directory`` (``load_bc`` / policy spec ``bc:DIR``). ``base``
+    supplies what the grid does not vary (``BCConfig(seed=seed)`` by default); with
+    ``grid="none"`` it is the one configuration trained.
 
     Returns:
       ``{"best": ..., "table": [...]}``, JSON-ready.
@@ -244,8 +252,46 @@ def train_bc_from_demos(
         demos.masks[valid],
         episode_ids,
         grid=_GRIDS.get(grid, "none"),
-        base=BCConfig(seed=seed),
+        base=BCConfig(seed=seed) if base is None else base,
         progress=progress,
     )
     save_bc(result.model, result.config, directory)
+    return _json_safe({"best": result.best, "table": result.table})
+
+
+def train_bc_features_from_demos(
+    demos, dataset, directory: str, config: BCConfig, progress: bool = True
+) -> dict[str, Any]:
+    """``bc_features``: the BC network of ``config`` trained on the IRL agent's lookahead
+    features instead of the observation, saved to ``directory`` (policy spec ``bc:DIR``).
+
+    It separates "has a lookahead" from "learned a reward": the same inputs the IRL agent's
+    modules read, the same network and training as BC, no modular reward.
+
+    Args:
+      demos: the demonstration set (its episode structure).
+      dataset: ``features.features_of_demos(demos)``.
+      directory: the checkpoint folder.
+      config: the network and training settings (the study uses BC's grid choice).
+
+    Returns:
+      ``{"best": ..., "table": [...]}``, JSON-ready.
+    """
+    from excavator_jax.bc.agent import lookahead_inputs
+
+    valid = np.asarray(demos.valid)
+    episode_ids = np.broadcast_to(np.arange(valid.shape[0])[:, None], valid.shape)[valid]
+    inputs = np.asarray(
+        lookahead_inputs(jnp.asarray(dataset.spatial), jnp.asarray(dataset.temporal))
+    )
+    result = grid_search(
+        inputs[valid],
+        demos.actions[valid],
+        demos.masks[valid],
+        episode_ids,
+        grid="none",
+        base=config,
+        progress=progress,
+    )
+    save_bc(result.model, result.config, directory, inputs="lookahead")
     return _json_safe({"best": result.best, "table": result.table})

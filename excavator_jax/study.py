@@ -1,0 +1,429 @@
+"""``excavator-jax study``: the paper's claims tested over pipeline seeds, decodings and masks.
+
+For each of ``K`` pipeline seeds the study runs the whole pipeline afresh — its own 70-scenario
+paper split, expert demonstrations, NUTS fit, BC grid search and ``bc_features`` network — and
+then evaluates every agent on **one common held-out LHS set** (``DIR/heldout.npz``) under every
+decoding and every mask variant, with the same random key for episode ``i`` whoever plays it
+(common random numbers, so agents compare episode by episode):
+
+* ``irl``: the fitted θ (the posterior mean, as ``irl:fit.json`` gives it);
+* ``irl_posterior``: ``posterior_draws`` posterior draws, episode ``i`` acting with draw
+  ``i mod posterior_draws``;
+* ``irl_prior``: the prior's mean ``r`` and ``γ`` with the fitted ``η``;
+* ``irl_target_only`` / ``irl_obstacle_only``: all weight on one module, fitted ``γ`` and ``η``;
+* ``bc``: the paper's baseline, its grid search on the seed's demonstrations;
+* ``bc_features``: the same network (BC's chosen configuration) trained on the IRL agent's
+  lookahead features instead of the observation: a lookahead without a learned reward;
+* ``expert``: the demonstrator; it does not learn, so it runs once (on the first
+  ``expert_episodes`` held-out episodes), not per seed.
+
+All IRL agents of all seeds are one compiled program (θ is data, each run its own θ), and so
+are the mask variants (each run its own mask); BC and ``bc_features`` are one program each,
+their weights data. The data-efficiency sweep refits IRL and retrains BC (with the
+configuration BC's grid chose on all 40 demonstrations) on the first 5, 10 and 20 demonstrations
+of the first ``efficiency_seeds`` seeds, and evaluates them under ``efficiency_mask``.
+
+Every stage writes its output under ``DIR/stages`` and ``DIR/seeds/<k>``; a rerun with the same
+arguments resumes, and a per-seed number of ``study.json`` is what ``excavator-jax evaluate``
+gives on ``DIR/heldout.npz`` with that seed's fit or checkpoint, the recorded decoding, mask and
+``eval_seed``. ``study_report`` turns the record into ``study.md``, verdicts and figures.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from typing import Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from excavator_jax import (
+    bc,
+    demos,
+    evaluation,
+    expert,
+    fileio,
+    inference,
+    irl,
+    pipeline,
+    study_record,
+    study_report,
+)
+from excavator_jax.config import MASKS
+from excavator_jax.env import Env, default_env
+from excavator_jax.errors import InputError
+from excavator_jax.features import features_of_demos
+from excavator_jax.policy import DECODINGS
+from excavator_jax.rollout import episode_keys
+from excavator_jax.scenarios import load_scenarios, paper_split, sample_scenarios, save_scenarios
+from excavator_jax.stages import Stages, remove, timed, versions
+from excavator_jax.study_record import AGENTS
+
+__all__ = ["AGENTS", "IRL_AGENTS", "StudyConfig", "run_study", "study_thetas"]
+
+#: The agents that are the IRL agent with some θ: one compiled program for all of them.
+IRL_AGENTS = AGENTS[:5]
+
+#: The episode outcomes kept per (agent, decoding, mask, seed).
+_FIELDS = ("success", "collided", "timed_out", "path_length")
+
+
+@dataclasses.dataclass(frozen=True)
+class StudyConfig:
+    """Sizes of the study. ``quick()`` keeps every stage and output at small sizes.
+
+    Attributes:
+      seeds: independent pipeline seeds (``seed``, ``seed + 1``, ...).
+      episodes: held-out LHS episodes every agent plays.
+      expert_episodes: the first held-out episodes the expert plays (its planner costs about
+        30 times an IRL decision; it is evaluated once, not per seed).
+      train_episodes: demonstrations per seed (the first of the paper split's 40).
+      styles: expert demonstrator styles.
+      chains, warmup, samples: NUTS settings of every fit (η sampled).
+      posterior_draws: draws ``irl_posterior`` cycles over.
+      bc_grid: BC's grid search (``paper``: 81 configurations; ``quick``; ``none``).
+      efficiency_demos: demonstration counts of the data-efficiency sweep.
+      efficiency_seeds: how many seeds (the first ones) run the sweep.
+      efficiency_mask: the mask variant the sweep is evaluated under.
+      chunk_size, slots: evaluation chunks and parallel episodes.
+    """
+
+    seeds: int = 5
+    episodes: int = 1000
+    expert_episodes: int = 200
+    train_episodes: int = 40
+    styles: int = 3
+    chains: int = 4
+    warmup: int = 500
+    samples: int = 1000
+    posterior_draws: int = 32
+    bc_grid: str = "paper"
+    efficiency_demos: tuple[int, ...] = (5, 10, 20, 40)
+    efficiency_seeds: int = 2
+    efficiency_mask: str = "no_obstacles"
+    chunk_size: int = 1024
+    slots: int = 256
+
+    @staticmethod
+    def quick(seeds: int = 2) -> StudyConfig:
+        return StudyConfig(
+            seeds=seeds,
+            episodes=24,
+            expert_episodes=8,
+            train_episodes=8,
+            styles=2,
+            chains=2,
+            warmup=100,
+            samples=100,
+            posterior_draws=4,
+            bc_grid="none",
+            efficiency_demos=(4, 8),
+            efficiency_seeds=1,
+            chunk_size=128,
+            slots=64,
+        )
+
+
+def study_thetas(fit: dict, draws: dict, count: int) -> dict[str, dict]:
+    """θ of each IRL agent of one seed, from its fit record and draws.
+
+    Returns:
+      ``{agent: θ}`` for :data:`IRL_AGENTS`; ``irl_posterior``'s θ is a batch of ``count``
+      evenly thinned draws, the others single θ.
+    """
+    theta, modules = inference.params_from_json(fit)
+    theta = {k: np.asarray(v, np.float64) for k, v in theta.items()}
+    names = [m.name for m in modules]
+    prior = inference.Prior()
+    n = len(modules)
+
+    def only(name):
+        if name not in names:
+            raise InputError(f"study: the fit has no module {name!r} (its modules: {names})")
+        return dict(theta, r=np.eye(n)[names.index(name)])
+
+    return {
+        "irl": theta,
+        "irl_posterior": inference.thin_draws(draws, count),
+        "irl_prior": dict(
+            theta,
+            r=np.full(n, 1.0 / n),
+            gamma=np.full(n, prior.gamma_a / (prior.gamma_a + prior.gamma_b)),
+        ),
+        "irl_target_only": only("targeted_placement"),
+        "irl_obstacle_only": only("obstacle_avoidance"),
+    }
+
+
+class _Runs:
+    """A plan of episode runs on the held-out set: who plays which episodes, under which masks
+    and which decoding.
+
+    Every run plays held-out episode ``i`` with that episode's key, so runs of different agents
+    on episode ``i`` form pairs. ``add`` appends a block of runs (every mask x every episode);
+    ``split`` cuts one evaluation's results back into blocks.
+    """
+
+    def __init__(self):
+        self.blocks: list[tuple[tuple, np.ndarray, tuple[str, ...]]] = []
+        self.thetas: list[dict] = []
+        self.flags: list[np.ndarray] = []
+
+    def add(
+        self,
+        label: tuple,
+        episodes: np.ndarray,
+        masks,
+        theta: dict | None = None,
+        greedy: bool = False,
+    ) -> None:
+        """Runs of ``label`` on ``episodes`` under each of ``masks``, decoded greedily or by
+        sampling; ``theta`` one θ, or a batch (episode ``i`` acts with ``θ[i mod K]``)."""
+        self.blocks.append((label, episodes, tuple(masks)))
+        per = np.tile(episodes, len(masks))
+        self.flags.append(np.full(per.size, bool(greedy)))
+        if theta is None:
+            return
+        if np.ndim(theta["eta"]) == 0:
+            theta = {k: np.asarray(v)[None] for k, v in theta.items()}
+        rows = per % np.shape(theta["eta"])[0]
+        self.thetas.append({k: np.asarray(v)[rows] for k, v in theta.items()})
+
+    def layout(self, keys) -> tuple[np.ndarray, Any, np.ndarray]:
+        """(held-out episode, key, mask name) of every run, block by block, mask-major."""
+        index = np.concatenate([np.tile(e, len(m)) for _, e, m in self.blocks])
+        masks = np.concatenate([np.repeat(np.asarray(m), e.size) for _, e, m in self.blocks])
+        return index, keys[index], masks
+
+    def theta(self) -> dict:
+        """Every run's θ, ``(runs, ...)`` per leaf."""
+        return {k: np.concatenate([t[k] for t in self.thetas]) for k in ("r", "gamma", "eta")}
+
+    def greedy(self) -> np.ndarray:
+        """``(runs,)`` bool: the runs decoded greedily."""
+        return np.concatenate(self.flags)
+
+    def split(self, results: evaluation.EpisodeResults) -> dict[tuple, dict]:
+        """``{(*label, mask): {field: (episodes,)}}``."""
+        out, start = {}, 0
+        for label, episodes, masks in self.blocks:
+            for mask in masks:
+                sl = slice(start, start + episodes.size)
+                out[(*label, mask)] = {f: np.asarray(getattr(results, f))[sl] for f in _FIELDS}
+                start += episodes.size
+        return out
+
+
+def _evaluate(stages, name, policy, heldout, runs, keys, config, env) -> dict:
+    """Roll the planned runs out (resuming from finished chunks) into ``stages/NAME.npz``."""
+    path = stages.path(f"{name}.npz")
+    if not os.path.exists(path):
+        index, run_keys, masks = runs.layout(keys)
+        results = evaluation.rollout_episodes(
+            policy,
+            heldout[index],
+            0,
+            env=env,
+            chunk_size=config.chunk_size,
+            slots=config.slots,
+            progress=False,
+            checkpoint=stages.path(f"{name}.partial"),
+            keys=run_keys,
+            mask=masks,
+        )
+        with fileio.atomic_open(path) as f:
+            np.savez(f, **{k: np.asarray(v) for k, v in results._asdict().items()})
+        remove(stages.path(f"{name}.partial"))
+    with np.load(path) as f:
+        results = evaluation.EpisodeResults(**{k: f[k] for k in f.files})
+    return runs.split(results)
+
+
+def _seed_pipeline(stages: Stages, out_dir: str, k: int, seed: int, config: StudyConfig, env: Env):
+    """Seed ``k``'s pipeline: split, demonstrations, fit, BC, ``bc_features``, the sweep.
+
+    Returns:
+      ``{"fit": record, "draws", "bc": dir, "bc_features": dir, "efficiency": {n: (fit, bc)}}``.
+    """
+    folder = os.path.join(out_dir, "seeds", str(k))
+    os.makedirs(folder, exist_ok=True)
+    path = lambda name: os.path.join(folder, name)
+    if not os.path.exists(path("demos.npz")):
+        train, test = paper_split(seed)
+        save_scenarios(path("eval.npz"), test)
+        # Sampled (the expert's own decoding), on the evaluation's chunk size: one program.
+        recorded = expert.collect_expert_demos(
+            env,
+            train[: config.train_episodes],
+            seed,
+            styles=config.styles,
+            progress=False,
+            chunk_size=config.chunk_size,
+            episode_greedy=False,
+        )
+        demos.save_demos(path("demos.npz"), recorded)
+    recorded = demos.load_demos(path("demos.npz"))
+    nuts = dict(
+        chains=config.chains,
+        warmup=config.warmup,
+        samples=config.samples,
+        seed=seed,
+        sample_eta=True,
+        progress=False,
+    )
+
+    def fit(name: str, subset: demos.Demos) -> dict:
+        if not os.path.exists(path(name)):
+            result, record = pipeline.fit_demos(subset, env=env, **nuts)
+            inference.write_fit(path(name), result, record)
+        return fileio.read_json(path(name), "study fit")
+
+    record = fit("fit.json", recorded)
+    if not os.path.exists(path("bc/grid.json")):
+        grid = bc.train_bc_from_demos(
+            recorded, path("bc"), grid=config.bc_grid, seed=seed, progress=False
+        )
+        fileio.write_json(path("bc/grid.json"), grid)
+    best = fileio.read_json(path("bc/grid.json"), "study BC grid")["best"]
+    chosen = bc.BCConfig(**{f.name: best[f.name] for f in dataclasses.fields(bc.BCConfig)})
+    if not os.path.exists(path("bc_features/config.json")):
+        dataset = features_of_demos(recorded, env)
+        bc.train_bc_features_from_demos(recorded, dataset, path("bc_features"), chosen, False)
+    sweep = {}
+    for n in config.efficiency_demos if k < config.efficiency_seeds else ():
+        if n >= len(recorded):  # all demonstrations: the seed's own fit and BC
+            sweep[n] = ("fit.json", "bc")
+            continue
+        os.makedirs(path("efficiency"), exist_ok=True)
+        subset = demos.select_demos(recorded, np.arange(n))
+        fit(f"efficiency/fit_{n}.json", subset)
+        bc_dir = f"efficiency/bc_{n}"
+        if not os.path.exists(path(f"{bc_dir}/config.json")):
+            bc.train_bc_from_demos(subset, path(bc_dir), grid="none", base=chosen, progress=False)
+        sweep[n] = (f"efficiency/fit_{n}.json", bc_dir)
+    draws = inference.load_draws(path("fit.json"), record, len(record["modules"]))
+    return {"folder": folder, "fit": record, "draws": draws, "efficiency": sweep}
+
+
+def run_study(
+    out_dir: str = "study",
+    *,
+    quick: bool = False,
+    seeds: int | None = None,
+    seed: int = 0,
+    episodes: int | None = None,
+    masks: tuple[str, ...] | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Run the study into ``out_dir``; returns the ``study.json`` record (see the module doc).
+
+    Args:
+      out_dir: the output folder (``study.json``, ``study.md``, figures, ``heldout.npz``,
+        ``seeds/<k>/``, ``stages/``).
+      quick: small sizes (``StudyConfig.quick``), every stage and output.
+      seeds: pipeline seeds (5; 2 with ``quick``).
+      seed: the first pipeline seed; seed ``k`` is ``seed + k``; the held-out set's seed
+        (``eval_seed``) is ``seed + 10_000``.
+      episodes: held-out episodes (1,000; 24 with ``quick``).
+      masks: the mask variants to evaluate (every one of ``MASKS`` by default).
+      progress: a progress bar over the stages.
+    """
+    config = StudyConfig.quick() if quick else StudyConfig()
+    if seeds is not None:
+        config = dataclasses.replace(config, seeds=int(seeds))
+    if episodes is not None:
+        config = dataclasses.replace(config, episodes=int(episodes))
+    config = dataclasses.replace(
+        config, expert_episodes=min(config.expert_episodes, config.episodes)
+    )
+    masks = tuple(MASKS if masks is None else masks)
+    unknown = [m for m in masks if m not in MASKS]
+    if unknown or not masks:
+        raise InputError(f"--mask: expected names of {', '.join(MASKS)}, got {list(masks)}")
+    if config.efficiency_mask not in masks:
+        config = dataclasses.replace(config, efficiency_mask=masks[0])
+    os.makedirs(out_dir, exist_ok=True)
+    fileio.check_writable(os.path.join(out_dir, "study.json"))
+    eval_seed = seed + 10_000
+    args = {"seed": seed, "masks": list(masks), "config": dataclasses.asdict(config)}
+    stages = Stages(out_dir, args)
+    env = default_env()
+    start = time.perf_counter()
+    bar = tqdm(total=config.seeds + 3, desc="study", disable=not progress, unit="stage")
+
+    with timed(stages, "heldout", bar):
+        heldout_path = os.path.join(out_dir, "heldout.npz")
+        if not os.path.exists(heldout_path):
+            save_scenarios(heldout_path, sample_scenarios(config.episodes, eval_seed))
+        heldout = load_scenarios(heldout_path)
+    pipelines = []
+    for k in range(config.seeds):
+        with timed(stages, f"seed_{k}", bar):
+            pipelines.append(_seed_pipeline(stages, out_dir, k, seed + k, config, env))
+
+    keys = episode_keys(eval_seed, config.episodes)
+    eff_masks = (config.efficiency_mask,)
+    everyone = np.arange(config.episodes)
+    _, modules = inference.params_from_json(pipelines[0]["fit"])
+    outcomes: dict[tuple, dict] = {}
+    with timed(stages, "evaluate", bar):
+        # Every IRL agent of every seed, both decodings, every mask: one program, one call.
+        plan = _Runs()
+        for d in DECODINGS:
+            for k, p in enumerate(pipelines):
+                thetas = study_thetas(p["fit"], p["draws"], config.posterior_draws)
+                for agent, theta in thetas.items():
+                    plan.add((agent, d, k), everyone, masks, theta, d == "greedy")
+                for n, (fit_name, _) in p["efficiency"].items():
+                    fit = fileio.read_json(os.path.join(p["folder"], fit_name), "study fit")
+                    theta, _ = inference.params_from_json(fit)
+                    plan.add((f"irl@{n}", d, k), everyone, eff_masks, theta, d == "greedy")
+        policy = irl.irl_policy(env, plan.theta(), modules, episode_greedy=plan.greedy())
+        outcomes.update(_evaluate(stages, "eval_irl", policy, heldout, plan, keys, config, env))
+        # Each BC network (its weights are data: one program per network shape), both decodings.
+        for k, p in enumerate(pipelines):
+            networks = {"bc": ("bc", masks), "bc_features": ("bc_features", masks)}
+            networks.update(
+                {f"bc@{n}": (folder, eff_masks) for n, (_, folder) in p["efficiency"].items()}
+            )
+            for agent, (folder, agent_masks) in networks.items():
+                plan = _Runs()
+                for d in DECODINGS:
+                    plan.add((agent, d, k), everyone, agent_masks, greedy=d == "greedy")
+                policy = bc.bc_policy(
+                    os.path.join(p["folder"], folder),
+                    episode_greedy=plan.greedy(),
+                    env=env,
+                )
+                name = f"eval_{agent.replace('@', '_')}_seed{k}"
+                outcomes.update(_evaluate(stages, name, policy, heldout, plan, keys, config, env))
+        plan = _Runs()
+        for d in DECODINGS:
+            plan.add(
+                ("expert", d, 0), np.arange(config.expert_episodes), masks, greedy=d == "greedy"
+            )
+        flags = plan.greedy()
+        policy = expert.styled_expert_policy(
+            env, [expert.ExpertStyle()] * flags.size, episode_greedy=flags
+        )
+        outcomes.update(_evaluate(stages, "eval_expert", policy, heldout, plan, keys, config, env))
+
+    with timed(stages, "report", bar):
+        record = study_record.study_record(config, masks, seed, eval_seed, pipelines, outcomes)
+        record["timing_s"] = dict(stages.timing, this_run=round(time.perf_counter() - start, 3))
+        record["versions"] = versions()
+        with fileio.atomic_open(os.path.join(out_dir, "episodes.npz")) as f:
+            np.savez(
+                f,
+                **{
+                    "/".join(map(str, key)) + "/" + field: np.asarray(v[field])
+                    for key, v in outcomes.items()
+                    for field in _FIELDS
+                },
+            )
+        record["verdicts"] = study_report.write_report(out_dir, record)
+        fileio.write_json(os.path.join(out_dir, "study.json"), record)
+    bar.close()
+    return record
