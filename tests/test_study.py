@@ -1,0 +1,156 @@
+"""``excavator-jax study --quick`` end to end: the contract, resume, a number reproduced by
+``evaluate``, and the statistics and verdicts behind the report."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from excavator_jax import stats, study_report
+from excavator_jax.cli import main
+from excavator_jax.config import MASKS
+from excavator_jax.study_record import AGENTS
+
+TOP_KEYS = {
+    "protocol",
+    "seeds",
+    "agents",
+    "paired",
+    "data_efficiency",
+    "timing_s",
+    "versions",
+    "verdicts",
+}
+
+
+@pytest.fixture(scope="module")
+def quick_study(tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("study") / "s")
+    assert main(["study", "--quick", "--out", out]) == 0
+    with open(os.path.join(out, "study.json")) as f:
+        return out, json.load(f)
+
+
+def test_quick_study_writes_the_whole_contract(quick_study):
+    out, record = quick_study
+    assert set(record) == TOP_KEYS
+    assert record["protocol"]["eval_seed"] == 10_000 and record["protocol"]["seeds"] == 2
+    assert len(record["seeds"]) == 2
+    assert set(record["agents"]) == set(AGENTS)
+    for agent, by_decoding in record["agents"].items():
+        assert set(by_decoding) == {"greedy", "sample"}
+        for by_mask in by_decoding.values():
+            assert set(by_mask) == set(MASKS)
+            for entry in by_mask.values():
+                assert set(entry) >= {
+                    "success_rate",
+                    "collision_rate",
+                    "timeout_rate",
+                    "path_length_m",
+                }
+                assert set(entry["success_rate"]) == {"mean", "sd", "per_seed"}
+                assert len(entry["success_rate"]["per_seed"]) == (1 if agent == "expert" else 2)
+    pairs = len(AGENTS) * (len(AGENTS) - 1) // 2
+    assert len(record["paired"]) == pairs * 2 * len(MASKS)
+    for p in record["paired"]:
+        assert set(p) >= {"a", "b", "decoding", "mask", "mcnemar_p", "a_only", "b_only"}
+        assert set(p["joint_path_length_m"]) >= {"a", "b", "diff_ci95"}
+        assert 0.0 <= p["mcnemar_p"] <= 1.0
+    eff = record["data_efficiency"]
+    assert eff["demos"] == [4, 8] and len(eff["irl"]) == len(eff["bc"]) == 2
+    for name in ("study.md", "heldout.npz", "fig_study_success.png", "fig_study_efficiency.png"):
+        assert os.path.exists(os.path.join(out, name)), name
+    for k in (0, 1):
+        assert os.path.exists(os.path.join(out, "seeds", str(k), "fit.json"))
+        assert os.path.exists(os.path.join(out, "seeds", str(k), "bc", "config.json"))
+    claims = {v["claim"] for v in record["verdicts"]}
+    assert claims == set(study_report.CLAIMS)
+    assert all(
+        v["verdict"] in ("holds", "does not hold", "inconclusive") for v in record["verdicts"]
+    )
+    text = open(os.path.join(out, "study.md")).read()
+    assert "## Verdicts" in text and "irl_target_only" in text
+
+
+def test_a_per_seed_number_is_what_evaluate_gives(quick_study, tmp_path):
+    """The fitted IRL agent of seed 1, greedy, under the no_obstacles mask."""
+    out, record = quick_study
+    e = str(tmp_path / "e.json")
+    argv = ["evaluate", "--policy", f"irl:{out}/seeds/1/fit.json"]
+    argv += ["--scenarios", f"{out}/heldout.npz", "--out", e]
+    argv += ["--seed", str(record["protocol"]["eval_seed"]), "--decoding", "greedy"]
+    argv += ["--mask", "no_obstacles"]
+    assert main(argv) == 0
+    summary = json.loads(open(e).read())
+    study_rate = record["agents"]["irl"]["greedy"]["no_obstacles"]["success_rate"]["per_seed"][1]
+    assert summary["success_rate"] == study_rate
+    assert summary["decoding"] == "greedy" and summary["mask"] == "no_obstacles"
+
+
+def test_a_rerun_resumes_from_the_finished_stages(quick_study):
+    out, record = quick_study
+    before = os.path.getmtime(os.path.join(out, "seeds", "0", "fit.json"))
+    assert main(["study", "--quick", "--out", out]) == 0
+    with open(os.path.join(out, "study.json")) as f:
+        again = json.load(f)
+    assert os.path.getmtime(os.path.join(out, "seeds", "0", "fit.json")) == before
+    assert again["agents"] == record["agents"] and again["paired"] == record["paired"]
+
+
+def test_bad_study_arguments_exit_2(tmp_path, capsys):
+    assert main(["study", "--quick", "--out", str(tmp_path / "s"), "--mask", "oracle,x"]) == 2
+    assert "mask" in capsys.readouterr().err
+    assert main(["study", "--seeds", "0", "--out", str(tmp_path / "s")]) == 2
+    assert not os.path.exists(tmp_path / "s" / "study.json")
+
+
+def test_mcnemar_and_bootstrap():
+    assert stats.mcnemar_exact(0, 0) == 1.0
+    assert stats.mcnemar_exact(5, 0) == pytest.approx(2 * 0.5**5)
+    assert stats.mcnemar_exact(3, 3) == 1.0
+    assert stats.mcnemar_exact(1, 9) == pytest.approx(stats.mcnemar_exact(9, 1))
+    x = np.arange(20.0)
+    lo, hi = stats.bootstrap_mean_ci(x, seed=1)
+    assert lo < x.mean() < hi and stats.bootstrap_mean_ci(x, seed=1) == [lo, hi]
+    assert stats.bootstrap_mean_ci(np.array([])) is None
+
+
+def _record(a_only, b_only, p, diff_ci):
+    pair = lambda a, b, d: {
+        "a": a,
+        "b": b,
+        "decoding": d,
+        "mask": "oracle",
+        "mcnemar_p": p[d],
+        "a_only": a_only[d],
+        "b_only": b_only[d],
+        "joint_path_length_m": {"n": 10, "a": 14.0, "b": 15.0, "diff_ci95": diff_ci},
+    }
+    others = ("bc", "irl_prior", "irl_target_only", "irl_obstacle_only", "bc_features")
+    return {
+        "protocol": {"decodings": ["greedy", "sample"], "masks": ["oracle"]},
+        "paired": [pair("irl", b, d) for b in others for d in ("greedy", "sample")],
+        "data_efficiency": {"demos": []},
+    }
+
+
+def test_verdicts_follow_the_paired_tests():
+    both = {"greedy": 0.001, "sample": 0.001}
+    win = _record({"greedy": 30, "sample": 20}, {"greedy": 5, "sample": 2}, both, [-2.0, -0.5])
+    found = {v["claim"]: v["verdict"] for v in study_report.verdicts(win)}
+    assert found == {"success": "holds", "path_length": "holds", "learned_reward": "holds"}
+    lose = _record({"greedy": 2, "sample": 3}, {"greedy": 30, "sample": 9}, both, [0.5, 2.0])
+    found = {v["claim"]: v["verdict"] for v in study_report.verdicts(lose)}
+    assert found["success"] == "does not hold" and found["path_length"] == "does not hold"
+    mixed = _record({"greedy": 30, "sample": 2}, {"greedy": 5, "sample": 30}, both, [-1.0, 1.0])
+    found = {v["claim"]: v["verdict"] for v in study_report.verdicts(mixed)}
+    assert found["success"] == "inconclusive" and found["path_length"] == "inconclusive"
+    weak = _record(
+        {"greedy": 30, "sample": 20},
+        {"greedy": 5, "sample": 2},
+        {"greedy": 0.2, "sample": 0.001},
+        None,
+    )
+    found = {v["claim"]: v["verdict"] for v in study_report.verdicts(weak)}
+    assert found["success"] == "inconclusive"
