@@ -151,6 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="results", help="output folder (default results/)")
     p.add_argument("--quick", action="store_true", help="smaller counts, same stages and outputs")
     p.add_argument("--seed", type=_seed, default=0)
+    _add_mask(p, "oracle (the demonstrations are always recorded under oracle)")
     p.set_defaults(func=commands.cmd_reproduce)
 
     p = sub.add_parser(

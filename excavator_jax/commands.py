@@ -181,7 +181,7 @@ def cmd_reproduce(args) -> None:
     from excavator_jax import fileio, reproduce
 
     fileio.check_writable_folder(args.out)
-    results = reproduce.reproduce(args.out, quick=args.quick, seed=args.seed)
+    results = reproduce.reproduce(args.out, quick=args.quick, seed=args.seed, mask=args.mask)
     paper = results["paper"]
     print(
         f"IRL {paper['irl']['success_rate']:.0%}, BC {paper['bc']['success_rate']:.0%}, expert "

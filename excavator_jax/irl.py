@@ -28,7 +28,14 @@ from excavator_jax.likelihood import pair_distances, pair_owners, q_values, vali
 from excavator_jax.modules import Module, default_modules
 from excavator_jax.policy import Policy, carry_context, decode, greedy_flags
 
-__all__ = ["IRLAct", "action_values", "carry_context", "irl_policy", "stack_thetas"]
+__all__ = [
+    "IRLAct",
+    "action_values",
+    "carry_context",
+    "irl_policy",
+    "single_module_theta",
+    "stack_thetas",
+]
 
 Theta = dict[str, jax.Array]
 
@@ -71,6 +78,20 @@ class IRLAct:
         )
         logits = action_values(theta, spatial, temporal, self.modules) / theta["eta"]
         return decode(key, logits, state.mask, theta["greedy"]), theta
+
+
+def single_module_theta(theta: Theta, modules: Sequence[Module], name: str) -> Theta:
+    """θ with all the weight on module ``name`` (its fitted ``γ`` and ``η`` kept): an ablation.
+
+    Raises:
+      InputError: there is no module ``name``.
+    """
+    names = [m.name for m in modules]
+    if name not in names:
+        raise InputError(f"theta: no module {name!r} among {names}")
+    r = np.zeros(len(names))
+    r[names.index(name)] = 1.0
+    return dict(theta, r=r)
 
 
 def stack_thetas(thetas, num_modules: int) -> Theta:

@@ -26,9 +26,10 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from excavator_jax import bc, evaluation, expert, fileio, inference, pipeline, plots, policies
+from excavator_jax import bc, evaluation, expert, fileio, inference, irl, pipeline, plots, policies
 from excavator_jax import demos as demos_lib
 from excavator_jax.env import default_env
+from excavator_jax.policy import DECODINGS
 from excavator_jax.scenarios import load_scenarios, paper_split, sample_scenarios, save_scenarios
 from excavator_jax.stages import Stages, remove, timed, versions
 
@@ -62,7 +63,7 @@ class ReproduceConfig:
         )
 
 
-def _eval_json(stages, name, policy, scenarios, seed, env, config, trajectories=False):
+def _eval_json(stages, name, policy, scenarios, seed, env, config, trajectories=False, mask=None):
     """Evaluate (resuming from finished chunks) into ``DIR/stages/eval_NAME.json`` and its CSV;
     with ``trajectories`` the joint paths go to ``traj_NAME.npz`` for the figures."""
     path = stages.path(f"eval_{name}.json")
@@ -78,13 +79,16 @@ def _eval_json(stages, name, policy, scenarios, seed, env, config, trajectories=
             slots=config.slots,
             trajectories=trajectories,
             checkpoint=partial,
+            mask=mask,
         )
         results, traj = out if trajectories else (out, None)
         if traj is not None:
             with fileio.atomic_open(stages.path(f"traj_{name}.npz")) as f:
                 np.savez(f, qpos=traj.qpos, lengths=results.decisions)
         timing = {"total": round(time.perf_counter() - start, 3)}
-        summary = evaluation.summarize(results, policy.name, timing, policy.decoding)
+        summary = evaluation.summarize(
+            results, policy.name, timing, policy.decoding, mask or env.config.mask
+        )
         summary["success"] = results.success.astype(int).tolist()
         summary["collided"] = results.collided.astype(int).tolist()
         evaluation.write_evaluation(path, summary, results)
@@ -94,9 +98,20 @@ def _eval_json(stages, name, policy, scenarios, seed, env, config, trajectories=
 
 
 def reproduce(
-    out_dir: str = "results", *, quick: bool = False, seed: int = 0, progress: bool = True
+    out_dir: str = "results",
+    *,
+    quick: bool = False,
+    seed: int = 0,
+    progress: bool = True,
+    mask: str | None = None,
 ) -> dict[str, Any]:
     """Run the protocol; write ``results.json``, ``report.md`` and figures into ``out_dir``.
+
+    Every agent (IRL, its target-only ablation, BC, the expert) is evaluated under both
+    decodings on the same episodes; ``paper`` and ``lhs`` hold each agent's own decoding (IRL
+    and the expert sample, BC takes the argmax), ``decoding`` both. The demonstrations are
+    recorded under the ``oracle`` mask (a demonstrator is competent); ``mask`` is the
+    evaluations' (``EnvConfig.mask`` by default).
 
     Returns:
       The ``results.json`` record.
@@ -104,7 +119,7 @@ def reproduce(
     config = ReproduceConfig.quick() if quick else ReproduceConfig()
     os.makedirs(out_dir, exist_ok=True)
     fileio.check_writable(os.path.join(out_dir, "results.json"))
-    args = {"quick": quick, "seed": seed, "config": dataclasses.asdict(config)}
+    args = {"quick": quick, "seed": seed, "mask": mask, "config": dataclasses.asdict(config)}
     stages = Stages(out_dir, args)
     env = default_env()
     start = time.perf_counter()
@@ -155,35 +170,36 @@ def reproduce(
         with open(grid_path) as f:
             bc_grid = json.load(f)
 
-    irl = policies.policy_from_spec(f"irl:{fit_path}", env)
-    bc_agent = policies.policy_from_spec(f"bc:{bc_dir}", env)
-    # The default demonstrator, as a one-style expert: the same compiled rollout as the demos.
-    agents = {
-        "irl": irl,
-        "bc": bc_agent,
-        "expert": expert.styled_expert_policy(env, [expert.ExpertStyle()]),
-    }
+    theta, modules = inference.params_from_json(fit)
+    target_only = irl.single_module_theta(theta, modules, "targeted_placement")
 
-    with timed(stages, "evaluate_paper", bar):
-        paper = {
-            name: _eval_json(stages, f"paper_{name}", p, test, seed, env, config, True)
-            for name, p in agents.items()
+    def agents(decoding: str) -> dict:
+        """The compared agents under one decoding (decoding is data: no new compilation)."""
+        return {
+            "irl": policies.policy_from_spec(f"irl:{fit_path}", env, decoding=decoding),
+            "irl_target_only": irl.irl_policy(env, target_only, modules, decoding=decoding),
+            "bc": policies.policy_from_spec(f"bc:{bc_dir}", env, decoding=decoding),
+            "expert": expert.styled_expert_policy(env, [expert.ExpertStyle()], decoding=decoding),
         }
+
+    run = lambda name, policy, scenarios, trajectories=False: _eval_json(
+        stages, name, policy, scenarios, seed, env, config, trajectories, mask
+    )
+    by_decoding = {d: {"paper": {}, "lhs": {}} for d in DECODINGS}
+    with timed(stages, "evaluate_paper", bar):
+        for d in DECODINGS:
+            for name, policy in agents(d).items():
+                by_decoding[d]["paper"][name] = run(f"paper_{name}_{d}", policy, test, True)
 
     with timed(stages, "evaluate_lhs", bar):
-        lhs_eval = {
-            "irl": _eval_json(stages, "lhs_irl", irl, lhs, seed, env, config),
-            "bc": _eval_json(stages, "lhs_bc", bc_agent, lhs, seed, env, config),
-            "expert": _eval_json(
-                stages,
-                "lhs_expert",
-                agents["expert"],
-                lhs[: config.expert_lhs_episodes],
-                seed,
-                env,
-                config,
-            ),
-        }
+        for d in DECODINGS:
+            for name, policy in agents(d).items():
+                episodes = lhs[: config.expert_lhs_episodes] if name == "expert" else lhs
+                by_decoding[d]["lhs"][name] = run(f"lhs_{name}_{d}", policy, episodes)
+    # Each agent's own decoding, as the paper's table reports it.
+    own = {"irl": "sample", "irl_target_only": "sample", "bc": "greedy", "expert": "sample"}
+    paper = {name: by_decoding[d]["paper"][name] for name, d in own.items()}
+    lhs_eval = {name: by_decoding[d]["lhs"][name] for name, d in own.items()}
 
     with timed(stages, "figures", bar):
         _figures(out_dir, stages, env, test, lhs, paper, lhs_eval)
@@ -206,6 +222,10 @@ def reproduce(
         },
         "paper": {k: strip(v) for k, v in paper.items()},
         "lhs": {k: strip(v) for k, v in lhs_eval.items()},
+        "decoding": {
+            d: {part: {k: strip(v) for k, v in runs.items()} for part, runs in parts.items()}
+            for d, parts in by_decoding.items()
+        },
         "fit": fit,
         "bc_grid": bc_grid,
         "timing_s": timing,
@@ -221,7 +241,7 @@ def _figures(out_dir, stages, env, test, lhs, paper, lhs_eval):
     # The evaluation episodes' own joint paths, as the evaluation recorded them.
     qpos = {}
     for name in ("expert", "irl"):
-        with np.load(stages.path(f"traj_paper_{name}.npz")) as f:
+        with np.load(stages.path(f"traj_paper_{name}_sample.npz")) as f:  # their own decoding
             qpos[name] = (f["qpos"], f["lengths"])
     ok = {name: np.asarray(paper[name]["success"], bool) for name in ("expert", "irl")}
     # Figure 3: expert vs IRL in one evaluation episode both agents finish.
@@ -304,12 +324,35 @@ def report_markdown(results: dict) -> str:
         "| agent | episodes | success [95 % CI] | collisions | timeouts | path length m | median decisions |",
         "| --- | --- | --- | --- | --- | --- | --- |",
     ]
-    for name in ("irl", "bc", "expert"):
+    for name in ("irl", "irl_target_only", "bc", "expert"):
         s = lhs[name]
         lines.append(
             f"| {name} | {s['n_episodes']} | {_rate(s)} | {s['collision_rate']:.1%} | "
             f"{s['timeout_rate']:.1%} | {_path(s)} | {s['decisions']['median']:.0f} |"
         )
+    lines += [
+        "",
+        "Each agent above decodes as it is usually deployed (IRL and the expert sample, BC takes",
+        "its argmax), as the paper compared them. The same agents under one decoding each:",
+        "",
+        "## Both decodings, same episodes",
+        "",
+        "| agent | decoding | 30 evaluation episodes | LHS episodes | collisions (LHS) | timeouts (LHS) |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for name in ("irl", "irl_target_only", "bc", "expert"):
+        for d, parts in results["decoding"].items():
+            s, t = parts["paper"][name], parts["lhs"][name]
+            lines.append(
+                f"| {name} | {d} | {_rate(s)} | {_rate(t)} | {t['collision_rate']:.1%} | "
+                f"{t['timeout_rate']:.1%} |"
+            )
+    lines += [
+        "",
+        f"Action mask of the evaluations: `{lhs['irl']['mask']}` (the demonstrations: `oracle`).",
+        "`excavator-jax study` tests the paper's claims over seeds, masks and ablations, with",
+        "paired tests on shared episodes.",
+    ]
     post = fit["posterior"]
     diag = fit["diagnostics"]
     lines += [

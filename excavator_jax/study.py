@@ -135,15 +135,8 @@ def study_thetas(fit: dict, draws: dict, count: int) -> dict[str, dict]:
     """
     theta, modules = inference.params_from_json(fit)
     theta = {k: np.asarray(v, np.float64) for k, v in theta.items()}
-    names = [m.name for m in modules]
     prior = inference.Prior()
     n = len(modules)
-
-    def only(name):
-        if name not in names:
-            raise InputError(f"study: the fit has no module {name!r} (its modules: {names})")
-        return dict(theta, r=np.eye(n)[names.index(name)])
-
     return {
         "irl": theta,
         "irl_posterior": inference.thin_draws(draws, count),
@@ -152,8 +145,8 @@ def study_thetas(fit: dict, draws: dict, count: int) -> dict[str, dict]:
             r=np.full(n, 1.0 / n),
             gamma=np.full(n, prior.gamma_a / (prior.gamma_a + prior.gamma_b)),
         ),
-        "irl_target_only": only("targeted_placement"),
-        "irl_obstacle_only": only("obstacle_avoidance"),
+        "irl_target_only": irl.single_module_theta(theta, modules, "targeted_placement"),
+        "irl_obstacle_only": irl.single_module_theta(theta, modules, "obstacle_avoidance"),
     }
 
 

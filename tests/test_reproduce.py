@@ -10,8 +10,30 @@ def test_reproduce_quick_writes_results_report_and_resumes(tmp_path, capsys):
     out = str(tmp_path / "results")
     assert main(["reproduce", "--quick", "--out", out]) == 0
     results = json.loads(open(os.path.join(out, "results.json")).read())
-    assert list(results) == ["protocol", "paper", "lhs", "fit", "bc_grid", "timing_s", "versions"]
-    assert set(results["paper"]) == {"irl", "bc", "expert"} == set(results["lhs"])
+    assert list(results) == [
+        "protocol",
+        "paper",
+        "lhs",
+        "decoding",
+        "fit",
+        "bc_grid",
+        "timing_s",
+        "versions",
+    ]
+    agents = {"irl", "irl_target_only", "bc", "expert"}
+    assert set(results["paper"]) == agents == set(results["lhs"])
+    # Both decodings of every agent, on the same 30 and LHS episodes; the paper's table keeps
+    # each agent's own decoding.
+    assert set(results["decoding"]) == {"greedy", "sample"}
+    for decoding, parts in results["decoding"].items():
+        assert set(parts) == {"paper", "lhs"}
+        for part in parts.values():
+            assert set(part) == agents
+            assert all(s["decoding"] == decoding for s in part.values())
+    assert results["paper"]["bc"] == results["decoding"]["greedy"]["paper"]["bc"]
+    assert results["paper"]["irl"] == results["decoding"]["sample"]["paper"]["irl"]
+    assert results["lhs"]["irl"]["mask"] == "oracle"
+    assert results["decoding"]["greedy"]["paper"]["irl_target_only"]["n_episodes"] == 30
     for summary in results["paper"].values():
         assert summary["n_episodes"] == 30
         lo, hi = summary["success_ci95"]
@@ -28,10 +50,11 @@ def test_reproduce_quick_writes_results_report_and_resumes(tmp_path, capsys):
         assert figure in report and os.path.exists(os.path.join(out, figure))
     # Every success rate in the report's paper table comes from this run.
     assert f"{results['paper']['irl']['success_rate']:.0%}" in report
+    assert "## Both decodings, same episodes" in report
     # A rerun with the same arguments continues from the finished stages: same results.
     assert main(["reproduce", "--quick", "--out", out]) == 0
     again = json.loads(open(os.path.join(out, "results.json")).read())
-    for key in ("protocol", "paper", "lhs", "fit", "bc_grid"):
+    for key in ("protocol", "paper", "lhs", "decoding", "fit", "bc_grid"):
         assert again[key] == results[key]
     # The rerun only picked the results up; each stage's time still says what it cost.
     assert again["timing_s"]["this_run"] < results["timing_s"]["this_run"]
