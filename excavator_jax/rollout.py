@@ -180,8 +180,8 @@ def make_pool_rollout_fn(env: Env, init_fn, act_fn, slots: int = SLOTS, refill: 
     function serves any number up to ``C``) with the policy ``(init_fn, act_fn)`` and its shared
     ``params``. Each decision steps every slot at once (``vmap``); a slot whose episode has ended
     takes the next queued episode (at most ``refill`` slots are restarted per decision, a quarter
-    of the pool by default, so the reset costs a fraction of a step), so no slot idles while
-    episodes wait and the call costs the episodes' total decisions, not ``C`` times the longest.
+    of the pool by default; every queued episode's start state is computed once, before the
+    loop), so no slot idles while episodes wait and the call costs the episodes' total decisions, not ``C`` times the longest.
     The loop ends when the queue is empty and every slot is done.
 
     Each episode's result depends only on its scenario, its key and its context, never on its
@@ -204,18 +204,24 @@ def make_pool_rollout_fn(env: Env, init_fn, act_fn, slots: int = SLOTS, refill: 
         k_init, k_steps = split[:, 0], split[:, 1]
         step_keys = jax.vmap(lambda k: jax.random.split(k, horizon))(k_steps)  # (C, T)
 
+        # Every queued episode's start state and memory, computed once, vectorised over the
+        # queue: a restart inside the loop is then a gather. (Resetting inside the loop costs a
+        # whole batch of resets, terrain generation included, at every decision that refills a
+        # slot, however few slots are idle.)
+        if masks is None:
+            starts = jax.vmap(env.reset)(scenarios)
+        else:
+            starts = jax.vmap(env.reset)(scenarios, masks)
+        start_carries = init(params, starts, k_init, contexts)
+
         def start(episodes):
-            if masks is None:
-                states = jax.vmap(env.reset)(_take(scenarios, episodes))
-            else:
-                states = jax.vmap(env.reset)(_take(scenarios, episodes), masks[episodes])
-            ctx = None if contexts is None else _take(contexts, episodes)
-            return states, init(params, states, k_init[episodes], ctx)
+            return _take(starts, episodes), _take(start_carries, episodes)
 
         # The slots start empty (a placeholder state, done) and fill from the queue ``batch`` at
-        # a time inside the loop: one reset in the compiled program instead of two.
-        shapes = jax.eval_shape(start, jnp.zeros((pool,), jnp.int32))
-        states, carries = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
+        # a time inside the loop.
+        states, carries = jax.tree.map(
+            lambda x: jnp.zeros((pool,) + x.shape[1:], x.dtype), (starts, start_carries)
+        )
         states = states.replace(done=jnp.ones((pool,), bool))
         row = lambda x: jnp.zeros((queue, horizon) + x.shape[1:], x.dtype)
         traj = Trajectory(
@@ -383,8 +389,9 @@ def pool_slots(n: int, chunk_size: int, slots: int = SLOTS, devices: int = 1) ->
 class ChunkRunner:
     """Roll out the episodes of ``scenarios`` chunk by chunk: ``runner(start)`` runs one chunk.
 
-    Every chunk is one call of :func:`run_pool`: a queue of ``chunk_size`` episodes through a
-    pool of ``pool_slots(...)`` parallel slots (the last chunk's queue is only partly used). With
+    Every chunk is one call of :func:`run_pool`: a queue of ``chunk_size`` episodes (of the next
+    power of two, at least ``MIN_SLOTS``, for a smaller set) through a pool of
+    ``pool_slots(...)`` parallel slots (the last chunk's queue is only partly used). With
     a ``mesh`` of D devices (by default every device JAX sees; on a CPU, the command line gives
     JAX one device per core), the queue is split into D contiguous parts, each run by its own pool
     on its own device. Results depend only on each episode's key and context, not on the chunk
@@ -419,7 +426,12 @@ class ChunkRunner:
         self.env, self.policy, self.mesh = env, policy, mesh
         self.devices = 1 if mesh is None else mesh.size
         self.n = len(scenarios)
-        self.size = int(math.ceil(int(chunk_size) / self.devices) * self.devices)
+        # A set smaller than a chunk runs as one queue of the next power of two (at least
+        # ``MIN_SLOTS``): every queued episode is reset up front, so the queue is kept short, and
+        # sets of similar size share one compiled function.
+        fit = max(MIN_SLOTS, 1 << max(0, self.n - 1).bit_length())
+        size = min(int(chunk_size), fit)
+        self.size = int(math.ceil(size / self.devices) * self.devices)
         self.starts = range(0, self.n, self.size)
         self.slots = pool_slots(self.n, self.size, slots, self.devices)
         self._scenarios = scenarios
