@@ -16,6 +16,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import mujoco
+import numpy as np
 
 from excavator_jax import terrain as terrain_lib
 from excavator_jax.scene import ArmGeometry
@@ -159,6 +160,86 @@ def dump_sdf(p: jax.Array, poses: ScenePoses, objects: ObjectGeometry) -> jax.Ar
     return box_sdf(p, centre, poses.truck_yaw, jnp.asarray(objects.dump_half))
 
 
+def _sphere_offsets(arm: ArmGeometry) -> tuple[jax.Array, jax.Array]:
+    """Interpolation weights ``(S, 4)`` of the arm's sphere centres over its 4 reference points,
+    and the spheres' radii ``(S,)``: ``centres = weights @ points`` (see :func:`arm_spheres`)."""
+    tb = np.linspace(0.0, 1.0, BOOM_SPHERES)
+    ts = np.linspace(0.0, 1.0, STICK_SPHERES)
+    w = np.zeros((BOOM_SPHERES + STICK_SPHERES + 1, 4), np.float32)
+    w[:BOOM_SPHERES, 0], w[:BOOM_SPHERES, 1] = 1.0 - tb, tb
+    w[BOOM_SPHERES:-1, 1], w[BOOM_SPHERES:-1, 2] = 1.0 - ts, ts
+    w[-1, 3] = 1.0
+    radii = np.concatenate(
+        [
+            np.full(BOOM_SPHERES, arm.boom_radius),
+            np.full(STICK_SPHERES, arm.stick_radius),
+            [arm.bucket_radius],
+        ]
+    )
+    return jnp.asarray(w), jnp.asarray(radii, jnp.float32)
+
+
+def box_clearance(
+    points: jax.Array, arm: ArmGeometry, centre: jax.Array, yaw: jax.Array, half
+) -> jax.Array:
+    """Smallest signed clearance of the arm's spheres from a box yawed about z, ``(...)`` metres.
+
+    The 4 reference points are moved into the box's frame first and the sphere centres
+    interpolated there (a rigid motion commutes with the interpolation).
+
+    Args:
+      points: ``(..., 4, 3)`` arm reference points (``scene.arm_points``).
+      arm: the arm's geometry (radii).
+      centre: ``(..., 3)`` box centre; ``yaw``: ``(...)`` radians; ``half``: ``(3,)`` half sizes.
+    """
+    local = rotate_z(points - centre[..., None, :], -yaw[..., None])  # (..., 4, 3)
+    weights, radii = _sphere_offsets(arm)
+    spheres = jnp.einsum("sk,...kd->...sd", weights, local)  # (..., S, 3)
+    q = jnp.abs(spheres) - jnp.asarray(half, jnp.float32)
+    outside = jnp.sqrt(jnp.sum(jnp.square(jnp.maximum(q, 0.0)), axis=-1) + 1e-12)
+    inside = jnp.minimum(jnp.max(q, axis=-1), 0.0)
+    return jnp.min(outside + inside - radii, axis=-1)
+
+
+def rock_clearance(points: jax.Array, poses: ScenePoses, arm: ArmGeometry) -> jax.Array:
+    """Signed clearance of the arm (boom and stick capsules, bucket sphere) from the rock."""
+    boom_base, stick_base, stick_tip, bucket = (points[..., i, :] for i in range(4))
+    rc = poses.rock_centre
+    return (
+        jnp.minimum(
+            jnp.minimum(
+                segment_point_distance(boom_base, stick_base, rc) - arm.boom_radius,
+                segment_point_distance(stick_base, stick_tip, rc) - arm.stick_radius,
+            ),
+            jnp.sqrt(jnp.sum(jnp.square(bucket - rc), -1) + 1e-12) - arm.bucket_radius,
+        )
+        - poses.rock_radius
+    )
+
+
+def rover_clearance(
+    points: jax.Array, poses: ScenePoses, arm: ArmGeometry, objects: ObjectGeometry
+) -> jax.Array:
+    """Signed clearance of the arm's spheres from the rover's box."""
+    return box_clearance(points, arm, poses.rover_centre, poses.rover_yaw, objects.rover_half)
+
+
+def truck_clearance(
+    points: jax.Array, poses: ScenePoses, arm: ArmGeometry, objects: ObjectGeometry
+) -> jax.Array:
+    """Signed clearance of the arm's spheres from the truck's bed and cab."""
+    return jnp.min(
+        jnp.stack(
+            [
+                box_clearance(points, arm, c, poses.truck_yaw, h)
+                for c, h in truck_box_poses(poses, objects)
+            ],
+            -1,
+        ),
+        -1,
+    )
+
+
 def object_clearances(
     points: jax.Array,
     poses: ScenePoses,
@@ -172,49 +253,21 @@ def object_clearances(
       points: ``(..., 4, 3)`` arm reference points (``scene.arm_points``).
       poses: object poses, leading axes broadcastable with ``points``' leading axes.
       arm, objects: geometry.
-      spheres: ``arm_spheres(points, arm)`` when the caller already has them.
+      spheres: unused (the boxes interpolate the spheres in their own frames); kept so that
+        callers that computed ``arm_spheres`` keep working.
 
     Returns:
       ``(..., 3)`` clearance in metres (rock, rover, truck); negative means penetration.
     """
-    centres, radii = arm_spheres(points, arm) if spheres is None else spheres
-
-    # Broadcast an object's leading axes over the arm's spheres: vectors and scalars.
-    def vec(x):
-        return x[..., None, :]
-
-    def scal(x):
-        return x[..., None]
-
-    boom_base, stick_base, stick_tip, bucket = (points[..., i, :] for i in range(4))
-    rc = poses.rock_centre
-    rock = (
-        jnp.minimum(
-            jnp.minimum(
-                segment_point_distance(boom_base, stick_base, rc) - arm.boom_radius,
-                segment_point_distance(stick_base, stick_tip, rc) - arm.stick_radius,
-            ),
-            jnp.sqrt(jnp.sum(jnp.square(bucket - rc), -1) + 1e-12) - arm.bucket_radius,
-        )
-        - poses.rock_radius
+    del spheres
+    return jnp.stack(
+        [
+            rock_clearance(points, poses, arm),
+            rover_clearance(points, poses, arm, objects),
+            truck_clearance(points, poses, arm, objects),
+        ],
+        axis=-1,
     )
-
-    half = jnp.asarray(objects.rover_half, jnp.float32)
-    rover = jnp.min(
-        box_sdf(centres, vec(poses.rover_centre), scal(poses.rover_yaw), half) - radii,
-        -1,
-    )
-    truck = jnp.min(
-        jnp.stack(
-            [
-                jnp.min(box_sdf(centres, vec(c), scal(poses.truck_yaw), h) - radii, -1)
-                for c, h in truck_box_poses(poses, objects)
-            ],
-            -1,
-        ),
-        -1,
-    )
-    return jnp.stack([rock, rover, truck], axis=-1)
 
 
 def terrain_clearance(
@@ -246,7 +299,6 @@ def arm_clearances(
       heights: ``(rows, cols)`` terrain heights, metres.
       arm, objects, terrain_config: geometry.
     """
-    spheres = arm_spheres(points, arm)
-    objs = object_clearances(points, poses, arm, objects, spheres)
-    ground = terrain_clearance(points, heights, arm, terrain_config, spheres)
+    objs = object_clearances(points, poses, arm, objects)
+    ground = terrain_clearance(points, heights, arm, terrain_config)
     return jnp.concatenate([objs, ground[..., None]], axis=-1)

@@ -97,9 +97,10 @@ def _bucket_surface_distances(bucket, poses, env: Env) -> jax.Array:
 
 def _signed_events(points, poses, env: Env) -> jax.Array:
     """``(..., 3)``: arm clearance from rock and rover, and the bucket's dump-area distance."""
-    clear = collision.object_clearances(points, poses, env.arm, env.objects)
+    rock = collision.rock_clearance(points, poses, env.arm)
+    rover = collision.rover_clearance(points, poses, env.arm, env.objects)
     dump = collision.dump_sdf(points[..., 3, :], poses, env.objects)
-    return jnp.concatenate([clear[..., :2], dump[..., None]], -1)
+    return jnp.stack([rock, rover, dump], -1)
 
 
 def lookahead(
