@@ -36,10 +36,15 @@ from excavator_jax.stages import Stages, remove, timed, versions
 
 @dataclasses.dataclass(frozen=True)
 class ReproduceConfig:
-    """Counts of the protocol. ``quick()`` keeps every stage and output at smaller sizes."""
+    """Counts of the protocol. ``quick()`` keeps every stage and output at smaller sizes.
 
-    lhs_episodes: int = 10_000
-    expert_lhs_episodes: int = 1_000
+    Every agent runs under both decodings, so the further LHS set is 2,000 episodes (a 95 %
+    interval of about ±2 points on a success rate); ``excavator-jax study`` is the instrument
+    for the paper's claims (seeds, masks, ablations, paired tests on 1,000 shared episodes).
+    """
+
+    lhs_episodes: int = 2_000
+    expert_lhs_episodes: int = 500
     styles: int = 3
     chains: int = 4
     warmup: int = 500

@@ -83,7 +83,9 @@ class StudyConfig:
       styles: expert demonstrator styles.
       chains, warmup, samples: NUTS settings of every fit (η sampled).
       posterior_draws: draws ``irl_posterior`` cycles over.
-      bc_grid: BC's grid search (``paper``: 81 configurations; ``quick``; ``none``).
+      bc_grid: BC's grid search per seed: ``quick`` (4 configurations around the paper's
+        choice: width 64 or 256, learning rate 1e-3 or 1e-4, depth 3, dropout 0.1) by default,
+        for time; ``paper`` (all 81) or ``none`` (the paper's choice alone).
       efficiency_demos: demonstration counts of the data-efficiency sweep.
       efficiency_seeds: how many seeds (the first ones) run the sweep.
       efficiency_mask: the mask variant the sweep is evaluated under.
@@ -99,7 +101,7 @@ class StudyConfig:
     warmup: int = 500
     samples: int = 1000
     posterior_draws: int = 32
-    bc_grid: str = "paper"
+    bc_grid: str = "quick"
     efficiency_demos: tuple[int, ...] = (5, 10, 20, 40)
     efficiency_seeds: int = 2
     efficiency_mask: str = "no_obstacles"
