@@ -64,7 +64,7 @@ class ReproduceConfig:
             samples=200,
             bc_grid="quick",
             chunk_size=64,
-            slots=32,
+            slots=64,
         )
 
 

@@ -436,7 +436,9 @@ class ChunkRunner:
         self.slots = pool_slots(self.n, self.size, slots, self.devices)
         self._scenarios = scenarios
         self._keys = episode_keys(seed, self.n) if keys is None else keys
-        self._masks = episode_masks(masks, self.n)
+        # Always explicit (the environment's own variant by default): one compiled program
+        # whether or not a run mixes variants.
+        self._masks = episode_masks(env.config.mask if masks is None else masks, self.n)
 
     def __call__(self, start: int):
         """``(Outcome, Trajectory)`` of episodes ``start .. start + chunk_size`` (numpy)."""
@@ -451,7 +453,7 @@ class ChunkRunner:
             self._scenarios[idx],
             self._keys[idx],
             _contexts_of(self.policy, jnp.asarray(idx)),
-            None if self._masks is None else jnp.asarray(self._masks[idx]),
+            jnp.asarray(self._masks[idx]),
             count,
             env=self.env,
             init_fn=self.policy.init_fn,

@@ -123,7 +123,7 @@ class StudyConfig:
             bc_grid="none",
             efficiency_demos=(4, 8),
             efficiency_seeds=1,
-            chunk_size=128,
+            chunk_size=64,
             slots=64,
         )
 
