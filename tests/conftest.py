@@ -13,6 +13,9 @@ import excavator_jax as ex
 # would otherwise give it one device per core for the rest of the session. (Subprocess runs of the
 # command line do get one device per core.)
 jax.devices()
+# The command line's persistent compilation cache, for the whole session (the in-process
+# command line turns it on anyway): the subprocesses the tests start find these programs there.
+ex.enable_compilation_cache()
 
 
 @pytest.fixture(scope="session")

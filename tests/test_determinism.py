@@ -27,10 +27,12 @@ def _twice(argv, folder, monkeypatch):
 
 
 def _fresh_process(argv, cwd):
-    """Run the CLI in a new interpreter (hash seed 1) on this checkout's package."""
+    """Run the CLI in a new interpreter (hash seed 1) on this checkout's package, on one CPU
+    device like this process (so that it finds this process's programs in the compilation
+    cache; device counts are tested in test_evaluation)."""
     root = str(Path(excavator_jax.__file__).resolve().parents[1])
     path = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)
-    env = dict(os.environ, PYTHONHASHSEED="1", PYTHONPATH=path)
+    env = dict(os.environ, PYTHONHASHSEED="1", PYTHONPATH=path, EXCAVATOR_JAX_CPU_DEVICES="1")
     subprocess.run(
         [sys.executable, "-m", "excavator_jax.cli", *argv],
         cwd=cwd,
