@@ -74,6 +74,28 @@ def atomic_open(path: str, mode: str = "wb") -> Iterator[IO[Any]]:
         raise
 
 
+@contextlib.contextmanager
+def atomic_path(path: str) -> Iterator[str]:
+    """A temporary file name beside ``path``, for writers that open the file themselves (netCDF);
+    on success the file is renamed to ``path``, on failure removed."""
+    check_writable(path)
+    folder = os.path.dirname(os.path.abspath(path))
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.basename(path), dir=folder)
+    except OSError as err:
+        raise InputError(f"{path}: cannot write in {folder!r} ({err.strerror or err})") from None
+    os.close(fd)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException as err:
+        with contextlib.suppress(FileNotFoundError):
+            os.remove(tmp)
+        if isinstance(err, OSError):  # a full disk, a vanished folder: the output's problem
+            raise InputError(f"{path}: cannot write ({err.strerror or err})") from None
+        raise
+
+
 def write_json(path: str, obj: Any) -> None:
     """Write ``obj`` as indented JSON, atomically."""
     with atomic_open(path, "w") as f:

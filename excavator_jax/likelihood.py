@@ -44,10 +44,12 @@ __all__ = [
     "design_tensor",
     "log_likelihood_fn",
     "log_likelihood_from_log_gamma",
+    "log_likelihood_from_weights",
     "log_policy",
     "make_log_likelihood",
     "masked_log_softmax",
     "masked_logits",
+    "pad_design",
     "pair_distances",
     "pair_owners",
     "q_values",
@@ -314,10 +316,37 @@ def log_policy(params: Params, design: Design) -> jax.Array:
     return jnp.where(mask, masked_log_softmax(z, mask), -jnp.inf)
 
 
+def log_likelihood_from_weights(
+    weights: jax.Array, log_gamma: jax.Array, design: Design
+) -> jax.Array:
+    """The log-likelihood from ``r / eta`` and ``log gamma``: the hot path of inference.
+
+    The logits ``Q / eta`` are :func:`q_values` with ``r / eta`` in place of ``r``, so dividing
+    by the temperature costs ``N`` divisions instead of one per (action, timestep).
+
+    Args:
+      weights: ``(N,)`` module weights over the temperature, ``r_n / eta`` (positive).
+      log_gamma: ``(N,)`` log discounts, negative.
+      design: From :func:`design_tensor`.
+
+    Returns:
+      ``()`` ``sum_m log pi(a_m | s_m)``.
+    """
+    z = q_values(weights, log_gamma, design.dist, design.owner, design.unit_reward)  # (A, M)
+    zm = z + design.bias
+    zmax = jax.lax.stop_gradient(jnp.max(zm, axis=0))  # (M,)
+    # log pi of each timestep, each <= 0, summed last: the logits grow like 1 / eta, and the
+    # difference of two sums over all timesteps (sum of chosen logits - sum of log-sum-exps) would
+    # lose to float32 round-off what it measures. The demonstrated action is always allowed, so
+    # the one-hot never meets a masked entry.
+    chosen = jnp.sum(design.actions_onehot * z, axis=0) - zmax
+    return jnp.sum(chosen - jnp.log(jnp.sum(jnp.exp(zm - zmax), axis=0)))
+
+
 def log_likelihood_from_log_gamma(
     r: jax.Array, log_gamma: jax.Array, eta: jax.Array, design: Design
 ) -> jax.Array:
-    """The log-likelihood with ``log gamma`` as input: the hot path of inference.
+    """The log-likelihood with ``log gamma`` as input.
 
     Args:
       r: ``(N,)`` module weights on the simplex.
@@ -328,10 +357,31 @@ def log_likelihood_from_log_gamma(
     Returns:
       ``()`` ``sum_m log pi(a_m | s_m)``.
     """
-    z = q_values(r, log_gamma, design.dist, design.owner, design.unit_reward) / eta  # (A, M)
-    # The demonstrated action is always allowed, so the one-hot never meets a masked entry.
-    lse = _log_sum_exp_allowed(z, design.bias, axis=0)
-    return jnp.sum(design.actions_onehot * z) - jnp.sum(lse)
+    return log_likelihood_from_weights(r / eta, log_gamma, design)
+
+
+def pad_design(design: Design, timesteps: int) -> Design:
+    """``design`` with padding timesteps up to ``timesteps``, the likelihood unchanged.
+
+    A padding timestep allows one action and demonstrates it, so its ``log pi`` is exactly 0 and
+    so is its gradient. Designs padded to one size share one compiled sampler (the design is a
+    traced argument of it), as ``excavator_jax.calibrate`` does for its many fits.
+
+    Raises:
+      InputError: ``timesteps`` is smaller than the design's.
+    """
+    m = design.dist.shape[-1]
+    if timesteps < m:
+        raise InputError(f"pad_design: {timesteps} timesteps is fewer than the design's {m}")
+    extra = timesteps - m
+    a = design.bias.shape[0]
+    bias = jnp.full((a, extra), MASKED_LOGIT, design.bias.dtype).at[0].set(0.0)
+    onehot = jnp.zeros((a, extra), design.actions_onehot.dtype).at[0].set(1.0)
+    return design.replace(
+        dist=jnp.pad(design.dist, ((0, 0), (0, 0), (0, extra))),
+        bias=jnp.concatenate([design.bias, bias], axis=1),
+        actions_onehot=jnp.concatenate([design.actions_onehot, onehot], axis=1),
+    )
 
 
 def _is_concrete(tree) -> bool:

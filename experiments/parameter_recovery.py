@@ -80,6 +80,7 @@ def make_recovery(config: RecoveryConfig):
             samples=config.samples,
             seed=config.seed + i,
             progress=False,
+            sample_eta=False,  # demonstrated with eta fixed at the prior's; see calibrate for eta
         )
         lo_q, hi_q = (1 - config.interval) / 2, 1 - (1 - config.interval) / 2
         truth = {"r": r, "gamma": gamma}

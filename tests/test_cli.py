@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from excavator_jax.cli import main
+from excavator_jax.inference.netcdf import read_draws
 
 
 def test_scenarios_demos_fit(tmp_path, capsys):
@@ -43,11 +44,11 @@ def test_scenarios_demos_fit(tmp_path, capsys):
         "data",
         "draws_file",
     ]
-    assert record["draws_file"] == "fit_draws.npz"
-    with np.load(str(tmp_path / "fit_draws.npz")) as draws:
-        assert draws["r"].shape == draws["gamma"].shape == (2, 100, 2)
-        assert draws["eta"].shape == (2, 100)
-        np.testing.assert_allclose(draws["r"].mean((0, 1)), record["posterior"]["r"]["mean"])
+    assert record["draws_file"] == "fit.nc"
+    draws = read_draws(str(tmp_path / "fit.nc"))
+    assert draws["r"].shape == draws["gamma"].shape == (2, 100, 2)
+    assert draws["eta"].shape == (2, 100)
+    np.testing.assert_allclose(draws["r"].mean((0, 1)), record["posterior"]["r"]["mean"])
     assert set(record["diagnostics"]) >= {
         "rhat_max",
         "ess_bulk_min",
@@ -56,7 +57,14 @@ def test_scenarios_demos_fit(tmp_path, capsys):
         "warmup",
         "samples",
     }
-    assert set(record["timing_s"]) == {"features", "compile", "sampling", "total"}
+    assert set(record["timing_s"]) == {
+        "features",
+        "compile",
+        "warmup",
+        "draws",
+        "sampling",
+        "total",
+    }
     assert record["data"]["episodes"] == 3
     assert os.path.exists(str(tmp_path / "fit_traces.png"))
     # The fit is a policy spec.

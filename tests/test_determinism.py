@@ -17,6 +17,7 @@ import numpy as np
 import excavator_jax
 from excavator_jax import demos
 from excavator_jax.cli import main
+from excavator_jax.inference.netcdf import read_draws
 
 
 def _twice(argv, folder, monkeypatch):
@@ -77,9 +78,9 @@ def test_fit_twice_same_json(tmp_path, monkeypatch, still_demos):
     argv += ["--seed", "2"]
     _twice(argv, tmp_path, monkeypatch)
     a, b = (json.loads(_without_timing(tmp_path / f"{n}.json")) for n in "ab")
-    assert (a.pop("draws_file"), b.pop("draws_file")) == ("a_draws.npz", "b_draws.npz")
+    assert (a.pop("draws_file"), b.pop("draws_file")) == ("a.nc", "b.nc")
     assert a == b
     assert a["diagnostics"]["samples"] == 20
-    with np.load(tmp_path / "a_draws.npz") as da, np.load(tmp_path / "b_draws.npz") as db:
-        for name in ("r", "gamma", "eta"):
-            np.testing.assert_array_equal(da[name], db[name])
+    da, db = (read_draws(str(tmp_path / f"{n}.nc")) for n in "ab")
+    for name in ("r", "gamma", "eta"):
+        np.testing.assert_array_equal(da[name], db[name])

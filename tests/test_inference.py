@@ -4,6 +4,7 @@ import json
 
 import chex
 import jax
+import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -13,6 +14,8 @@ from hypothesis import strategies as st
 from excavator_jax.inference import (
     FitResult,
     Prior,
+    build_sampler,
+    coordinates_of,
     data_info,
     ess_bulk,
     fit_map,
@@ -25,10 +28,12 @@ from excavator_jax.inference import (
     plot_traces,
     rhat,
     run_nuts,
+    run_sampler,
     summarize,
     to_constrained,
     to_unconstrained,
 )
+from excavator_jax.inference.records import DIAGNOSTICS, TIMING
 from excavator_jax.likelihood import design_tensor
 from excavator_jax.modules import Module, default_modules
 from excavator_jax.synthetic import SyntheticConfig, synthetic_dataset
@@ -56,6 +61,42 @@ def test_round_trip(logits, gamma_logit, log_eta):
     back = to_unconstrained(theta, sample_eta=True)
     for k, value in z.items():
         np.testing.assert_allclose(back[k], value, atol=2e-3)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    r0=st.floats(0.01, 0.99),
+    gamma=st.lists(st.floats(0.05, 0.9999), min_size=2, max_size=2),
+    log_eta=st.floats(-9, 1),
+)
+def test_contrast_coordinates_round_trip(r0, gamma, log_eta):
+    theta = {
+        "r": jnp.array([r0, 1 - r0]),
+        "gamma": jnp.asarray(gamma),
+        "eta": jnp.exp(jnp.float32(log_eta)),
+    }
+    z = to_unconstrained(theta, coordinates="contrast")
+    assert set(z) == {"log_contrast", "log_decay"} and coordinates_of(z) == "contrast"
+    back = to_constrained(z)
+    np.testing.assert_allclose(back["r"], theta["r"], rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(back["gamma"], theta["gamma"], rtol=1e-5)
+    np.testing.assert_allclose(back["eta"], theta["eta"], rtol=1e-4)
+
+
+def test_both_coordinates_give_the_same_log_posterior_of_theta():
+    """Same θ, same data: the log posteriors differ by exactly the difference of log-Jacobians."""
+    data = synthetic_dataset(jax.random.key(2), TRUE, default_modules(), SyntheticConfig(10, 10))
+    f = jax.jit(log_posterior_fn(design_tensor(data)))
+    g = jax.jit(log_posterior_fn(design_tensor(data), jacobian=False))
+    theta = {"r": jnp.array([0.2, 0.8]), "gamma": jnp.array([0.9, 0.98]), "eta": 0.02}
+    contrast = to_unconstrained(theta, coordinates="contrast")
+    logit = to_unconstrained(theta, sample_eta=True)
+    np.testing.assert_allclose(float(g(contrast)), float(g(logit)), rtol=1e-5)
+    np.testing.assert_allclose(
+        float(f(contrast) - log_jacobian(contrast)),
+        float(f(logit) - log_jacobian(logit)),
+        rtol=1e-5,
+    )
 
 
 def test_fixed_eta_comes_from_the_argument():
@@ -96,21 +137,38 @@ def test_log_jacobian_matches_slogdet_of_jacfwd():
         np.testing.assert_allclose(float(ours[1]), float(parts[0] + parts[1]), rtol=1e-12)
 
 
+def test_contrast_log_jacobian_matches_slogdet_of_jacfwd():
+    """z = (log_contrast, log_decay) -> (r_1..r_{N-1}, gamma, eta): a square map of 2N numbers."""
+    with jax.enable_x64(True):
+        z = {
+            "log_contrast": jnp.array([0.3, -1.2, 0.8, 2.0]),
+            "log_decay": jnp.array([-2.0, 0.1, -5.5, -9.0]),
+        }
+        flat, unravel = jax.flatten_util.ravel_pytree(z)
+
+        def theta(x):
+            t = to_constrained(unravel(x))
+            return jnp.concatenate([t["r"][:-1], t["gamma"], t["eta"][None]])
+
+        expected = jnp.linalg.slogdet(jax.jacfwd(theta)(flat))[1]
+        np.testing.assert_allclose(float(log_jacobian(z)), float(expected), rtol=1e-10)
+
+
 @pytest.mark.parametrize(("field", "value"), [("alpha", 0.0), ("gamma_b", -1.0), ("eta", np.nan)])
 def test_invalid_prior(field, value):
     with pytest.raises(ValueError, match=field):
         Prior(**{field: value})
 
 
-def test_prior_pushforward_matches_dirichlet_beta_lognormal():
-    """NUTS on the unconstrained prior alone must reproduce the constrained prior's moments."""
+def test_prior_pushforward_matches_dirichlet_beta_lognormal(coordinates="contrast"):
+    """NUTS on the unconstrained prior alone must reproduce the constrained prior's moments
+    (the logit coordinates' Jacobian is checked exactly above, against slogdet)."""
     prior = Prior(alpha=2.0, gamma_a=2.0, gamma_b=3.0, eta_log_mean=-2.0, eta_log_std=0.5)
     n, chains = 3, 2
-    init = {
-        "r_logits": jnp.zeros((chains, n - 1)),
-        "gamma_logit": jnp.zeros((chains, n)),
-        "log_eta": jnp.full((chains,), -2.0),
-    }
+    theta = {"r": jnp.full((chains, n), 1 / n), "gamma": jnp.full((chains, n), 0.4)}
+    init = to_unconstrained(
+        {**theta, "eta": jnp.full((chains,), 0.135)}, True, coordinates=coordinates
+    )
     trace = run_nuts(log_prior_fn(prior), jax.random.key(3), init, warmup=200, samples=1500)
     theta = jax.vmap(jax.vmap(to_constrained))(trace.position)
     r = np.asarray(theta["r"]).reshape(-1, n)
@@ -178,31 +236,139 @@ def recovery_data():
 
 @pytest.fixture(scope="module")
 def fit(recovery_data):
-    return fit_nuts(recovery_data, chains=2, warmup=200, samples=200, seed=1, progress=False)
+    """The default fit: eta sampled, contrast coordinates, Laplace warm-up, prior-drawn starts."""
+    return fit_nuts(recovery_data, chains=2, warmup=150, samples=300, seed=1, progress=False)
 
 
 def test_fit_result_shapes(fit):
     assert isinstance(fit, FitResult)
-    assert set(fit.samples) == {"r", "gamma"}
-    chex.assert_shape([fit.samples["r"], fit.samples["gamma"]], (2, 200, 2))
+    assert set(fit.samples) == {"r", "gamma", "eta"}
+    chex.assert_shape([fit.samples["r"], fit.samples["gamma"]], (2, 300, 2))
+    chex.assert_shape(fit.samples["eta"], (2, 300))
     np.testing.assert_allclose(fit.samples["r"].sum(-1), 1.0, rtol=1e-5)
     np.testing.assert_allclose(fit.params["r"].sum(), 1.0, rtol=1e-12)
-    assert float(fit.params["eta"]) == Prior().eta
     for key in ("rhat_max", "ess_bulk_min", "divergences", "chains", "warmup", "samples"):
         assert key in fit.diagnostics
+    assert fit.diagnostics["coordinates"] == "contrast"
     assert 0.5 < fit.diagnostics["acceptance"] <= 1.0
-    assert set(fit.timing) == {"features", "compile", "sampling", "total"}
+    assert 1 <= fit.diagnostics["steps_per_draw"] < 16  # a near-Gaussian posterior
+    assert set(fit.timing) == {"features", "compile", "warmup", "draws", "sampling", "total"}
     assert fit.timing["total"] >= fit.timing["compile"] + fit.timing["sampling"]
+    assert set(fit.trace.position) == {"log_contrast", "log_decay"}
+
+
+def test_host_conversion_matches_to_constrained(fit):
+    theta = jax.vmap(jax.vmap(to_constrained))(fit.trace.position)
+    for name in ("r", "gamma", "eta"):
+        np.testing.assert_allclose(fit.samples[name], theta[name], rtol=2e-4)
 
 
 def test_posterior_recovers_theta(fit):
     assert fit.diagnostics["rhat_max"] < 1.05
     assert fit.diagnostics["divergences"] == 0
-    for name in ("r", "gamma"):
+    for name in ("r", "gamma", "eta"):
         s = fit.summary[name]
         truth = np.asarray(TRUE[name])
         assert np.all(s["q05"] <= truth) and np.all(truth <= s["q95"]), (name, s, truth)
         assert np.all(s["q95"] - s["q05"] < 0.2)  # informative, not just wide
+
+
+def test_fixed_eta_fit_recovers_theta(recovery_data):
+    """``sample_eta=False`` (the command line's ``--fix-eta``): logit coordinates, eta given."""
+    fit = fit_nuts(
+        recovery_data,
+        chains=2,
+        warmup=150,
+        samples=200,
+        seed=2,
+        progress=False,
+        sample_eta=False,
+        prior=Prior(eta=0.1),
+    )
+    assert set(fit.samples) == {"r", "gamma"}
+    assert float(fit.params["eta"]) == 0.1
+    assert fit.diagnostics["coordinates"] == "logit"
+    for name in ("r", "gamma"):
+        s = fit.summary[name]
+        assert np.all(s["q05"] <= TRUE[name]) and np.all(TRUE[name] <= s["q95"]), name
+
+
+def test_the_fit_agrees_with_the_previous_sampler(fit, recovery_data):
+    """Same data, same prior: the default (contrast coordinates, Laplace warm-up, dense metric)
+    and the previous sampler (logit coordinates, Stan window warm-up of 500, diagonal metric)
+    give the same posterior means and 90 % intervals within Monte Carlo error."""
+    old = fit_nuts(
+        recovery_data,
+        chains=2,
+        warmup=500,
+        samples=500,
+        seed=3,
+        progress=False,
+        coordinates="logit",
+        adaptation="window",
+        dense_mass=False,
+    )
+    assert old.diagnostics["coordinates"] == "logit" and old.diagnostics["rhat_max"] < 1.05
+    for name in ("r", "gamma", "eta"):
+        a = fit.samples[name]
+        sd = a.reshape(-1, *a.shape[2:]).std(0)
+        se = np.sqrt(sd**2 / fit.summary[name]["ess_bulk"] + sd**2 / old.summary[name]["ess_bulk"])
+        for stat in ("mean", "q05", "q95"):
+            gap = np.abs(fit.summary[name][stat] - old.summary[name][stat])
+            # quantiles have about twice the Monte Carlo error of the mean in the tails
+            assert np.all(gap < (4 if stat == "mean" else 8) * se), (name, stat, gap, se)
+
+
+def test_a_chain_started_on_the_ridge_leaves_it(recovery_data):
+    """The ridge r_2 ln(1/gamma_2) / eta = const as gamma_2 -> 1, eta -> 0 (where a NumPyro
+    chain once froze): start every chain on it, with no mode search, and the chains come off
+    it within the warm-up and agree."""
+    slope = float(TRUE["r"][1] * -np.log(TRUE["gamma"][1]) / TRUE["eta"])  # what the data fix
+    gamma_2 = 0.99997
+    r = np.array([0.004, 0.996])
+    eta = r[1] * -np.log(gamma_2) / slope  # 1.9e-5
+    theta = {"r": r, "gamma": np.array([0.6, gamma_2]), "eta": eta}
+    ridge = to_unconstrained(
+        {k: jnp.asarray(v, jnp.float32) for k, v in theta.items()}, coordinates="contrast"
+    )
+    init = jax.tree.map(lambda x: jnp.stack([x, x]), ridge)
+    fit = fit_nuts(
+        recovery_data,
+        chains=2,
+        warmup=150,
+        samples=300,
+        seed=4,
+        progress=False,
+        init=init,
+        mode_steps=0,
+    )
+    assert fit.samples["gamma"][:, :, 1].max() < 0.99
+    assert fit.samples["eta"].min() > 1e-2
+    assert fit.diagnostics["rhat_max"] < 1.05 and fit.diagnostics["divergences"] == 0
+    s = fit.summary["gamma"]
+    assert s["q05"][1] <= TRUE["gamma"][1] <= s["q95"][1]
+
+
+def test_one_compiled_sampler_serves_designs_of_one_shape(fit, recovery_data):
+    """A second dataset padded to the first one's timesteps runs on the sampler the ``fit``
+    fixture compiled (the design is traced; the log-density and settings compare equal), and the
+    padding leaves the log posterior as it was."""
+    from excavator_jax.likelihood import pad_design
+
+    other = synthetic_dataset(jax.random.key(12), TRUE, default_modules(), SyntheticConfig(30, 20))
+    design, small = design_tensor(recovery_data), design_tensor(other)
+    padded = pad_design(small, design.dist.shape[-1])
+    f = log_posterior_fn(None)
+    z = to_unconstrained(TRUE, coordinates="contrast")
+    value = jax.jit(f)
+    np.testing.assert_allclose(float(value(z, padded)), float(value(z, small)), rtol=1e-5)
+    init = jax.tree.map(lambda x: jnp.stack([x, x]), z)
+    means = []
+    for data in (design, padded):
+        sampler = build_sampler(f, init, data, warmup=150, samples=300)
+        assert sampler.compile_s < 1.0  # found compiled, not compiled again
+        means.append(run_sampler(sampler, jax.random.key(0), init, data).position["log_contrast"])
+    assert np.isfinite(means).all() and not np.allclose(means[0], means[1])
 
 
 def test_map_recovers_theta(recovery_data):
@@ -254,16 +420,10 @@ def test_fit_to_json_and_back(fit, recovery_data, tmp_path):
     record = fit_to_json(fit, default_modules(), data_info(recovery_data))
     assert set(record) == {"modules", "params", "posterior", "diagnostics", "timing_s", "data"}
     assert set(record["params"]) == {"r", "gamma", "eta"}
-    assert set(record["posterior"]["r"]) == {"mean", "q05", "q95"}
-    assert set(record["diagnostics"]) == {
-        "rhat_max",
-        "ess_bulk_min",
-        "divergences",
-        "chains",
-        "warmup",
-        "samples",
-    }
-    assert set(record["timing_s"]) == {"features", "compile", "sampling", "total"}
+    assert set(record["posterior"]["r"]) == {"mean", "q05", "q95", "rhat", "ess_bulk"}
+    assert set(record["diagnostics"]) == set(DIAGNOSTICS)
+    assert record["diagnostics"]["coordinates"] == "contrast"
+    assert set(record["timing_s"]) == set(TIMING)
     assert record["data"]["episodes"] == 40
     assert record["data"]["timesteps"] == int(np.asarray(recovery_data.valid).sum())
     path = tmp_path / "fit.json"

@@ -12,14 +12,31 @@ Inference takes features (``features.features_of_demos``), never demonstrations;
 """
 
 from excavator_jax.inference.diagnostics import ess_bulk, rhat, summarize
-from excavator_jax.inference.fit import FitResult, fit_map, fit_nuts
-from excavator_jax.inference.nuts import CHAIN_METHODS, NUTSTrace, run_nuts
+from excavator_jax.inference.fit import (
+    FitResult,
+    fit_map,
+    fit_nuts,
+    fit_result,
+    initial_positions,
+)
+from excavator_jax.inference.nuts import (
+    ADAPTATIONS,
+    CHAIN_METHODS,
+    NUTSTrace,
+    Sampler,
+    build_sampler,
+    run_nuts,
+    run_sampler,
+)
 from excavator_jax.inference.posterior import (
+    COORDINATES,
     DEFAULT_ETA,
     Prior,
+    coordinates_of,
     log_jacobian,
     log_posterior_fn,
     log_prior_fn,
+    sample_prior,
     to_constrained,
     to_unconstrained,
 )
@@ -36,18 +53,25 @@ from excavator_jax.inference.records import (
 )
 
 __all__ = [
+    "ADAPTATIONS",
     "CHAIN_METHODS",
+    "COORDINATES",
     "DEFAULT_ETA",
     "FitResult",
     "NUTSTrace",
     "Prior",
+    "Sampler",
+    "build_sampler",
+    "coordinates_of",
     "data_info",
     "draws_path",
     "fit_draws",
     "ess_bulk",
     "fit_map",
     "fit_nuts",
+    "fit_result",
     "fit_to_json",
+    "initial_positions",
     "load_draws",
     "log_jacobian",
     "log_posterior_fn",
@@ -56,6 +80,8 @@ __all__ = [
     "plot_traces",
     "rhat",
     "run_nuts",
+    "run_sampler",
+    "sample_prior",
     "summarize",
     "thin_draws",
     "to_constrained",

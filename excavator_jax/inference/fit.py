@@ -13,17 +13,21 @@ import optax
 from excavator_jax.dataset import FeatureDataset
 from excavator_jax.errors import InputError
 from excavator_jax.inference.diagnostics import summarize
-from excavator_jax.inference.nuts import run_nuts
+from excavator_jax.inference.nuts import NUTSTrace, build_sampler, run_sampler
 from excavator_jax.inference.posterior import (
+    CONTRAST_DISTANCE,
+    COORDINATES,
     Position,
     Prior,
     log_posterior_fn,
+    sample_prior,
     to_constrained,
+    to_unconstrained,
 )
 from excavator_jax.likelihood import Design, design_tensor
 from excavator_jax.modules import Module
 
-__all__ = ["FitResult", "fit_map", "fit_nuts"]
+__all__ = ["FitResult", "fit_map", "fit_nuts", "fit_result", "initial_positions"]
 
 
 class FitResult(NamedTuple):
@@ -36,9 +40,13 @@ class FitResult(NamedTuple):
         ``r`` renormalised onto the simplex.
       summary: ``{name: {"mean", "q05", "q95", "rhat", "ess_bulk"}}`` per sampled parameter.
       diagnostics: ``rhat_max``, ``ess_bulk_min``, ``divergences`` (post-warmup), ``chains``,
-        ``warmup``, ``samples``, ``acceptance`` (mean over draws), ``step_size`` (per chain).
+        ``warmup``, ``samples``, ``acceptance`` (mean over draws), ``step_size`` (per chain),
+        ``steps_per_draw`` (mean leapfrog steps), ``tree_depth_max``, ``gradients`` (leapfrog
+        steps of warm-up and draws, all chains), ``coordinates``, ``adaptation``.
       timing: Seconds: ``features`` (design tensor), ``compile`` (ahead-of-time compilation of
-        warmup and sampling), ``sampling`` (warmup + draws, compiled), ``total`` (the whole call).
+        warm-up and sampling), ``warmup``, ``draws``, ``sampling`` (warm-up + draws, compiled),
+        ``total`` (the whole call).
+      trace: The sampler's :class:`NUTSTrace` (unconstrained draws and per-draw statistics).
     """
 
     samples: dict[str, np.ndarray]
@@ -46,39 +54,55 @@ class FitResult(NamedTuple):
     summary: dict[str, dict[str, np.ndarray]]
     diagnostics: dict[str, Any]
     timing: dict[str, float]
+    trace: NUTSTrace | None = None
 
 
-def _initial_positions(
-    key: jax.Array, num_modules: int, chains: int, prior: Prior, sample_eta: bool, dtype
+def initial_positions(
+    key: jax.Array,
+    prior: Prior,
+    num_modules: int,
+    chains: int,
+    *,
+    sample_eta: bool = True,
+    coordinates: str = "contrast",
 ) -> Position:
-    """Uniform(-1, 1) in every unconstrained coordinate (around the prior mean for log eta)."""
-    k_r, k_g, k_e = jax.random.split(key, 3)
-    position = {
-        "r_logits": jax.random.uniform(k_r, (chains, num_modules - 1), dtype, -1.0, 1.0),
-        "gamma_logit": jax.random.uniform(k_g, (chains, num_modules), dtype, -1.0, 1.0),
-    }
-    if sample_eta:
-        position["log_eta"] = prior.eta_log_mean + jax.random.uniform(
-            k_e, (chains,), dtype, -1.0, 1.0
-        )
-    return position
+    """Over-dispersed starts: one draw of θ from the prior per chain, in ``coordinates``.
+
+    A start from the prior is far wider than the posterior of any data set worth fitting, so
+    chains that agree after warm-up (R-hat) have forgotten where they began.
+    """
+    theta = sample_prior(key, prior, num_modules, chains)
+    return to_unconstrained(theta, sample_eta, coordinates=coordinates)
 
 
-def _to_constrained_host(position: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+def _to_constrained_host(position: dict[str, np.ndarray], sample_eta: bool) -> dict:
     """:func:`to_constrained` of ``(C, S, ...)`` draws in numpy float64, without ``eta`` if fixed.
 
     Done on the host so that post-processing compiles nothing.
     """
-    logits = np.asarray(position["r_logits"], np.float64)
-    logits = np.concatenate([logits, np.zeros(logits.shape[:-1] + (1,))], axis=-1)
-    logits = logits - logits.max(axis=-1, keepdims=True)
-    r = np.exp(logits)
-    out = {
-        "r": r / r.sum(axis=-1, keepdims=True),
-        "gamma": 1.0 / (1.0 + np.exp(-np.asarray(position["gamma_logit"], np.float64))),
-    }
-    if "log_eta" in position:
-        out["eta"] = np.exp(np.asarray(position["log_eta"], np.float64))
+    position = {k: np.asarray(v, np.float64) for k, v in position.items()}
+    if "log_contrast" in position:
+        decay = np.exp(position["log_decay"])
+        log_w = position["log_contrast"] - np.log(-np.expm1(-decay * CONTRAST_DISTANCE))
+        top = log_w.max(axis=-1, keepdims=True)
+        w = np.exp(log_w - top)
+        out = {
+            "r": w / w.sum(axis=-1, keepdims=True),
+            "gamma": np.exp(-decay),
+            "eta": np.exp(-(np.log(w.sum(axis=-1)) + top[..., 0])),
+        }
+    else:
+        logits = position["r_logits"]
+        logits = np.concatenate([logits, np.zeros(logits.shape[:-1] + (1,))], axis=-1)
+        r = np.exp(logits - logits.max(axis=-1, keepdims=True))
+        out = {
+            "r": r / r.sum(axis=-1, keepdims=True),
+            "gamma": 1.0 / (1.0 + np.exp(-position["gamma_logit"])),
+        }
+        if "log_eta" in position:
+            out["eta"] = np.exp(position["log_eta"])
+    if not sample_eta:
+        out.pop("eta", None)
     return out
 
 
@@ -94,61 +118,21 @@ def _as_design(dataset: FeatureDataset | Design, modules: Sequence[Module] | Non
     return design_tensor(dataset, modules)
 
 
-def fit_nuts(
-    dataset: FeatureDataset,
-    modules: Sequence[Module] | None = None,
-    *,
-    chains: int = 4,
-    warmup: int = 500,
-    samples: int = 1000,
-    seed: int = 0,
-    prior: Prior = Prior(),
-    sample_eta: bool = False,
-    progress: bool = True,
-    blocks: int = 4,
-    chain_method: str = "map",
+def _coordinates(sample_eta: bool, coordinates: str | None) -> str:
+    if coordinates is None:
+        return "contrast" if sample_eta else "logit"
+    if coordinates not in COORDINATES:
+        raise InputError(f"coordinates must be one of {COORDINATES}, got {coordinates!r}")
+    if coordinates == "contrast" and not sample_eta:
+        raise InputError("the contrast coordinates hold eta: they need sample_eta=True")
+    return coordinates
+
+
+def fit_result(
+    trace: NUTSTrace, prior: Prior, sample_eta: bool, adaptation: str = "laplace"
 ) -> FitResult:
-    """Posterior of ``theta`` by NUTS with per-chain window adaptation.
-
-    Args:
-      dataset: A :class:`FeatureDataset` (``features.features_of_demos`` of demonstrations).
-      modules: The modules; the paper's two if None.
-      chains: Number of independent chains.
-      warmup: Adaptation steps per chain.
-      samples: Draws kept per chain.
-      seed: PRNG seed.
-      prior: The prior; ``prior.eta`` is the fixed temperature when ``sample_eta`` is False.
-      sample_eta: Sample ``eta`` under a LogNormal prior instead of fixing it.
-      progress: Show a progress bar over the stages.
-      blocks: Number of sampling blocks the progress bar advances over.
-      chain_method: ``"map"`` (default, fastest on CPU) or ``"vmap"``; see :func:`run_nuts`.
-
-    Returns:
-      A :class:`FitResult`.
-    """
-    if chains < 1 or warmup < 1 or samples < 4:
-        raise InputError(
-            f"need chains >= 1, warmup >= 1 and samples >= 4; got {chains}, {warmup}, {samples}"
-        )
-    t_start = time.perf_counter()
-    design = _as_design(dataset, modules)
-    jax.block_until_ready(design)
-    t_features = time.perf_counter() - t_start
-
-    num_modules = design.num_modules
-    key_init, key_run = jax.random.split(jax.random.key(seed))
-    init = _initial_positions(key_init, num_modules, chains, prior, sample_eta, design.dist.dtype)
-    trace = run_nuts(
-        log_posterior_fn(design, prior),
-        key_run,
-        init,
-        warmup=warmup,
-        samples=samples,
-        blocks=blocks if progress else 1,
-        progress=progress,
-        chain_method=chain_method,
-    )
-    samples_out = _to_constrained_host(trace.position)
+    """The :class:`FitResult` of a sampler's trace (its ``timing`` without ``features``/``total``)."""
+    samples_out = _to_constrained_host(trace.position, sample_eta)
     summary = summarize(samples_out)
     rhats = np.concatenate([np.ravel(s["rhat"]) for s in summary.values()])
     esses = np.concatenate([np.ravel(s["ess_bulk"]) for s in summary.values()])
@@ -158,23 +142,105 @@ def fit_nuts(
         "gamma": summary["gamma"]["mean"],
         "eta": summary["eta"]["mean"] if sample_eta else np.asarray(prior.eta),
     }
+    chains, samples = trace.is_divergent.shape
     diagnostics = {
         "rhat_max": float(np.nanmax(rhats)) if np.isfinite(rhats).any() else float("nan"),
         "ess_bulk_min": float(np.nanmin(esses)) if np.isfinite(esses).any() else float("nan"),
         "divergences": int(np.sum(trace.is_divergent)),
         "chains": chains,
-        "warmup": warmup,
+        "warmup": None,
         "samples": samples,
         "acceptance": float(np.mean(trace.acceptance_rate)),
         "step_size": trace.step_size,
+        "steps_per_draw": float(np.mean(trace.num_integration_steps)),
+        "tree_depth_max": int(np.max(trace.tree_depth)),
+        "gradients": int(np.sum(trace.warmup_steps) + np.sum(trace.num_integration_steps)),
+        "coordinates": "contrast" if "log_contrast" in trace.position else "logit",
+        "adaptation": adaptation,
     }
-    timing = {
-        "features": t_features,
-        "compile": trace.timing["compile"],
-        "sampling": trace.timing["sampling"],
-        "total": time.perf_counter() - t_start,
-    }
-    return FitResult(samples_out, params, summary, diagnostics, timing)
+    return FitResult(samples_out, params, summary, diagnostics, dict(trace.timing), trace)
+
+
+def fit_nuts(
+    dataset: FeatureDataset,
+    modules: Sequence[Module] | None = None,
+    *,
+    chains: int = 4,
+    warmup: int = 200,
+    samples: int = 1000,
+    seed: int = 0,
+    prior: Prior = Prior(),
+    sample_eta: bool = True,
+    progress: bool = True,
+    blocks: int = 4,
+    chain_method: str = "map",
+    adaptation: str = "laplace",
+    mode_steps: int = 50,
+    dense_mass: bool = True,
+    coordinates: str | None = None,
+    init: Position | None = None,
+) -> FitResult:
+    """Posterior of ``theta`` by NUTS, every chain started from its own draw of the prior.
+
+    Args:
+      dataset: A :class:`FeatureDataset` (``features.features_of_demos`` of demonstrations).
+      modules: The modules; the paper's two if None.
+      chains: Number of independent chains.
+      warmup: Warm-up NUTS iterations per chain (after the mode search of ``"laplace"``).
+      samples: Draws kept per chain.
+      seed: PRNG seed (of the starts and of the chains).
+      prior: The prior; ``prior.eta`` is the fixed temperature when ``sample_eta`` is False.
+      sample_eta: Sample ``eta`` under its LogNormal prior (default). With ``eta`` fixed (at
+        ``prior.eta``) a fit to human-like demonstrations is too flat a policy to finish episodes.
+      progress: Show a progress bar over the stages.
+      blocks: Number of sampling blocks the progress bar advances over.
+      chain_method: ``"map"``, ``"vmap"`` or ``"devices"``; see :func:`build_sampler`.
+      adaptation: ``"laplace"`` (default) or ``"window"``; see :mod:`~excavator_jax.inference.nuts`.
+      mode_steps: L-BFGS iterations of the ``"laplace"`` warm-up's mode search.
+      dense_mass: Dense inverse mass matrix (default) or diagonal.
+      coordinates: ``"contrast"`` or ``"logit"``; default: contrast when ``eta`` is sampled.
+      init: Starting positions ``(chains, ...)`` in those coordinates; default: prior draws.
+
+    Returns:
+      A :class:`FitResult`.
+    """
+    if chains < 1 or warmup < 1 or samples < 4:
+        raise InputError(
+            f"need chains >= 1, warmup >= 1 and samples >= 4; got {chains}, {warmup}, {samples}"
+        )
+    coordinates = _coordinates(sample_eta, coordinates)
+    t_start = time.perf_counter()
+    design = _as_design(dataset, modules)
+    jax.block_until_ready(design)
+    t_features = time.perf_counter() - t_start
+
+    key_init, key_run = jax.random.split(jax.random.key(seed))
+    if init is None:
+        init = initial_positions(
+            key_init,
+            prior,
+            design.num_modules,
+            chains,
+            sample_eta=sample_eta,
+            coordinates=coordinates,
+        )
+    sampler = build_sampler(
+        log_posterior_fn(None, prior),
+        init,
+        design,
+        warmup=warmup,
+        samples=samples,
+        blocks=blocks if progress else 1,
+        chain_method=chain_method,
+        adaptation=adaptation,
+        mode_steps=mode_steps,
+        dense_mass=dense_mass,
+    )
+    trace = run_sampler(sampler, key_run, init, design, progress=progress)
+    result = fit_result(trace, prior, sample_eta, adaptation)
+    result.diagnostics["warmup"] = warmup
+    timing = dict(result.timing, features=t_features, total=time.perf_counter() - t_start)
+    return result._replace(timing=timing)
 
 
 def fit_map(
@@ -198,7 +264,7 @@ def fit_map(
       modules: The modules; the paper's two if None.
       steps: Adam steps.
       learning_rate: Adam learning rate, in unconstrained units.
-      seed: PRNG seed of the starting point (uniform(-0.5, 0.5) in each coordinate).
+      seed: PRNG seed of the starting point (uniform(-0.5, 0.5) in each logit coordinate).
       prior: The prior; ``prior.eta`` is used when ``eta`` is not fitted.
       sample_eta: Fit ``eta`` too (under its LogNormal prior).
 
@@ -207,12 +273,14 @@ def fit_map(
     """
     design = _as_design(dataset, modules)
     num_modules = design.num_modules
-    init = jax.tree.map(
-        lambda x: 0.5 * x[0],
-        _initial_positions(
-            jax.random.key(seed), num_modules, 1, prior, sample_eta, design.dist.dtype
-        ),
-    )
+    k_r, k_g, k_e = jax.random.split(jax.random.key(seed), 3)
+    dtype = design.dist.dtype
+    init = {
+        "r_logits": jax.random.uniform(k_r, (num_modules - 1,), dtype, -0.5, 0.5),
+        "gamma_logit": jax.random.uniform(k_g, (num_modules,), dtype, -0.5, 0.5),
+    }
+    if sample_eta:
+        init["log_eta"] = prior.eta_log_mean + jax.random.uniform(k_e, (), dtype, -0.5, 0.5)
     objective = log_posterior_fn(design, prior, jacobian=False)
     optimizer = optax.adam(learning_rate)
 

@@ -1,30 +1,65 @@
-"""NUTS over chains with BlackJAX: per-chain window adaptation, then a scan of NUTS steps.
+"""NUTS over chains with BlackJAX: a per-chain warm-up, then a scan of NUTS steps.
 
-:func:`run_nuts` runs BlackJAX's Stan-style ``window_adaptation`` once *per chain* (mapped over
-chains), so every chain tunes its own step size and diagonal mass matrix from its own start:
-chains stay independent, which is what R-hat assumes, and a chain stuck in a bad region cannot
-spoil the others' tuning. Sampling is a ``lax.scan`` of ``nuts.step`` per chain, the chains run
-by ``lax.map`` (default; ``vmap`` on request), split into a few equal blocks (one compiled
-function, called repeatedly) so a progress bar can advance between them. Both are compiled ahead
-of time (``jit(...).lower(...).compile()``), which is what the ``compile`` timing measures.
+Every chain is independent (its own start, its own tuning), which is what R-hat assumes, and a
+chain stuck in a bad region cannot spoil the others' tuning. Two warm-ups (:data:`ADAPTATIONS`):
+
+* ``"laplace"`` (default): from its start, the chain climbs to its nearest mode by L-BFGS
+  (``optax.lbfgs``, ``mode_steps`` iterations); the inverse Hessian there (the Laplace
+  approximation) is its first inverse mass matrix. ``warmup`` NUTS iterations then adapt the
+  step size by dual averaging (a quarter of them), estimate the covariance of the draws with that
+  metric (half; shrunk towards the Laplace one), and adapt the step size again with the new
+  metric (the rest). Starting at a mode with a metric of the posterior's shape, the warm-up needs
+  a few hundred cheap iterations instead of Stan's 500 from scratch, whose first windows run long
+  trajectories with an identity metric: on the fit of 40 expert demonstrations, 5,000 gradients
+  per 4 chains against 20,000.
+* ``"window"``: BlackJAX's Stan-style ``window_adaptation`` from the start itself.
+
+The mass matrix is dense by default (``dense_mass``): the posterior's parameters are correlated,
+and a dense metric halves the leapfrog steps per draw on the real fit.
+
+Sampling is a ``lax.scan`` of ``nuts.step`` per chain, the chains run by ``lax.map`` (default),
+``vmap``, or split over the host's devices (``"devices"``: one share of the chains per device by
+``shard_map``), in a few equal blocks (one compiled function, called repeatedly) so a progress bar
+can advance between them. Both programs are compiled ahead of time (``lower().compile()``, the
+``compile`` timing) by :func:`build_sampler`; the log-density may take a ``data`` argument that
+is traced, so that one compiled sampler serves every data set of the same shape.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import time
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import blackjax
 import jax
 import numpy as np
-from blackjax.adaptation.base import get_filter_adapt_info_fn
+from jax.sharding import Mesh, PartitionSpec
 from tqdm.auto import tqdm
 
 from excavator_jax.errors import InputError
 from excavator_jax.inference.posterior import Position
+from excavator_jax.inference.warmup import laplace_warmup, window_warmup
 
-__all__ = ["CHAIN_METHODS", "NUTSTrace", "run_nuts"]
+__all__ = [
+    "ADAPTATIONS",
+    "CHAIN_METHODS",
+    "NUTSTrace",
+    "Sampler",
+    "build_sampler",
+    "run_nuts",
+    "run_sampler",
+]
+
+#: How :func:`run_nuts` runs chains: ``"map"`` (``lax.map``, one after the other), ``"vmap"``, or
+#: ``"devices"`` (the chains split over ``jax.devices()``, each share by ``lax.map``).
+CHAIN_METHODS = ("map", "vmap", "devices")
+
+#: Warm-ups of :func:`run_nuts`: ``"laplace"`` (mode, Laplace metric, short adaptation) and
+#: ``"window"`` (BlackJAX's Stan window adaptation).
+ADAPTATIONS = ("laplace", "window")
 
 
 class NUTSTrace(NamedTuple):
@@ -32,59 +67,262 @@ class NUTSTrace(NamedTuple):
 
     Attributes:
       position: Unconstrained positions, pytree of ``(chains, samples, ...)``.
+      logdensity: ``(chains, samples)`` log-density of each draw.
       is_divergent: ``(chains, samples)`` bool.
       acceptance_rate: ``(chains, samples)`` float, mean Metropolis acceptance of the trajectory.
       num_integration_steps: ``(chains, samples)`` int, leapfrog steps (= gradient evaluations).
+      tree_depth: ``(chains, samples)`` int, trajectory doublings.
+      energy: ``(chains, samples)`` Hamiltonian of each draw.
       step_size: ``(chains,)`` adapted step size.
-      timing: ``{"compile", "warmup", "sampling"}`` seconds (``sampling`` includes warmup).
+      inverse_mass_matrix: ``(chains, D, D)`` (dense) or ``(chains, D)`` adapted metric.
+      warmup_steps: ``(chains,)`` leapfrog steps of the warm-up's NUTS iterations.
+      timing: ``{"compile", "warmup", "draws", "sampling"}`` seconds (``sampling`` is warm-up
+        plus draws).
     """
 
     position: Position
+    logdensity: np.ndarray
     is_divergent: np.ndarray
     acceptance_rate: np.ndarray
     num_integration_steps: np.ndarray
+    tree_depth: np.ndarray
+    energy: np.ndarray
     step_size: np.ndarray
+    inverse_mass_matrix: np.ndarray
+    warmup_steps: np.ndarray
     timing: dict[str, float]
 
 
-#: How :func:`run_nuts` runs chains: ``"map"`` (``lax.map``, one after the other) or ``"vmap"``.
-CHAIN_METHODS = ("map", "vmap")
+class Sampler(NamedTuple):
+    """Compiled warm-up and sampling programs of :func:`build_sampler`.
+
+    Attributes:
+      warmup: ``(keys (C,), positions (C, ...), data) -> (states, parameters, warmup_steps)``.
+      sample: ``(keys (C,), states, parameters, data) -> (states, draws)``, one block.
+      samples: draws kept per chain.
+      blocks: number of sampling blocks; each is ``block_size`` draws.
+      block_size: draws per block.
+      compile_s: seconds spent compiling both.
+    """
+
+    warmup: Any
+    sample: Any
+    samples: int
+    blocks: int
+    block_size: int
+    compile_s: float
 
 
-def _over_chains(fn: Callable, chain_method: str) -> Callable:
-    """Applies ``fn`` to every chain (leading axis of every argument)."""
+def _over_chains(fn: Callable, chain_method: str, chains: int) -> Callable:
+    """``g(chain_args, data)``: ``fn(*args, data)`` for every chain (leading axis of ``args``)."""
+
+    def mapped(args, data):
+        return jax.lax.map(lambda a: fn(*a, data), args)
+
     if chain_method == "vmap":
-        return jax.vmap(fn)
-    return lambda *args: jax.lax.map(lambda a: fn(*a), args)
+        return lambda args, data: jax.vmap(lambda *a: fn(*a, data))(*args)
+    if chain_method == "devices":
+        count = _device_share(chains)
+        if count > 1:
+            mesh = Mesh(np.asarray(jax.devices()[:count]), ("chains",))
+            return jax.shard_map(
+                mapped,
+                mesh=mesh,
+                in_specs=(PartitionSpec("chains"), PartitionSpec()),
+                out_specs=PartitionSpec("chains"),
+                check_vma=False,
+            )
+    return mapped
 
 
-def _make_warmup_fn(logdensity_fn: Callable, num_steps: int, chain_method: str) -> Callable:
-    """``f(keys (C,), positions (C, ...)) -> (states, parameters)``: per-chain window adaptation."""
-
-    def one_chain(key, position):
-        warmup = blackjax.window_adaptation(
-            blackjax.nuts, logdensity_fn, adaptation_info_fn=get_filter_adapt_info_fn()
-        )
-        (state, parameters), _ = warmup.run(key, position, num_steps=num_steps)
-        return state, parameters
-
-    return _over_chains(one_chain, chain_method)
+def _device_share(chains: int) -> int:
+    """The largest number of devices, at most ``jax.device_count()``, that divides ``chains``."""
+    return max(d for d in range(1, jax.device_count() + 1) if chains % d == 0)
 
 
-def _make_sample_fn(logdensity_fn: Callable, num_steps: int, chain_method: str) -> Callable:
-    """``f(keys (C,), states, parameters) -> (states, draws)``: a scan of NUTS steps per chain."""
+class _Options(NamedTuple):
+    """The settings a compiled program depends on (hashable: a static argument)."""
 
-    def one_chain(key, state, parameters):
-        kernel = blackjax.nuts(logdensity_fn, **parameters)
+    warmup: int
+    chain_method: str
+    adaptation: str
+    mode_steps: int
+    dense_mass: bool
+    target_acceptance: float
+
+
+@functools.partial(jax.jit, static_argnames=("logdensity_fn", "options"))
+def _warmup_program(keys, positions, data, *, logdensity_fn, options: _Options):
+    def one(key, position, data):
+        logdensity = lambda p: logdensity_fn(p, data)
+        if options.adaptation == "laplace":
+            fn = laplace_warmup(
+                logdensity,
+                options.warmup,
+                options.mode_steps,
+                options.dense_mass,
+                options.target_acceptance,
+            )
+        else:
+            fn = window_warmup(
+                logdensity, options.warmup, options.dense_mass, options.target_acceptance
+            )
+        return fn(key, position)
+
+    return _over_chains(one, options.chain_method, keys.shape[0])((keys, positions), data)
+
+
+@functools.partial(jax.jit, static_argnames=("logdensity_fn", "options", "block_size"))
+def _sample_program(keys, states, parameters, data, *, logdensity_fn, options, block_size):
+    def one(key, state, parameters, data):
+        kernel = blackjax.nuts(lambda p: logdensity_fn(p, data), **parameters)
 
         def body(state, key):
             state, info = kernel.step(key, state)
-            stats = (info.is_divergent, info.acceptance_rate, info.num_integration_steps)
+            stats = (
+                state.logdensity,
+                info.is_divergent,
+                info.acceptance_rate,
+                info.num_integration_steps,
+                info.num_trajectory_expansions,
+                info.energy,
+            )
             return state, (state.position, *stats)
 
-        return jax.lax.scan(body, state, jax.random.split(key, num_steps))
+        return jax.lax.scan(body, state, jax.random.split(key, block_size))
 
-    return _over_chains(one_chain, chain_method)
+    chains = keys.shape[0]
+    return _over_chains(one, options.chain_method, chains)((keys, states, parameters), data)
+
+
+def build_sampler(
+    logdensity_fn: Callable,
+    initial_positions: Position,
+    data: Any = (),
+    *,
+    warmup: int = 200,
+    samples: int = 1000,
+    blocks: int = 1,
+    chain_method: str = "map",
+    adaptation: str = "laplace",
+    mode_steps: int = 50,
+    dense_mass: bool = True,
+    target_acceptance: float = 0.8,
+) -> Sampler:
+    """Compiles the warm-up and one sampling block for positions and data of these shapes.
+
+    The programs are jitted with ``logdensity_fn`` and the settings as static arguments, so a
+    second sampler of an equal (``==``) log-density, the same settings and the same shapes
+    reuses them without compiling (``inference.LogPosterior`` is such a log-density).
+
+    Args:
+      logdensity_fn: ``f(position, data) -> ()``, pure and hashable.
+      initial_positions: Pytree with a leading chains axis ``(C, ...)`` (shapes are what counts).
+      data: Pytree passed to ``logdensity_fn`` as a traced argument (``()`` for none).
+      warmup: Warm-up NUTS iterations per chain (discarded).
+      samples: Draws kept per chain (rounded up to a multiple of ``blocks`` for the run).
+      blocks: Number of sampling blocks (for progress reporting).
+      chain_method: One of :data:`CHAIN_METHODS`. ``"map"`` is the default on CPU: a vmapped NUTS
+        step turns every data-dependent ``while`` into masked work for all chains and waits for
+        the slowest one.
+      adaptation: One of :data:`ADAPTATIONS`.
+      mode_steps: L-BFGS iterations before a ``"laplace"`` warm-up (0: start where the chain is,
+        with an identity metric).
+      dense_mass: Adapt a dense inverse mass matrix (else diagonal).
+      target_acceptance: Target of the step-size adaptation.
+
+    Returns:
+      A :class:`Sampler`.
+    """
+    if chain_method not in CHAIN_METHODS:
+        raise InputError(f"chain_method must be one of {CHAIN_METHODS}, got {chain_method!r}")
+    if adaptation not in ADAPTATIONS:
+        raise InputError(f"adaptation must be one of {ADAPTATIONS}, got {adaptation!r}")
+    if warmup < 1 or samples < 1 or mode_steps < 0 or not 0 < target_acceptance < 1:
+        raise InputError(
+            f"need warmup >= 1, samples >= 1, mode_steps >= 0 and 0 < target_acceptance < 1; "
+            f"got {warmup}, {samples}, {mode_steps}, {target_acceptance}"
+        )
+    options = _Options(
+        int(warmup),
+        chain_method,
+        adaptation,
+        int(mode_steps),
+        bool(dense_mass),
+        float(target_acceptance),
+    )
+    chains = jax.tree.leaves(initial_positions)[0].shape[0]
+    blocks = max(1, min(blocks, samples))
+    block_size = -(-samples // blocks)
+    keys = jax.random.split(jax.random.key(0), chains)
+    static = {"logdensity_fn": logdensity_fn, "options": options}
+    t0 = time.perf_counter()
+    warmup_compiled = _warmup_program.lower(keys, initial_positions, data, **static).compile()
+    state_shapes, param_shapes, _ = warmup_compiled.out_info  # no second trace
+    sample_compiled = _sample_program.lower(
+        keys, state_shapes, param_shapes, data, block_size=block_size, **static
+    ).compile()
+    return Sampler(
+        warmup_compiled, sample_compiled, samples, blocks, block_size, time.perf_counter() - t0
+    )
+
+
+def run_sampler(
+    sampler: Sampler,
+    key: jax.Array,
+    initial_positions: Position,
+    data: Any = (),
+    *,
+    progress: bool = False,
+) -> NUTSTrace:
+    """Runs a compiled :class:`Sampler` from ``initial_positions`` on ``data``.
+
+    Returns:
+      A :class:`NUTSTrace` (its ``timing["compile"]`` is the sampler's compile time).
+    """
+    chains = jax.tree.leaves(initial_positions)[0].shape[0]
+    key_warm, key_sample = jax.random.split(key)
+    bar = tqdm(total=1 + sampler.blocks, desc="NUTS", disable=not progress, leave=False)
+    t1 = time.perf_counter()
+    bar.set_postfix_str("warmup")
+    warm_keys = jax.random.split(key_warm, chains)
+    states, parameters, warmup_steps = jax.block_until_ready(
+        sampler.warmup(warm_keys, initial_positions, data)
+    )
+    t_warmup = time.perf_counter() - t1
+    bar.update(1)
+    draws = []
+    for i, block_key in enumerate(jax.random.split(key_sample, sampler.blocks)):
+        bar.set_postfix_str(f"sampling {i + 1}/{sampler.blocks}")
+        keys = jax.random.split(block_key, chains)
+        states, block = sampler.sample(keys, states, parameters, data)
+        draws.append(jax.block_until_ready(block))
+        bar.update(1)
+    t_sampling = time.perf_counter() - t1
+    bar.close()
+
+    def cat(*xs):
+        return np.concatenate([np.asarray(x) for x in xs], axis=1)[:, : sampler.samples]
+
+    position, logdensity, divergent, acceptance, steps, depth, energy = jax.tree.map(cat, *draws)
+    return NUTSTrace(
+        position=position,
+        logdensity=logdensity,
+        is_divergent=divergent,
+        acceptance_rate=acceptance,
+        num_integration_steps=steps,
+        tree_depth=depth,
+        energy=energy,
+        step_size=np.asarray(parameters["step_size"]),
+        inverse_mass_matrix=np.asarray(parameters["inverse_mass_matrix"]),
+        warmup_steps=np.asarray(warmup_steps),
+        timing={
+            "compile": sampler.compile_s,
+            "warmup": t_warmup,
+            "draws": t_sampling - t_warmup,
+            "sampling": t_sampling,
+        },
+    )
 
 
 def run_nuts(
@@ -92,78 +330,46 @@ def run_nuts(
     key: jax.Array,
     initial_positions: Position,
     *,
-    warmup: int = 500,
+    warmup: int = 200,
     samples: int = 1000,
     blocks: int = 1,
     progress: bool = False,
     chain_method: str = "map",
+    adaptation: str = "laplace",
+    mode_steps: int = 50,
+    dense_mass: bool = True,
+    target_acceptance: float = 0.8,
 ) -> NUTSTrace:
-    """Window adaptation and NUTS sampling of any log-density, vmapped over chains.
+    """Warm-up and NUTS sampling of any log-density of one position, over chains.
 
-    This is the sampler behind :func:`fit_nuts`, usable on its own (e.g. on the prior alone).
-    It compiles two functions ahead of time: the vmapped warmup and one sampling block; the
-    sampling block is called ``blocks`` times (``samples`` is rounded up to a multiple of
-    ``blocks`` for the run and trimmed afterwards).
-
-    Args:
-      logdensity_fn: Pure function of one unconstrained position returning a scalar.
-      key: PRNG key.
-      initial_positions: Pytree with a leading chains axis ``(C, ...)``.
-      warmup: Adaptation steps per chain (discarded).
-      samples: Draws kept per chain.
-      blocks: Number of sampling blocks (for progress reporting).
-      progress: Show a tqdm bar over compile, warmup and the sampling blocks.
-      chain_method: ``"map"`` runs the chains one after another with ``lax.map``; ``"vmap"``
-        batches them. On CPU ``"map"`` is the default because a vmapped NUTS step turns every
-        data-dependent ``while`` into masked work for all chains and waits for the slowest one:
-        measured on 2 CPU cores, 4 chains x 1,000 draws ran 3x faster and compiled 3x faster
-        with ``"map"``. ``"vmap"`` can pay off on accelerators.
+    This is the sampler behind :func:`fit_nuts`, usable on its own (e.g. on the prior alone):
+    :func:`build_sampler` then :func:`run_sampler`. The arguments are :func:`build_sampler`'s;
+    ``logdensity_fn`` takes the position only.
 
     Returns:
       A :class:`NUTSTrace`.
     """
-    if chain_method not in CHAIN_METHODS:
-        raise InputError(f"chain_method must be one of {CHAIN_METHODS}, got {chain_method!r}")
-    chains = jax.tree.leaves(initial_positions)[0].shape[0]
-    blocks = max(1, min(blocks, samples))
-    block_size = -(-samples // blocks)
-    key_warm, key_sample = jax.random.split(key)
-    warm_keys = jax.random.split(key_warm, chains)
-    bar = tqdm(total=2 + blocks, desc="NUTS", disable=not progress, leave=False)
-
-    t0 = time.perf_counter()
-    bar.set_postfix_str("compile")
-    warmup_fn = jax.jit(_make_warmup_fn(logdensity_fn, warmup, chain_method))
-    warmup_compiled = warmup_fn.lower(warm_keys, initial_positions).compile()
-    state_shapes, param_shapes = warmup_compiled.out_info  # no second trace
-    sample_fn = jax.jit(_make_sample_fn(logdensity_fn, block_size, chain_method))
-    sample_compiled = sample_fn.lower(warm_keys, state_shapes, param_shapes).compile()
-    t_compile = time.perf_counter() - t0
-    bar.update(1)
-
-    t1 = time.perf_counter()
-    bar.set_postfix_str("warmup")
-    states, parameters = jax.block_until_ready(warmup_compiled(warm_keys, initial_positions))
-    t_warmup = time.perf_counter() - t1
-    bar.update(1)
-    draws = []
-    for i, block_key in enumerate(jax.random.split(key_sample, blocks)):
-        bar.set_postfix_str(f"sampling {i + 1}/{blocks}")
-        states, block = sample_compiled(jax.random.split(block_key, chains), states, parameters)
-        draws.append(jax.block_until_ready(block))
-        bar.update(1)
-    t_sampling = time.perf_counter() - t1
-    bar.close()
-
-    def cat(*xs):
-        return np.concatenate([np.asarray(x) for x in xs], axis=1)[:, :samples]
-
-    position, divergent, acceptance, steps = jax.tree.map(cat, *draws)
-    return NUTSTrace(
-        position=position,
-        is_divergent=divergent,
-        acceptance_rate=acceptance,
-        num_integration_steps=steps,
-        step_size=np.asarray(parameters["step_size"]),
-        timing={"compile": t_compile, "warmup": t_warmup, "sampling": t_sampling},
+    sampler = build_sampler(
+        _WithoutData(logdensity_fn),
+        initial_positions,
+        warmup=warmup,
+        samples=samples,
+        blocks=blocks,
+        chain_method=chain_method,
+        adaptation=adaptation,
+        mode_steps=mode_steps,
+        dense_mass=dense_mass,
+        target_acceptance=target_acceptance,
     )
+    return run_sampler(sampler, key, initial_positions, progress=progress)
+
+
+@dataclasses.dataclass(frozen=True)
+class _WithoutData:
+    """``f(position, data)`` of a log-density of the position alone (equal when ``fn`` is)."""
+
+    fn: Callable
+
+    def __call__(self, position, data):
+        del data
+        return self.fn(position)

@@ -20,7 +20,9 @@ from excavator_jax.likelihood import validate_params
 from excavator_jax.modules import Module, default_modules, module_from_dict, module_to_dict
 
 __all__ = [
+    "DIAGNOSTICS",
     "DRAWS_FIELDS",
+    "TIMING",
     "data_info",
     "draws_path",
     "fit_draws",
@@ -44,6 +46,37 @@ def _tolist(x: Any) -> Any:
     return float(x) if x.ndim == 0 else x.astype(float).tolist()
 
 
+#: The ``diagnostics`` of a fit record: the first six are integers or floats of the fit; the
+#: rest describe the sampler's work.
+DIAGNOSTICS = (
+    "rhat_max",
+    "ess_bulk_min",
+    "divergences",
+    "chains",
+    "warmup",
+    "samples",
+    "acceptance",
+    "steps_per_draw",
+    "tree_depth_max",
+    "gradients",
+    "coordinates",
+    "adaptation",
+)
+
+#: The ``timing_s`` of a fit record.
+TIMING = ("features", "compile", "warmup", "draws", "sampling", "total")
+
+
+def _json_value(value: Any) -> Any:
+    if isinstance(value, str):
+        return value
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    return float(value)
+
+
 def fit_to_json(
     result: FitResult, modules: Sequence[Module], data_info: dict[str, int]
 ) -> dict[str, Any]:
@@ -57,31 +90,24 @@ def fit_to_json(
     Returns:
       A dict with exactly the keys ``modules`` (list of module dicts), ``params`` (the point
       estimate: ``{"r": [...], "gamma": [...], "eta": float}``), ``posterior`` (nested per
-      parameter: ``{"r": {"mean": [...], "q05": [...], "q95": [...]}, "gamma": {...}}``, plus
-      ``"eta"`` with scalar entries when it was sampled), ``diagnostics`` (``rhat_max``,
-      ``ess_bulk_min``, ``divergences``, ``chains``, ``warmup``, ``samples``), ``timing_s``
-      (``features``, ``compile``, ``sampling``, ``total``) and ``data`` (``episodes``,
-      ``timesteps``).
+      parameter: ``{"r": {"mean": [...], "q05": [...], "q95": [...], "rhat": [...],
+      "ess_bulk": [...]}, "gamma": {...}}``, plus ``"eta"`` with scalar entries when it was
+      sampled), ``diagnostics`` (:data:`DIAGNOSTICS` that the fit has), ``timing_s``
+      (:data:`TIMING` that the fit has) and ``data`` (``episodes``, ``timesteps``).
     """
-    diag_keys = ("rhat_max", "ess_bulk_min", "divergences", "chains", "warmup", "samples")
     out = {
         "modules": [module_to_dict(m) for m in modules],
         "params": {k: _tolist(result.params[k]) for k in ("r", "gamma", "eta")},
         "posterior": {
-            name: {stat: _tolist(s[stat]) for stat in ("mean", "q05", "q95")}
+            name: {stat: _tolist(s[stat]) for stat in ("mean", "q05", "q95", "rhat", "ess_bulk")}
             for name, s in result.summary.items()
         },
         "diagnostics": {
-            k: (
-                int(result.diagnostics[k])
-                if k != "rhat_max" and k != "ess_bulk_min"
-                else float(result.diagnostics[k])
-            )
-            for k in diag_keys
+            k: _json_value(result.diagnostics[k])
+            for k in DIAGNOSTICS
+            if result.diagnostics.get(k) is not None
         },
-        "timing_s": {
-            k: float(result.timing[k]) for k in ("features", "compile", "sampling", "total")
-        },
+        "timing_s": {k: float(result.timing[k]) for k in TIMING if k in result.timing},
         "data": {"episodes": int(data_info["episodes"]), "timesteps": int(data_info["timesteps"])},
     }
     json.dumps(out)  # fail here, not in the caller's writer, if anything is not JSON
@@ -172,9 +198,9 @@ DRAWS_FIELDS = {
 
 
 def draws_path(fit_path: str) -> str:
-    """``FIT_draws.npz`` beside ``FIT.json``."""
+    """``FIT.nc`` beside ``FIT.json``: the fit's draws as an ArviZ ``InferenceData``."""
     root = fit_path[: -len(".json")] if fit_path.endswith(".json") else fit_path
-    return root + "_draws.npz"
+    return root + ".nc"
 
 
 def fit_draws(result: FitResult) -> dict[str, np.ndarray]:
@@ -192,21 +218,25 @@ def fit_draws(result: FitResult) -> dict[str, np.ndarray]:
 
 
 def write_fit(path: str, result: FitResult, record: dict[str, Any]) -> str:
-    """Write the fit record to ``path`` and its draws to ``FIT_draws.npz`` beside it.
+    """Write the fit record to ``path`` and its draws to ``FIT.nc`` beside it.
 
-    The record names its draws file under ``"draws_file"`` (relative to the record's folder); the
-    draws are written first, so a record on disk always has its draws. Returns the draws path.
+    ``FIT.nc`` is an ArviZ ``InferenceData`` (:mod:`~excavator_jax.inference.netcdf`): the
+    constrained and unconstrained draws with the sampler's statistics. The record names it
+    under ``"draws_file"`` (relative to the record's folder); the draws are written first, so a
+    record on disk always has its draws. Returns the draws path.
     """
+    from excavator_jax.inference.netcdf import write_netcdf
+
     fileio.check_writable(path)
     target = draws_path(path)
-    with fileio.atomic_open(target) as f:
-        np.savez(f, **fit_draws(result))
+    names = [m["name"] for m in record["modules"]]
+    write_netcdf(target, result, names)
     fileio.write_json(path, dict(record, draws_file=os.path.basename(target)))
     return target
 
 
 def load_draws(fit_path: str, record: dict[str, Any], num_modules: int) -> dict[str, np.ndarray]:
-    """The draws a fit record names (``"draws_file"``), validated.
+    """The draws a fit record names (``"draws_file"``: a ``.nc``, or an older ``.npz``), validated.
 
     Raises:
       InputError: the record names no draws file, or the file is missing, unreadable, of the
@@ -216,7 +246,12 @@ def load_draws(fit_path: str, record: dict[str, Any], num_modules: int) -> dict[
     if not isinstance(name, str) or not name:
         raise InputError(f"{fit_path}: the fit names no draws file ('draws_file'); refit it")
     path = os.path.join(os.path.dirname(os.path.abspath(fit_path)), name)
-    arrays = fileio.read_npz(path, "posterior draws")
+    if name.endswith(".nc"):
+        from excavator_jax.inference.netcdf import read_draws
+
+        arrays = read_draws(path)
+    else:
+        arrays = fileio.read_npz(path, "posterior draws")
     missing = [k for k in DRAWS_FIELDS if k not in arrays]
     if missing:
         raise InputError(f"{path}: missing array(s) {', '.join(missing)}")
