@@ -13,37 +13,13 @@ import shutil
 import sys
 import textwrap
 
+from excavator_jax.arguments import Parser as _Parser
+from excavator_jax.arguments import UsageError, names_from, positive_float
+from excavator_jax.arguments import index as _index
+from excavator_jax.arguments import positive_int as _positive_int
+from excavator_jax.arguments import seed as _seed
+from excavator_jax.devices import use_host_cores as _use_host_cores
 from excavator_jax.errors import InputError
-
-
-class UsageError(Exception):
-    """A problem with what the user asked for: reported in one line, exit status 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, no usage dump
-        raise UsageError(f"{self.prog}: {message}")
-
-
-def _int_at_least(minimum: int, what: str):
-    """An argparse type for an integer ``>= minimum``, naming ``what`` in its errors."""
-    kind = "positive" if minimum == 1 else "non-negative"
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer {what}, got {text!r}") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"expected a {kind} {what}, got {value}")
-        return value
-
-    return parse
-
-
-_positive_int = _int_at_least(1, "count")
-_seed = _int_at_least(0, "seed")
-_index = _int_at_least(0, "scenario index")
 
 
 def _cmd_scenarios(args) -> None:
@@ -93,13 +69,15 @@ def _cmd_fit(args) -> None:
     fileio.check_writable(args.out)
     fileio.check_writable(inference.draws_path(args.out))
     recorded = demos.load_demos(args.demos)
+    fixed = args.fix_eta is not None
     result, record = pipeline.fit_demos(
         recorded,
         chains=args.chains,
         warmup=args.warmup,
         samples=args.samples,
         seed=args.seed,
-        sample_eta=args.sample_eta,
+        sample_eta=not fixed,
+        prior=inference.Prior(eta=args.fix_eta) if fixed else inference.Prior(),
     )
     draws = inference.write_fit(args.out, result, record)
     traces = _beside(args.out, "_traces.png")
@@ -107,7 +85,21 @@ def _cmd_fit(args) -> None:
     d = record["diagnostics"]
     print(
         f"wrote {args.out} (R-hat max {d['rhat_max']:.3f}, ESS min {d['ess_bulk_min']:.0f}, "
-        f"{d['divergences']} divergences), {draws} and {traces}"
+        f"{d['divergences']} divergences, {record['timing_s']['total']:.1f} s), {draws} and "
+        f"{traces}"
+    )
+
+
+def _cmd_calibrate(args) -> None:
+    from excavator_jax import calibrate, fileio
+
+    fileio.check_writable(calibrate.ranks_png(args.out))
+    config = calibrate.CalibrateConfig(n=args.n, episodes=args.episodes, seed=args.seed)
+    record = calibrate.calibrate(args.out, config)
+    p, cover = record["uniformity_p"], record["coverage90"].values()
+    print(
+        f"calibrate: uniformity p >= {min(p.values()):.3f}, 90 % coverage {min(cover):.2f}-"
+        f"{max(cover):.2f}; wrote {args.out} and {calibrate.ranks_png(args.out)}"
     )
 
 
@@ -240,13 +232,8 @@ def _cmd_bench(args) -> None:
     fileio.check_writable(args.out)
     bench = _load_bench()
     config = bench.config_for(args.quick, args.seed, args.episodes)
-    record = bench.run_bench(args.out, config, quick=args.quick)
-    e, n, v = record["eval_irl"], record["nuts"], record["env"]
-    print(
-        f"eval_irl {e['ratio']:.2f}x (JAX {e['jax_s']:.2f} s, native {e['native_s']:.2f} s), "
-        f"nuts {n['ratio']:.2f}x, env {v['ratio']:.2f}x; wrote {args.out} and "
-        f"{bench.scaling_png(args.out)}"
-    )
+    record = bench.run_bench(args.out, config, quick=args.quick, only=args.only)
+    print(f"{bench.headline(record)}; wrote {args.out}")
 
 
 def _cmd_teleop(args) -> None:
@@ -340,23 +327,59 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("fit", help="fit the modular-IRL posterior to demonstrations with NUTS")
     p.add_argument("--demos", required=True, help="demonstration .npz (excavator-jax demos)")
-    p.add_argument("--out", required=True, help="output fit .json (trace plot beside it)")
-    p.add_argument("--chains", type=_positive_int, default=4)
-    p.add_argument("--warmup", type=_positive_int, default=500)
-    p.add_argument("--samples", type=_positive_int, default=1000)
-    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--out", required=True, help="output fit .json (FIT.nc, traces beside it)")
+    p.add_argument("--chains", type=_positive_int, default=4, help="independent NUTS chains")
     p.add_argument(
+        "--warmup",
+        type=_positive_int,
+        default=200,
+        help="warm-up iterations per chain, after each chain's mode search",
+    )
+    p.add_argument("--samples", type=_positive_int, default=1000, help="draws kept per chain")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the starts and the chains")
+    eta = p.add_mutually_exclusive_group()
+    eta.add_argument(
         "--sample-eta",
         action="store_true",
-        help="sample the softmax temperature eta too (default: fixed at 0.1)",
+        help="sample the softmax temperature eta with r and gamma (the default, kept for old "
+        "scripts)",
+    )
+    eta.add_argument(
+        "--fix-eta",
+        type=positive_float("temperature"),
+        default=None,
+        metavar="VALUE",
+        help="fix eta at VALUE instead of sampling it (0.1 was the old default; default: none, "
+        "eta is sampled)",
     )
     p.set_defaults(func=_cmd_fit)
+
+    p = sub.add_parser(
+        "calibrate",
+        help="simulation-based calibration: draw θ, demonstrate with the IRL agent, fit back",
+    )
+    p.add_argument(
+        "--n", type=_positive_int, default=100, help="parameter sets drawn (one fit each)"
+    )
+    p.add_argument(
+        "--episodes",
+        type=_positive_int,
+        default=10,
+        help="demonstration episodes per parameter set",
+    )
+    p.add_argument("--seed", type=_seed, default=0, help="seed of θ, episodes and fits")
+    p.add_argument(
+        "--out",
+        default="calibrate.json",
+        help="output .json (rank histograms _ranks.png beside it)",
+    )
+    p.set_defaults(func=_cmd_calibrate)
 
     p = sub.add_parser("evaluate", help="evaluate a policy on scenarios (vmapped, chunked)")
     p.add_argument("--policy", required=True, help=f"policy spec: {SPEC_HELP}")
     p.add_argument("--scenarios", required=True, help="scenario .npz")
     p.add_argument("--out", required=True, help="output .json (per-episode CSV beside it)")
-    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the episodes")
     p.add_argument(
         "--chunk-size",
         type=_positive_int,
@@ -391,21 +414,29 @@ def build_parser() -> argparse.ArgumentParser:
         default="paper",
         help="paper: the 81-configuration grid; quick: 4 configurations; none: the paper's choice",
     )
-    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the training")
     p.set_defaults(func=_cmd_train_bc)
 
     p = sub.add_parser("reproduce", help="the paper's protocol end to end, with a report")
     p.add_argument("--out", default="results", help="output folder (default results/)")
     p.add_argument("--quick", action="store_true", help="smaller counts, same stages and outputs")
-    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--seed", type=_seed, default=0, help="seed of every stage")
     p.set_defaults(func=_cmd_reproduce)
 
     p = sub.add_parser("bench", help="time the library against native MuJoCo and NumPyro peers")
     p.add_argument("--out", default="bench.json", help="output .json (scaling plot beside it)")
     p.add_argument("--quick", action="store_true", help="tiny sizes, same stages and outputs")
-    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the scenarios and samplers")
     p.add_argument(
         "--episodes", type=_positive_int, default=None, help="episodes of eval_irl (default 1000)"
+    )
+    p.add_argument(
+        "--only",
+        type=names_from(("eval_irl", "nuts", "env", "scaling"), "comparison"),
+        default=None,
+        metavar="NAME[,NAME]",
+        help="run only these comparisons: eval_irl, nuts (both log densities), env, scaling "
+        "(default: all)",
     )
     p.set_defaults(func=_cmd_bench)
 
@@ -434,28 +465,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--operator", default=None, help="operator name stored in the metadata")
     p.set_defaults(func=_cmd_teleop)
     return parser
-
-
-def _use_host_cores() -> None:
-    """Give JAX one CPU device per core (before its backend starts), so that evaluations and
-    demos run one episode pool per core (``rollout.ChunkRunner``); results are the same on any
-    number of devices. ``EXCAVATOR_JAX_CPU_DEVICES=N`` sets the count (1: a single device); a
-    device count already in ``XLA_FLAGS`` is left alone."""
-    if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
-        return
-    text = os.environ.get("EXCAVATOR_JAX_CPU_DEVICES", str(os.cpu_count() or 1))
-    try:
-        count = int(text)
-    except ValueError:
-        raise UsageError(f"EXCAVATOR_JAX_CPU_DEVICES: expected an integer, got {text!r}") from None
-    if count < 1:
-        raise UsageError(f"EXCAVATOR_JAX_CPU_DEVICES: expected a positive count, got {count}")
-    import jax
-
-    try:
-        jax.config.update("jax_num_cpu_devices", count)
-    except RuntimeError:
-        pass  # the backend is already running (main called in-process): keep its devices
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -145,6 +145,25 @@ def test_scenarios_demos_fit(tmp_path, capsys):
             "sample",
         ],
         ["nonexistent-command"],
+        ["fit", "--demos", "{tmp}/ok.npz", "--out", "{tmp}/x.json", "--fix-eta", "-0.1"],
+        ["fit", "--demos", "{tmp}/ok.npz", "--out", "{tmp}/x.json", "--fix-eta", "nan"],
+        ["fit", "--demos", "{tmp}/ok.npz", "--out", "{tmp}/x.json", "--fix-eta", "warm"],
+        [
+            "fit",
+            "--demos",
+            "{tmp}/ok.npz",
+            "--out",
+            "{tmp}/x.json",
+            "--fix-eta",
+            "0.1",
+            "--sample-eta",
+        ],
+        ["calibrate", "--n", "0", "--out", "{tmp}/x.json"],
+        ["calibrate", "--episodes", "ten", "--out", "{tmp}/x.json"],
+        ["calibrate", "--seed", "-1", "--out", "{tmp}/x.json"],
+        ["calibrate", "--n", "2", "--out", "{tmp}/missing/x.json"],
+        ["bench", "--only", "nuts,warp", "--out", "{tmp}/x.json"],
+        ["bench", "--only", "", "--out", "{tmp}/x.json"],
     ],
 )
 def test_bad_input_one_line_exit_2_no_output(tmp_path, capsys, argv):
@@ -188,3 +207,45 @@ def test_command_line_gives_jax_one_cpu_device_per_core_or_as_asked(tmp_path):
     bad = run("-m", "excavator_jax.cli", "scenarios", "--n", "1", "--out", out, count="many")
     assert bad.returncode == 2 and not os.path.exists(out)
     assert bad.stderr.count("\n") == 1 and "EXCAVATOR_JAX_CPU_DEVICES" in bad.stderr
+
+
+def test_fit_fixes_eta_only_when_asked(tmp_path, capsys, still_demos):
+    """``fit`` samples eta by default (``--sample-eta`` is still accepted); ``--fix-eta VALUE``
+    fixes it, as the old default did."""
+    from excavator_jax import demos
+
+    d = str(tmp_path / "d.npz")
+    demos.save_demos(d, still_demos)
+    small = ["--chains", "2", "--warmup", "20", "--samples", "20", "--seed", "2"]
+    records = {}
+    for name, extra in (("sampled", ["--sample-eta"]), ("fixed", ["--fix-eta", "0.25"])):
+        out = str(tmp_path / f"{name}.json")
+        assert main(["fit", "--demos", d, "--out", out, *small, *extra]) == 0
+        records[name] = json.loads(open(out).read())
+    assert "eta" in records["sampled"]["posterior"]
+    assert records["sampled"]["diagnostics"]["coordinates"] == "contrast"
+    fixed = records["fixed"]
+    assert "eta" not in fixed["posterior"] and fixed["params"]["eta"] == 0.25
+    assert fixed["diagnostics"]["coordinates"] == "logit"
+    draws = read_draws(str(tmp_path / "fixed.nc"))
+    assert np.all(draws["eta"] == 0.25)
+    assert "wrote" in capsys.readouterr().out
+
+
+def test_every_help_line_shows_its_default():
+    from excavator_jax.arguments import DefaultsHelpFormatter
+    from excavator_jax.cli import build_parser
+
+    parser = build_parser()
+    commands = parser._subparsers._group_actions[0].choices
+    assert {"fit", "calibrate", "bench"} <= set(commands)
+    for name, sub in commands.items():
+        formatter = DefaultsHelpFormatter(name)
+        for action in sub._actions:
+            if action.dest == "help":
+                continue
+            text = formatter._get_help_string(action)
+            assert action.help, (name, action.dest)  # no help: argparse shows no line at all
+            assert "default" in text or "(required)" in text, (name, action.dest, text)
+    fit_help = commands["fit"].format_help()
+    assert "(default: 200)" in fit_help and "--fix-eta VALUE" in fit_help
