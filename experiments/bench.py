@@ -7,11 +7,14 @@ then takes the median of ``repeats`` timed runs:
   reproduce fit) on the same LHS episodes, by ``excavator_jax.evaluation.evaluate`` and by the
   NumPy + ``mujoco.batch`` peer of ``experiments/native_peer.py`` on all cores; seconds and
   success rates of both; ``ratio`` = native seconds / JAX seconds (the library's speed-up);
-* ``nuts``: BlackJAX NUTS (``excavator_jax.inference.run_nuts``) vs NumPyro's NUTS kernel on the
-  same log-density (``inference.log_posterior_fn`` of ``experiments/bench_nuts``' synthetic
-  dataset), the same initial positions, chains, warm-up and draws, both compiled ahead of time
-  and their chains run by ``lax.map``; effective samples per second = the smallest bulk ESS over
-  the parameters / seconds of warm-up + sampling; ``ratio`` = BlackJAX / NumPyro;
+* ``nuts``: BlackJAX NUTS (the library's sampler: ``inference.build_sampler`` / ``run_sampler``)
+  against NumPyro's NUTS kernel on the synthetic log density of ``experiments/bench_nuts``
+  (``eta`` fixed), and ``nuts_fit`` the same on the real fit's log density (the reproduce
+  protocol's 40 expert demonstrations, ``eta`` sampled); the same starts (prior draws), chains,
+  warm-up and draws, both compiled ahead of time and their chains run by ``lax.map``; effective
+  samples per second = the smallest bulk ESS over the coordinates / seconds of warm-up +
+  sampling, beside each side's largest R-hat; ``ratio`` = BlackJAX / NumPyro. NumPyro runs with
+  its defaults plus a dense mass matrix and the same coordinates (``bench_nuts.NUMPYRO_SETTINGS``);
 * ``env``: batched decisions per second of a uniformly random allowed action, one decision from
   the reset states of the same episodes, ``jit(vmap(env.step))`` vs the peer's ``step``;
   ``ratio`` = JAX / native;
@@ -19,7 +22,9 @@ then takes the median of ``repeats`` timed runs:
   the lookahead horizon, plotted to ``<out>_scaling.png``.
 
 ``machine`` records the cores, the platform, the package versions, the load average at start and
-end, and the settings of the run.
+end, and the settings of the run. ``--only NAME[,NAME]`` runs some of the comparisons
+(:data:`COMPARISONS`; ``nuts`` writes both ``nuts`` and ``nuts_fit``); ``B.json`` then holds
+those and ``machine``.
 """
 
 from __future__ import annotations
@@ -38,16 +43,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from excavator_jax import evaluation, fileio, inference, policies, terrain
+from excavator_jax import evaluation, fileio, policies, terrain
 from excavator_jax.demos import SLOTS, pool_slots
 from excavator_jax.env import Env, default_env
 from excavator_jax.features import LookaheadConfig
-from excavator_jax.likelihood import design_tensor
 from excavator_jax.scenarios import sample_scenarios
 from experiments import bench_env, bench_nuts, native_peer
 
 #: θ of the README's ``excavator-jax reproduce`` fit (posterior means, η sampled).
 THETA = {"r": [0.20, 0.80], "gamma": [0.79, 0.964], "eta": 0.017}
+
+#: The comparisons, in the order they run (``--only`` names them).
+COMPARISONS = ("eval_irl", "nuts", "env", "scaling")
 
 #: Packages whose versions ``machine`` records.
 PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "blackjax", "numpyro", "numpy")
@@ -64,7 +71,7 @@ class BenchConfig:
       chunk_size: the JAX side's episodes per jitted call (``evaluate``'s default).
       slots: the JAX side's episodes stepped in parallel within a call (``evaluate``'s default).
       env_episodes: episodes stepped together in ``env``.
-      nuts: dataset and sampler sizes of ``nuts`` (``experiments/bench_nuts``).
+      nuts: dataset and sampler sizes of ``nuts`` and ``nuts_fit`` (``experiments/bench_nuts``).
       scaling_episodes: episode counts of the scaling curve.
       scaling_horizons: lookahead horizons (decisions) of the scaling curve.
       horizon_episodes: episodes per point of the horizon curve.
@@ -91,7 +98,9 @@ def quick_config(seed: int = 0) -> BenchConfig:
         chunk_size=8,
         slots=8,
         env_episodes=8,
-        nuts=bench_nuts.BenchConfig(episodes=4, steps=10, chains=2, warmup=30, samples=40),
+        nuts=bench_nuts.BenchConfig(
+            episodes=4, steps=10, chains=2, warmup=30, samples=40, expert_episodes=2, styles=2
+        ),
         scaling_episodes=(8, 16),
         scaling_horizons=(8,),
         horizon_episodes=8,
@@ -178,82 +187,6 @@ def bench_eval_irl(agents, warm_up, config: BenchConfig, scenarios) -> dict:
         "jax_success": jax_success,
         "native_success": native_success,
     }
-
-
-def make_numpyro_nuts(logdensity_fn, warmup: int, samples: int):
-    """``f(keys (C,), positions (C, ...)) -> draws (C, samples, ...)`` by NumPyro's NUTS kernel.
-
-    NumPyro's own kernel and Stan-style warm-up (``numpyro.infer.hmc.hmc(algo="NUTS")``, its
-    defaults: step size and diagonal mass matrix adapted, target acceptance 0.8, tree depth 10),
-    chains by ``lax.map`` like the BlackJAX side. ``MCMC.run`` would recompile on every call, so
-    the kernel is driven by a ``lax.scan`` compiled once.
-    """
-    from numpyro.infer.hmc import hmc
-
-    init_kernel, sample_kernel = hmc(potential_fn=lambda p: -logdensity_fn(p), algo="NUTS")
-
-    def one_chain(key, position):
-        state = init_kernel(position, num_warmup=warmup, rng_key=key)
-
-        def body(state, _):
-            state = sample_kernel(state)
-            return state, state.z
-
-        _, draws = jax.lax.scan(body, state, None, length=warmup + samples)
-        return jax.tree.map(lambda x: x[warmup:], draws)
-
-    return jax.jit(lambda keys, positions: jax.lax.map(lambda a: one_chain(*a), (keys, positions)))
-
-
-def initial_positions(key: jax.Array, chains: int, modules: int) -> dict:
-    """Uniform(-1, 1) unconstrained starts, ``(C, ...)``, as ``inference.fit_nuts`` draws them."""
-    k_r, k_g = jax.random.split(key)
-    return {
-        "r_logits": jax.random.uniform(k_r, (chains, modules - 1), minval=-1.0, maxval=1.0),
-        "gamma_logit": jax.random.uniform(k_g, (chains, modules), minval=-1.0, maxval=1.0),
-    }
-
-
-def min_ess(draws: dict) -> float:
-    """Smallest bulk ESS over the scalar components of ``{name: (C, S, ...)}`` draws."""
-    values = []
-    for x in jax.tree.leaves(draws):
-        x = np.asarray(x).reshape(x.shape[0], x.shape[1], -1)
-        values += [inference.ess_bulk(x[:, :, i]) for i in range(x.shape[2])]
-    return float(np.nanmin(values))
-
-
-def bench_nuts_pair(config: BenchConfig) -> dict:
-    c = config.nuts
-    logdensity = inference.log_posterior_fn(design_tensor(bench_nuts.make_dataset(c)))
-    positions = initial_positions(jax.random.key(config.seed), c.chains, len(c.r))
-    numpyro_fn = make_numpyro_nuts(logdensity, c.warmup, c.samples)
-    keys = jax.random.split(jax.random.key(config.seed), c.chains)
-    numpyro_compiled = numpyro_fn.lower(keys, positions).compile()
-    jax.block_until_ready(numpyro_compiled(keys, positions))  # warm-up
-
-    def blackjax(seed):
-        trace = inference.run_nuts(
-            logdensity,
-            jax.random.key(seed),
-            positions,
-            warmup=c.warmup,
-            samples=c.samples,
-            chain_method="map",
-        )
-        return min_ess(trace.position) / trace.timing["sampling"]
-
-    def numpyro(seed):
-        keys = jax.random.split(jax.random.key(seed), c.chains)
-        t0 = time.perf_counter()
-        draws = jax.block_until_ready(numpyro_compiled(keys, positions))
-        return min_ess(draws) / (time.perf_counter() - t0)
-
-    blackjax(config.seed)  # warm-up (each run_nuts compiles ahead of time, untimed)
-    seeds = [config.seed + 1 + r for r in range(config.repeats)]
-    bj = statistics.median(blackjax(s) for s in seeds)
-    npy = statistics.median(numpyro(s) for s in seeds)
-    return {"blackjax_ess_per_s": bj, "numpyro_ess_per_s": npy, "ratio": bj / npy}
 
 
 def bench_env_pair(env: Env, config: BenchConfig) -> dict:
@@ -349,6 +282,7 @@ def machine_info(config: BenchConfig, quick: bool) -> dict:
         decision_rule="greedy argmax Q over the allowed actions",
         eval_horizon=8,
         native_threads=native_peer.cores(),
+        numpyro=bench_nuts.NUMPYRO_SETTINGS,
     )
     return {
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
@@ -368,42 +302,79 @@ def scaling_png(out: str) -> str:
     return root + "_scaling.png"
 
 
-def run_bench(out: str, config: BenchConfig, *, quick: bool = False, progress=print) -> dict:
-    """Run the four comparisons, write ``out`` (JSON) and the scaling plot beside it."""
+def run_bench(
+    out: str,
+    config: BenchConfig,
+    *,
+    quick: bool = False,
+    only: tuple[str, ...] | None = None,
+    progress=print,
+) -> dict:
+    """Run the comparisons (all, or ``only`` those of :data:`COMPARISONS`), write ``out`` (JSON)
+    and, with ``scaling``, the scaling plot beside it."""
+    only = COMPARISONS if only is None else tuple(only)
+    unknown = [name for name in only if name not in COMPARISONS]
+    if unknown:
+        raise ValueError(f"bench: unknown comparison(s) {unknown}; choose from {COMPARISONS}")
     fileio.check_writable(out)
     start = time.perf_counter()
     say = progress
     progress = lambda text: say(f"[{time.perf_counter() - start:6.0f} s] {text}")
-    if importlib.util.find_spec("numpyro") is None:
+    if "nuts" in only and importlib.util.find_spec("numpyro") is None:
         raise ValueError("bench: the NumPyro comparison needs numpyro (pip install -e '.[bench]')")
     machine = machine_info(config, quick)
+    machine["settings"]["only"] = list(only)
     env = default_env()
-    scenarios = sample_scenarios(config.episodes, config.seed)
-    progress(f"eval_irl: {config.episodes} episodes")
-    agents, warm_up = make_agents(env, config)
-    eval_irl = bench_eval_irl(agents, warm_up, config, scenarios)
-    progress(f"  {eval_irl}")
-    progress("nuts")
-    nuts = bench_nuts_pair(config)
-    progress(f"  {nuts}")
-    progress(f"env: {config.env_episodes} episodes")
-    env_figures = bench_env_pair(env, config)
-    progress(f"  {env_figures}")
-    progress("scaling")
-    scaling = bench_scaling(agents, warm_up, config, progress)
-    png = scaling_png(out)
-    plot_scaling(scaling, png)
-    scaling["plot"] = os.path.basename(png)
+    record = {}
+    if "eval_irl" in only or "scaling" in only:
+        agents, warm_up = make_agents(env, config)
+    if "eval_irl" in only:
+        progress(f"eval_irl: {config.episodes} episodes")
+        scenarios = sample_scenarios(config.episodes, config.seed)
+        record["eval_irl"] = bench_eval_irl(agents, warm_up, config, scenarios)
+        progress(f"  {record['eval_irl']}")
+    if "nuts" in only:
+        progress("nuts: the synthetic log density")
+        record["nuts"] = bench_nuts.synthetic_pair(config.nuts, progress)
+        progress(f"nuts_fit: {config.nuts.expert_episodes} expert demonstrations, eta sampled")
+        record["nuts_fit"] = bench_nuts.fit_pair(config.nuts, env, progress)
+    if "env" in only:
+        progress(f"env: {config.env_episodes} episodes")
+        record["env"] = bench_env_pair(env, config)
+        progress(f"  {record['env']}")
+    if "scaling" in only:
+        progress("scaling")
+        scaling = bench_scaling(agents, warm_up, config, progress)
+        png = scaling_png(out)
+        plot_scaling(scaling, png)
+        scaling["plot"] = os.path.basename(png)
+        record["scaling"] = scaling
     machine["load_average_end"] = list(os.getloadavg())
-    record = {
-        "eval_irl": eval_irl,
-        "nuts": nuts,
-        "env": env_figures,
-        "scaling": scaling,
-        "machine": machine,
-    }
+    record["machine"] = machine
     fileio.write_json(out, record)
     return record
+
+
+def headline(record: dict) -> str:
+    """One line of a bench record's ratios, for the command line."""
+    parts = []
+    if "eval_irl" in record:
+        e = record["eval_irl"]
+        parts.append(
+            f"eval_irl {e['ratio']:.2f}x (JAX {e['jax_s']:.2f} s, native {e['native_s']:.2f} s)"
+        )
+    for name in ("nuts", "nuts_fit"):
+        if name in record:
+            n = record[name]
+            parts.append(
+                f"{name} {n['ratio']:.2f}x (R-hat {n['blackjax_rhat_max']:.3f} / "
+                f"{n['numpyro_rhat_max']:.3f})"
+            )
+    if "env" in record:
+        parts.append(f"env {record['env']['ratio']:.2f}x")
+    if "scaling" in record:
+        parts.append(f"scaling plot {record['scaling']['plot']}")
+    return ", ".join(parts) or "nothing run"
 
 
 def config_for(quick: bool, seed: int, episodes: int | None = None) -> BenchConfig:
@@ -418,9 +389,11 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--episodes", type=int, default=None)
+    parser.add_argument("--only", default=None, help="NAME[,NAME] of " + ", ".join(COMPARISONS))
     args = parser.parse_args(argv)
     config = config_for(args.quick, args.seed, args.episodes)
-    return run_bench(args.out, config, quick=args.quick)
+    only = None if args.only is None else tuple(args.only.split(","))
+    return run_bench(args.out, config, quick=args.quick, only=only)
 
 
 if __name__ == "__main__":

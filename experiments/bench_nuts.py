@@ -1,46 +1,93 @@
-"""Benchmark: NUTS on the modular-IRL likelihood of a synthetic feature dataset.
+"""Benchmark: NUTS on the modular-IRL posterior, BlackJAX (the library's sampler) and NumPyro.
 
-40 episodes x 50 steps (about 2,000 valid timesteps) x 7 actions x 2 modules; 4 chains x (500
-warm-up + 1,000 draws). Reports medians over repeats of the compile time (ahead-of-time
-``lower().compile()`` of warm-up and sampling) and the sampling time (warm-up + draws, compiled),
-plus the time of one log-density gradient measured inside a jitted ``lax.scan``.
+Two log densities:
+
+* the synthetic one: 40 episodes x 50 steps (about 2,000 valid timesteps) x 7 actions x 2 modules
+  drawn from the modular policy itself, ``eta`` fixed (logit coordinates);
+* the real fit's: the reproduce protocol's 40 expert demonstrations (``paper_split(seed)``'s
+  training scenarios, 3 expert styles; 1,580 timesteps at seed 0), ``eta`` sampled (contrast
+  coordinates), as ``excavator-jax fit`` and ``reproduce`` sample it.
+
+:func:`compare` runs both samplers on one log density from the same starts (one prior draw per
+chain, as ``inference.fit_nuts`` starts), 4 chains x (200 warm-up + 1,000 draws), both compiled
+ahead of time with their chains by ``lax.map``, and reports effective samples per second (the
+smallest bulk ESS over the coordinates sampled / seconds of warm-up and draws) beside each
+side's largest R-hat: a chain stuck somewhere is not a fast sampler.
+
+NumPyro runs as its users would, with its NUTS defaults (Stan's windowed adaptation of step size
+and mass matrix, target acceptance 0.8, tree depth 10) plus the two settings of ours it offers:
+a dense mass matrix (``dense_mass=True``) and the same parameterization (it samples the same
+log density on the same coordinates). What it does not offer is the library's warm-up (a mode
+search and the Laplace metric before a short adaptation).
 
 Run from the repository root::
 
-    python -m experiments.bench_nuts [--repeats 3] [--chain-method map|vmap] [--json out.json]
+    python -m experiments.bench_nuts [--repeats 3] [--json out.json]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import statistics
+import os
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
+from excavator_jax import inference
 from excavator_jax.dataset import FeatureDataset
-from excavator_jax.inference import fit_nuts, log_posterior_fn, to_unconstrained
-from excavator_jax.likelihood import design_tensor
+from excavator_jax.likelihood import Design, design_tensor
 from excavator_jax.modules import default_modules
 from excavator_jax.synthetic import SyntheticConfig, synthetic_dataset
+
+#: What ``bench`` records for each log density.
+KEYS = (
+    "blackjax_ess_per_s",
+    "numpyro_ess_per_s",
+    "ratio",
+    "blackjax_rhat_max",
+    "numpyro_rhat_max",
+    "blackjax_s",
+    "numpyro_s",
+)
+
+#: NumPyro's settings, as ``bench`` records them.
+NUMPYRO_SETTINGS = {
+    "kernel": "numpyro.infer.hmc.hmc(algo='NUTS')",
+    "dense_mass": True,
+    "target_accept_prob": 0.8,
+    "max_tree_depth": 10,
+    "adaptation": "NumPyro's default (Stan windows), step size and mass matrix",
+    "parameterization": "the library's (same log density, same coordinates)",
+}
 
 
 @dataclass(frozen=True)
 class BenchConfig:
-    """What to time. Sizes are the BRIEF's (section 5) reference problem."""
+    """What to time.
+
+    Attributes:
+      episodes, steps: the synthetic dataset (the BRIEF's section 5 reference problem).
+      chains, warmup, samples: of both samplers (the library's fit defaults).
+      repeats: timed runs per side (the median is reported), after an untimed first run.
+      expert_episodes: training scenarios of the real fit's demonstrations (40: the protocol).
+      styles: expert styles of those demonstrations.
+      seed: seed of the data, the starts and the samplers.
+      r, gamma, eta: θ of the synthetic dataset.
+    """
 
     episodes: int = 40
     steps: int = 50
     chains: int = 4
-    warmup: int = 500
+    warmup: int = 200
     samples: int = 1000
     repeats: int = 3
-    grad_evals: int = 2000
-    chain_method: str = "map"
+    expert_episodes: int = 40
+    styles: int = 3
     seed: int = 0
     r: tuple[float, ...] = (0.3, 0.7)
     gamma: tuple[float, ...] = (0.6, 0.8)
@@ -53,95 +100,151 @@ def make_dataset(config: BenchConfig) -> FeatureDataset:
     return synthetic_dataset(jax.random.key(config.seed), theta, default_modules(), synth)
 
 
-def make_grad_benchmark(config: BenchConfig, dataset: FeatureDataset) -> Callable[[], float]:
-    """Returns ``f() -> seconds per value-and-gradient`` of the log posterior (one chain)."""
-    logdensity = log_posterior_fn(design_tensor(dataset))
-    position = to_unconstrained({"r": jnp.array(config.r), "gamma": jnp.array(config.gamma)})
-    value_and_grad = jax.value_and_grad(logdensity)
+def expert_design(config: BenchConfig, env=None) -> Design:
+    """The design of the reproduce protocol's expert demonstrations (recorded here, ~40 s)."""
+    from excavator_jax import expert
+    from excavator_jax.env import default_env
+    from excavator_jax.features import features_of_demos
+    from excavator_jax.scenarios import paper_split
 
-    @jax.jit
-    def loop(position):
-        def body(carry, _):
-            # Feed the gradient back (scaled to nothing) so XLA cannot hoist the work.
-            moved = jax.tree.map(lambda p, g: p + 1e-9 * g, position, carry)
-            value, grad = value_and_grad(moved)
-            return grad, value
-
-        zeros = jax.tree.map(jnp.zeros_like, position)
-        return jax.lax.scan(body, zeros, None, length=config.grad_evals)
-
-    jax.block_until_ready(loop(position))
-
-    def run() -> float:
-        start = time.perf_counter()
-        jax.block_until_ready(loop(position))
-        return (time.perf_counter() - start) / config.grad_evals
-
-    return run
+    env = env or default_env()
+    train = paper_split(config.seed)[0][: config.expert_episodes]
+    demos = expert.collect_expert_demos(
+        env, train, config.seed, styles=config.styles, chunk_size=1024, progress=False
+    )
+    return design_tensor(features_of_demos(demos, env))
 
 
-def make_nuts_benchmark(config: BenchConfig, dataset: FeatureDataset) -> Callable[[int], dict]:
-    """Returns ``f(seed) -> {"compile", "sampling", "total", ...}`` for one full fit."""
+def make_numpyro_nuts(logdensity_fn: Callable, warmup: int, samples: int):
+    """``f(keys (C,), positions (C, ...)) -> draws (C, samples, ...)`` by NumPyro's NUTS kernel.
 
-    def run(seed: int) -> dict:
-        result = fit_nuts(
-            dataset,
-            chains=config.chains,
-            warmup=config.warmup,
-            samples=config.samples,
-            seed=seed,
-            progress=False,
-            chain_method=config.chain_method,
-        )
-        return {
-            **result.timing,
-            "rhat_max": result.diagnostics["rhat_max"],
-            "ess_bulk_min": result.diagnostics["ess_bulk_min"],
-            "divergences": result.diagnostics["divergences"],
+    NumPyro's own kernel and warm-up (:data:`NUMPYRO_SETTINGS`), chains by ``lax.map`` like the
+    BlackJAX side. ``MCMC.run`` would recompile on every call, so the kernel is driven by a
+    ``lax.scan`` compiled once.
+    """
+    from numpyro.infer.hmc import hmc
+
+    init_kernel, sample_kernel = hmc(potential_fn=lambda p: -logdensity_fn(p), algo="NUTS")
+
+    def one_chain(key, position):
+        state = init_kernel(position, num_warmup=warmup, rng_key=key, dense_mass=True)
+
+        def body(state, _):
+            state = sample_kernel(state)
+            return state, state.z
+
+        _, draws = jax.lax.scan(body, state, None, length=warmup + samples)
+        return jax.tree.map(lambda x: x[warmup:], draws)
+
+    return jax.jit(lambda keys, positions: jax.lax.map(lambda a: one_chain(*a), (keys, positions)))
+
+
+def _components(draws) -> list[np.ndarray]:
+    out = []
+    for x in jax.tree.leaves(draws):
+        x = np.asarray(x).reshape(x.shape[0], x.shape[1], -1)
+        out += [x[:, :, i] for i in range(x.shape[2])]
+    return out
+
+
+def min_ess(draws) -> float:
+    """Smallest bulk ESS over the scalar components of ``{name: (C, S, ...)}`` draws."""
+    return float(np.nanmin([inference.ess_bulk(x) for x in _components(draws)]))
+
+
+def max_rhat(draws) -> float:
+    """Largest R-hat over the scalar components (a constant component counts as stuck: inf)."""
+    values = [inference.rhat(x) for x in _components(draws)]
+    return float(max(np.inf if np.isnan(v) else v for v in values))
+
+
+def compare(
+    logdensity: Callable, design: Design, positions, config: BenchConfig, progress=print
+) -> dict:
+    """Both samplers on ``logdensity(position, design)`` from ``positions`` ``(C, ...)``."""
+    c = config
+    sampler = inference.build_sampler(
+        logdensity, positions, design, warmup=c.warmup, samples=c.samples
+    )
+    numpyro_fn = make_numpyro_nuts(lambda p: logdensity(p, design), c.warmup, c.samples)
+    keys = jax.random.split(jax.random.key(c.seed), c.chains)
+    numpyro_compiled = numpyro_fn.lower(keys, positions).compile()
+
+    def blackjax(seed):
+        trace = inference.run_sampler(sampler, jax.random.key(seed), positions, design)
+        return trace.timing["sampling"], trace.position
+
+    def numpyro(seed):
+        keys = jax.random.split(jax.random.key(seed), c.chains)
+        t0 = time.perf_counter()
+        draws = jax.block_until_ready(numpyro_compiled(keys, positions))
+        return time.perf_counter() - t0, draws
+
+    blackjax(c.seed)  # first runs untimed
+    numpyro(c.seed)
+    sides = {}
+    for name, run in (("blackjax", blackjax), ("numpyro", numpyro)):
+        runs = [run(c.seed + 1 + r) for r in range(c.repeats)]
+        rates = [min_ess(d) / s for s, d in runs]
+        i = int(np.argsort(rates)[len(rates) // 2])  # the median run
+        sides[name] = {
+            "ess_per_s": rates[i],
+            "rhat_max": max(max_rhat(d) for _, d in runs),
+            "s": runs[i][0],
         }
+        progress(f"    {name}: {sides[name]}")
+    b, n = sides["blackjax"], sides["numpyro"]
+    out = {
+        "blackjax_ess_per_s": b["ess_per_s"],
+        "numpyro_ess_per_s": n["ess_per_s"],
+        "ratio": b["ess_per_s"] / n["ess_per_s"],
+        "blackjax_rhat_max": b["rhat_max"],
+        "numpyro_rhat_max": n["rhat_max"],
+        "blackjax_s": b["s"],
+        "numpyro_s": n["s"],
+    }
+    assert tuple(out) == KEYS
+    return out
 
-    return run
+
+def synthetic_pair(config: BenchConfig, progress=print) -> dict:
+    """:func:`compare` on the synthetic log density (``eta`` fixed, logit coordinates)."""
+    design = design_tensor(make_dataset(config))
+    positions = inference.initial_positions(
+        jax.random.key(config.seed),
+        inference.Prior(),
+        len(config.r),
+        config.chains,
+        sample_eta=False,
+        coordinates="logit",
+    )
+    return compare(inference.log_posterior_fn(None), design, positions, config, progress)
+
+
+def fit_pair(config: BenchConfig, env=None, progress=print) -> dict:
+    """:func:`compare` on the real fit's log density (``eta`` sampled, contrast coordinates)."""
+    design = expert_design(config, env)
+    positions = inference.initial_positions(
+        jax.random.key(config.seed), inference.Prior(), design.num_modules, config.chains
+    )
+    return compare(inference.log_posterior_fn(None), design, positions, config, progress)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=BenchConfig.repeats)
-    parser.add_argument("--chain-method", default=BenchConfig.chain_method, choices=("map", "vmap"))
     parser.add_argument("--json", default=None, help="also write the figures to this file")
     args = parser.parse_args()
-    config = BenchConfig(repeats=args.repeats, chain_method=args.chain_method)
-
-    dataset = make_dataset(config)
-    timesteps = int(dataset.valid.sum())
-    grad = make_grad_benchmark(config, dataset)
-    grad_s = statistics.median(grad() for _ in range(3))
-    nuts = make_nuts_benchmark(config, dataset)
-    runs = [nuts(seed) for seed in range(config.repeats)]
-    median = {k: statistics.median(r[k] for r in runs) for k in ("compile", "sampling", "total")}
+    config = BenchConfig(repeats=args.repeats)
     report = {
         "config": asdict(config),
-        "timesteps": timesteps,
-        "devices": [str(d) for d in jax.devices()],
-        "grad_us": grad_s * 1e6,
-        "median_s": median,
-        "runs": runs,
+        "numpyro": NUMPYRO_SETTINGS,
+        "load_average_start": list(os.getloadavg()),
+        "nuts": synthetic_pair(config),
+        "nuts_fit": fit_pair(config),
+        "load_average_end": list(os.getloadavg()),
     }
-    print(
-        f"{timesteps} timesteps x 7 actions x 2 modules, {config.chains} chains x "
-        f"({config.warmup} + {config.samples}), chains by {config.chain_method}, "
-        f"{config.repeats} repeats"
-    )
-    print(f"  log-density value+gradient: {grad_s * 1e6:.0f} us (one chain, in a scan)")
-    print(
-        f"  median compile {median['compile']:.2f} s, sampling {median['sampling']:.2f} s, "
-        f"total {median['total']:.2f} s"
-    )
-    for i, r in enumerate(runs):
-        print(
-            f"  run {i}: compile {r['compile']:.2f} s, sampling {r['sampling']:.2f} s, total "
-            f"{r['total']:.2f} s, rhat_max {r['rhat_max']:.3f}, ess_bulk_min "
-            f"{r['ess_bulk_min']:.0f}, divergences {r['divergences']}"
-        )
+    print(json.dumps(report, indent=2))
     if args.json:
         with open(args.json, "w") as f:
             json.dump(report, f, indent=2)

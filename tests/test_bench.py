@@ -13,9 +13,19 @@ from excavator_jax import cli, policies
 from excavator_jax.cli import main
 from experiments import bench, native_peer
 
+NUTS = {
+    "blackjax_ess_per_s",
+    "numpyro_ess_per_s",
+    "ratio",
+    "blackjax_rhat_max",
+    "numpyro_rhat_max",
+    "blackjax_s",
+    "numpyro_s",
+}
 CONTRACT = {
     "eval_irl": {"jax_s", "native_s", "ratio", "jax_success", "native_success"},
-    "nuts": {"blackjax_ess_per_s", "numpyro_ess_per_s", "ratio"},
+    "nuts": NUTS,
+    "nuts_fit": NUTS,
     "env": {"jax_steps_per_s", "native_steps_per_s", "ratio"},
     "scaling": None,
     "machine": None,
@@ -96,12 +106,27 @@ def test_bench_quick_writes_the_contract(tmp_path, capsys):
     scaling = record["scaling"]
     assert scaling["episodes"]["n"] == [8, 16] and len(scaling["episodes"]["native_s"]) == 2
     assert scaling["horizon"]["h"] == [8] and len(scaling["horizon"]["jax_s"]) == 1
+    for name in ("nuts", "nuts_fit"):
+        n = record[name]
+        assert n["ratio"] == pytest.approx(n["blackjax_ess_per_s"] / n["numpyro_ess_per_s"])
+        assert n["blackjax_rhat_max"] >= 1.0 - 1e-3 and n["numpyro_rhat_max"] >= 1.0 - 1e-3
     machine = record["machine"]
     assert machine["cores"] >= 1 and machine["packages"]["numpyro"]
+    assert machine["settings"]["numpyro"]["dense_mass"] is True
     assert len(machine["load_average_start"]) == len(machine["load_average_end"]) == 3
     png = tmp_path / "B_scaling.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "wrote" in capsys.readouterr().out
+
+
+def test_bench_only_runs_the_comparisons_named(tmp_path, capsys):
+    out = str(tmp_path / "B.json")
+    assert main(["bench", "--quick", "--only", "env", "--out", out]) == 0
+    record = json.loads(open(out).read())
+    assert list(record) == ["env", "machine"]
+    assert record["machine"]["settings"]["only"] == ["env"]
+    assert not (tmp_path / "B_scaling.png").exists()
+    assert "env" in capsys.readouterr().out
 
 
 def test_bench_bad_output_path_is_one_line(tmp_path, capsys):
