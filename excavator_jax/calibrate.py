@@ -32,7 +32,7 @@ from excavator_jax.dataset import FeatureDataset
 from excavator_jax.demos import collect_demos
 from excavator_jax.env import Env, default_env
 from excavator_jax.errors import InputError
-from excavator_jax.features import features_of_demos
+from excavator_jax.features import LookaheadConfig, features_of_demos
 from excavator_jax.irl import irl_policy
 from excavator_jax.likelihood import design_tensor, pad_design
 from excavator_jax.modules import Module, default_modules
@@ -169,7 +169,9 @@ def run_calibration(
     demos = _simulate(config, env, modules, thetas, progress)
     t_simulate = time.perf_counter() - start
     t0 = time.perf_counter()
-    designs, timesteps = _designs(config, features_of_demos(demos, env), modules)
+    # The agent's own lookahead (closed-form kinematics): the likelihood sees what it acted on.
+    dataset = features_of_demos(demos, env, LookaheadConfig())
+    designs, timesteps = _designs(config, dataset, modules)
     t_features = time.perf_counter() - t0
 
     log_posterior = inference.log_posterior_fn(None, config.prior)

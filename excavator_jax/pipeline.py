@@ -14,7 +14,7 @@ from typing import Any
 from excavator_jax import inference
 from excavator_jax.demos import Demos
 from excavator_jax.env import Env
-from excavator_jax.features import features_of_demos
+from excavator_jax.features import LookaheadConfig, features_of_demos
 from excavator_jax.likelihood import make_log_likelihood
 from excavator_jax.modules import Module, default_modules
 
@@ -26,6 +26,7 @@ def fit_demos(
     modules: Sequence[Module] | None = None,
     *,
     env: Env | None = None,
+    lookahead: LookaheadConfig = LookaheadConfig(),
     **nuts_kwargs: Any,
 ) -> tuple[inference.FitResult, dict[str, Any]]:
     """Features of a demonstration set, then the NUTS fit.
@@ -34,6 +35,10 @@ def fit_demos(
       demos: a demonstration set.
       modules: the reward's modules (the paper's two if None).
       env: the environment (the default one if None).
+      lookahead: the lookahead of the features; by default the IRL agent's own (closed-form
+        kinematics: the same distances as ``mjx.kinematics`` to about 1e-5, and half its
+        compilation, which is most of this stage's time on a warm cache: 1.3 s against 2.5 s
+        for 40 demonstrations).
       **nuts_kwargs: passed to ``inference.fit_nuts`` (chains, warmup, samples, seed, ...).
 
     Returns:
@@ -42,7 +47,7 @@ def fit_demos(
     """
     modules = tuple(default_modules() if modules is None else modules)
     start = time.perf_counter()
-    dataset = features_of_demos(demos, env)
+    dataset = features_of_demos(demos, env, lookahead)
     t_features = time.perf_counter() - start
     result = inference.fit_nuts(dataset, modules, **nuts_kwargs)
     timing = dict(result.timing, features=t_features, total=time.perf_counter() - start)

@@ -42,7 +42,7 @@ class ReproduceConfig:
     expert_lhs_episodes: int = 1_000
     styles: int = 3
     chains: int = 4
-    warmup: int = 500
+    warmup: int = 200  # after each chain's mode search (inference.fit_nuts' default)
     samples: int = 1_000
     bc_grid: str = "paper"
     chunk_size: int = 1024

@@ -104,7 +104,7 @@ def expert_design(config: BenchConfig, env=None) -> Design:
     """The design of the reproduce protocol's expert demonstrations (recorded here, ~40 s)."""
     from excavator_jax import expert
     from excavator_jax.env import default_env
-    from excavator_jax.features import features_of_demos
+    from excavator_jax.features import LookaheadConfig, features_of_demos
     from excavator_jax.scenarios import paper_split
 
     env = env or default_env()
@@ -112,7 +112,7 @@ def expert_design(config: BenchConfig, env=None) -> Design:
     demos = expert.collect_expert_demos(
         env, train, config.seed, styles=config.styles, chunk_size=1024, progress=False
     )
-    return design_tensor(features_of_demos(demos, env))
+    return design_tensor(features_of_demos(demos, env, LookaheadConfig()))  # as fit_demos does
 
 
 def make_numpyro_nuts(logdensity_fn: Callable, warmup: int, samples: int):

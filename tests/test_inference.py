@@ -32,6 +32,7 @@ from excavator_jax.inference import (
     summarize,
     to_constrained,
     to_unconstrained,
+    write_fit,
 )
 from excavator_jax.inference.records import DIAGNOSTICS, TIMING
 from excavator_jax.likelihood import design_tensor
@@ -365,7 +366,7 @@ def test_one_compiled_sampler_serves_designs_of_one_shape(fit, recovery_data):
     init = jax.tree.map(lambda x: jnp.stack([x, x]), z)
     means = []
     for data in (design, padded):
-        sampler = build_sampler(f, init, data, warmup=150, samples=300)
+        sampler = build_sampler(f, init, data, warmup=150, samples=300, blocks=4)
         assert sampler.compile_s < 1.0  # found compiled, not compiled again
         means.append(run_sampler(sampler, jax.random.key(0), init, data).position["log_contrast"])
     assert np.isfinite(means).all() and not np.allclose(means[0], means[1])
@@ -459,3 +460,57 @@ def test_plot_traces_writes_a_png(fit, tmp_path):
     path = tmp_path / "traces.png"
     plot_traces(fit, str(path))
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+# ---- FIT.nc: an ArviZ InferenceData -----------------------------------------------------------
+
+
+def test_fit_nc_opens_in_arviz_with_its_structure_and_diagnostics(fit, recovery_data, tmp_path):
+    """``write_fit`` writes ``FIT.nc`` beside ``FIT.json``: ArviZ opens it, with named dims, the
+    constrained and unconstrained draws and NUTS's statistics; ArviZ's R-hat and bulk ESS of
+    its draws are the record's."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)  # arviz announces its refactor on import
+        import arviz as az
+
+    path = tmp_path / "fit.json"
+    record = fit_to_json(fit, default_modules(), data_info(recovery_data))
+    draws = write_fit(str(path), fit, record)
+    assert draws == str(tmp_path / "fit.nc")
+    assert json.loads(path.read_text())["draws_file"] == "fit.nc"
+    idata = az.from_netcdf(draws)
+    assert set(idata.groups()) >= {"posterior", "sample_stats"}
+    post, stats = idata.posterior, idata.sample_stats
+    assert dict(post.sizes) == {"chain": 2, "draw": 300, "module": 2}
+    assert list(post["module"].values) == [m.name for m in default_modules()]
+    assert post["r"].dims == post["gamma"].dims == ("chain", "draw", "module")
+    assert post["eta"].dims == ("chain", "draw")
+    assert post["log_contrast"].dims == post["log_decay"].dims == ("chain", "draw", "module")
+    np.testing.assert_allclose(post["gamma"].values, fit.samples["gamma"])
+    np.testing.assert_allclose(post["log_decay"].values, fit.trace.position["log_decay"])
+    for name in ("diverging", "tree_depth", "energy", "acceptance_rate", "step_size"):
+        assert stats[name].dims == ("chain", "draw"), name
+    assert stats["diverging"].dtype == bool and int(stats["diverging"].sum()) == 0
+    np.testing.assert_allclose(stats["step_size"].values[:, 0], fit.trace.step_size)
+    rhat = az.rhat(idata, var_names=["r", "gamma", "eta"])
+    ess = az.ess(idata, var_names=["r", "gamma", "eta"], method="bulk")
+    for name in ("r", "gamma", "eta"):
+        ours = record["posterior"][name]
+        np.testing.assert_allclose(rhat[name].values, ours["rhat"], rtol=1e-6)
+        np.testing.assert_allclose(ess[name].values, ours["ess_bulk"], rtol=1e-3)
+    assert record["diagnostics"]["rhat_max"] == pytest.approx(
+        max(float(rhat[n].max()) for n in ("r", "gamma", "eta"))
+    )
+
+
+def test_load_draws_reads_fit_nc(fit, recovery_data, tmp_path):
+    from excavator_jax.inference import load_draws
+
+    path = str(tmp_path / "fit.json")
+    record = dict(fit_to_json(fit, default_modules(), data_info(recovery_data)))
+    write_fit(path, fit, record)
+    draws = load_draws(path, json.loads(open(path).read()), 2)
+    np.testing.assert_allclose(draws["r"], fit.samples["r"])
+    np.testing.assert_allclose(draws["eta"], fit.samples["eta"])

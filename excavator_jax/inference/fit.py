@@ -193,7 +193,8 @@ def fit_nuts(
       sample_eta: Sample ``eta`` under its LogNormal prior (default). With ``eta`` fixed (at
         ``prior.eta``) a fit to human-like demonstrations is too flat a policy to finish episodes.
       progress: Show a progress bar over the stages.
-      blocks: Number of sampling blocks the progress bar advances over.
+      blocks: Number of sampling blocks the progress bar advances over (part of the compiled
+        program's shape, so kept with or without the bar).
       chain_method: ``"map"``, ``"vmap"`` or ``"devices"``; see :func:`build_sampler`.
       adaptation: ``"laplace"`` (default) or ``"window"``; see :mod:`~excavator_jax.inference.nuts`.
       mode_steps: L-BFGS iterations of the ``"laplace"`` warm-up's mode search.
@@ -230,7 +231,7 @@ def fit_nuts(
         design,
         warmup=warmup,
         samples=samples,
-        blocks=blocks if progress else 1,
+        blocks=blocks,
         chain_method=chain_method,
         adaptation=adaptation,
         mode_steps=mode_steps,
