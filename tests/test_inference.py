@@ -77,7 +77,7 @@ def test_contrast_coordinates_round_trip(r0, gamma, log_eta):
         "eta": jnp.exp(jnp.float32(log_eta)),
     }
     z = to_unconstrained(theta, coordinates="contrast")
-    assert set(z) == {"log_contrast", "log_decay"} and coordinates_of(z) == "contrast"
+    assert set(z) == {"log_contrast", "gamma_logit"} and coordinates_of(z) == "contrast"
     back = to_constrained(z)
     np.testing.assert_allclose(back["r"], theta["r"], rtol=1e-4, atol=1e-6)
     np.testing.assert_allclose(back["gamma"], theta["gamma"], rtol=1e-5)
@@ -139,11 +139,11 @@ def test_log_jacobian_matches_slogdet_of_jacfwd():
 
 
 def test_contrast_log_jacobian_matches_slogdet_of_jacfwd():
-    """z = (log_contrast, log_decay) -> (r_1..r_{N-1}, gamma, eta): a square map of 2N numbers."""
+    """z = (log_contrast, gamma_logit) -> (r_1..r_{N-1}, gamma, eta): a square map of 2N numbers."""
     with jax.enable_x64(True):
         z = {
             "log_contrast": jnp.array([0.3, -1.2, 0.8, 2.0]),
-            "log_decay": jnp.array([-2.0, 0.1, -5.5, -9.0]),
+            "gamma_logit": jnp.array([-2.0, 0.1, 5.5, 9.0]),
         }
         flat, unravel = jax.flatten_util.ravel_pytree(z)
 
@@ -255,7 +255,7 @@ def test_fit_result_shapes(fit):
     assert 1 <= fit.diagnostics["steps_per_draw"] < 16  # a near-Gaussian posterior
     assert set(fit.timing) == {"features", "compile", "warmup", "draws", "sampling", "total"}
     assert fit.timing["total"] >= fit.timing["compile"] + fit.timing["sampling"]
-    assert set(fit.trace.position) == {"log_contrast", "log_decay"}
+    assert set(fit.trace.position) == {"log_contrast", "gamma_logit"}
 
 
 def test_host_conversion_matches_to_constrained(fit):
@@ -487,9 +487,9 @@ def test_fit_nc_opens_in_arviz_with_its_structure_and_diagnostics(fit, recovery_
     assert list(post["module"].values) == [m.name for m in default_modules()]
     assert post["r"].dims == post["gamma"].dims == ("chain", "draw", "module")
     assert post["eta"].dims == ("chain", "draw")
-    assert post["log_contrast"].dims == post["log_decay"].dims == ("chain", "draw", "module")
+    assert post["log_contrast"].dims == post["gamma_logit"].dims == ("chain", "draw", "module")
     np.testing.assert_allclose(post["gamma"].values, fit.samples["gamma"])
-    np.testing.assert_allclose(post["log_decay"].values, fit.trace.position["log_decay"])
+    np.testing.assert_allclose(post["gamma_logit"].values, fit.trace.position["gamma_logit"])
     for name in ("diverging", "tree_depth", "energy", "acceptance_rate", "step_size"):
         assert stats[name].dims == ("chain", "draw"), name
     assert stats["diverging"].dtype == bool and int(stats["diverging"].sum()) == 0

@@ -1,9 +1,12 @@
 """Bayesian inference of the modular reward's parameters: BlackJAX NUTS, and a MAP fit.
 
-* ``posterior``: the unconstrained coordinates, the prior and the log posterior;
+* ``posterior``: the unconstrained coordinates (contrast and logit), the prior and the log
+  posterior;
 * ``diagnostics``: rank-normalised split R-hat and bulk ESS;
-* ``nuts``: window adaptation and NUTS over chains (``run_nuts``);
+* ``warmup``: per-chain warm-ups (mode search and Laplace metric, or Stan's windows);
+* ``nuts``: compiled samplers over chains (``build_sampler``, ``run_sampler``, ``run_nuts``);
 * ``fit``: ``fit_nuts`` (the posterior of a feature dataset) and ``fit_map``;
+* ``netcdf``: a fit as an ArviZ ``InferenceData`` file (``FIT.nc``);
 * ``records``: the fit JSON, its draws, and trace plots.
 
 Inference takes features (``features.features_of_demos``), never demonstrations;
@@ -22,6 +25,7 @@ from excavator_jax.inference.fit import (
 from excavator_jax.inference.nuts import (
     ADAPTATIONS,
     CHAIN_METHODS,
+    INTEGRATORS,
     NUTSTrace,
     Sampler,
     build_sampler,
@@ -29,6 +33,7 @@ from excavator_jax.inference.nuts import (
     run_sampler,
 )
 from excavator_jax.inference.posterior import (
+    CONTRAST_DISTANCE,
     COORDINATES,
     DEFAULT_ETA,
     Prior,
@@ -55,9 +60,11 @@ from excavator_jax.inference.records import (
 __all__ = [
     "ADAPTATIONS",
     "CHAIN_METHODS",
+    "CONTRAST_DISTANCE",
     "COORDINATES",
     "DEFAULT_ETA",
     "FitResult",
+    "INTEGRATORS",
     "NUTSTrace",
     "Prior",
     "Sampler",

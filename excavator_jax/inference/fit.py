@@ -82,13 +82,13 @@ def _to_constrained_host(position: dict[str, np.ndarray], sample_eta: bool) -> d
     """
     position = {k: np.asarray(v, np.float64) for k, v in position.items()}
     if "log_contrast" in position:
-        decay = np.exp(position["log_decay"])
+        decay = np.logaddexp(0.0, -position["gamma_logit"])  # -log sigmoid, stably
         log_w = position["log_contrast"] - np.log(-np.expm1(-decay * CONTRAST_DISTANCE))
         top = log_w.max(axis=-1, keepdims=True)
         w = np.exp(log_w - top)
         out = {
             "r": w / w.sum(axis=-1, keepdims=True),
-            "gamma": np.exp(-decay),
+            "gamma": 1.0 / (1.0 + np.exp(-position["gamma_logit"])),
             "eta": np.exp(-(np.log(w.sum(axis=-1)) + top[..., 0])),
         }
     else:
@@ -154,7 +154,10 @@ def fit_result(
         "step_size": trace.step_size,
         "steps_per_draw": float(np.mean(trace.num_integration_steps)),
         "tree_depth_max": int(np.max(trace.tree_depth)),
-        "gradients": int(np.sum(trace.warmup_steps) + np.sum(trace.num_integration_steps)),
+        "gradients": int(
+            trace.gradients_per_step
+            * (np.sum(trace.warmup_steps) + np.sum(trace.num_integration_steps))
+        ),
         "coordinates": "contrast" if "log_contrast" in trace.position else "logit",
         "adaptation": adaptation,
     }

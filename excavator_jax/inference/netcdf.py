@@ -5,7 +5,7 @@ The file holds two groups, in ArviZ's layout (``arviz.from_netcdf`` opens it; so
 
 * ``posterior``: the constrained parameters ``r``, ``gamma`` ``(chain, draw, module)`` and ``eta``
   ``(chain, draw)`` (when sampled; a fixed ``eta`` is the group's ``fixed_eta`` attribute), and
-  the unconstrained coordinates NUTS ran on (``log_contrast``, ``log_decay`` ``(chain, draw,
+  the unconstrained coordinates NUTS ran on (``log_contrast``, ``gamma_logit`` ``(chain, draw,
   module)``, or ``r_logits`` ``(chain, draw, r_logit)``, ``gamma_logit`` and ``log_eta``), with
   the modules' names as the ``module`` coordinate;
 * ``sample_stats``: ``diverging``, ``tree_depth``, ``energy``, ``acceptance_rate``,

@@ -9,13 +9,14 @@ chain stuck in a bad region cannot spoil the others' tuning. Two warm-ups (:data
   step size by dual averaging (a quarter of them), estimate the covariance of the draws with that
   metric (half; shrunk towards the Laplace one), and adapt the step size again with the new
   metric (the rest). Starting at a mode with a metric of the posterior's shape, the warm-up needs
-  a few hundred cheap iterations instead of Stan's 500 from scratch, whose first windows run long
-  trajectories with an identity metric: on the fit of 40 expert demonstrations, 5,000 gradients
-  per 4 chains against 20,000.
+  a couple of hundred cheap iterations instead of Stan's 500 from scratch, whose first windows
+  run long trajectories with an identity metric: on the fit of 40 expert demonstrations, about
+  5,000 leapfrog steps for 4 chains against about 19,000 for NumPyro's windows of 200 iterations
+  from the same starts;
 * ``"window"``: BlackJAX's Stan-style ``window_adaptation`` from the start itself.
 
-The mass matrix is dense by default (``dense_mass``): the posterior's parameters are correlated,
-and a dense metric halves the leapfrog steps per draw on the real fit.
+The mass matrix is dense by default (``dense_mass``): the posterior's parameters are correlated.
+The integrator is leapfrog by default (:data:`INTEGRATORS`).
 
 Sampling is a ``lax.scan`` of ``nuts.step`` per chain, the chains run by ``lax.map`` (default),
 ``vmap``, or split over the host's devices (``"devices"``: one share of the chains per device by
@@ -36,6 +37,7 @@ from typing import Any, NamedTuple
 import blackjax
 import jax
 import numpy as np
+from blackjax.mcmc import integrators
 from jax.sharding import Mesh, PartitionSpec
 from tqdm.auto import tqdm
 
@@ -46,6 +48,7 @@ from excavator_jax.inference.warmup import laplace_warmup, window_warmup
 __all__ = [
     "ADAPTATIONS",
     "CHAIN_METHODS",
+    "INTEGRATORS",
     "NUTSTrace",
     "Sampler",
     "build_sampler",
@@ -70,12 +73,14 @@ class NUTSTrace(NamedTuple):
       logdensity: ``(chains, samples)`` log-density of each draw.
       is_divergent: ``(chains, samples)`` bool.
       acceptance_rate: ``(chains, samples)`` float, mean Metropolis acceptance of the trajectory.
-      num_integration_steps: ``(chains, samples)`` int, leapfrog steps (= gradient evaluations).
+      num_integration_steps: ``(chains, samples)`` int, integrator steps (each
+        ``gradients_per_step`` gradient evaluations).
       tree_depth: ``(chains, samples)`` int, trajectory doublings.
       energy: ``(chains, samples)`` Hamiltonian of each draw.
       step_size: ``(chains,)`` adapted step size.
       inverse_mass_matrix: ``(chains, D, D)`` (dense) or ``(chains, D)`` adapted metric.
-      warmup_steps: ``(chains,)`` leapfrog steps of the warm-up's NUTS iterations.
+      warmup_steps: ``(chains,)`` integrator steps of the warm-up's NUTS iterations.
+      gradients_per_step: gradient evaluations per integrator step (1 for leapfrog).
       timing: ``{"compile", "warmup", "draws", "sampling"}`` seconds (``sampling`` is warm-up
         plus draws).
     """
@@ -91,6 +96,7 @@ class NUTSTrace(NamedTuple):
     inverse_mass_matrix: np.ndarray
     warmup_steps: np.ndarray
     timing: dict[str, float]
+    gradients_per_step: int = 1
 
 
 class Sampler(NamedTuple):
@@ -103,6 +109,7 @@ class Sampler(NamedTuple):
       blocks: number of sampling blocks; each is ``block_size`` draws.
       block_size: draws per block.
       compile_s: seconds spent compiling both.
+      gradients_per_step: gradient evaluations per integrator step.
     """
 
     warmup: Any
@@ -111,6 +118,7 @@ class Sampler(NamedTuple):
     blocks: int
     block_size: int
     compile_s: float
+    gradients_per_step: int = 1
 
 
 def _over_chains(fn: Callable, chain_method: str, chains: int) -> Callable:
@@ -140,6 +148,17 @@ def _device_share(chains: int) -> int:
     return max(d for d in range(1, jax.device_count() + 1) if chains % d == 0)
 
 
+#: Integrators of the NUTS trajectories, and the gradient evaluations each of their steps takes:
+#: leapfrog (velocity Verlet, NUTS's usual), and the two- and three-stage palindromic
+#: integrators of McLachlan (1995) and Yoshida (1990), whose smaller energy error allows longer
+#: steps. (NumPyro offers only the first.)
+INTEGRATORS = {
+    "velocity_verlet": (integrators.velocity_verlet, 1),
+    "mclachlan": (integrators.mclachlan, 2),
+    "yoshida": (integrators.yoshida, 3),
+}
+
+
 class _Options(NamedTuple):
     """The settings a compiled program depends on (hashable: a static argument)."""
 
@@ -149,12 +168,14 @@ class _Options(NamedTuple):
     mode_steps: int
     dense_mass: bool
     target_acceptance: float
+    integrator: str
 
 
 @functools.partial(jax.jit, static_argnames=("logdensity_fn", "options"))
 def _warmup_program(keys, positions, data, *, logdensity_fn, options: _Options):
     def one(key, position, data):
         logdensity = lambda p: logdensity_fn(p, data)
+        integrator = INTEGRATORS[options.integrator][0]
         if options.adaptation == "laplace":
             fn = laplace_warmup(
                 logdensity,
@@ -162,10 +183,15 @@ def _warmup_program(keys, positions, data, *, logdensity_fn, options: _Options):
                 options.mode_steps,
                 options.dense_mass,
                 options.target_acceptance,
+                integrator,
             )
         else:
             fn = window_warmup(
-                logdensity, options.warmup, options.dense_mass, options.target_acceptance
+                logdensity,
+                options.warmup,
+                options.dense_mass,
+                options.target_acceptance,
+                integrator,
             )
         return fn(key, position)
 
@@ -175,7 +201,11 @@ def _warmup_program(keys, positions, data, *, logdensity_fn, options: _Options):
 @functools.partial(jax.jit, static_argnames=("logdensity_fn", "options", "block_size"))
 def _sample_program(keys, states, parameters, data, *, logdensity_fn, options, block_size):
     def one(key, state, parameters, data):
-        kernel = blackjax.nuts(lambda p: logdensity_fn(p, data), **parameters)
+        kernel = blackjax.nuts(
+            lambda p: logdensity_fn(p, data),
+            **parameters,
+            integrator=INTEGRATORS[options.integrator][0],
+        )
 
         def body(state, key):
             state, info = kernel.step(key, state)
@@ -208,6 +238,7 @@ def build_sampler(
     mode_steps: int = 50,
     dense_mass: bool = True,
     target_acceptance: float = 0.8,
+    integrator: str = "velocity_verlet",
 ) -> Sampler:
     """Compiles the warm-up and one sampling block for positions and data of these shapes.
 
@@ -230,6 +261,7 @@ def build_sampler(
         with an identity metric).
       dense_mass: Adapt a dense inverse mass matrix (else diagonal).
       target_acceptance: Target of the step-size adaptation.
+      integrator: One of :data:`INTEGRATORS`.
 
     Returns:
       A :class:`Sampler`.
@@ -238,6 +270,8 @@ def build_sampler(
         raise InputError(f"chain_method must be one of {CHAIN_METHODS}, got {chain_method!r}")
     if adaptation not in ADAPTATIONS:
         raise InputError(f"adaptation must be one of {ADAPTATIONS}, got {adaptation!r}")
+    if integrator not in INTEGRATORS:
+        raise InputError(f"integrator must be one of {tuple(INTEGRATORS)}, got {integrator!r}")
     if warmup < 1 or samples < 1 or mode_steps < 0 or not 0 < target_acceptance < 1:
         raise InputError(
             f"need warmup >= 1, samples >= 1, mode_steps >= 0 and 0 < target_acceptance < 1; "
@@ -250,6 +284,7 @@ def build_sampler(
         int(mode_steps),
         bool(dense_mass),
         float(target_acceptance),
+        integrator,
     )
     chains = jax.tree.leaves(initial_positions)[0].shape[0]
     blocks = max(1, min(blocks, samples))
@@ -263,7 +298,13 @@ def build_sampler(
         keys, state_shapes, param_shapes, data, block_size=block_size, **static
     ).compile()
     return Sampler(
-        warmup_compiled, sample_compiled, samples, blocks, block_size, time.perf_counter() - t0
+        warmup_compiled,
+        sample_compiled,
+        samples,
+        blocks,
+        block_size,
+        time.perf_counter() - t0,
+        INTEGRATORS[integrator][1],
     )
 
 
@@ -322,6 +363,7 @@ def run_sampler(
             "draws": t_sampling - t_warmup,
             "sampling": t_sampling,
         },
+        gradients_per_step=sampler.gradients_per_step,
     )
 
 
@@ -339,6 +381,7 @@ def run_nuts(
     mode_steps: int = 50,
     dense_mass: bool = True,
     target_acceptance: float = 0.8,
+    integrator: str = "velocity_verlet",
 ) -> NUTSTrace:
     """Warm-up and NUTS sampling of any log-density of one position, over chains.
 
@@ -360,6 +403,7 @@ def run_nuts(
         mode_steps=mode_steps,
         dense_mass=dense_mass,
         target_acceptance=target_acceptance,
+        integrator=integrator,
     )
     return run_sampler(sampler, key, initial_positions, progress=progress)
 

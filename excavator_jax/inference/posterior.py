@@ -3,36 +3,40 @@
 NUTS runs on an unconstrained position, a dict of arrays, in one of two coordinate systems
 (:data:`COORDINATES`); the keys of a position say which.
 
-``"contrast"`` (the default when ``eta`` is sampled): ``log_contrast`` and ``log_decay``, both
+``"contrast"`` (the default when ``eta`` is sampled): ``log_contrast`` and ``gamma_logit``, both
 ``(N,)``, with ``D`` = :data:`CONTRAST_DISTANCE`::
 
-    decay_n    = -ln gamma_n                           (per metre or decision)
+    gamma_n    = sigmoid(gamma_logit_n)
     contrast_n = r_n (1 - gamma_n ** D) / eta          (log-odds, dimensionless)
 
   ``contrast_n`` is how much more module ``n``'s reward makes the demonstrator prefer an object
   at distance 0 over one at distance ``D``, in log-odds: what the data measure. Back:
-  ``w_n = contrast_n / (1 - exp(-decay_n D)) = r_n / eta``, ``eta = 1 / sum_n w_n``, ``r = w eta``.
+  ``w_n = contrast_n / (1 - gamma_n ** D) = r_n / eta``, ``eta = 1 / sum_n w_n``, ``r = w eta``.
   In ``(r, gamma, eta)`` the posterior has a ridge: as ``gamma -> 1`` the logits ``Q / eta``
   become linear in the distances, and only ``r_n ln(1/gamma_n) / eta`` matters, so ``gamma_n -> 1``
   with ``eta -> 0`` at that product's value fits as well; a chain can freeze on it (one did,
-  under NumPyro, at ``gamma_2 = 0.99997``, ``eta = 2e-5``). In these coordinates the ridge is the
-  plain direction ``log_decay -> -inf`` at fixed ``contrast`` (``contrast -> D r decay / eta``),
-  along which the likelihood flattens to the linear model and the prior decays like a Gaussian
-  in ``log_decay`` (Beta's ``(1 - gamma)`` factor and the LogNormal on ``eta`` both shrink with
-  ``decay``): no funnel. On the fit of 40 expert demonstrations the posterior is then close to
-  Gaussian: about 7 leapfrog steps per draw with a dense metric, against about 40 before, and a
-  bulk ESS of about 3,000 of 4,000 draws (the slope ``r decay / eta`` as coordinate instead of
-  the contrast gave about 1,350, down to 335 in one run of eight).
+  under NumPyro, at ``gamma_2 = 0.99997``, ``eta = 2e-5``). Here the ridge is the plain direction
+  ``gamma_logit -> +inf`` at fixed ``contrast`` (``contrast -> D r ln(1/gamma) / eta``), along
+  which the likelihood flattens to the linear model and the prior decays exponentially (Beta's
+  ``(1 - gamma)`` factor and the LogNormal on ``eta`` both shrink with ``1 - gamma``): no funnel.
+  On the fit of 40 expert demonstrations the posterior is then close to Gaussian: about 6
+  leapfrog steps per draw with a dense metric, against about 40 before, and a bulk ESS of about
+  3,000 of 4,000 draws. Two choices made it so, both measured: the contrast rather than the slope
+  ``r ln(1/gamma) / eta`` (bulk ESS about 1,350, down to 335 in one fit of eight), and the
+  discount's logit rather than ``log ln(1/gamma)``, under which Beta's ``gamma ** (a - 1)`` is a
+  double-exponential wall as ``gamma -> 0``: in the simulated fits of ``calibrate``, where a
+  module often barely acts, chains diverged against it (ten hard fits: R-hat up to 1.46 and 653
+  divergences, against 1.03 and 36 with the logit).
 
 ``"logit"`` (the only one when ``eta`` is fixed): ``r_logits`` ``(N-1,)`` with
-  ``r = softmax([r_logits, 0])``; ``gamma_logit`` ``(N,)`` with ``gamma = sigmoid(gamma_logit)``;
-  and ``log_eta`` ``()`` when ``eta`` is sampled.
+  ``r = softmax([r_logits, 0])``; ``gamma_logit`` ``(N,)``; and ``log_eta`` ``()`` when ``eta`` is
+  sampled.
 
 The log-density on either is ``log L + log p(theta) + log |d theta / d z|`` with the same prior on
 ``theta`` (:class:`Prior`), so both give the same posterior of ``(r, gamma, eta)``. The
 log-Jacobians (:func:`log_jacobian`), with ``theta`` measured as ``(r_1..r_{N-1}, gamma, eta)``:
 logit, ``sum log r + sum log gamma (1 - gamma) [+ log eta]``; contrast,
-``log eta + sum log r + sum (log gamma + log decay)``.
+``log eta + sum log r + sum log gamma (1 - gamma)``.
 """
 
 from __future__ import annotations
@@ -69,7 +73,7 @@ __all__ = [
 Params = dict[str, jax.Array]
 Position = dict[str, jax.Array]
 
-#: Coordinate systems of a position: ``"contrast"`` (``log_contrast``, ``log_decay``; ``eta``
+#: Coordinate systems of a position: ``"contrast"`` (``log_contrast``, ``gamma_logit``; ``eta``
 #: sampled) and ``"logit"`` (``r_logits``, ``gamma_logit`` and, when sampled, ``log_eta``).
 COORDINATES = ("contrast", "logit")
 
@@ -148,7 +152,7 @@ def coordinates_of(position: Position) -> str:
     if "r_logits" in position:
         return "logit"
     raise InputError(
-        "position: expected keys log_contrast, log_decay or r_logits, gamma_logit; got "
+        "position: expected keys log_contrast, gamma_logit or r_logits, gamma_logit; got "
         f"{sorted(position)}"
     )
 
@@ -170,13 +174,14 @@ class _Logs(NamedTuple):
 
 def _logs(position: Position, eta: float) -> _Logs:
     if coordinates_of(position) == "contrast":
-        decay = jnp.exp(position["log_decay"])
-        log_w = position["log_contrast"] - _log_one_minus_exp(decay * CONTRAST_DISTANCE)
+        z = position["gamma_logit"]
+        log_gamma = jax.nn.log_sigmoid(z)
+        log_w = position["log_contrast"] - _log_one_minus_exp(-CONTRAST_DISTANCE * log_gamma)
         log_s = jax.nn.logsumexp(log_w, axis=-1)
         return _Logs(
             log_r=log_w - log_s[..., None],
-            log_gamma=-decay,
-            log_1m_gamma=_log_one_minus_exp(decay),
+            log_gamma=log_gamma,
+            log_1m_gamma=jax.nn.log_sigmoid(-z),
             log_eta=-log_s,
             log_weights=log_w,
         )
@@ -205,7 +210,7 @@ def to_constrained(position: Position, eta: float = DEFAULT_ETA) -> Params:
     """Maps an unconstrained position (either coordinate system) to ``{"r", "gamma", "eta"}``.
 
     Args:
-      position: ``{"log_contrast": (N,), "log_decay": (N,)}`` or
+      position: ``{"log_contrast": (N,), "gamma_logit": (N,)}`` or
         ``{"r_logits": (N-1,), "gamma_logit": (N,)[, "log_eta": ()]}``; leading batch axes allowed.
       eta: The temperature to use when ``position`` has no ``eta`` (logit coordinates without
         ``log_eta``).
@@ -239,16 +244,17 @@ def to_unconstrained(
         raise InputError(f"coordinates must be one of {COORDINATES}, got {coordinates!r}")
     log_r = jnp.log(params["r"])
     gamma = params["gamma"]
+    gamma_logit = jnp.log(gamma) - jnp.log1p(-gamma)
     if coordinates == "contrast":
         decay = -jnp.log(gamma)
         log_eta = jnp.asarray(jnp.log(params["eta"]))[..., None]
         return {
             "log_contrast": log_r + _log_one_minus_exp(decay * CONTRAST_DISTANCE) - log_eta,
-            "log_decay": jnp.log(decay),
+            "gamma_logit": gamma_logit,
         }
     position = {
         "r_logits": log_r[..., :-1] - log_r[..., -1:],
-        "gamma_logit": jnp.log(gamma) - jnp.log1p(-gamma),
+        "gamma_logit": gamma_logit,
     }
     if sample_eta:
         position["log_eta"] = jnp.log(params["eta"])
@@ -258,7 +264,7 @@ def to_unconstrained(
 def _log_jacobian(position: Position, logs: _Logs) -> jax.Array:
     sum_log_r = jnp.sum(logs.log_r, axis=-1)
     if coordinates_of(position) == "contrast":
-        return logs.log_eta + sum_log_r + jnp.sum(logs.log_gamma + position["log_decay"], -1)
+        return logs.log_eta + sum_log_r + jnp.sum(logs.log_gamma + logs.log_1m_gamma, axis=-1)
     out = sum_log_r + jnp.sum(logs.log_gamma + logs.log_1m_gamma, axis=-1)
     if "log_eta" in position:
         out = out + position["log_eta"]
@@ -270,12 +276,12 @@ def log_jacobian(position: Position) -> jax.Array:
 
     ``theta`` is measured as ``(r_1..r_{N-1}, gamma_1..gamma_N[, eta])``. Logit coordinates: the
     simplex part is ``prod_{i=1}^{N} r_i``, the sigmoid part ``sum log gamma (1 - gamma)``, and
-    ``eta = exp`` contributes ``log_eta``. Contrast coordinates: ``(log contrast, log decay) ->
-    (log w, log decay)`` is triangular with a unit diagonal (``log w = log contrast -
-    log(1 - exp(-decay D))``); ``w = r / eta`` maps to ``(r, eta)`` with ``|d w / d(r, 1/eta)| =
-    eta^-(N-1)`` and ``|d(1/eta) / d eta| = eta^-2``; ``log w`` and ``log decay`` to ``w`` and
-    ``decay`` contribute ``sum log w + sum log decay``; ``gamma = exp(-decay)`` contributes
-    ``sum log gamma``; altogether ``log eta + sum log r + sum (log gamma + log decay)``.
+    ``eta = exp`` contributes ``log_eta``. Contrast coordinates: ``(log contrast, gamma_logit) ->
+    (log w, gamma_logit)`` is triangular with a unit diagonal (``log w = log contrast -
+    log(1 - gamma^D)``); ``w = r / eta`` maps to ``(r, eta)`` with ``|d w / d(r, 1/eta)| =
+    eta^-(N-1)`` and ``|d(1/eta) / d eta| = eta^-2``, and ``log w`` to ``w`` contributes
+    ``sum log w``: together ``log eta + sum log r``; the sigmoid contributes
+    ``sum log gamma (1 - gamma)``.
     """
     return _log_jacobian(position, _logs(position, DEFAULT_ETA))
 

@@ -20,6 +20,7 @@ import optax
 from blackjax.adaptation.base import get_filter_adapt_info_fn
 from blackjax.adaptation.mass_matrix import mass_matrix_adaptation
 from blackjax.adaptation.step_size import dual_averaging_adaptation
+from blackjax.mcmc.integrators import velocity_verlet
 from jax.flatten_util import ravel_pytree
 
 from excavator_jax.inference.posterior import Position
@@ -62,7 +63,9 @@ def laplace_metric(loss: Callable, x: jax.Array, dense: bool) -> jax.Array:
     return covariance if dense else jnp.diag(covariance)
 
 
-def laplace_warmup(logdensity, num_steps, mode_steps, dense, target_acceptance):
+def laplace_warmup(
+    logdensity, num_steps, mode_steps, dense, target_acceptance, integrator=velocity_verlet
+):
     """``f(key, position) -> (state, parameters, warmup_steps)``: the ``"laplace"`` warm-up.
 
     One ``lax.scan`` over the three windows (one NUTS kernel to trace): the step size adapts
@@ -70,7 +73,7 @@ def laplace_warmup(logdensity, num_steps, mode_steps, dense, target_acceptance):
     towards the Laplace metric, which becomes the metric of the last window, where dual averaging
     restarts.
     """
-    kernel = blackjax.nuts.build_kernel()
+    kernel = blackjax.nuts.build_kernel(integrator)
     da_init, da_update, da_final = dual_averaging_adaptation(target_acceptance)
     mm_init, mm_update, mm_final = mass_matrix_adaptation(
         not dense, imm_shrinkage_to_previous=_SHRINKAGE
@@ -116,7 +119,7 @@ def laplace_warmup(logdensity, num_steps, mode_steps, dense, target_acceptance):
     return warmup
 
 
-def window_warmup(logdensity, num_steps, dense, target_acceptance):
+def window_warmup(logdensity, num_steps, dense, target_acceptance, integrator=velocity_verlet):
     """``f(key, position) -> (state, parameters, warmup_steps)``: BlackJAX's window adaptation."""
 
     def warmup(key, position):
@@ -125,6 +128,7 @@ def window_warmup(logdensity, num_steps, dense, target_acceptance):
             logdensity,
             is_mass_matrix_diagonal=not dense,
             target_acceptance_rate=target_acceptance,
+            integrator=integrator,
             adaptation_info_fn=get_filter_adapt_info_fn(info_keys={"num_integration_steps"}),
         )
         (state, parameters), info = adaptation.run(key, position, num_steps=num_steps)
