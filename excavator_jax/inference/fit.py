@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Sequence
 from typing import Any, NamedTuple
@@ -69,8 +70,14 @@ def initial_positions(
     """Over-dispersed starts: one draw of θ from the prior per chain, in ``coordinates``.
 
     A start from the prior is far wider than the posterior of any data set worth fitting, so
-    chains that agree after warm-up (R-hat) have forgotten where they began.
+    chains that agree after warm-up (R-hat) have forgotten where they began. One jitted program
+    (drawn op by op, the Dirichlet and Beta samplers' small programs cost seconds per process).
     """
+    return _prior_starts(key, prior, num_modules, chains, sample_eta, coordinates)
+
+
+@functools.partial(jax.jit, static_argnums=(1, 2, 3, 4, 5))
+def _prior_starts(key, prior, num_modules, chains, sample_eta, coordinates):
     theta = sample_prior(key, prior, num_modules, chains)
     return to_unconstrained(theta, sample_eta, coordinates=coordinates)
 
