@@ -11,11 +11,8 @@ import os
 import shutil
 import sys
 
+from excavator_jax.arguments import UsageError
 from excavator_jax.errors import InputError
-
-
-class UsageError(Exception):
-    """A problem with what the user asked for: reported in one line, exit status 2."""
 
 
 def cmd_scenarios(args) -> None:
@@ -64,22 +61,40 @@ def cmd_fit(args) -> None:
 
     fileio.check_writable(args.out)
     fileio.check_writable(inference.draws_path(args.out))
+    fileio.check_writable(inference.netcdf_path(args.out))
     recorded = demos.load_demos(args.demos)
+    fixed = args.fix_eta is not None
     result, record = pipeline.fit_demos(
         recorded,
         chains=args.chains,
         warmup=args.warmup,
         samples=args.samples,
         seed=args.seed,
-        sample_eta=args.sample_eta,
+        sample_eta=not fixed,
+        prior=inference.Prior(eta=args.fix_eta) if fixed else inference.Prior(),
     )
     draws = inference.write_fit(args.out, result, record)
+    netcdf = inference.netcdf_path(args.out)
     traces = _beside(args.out, "_traces.png")
     inference.plot_traces(result, traces)
     d = record["diagnostics"]
     print(
         f"wrote {args.out} (R-hat max {d['rhat_max']:.3f}, ESS min {d['ess_bulk_min']:.0f}, "
-        f"{d['divergences']} divergences), {draws} and {traces}"
+        f"{d['divergences']} divergences, {record['timing_s']['total']:.1f} s), {draws}, "
+        f"{netcdf} and {traces}"
+    )
+
+
+def cmd_calibrate(args) -> None:
+    from excavator_jax import calibrate, fileio
+
+    fileio.check_writable(calibrate.ranks_png(args.out))
+    config = calibrate.CalibrateConfig(n=args.n, episodes=args.episodes, seed=args.seed)
+    record = calibrate.calibrate(args.out, config)
+    p, cover = record["uniformity_p"], record["coverage90"].values()
+    print(
+        f"calibrate: uniformity p >= {min(p.values()):.3f}, 90 % coverage {min(cover):.2f}-"
+        f"{max(cover):.2f}; wrote {args.out} and {calibrate.ranks_png(args.out)}"
     )
 
 
@@ -233,13 +248,8 @@ def cmd_bench(args) -> None:
     fileio.check_writable(args.out)
     bench = _load_bench()
     config = bench.config_for(args.quick, args.seed, args.episodes)
-    record = bench.run_bench(args.out, config, quick=args.quick)
-    e, n, v = record["eval_irl"], record["nuts"], record["env"]
-    print(
-        f"eval_irl {e['ratio']:.2f}x (JAX {e['jax_s']:.2f} s, native {e['native_s']:.2f} s), "
-        f"nuts {n['ratio']:.2f}x, env {v['ratio']:.2f}x; wrote {args.out} and "
-        f"{bench.scaling_png(args.out)}"
-    )
+    record = bench.run_bench(args.out, config, quick=args.quick, only=args.only)
+    print(f"{bench.headline(record)}; wrote {args.out}")
 
 
 def cmd_teleop(args) -> None:

@@ -98,7 +98,7 @@ class StudyConfig:
     train_episodes: int = 40
     styles: int = 3
     chains: int = 4
-    warmup: int = 500
+    warmup: int = 200
     samples: int = 1000
     posterior_draws: int = 32
     bc_grid: str = "quick"
