@@ -3,14 +3,16 @@
 On a CPU, MJX's contact solver is far too slow for lookahead (BRIEF §5), so the solver runs
 contact-free and this module decides what touches what. The arm is a chain of spheres swept along
 the boom and the stick plus the bucket sphere; the rock is a sphere, the rover and the truck's bed
-and cab are yawed boxes, the dump area is a box above the truck's bed, and the terrain is the
-heightfield under each arm sphere. Every function is pure, batched by broadcasting over leading
+and cab are yawed boxes, the dump area is a box above the truck's bed, the terrain is the
+heightfield under each arm sphere, and the machine's own body (self-collision) is two boxes: the
+tracks (fixed) and the cab's upper structure (it swings with the arm). Every function is pure, batched by broadcasting over leading
 axes, and differentiable almost everywhere. Positive clearance means apart, negative penetration.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import NamedTuple
 
 import jax
@@ -20,12 +22,22 @@ import mujoco
 from excavator_jax import terrain as terrain_lib
 from excavator_jax.scene import ArmGeometry
 
-#: Things the arm can collide with, in the order of the ``collided_with`` flags.
-COLLIDERS: tuple[str, ...] = ("rock", "rover", "truck", "terrain")
+#: Things the arm can collide with, in the order of the ``collided_with`` flags. ``"body"`` is the
+#: machine itself: its tracks and its cab (a bucket or boom driven into them is a collision).
+COLLIDERS: tuple[str, ...] = ("rock", "rover", "truck", "terrain", "body")
 
 #: Spheres swept along each arm link (the boom, the stick); the bucket is one more sphere.
 BOOM_SPHERES = 9
 STICK_SPHERES = 5
+
+#: The body collider checks the tracks against the arm's spheres from the second on (the first
+#: is the boom's foot pin, which sits in the cab), and the cab against the stick's and the
+#: bucket's spheres (the boom is hinged to the cab: its second sphere stays within 0.16 m of the
+#: cab's box at every pose, its third and later keep at least 0.66 m). Within the joint ranges
+#: the tracks can be reached by the boom and the bucket (the boom below about 0.03 rad over
+#: them), the cab by nothing: ``tests/test_collision.py`` checks both on a grid of the ranges.
+BODY_TRACKS_FROM = 1
+BODY_CAB_FROM = BOOM_SPHERES
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,6 +49,9 @@ class ObjectGeometry:
       dump_centre: centre of the dump-area box in the truck frame.
       dump_half: half sizes of the dump-area box.
       rover_half: half sizes of the rover's box; its centre sits ``rover_half[2]`` above ground.
+      tracks_box: (centre_xyz, half_sizes_xyz) of the tracks (the undercarriage), world frame.
+      cab_box: (centre_xyz, half_sizes_xyz) of the cab's upper structure in the cab frame, from
+        the swing axis at ``ArmGeometry.cab_origin`` (it turns with the swing angle).
       rock_embed: the rock's centre height as a fraction of its radius (partly buried).
       machine_radius: radius of the excavator's footprint (undercarriage and swinging cab).
     """
@@ -45,16 +60,19 @@ class ObjectGeometry:
     dump_centre: tuple[float, float, float]
     dump_half: tuple[float, float, float]
     rover_half: tuple[float, float, float]
+    tracks_box: tuple[tuple[float, float, float], tuple[float, float, float]]
+    cab_box: tuple[tuple[float, float, float], tuple[float, float, float]]
     rock_embed: float = 0.8
     machine_radius: float = 3.0
 
 
 def object_geometry(model: mujoco.MjModel) -> ObjectGeometry:
-    """Read the truck, dump-area and rover sizes from the compiled model."""
+    """Read the truck, dump-area, rover and machine-body sizes from the compiled model."""
 
-    def box(name):
+    def box(name, offset=(0.0, 0.0, 0.0)):
         g = model.geom(name)
-        return tuple(float(v) for v in g.pos), tuple(float(v) for v in g.size)
+        centre = tuple(float(v + o) for v, o in zip(g.pos, offset))
+        return centre, tuple(float(v) for v in g.size)
 
     dump = model.site("dump_area")
     return ObjectGeometry(
@@ -62,6 +80,8 @@ def object_geometry(model: mujoco.MjModel) -> ObjectGeometry:
         dump_centre=tuple(float(v) for v in dump.pos),
         dump_half=tuple(float(v) for v in dump.size),
         rover_half=tuple(float(v) for v in model.geom("rover").size),
+        tracks_box=box("tracks", model.body("undercarriage").pos),
+        cab_box=box("cab_body"),
     )
 
 
@@ -230,6 +250,44 @@ def terrain_clearance(
     return jnp.min(centres[..., 2] - radii - ground, -1)
 
 
+def body_clearance(
+    points: jax.Array,
+    arm: ArmGeometry,
+    objects: ObjectGeometry,
+    spheres: tuple[jax.Array, jax.Array] | None = None,
+) -> jax.Array:
+    """Signed clearance of the arm from the machine's own tracks and cab (self-collision).
+
+    The arm's spheres from :data:`BODY_TRACKS_FROM` on are checked against the tracks' box (fixed
+    in the world), those from :data:`BODY_CAB_FROM` on (stick and bucket) against the cab's box
+    (turned by the swing angle, read off the boom pivot's position).
+
+    Args:
+      points: ``(..., 4, 3)`` arm reference points (``scene.arm_points``).
+      arm, objects: geometry.
+      spheres: ``arm_spheres(points, arm)`` when the caller already has them.
+
+    Returns:
+      ``(...)`` clearance in metres; negative means penetration.
+    """
+    centres, radii = arm_spheres(points, arm) if spheres is None else spheres
+    centre, half = (jnp.asarray(x, jnp.float32) for x in objects.tracks_box)
+    tracks = jnp.min(
+        box_sdf(centres[..., BODY_TRACKS_FROM:, :], centre, jnp.zeros(()), half)
+        - radii[BODY_TRACKS_FROM:],
+        -1,
+    )
+    origin = jnp.asarray(arm.cab_origin, jnp.float32)
+    foot = points[..., 0, :] - origin  # the boom pivot, on the cab at a fixed bearing
+    swing = jnp.arctan2(foot[..., 1], foot[..., 0]) - math.atan2(
+        arm.boom_offset[1], arm.boom_offset[0]
+    )
+    local = rotate_z(centres[..., BODY_CAB_FROM:, :] - origin, -swing[..., None])
+    centre, half = (jnp.asarray(x, jnp.float32) for x in objects.cab_box)
+    cab = jnp.min(box_sdf(local, centre, jnp.zeros(()), half) - radii[BODY_CAB_FROM:], -1)
+    return jnp.minimum(tracks, cab)
+
+
 def arm_clearances(
     points: jax.Array,
     poses: ScenePoses,
@@ -238,7 +296,7 @@ def arm_clearances(
     objects: ObjectGeometry,
     terrain_config: terrain_lib.TerrainConfig = terrain_lib.TerrainConfig(),
 ) -> jax.Array:
-    """Signed clearance of the whole arm from each of ``COLLIDERS``, ``(..., 4)`` metres.
+    """Signed clearance of the whole arm from each of ``COLLIDERS``, ``(..., 5)`` metres.
 
     Args:
       points: ``(..., 4, 3)`` arm reference points (``scene.arm_points``).
@@ -249,4 +307,5 @@ def arm_clearances(
     spheres = arm_spheres(points, arm)
     objs = object_clearances(points, poses, arm, objects, spheres)
     ground = terrain_clearance(points, heights, arm, terrain_config, spheres)
-    return jnp.concatenate([objs, ground[..., None]], axis=-1)
+    body = body_clearance(points, arm, objects, spheres)
+    return jnp.concatenate([objs, ground[..., None], body[..., None]], axis=-1)

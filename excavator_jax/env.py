@@ -2,8 +2,8 @@
 
 One decision holds one of seven discrete actions (``ACTIONS``) for ``decision_dt`` seconds,
 integrated by MJX in ``substeps`` contact-free physics steps (velocity servos, lunar gravity).
-After every substep the arm's signed clearances to the rock, the rover, the truck and the terrain
-are evaluated (``collision``): an episode ends on a collision (failure), when the bucket's centre
+After every substep the arm's signed clearances to the rock, the rover, the truck, the terrain and
+the machine's own body (tracks and cab) are evaluated (``collision``): an episode ends on a collision (failure), when the bucket's centre
 enters the dump area without a collision (success), or after ``max_decisions`` decisions
 (timeout). A finished episode stays frozen, so batches of different lengths step together.
 
@@ -60,7 +60,10 @@ _DIRECTIONS: dict[str, tuple[int, int, int]] = {
 #: ``(NUM_ACTIONS, 3)`` float32, the rows of ``_DIRECTIONS`` in the order of ``ACTIONS``.
 ACTION_DIRECTIONS = np.array([_DIRECTIONS[a] for a in ACTIONS], dtype=np.float32)
 
-#: The colliders each action-mask variant (``EnvConfig.mask``) keeps the arm away from.
+#: The colliders each action-mask variant (``EnvConfig.mask``) keeps the arm away from. The
+#: machine's own body is masked wherever the truck is (``oracle``, ``no_rover``,
+#: ``no_obstacles``): like the truck it is part of the worksite the operator's machine protects,
+#: not one of the paper's obstacles; ``limits`` masks joint ranges only.
 MASK_COLLIDERS: dict[str, tuple[str, ...]] = {
     "oracle": collision.COLLIDERS,
     "no_rover": tuple(c for c in collision.COLLIDERS if c != "rover"),
@@ -105,7 +108,7 @@ class State:
       done: episode over (success, collision or timeout).
       success: the bucket reached the dump area without a collision.
       collided: an arm part penetrated a collider.
-      collided_with: ``(4,)`` bool over ``collision.COLLIDERS``.
+      collided_with: ``(len(COLLIDERS),)`` bool over ``collision.COLLIDERS``.
       timed_out: reached ``max_decisions`` without success or collision.
       masked: ``(len(COLLIDERS),)`` bool, the colliders this episode's action mask checks
         (``MASK_COLLIDERS`` of its mask variant).
@@ -136,6 +139,19 @@ class State:
         return self.data.qpos
 
 
+def hold_target(env: Env, qpos: jax.Array, actions: jax.Array, decisions) -> jax.Array:
+    """``(..., 3)`` commanded joint angles after holding actions, before the end stops clip them.
+
+    ``qpos + direction * speed * decisions * decision_dt`` (see :func:`hold_action`, which clips
+    it); past a range end this is where the command points, so a joint's signed margin to its
+    range end crosses zero when the joint reaches its stop (the lookahead's ``joint_limits``).
+    """
+    velocity = env.velocities[actions]  # (..., 3)
+    return qpos + velocity * (
+        jnp.asarray(decisions, jnp.float32)[..., None] * env.config.decision_dt
+    )
+
+
 def hold_action(
     env: Env, qpos: jax.Array, actions: jax.Array, decisions
 ) -> tuple[jax.Array, jax.Array]:
@@ -157,10 +173,7 @@ def hold_action(
       ``(q, within)``: ``(..., 3)`` angles clipped to the joint ranges, and ``(...)`` bool, True
       where the unclipped motion stays within every range.
     """
-    velocity = env.velocities[actions]  # (..., 3)
-    target = qpos + velocity * (
-        jnp.asarray(decisions, jnp.float32)[..., None] * env.config.decision_dt
-    )
+    target = hold_target(env, qpos, actions, decisions)
     q = jnp.clip(target, env.arm.lower, env.arm.upper)
     within = jnp.all((target >= env.arm.lower) & (target <= env.arm.upper), axis=-1)
     return q, within
@@ -227,7 +240,7 @@ class Env:
         return terrain.generate_heightfield(scenario.terrain_seed, self.config.terrain)
 
     def clearances(self, qpos, scenario, heights, time_s) -> jax.Array:
-        """``(..., 4)`` arm clearances over ``collision.COLLIDERS`` at joint angles ``qpos``."""
+        """``(..., len(COLLIDERS))`` arm clearances over ``collision.COLLIDERS`` at angles ``qpos``."""
         points = arm_points(qpos, self.arm)
         poses = self.poses(scenario, time_s)
         return collision.arm_clearances(

@@ -14,7 +14,8 @@ sequences (by default) over ``horizon`` decisions and takes the first action of 
 * cost: the bucket's signed distance to the dump area (its minimum over the plan, its mean and
   its final value), a bonus for arriving (larger when earlier), a quadratic penalty on clearance
   from the rock and the rover below the style's safety margin, a heavy penalty on any predicted
-  collision (rock, rover, truck or terrain), and a small cost per change of action;
+  collision (rock, rover, truck, terrain or the machine's own body), and a small cost per change
+  of action;
 * the choice: the best cost of each allowed first action, then a Boltzmann draw over those
   (``ExpertStyle.temperature``): human-like variability, not the argmax every time.
 
@@ -84,8 +85,8 @@ class ExpertConfig:
       early_bonus: further cost removed per decision of the horizon left at arrival.
       clearance_weight: per square metre of rock/rover clearance below the safety margin, per
         decision.
-      contact_margin: metres of truck and terrain clearance below which the plan is penalised as
-        for the rock and the rover (covers servo lag and the model's own tolerance).
+      contact_margin: metres of truck, terrain and machine-body clearance below which the plan is
+        penalised as for the rock and the rover (covers servo lag and the model's own tolerance).
       collision_cost: cost of a plan that penetrates any collider before it arrives.
       change_cost: cost per change of action along the plan (from the last action taken).
       side_weight: per metre of radial offset on the non-preferred side while near the rock.
@@ -216,7 +217,7 @@ def plan_cost_fn(env: Env, config: ExpertConfig = ExpertConfig()):
         poses = env.poses(scenario, times)
         clear = collision.arm_clearances(
             points, poses, heights, env.arm, env.objects, env.config.terrain
-        )  # (2H, 4)
+        )  # (2H, len(COLLIDERS))
         bucket = points[:, 3]
         dump = collision.dump_sdf(bucket, poses, env.objects)  # (2H,)
 
@@ -240,10 +241,8 @@ def plan_cost_fn(env: Env, config: ExpertConfig = ExpertConfig()):
 
         margins = jnp.stack(
             [
-                style.safety_margin,
-                style.safety_margin,
-                config.contact_margin,
-                config.contact_margin,
+                style.safety_margin if c in ("rock", "rover") else config.contact_margin
+                for c in collision.COLLIDERS
             ]
         )
         shortfall = jnp.maximum(margins - clear, 0.0)

@@ -297,7 +297,10 @@ def _make_start_check(arm, objects, terrain_config):
             ground = terrain.terrain_height(
                 s.terrain_seed, centres[:, 0], centres[:, 1], terrain_config
             )
-            clear = jnp.append(objs, jnp.min(centres[:, 2] - radii - ground))
+            body = collision.body_clearance(pts, arm, objects, (centres, radii))
+            clear = jnp.concatenate(
+                [objs, jnp.min(centres[:, 2] - radii - ground)[None], body[None]]
+            )
             return clear, collision.dump_sdf(pts[3], poses, objects)
 
         return jax.lax.map(one, sc, batch_size=256)

@@ -11,7 +11,8 @@ Semantics, matched to ``excavator_jax.env`` and ``excavator_jax.features``:
 
 * one decision holds the action's servo targets for ``env.substeps`` physics steps of the same
   model; before each substep the rover's mocap body moves to that instant; after each the joint
-  angles are clipped to their stops and the arm's clearances (rock, rover, truck, terrain) and
+  angles are clipped to their stops and the arm's clearances (rock, rover, truck, terrain, the
+  machine's own body) and
   the bucket's dump-area distance are evaluated at the end of the substep; the events (success,
   collision, timeout) are decided exactly as the library decides them;
 * the mask: an action is allowed when, after one decision at its commanded speed, the joints stay
@@ -39,7 +40,13 @@ import mujoco
 import mujoco.batch
 import numpy as np
 
-from excavator_jax.collision import BOOM_SPHERES, STICK_SPHERES
+from excavator_jax.collision import (
+    BODY_CAB_FROM,
+    BODY_TRACKS_FROM,
+    BOOM_SPHERES,
+    COLLIDERS,
+    STICK_SPHERES,
+)
 from excavator_jax.env import ACTION_DIRECTIONS, NOOP, Env
 from excavator_jax.features import LookaheadConfig
 from excavator_jax.modules import Module, default_modules
@@ -64,7 +71,7 @@ class NativeState(NamedTuple):
       obs: ``(E, OBS_SIZE)`` float32 observation.
       mask: ``(E, 7)`` bool allowed actions.
       done, success, collided, timed_out: ``(E,)`` bool.
-      collided_with: ``(E, 4)`` bool over rock, rover, truck, terrain.
+      collided_with: ``(E, 5)`` bool over ``collision.COLLIDERS``.
       t: ``(E,)`` int32 decisions taken.
       path_length: ``(E,)`` float32 metres travelled by the bucket.
     """
@@ -99,6 +106,8 @@ class Geometry:
     upper: np.ndarray
     velocities: np.ndarray  # (7, 3) commanded joint speeds of each action, rad/s
     truck_boxes: tuple[tuple[np.ndarray, np.ndarray], ...]  # (centre, half) in the truck frame
+    tracks_box: tuple[np.ndarray, np.ndarray]  # (centre, half), world frame
+    cab_box: tuple[np.ndarray, np.ndarray]  # (centre, half), cab frame from the swing axis
     dump_centre: np.ndarray
     dump_half: np.ndarray
     rover_half: np.ndarray
@@ -131,6 +140,8 @@ def geometry_of(env: Env) -> Geometry:
         upper=np.asarray(arm.joint_upper, F32),
         velocities=(ACTION_DIRECTIONS * np.asarray(arm.joint_speed, F32)).astype(F32),
         truck_boxes=tuple((np.asarray(c, F32), np.asarray(h, F32)) for c, h in objects.truck_boxes),
+        tracks_box=tuple(np.asarray(x, F32) for x in objects.tracks_box),
+        cab_box=tuple(np.asarray(x, F32) for x in objects.cab_box),
         dump_centre=np.asarray(objects.dump_centre, F32),
         dump_half=np.asarray(objects.dump_half, F32),
         rover_half=np.asarray(objects.rover_half, F32),
@@ -301,6 +312,20 @@ def object_clearances(
     return out
 
 
+def body_clearance(points: np.ndarray, g: Geometry) -> np.ndarray:
+    """Clearance of the arm from the tracks and (stick and bucket) the cab, ``(...)`` metres."""
+    centre, half = g.tracks_box
+    tracks_local = sphere_centres(points - centre)[..., BODY_TRACKS_FROM:]
+    tracks = np.min(spheres_box_sdf(tracks_local, half) - g.radii[BODY_TRACKS_FROM:], -1)
+    foot = points[..., 0, :] - g.cab
+    swing = np.arctan2(foot[..., 1], foot[..., 0]) - np.arctan2(g.boom_offset[1], g.boom_offset[0])
+    c, s = np.cos(swing)[..., None], np.sin(swing)[..., None]
+    centre, half = g.cab_box
+    cab_local = sphere_centres(rotate_z(points - g.cab, c, -s) - centre)[..., BODY_CAB_FROM:]
+    cab = np.min(spheres_box_sdf(cab_local, half) - g.radii[BODY_CAB_FROM:], -1)
+    return np.minimum(tracks, cab).astype(F32)
+
+
 def dump_sdf(bucket: np.ndarray, p: Poses, g: Geometry) -> np.ndarray:
     """Signed distance of the bucket ``(..., 3)`` to the dump-area box, ``(...)`` metres."""
     c, s = p.truck_cs
@@ -397,10 +422,11 @@ def make_native(
         return np.concatenate(outs)
 
     def clearances(idx, points, times):
-        """``(A, ..., 4)`` clearances of episodes ``idx`` at ``times`` ``(A, ...)``."""
+        """``(A, ..., 5)`` clearances of episodes ``idx`` at ``times`` ``(A, ...)``."""
         p = poses(sub(idx), times, g)
         objs = object_clearances(points, p, g)
-        return np.stack([*objs, terrain_clearance(points, heights, idx, g)], -1), p
+        ground = terrain_clearance(points, heights, idx, g)
+        return np.stack([*objs, ground, body_clearance(points, g)], -1), p
 
     def mask_of(idx, qpos, t):
         q_next = (qpos[:, None, :] + g.velocities * F32(dt)).astype(F32)  # (A, 7, 3)
@@ -457,13 +483,13 @@ def make_native(
             success=false.copy(),
             collided=false.copy(),
             timed_out=false.copy(),
-            collided_with=np.zeros((n, 4), bool),
+            collided_with=np.zeros((n, len(COLLIDERS)), bool),
             t=t,
             path_length=np.zeros(n, F32),
         )
 
     def events(idx, qpos, time_k):
-        """After a substep: clearances ``(A, 4)``, dump distance ``(A,)``, bucket ``(A, 3)``."""
+        """After a substep: clearances ``(A, 5)``, dump distance ``(A,)``, bucket ``(A, 3)``."""
         points = arm_points(qpos, g)
         clear, p = clearances(idx, points, time_k)
         return clear, dump_sdf(points[:, 3], p, g), points[:, 3]

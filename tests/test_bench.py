@@ -69,6 +69,7 @@ def test_peer_clearances_match_collision(env, scenarios):
         [
             *native_peer.object_clearances(points, p, g),
             native_peer.terrain_clearance(points, heights, np.arange(n), g),
+            native_peer.body_clearance(points, g),
         ],
         -1,
     )

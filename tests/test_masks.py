@@ -14,7 +14,7 @@ def test_variants_check_the_documented_colliders():
     assert MASKS == ("oracle", "no_rover", "no_obstacles", "limits")
     assert MASK_COLLIDERS["oracle"] == COLLIDERS
     assert set(MASK_COLLIDERS["no_rover"]) == set(COLLIDERS) - {"rover"}
-    assert set(MASK_COLLIDERS["no_obstacles"]) == {"truck", "terrain"}
+    assert set(MASK_COLLIDERS["no_obstacles"]) == {"truck", "terrain", "body"}
     assert MASK_COLLIDERS["limits"] == ()
     np.testing.assert_array_equal(mask_colliders("limits"), np.zeros(len(COLLIDERS), bool))
     with pytest.raises(ex.InputError, match="mask"):

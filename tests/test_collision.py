@@ -1,0 +1,102 @@
+"""Self-collision: the body collider against a brute-force computation, and its events in ``env``."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brute_force import brute_body_clearance
+
+import excavator_jax as ex
+from excavator_jax import collision
+from excavator_jax.collision import BODY_CAB_FROM, BOOM_SPHERES, COLLIDERS
+
+BODY = COLLIDERS.index("body")
+
+
+def joint_grid(env, n=41):
+    a = env.arm
+    axes = [np.linspace(lo, hi, n) for lo, hi in zip(a.joint_lower, a.joint_upper)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3).astype(np.float32)
+
+
+def test_body_clearance_equals_the_brute_force_one(env):
+    rng = np.random.default_rng(0)
+    a = env.arm
+    q = rng.uniform(a.joint_lower, a.joint_upper, size=(64, 3)).astype(np.float32)
+    q[:32, 1] = rng.uniform(a.joint_lower[1], 0.1, 32)  # boom low: often in the tracks
+    mine = np.asarray(collision.body_clearance(ex.arm_points(jnp.asarray(q), a), a, env.objects))
+    theirs = np.array([brute_body_clearance(env, qq) for qq in q])
+    np.testing.assert_allclose(mine, theirs, atol=1e-4)
+    assert (mine < 0).any() and (mine > 0).any()
+
+
+def test_what_the_body_collider_skips_and_what_it_can_reach(env):
+    """The boom's foot pin sits in the cab at every pose, and the boom is hinged to the cab, so
+    they are not checked against it; within the ranges the tracks can be hit, the cab cannot."""
+    q = jnp.asarray(joint_grid(env))
+    points = ex.arm_points(q, env.arm)
+    centres, radii = collision.arm_spheres(points, env.arm)
+    swing = q[:, 0]
+    cab_centre, cab_half = (jnp.asarray(x) for x in env.objects.cab_box)
+    origin = jnp.asarray(env.arm.cab_origin)
+    world = origin + collision.rotate_z(cab_centre, swing)
+    to_cab = collision.box_sdf(centres, world[:, None], swing[:, None], cab_half) - radii
+    assert float(jnp.max(to_cab[:, 0])) < 0  # the foot pin: inside the cab
+    assert float(jnp.max(to_cab[:, 1])) < 0.2 and float(jnp.min(to_cab[:, 2:BOOM_SPHERES])) > 0.6
+    assert float(jnp.min(to_cab[:, BODY_CAB_FROM:])) > 1.0  # stick, bucket: cab out of reach
+    body = collision.body_clearance(points, env.arm, env.objects)
+    assert float(jnp.mean(body < 0)) > 0.05  # the boom low over the tracks, the bucket folded in
+    assert float(jnp.max(jnp.where(body < 0, q[:, 1], -9.0))) < 0.05  # only with the boom low
+
+
+def test_start_poses_keep_clear_of_the_body(env):
+    """Every LHS start pose is far from the machine: adding the collider changed no scenario."""
+    train, _ = ex.paper_split(0)
+    points = ex.arm_points(jnp.asarray(train.start_qpos), env.arm)
+    assert float(jnp.min(collision.body_clearance(points, env.arm, env.objects))) > 0.5
+
+
+@pytest.fixture(scope="module")
+def boom_down_run(scenarios):
+    """Boom down from a folded pose over the back of the tracks, the machine on a bench 1 m above
+    the ground around it (on the generated terrain's flat pad the bucket meets the ground first),
+    under two mask variants."""
+    env = ex.make_env(dem=np.full((48, 48), -1.0, np.float32))
+    scenario = scenarios[2].replace(start_qpos=np.array([3.0, 0.25, -2.5], np.float32))
+    down = ex.ACTIONS.index("boom_down")
+    step = jax.jit(env.step)
+
+    def run(mask):
+        state = env.reset(scenario, mask=mask)
+        states = [state]
+        for _ in range(24):
+            state = step(state, jnp.where(state.mask[down], down, ex.NOOP))
+            states.append(state)
+        return states
+
+    return env, scenario, {m: run(m) for m in ("limits", "oracle")}
+
+
+def test_self_collision_fires_where_the_geometry_says(boom_down_run):
+    env, scenario, runs = boom_down_run
+    states = runs["limits"]
+    collided = np.array([bool(s.collided_with[BODY]) for s in states])
+    assert collided.any() and not collided[0]
+    first = int(np.argmax(collided))
+    assert not any(bool(s.collided_with[i]) for s in states for i in range(BODY))
+    # The env checks at its substeps: the body clearance is negative at the end of the decision
+    # that set the flag (the joint angles there), and positive at the start of it.
+    clear = lambda s: float(env.clearances(s.qpos, scenario, s.heights, env.time_s(s))[BODY])
+    assert clear(states[first]) < 0 < clear(states[first - 1])
+    assert clear(states[first]) == pytest.approx(
+        brute_body_clearance(env, states[first].qpos), abs=1e-4
+    )
+    assert bool(states[first].done) and not bool(states[first].success)
+
+
+def test_the_oracle_mask_keeps_the_arm_off_its_body(boom_down_run):
+    _, _, runs = boom_down_run
+    states = runs["oracle"]
+    assert not any(bool(s.collided) for s in states)
+    down = ex.ACTIONS.index("boom_down")
+    assert not bool(states[-1].mask[down])  # boom down is refused above the tracks
