@@ -12,8 +12,10 @@ from typing import NamedTuple
 
 import jax
 
-#: Names of the scene objects a module may refer to, in the order of the last feature axis.
-OBJECTS: tuple[str, ...] = ("rock", "rover", "dump")
+#: Names of the scene objects a module may refer to, in the order of the last feature axis:
+#: the rock, the rover and the dump area (the paper's), the joints' range ends
+#: (``joint_limits``) and the machine's own cab and tracks (``body``).
+OBJECTS: tuple[str, ...] = ("rock", "rover", "dump", "joint_limits", "body")
 
 #: The kinds of psychological distance a module may use.
 DISTANCES: tuple[str, ...] = ("spatial", "temporal")
@@ -23,12 +25,16 @@ class FeatureDataset(NamedTuple):
     """Lookahead features of demonstrated timesteps, padded to a common episode length.
 
     Attributes:
-      spatial: ``(E, T, A, K)`` float32, metres. Euclidean distance from the bucket's reference
-        point to object ``k`` (its surface; 0 inside) after holding action ``a`` through the
-        lookahead (``features.LookaheadConfig.spatial_step``).
+      spatial: ``(E, T, A, K)`` float32, metres (``joint_limits``: radians). After holding
+        action ``a`` through the lookahead (``features.LookaheadConfig.spatial_step``): the
+        Euclidean distance from the bucket's reference point to object ``k``'s surface (0 inside)
+        for the rock, the rover and the dump area; the whole arm's clearance from the machine's
+        cab and tracks for ``body``; the smallest margin of any joint to either end of its range
+        for ``joint_limits``. Never negative.
       temporal: ``(E, T, A, K)`` float32, decisions. Time until first contact with object ``k``
-        (for the dump area: arrival) while holding action ``a``, linearly interpolated between
-        lookahead steps; ``horizon + 1`` when it does not happen within the lookahead.
+        (for the dump area: arrival; for ``joint_limits``: a joint reaching a range end) while
+        holding action ``a``, linearly interpolated between lookahead steps; ``horizon + 1``
+        when it does not happen within the lookahead.
       mask: ``(E, T, A)`` bool. Actions the environment allowed at that timestep.
       actions: ``(E, T)`` int32. The demonstrated action.
       valid: ``(E, T)`` bool. False on padding after the episode ended.

@@ -1,18 +1,22 @@
 """Lookahead features: the psychological distances of every action, from a brief forward rollout.
 
-For a state and each of the seven actions, the arm is rolled forward ``horizon`` decisions holding
-that action (joint stops clamp it; the rover moves along its straight path) and two distances
-come out per scene object (``dataset.OBJECTS``: rock, rover, dump area):
+For a state and each action, the arm is rolled forward ``horizon`` decisions holding that action
+(joint stops clamp it; the rover moves along its straight path) and two distances come out per
+scene object (``dataset.OBJECTS``: rock, rover, dump area, joint limits, the machine's body):
 
 * **spatial** (metres): Euclidean distance from the bucket to the object's surface where the
   action leads, at the end of the lookahead (``spatial_step``; 0 when touching or, for the dump
   area, inside it). One decision moves the bucket only a few decimetres, too little for the
   distances of different actions to differ much; the end of the lookahead is where the action
-  is heading;
+  is heading. For ``body`` it is the whole arm's clearance from the cab and the tracks
+  (``collision.body_clearance``), for ``joint_limits`` the smallest margin of any joint to either
+  end of its range, in **radians**;
 * **temporal** (decisions): time until the first contact of the arm with the object (for the
-  dump area: the bucket's arrival in it) along the lookahead, linearly interpolated between
-  lookahead steps, so that it is differentiable almost everywhere; ``horizon + 1`` (the cap) when
-  it does not happen within the lookahead, 0 when it already holds now.
+  dump area: the bucket's arrival in it; for ``joint_limits``: a joint reaching a range end, from
+  the commanded angles ``env.hold_target`` before the stops clip them) along the lookahead,
+  linearly interpolated between lookahead steps, so that it is differentiable almost everywhere;
+  ``horizon + 1`` (the cap) when it does not happen within the lookahead, 0 when it already holds
+  now.
 
 The rollout runs either through ``mjx.kinematics`` on the MJX model (``kinematics="mjx"``, used
 for demonstration datasets and for gradients with respect to the model) or through the same
@@ -31,7 +35,7 @@ import numpy as np
 
 from excavator_jax import collision
 from excavator_jax.dataset import OBJECTS, FeatureDataset
-from excavator_jax.env import NUM_ACTIONS, Env, default_env, hold_action
+from excavator_jax.env import NUM_ACTIONS, Env, default_env, hold_action, hold_target
 from excavator_jax.errors import InputError
 from excavator_jax.likelihood import masked_log_softmax, pair_distances, pair_owners, q_values
 from excavator_jax.modules import default_modules
@@ -81,6 +85,14 @@ def _first_crossing(s: jax.Array, cap: float) -> jax.Array:
     return jnp.where(positive[..., 0], out, 0.0)
 
 
+def joint_margin(env: Env, q: jax.Array) -> jax.Array:
+    """``(...)`` radians: the smallest margin of any joint of ``q`` ``(..., 3)`` to its range ends.
+
+    Negative where a joint is beyond its range (commanded angles, ``env.hold_target``).
+    """
+    return jnp.min(jnp.minimum(q - env.arm.lower, env.arm.upper - q), axis=-1)
+
+
 def _bucket_surface_distances(bucket, poses, env: Env) -> jax.Array:
     """``(..., 3)`` distances, metres, from the bucket sphere to rock, rover, dump area (≥ 0)."""
     r = env.arm.bucket_radius
@@ -95,11 +107,14 @@ def _bucket_surface_distances(bucket, poses, env: Env) -> jax.Array:
     return jnp.maximum(jnp.stack([rock, rover, dump], -1), 0.0)
 
 
-def _signed_events(points, poses, env: Env) -> jax.Array:
-    """``(..., 3)``: arm clearance from rock and rover, and the bucket's dump-area distance."""
-    clear = collision.object_clearances(points, poses, env.arm, env.objects)
+def _signed_events(points, poses, env: Env) -> tuple[jax.Array, jax.Array]:
+    """``(..., 3)`` arm clearance from rock and rover and the bucket's dump-area distance, and
+    ``(...)`` the arm's clearance from the machine's body, metres."""
+    spheres = collision.arm_spheres(points, env.arm)
+    clear = collision.object_clearances(points, poses, env.arm, env.objects, spheres)
     dump = collision.dump_sdf(points[..., 3, :], poses, env.objects)
-    return jnp.concatenate([clear[..., :2], dump[..., None]], -1)
+    body = collision.body_clearance(points, env.arm, env.objects, spheres)
+    return jnp.concatenate([clear[..., :2], dump[..., None]], -1), body
 
 
 def lookahead(
@@ -129,6 +144,7 @@ def lookahead(
     steps = jnp.arange(h + 1, dtype=jnp.float32)  # 0 = now
     actions = jnp.arange(NUM_ACTIONS)[:, None]
     q, _ = hold_action(env, qpos, actions, steps[None, :])  # (A, H+1, 3)
+    target = hold_target(env, qpos, actions, steps[None, :])  # unclipped
     if config.kinematics == "mjx":
         fk = jax.vmap(jax.vmap(lambda qq: mjx_arm_points(env.scene, qq, mjx_model)))
         points = fk(q)
@@ -139,11 +155,16 @@ def lookahead(
     times = (jnp.asarray(t, jnp.float32) + steps) * dt  # (H+1,)
     poses = env.poses(scenario, times)  # leading (H+1,), broadcast over actions
     k = h if config.spatial_step is None else config.spatial_step
-    spatial = _bucket_surface_distances(
+    surfaces = _bucket_surface_distances(
         points[:, k, 3, :], jax.tree.map(lambda x: x[k], poses), env
     )
-    events = _signed_events(points, poses, env)  # (A, H+1, 3)
-    temporal = _first_crossing(jnp.moveaxis(events, -1, -2), config.cap)  # (A, 3)
+    events, body = _signed_events(points, poses, env)  # (A, H+1, 3), (A, H+1)
+    limits = joint_margin(env, target)  # (A, H+1) radians
+    spatial = jnp.concatenate(
+        [surfaces, jnp.maximum(jnp.stack([limits[:, k], body[:, k]], -1), 0.0)], -1
+    )
+    events = jnp.concatenate([events, limits[..., None], body[..., None]], -1)  # (A, H+1, K)
+    temporal = _first_crossing(jnp.moveaxis(events, -1, -2), config.cap)  # (A, K)
     return spatial, temporal
 
 
@@ -312,6 +333,7 @@ __all__ = [
     "LookaheadConfig",
     "features_of_demos",
     "features_of_states",
+    "joint_margin",
     "lookahead",
     "make_features_fn",
     "make_rows_features_fn",

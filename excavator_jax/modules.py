@@ -16,7 +16,14 @@ from typing import Any
 from excavator_jax.dataset import DISTANCES, OBJECTS
 from excavator_jax.errors import InputError
 
-__all__ = ["Module", "default_modules", "module_from_dict", "module_to_dict"]
+__all__ = [
+    "Module",
+    "available_modules",
+    "default_modules",
+    "module_from_dict",
+    "module_to_dict",
+    "modules_by_name",
+]
 
 
 @dataclass(frozen=True)
@@ -29,7 +36,8 @@ class Module:
       unit_reward: Sign and size of the per-object reward: ``+1.0`` for a target, ``-1.0`` for an
         obstacle. Any finite value is accepted.
       distance: Which psychological distance the module discounts, one of
-        :data:`excavator_jax.dataset.DISTANCES` (``"spatial"``, metres; ``"temporal"``, decisions).
+        :data:`excavator_jax.dataset.DISTANCES` (``"spatial"``, metres, or radians for
+        ``joint_limits``; ``"temporal"``, decisions).
     """
 
     name: str
@@ -91,6 +99,53 @@ def default_modules() -> tuple[Module, ...]:
         Module("obstacle_avoidance", ("rock", "rover"), -1.0, "temporal"),
         Module("targeted_placement", ("dump",), +1.0, "spatial"),
     )
+
+
+def available_modules() -> dict[str, Module]:
+    """Every named module of the library, by name (the names ``fit --modules`` takes).
+
+    * ``obstacle_avoidance``, ``targeted_placement``: the paper's two (:func:`default_modules`);
+    * ``joint_limits``: keep the joints away from their range ends, by the smallest joint margin
+      at the end of the lookahead (radians): the paper's Figure 4 failure, the boom driven to its
+      minimum angle;
+    * ``body``: keep the arm off the machine's own cab and tracks, by the time until it would
+      touch them (decisions), as the obstacle module does for the rock and the rover;
+    * ``progress``: arrive soon, by the time until the bucket enters the dump area (decisions):
+      larger when the arrival is nearer, capped beyond the lookahead.
+    """
+    modules = (
+        *default_modules(),
+        Module("joint_limits", ("joint_limits",), -1.0, "spatial"),
+        Module("body", ("body",), -1.0, "temporal"),
+        Module("progress", ("dump",), +1.0, "temporal"),
+    )
+    return {m.name: m for m in modules}
+
+
+def modules_by_name(names) -> tuple[Module, ...]:
+    """The modules of :func:`available_modules` named by ``names``, in that order.
+
+    Args:
+      names: a sequence of names, or one string of comma-separated names
+        (``"obstacle_avoidance,targeted_placement,joint_limits"``).
+
+    Raises:
+      InputError: an empty list, a repeated name, or an unknown one (naming the known ones).
+    """
+    if isinstance(names, str):
+        names = [n.strip() for n in names.split(",")]
+    names = list(names)
+    known = available_modules()
+    if not names or any(not n for n in names):
+        raise InputError(f"modules: expected comma-separated names of {', '.join(known)}")
+    unknown = [n for n in names if n not in known]
+    if unknown:
+        raise InputError(
+            f"modules: unknown module {unknown[0]!r}; known modules are {', '.join(known)}"
+        )
+    if len(set(names)) != len(names):
+        raise InputError(f"modules: a module is named twice in {','.join(names)}")
+    return tuple(known[n] for n in names)
 
 
 def module_to_dict(module: Module) -> dict[str, Any]:

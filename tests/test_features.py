@@ -2,6 +2,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from brute_force import brute_body_clearance
 
 import excavator_jax as ex
 from excavator_jax import demos as demos_lib
@@ -61,7 +62,8 @@ def test_spatial_distance_of_noop_is_the_current_distance(env, scenarios):
 def test_features_of_demos_shapes_in_one_call(env, small_demos):
     fd = features.features_of_demos(small_demos, env)
     e, t = small_demos.actions.shape
-    assert fd.spatial.shape == (e, t, 7, 3) and fd.temporal.shape == (e, t, 7, 3)
+    k = len(OBJECTS)
+    assert fd.spatial.shape == (e, t, 7, k) and fd.temporal.shape == (e, t, 7, k)
     assert np.all(np.isfinite(fd.spatial)) and np.all(np.isfinite(fd.temporal))
     np.testing.assert_array_equal(fd.valid, small_demos.valid)
 
@@ -98,3 +100,75 @@ def test_scene_gradient_matches_finite_differences(env, small_demos):
         assert float(jnp.sum(g_speed)) == pytest.approx(float(fd_speed), rel=1e-3, abs=1e-4)
     with pytest.raises(ValueError, match="unknown"):
         f({"gravity": 1.0})
+
+
+def _first_crossing_loop(s, cap):
+    """The temporal distance's rule written as a loop: the interpolated first step at or below 0."""
+    if s[0] <= 0:
+        return 0.0
+    for k in range(1, len(s)):
+        if s[k] <= 0:
+            return k - 1 + s[k - 1] / (s[k - 1] - s[k])
+    return cap
+
+
+@pytest.fixture(scope="module")
+def sampled_lookaheads(env, scenarios):
+    """Lookahead features at 24 random states, many of them near a joint end or the tracks."""
+    rng = np.random.default_rng(5)
+    a = env.arm
+    q = rng.uniform(a.joint_lower, a.joint_upper, size=(24, 3)).astype(np.float32)
+    q[:8, 1] = rng.uniform(a.joint_lower[1], a.joint_lower[1] + 0.2, 8)  # the boom near its minimum
+    q[8:16, 2] = rng.uniform(a.joint_upper[2] - 0.2, a.joint_upper[2], 8)  # the stick near its end
+    t = rng.integers(0, 100, 24)
+    idx = np.arange(24) % len(scenarios)
+    batch = scenarios[idx]
+    fn = jax.jit(jax.vmap(lambda qq, s, tt: features.lookahead(env, qq, s, tt)))
+    spatial, temporal = fn(jnp.asarray(q), batch, jnp.asarray(t))
+    return q, np.asarray(spatial), np.asarray(temporal)
+
+
+def test_joint_limit_distances_equal_a_brute_force_rollout(env, sampled_lookaheads):
+    q, spatial, temporal = sampled_lookaheads
+    k = OBJECTS.index("joint_limits")
+    cfg = LookaheadConfig()
+    lo, hi = np.asarray(env.arm.joint_lower), np.asarray(env.arm.joint_upper)
+    speed = np.asarray(env.arm.joint_speed)
+    dt = env.config.decision_dt
+    fine = 1000  # sub-steps per decision of the dense rollout
+    for i in range(len(q)):
+        for a in range(ex.NUM_ACTIONS):
+            v = np.asarray(ex.env.ACTION_DIRECTIONS[a]) * speed
+            end = np.clip(q[i] + v * cfg.horizon * dt, lo, hi)
+            margins = [min(end[j] - lo[j], hi[j] - end[j]) for j in range(3)]
+            assert spatial[i, a, k] == pytest.approx(min(margins), abs=1e-5)
+            # The temporal rule on the commanded angles at the lookahead's steps ...
+            steps = [q[i] + v * (n * dt) for n in range(cfg.horizon + 1)]
+            signed = [min(min(p[j] - lo[j], hi[j] - p[j]) for j in range(3)) for p in steps]
+            assert temporal[i, a, k] == pytest.approx(
+                _first_crossing_loop(signed, cfg.cap), abs=1e-4
+            )
+            # ... is within a decision of the dense rollout's first step out of range.
+            times = np.arange(cfg.horizon * fine + 1) / fine  # decisions
+            out = np.flatnonzero(
+                np.any((q[i] + v * (times[:, None] * dt) < lo), -1)
+                | np.any(q[i] + v * (times[:, None] * dt) > hi, -1)
+            )
+            dense = cfg.cap if out.size == 0 else times[out[0]]
+            assert abs(temporal[i, a, k] - dense) <= 1.0 + 1 / fine, (i, a)
+    assert (temporal[..., k] < cfg.cap).any() and (spatial[..., k] == 0).any()
+
+
+def test_body_distances_equal_a_brute_force_clearance(env, scenarios, sampled_lookaheads):
+    q, spatial, temporal = sampled_lookaheads
+    k = OBJECTS.index("body")
+    cfg = LookaheadConfig()
+    for i in range(0, len(q), 3):
+        for a in range(ex.NUM_ACTIONS):
+            steps = np.arange(cfg.horizon + 1)
+            path, _ = ex.hold_action(env, jnp.asarray(q[i]), jnp.full(steps.shape, a), steps)
+            clear = [brute_body_clearance(env, np.asarray(p)) for p in path]
+            assert spatial[i, a, k] == pytest.approx(max(clear[-1], 0.0), abs=1e-4)
+            want = _first_crossing_loop(clear, cfg.cap)
+            assert temporal[i, a, k] == pytest.approx(want, abs=1e-3), (i, a)
+    assert (temporal[..., k] < cfg.cap).any()

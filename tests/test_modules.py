@@ -8,6 +8,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from excavator_jax.dataset import DISTANCES, OBJECTS
+from excavator_jax.errors import InputError
 from excavator_jax.modules import Module, default_modules, module_from_dict, module_to_dict
 
 
@@ -72,3 +73,35 @@ def test_a_user_module_is_just_data():
     # A third module the library has never heard of: approach the rover spatially.
     m = Module("rover_following", ("rover",), 1.0, "spatial")
     assert module_from_dict(module_to_dict(m)) == m
+
+
+def test_available_modules_name_every_module_and_keep_the_papers_two():
+    from excavator_jax.modules import available_modules
+
+    known = available_modules()
+    assert list(known) == [
+        "obstacle_avoidance",
+        "targeted_placement",
+        "joint_limits",
+        "body",
+        "progress",
+    ]
+    assert all(name == m.name for name, m in known.items())
+    assert tuple(known.values())[:2] == default_modules()
+    # Every object has a module; progress is the dump area's temporal distance, a target.
+    assert {o for m in known.values() for o in m.objects} == set(OBJECTS)
+    assert known["progress"] == Module("progress", ("dump",), 1.0, "temporal")
+
+
+def test_modules_by_name_keeps_the_order_and_names_the_known_ones():
+    from excavator_jax.modules import available_modules, modules_by_name
+
+    chosen = modules_by_name("joint_limits, obstacle_avoidance,targeted_placement")
+    assert [m.name for m in chosen] == ["joint_limits", "obstacle_avoidance", "targeted_placement"]
+    assert modules_by_name(["progress"]) == (available_modules()["progress"],)
+    with pytest.raises(InputError, match="unknown module 'bogus'; known modules are obstacle_"):
+        modules_by_name("obstacle_avoidance,bogus")
+    with pytest.raises(InputError, match="twice"):
+        modules_by_name("body,body")
+    with pytest.raises(InputError, match="comma-separated"):
+        modules_by_name("body,")
