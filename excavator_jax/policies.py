@@ -1,8 +1,10 @@
 """The spec registry: every agent the library has, by the name the command line uses.
 
-``policy_from_spec("irl:FIT.json", env)`` builds an agent from a spec string. This module sits at
-the top of the package: it imports the agents (``irl``, ``expert``, ``bc``) and nothing imports
-it, so the agents themselves only know the policy interface (``excavator_jax.policy``).
+``policy_from_spec("irl:FIT.json", env)`` builds an agent from a spec string, and
+``collect_styled_demos("human", ...)`` records a demonstrator with several styles. This module sits
+at the top of the package: it imports the agents (``irl``, ``expert``, ``human``, ``bc``) and
+nothing imports it, so the agents themselves only know the policy interface
+(``excavator_jax.policy``).
 
 The interface's names (``Policy``, ``random_policy``, ``masked_sample``, ...) and ``irl_policy``
 stay importable from here, where they used to live.
@@ -12,7 +14,7 @@ from __future__ import annotations
 
 import os
 
-from excavator_jax import bc, expert, fileio
+from excavator_jax import bc, expert, fileio, human
 from excavator_jax.env import Env
 from excavator_jax.errors import InputError
 from excavator_jax.inference import params_from_json
@@ -29,7 +31,9 @@ from excavator_jax.policy import (
 __all__ = [
     "DECODINGS",
     "SPEC_HELP",
+    "STYLED",
     "Policy",
+    "collect_styled_demos",
     "default_decoding",
     "irl_policy",
     "masked_argmax",
@@ -43,12 +47,22 @@ __all__ = [
 module_q_values = action_values
 
 #: Policy specs understood by ``policy_from_spec`` (and the CLI's ``--policy``).
-SPEC_HELP = "random | expert | irl:FIT.json | bc:DIR"
+SPEC_HELP = "random | expert | human | irl:FIT.json | bc:DIR"
+
+#: The demonstrators with styles (``demos --policy NAME --styles K``): each name's collector.
+STYLED = {"expert": expert.collect_expert_demos, "human": human.collect_human_demos}
 
 #: Each agent's own decoding when none is asked for: IRL samples from ``softmax(Q / eta)`` (the
 #: paper's agent), BC takes the argmax of its logits (the usual way to deploy behaviour cloning),
-#: the expert draws from its Boltzmann choice, random draws uniformly.
-_DEFAULT_DECODING = {"random": "sample", "expert": "sample", "irl": "sample", "bc": "greedy"}
+#: the expert draws from its Boltzmann choice, the human-like operator pauses and misjudges the
+#: rover at random (``human``'s docstring), random draws uniformly.
+_DEFAULT_DECODING = {
+    "random": "sample",
+    "expert": "sample",
+    "human": "sample",
+    "irl": "sample",
+    "bc": "greedy",
+}
 
 
 def default_decoding(spec: str) -> str:
@@ -59,7 +73,8 @@ def default_decoding(spec: str) -> str:
 def policy_from_spec(
     spec: str, env: Env, *, greedy: bool = False, decoding: str | None = None
 ) -> Policy:
-    """Build a policy from a spec string: ``random``, ``expert``, ``irl:FIT.json`` or ``bc:DIR``.
+    """Build a policy from a spec string: ``random``, ``expert``, ``human``, ``irl:FIT.json`` or
+    ``bc:DIR``.
 
     An ``irl:`` file may be a whole fit (``excavator-jax fit`` output) or hold only ``params``
     (and optionally ``modules``), so that known θ can generate demonstrations.
@@ -88,6 +103,8 @@ def policy_from_spec(
         # The default demonstrator as a one-style expert: the same compiled rollout as styled
         # demonstrations.
         return expert.styled_expert_policy(env, [expert.ExpertStyle()], decoding=decoding)
+    if kind == "human" and not sep:
+        return human.styled_human_policy(env, [human.HumanStyle()], decoding=decoding)
     if kind == "irl" and arg:
         record = fileio.read_json(arg, f"policy {spec!r}")
         try:
@@ -103,3 +120,30 @@ def policy_from_spec(
         except InputError as err:
             raise InputError(f"policy {spec!r}: {err}") from None
     raise InputError(f"policy: unknown spec {spec!r}; expected {SPEC_HELP}")
+
+
+def collect_styled_demos(
+    spec: str,
+    env: Env,
+    scenarios,
+    seed: int,
+    styles: int,
+    *,
+    decoding: str | None = None,
+    mask: str | None = None,
+    **kwargs,
+):
+    """Demonstrations of ``spec`` (a name of :data:`STYLED`) from ``styles`` distinct styles.
+
+    Episode ``i`` is demonstrated by style ``i % styles``, drawn by the demonstrator's own
+    ``*_styles(styles, seed)``; ``kwargs`` go to its collector (``chunk_size``, ``progress``).
+
+    Raises:
+      InputError: a spec without styles, or an unknown decoding.
+    """
+    if spec not in STYLED:
+        raise InputError(
+            f"--styles: only the {' and '.join(STYLED)} policies have styles, got --policy {spec}"
+        )
+    decoding = check_decoding(decoding or default_decoding(spec))
+    return STYLED[spec](env, scenarios, seed, styles=styles, decoding=decoding, mask=mask, **kwargs)
