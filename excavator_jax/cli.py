@@ -63,19 +63,8 @@ def _cmd_demos(args) -> None:
     batch = scenarios.load_scenarios(args.scenarios)
     env = default_env()
     if args.styles is not None:
-        if args.policy != "expert":
-            raise InputError(
-                f"--styles: only the expert policy has styles, got --policy {args.policy}"
-            )
-        from excavator_jax import expert
-
-        recorded = expert.collect_expert_demos(
-            env,
-            batch,
-            args.seed,
-            styles=args.styles,
-            decoding=args.decoding or "sample",
-            mask=args.mask,
+        recorded = policies.collect_styled_demos(
+            args.policy, env, batch, args.seed, args.styles, decoding=args.decoding, mask=args.mask
         )
     else:
         policy = policies.policy_from_spec(args.policy, env, decoding=args.decoding)
@@ -89,12 +78,15 @@ def _cmd_demos(args) -> None:
 
 def _cmd_fit(args) -> None:
     from excavator_jax import demos, fileio, inference, pipeline
+    from excavator_jax import modules as module_lib
 
     fileio.check_writable(args.out)
     fileio.check_writable(inference.draws_path(args.out))
+    modules = None if args.modules is None else module_lib.modules_by_name(args.modules)
     recorded = demos.load_demos(args.demos)
     result, record = pipeline.fit_demos(
         recorded,
+        modules,
         chains=args.chains,
         warmup=args.warmup,
         samples=args.samples,
@@ -209,7 +201,7 @@ def _cmd_reproduce(args) -> None:
     from excavator_jax import fileio, reproduce
 
     fileio.check_writable_folder(args.out)
-    results = reproduce.reproduce(args.out, quick=args.quick, seed=args.seed)
+    results = reproduce.reproduce(args.out, quick=args.quick, seed=args.seed, modules=args.modules)
     paper = results["paper"]
     print(
         f"IRL {paper['irl']['success_rate']:.0%}, BC {paper['bc']['success_rate']:.0%}, expert "
@@ -305,6 +297,18 @@ def _add_mask(parser, default: str) -> None:
     )
 
 
+def _add_modules(parser) -> None:
+    from excavator_jax.modules import available_modules
+
+    parser.add_argument(
+        "--modules",
+        default=None,
+        metavar="NAME,NAME,...",
+        help=f"the reward's modules by name, of {', '.join(available_modules())}; default: the "
+        "paper's two (obstacle_avoidance,targeted_placement)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="excavator-jax", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -326,7 +330,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--styles",
         type=_positive_int,
         default=None,
-        help="with --policy expert: K distinct demonstrator styles across the scenarios",
+        help="with --policy expert or human: K distinct demonstrator styles across the scenarios",
     )
     p.add_argument(
         "--decoding",
@@ -350,6 +354,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="sample the softmax temperature eta too (default: fixed at 0.1)",
     )
+    _add_modules(p)
     p.set_defaults(func=_cmd_fit)
 
     p = sub.add_parser("evaluate", help="evaluate a policy on scenarios (vmapped, chunked)")
@@ -398,6 +403,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="results", help="output folder (default results/)")
     p.add_argument("--quick", action="store_true", help="smaller counts, same stages and outputs")
     p.add_argument("--seed", type=_seed, default=0)
+    _add_modules(p)
     p.set_defaults(func=_cmd_reproduce)
 
     p = sub.add_parser("bench", help="time the library against native MuJoCo and NumPyro peers")

@@ -31,6 +31,7 @@ from tqdm.auto import tqdm
 from excavator_jax import bc, evaluation, expert, fileio, inference, pipeline, plots, policies
 from excavator_jax import demos as demos_lib
 from excavator_jax.env import default_env
+from excavator_jax.modules import default_modules, modules_by_name
 from excavator_jax.scenarios import load_scenarios, paper_split, sample_scenarios, save_scenarios
 
 
@@ -176,17 +177,29 @@ def _eval_json(stages, name, policy, scenarios, seed, env, config, trajectories=
 
 
 def reproduce(
-    out_dir: str = "results", *, quick: bool = False, seed: int = 0, progress: bool = True
+    out_dir: str = "results",
+    *,
+    quick: bool = False,
+    seed: int = 0,
+    progress: bool = True,
+    modules=None,
 ) -> dict[str, Any]:
     """Run the protocol; write ``results.json``, ``report.md`` and figures into ``out_dir``.
+
+    Args:
+      modules: the IRL reward's modules, names of ``modules.available_modules()`` (a sequence or
+        one comma-separated string); the paper's two when None.
 
     Returns:
       The ``results.json`` record.
     """
     config = ReproduceConfig.quick() if quick else ReproduceConfig()
+    chosen = default_modules() if modules is None else modules_by_name(modules)
     os.makedirs(out_dir, exist_ok=True)
     fileio.check_writable(os.path.join(out_dir, "results.json"))
     args = {"quick": quick, "seed": seed, "config": dataclasses.asdict(config)}
+    if modules is not None:
+        args["modules"] = [m.name for m in chosen]
     stages = _Stages(out_dir, args)
     env = default_env()
     start = time.perf_counter()
@@ -215,6 +228,7 @@ def reproduce(
         if not os.path.exists(fit_path):
             result, record = pipeline.fit_demos(
                 recorded,
+                chosen,
                 env=env,
                 chains=config.chains,
                 warmup=config.warmup,

@@ -81,6 +81,40 @@ def test_scenarios_demos_fit(tmp_path, capsys):
     ]
 
 
+def test_fit_with_named_modules_round_trips_through_the_fit_json(tmp_path, capsys):
+    from excavator_jax import policies
+    from excavator_jax.env import default_env
+    from excavator_jax.inference import params_from_json
+    from excavator_jax.modules import modules_by_name
+
+    s, d, f = (str(tmp_path / n) for n in ("s.npz", "d.npz", "fit.json"))
+    assert main(["scenarios", "--n", "2", "--seed", "4", "--out", s]) == 0
+    assert main(["demos", "--scenarios", s, "--policy", "random", "--out", d]) == 0
+    names = "obstacle_avoidance,targeted_placement,joint_limits,progress"
+    argv = ["fit", "--demos", d, "--out", f, "--modules", names]
+    assert main([*argv, "--chains", "1", "--warmup", "50", "--samples", "50"]) == 0
+    record = json.loads(open(f).read())
+    assert [m["name"] for m in record["modules"]] == names.split(",")
+    assert len(record["params"]["r"]) == len(record["params"]["gamma"]) == 4
+    _, modules = params_from_json(record)
+    assert modules == modules_by_name(names)
+    agent = policies.policy_from_spec(f"irl:{f}", default_env())
+    assert agent.act_fn.modules == modules  # the agent acts with the fit's modules
+
+
+def test_an_unknown_module_exits_2_naming_the_known_ones(tmp_path, capsys):
+    argv = ["fit", "--demos", str(tmp_path / "d.npz"), "--out", str(tmp_path / "x.json")]
+    assert main([*argv, "--modules", "targeted_placement,bogus"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "unknown module 'bogus'" in err
+    for name in ("obstacle_avoidance", "targeted_placement", "joint_limits", "body", "progress"):
+        assert name in err
+    assert not os.path.exists(tmp_path / "x.json")
+    assert main(["reproduce", "--quick", "--out", str(tmp_path / "r"), "--modules", "x"]) == 2
+    assert "known modules are" in capsys.readouterr().err
+    assert not os.path.exists(tmp_path / "r" / "results.json")
+
+
 @pytest.mark.parametrize(
     "argv",
     [
@@ -90,6 +124,17 @@ def test_scenarios_demos_fit(tmp_path, capsys):
         ["demos", "--scenarios", "{tmp}/absent.npz", "--policy", "random", "--out", "{tmp}/x.npz"],
         ["demos", "--scenarios", "{tmp}/garbage.npz", "--policy", "random", "--out", "{tmp}/x.npz"],
         ["demos", "--scenarios", "{tmp}/ok.npz", "--policy", "bogus", "--out", "{tmp}/x.npz"],
+        [
+            "demos",
+            "--scenarios",
+            "{tmp}/ok.npz",
+            "--policy",
+            "random",
+            "--styles",
+            "2",
+            "--out",
+            "{tmp}/x.npz",
+        ],
         ["fit", "--demos", "{tmp}/garbage.npz", "--out", "{tmp}/x.json"],
         [
             "evaluate",
