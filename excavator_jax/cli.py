@@ -77,16 +77,19 @@ def _cmd_demos(args) -> None:
 
 
 def _cmd_fit(args) -> None:
-    from excavator_jax import demos, fileio, inference, pipeline
+    from excavator_jax import demos, features, fileio, inference, pipeline
     from excavator_jax import modules as module_lib
 
     fileio.check_writable(args.out)
     fileio.check_writable(inference.draws_path(args.out))
     modules = None if args.modules is None else module_lib.modules_by_name(args.modules)
+    default = features.lookahead_to_dict(features.LookaheadConfig())
+    lookahead = features.lookahead_from_dict(dict(default, spatial_step=args.spatial_step))
     recorded = demos.load_demos(args.demos)
     result, record = pipeline.fit_demos(
         recorded,
         modules,
+        lookahead=lookahead,
         chains=args.chains,
         warmup=args.warmup,
         samples=args.samples,
@@ -355,6 +358,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="sample the softmax temperature eta too (default: fixed at 0.1)",
     )
     _add_modules(p)
+    p.add_argument(
+        "--spatial-step",
+        type=_int_at_least(0, "lookahead step"),
+        default=None,
+        help="lookahead step of the spatial distances (default: the end of the lookahead, 8); "
+        "recorded in the fit, and its agent acts with it",
+    )
     p.set_defaults(func=_cmd_fit)
 
     p = sub.add_parser("evaluate", help="evaluate a policy on scenarios (vmapped, chunked)")

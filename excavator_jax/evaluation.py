@@ -45,7 +45,7 @@ class EpisodeResults(NamedTuple):
 
     Attributes:
       success, collided, timed_out: bool outcomes (exactly one is true).
-      collided_with: ``(n, 4)`` bool over ``collision.COLLIDERS``.
+      collided_with: ``(n, len(COLLIDERS))`` bool over ``collision.COLLIDERS``.
       decisions: int32 decisions taken.
       path_length: metres the bucket travelled.
       min_clearance: metres, smallest clearance of the arm from the rock and the rover.

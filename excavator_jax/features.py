@@ -2,21 +2,25 @@
 
 For a state and each action, the arm is rolled forward ``horizon`` decisions holding that action
 (joint stops clamp it; the rover moves along its straight path) and two distances come out per
-scene object (``dataset.OBJECTS``: rock, rover, dump area, joint limits, the machine's body):
+scene object (``dataset.OBJECTS``: rock, rover, dump area, joint limits, the machine's body, the
+truck):
 
 * **spatial** (metres): Euclidean distance from the bucket to the object's surface where the
   action leads, at the end of the lookahead (``spatial_step``; 0 when touching or, for the dump
   area, inside it). One decision moves the bucket only a few decimetres, too little for the
   distances of different actions to differ much; the end of the lookahead is where the action
   is heading. For ``body`` it is the whole arm's clearance from the cab and the tracks
-  (``collision.body_clearance``), for ``joint_limits`` the smallest margin of any joint to either
+  (``collision.body_clearance``), for ``truck`` from the truck's bed and cab, for ``joint_limits`` the smallest margin of any joint to either
   end of its range, in **radians**;
-* **temporal** (decisions): time until the first contact of the arm with the object (for the
-  dump area: the bucket's arrival in it; for ``joint_limits``: a joint reaching a range end, from
-  the commanded angles ``env.hold_target`` before the stops clip them) along the lookahead,
-  linearly interpolated between lookahead steps, so that it is differentiable almost everywhere;
-  ``horizon + 1`` (the cap) when it does not happen within the lookahead, 0 when it already holds
-  now.
+* **temporal** (decisions): time until the first contact of the arm with the object (for
+  ``joint_limits``: a joint reaching a range end, from the commanded angles ``env.hold_target``
+  before the stops clip them) along the lookahead, linearly interpolated between lookahead
+  steps, so that it is differentiable almost everywhere; ``horizon + 1`` (the cap) when it does
+  not happen within the lookahead, 0 when it already holds now. For the dump area it is the
+  estimated time until the bucket's arrival: the crossing when it is within the lookahead, else
+  extrapolated from the closing speed at the lookahead's end, ``arrival_cap`` when the bucket
+  is not closing in (a potential that a motionless arm never improves: the ``progress``
+  module's distance).
 
 The rollout runs either through ``mjx.kinematics`` on the MJX model (``kinematics="mjx"``, used
 for demonstration datasets and for gradients with respect to the model) or through the same
@@ -51,16 +55,48 @@ class LookaheadConfig:
       kinematics: ``"closed_form"`` or ``"mjx"`` (see the module docstring).
       spatial_step: lookahead step at which the spatial distance is taken (``None``: the end of
         the horizon; 1: right after one decision).
+      arrival_cap: decisions, the dump area's temporal distance when the bucket neither arrives
+        within the horizon nor still approaches the dump area at its end (the estimate's
+        ceiling; the episode's length by default).
     """
 
     horizon: int = 8
     kinematics: str = "closed_form"
     spatial_step: int | None = None
+    arrival_cap: float = 150.0
 
     @property
     def cap(self) -> float:
         """Temporal distance reported when nothing happens within the horizon, decisions."""
         return float(self.horizon + 1)
+
+
+def lookahead_to_dict(config: LookaheadConfig) -> dict:
+    """The settings that shape the features, JSON-ready (the kinematics backend does not)."""
+    return {
+        "horizon": int(config.horizon),
+        "spatial_step": None if config.spatial_step is None else int(config.spatial_step),
+        "arrival_cap": float(config.arrival_cap),
+    }
+
+
+def lookahead_from_dict(d: dict, kinematics: str = "closed_form") -> LookaheadConfig:
+    """Inverse of :func:`lookahead_to_dict`, validated.
+
+    Raises:
+      InputError: a key missing or unknown, or a value out of range.
+    """
+    keys = set(lookahead_to_dict(LookaheadConfig()))
+    if not isinstance(d, dict) or set(d) != keys:
+        raise InputError(f"lookahead: expected an object with keys {sorted(keys)}, got {d!r}")
+    horizon, step, cap = d["horizon"], d["spatial_step"], d["arrival_cap"]
+    if not isinstance(horizon, int) or isinstance(horizon, bool) or horizon < 1:
+        raise InputError(f"lookahead.horizon: expected a positive integer, got {horizon!r}")
+    if step is not None and (not isinstance(step, int) or not 0 <= step <= horizon):
+        raise InputError(f"lookahead.spatial_step: expected null or 0..{horizon}, got {step!r}")
+    if not isinstance(cap, (int, float)) or not cap > horizon:
+        raise InputError(f"lookahead.arrival_cap: expected a number above {horizon}, got {cap!r}")
+    return LookaheadConfig(horizon, kinematics, step, float(cap))
 
 
 def _first_crossing(s: jax.Array, cap: float) -> jax.Array:
@@ -93,8 +129,28 @@ def joint_margin(env: Env, q: jax.Array) -> jax.Array:
     return jnp.min(jnp.minimum(q - env.arm.lower, env.arm.upper - q), axis=-1)
 
 
-def _bucket_surface_distances(bucket, poses, env: Env) -> jax.Array:
-    """``(..., 3)`` distances, metres, from the bucket sphere to rock, rover, dump area (≥ 0)."""
+def _arrival_estimate(gap: jax.Array, within: jax.Array, config: LookaheadConfig) -> jax.Array:
+    """Estimated decisions until the bucket arrives in the dump area, holding the action.
+
+    Within the horizon it is the interpolated crossing (``within``); beyond it, the gap left at
+    the lookahead's end over the closing speed of its last step, ``H + gap_H / (gap_{H-1} -
+    gap_H)``; ``arrival_cap`` when the action does not close in at the end (or the estimate
+    exceeds it).
+
+    Args:
+      gap: ``(..., H + 1)`` the bucket's signed distance to the dump area at the lookahead steps.
+      within: ``(...)`` the first-crossing distance (``config.cap`` when none).
+    """
+    h = config.horizon
+    closing = gap[..., h - 1] - gap[..., h]  # metres per decision
+    beyond = h + gap[..., h] / jnp.where(closing > 0, closing, 1.0)
+    beyond = jnp.where(closing > 0, jnp.minimum(beyond, config.arrival_cap), config.arrival_cap)
+    return jnp.where(within < config.cap, within, beyond)
+
+
+def _bucket_surface_distances(bucket, poses, env: Env) -> dict[str, jax.Array]:
+    """Distances, metres, from the bucket sphere to the rock's, the rover's and the dump area's
+    surfaces (≥ 0), each ``(...)``."""
     r = env.arm.bucket_radius
     rock = jnp.linalg.norm(bucket - poses.rock_centre, axis=-1) - poses.rock_radius - r
     rover = (
@@ -104,17 +160,21 @@ def _bucket_surface_distances(bucket, poses, env: Env) -> jax.Array:
         - r
     )
     dump = collision.dump_sdf(bucket, poses, env.objects)
-    return jnp.maximum(jnp.stack([rock, rover, dump], -1), 0.0)
+    return {k: jnp.maximum(v, 0.0) for k, v in (("rock", rock), ("rover", rover), ("dump", dump))}
 
 
-def _signed_events(points, poses, env: Env) -> tuple[jax.Array, jax.Array]:
-    """``(..., 3)`` arm clearance from rock and rover and the bucket's dump-area distance, and
-    ``(...)`` the arm's clearance from the machine's body, metres."""
+def _signed_events(points, poses, env: Env) -> dict[str, jax.Array]:
+    """Signed distances, metres, each ``(...)``: the arm's clearance from the rock, the rover,
+    the truck and the machine's body, and the bucket's distance to the dump area."""
     spheres = collision.arm_spheres(points, env.arm)
     clear = collision.object_clearances(points, poses, env.arm, env.objects, spheres)
-    dump = collision.dump_sdf(points[..., 3, :], poses, env.objects)
-    body = collision.body_clearance(points, env.arm, env.objects, spheres)
-    return jnp.concatenate([clear[..., :2], dump[..., None]], -1), body
+    return {
+        "rock": clear[..., 0],
+        "rover": clear[..., 1],
+        "truck": clear[..., 2],
+        "dump": collision.dump_sdf(points[..., 3, :], poses, env.objects),
+        "body": collision.body_clearance(points, env.arm, env.objects, spheres),
+    }
 
 
 def lookahead(
@@ -158,14 +218,16 @@ def lookahead(
     surfaces = _bucket_surface_distances(
         points[:, k, 3, :], jax.tree.map(lambda x: x[k], poses), env
     )
-    events, body = _signed_events(points, poses, env)  # (A, H+1, 3), (A, H+1)
-    limits = joint_margin(env, target)  # (A, H+1) radians
-    spatial = jnp.concatenate(
-        [surfaces, jnp.maximum(jnp.stack([limits[:, k], body[:, k]], -1), 0.0)], -1
+    events = _signed_events(points, poses, env)  # each (A, H+1)
+    events["joint_limits"] = joint_margin(env, target)  # radians
+    spatial = jnp.stack(
+        [surfaces[o] if o in surfaces else jnp.maximum(events[o][:, k], 0.0) for o in OBJECTS],
+        -1,
     )
-    events = jnp.concatenate([events, limits[..., None], body[..., None]], -1)  # (A, H+1, K)
-    temporal = _first_crossing(jnp.moveaxis(events, -1, -2), config.cap)  # (A, K)
-    return spatial, temporal
+    temporal = _first_crossing(jnp.stack([events[o] for o in OBJECTS], -2), config.cap)  # (A, K)
+    dump = OBJECTS.index("dump")
+    arrival = _arrival_estimate(events["dump"], temporal[:, dump], config)
+    return spatial, temporal.at[:, dump].set(arrival)
 
 
 def features_of_states(
@@ -335,6 +397,8 @@ __all__ = [
     "features_of_states",
     "joint_margin",
     "lookahead",
+    "lookahead_from_dict",
+    "lookahead_to_dict",
     "make_features_fn",
     "make_rows_features_fn",
     "make_scene_log_likelihood",

@@ -110,14 +110,18 @@ def available_modules() -> dict[str, Module]:
       minimum angle;
     * ``body``: keep the arm off the machine's own cab and tracks, by the time until it would
       touch them (decisions), as the obstacle module does for the rock and the rover;
-    * ``progress``: arrive soon, by the time until the bucket enters the dump area (decisions):
-      larger when the arrival is nearer, capped beyond the lookahead.
+    * ``progress``: arrive soon, by the estimated time until the bucket enters the dump area
+      (decisions, extrapolated beyond the lookahead; ``features``): larger when it is nearer;
+    * ``truck_clearance``: keep the arm off the truck, by its clearance from the truck's bed and
+      cab at the end of the lookahead (metres). The mask keeps the arm off the truck in every
+      variant but ``limits``; this module lets the reward see what the mask does.
     """
     modules = (
         *default_modules(),
         Module("joint_limits", ("joint_limits",), -1.0, "spatial"),
         Module("body", ("body",), -1.0, "temporal"),
         Module("progress", ("dump",), +1.0, "temporal"),
+        Module("truck_clearance", ("truck",), -1.0, "spatial"),
     )
     return {m.name: m for m in modules}
 

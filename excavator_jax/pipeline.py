@@ -7,6 +7,7 @@ demonstration set. The command line's ``fit``, ``reproduce`` and ``study`` use i
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -14,7 +15,7 @@ from typing import Any
 from excavator_jax import inference
 from excavator_jax.demos import Demos
 from excavator_jax.env import Env
-from excavator_jax.features import features_of_demos
+from excavator_jax.features import LookaheadConfig, features_of_demos, lookahead_to_dict
 from excavator_jax.likelihood import make_log_likelihood
 from excavator_jax.modules import Module, default_modules
 
@@ -26,6 +27,7 @@ def fit_demos(
     modules: Sequence[Module] | None = None,
     *,
     env: Env | None = None,
+    lookahead: LookaheadConfig | None = None,
     **nuts_kwargs: Any,
 ) -> tuple[inference.FitResult, dict[str, Any]]:
     """Features of a demonstration set, then the NUTS fit.
@@ -34,6 +36,9 @@ def fit_demos(
       demos: a demonstration set.
       modules: the reward's modules (the paper's two if None).
       env: the environment (the default one if None).
+      lookahead: the features' lookahead settings (``LookaheadConfig()`` if None; the
+        demonstrations' features always use MJX kinematics). The fit JSON records them in
+        ``data.lookahead``, and an agent built from the file (``irl:FIT.json``) acts with them.
       **nuts_kwargs: passed to ``inference.fit_nuts`` (chains, warmup, samples, seed, ...).
 
     Returns:
@@ -41,13 +46,16 @@ def fit_demos(
       ``timing_s.features`` and ``timing_s.total`` covering the feature computation too.
     """
     modules = tuple(default_modules() if modules is None else modules)
+    lookahead = LookaheadConfig() if lookahead is None else lookahead
     start = time.perf_counter()
-    dataset = features_of_demos(demos, env)
+    dataset = features_of_demos(demos, env, dataclasses.replace(lookahead, kinematics="mjx"))
     t_features = time.perf_counter() - start
     result = inference.fit_nuts(dataset, modules, **nuts_kwargs)
     timing = dict(result.timing, features=t_features, total=time.perf_counter() - start)
     result = result._replace(timing=timing)
-    return result, inference.fit_to_json(result, modules, inference.data_info(dataset))
+    record = inference.fit_to_json(result, modules, inference.data_info(dataset))
+    record["data"]["lookahead"] = lookahead_to_dict(lookahead)
+    return result, record
 
 
 def log_likelihood_of_demos(

@@ -17,6 +17,7 @@ import os
 from excavator_jax import bc, expert, fileio, human
 from excavator_jax.env import Env
 from excavator_jax.errors import InputError
+from excavator_jax.features import lookahead_from_dict
 from excavator_jax.inference import params_from_json
 from excavator_jax.irl import action_values, irl_policy
 from excavator_jax.policy import (
@@ -77,7 +78,8 @@ def policy_from_spec(
     ``bc:DIR``.
 
     An ``irl:`` file may be a whole fit (``excavator-jax fit`` output) or hold only ``params``
-    (and optionally ``modules``), so that known θ can generate demonstrations.
+    (and optionally ``modules``), so that known θ can generate demonstrations; the agent acts
+    with the fit's lookahead settings (``data.lookahead``) when the file has them.
 
     Args:
       spec: the spec.
@@ -111,7 +113,12 @@ def policy_from_spec(
             params, modules = params_from_json(record)
         except InputError as err:
             raise InputError(f"policy {spec!r}: invalid fit file: {err}") from None
-        return irl_policy(env, params, modules, decoding=decoding)
+        try:
+            stored = record.get("data", {}).get("lookahead") if isinstance(record, dict) else None
+            lookahead = None if stored is None else lookahead_from_dict(stored)
+        except (InputError, AttributeError) as err:
+            raise InputError(f"policy {spec!r}: invalid fit file: {err}") from None
+        return irl_policy(env, params, modules, decoding=decoding, lookahead_config=lookahead)
     if kind == "bc" and arg:
         if not os.path.isdir(arg):
             raise InputError(f"policy {spec!r}: no such checkpoint folder {arg!r}")

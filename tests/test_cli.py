@@ -91,15 +91,17 @@ def test_fit_with_named_modules_round_trips_through_the_fit_json(tmp_path, capsy
     assert main(["scenarios", "--n", "2", "--seed", "4", "--out", s]) == 0
     assert main(["demos", "--scenarios", s, "--policy", "random", "--out", d]) == 0
     names = "obstacle_avoidance,targeted_placement,joint_limits,progress"
-    argv = ["fit", "--demos", d, "--out", f, "--modules", names]
+    argv = ["fit", "--demos", d, "--out", f, "--modules", names, "--spatial-step", "2"]
     assert main([*argv, "--chains", "1", "--warmup", "50", "--samples", "50"]) == 0
     record = json.loads(open(f).read())
     assert [m["name"] for m in record["modules"]] == names.split(",")
     assert len(record["params"]["r"]) == len(record["params"]["gamma"]) == 4
+    assert record["data"]["lookahead"] == {"horizon": 8, "spatial_step": 2, "arrival_cap": 150.0}
     _, modules = params_from_json(record)
     assert modules == modules_by_name(names)
     agent = policies.policy_from_spec(f"irl:{f}", default_env())
-    assert agent.act_fn.modules == modules  # the agent acts with the fit's modules
+    assert agent.act_fn.modules == modules  # the agent acts with the fit's modules ...
+    assert agent.act_fn.lookahead.spatial_step == 2  # ... and its lookahead
 
 
 def test_an_unknown_module_exits_2_naming_the_known_ones(tmp_path, capsys):
@@ -110,6 +112,8 @@ def test_an_unknown_module_exits_2_naming_the_known_ones(tmp_path, capsys):
     for name in ("obstacle_avoidance", "targeted_placement", "joint_limits", "body", "progress"):
         assert name in err
     assert not os.path.exists(tmp_path / "x.json")
+    assert main([*argv, "--spatial-step", "9"]) == 2
+    assert "spatial_step" in capsys.readouterr().err
     assert main(["reproduce", "--quick", "--out", str(tmp_path / "r"), "--modules", "x"]) == 2
     assert "known modules are" in capsys.readouterr().err
     assert not os.path.exists(tmp_path / "r" / "results.json")

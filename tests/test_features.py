@@ -41,7 +41,8 @@ def test_closed_form_and_mjx_lookahead_agree(env, scenarios):
     b = jax.jit(lambda q: features.lookahead(env, q, s, 3, LookaheadConfig(kinematics="mjx")))(q)
     for x, y in zip(a, b):
         assert x.shape == (7, len(OBJECTS))
-        np.testing.assert_allclose(x, y, atol=2e-4)
+        # rtol: an arrival extrapolated over many decisions magnifies float32 round-off.
+        np.testing.assert_allclose(x, y, atol=2e-4, rtol=1e-4)
 
 
 def test_spatial_distance_of_noop_is_the_current_distance(env, scenarios):
@@ -54,7 +55,10 @@ def test_spatial_distance_of_noop_is_the_current_distance(env, scenarios):
         jnp.linalg.norm(bucket - poses.rock_centre) - poses.rock_radius - env.arm.bucket_radius
     )
     assert float(spatial[ex.NOOP, 0]) == pytest.approx(max(rock, 0.0), abs=1e-4)
-    assert np.all(np.asarray(temporal) >= 0) and np.all(np.asarray(temporal) <= 9.0)
+    temporal = np.asarray(temporal)
+    dump = OBJECTS.index("dump")
+    assert np.all(temporal >= 0) and np.all(np.delete(temporal, dump, axis=1) <= 9.0)
+    assert np.all(temporal[:, dump] <= LookaheadConfig().arrival_cap)
     # Moving towards the dump area shortens the spatial distance to it for some action.
     assert float(spatial[:, 2].min()) < float(spatial[ex.NOOP, 2])
 
@@ -172,3 +176,40 @@ def test_body_distances_equal_a_brute_force_clearance(env, scenarios, sampled_lo
             want = _first_crossing_loop(clear, cfg.cap)
             assert temporal[i, a, k] == pytest.approx(want, abs=1e-3), (i, a)
     assert (temporal[..., k] < cfg.cap).any()
+
+
+def test_truck_and_arrival_distances_equal_a_brute_force_computation(env, scenarios):
+    from brute_force import brute_dump_distance, brute_truck_clearance
+
+    cfg = LookaheadConfig()
+    rng = np.random.default_rng(9)
+    a = env.arm
+    truck, dump = OBJECTS.index("truck"), OBJECTS.index("dump")
+    fn = jax.jit(lambda qq, s: features.lookahead(env, qq, s, 0))
+    steps = np.arange(cfg.horizon + 1)
+    arrivals = []
+    for i in range(6):
+        s = scenarios[i]
+        q = rng.uniform(a.joint_lower, a.joint_upper).astype(np.float32)
+        q[0] = float(np.arctan2(*np.asarray(s.truck_xy)[::-1])) + rng.normal(0, 0.3)  # facing it
+        spatial, temporal = map(np.asarray, fn(jnp.asarray(q), s))
+        for act in range(ex.NUM_ACTIONS):
+            path, _ = ex.hold_action(env, jnp.asarray(q), jnp.full(steps.shape, act), steps)
+            path = np.asarray(path)
+            clear = [brute_truck_clearance(env, p, s) for p in path]
+            assert spatial[act, truck] == pytest.approx(max(clear[-1], 0.0), abs=1e-4)
+            assert temporal[act, truck] == pytest.approx(
+                _first_crossing_loop(clear, cfg.cap), abs=1e-3
+            )
+            gap = [brute_dump_distance(env, p, s) for p in path]
+            want = _first_crossing_loop(gap, cfg.cap)
+            if want == cfg.cap:  # not within the lookahead: extrapolated at the last closing speed
+                closing = gap[-2] - gap[-1]
+                want = (
+                    min(cfg.horizon + gap[-1] / closing, cfg.arrival_cap)
+                    if closing > 0
+                    else cfg.arrival_cap
+                )
+            assert temporal[act, dump] == pytest.approx(want, rel=1e-3, abs=1e-3), (i, act)
+            arrivals.append(want)
+    assert any(cfg.cap < x < cfg.arrival_cap for x in arrivals)  # extrapolations were checked

@@ -85,6 +85,7 @@ def test_available_modules_name_every_module_and_keep_the_papers_two():
         "joint_limits",
         "body",
         "progress",
+        "truck_clearance",
     ]
     assert all(name == m.name for name, m in known.items())
     assert tuple(known.values())[:2] == default_modules()
