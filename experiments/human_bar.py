@@ -1,10 +1,10 @@
 """The human-like demonstrator's bar, and how far it is from the IRL model.
 
-Rolls the human-like operator (``excavator_jax.human``, ``K`` styles, sampled decoding, the
-``oracle`` mask) out on ``--n`` held-out LHS scenarios (``sample_scenarios(n, seed=1)``: the
-reproduce run's further LHS set, never looked at while the operator was designed; its settings
-were chosen on the paper's 40 training scenarios and on 100 validation scenarios of seed 7) and
-reports:
+Rolls the human-like operator (``excavator_jax.human``, ``K`` styles drawn from ``--seed``,
+sampled decoding, the ``oracle`` mask) out on ``--n`` held-out LHS scenarios
+(``sample_scenarios(n, seed=1)``: the reproduce run's further LHS set, never looked at while the
+operator was designed; its settings were chosen on the paper's 40 training scenarios and on 100
+validation scenarios of seed 7), the same operators as on the training scenarios, and reports:
 
 * the bar: success >= 90 %, median episode <= 70 decisions;
 * how often it takes the IRL model's own best action: the paper's 2-module model fitted (NUTS)
@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import excavator_jax as ex
+from excavator_jax import demos as demos_lib
 from excavator_jax import expert, human, likelihood, pipeline
 from excavator_jax.features import features_of_demos
 from excavator_jax.modules import default_modules
@@ -61,12 +62,24 @@ def demonstrate(name: str, env, scenarios, seed: int, styles: int, chunk: int):
     return collect(env, scenarios, seed, styles=styles, chunk_size=chunk, progress=False)
 
 
-def fit(demos, modules, config: BarConfig, env=None):
+def cached_demos(name: str, env, scenarios, seed: int, styles: int, cache: str | None, tag: str):
+    """:func:`demonstrate`, kept in ``cache/{name}_{tag}_s{seed}_k{styles}.npz`` when given."""
+    if cache is None:
+        return demonstrate(name, env, scenarios, seed, styles, 64)
+    path = os.path.join(cache, f"{name}_{tag}_s{seed}_k{styles}.npz")
+    if not os.path.exists(path):
+        os.makedirs(cache, exist_ok=True)
+        demos_lib.save_demos(path, demonstrate(name, env, scenarios, seed, styles, 64))
+    return demos_lib.load_demos(path)
+
+
+def fit(demos, modules, config: BarConfig, env=None, lookahead=None):
     """The NUTS fit of ``modules`` to ``demos`` (η sampled, as ``reproduce`` fits)."""
     return pipeline.fit_demos(
         demos,
         modules,
         env=env,
+        lookahead=lookahead,
         chains=config.chains,
         warmup=config.warmup,
         samples=config.samples,
@@ -145,7 +158,7 @@ def make_run(config: BarConfig, compare_expert: bool = False):
         t_train = time.perf_counter() - t0
         result, record = fit(demos_train, default_modules(), config, env)
         t0 = time.perf_counter()
-        demos_lhs = demonstrate(name, env, lhs, config.seed + 1, config.styles, config.chunk)
+        demos_lhs = demonstrate(name, env, lhs, config.seed, config.styles, config.chunk)
         t_lhs = time.perf_counter() - t0
         out = {
             "train40": outcome(demos_train),

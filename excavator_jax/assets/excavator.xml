@@ -42,7 +42,10 @@
     <!-- Heights in metres are geom z + hfield value * 2: the terrain spans -1 m .. +1 m. -->
     <geom name="terrain" type="hfield" hfield="terrain" pos="0 0 -1" material="regolith"/>
 
-    <!-- Undercarriage (fixed): tracks and car body. -->
+    <!-- Undercarriage (fixed): tracks and car body. The "tracks" and "cab_body" boxes are the
+         machine's own body for self-collision (collision.body_clearance); their sizes are close
+         to the Cat 320 sheet's track length (about 4.5 m), undercarriage width (about 3 m) and
+         tail-swing radius (about 2.8 m). -->
     <body name="undercarriage" pos="0 0 0">
       <geom name="tracks" type="box" size="2.3 1.6 0.5" pos="0 0 0.5" rgba="0.2 0.2 0.2 1"/>
       <!-- Upper structure: the cab swings about the vertical axis. -->
