@@ -15,7 +15,7 @@ import textwrap
 
 from excavator_jax import commands
 from excavator_jax.arguments import Parser as _Parser
-from excavator_jax.arguments import UsageError, names_from, positive_float
+from excavator_jax.arguments import UsageError, int_at_least, names_from, positive_float
 from excavator_jax.arguments import index as _index
 from excavator_jax.arguments import positive_int as _positive_int
 from excavator_jax.arguments import seed as _seed
@@ -35,6 +35,18 @@ def _add_mask(parser, default: str) -> None:
         help="action-mask variant: oracle (joint limits and every collider), no_rover, "
         "no_obstacles (rock and rover left to the agent), limits (joint ranges only); "
         f"default {default}",
+    )
+
+
+def _add_modules(parser) -> None:
+    from excavator_jax.modules import available_modules
+
+    parser.add_argument(
+        "--modules",
+        default=None,
+        metavar="NAME,NAME,...",
+        help=f"the reward's modules by name, of {', '.join(available_modules())}; default: the "
+        "paper's two (obstacle_avoidance,targeted_placement)",
     )
 
 
@@ -59,7 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--styles",
         type=_positive_int,
         default=None,
-        help="with --policy expert: K distinct demonstrator styles across the scenarios",
+        help="with --policy expert or human: K distinct demonstrator styles across the scenarios",
     )
     p.add_argument(
         "--decoding",
@@ -99,6 +111,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="VALUE",
         help="fix eta at VALUE instead of sampling it (0.1 was the old default; default: none, "
         "eta is sampled)",
+    )
+    _add_modules(p)
+    p.add_argument(
+        "--spatial-step",
+        type=int_at_least(0, "lookahead step"),
+        default=None,
+        help="lookahead step of the spatial distances (default: the end of the lookahead, 8); "
+        "recorded in the fit, and its agent acts with it",
     )
     p.set_defaults(func=commands.cmd_fit)
 
@@ -170,6 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="smaller counts, same stages and outputs")
     p.add_argument("--seed", type=_seed, default=0, help="seed of every stage")
     _add_mask(p, "oracle (the demonstrations are always recorded under oracle)")
+    _add_modules(p)
     p.set_defaults(func=commands.cmd_reproduce)
 
     p = sub.add_parser(

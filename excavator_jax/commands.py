@@ -32,19 +32,8 @@ def cmd_demos(args) -> None:
     batch = scenarios.load_scenarios(args.scenarios)
     env = default_env()
     if args.styles is not None:
-        if args.policy != "expert":
-            raise InputError(
-                f"--styles: only the expert policy has styles, got --policy {args.policy}"
-            )
-        from excavator_jax import expert
-
-        recorded = expert.collect_expert_demos(
-            env,
-            batch,
-            args.seed,
-            styles=args.styles,
-            decoding=args.decoding or "sample",
-            mask=args.mask,
+        recorded = policies.collect_styled_demos(
+            args.policy, env, batch, args.seed, args.styles, decoding=args.decoding, mask=args.mask
         )
     else:
         policy = policies.policy_from_spec(args.policy, env, decoding=args.decoding)
@@ -57,15 +46,21 @@ def cmd_demos(args) -> None:
 
 
 def cmd_fit(args) -> None:
-    from excavator_jax import demos, fileio, inference, pipeline
+    from excavator_jax import demos, features, fileio, inference, pipeline
+    from excavator_jax import modules as module_lib
 
     fileio.check_writable(args.out)
     fileio.check_writable(inference.draws_path(args.out))
     fileio.check_writable(inference.netcdf_path(args.out))
+    modules = None if args.modules is None else module_lib.modules_by_name(args.modules)
+    default = features.lookahead_to_dict(features.LookaheadConfig())
+    lookahead = features.lookahead_from_dict(dict(default, spatial_step=args.spatial_step))
     recorded = demos.load_demos(args.demos)
     fixed = args.fix_eta is not None
     result, record = pipeline.fit_demos(
         recorded,
+        modules,
+        lookahead=lookahead,
         chains=args.chains,
         warmup=args.warmup,
         samples=args.samples,
@@ -196,7 +191,9 @@ def cmd_reproduce(args) -> None:
     from excavator_jax import fileio, reproduce
 
     fileio.check_writable_folder(args.out)
-    results = reproduce.reproduce(args.out, quick=args.quick, seed=args.seed, mask=args.mask)
+    results = reproduce.reproduce(
+        args.out, quick=args.quick, seed=args.seed, mask=args.mask, modules=args.modules
+    )
     paper = results["paper"]
     print(
         f"IRL {paper['irl']['success_rate']:.0%}, BC {paper['bc']['success_rate']:.0%}, expert "

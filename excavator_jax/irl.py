@@ -73,8 +73,9 @@ class IRLAct:
 
     def __call__(self, params, theta: Theta, state: State, key: jax.Array):
         del params
+        objects = {o for m in self.modules for o in m.objects}  # only what the reward reads
         spatial, temporal = lookahead(
-            self.env, state.data.qpos, state.scenario, state.t, self.lookahead
+            self.env, state.data.qpos, state.scenario, state.t, self.lookahead, objects=objects
         )
         logits = action_values(theta, spatial, temporal, self.modules) / theta["eta"]
         return decode(key, logits, state.mask, theta["greedy"]), theta

@@ -29,6 +29,7 @@ from tqdm.auto import tqdm
 from excavator_jax import bc, evaluation, expert, fileio, inference, irl, pipeline, plots, policies
 from excavator_jax import demos as demos_lib
 from excavator_jax.env import default_env
+from excavator_jax.modules import default_modules, modules_by_name
 from excavator_jax.policy import DECODINGS
 from excavator_jax.scenarios import load_scenarios, paper_split, sample_scenarios, save_scenarios
 from excavator_jax.stages import Stages, remove, timed, versions
@@ -109,6 +110,7 @@ def reproduce(
     seed: int = 0,
     progress: bool = True,
     mask: str | None = None,
+    modules=None,
 ) -> dict[str, Any]:
     """Run the protocol; write ``results.json``, ``report.md`` and figures into ``out_dir``.
 
@@ -118,13 +120,20 @@ def reproduce(
     recorded under the ``oracle`` mask (a demonstrator is competent); ``mask`` is the
     evaluations' (``EnvConfig.mask`` by default).
 
+    Args:
+      modules: the IRL reward's modules, names of ``modules.available_modules()`` (a sequence or
+        one comma-separated string); the paper's two when None.
+
     Returns:
       The ``results.json`` record.
     """
     config = ReproduceConfig.quick() if quick else ReproduceConfig()
+    chosen = default_modules() if modules is None else modules_by_name(modules)
     os.makedirs(out_dir, exist_ok=True)
     fileio.check_writable(os.path.join(out_dir, "results.json"))
     args = {"quick": quick, "seed": seed, "mask": mask, "config": dataclasses.asdict(config)}
+    if modules is not None:
+        args["modules"] = [m.name for m in chosen]
     stages = Stages(out_dir, args)
     env = default_env()
     start = time.perf_counter()
@@ -153,6 +162,7 @@ def reproduce(
         if not os.path.exists(fit_path):
             result, record = pipeline.fit_demos(
                 recorded,
+                chosen,
                 env=env,
                 chains=config.chains,
                 warmup=config.warmup,

@@ -2,6 +2,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from brute_force import brute_body_clearance
 
 import excavator_jax as ex
 from excavator_jax import demos as demos_lib
@@ -40,7 +41,8 @@ def test_closed_form_and_mjx_lookahead_agree(env, scenarios):
     b = jax.jit(lambda q: features.lookahead(env, q, s, 3, LookaheadConfig(kinematics="mjx")))(q)
     for x, y in zip(a, b):
         assert x.shape == (7, len(OBJECTS))
-        np.testing.assert_allclose(x, y, atol=2e-4)
+        # rtol: an arrival extrapolated over many decisions magnifies float32 round-off.
+        np.testing.assert_allclose(x, y, atol=2e-4, rtol=1e-4)
 
 
 def test_spatial_distance_of_noop_is_the_current_distance(env, scenarios):
@@ -53,7 +55,10 @@ def test_spatial_distance_of_noop_is_the_current_distance(env, scenarios):
         jnp.linalg.norm(bucket - poses.rock_centre) - poses.rock_radius - env.arm.bucket_radius
     )
     assert float(spatial[ex.NOOP, 0]) == pytest.approx(max(rock, 0.0), abs=1e-4)
-    assert np.all(np.asarray(temporal) >= 0) and np.all(np.asarray(temporal) <= 9.0)
+    temporal = np.asarray(temporal)
+    dump = OBJECTS.index("dump")
+    assert np.all(temporal >= 0) and np.all(np.delete(temporal, dump, axis=1) <= 9.0)
+    assert np.all(temporal[:, dump] <= LookaheadConfig().arrival_cap)
     # Moving towards the dump area shortens the spatial distance to it for some action.
     assert float(spatial[:, 2].min()) < float(spatial[ex.NOOP, 2])
 
@@ -61,7 +66,8 @@ def test_spatial_distance_of_noop_is_the_current_distance(env, scenarios):
 def test_features_of_demos_shapes_in_one_call(env, small_demos):
     fd = features.features_of_demos(small_demos, env)
     e, t = small_demos.actions.shape
-    assert fd.spatial.shape == (e, t, 7, 3) and fd.temporal.shape == (e, t, 7, 3)
+    k = len(OBJECTS)
+    assert fd.spatial.shape == (e, t, 7, k) and fd.temporal.shape == (e, t, 7, k)
     assert np.all(np.isfinite(fd.spatial)) and np.all(np.isfinite(fd.temporal))
     np.testing.assert_array_equal(fd.valid, small_demos.valid)
 
@@ -69,7 +75,7 @@ def test_features_of_demos_shapes_in_one_call(env, small_demos):
 def test_features_of_demos_equal_the_lookahead_at_sampled_timesteps(env, small_demos):
     """Each (episode, timestep) row of the dataset is the lookahead of that recorded state."""
     fd = features.features_of_demos(small_demos, env)
-    config = LookaheadConfig(kinematics="mjx")  # what features_of_demos uses
+    config = LookaheadConfig()  # what features_of_demos uses (closed-form kinematics)
     one = jax.jit(lambda q, s, t: features.lookahead(env, q, s, t, config))
     rng = np.random.default_rng(4)
     episode, step = np.nonzero(small_demos.valid)
@@ -79,7 +85,10 @@ def test_features_of_demos_equal_the_lookahead_at_sampled_timesteps(env, small_d
             jnp.asarray(small_demos.qpos[e, t]), small_demos.scenarios[e], jnp.int32(t)
         )
         np.testing.assert_allclose(fd.spatial[e, t], spatial, atol=1e-5, err_msg=f"{e}, {t}")
-        np.testing.assert_allclose(fd.temporal[e, t], temporal, atol=1e-5, err_msg=f"{e}, {t}")
+        # the dump area's arrival is extrapolated (up to 150 decisions): float32, relative 1e-4
+        np.testing.assert_allclose(
+            fd.temporal[e, t], temporal, rtol=1e-4, atol=1e-5, err_msg=f"{e}, {t}"
+        )
     # Padding rows stay zero.
     assert not np.any(fd.spatial[~small_demos.valid]) and not np.any(fd.temporal[~fd.valid])
 
@@ -116,3 +125,112 @@ def test_scene_gradient_matches_finite_differences(env, small_demos):
         assert float(jnp.sum(g_speed)) == pytest.approx(float(fd_speed), rel=1e-3, abs=1e-4)
     with pytest.raises(ValueError, match="unknown"):
         f({"gravity": 1.0})
+
+
+def _first_crossing_loop(s, cap):
+    """The temporal distance's rule written as a loop: the interpolated first step at or below 0."""
+    if s[0] <= 0:
+        return 0.0
+    for k in range(1, len(s)):
+        if s[k] <= 0:
+            return k - 1 + s[k - 1] / (s[k - 1] - s[k])
+    return cap
+
+
+@pytest.fixture(scope="module")
+def sampled_lookaheads(env, scenarios):
+    """Lookahead features at 24 random states, many of them near a joint end or the tracks."""
+    rng = np.random.default_rng(5)
+    a = env.arm
+    q = rng.uniform(a.joint_lower, a.joint_upper, size=(24, 3)).astype(np.float32)
+    q[:8, 1] = rng.uniform(a.joint_lower[1], a.joint_lower[1] + 0.2, 8)  # the boom near its minimum
+    q[8:16, 2] = rng.uniform(a.joint_upper[2] - 0.2, a.joint_upper[2], 8)  # the stick near its end
+    t = rng.integers(0, 100, 24)
+    idx = np.arange(24) % len(scenarios)
+    batch = scenarios[idx]
+    fn = jax.jit(jax.vmap(lambda qq, s, tt: features.lookahead(env, qq, s, tt)))
+    spatial, temporal = fn(jnp.asarray(q), batch, jnp.asarray(t))
+    return q, np.asarray(spatial), np.asarray(temporal)
+
+
+def test_joint_limit_distances_equal_a_brute_force_rollout(env, sampled_lookaheads):
+    q, spatial, temporal = sampled_lookaheads
+    k = OBJECTS.index("joint_limits")
+    cfg = LookaheadConfig()
+    lo, hi = np.asarray(env.arm.joint_lower), np.asarray(env.arm.joint_upper)
+    speed = np.asarray(env.arm.joint_speed)
+    dt = env.config.decision_dt
+    fine = 1000  # sub-steps per decision of the dense rollout
+    for i in range(len(q)):
+        for a in range(ex.NUM_ACTIONS):
+            v = np.asarray(ex.env.ACTION_DIRECTIONS[a]) * speed
+            end = np.clip(q[i] + v * cfg.horizon * dt, lo, hi)
+            margins = [min(end[j] - lo[j], hi[j] - end[j]) for j in range(3)]
+            assert spatial[i, a, k] == pytest.approx(min(margins), abs=1e-5)
+            # The temporal rule on the commanded angles at the lookahead's steps ...
+            steps = [q[i] + v * (n * dt) for n in range(cfg.horizon + 1)]
+            signed = [min(min(p[j] - lo[j], hi[j] - p[j]) for j in range(3)) for p in steps]
+            assert temporal[i, a, k] == pytest.approx(
+                _first_crossing_loop(signed, cfg.cap), abs=1e-4
+            )
+            # ... is within a decision of the dense rollout's first step out of range.
+            times = np.arange(cfg.horizon * fine + 1) / fine  # decisions
+            out = np.flatnonzero(
+                np.any((q[i] + v * (times[:, None] * dt) < lo), -1)
+                | np.any(q[i] + v * (times[:, None] * dt) > hi, -1)
+            )
+            dense = cfg.cap if out.size == 0 else times[out[0]]
+            assert abs(temporal[i, a, k] - dense) <= 1.0 + 1 / fine, (i, a)
+    assert (temporal[..., k] < cfg.cap).any() and (spatial[..., k] == 0).any()
+
+
+def test_body_distances_equal_a_brute_force_clearance(env, scenarios, sampled_lookaheads):
+    q, spatial, temporal = sampled_lookaheads
+    k = OBJECTS.index("body")
+    cfg = LookaheadConfig()
+    for i in range(0, len(q), 3):
+        for a in range(ex.NUM_ACTIONS):
+            steps = np.arange(cfg.horizon + 1)
+            path, _ = ex.hold_action(env, jnp.asarray(q[i]), jnp.full(steps.shape, a), steps)
+            clear = [brute_body_clearance(env, np.asarray(p)) for p in path]
+            assert spatial[i, a, k] == pytest.approx(max(clear[-1], 0.0), abs=1e-4)
+            want = _first_crossing_loop(clear, cfg.cap)
+            assert temporal[i, a, k] == pytest.approx(want, abs=1e-3), (i, a)
+    assert (temporal[..., k] < cfg.cap).any()
+
+
+def test_truck_and_arrival_distances_equal_a_brute_force_computation(env, scenarios):
+    from brute_force import brute_dump_distance, brute_truck_clearance
+
+    cfg = LookaheadConfig()
+    rng = np.random.default_rng(9)
+    a = env.arm
+    truck, dump = OBJECTS.index("truck"), OBJECTS.index("dump")
+    fn = jax.jit(lambda qq, s: features.lookahead(env, qq, s, 0))
+    steps = np.arange(cfg.horizon + 1)
+    arrivals = []
+    for i in range(6):
+        s = scenarios[i]
+        q = rng.uniform(a.joint_lower, a.joint_upper).astype(np.float32)
+        q[0] = float(np.arctan2(*np.asarray(s.truck_xy)[::-1])) + rng.normal(0, 0.3)  # facing it
+        spatial, temporal = map(np.asarray, fn(jnp.asarray(q), s))
+        for act in range(ex.NUM_ACTIONS):
+            path, _ = ex.hold_action(env, jnp.asarray(q), jnp.full(steps.shape, act), steps)
+            path = np.asarray(path)
+            clear = [brute_truck_clearance(env, p, s) for p in path]
+            assert spatial[act, truck] == pytest.approx(max(clear[-1], 0.0), abs=1e-4)
+            assert temporal[act, truck] == pytest.approx(
+                _first_crossing_loop(clear, cfg.cap), abs=1e-3
+            )
+            gap = [brute_dump_distance(env, p, s) for p in path]
+            want = _first_crossing_loop(gap, cfg.cap)
+            if want == cfg.cap:  # not within the lookahead: extrapolated at the last closing speed
+                closing = gap[-2] - gap[-1]
+                want = (
+                    min(cfg.horizon + gap[-1] / closing, cfg.arrival_cap)
+                    if closing > 0
+                    else cfg.arrival_cap
+                )
+            assert temporal[act, dump] == pytest.approx(want, rel=1e-3, abs=1e-3), (i, act)
+            arrivals.append(want)
+    assert any(cfg.cap < x < cfg.arrival_cap for x in arrivals)  # extrapolations were checked
