@@ -515,3 +515,24 @@ def test_load_draws_reads_fit_nc(fit, recovery_data, tmp_path):
     draws = load_draws(path, json.loads(open(path).read()), 2)
     np.testing.assert_allclose(draws["r"], fit.samples["r"])
     np.testing.assert_allclose(draws["eta"], fit.samples["eta"])
+
+
+@pytest.mark.parametrize("rho", [-0.3, 0.0, 0.5, 0.9, 0.99])
+@pytest.mark.parametrize("draws", [10, 100, 1000])
+def test_ess_bulk_and_rhat_are_arviz_on_autocorrelated_chains(rho, draws):
+    """The record's bulk ESS and R-hat are ArviZ's estimators (Stan's), negative and strong
+    autocorrelation and short chains included, where a truncation detail shows."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        import arviz as az
+
+    rng = np.random.default_rng(int(1000 * (rho + 1)) + draws)
+    noise = rng.normal(size=(4, draws))
+    x = np.zeros_like(noise)
+    x[:, 0] = noise[:, 0]
+    for i in range(1, draws):
+        x[:, i] = rho * x[:, i - 1] + noise[:, i]
+    np.testing.assert_allclose(ess_bulk(x), az.ess(x, method="bulk"), rtol=1e-9)
+    np.testing.assert_allclose(rhat(x), az.rhat(x, method="rank"), rtol=1e-9)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import excavator_jax as ex
-from excavator_jax import cli, demos, teleop, teleop_window, terrain
+from excavator_jax import cli, collision, demos, teleop, teleop_window, terrain
 from excavator_jax.env import ACTIONS, NOOP
 
 # Documented bindings (GLFW codes) -> action; the arrows are 262 right, 263 left, 264 down, 265 up.
@@ -326,7 +326,7 @@ def test_overlay_shows_action_decisions_time_clearance_and_outcome(env, scenario
         done=np.bool_(True),
         success=np.bool_(False),
         collided=np.bool_(True),
-        collided_with=np.array([False, True, False, False]),
+        collided_with=np.array([c == "rover" for c in collision.COLLIDERS]),
     )
     rec.state = hit
     assert teleop_window.outcome_text(rec) == "COLLISION with rover"

@@ -80,16 +80,27 @@ def _ess(x: np.ndarray) -> float:
         return float("nan")
     rho = 1.0 - (mean_var - acov.mean(axis=0)) / var_plus  # (n,)
     rho[0] = 1.0
-    # Initial positive sequence: sum pairs (rho_{2k} + rho_{2k+1}) while they are positive.
-    pairs = rho[: 2 * (n // 2)].reshape(-1, 2).sum(axis=1)
-    positive = pairs > 0
-    num_pairs = int(np.argmin(positive)) if not positive.all() else len(pairs)
-    pairs = pairs[:num_pairs]
-    # Initial monotone sequence: make the pair sums non-increasing.
-    pairs = np.minimum.accumulate(pairs)
-    tau = -1.0 + 2.0 * pairs.sum()
-    ess = chains * n / tau
-    return float(min(ess, chains * n * np.log10(chains * n)))
+    # Geyer's initial positive sequence, as Stan's reference manual states it: keep the pairs
+    # (rho_t, rho_t+1) from t = 0 while their sum is positive (and t < n - 3); a pair that turns
+    # negative is dropped, but its first (even) lag is kept when it is positive.
+    kept = np.zeros(n)
+    kept[:2] = rho[:2]
+    t, even, odd = 1, rho[0], rho[1]
+    while t < n - 3 and even + odd > 0:
+        even, odd = rho[t + 1], rho[t + 2]
+        if even + odd >= 0:
+            kept[t + 1], kept[t + 2] = even, odd
+        t += 2
+    last = t - 2
+    if even > 0:
+        kept[last + 1] = even
+    # Geyer's initial monotone sequence: no pair sum larger than the one before it.
+    for t in range(1, last - 1, 2):
+        if kept[t + 1] + kept[t + 2] > kept[t - 1] + kept[t]:
+            kept[t + 1] = kept[t + 2] = (kept[t - 1] + kept[t]) / 2.0
+    tau = -1.0 + 2.0 * kept[: last + 1].sum() + kept[last + 1]
+    total = chains * n
+    return float(total / max(tau, 1.0 / np.log10(total)))
 
 
 def ess_bulk(x: np.ndarray) -> float:
