@@ -26,7 +26,18 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from excavator_jax import bc, evaluation, expert, fileio, inference, irl, pipeline, plots, policies
+from excavator_jax import (
+    bc,
+    evaluation,
+    expert,
+    features,
+    fileio,
+    inference,
+    irl,
+    pipeline,
+    plots,
+    policies,
+)
 from excavator_jax import demos as demos_lib
 from excavator_jax.env import default_env
 from excavator_jax.modules import default_modules, modules_by_name
@@ -186,16 +197,22 @@ def reproduce(
             bc_grid = json.load(f)
 
     theta, modules = inference.params_from_json(fit)
-    target_only = irl.single_module_theta(theta, modules, "targeted_placement")
+    stored = fit.get("data", {}).get("lookahead")
+    lookahead = None if stored is None else features.lookahead_from_dict(stored)
+    # The target-only ablation exists when the reward has the targeted-placement module.
+    ablate = "targeted_placement" in [m.name for m in modules]
 
     def agents(decoding: str) -> dict:
         """The compared agents under one decoding (decoding is data: no new compilation)."""
-        return {
-            "irl": policies.policy_from_spec(f"irl:{fit_path}", env, decoding=decoding),
-            "irl_target_only": irl.irl_policy(env, target_only, modules, decoding=decoding),
-            "bc": policies.policy_from_spec(f"bc:{bc_dir}", env, decoding=decoding),
-            "expert": expert.styled_expert_policy(env, [expert.ExpertStyle()], decoding=decoding),
-        }
+        out = {"irl": policies.policy_from_spec(f"irl:{fit_path}", env, decoding=decoding)}
+        if ablate:
+            target_only = irl.single_module_theta(theta, modules, "targeted_placement")
+            out["irl_target_only"] = irl.irl_policy(
+                env, target_only, modules, decoding=decoding, lookahead_config=lookahead
+            )
+        out["bc"] = policies.policy_from_spec(f"bc:{bc_dir}", env, decoding=decoding)
+        out["expert"] = expert.styled_expert_policy(env, [expert.ExpertStyle()], decoding=decoding)
+        return out
 
     run = lambda name, policy, scenarios, trajectories=False: _eval_json(
         stages, name, policy, scenarios, seed, env, config, trajectories, mask
@@ -213,6 +230,7 @@ def reproduce(
                 by_decoding[d]["lhs"][name] = run(f"lhs_{name}_{d}", policy, episodes)
     # Each agent's own decoding, as the paper's table reports it.
     own = {"irl": "sample", "irl_target_only": "sample", "bc": "greedy", "expert": "sample"}
+    own = {name: d for name, d in own.items() if name in by_decoding[d]["paper"]}
     paper = {name: by_decoding[d]["paper"][name] for name, d in own.items()}
     lhs_eval = {name: by_decoding[d]["lhs"][name] for name, d in own.items()}
 
@@ -339,7 +357,7 @@ def report_markdown(results: dict) -> str:
         "| agent | episodes | success [95 % CI] | collisions | timeouts | path length m | median decisions |",
         "| --- | --- | --- | --- | --- | --- | --- |",
     ]
-    for name in ("irl", "irl_target_only", "bc", "expert"):
+    for name in lhs:
         s = lhs[name]
         lines.append(
             f"| {name} | {s['n_episodes']} | {_rate(s)} | {s['collision_rate']:.1%} | "
@@ -355,7 +373,7 @@ def report_markdown(results: dict) -> str:
         "| agent | decoding | 30 evaluation episodes | LHS episodes | collisions (LHS) | timeouts (LHS) |",
         "| --- | --- | --- | --- | --- | --- |",
     ]
-    for name in ("irl", "irl_target_only", "bc", "expert"):
+    for name in lhs:
         for d, parts in results["decoding"].items():
             s, t = parts["paper"][name], parts["lhs"][name]
             lines.append(
