@@ -45,6 +45,22 @@ def test_closed_form_and_mjx_lookahead_agree(env, scenarios):
         np.testing.assert_allclose(x, y, atol=2e-4, rtol=1e-4)
 
 
+@pytest.mark.parametrize(
+    "objects", [("rock", "dump"), ("joint_limits",), ("rover", "body", "truck")]
+)
+def test_a_lookahead_of_some_objects_is_the_full_one_on_those(env, scenarios, objects):
+    """The agent asks only for its modules' objects: those columns are the full lookahead's,
+    the others NaN (never silently zero)."""
+    s = scenarios[2]
+    q = jnp.asarray(s.start_qpos)
+    full = features.lookahead(env, q, s, 5)
+    some = features.lookahead(env, q, s, 5, objects=objects)
+    asked = np.array([o in objects for o in OBJECTS])
+    for x, y in zip(full, some):
+        np.testing.assert_array_equal(np.asarray(y)[:, asked], np.asarray(x)[:, asked])
+        assert np.all(np.isnan(np.asarray(y)[:, ~asked]))
+
+
 def test_spatial_distance_of_noop_is_the_current_distance(env, scenarios):
     s = scenarios[2]
     q = jnp.asarray(s.start_qpos)
