@@ -5,8 +5,8 @@ contact-free and this module decides what touches what. The arm is a chain of sp
 the boom and the stick plus the bucket sphere; the rock is a sphere, the rover and the truck's bed
 and cab are yawed boxes, the dump area is a box above the truck's bed, the terrain is the
 heightfield under each arm sphere, and the machine's own body (self-collision) is two boxes: the
-tracks (fixed) and the cab's upper structure (it swings with the arm). Every function is pure, batched by broadcasting over leading
-axes, and differentiable almost everywhere. Positive clearance means apart, negative penetration.
+tracks (fixed) and the cab's upper structure (it swings with the arm). Every function is pure,
+batched by broadcasting over leading axes, and differentiable almost everywhere. Positive clearance means apart, negative penetration.
 """
 
 from __future__ import annotations

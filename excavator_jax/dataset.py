@@ -29,8 +29,8 @@ class FeatureDataset(NamedTuple):
         action ``a`` through the lookahead (``features.LookaheadConfig.spatial_step``): the
         Euclidean distance from the bucket's reference point to object ``k``'s surface (0 inside)
         for the rock, the rover and the dump area; the whole arm's clearance from the machine's
-        cab and tracks for ``body``, from the truck for ``truck``; the smallest margin of any joint to either end of its range
-        for ``joint_limits``. Never negative.
+        cab and tracks for ``body``, from the truck for ``truck``; the smallest margin of any
+        joint to either end of its range for ``joint_limits``. Never negative.
       temporal: ``(E, T, A, K)`` float32, decisions. Time until first contact with object ``k``
         (for ``joint_limits``: a joint reaching a range end) while holding action ``a``, linearly
         interpolated between lookahead steps; ``horizon + 1`` when it does not happen within the

@@ -2,10 +2,11 @@
 
 One decision holds one of seven discrete actions (``ACTIONS``) for ``decision_dt`` seconds,
 integrated by MJX in ``substeps`` contact-free physics steps (velocity servos, lunar gravity).
-After every substep the arm's signed clearances to the rock, the rover, the truck, the terrain and
-the machine's own body (tracks and cab) are evaluated (``collision``): an episode ends on a collision (failure), when the bucket's centre
-enters the dump area without a collision (success), or after ``max_decisions`` decisions
-(timeout). A finished episode stays frozen, so batches of different lengths step together.
+After every substep the arm's signed clearances to the rock, the rover, the truck, the terrain
+and the machine's own body (tracks and cab) are evaluated (``collision``): an episode ends on a
+collision (failure), when the bucket's centre enters the dump area without a collision
+(success), or after ``max_decisions`` decisions (timeout). A finished episode stays frozen, so
+batches of different lengths step together.
 
 Positions are computed in closed form from ``qpos`` (``scene.arm_points``); ``data``'s own
 kinematic fields (``xpos``, ``site_xpos``) are those MJX computed at the start of the last
@@ -240,7 +241,7 @@ class Env:
         return terrain.generate_heightfield(scenario.terrain_seed, self.config.terrain)
 
     def clearances(self, qpos, scenario, heights, time_s) -> jax.Array:
-        """``(..., len(COLLIDERS))`` arm clearances over ``collision.COLLIDERS`` at angles ``qpos``."""
+        """``(..., len(COLLIDERS))`` arm clearances over ``collision.COLLIDERS`` at ``qpos``."""
         points = arm_points(qpos, self.arm)
         poses = self.poses(scenario, time_s)
         return collision.arm_clearances(

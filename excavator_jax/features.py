@@ -10,8 +10,8 @@ truck):
   area, inside it). One decision moves the bucket only a few decimetres, too little for the
   distances of different actions to differ much; the end of the lookahead is where the action
   is heading. For ``body`` it is the whole arm's clearance from the cab and the tracks
-  (``collision.body_clearance``), for ``truck`` from the truck's bed and cab, for ``joint_limits`` the smallest margin of any joint to either
-  end of its range, in **radians**;
+  (``collision.body_clearance``), for ``truck`` from the truck's bed and cab, for
+  ``joint_limits`` the smallest margin of any joint to either end of its range, in **radians**;
 * **temporal** (decisions): time until the first contact of the arm with the object (for
   ``joint_limits``: a joint reaching a range end, from the commanded angles ``env.hold_target``
   before the stops clip them) along the lookahead, linearly interpolated between lookahead
