@@ -1,0 +1,79 @@
+"""The IRL agent on 10,000 LHS episodes: the figure behind the pipeline's speed target (≤ 40 s).
+
+Times ``evaluation.evaluate`` of the reproduce protocol's fitted agent (θ = the fit's point
+estimate, the reproduce protocol's 40 expert demonstrations, η sampled) on ``--episodes`` LHS
+scenarios of seed 1 (the reproduce run's further LHS set), with one JAX CPU device per core as
+the command line sets up, under both decodings (sampling is the agent's own). One untimed call
+compiles the rollout first; each decoding is then timed ``--repeats`` times and the median
+reported, with the load average, since shared machines are noisy.
+
+    python -m experiments.bench_irl_lhs [--episodes 10000] [--repeats 3] [--work DIR] [--out J.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import time
+
+from excavator_jax.cli import _use_host_cores
+from experiments.bench_draws import _fit
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=10_000)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--work", default="bench_draws_work", help="where the fit is kept")
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args()
+    _use_host_cores()
+    import jax
+
+    from excavator_jax import evaluation, fileio, inference, irl
+    from excavator_jax.env import default_env
+    from excavator_jax.scenarios import sample_scenarios
+
+    os.makedirs(args.work, exist_ok=True)
+    fit_path = _fit(args.work, args.seed)
+    theta, modules = inference.params_from_json(fileio.read_json(fit_path, "fit"))
+    env = default_env()
+    scenarios = sample_scenarios(args.episodes, args.seed + 1)
+
+    def run(decoding: str):
+        policy = irl.irl_policy(env, theta, modules, decoding=decoding)
+        return evaluation.evaluate(policy, scenarios, args.seed, env=env, progress=False)[0]
+
+    t0 = time.perf_counter()
+    evaluation.evaluate(
+        irl.irl_policy(env, theta, modules), scenarios[:1024], 0, env=env, progress=False
+    )
+    out = {
+        "episodes": args.episodes,
+        "devices": len(jax.devices()),
+        "compile_and_first_s": round(time.perf_counter() - t0, 2),
+        "load_average_start": os.getloadavg(),
+    }
+    for decoding in ("sample", "greedy"):
+        times, summary = [], None
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            summary = run(decoding)
+            times.append(time.perf_counter() - t0)
+        out[decoding] = {
+            "median_s": round(statistics.median(times), 2),
+            "runs_s": [round(t, 2) for t in times],
+            "success_rate": summary["success_rate"],
+            "timeout_rate": summary["timeout_rate"],
+        }
+    out["load_average_end"] = os.getloadavg()
+    print(json.dumps(out, indent=2))
+    if args.out:
+        fileio.write_json(args.out, out)
+
+
+if __name__ == "__main__":
+    main()
