@@ -150,6 +150,15 @@ _ARRAYS = (
 )
 
 
+def styles_meta(name: str, styles) -> dict:
+    """``meta`` of a demonstration set from a styled demonstrator: how to record it again
+    (``"policy": "NAME --styles K"``) and each style's parameters (dataclasses of floats)."""
+    return {
+        "policy": f"{name} --styles {len(styles)}",
+        "styles": [{k: float(v) for k, v in dataclasses.asdict(s).items()} for s in styles],
+    }
+
+
 def save_demos(path: str, demos: Demos) -> None:
     """Write ``demos`` to ``path`` (``.npz``) atomically."""
     validate_demos(demos)
@@ -293,5 +302,6 @@ __all__ = [
     "run_chunks",
     "save_demos",
     "select_demos",
+    "styles_meta",
     "validate_demos",
 ]

@@ -39,7 +39,7 @@ import numpy as np
 from flax import struct
 
 from excavator_jax import collision
-from excavator_jax.demos import Demos, collect_demos
+from excavator_jax.demos import Demos, collect_demos, styles_meta
 from excavator_jax.env import NOOP, NUM_ACTIONS, Env, State, hold_action
 from excavator_jax.errors import InputError
 from excavator_jax.policy import Policy, greedy_flags
@@ -424,10 +424,7 @@ def collect_expert_demos(
     policy = styled_expert_policy(
         env, chosen, config, decoding=decoding, episode_greedy=episode_greedy
     )
-    meta = {
-        "policy": f"expert --styles {styles}",
-        "styles": [{k: float(v) for k, v in dataclasses.asdict(s).items()} for s in chosen],
-    }
+    meta = styles_meta("expert", chosen)
     return collect_demos(
         policy,
         scenarios,

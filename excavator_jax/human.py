@@ -42,7 +42,7 @@ import numpy as np
 from flax import struct
 
 from excavator_jax import collision
-from excavator_jax.demos import Demos, collect_demos
+from excavator_jax.demos import Demos, collect_demos, styles_meta
 from excavator_jax.env import NOOP, NUM_ACTIONS, Env, State, hold_action
 from excavator_jax.errors import InputError
 from excavator_jax.policy import Policy, check_decoding
@@ -446,10 +446,7 @@ def collect_human_demos(
     """
     chosen = human_styles(styles, seed)
     policy = styled_human_policy(env, chosen, config, decoding=decoding)
-    meta = {
-        "policy": f"human --styles {styles}",
-        "styles": [{k: float(v) for k, v in dataclasses.asdict(s).items()} for s in chosen],
-    }
+    meta = styles_meta("human", chosen)
     return collect_demos(
         policy,
         scenarios,
