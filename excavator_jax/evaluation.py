@@ -174,7 +174,7 @@ def rollout_episodes(
     chunk_size: int = CHUNK_SIZE,
     slots: int = SLOTS,
     progress: bool = True,
-    trajectories: bool = False,
+    trajectories: bool | int = False,
     checkpoint: str | None = None,
     stamp: dict | None = None,
     keys=None,
@@ -189,7 +189,8 @@ def rollout_episodes(
       chunk_size: episodes per jitted call; ``slots``: parallel episodes within it (see
         ``rollout.ChunkRunner``).
       progress: a progress bar over chunks.
-      trajectories: also return the recorded ``Trajectory`` of every episode.
+      trajectories: also return the recorded ``Trajectory`` of every episode (``True``), or of
+        the first ``K`` episodes only (an int ``K``: the chunks after them keep none).
       checkpoint: a folder for finished chunks: a rerun with the same arguments (and ``stamp``)
         skips them, so a killed evaluation resumes. The caller removes it when done.
       stamp: JSON-able facts that identify the run beyond what this function sees (e.g. the
@@ -217,10 +218,11 @@ def rollout_episodes(
             "episodes": runner.n,
             "chunk_size": runner.size,
             "scenarios": _scenario_digest(scenarios),
-            "trajectories": bool(trajectories),
+            "trajectories": int(trajectories) if type(trajectories) is int else bool(trajectories),
             **(stamp or {}),
         }
         store = _Checkpoint(checkpoint, run)
+    kept = runner.n if trajectories is True else int(trajectories)
     parts, trajs = [], []
     for start in tqdm(
         runner.starts, desc="evaluate", disable=not progress, unit="chunk", leave=False
@@ -228,15 +230,19 @@ def rollout_episodes(
         done = store.load(start) if store is not None else None
         if done is None:
             out, traj = runner(start)
-            done = (_results(out), traj if trajectories else None)
+            done = (_results(out), traj if start < kept else None)
             if store is not None:
                 store.save(start, *done)
         parts.append(done[0])
-        trajs.append(done[1])
+        if done[1] is not None:
+            trajs.append(done[1])
     results = EpisodeResults(*(np.concatenate(xs) for xs in zip(*parts)))
-    if not trajectories:
+    if trajectories is False:
         return results
-    return results, Trajectory(*(np.concatenate(xs) for xs in zip(*trajs)))
+    if not trajs:
+        return results, None
+    traj = Trajectory(*(np.concatenate(xs)[:kept] for xs in zip(*trajs)))
+    return results, traj
 
 
 def summarize(

@@ -32,6 +32,7 @@ __all__ = [
     "IRLAct",
     "action_values",
     "carry_context",
+    "embed_theta",
     "irl_policy",
     "single_module_theta",
     "stack_thetas",
@@ -93,6 +94,31 @@ def single_module_theta(theta: Theta, modules: Sequence[Module], name: str) -> T
     r = np.zeros(len(names))
     r[names.index(name)] = 1.0
     return dict(theta, r=r)
+
+
+def embed_theta(theta: Theta, modules: Sequence[Module], into: Sequence[Module]) -> Theta:
+    """θ of ``modules`` as a θ of the larger set ``into``: weight 0 on the modules it lacks.
+
+    ``Q`` is a sum over modules of ``r_n u_n γ_n ** d``, so a module of weight 0 adds exactly 0
+    (its γ, here 0.5, never matters) and the embedded agent acts as the smaller one does. Agents
+    of several module sets (ablations) then run as one compiled program of ``into``. Leading
+    batch axes of θ are kept.
+
+    Raises:
+      InputError: a module of ``modules`` is not in ``into``.
+    """
+    names, into_names = [m.name for m in modules], [m.name for m in into]
+    missing = [n for n in names if n not in into_names]
+    if missing:
+        raise InputError(f"theta: modules {missing} are not among {into_names}")
+    r, gamma = np.asarray(theta["r"], np.float64), np.asarray(theta["gamma"], np.float64)
+    batch = r.shape[:-1]
+    out_r = np.zeros((*batch, len(into_names)))
+    out_gamma = np.full((*batch, len(into_names)), 0.5)
+    for i, name in enumerate(names):
+        out_r[..., into_names.index(name)] = r[..., i]
+        out_gamma[..., into_names.index(name)] = gamma[..., i]
+    return dict(theta, r=out_r, gamma=out_gamma)
 
 
 def stack_thetas(thetas, num_modules: int) -> Theta:

@@ -27,6 +27,7 @@ def fit_demos(
     *,
     env: Env | None = None,
     lookahead: LookaheadConfig | None = None,
+    dataset=None,
     **nuts_kwargs: Any,
 ) -> tuple[inference.FitResult, dict[str, Any]]:
     """Features of a demonstration set, then the NUTS fit.
@@ -39,6 +40,8 @@ def fit_demos(
         own, closed-form kinematics, the same distances as ``mjx.kinematics`` to about 1e-5 and
         half its compilation). The fit JSON records them in ``data.lookahead``, and an agent
         built from the file (``irl:FIT.json``) acts with them.
+      dataset: the demonstrations' features under ``lookahead``, when already computed
+        (several module sets fitted to one demonstration set share one feature pass).
       **nuts_kwargs: passed to ``inference.fit_nuts`` (chains, warmup, samples, seed, ...).
 
     Returns:
@@ -48,7 +51,8 @@ def fit_demos(
     modules = tuple(default_modules() if modules is None else modules)
     lookahead = LookaheadConfig() if lookahead is None else lookahead
     start = time.perf_counter()
-    dataset = features_of_demos(demos, env, lookahead)
+    if dataset is None:
+        dataset = features_of_demos(demos, env, lookahead)
     t_features = time.perf_counter() - start
     result = inference.fit_nuts(dataset, modules, **nuts_kwargs)
     timing = dict(result.timing, features=t_features, total=time.perf_counter() - start)

@@ -21,8 +21,10 @@ import dataclasses
 import json
 import os
 import time
-from typing import Any
+from typing import Any, NamedTuple
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
@@ -35,13 +37,13 @@ from excavator_jax import (
     inference,
     irl,
     pipeline,
-    plots,
-    policies,
 )
 from excavator_jax import demos as demos_lib
 from excavator_jax.env import default_env
 from excavator_jax.modules import default_modules, modules_by_name
 from excavator_jax.policy import DECODINGS
+from excavator_jax.reproduce_report import report_markdown, write_figures
+from excavator_jax.rollout import episode_keys
 from excavator_jax.scenarios import load_scenarios, paper_split, sample_scenarios, save_scenarios
 from excavator_jax.stages import Stages, remove, timed, versions
 
@@ -80,38 +82,76 @@ class ReproduceConfig:
         )
 
 
-def _eval_json(stages, name, policy, scenarios, seed, env, config, trajectories=False, mask=None):
-    """Evaluate (resuming from finished chunks) into ``DIR/stages/eval_NAME.json`` and its CSV;
-    with ``trajectories`` the joint paths go to ``traj_NAME.npz`` for the figures."""
-    path = stages.path(f"eval_{name}.json")
-    if not os.path.exists(path):
-        partial = stages.path(f"eval_{name}.partial")
+class _Block(NamedTuple):
+    """The runs of one agent under one decoding on one episode set (``paper`` or ``lhs``)."""
+
+    agent: str
+    decoding: str
+    part: str
+    scenarios: Any
+
+    @property
+    def n(self) -> int:
+        return len(self.scenarios)
+
+    @property
+    def stage(self) -> str:
+        return f"{self.part}_{self.agent}_{self.decoding}"
+
+
+def _evaluate_family(stages, family, blocks, make_policy, seed, env, config, mask) -> dict:
+    """Every block of one agent family in one call (one compiled program), resuming.
+
+    Each block's outcomes go to ``DIR/stages/eval_<part>_<agent>_<decoding>.json`` (and its CSV),
+    the ``paper`` blocks' joint paths to ``traj_...npz`` for the figures. Episode ``i`` of a
+    block uses ``episode_keys(seed, n)[i]``, as ``excavator-jax evaluate --seed`` on that set
+    alone would. ``make_policy(todo, greedy)`` builds the family's agent for the runs of the
+    blocks ``todo`` (``greedy``: a flag per run). Returns ``{block.stage: summary}``.
+    """
+    path = lambda b: stages.path(f"eval_{b.stage}.json")
+    todo = [b for b in blocks if not os.path.exists(path(b))]
+    todo.sort(key=lambda b: b.part != "paper")  # the paper blocks first: their paths are kept
+    if todo:
+        scenarios = jax.tree.map(lambda *xs: np.concatenate(xs), *[b.scenarios for b in todo])
+        keys = jnp.concatenate([episode_keys(seed, b.n) for b in todo])
+        greedy = np.concatenate([np.full(b.n, b.decoding == "greedy") for b in todo])
+        policy = make_policy(todo, greedy)
+        kept = sum(b.n for b in todo if b.part == "paper")
+        partial = stages.path(f"eval_{family}.partial")
         start = time.perf_counter()
-        out = evaluation.rollout_episodes(
+        results, traj = evaluation.rollout_episodes(
             policy,
             scenarios,
             seed,
             env=env,
             chunk_size=config.chunk_size,
             slots=config.slots,
-            trajectories=trajectories,
+            trajectories=kept,
             checkpoint=partial,
+            keys=keys,
             mask=mask,
         )
-        results, traj = out if trajectories else (out, None)
-        if traj is not None:
-            with fileio.atomic_open(stages.path(f"traj_{name}.npz")) as f:
-                np.savez(f, qpos=traj.qpos, lengths=results.decisions)
-        timing = {"total": round(time.perf_counter() - start, 3)}
-        summary = evaluation.summarize(
-            results, policy.name, timing, policy.decoding, mask or env.config.mask
-        )
-        summary["success"] = results.success.astype(int).tolist()
-        summary["collided"] = results.collided.astype(int).tolist()
-        evaluation.write_evaluation(path, summary, results)
+        timing = {"call_total": round(time.perf_counter() - start, 3), "call_runs": len(greedy)}
+        offset = 0
+        for b in todo:
+            cut = slice(offset, offset + b.n)
+            offset += b.n
+            part = evaluation.EpisodeResults(*(np.asarray(x)[cut] for x in results))
+            if b.part == "paper":
+                with fileio.atomic_open(stages.path(f"traj_{b.stage}.npz")) as f:
+                    np.savez(f, qpos=traj.qpos[cut], lengths=part.decisions)
+            summary = evaluation.summarize(
+                part, policy.name, timing, b.decoding, mask or env.config.mask
+            )
+            summary["success"] = part.success.astype(int).tolist()
+            summary["collided"] = part.collided.astype(int).tolist()
+            evaluation.write_evaluation(path(b), summary, part)
         remove(partial)
-    with open(path) as f:
-        return json.load(f)
+    out = {}
+    for b in blocks:
+        with open(path(b)) as f:
+            out[b.stage] = json.load(f)
+    return out
 
 
 def reproduce(
@@ -148,7 +188,7 @@ def reproduce(
     stages = Stages(out_dir, args)
     env = default_env()
     start = time.perf_counter()
-    bar = tqdm(total=8, desc="reproduce", disable=not progress, unit="stage")
+    bar = tqdm(total=7, desc="reproduce", disable=not progress, unit="stage")
 
     with timed(stages, "scenarios", bar):
         if not stages.done("lhs.npz"):
@@ -202,32 +242,48 @@ def reproduce(
     # The target-only ablation exists when the reward has the targeted-placement module.
     ablate = "targeted_placement" in [m.name for m in modules]
 
-    def agents(decoding: str) -> dict:
-        """The compared agents under one decoding (decoding is data: no new compilation)."""
-        out = {"irl": policies.policy_from_spec(f"irl:{fit_path}", env, decoding=decoding)}
-        if ablate:
-            target_only = irl.single_module_theta(theta, modules, "targeted_placement")
-            out["irl_target_only"] = irl.irl_policy(
-                env, target_only, modules, decoding=decoding, lookahead_config=lookahead
+    # Every run of one agent family (the IRL agent and its ablation are one program: θ and the
+    # decoding are data; BC; the expert) in one call over both episode sets and decodings.
+    thetas = {"irl": theta}
+    if ablate:
+        thetas["irl_target_only"] = irl.single_module_theta(theta, modules, "targeted_placement")
+    sets = {"paper": test, "lhs": lhs}
+    blocks = lambda names, limit=None: [
+        _Block(name, d, part, sets[part] if part == "paper" else sets[part][:limit])
+        for part in sets
+        for name in names
+        for d in DECODINGS
+    ]
+
+    def irl_family(todo, greedy):
+        per_run = {
+            k: np.concatenate(
+                [np.repeat(np.asarray(thetas[b.agent][k], np.float64)[None], b.n, 0) for b in todo]
             )
-        out["bc"] = policies.policy_from_spec(f"bc:{bc_dir}", env, decoding=decoding)
-        out["expert"] = expert.styled_expert_policy(env, [expert.ExpertStyle()], decoding=decoding)
-        return out
+            for k in ("r", "gamma", "eta")
+        }
+        return irl.irl_policy(
+            env, per_run, modules, episode_greedy=greedy, lookahead_config=lookahead
+        )
 
-    run = lambda name, policy, scenarios, trajectories=False: _eval_json(
-        stages, name, policy, scenarios, seed, env, config, trajectories, mask
-    )
+    families = {
+        "irl": (blocks(list(thetas)), irl_family),
+        "bc": (blocks(["bc"]), lambda todo, g: bc.bc_policy(bc_dir, episode_greedy=g, env=env)),
+        "expert": (
+            blocks(["expert"], config.expert_lhs_episodes),
+            lambda todo, g: expert.styled_expert_policy(
+                env, [expert.ExpertStyle()] * g.size, episode_greedy=g
+            ),
+        ),
+    }
     by_decoding = {d: {"paper": {}, "lhs": {}} for d in DECODINGS}
-    with timed(stages, "evaluate_paper", bar):
-        for d in DECODINGS:
-            for name, policy in agents(d).items():
-                by_decoding[d]["paper"][name] = run(f"paper_{name}_{d}", policy, test, True)
-
-    with timed(stages, "evaluate_lhs", bar):
-        for d in DECODINGS:
-            for name, policy in agents(d).items():
-                episodes = lhs[: config.expert_lhs_episodes] if name == "expert" else lhs
-                by_decoding[d]["lhs"][name] = run(f"lhs_{name}_{d}", policy, episodes)
+    with timed(stages, "evaluate", bar):
+        for family, (family_blocks, make_policy) in families.items():
+            done = _evaluate_family(
+                stages, family, family_blocks, make_policy, seed, env, config, mask
+            )
+            for blk in family_blocks:
+                by_decoding[blk.decoding][blk.part][blk.agent] = done[blk.stage]
     # Each agent's own decoding, as the paper's table reports it.
     own = {"irl": "sample", "irl_target_only": "sample", "bc": "greedy", "expert": "sample"}
     own = {name: d for name, d in own.items() if name in by_decoding[d]["paper"]}
@@ -235,7 +291,7 @@ def reproduce(
     lhs_eval = {name: by_decoding[d]["lhs"][name] for name, d in own.items()}
 
     with timed(stages, "figures", bar):
-        _figures(out_dir, stages, env, test, lhs, paper, lhs_eval)
+        write_figures(out_dir, stages, env, test, lhs, paper, lhs_eval)
 
     bar.close()
     this_run = time.perf_counter() - start
@@ -268,191 +324,3 @@ def reproduce(
     with fileio.atomic_open(os.path.join(out_dir, "report.md"), "w") as f:
         f.write(report_markdown(results))
     return results
-
-
-def _figures(out_dir, stages, env, test, lhs, paper, lhs_eval):
-    # The evaluation episodes' own joint paths, as the evaluation recorded them.
-    qpos = {}
-    for name in ("expert", "irl"):
-        with np.load(stages.path(f"traj_paper_{name}_sample.npz")) as f:  # their own decoding
-            qpos[name] = (f["qpos"], f["lengths"])
-    ok = {name: np.asarray(paper[name]["success"], bool) for name in ("expert", "irl")}
-    # Figure 3: expert vs IRL in one evaluation episode both agents finish.
-    both = np.flatnonzero(ok["expert"] & ok["irl"])
-    index = int(both[0]) if both.size else 0
-    paths = {name: plots.bucket_path(env, q[index], int(n[index])) for name, (q, n) in qpos.items()}
-    plots.plot_trajectories(
-        env,
-        test[index],
-        paths,
-        os.path.join(out_dir, "fig_trajectories.png"),
-        f"evaluation episode {index}",
-    )
-    # Figure 4: IRL failures.
-    q, lengths = qpos["irl"]
-    collided = np.asarray(paper["irl"]["collided"], bool)
-    cases = []
-    for i in np.flatnonzero(~ok["irl"])[:4]:
-        outcome = "collision" if collided[i] else "timeout"
-        cases.append((test[int(i)], q[i, : int(lengths[i])], f"episode {i}: {outcome}"))
-    plots.plot_failures(env, cases, os.path.join(out_dir, "fig_failures.png"))
-    # Success against scene difficulty on the LHS episodes.
-    rock_r = np.hypot(lhs.rock_xy[:, 0], lhs.rock_xy[:, 1])
-    from excavator_jax.scene import arm_points
-
-    bucket_r = np.hypot(*np.asarray(arm_points(np.asarray(lhs.start_qpos), env.arm)[:, 3, :2]).T)
-    measures = {
-        "rock's radial offset from the bucket's start radius (m)": np.abs(rock_r - bucket_r),
-        "rover speed (m/s)": np.asarray(lhs.rover_speed),
-    }
-    bins = {}
-    for label, x in measures.items():
-        edges = np.quantile(x, np.linspace(0, 1, 6))
-        centres = 0.5 * (edges[1:] + edges[:-1])
-        rates = {}
-        for agent in ("irl", "bc"):
-            ok = np.asarray(lhs_eval[agent]["success"], float)
-            which = np.clip(np.digitize(x, edges[1:-1]), 0, 4)
-            rates[agent] = np.array(
-                [ok[which == b].mean() if np.any(which == b) else np.nan for b in range(5)]
-            )
-        bins[label] = (centres, rates)
-    plots.plot_difficulty(bins, os.path.join(out_dir, "fig_difficulty.png"))
-
-
-def _rate(s: dict) -> str:
-    lo, hi = s["success_ci95"]
-    return f"{s['success_rate']:.0%} [{lo:.0%}, {hi:.0%}]"
-
-
-def _path(s: dict) -> str:
-    p = s["path_length_m"]
-    return "–" if p["mean"] is None else f"{p['mean']:.2f} ({p['sd']:.2f})"
-
-
-def report_markdown(results: dict) -> str:
-    """The report: every number in it comes from ``results``."""
-    paper, lhs, fit, grid = results["paper"], results["lhs"], results["fit"], results["bc_grid"]
-    proto = results["protocol"]
-    lines = [
-        "# excavator_jax reproduction report",
-        "",
-        f"Protocol: {proto['train_episodes']} training and {proto['eval_episodes']} evaluation LHS "
-        f"episodes (seed {proto['seed']}), expert demonstrations from {proto['styles']} styles, "
-        f"plus {proto['lhs_episodes']} further LHS episodes"
-        + (" (quick run: reduced counts)." if proto["quick"] else "."),
-        "",
-        "## The paper's table, side by side (30 evaluation episodes)",
-        "",
-        "| agent | success, paper | success, ours [95 % CI] | path length m, paper | path length m, ours |",
-        "| --- | --- | --- | --- | --- |",
-        f"| IRL | 73 % | {_rate(paper['irl'])} | 15.71 (3.91) | {_path(paper['irl'])} |",
-        f"| BC | 30 % | {_rate(paper['bc'])} | 17.98 (4.61) | {_path(paper['bc'])} |",
-        f"| expert | – | {_rate(paper['expert'])} | – | {_path(paper['expert'])} |",
-        "",
-        "Path length: mean (SD) over successful episodes.",
-        "",
-        f"## {proto['lhs_episodes']} further LHS episodes",
-        "",
-        "| agent | episodes | success [95 % CI] | collisions | timeouts | path length m | median decisions |",
-        "| --- | --- | --- | --- | --- | --- | --- |",
-    ]
-    for name in lhs:
-        s = lhs[name]
-        lines.append(
-            f"| {name} | {s['n_episodes']} | {_rate(s)} | {s['collision_rate']:.1%} | "
-            f"{s['timeout_rate']:.1%} | {_path(s)} | {s['decisions']['median']:.0f} |"
-        )
-    lines += [
-        "",
-        "Each agent above decodes as it is usually deployed (IRL and the expert sample, BC takes",
-        "its argmax), as the paper compared them. The same agents under one decoding each:",
-        "",
-        "## Both decodings, same episodes",
-        "",
-        "| agent | decoding | 30 evaluation episodes | LHS episodes | collisions (LHS) | timeouts (LHS) |",
-        "| --- | --- | --- | --- | --- | --- |",
-    ]
-    for name in lhs:
-        for d, parts in results["decoding"].items():
-            s, t = parts["paper"][name], parts["lhs"][name]
-            lines.append(
-                f"| {name} | {d} | {_rate(s)} | {_rate(t)} | {t['collision_rate']:.1%} | "
-                f"{t['timeout_rate']:.1%} |"
-            )
-    lines += [
-        "",
-        f"Action mask of the evaluations: `{lhs['irl']['mask']}` (the demonstrations: `oracle`).",
-        "`excavator-jax study` tests the paper's claims over seeds, masks and ablations, with",
-        "paired tests on shared episodes.",
-    ]
-    post = fit["posterior"]
-    diag = fit["diagnostics"]
-    lines += [
-        "",
-        "## Posterior (NUTS)",
-        "",
-        "| module | r mean [q05, q95] | γ mean [q05, q95] |",
-        "| --- | --- | --- |",
-    ]
-    for i, m in enumerate(fit["modules"]):
-        r, g = post["r"], post["gamma"]
-        lines.append(
-            f"| {m['name']} ({m['distance']}: {', '.join(m['objects'])}) | "
-            f"{r['mean'][i]:.3f} [{r['q05'][i]:.3f}, {r['q95'][i]:.3f}] | "
-            f"{g['mean'][i]:.3f} [{g['q05'][i]:.3f}, {g['q95'][i]:.3f}] |"
-        )
-    lines += [
-        "",
-        f"η = {fit['params']['eta']:.4g}; R̂ max {diag['rhat_max']:.4f}, bulk ESS min "
-        f"{diag['ess_bulk_min']:.0f}, {diag['divergences']} divergences, {diag['chains']} chains × "
-        f"({diag['warmup']} warm-up + {diag['samples']} draws), on {fit['data']['timesteps']} "
-        f"timesteps of {fit['data']['episodes']} episodes.",
-        "",
-        "![chains](fig_traces.png)",
-        "",
-        "## BC grid search",
-        "",
-        f"Selected: {json.dumps(grid['best'])}",
-        "",
-        "| dropout | learning rate | width | depth | val. loss | val. accuracy |",
-        "| --- | --- | --- | --- | --- | --- |",
-    ]
-    for row in grid["table"]:
-        lines.append(
-            f"| {row['dropout']} | {row['learning_rate']:g} | {row['width']} | {row['depth']} | "
-            f"{row['val_loss']:.4f} | {row['val_accuracy']:.3f} |"
-        )
-    lines += [
-        "",
-        "## Figures",
-        "",
-        "Expert and IRL agent in one evaluation episode (the paper's Figure 3):",
-        "",
-        "![trajectories](fig_trajectories.png)",
-        "",
-        "IRL failures (the paper's Figure 4):",
-        "",
-        "![failures](fig_failures.png)",
-        "",
-        "Success rate against scene difficulty on the further LHS episodes:",
-        "",
-        "![difficulty](fig_difficulty.png)",
-        "",
-        "## Timing (s)",
-        "",
-        "Seconds spent on each stage over every run that worked on it (a resumed run adds its",
-        "part); `total` is their run time, `this_run` the last invocation's.",
-        "",
-        "| stage | seconds |",
-        "| --- | --- |",
-    ]
-    lines += [f"| {k} | {v} |" for k, v in results["timing_s"].items()]
-    v = results["versions"]
-    lines += [
-        "",
-        f"Machine: {v['machine']}; "
-        + ", ".join(f"{k} {val}" for k, val in v.items() if k != "machine"),
-        "",
-    ]
-    return "\n".join(lines)

@@ -56,6 +56,7 @@ class Stages:
         self.dir = os.path.join(out_dir, "stages")
         os.makedirs(self.dir, exist_ok=True)
         stamp = os.path.join(self.dir, "args.json")
+        args = json.loads(json.dumps(args))  # as the stamp reads back: tuples are lists there
         if os.path.exists(stamp):
             with open(stamp) as f:
                 if json.load(f) != args:

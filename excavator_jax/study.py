@@ -17,6 +17,19 @@ decoding and every mask variant, with the same random key for episode ``i`` whoe
 * ``expert``: the demonstrator; it does not learn, so it runs once (on the first
   ``expert_episodes`` held-out episodes), not per seed.
 
+With ``human`` (the default) each seed also records the **human-like operator**
+(``human.collect_human_demos``: reaction delay, held joystick, a noisy rover estimate, the
+safest-and-farthest detour; behaviour the IRL model does not encode) on the same 40 scenarios,
+a second data source, and fits to it the paper's two modules and the added ones
+(``study_record.HUMAN_MODULE_SETS``): ``human_irl`` (the paper's two), ``human_irl_added``
+(with ``joint_limits``, ``body`` and ``progress``) and ``human_irl_added-<module>`` (the added
+set without one module: its ablation), beside ``human_bc`` (BC, the configuration BC's grid
+chose on the expert's demonstrations, trained on the operator's) and ``human`` (the operator
+itself, its own sampled decoding, on the first ``expert_episodes``). These play the held-out
+set under ``human_masks`` (``no_obstacles``: the rock and the rover are the agent's to avoid).
+The agents of every module set are one compiled program too: each is the full module set with
+weight 0 on the modules it lacks (``irl.embed_theta``), which is the same ``Q``.
+
 All IRL agents of all seeds are one compiled program (θ is data, each run its own θ), and so
 are the mask variants (each run its own mask); BC and ``bc_features`` are one program each,
 their weights data. The data-efficiency sweep refits IRL and retrains BC (with the
@@ -42,7 +55,6 @@ from tqdm.auto import tqdm
 from excavator_jax import (
     bc,
     demos,
-    evaluation,
     expert,
     fileio,
     inference,
@@ -58,16 +70,15 @@ from excavator_jax.features import features_of_demos
 from excavator_jax.policy import DECODINGS
 from excavator_jax.rollout import episode_keys
 from excavator_jax.scenarios import load_scenarios, paper_split, sample_scenarios, save_scenarios
-from excavator_jax.stages import Stages, remove, timed, versions
+from excavator_jax.stages import Stages, timed, versions
+from excavator_jax.study_human import evaluate_human, human_pipeline, recorded_demos
 from excavator_jax.study_record import AGENTS
+from excavator_jax.study_runs import FIELDS, Runs, evaluate_runs
 
 __all__ = ["AGENTS", "IRL_AGENTS", "StudyConfig", "run_study", "study_thetas"]
 
 #: The agents that are the IRL agent with some θ: one compiled program for all of them.
 IRL_AGENTS = AGENTS[:5]
-
-#: The episode outcomes kept per (agent, decoding, mask, seed).
-_FIELDS = ("success", "collided", "timed_out", "path_length")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,6 +100,8 @@ class StudyConfig:
       efficiency_demos: demonstration counts of the data-efficiency sweep.
       efficiency_seeds: how many seeds (the first ones) run the sweep.
       efficiency_mask: the mask variant the sweep is evaluated under.
+      human: also the human-like operator as a second data source (see the module doc).
+      human_masks: the mask variants its agents are evaluated under (those the study runs).
       chunk_size, slots: evaluation chunks and parallel episodes.
     """
 
@@ -105,6 +118,8 @@ class StudyConfig:
     efficiency_demos: tuple[int, ...] = (5, 10, 20, 40)
     efficiency_seeds: int = 2
     efficiency_mask: str = "no_obstacles"
+    human: bool = True
+    human_masks: tuple[str, ...] = ("no_obstacles",)
     chunk_size: int = 1024
     slots: int = 256
 
@@ -152,90 +167,6 @@ def study_thetas(fit: dict, draws: dict, count: int) -> dict[str, dict]:
     }
 
 
-class _Runs:
-    """A plan of episode runs on the held-out set: who plays which episodes, under which masks
-    and which decoding.
-
-    Every run plays held-out episode ``i`` with that episode's key, so runs of different agents
-    on episode ``i`` form pairs. ``add`` appends a block of runs (every mask x every episode);
-    ``split`` cuts one evaluation's results back into blocks.
-    """
-
-    def __init__(self):
-        self.blocks: list[tuple[tuple, np.ndarray, tuple[str, ...]]] = []
-        self.thetas: list[dict] = []
-        self.flags: list[np.ndarray] = []
-
-    def add(
-        self,
-        label: tuple,
-        episodes: np.ndarray,
-        masks,
-        theta: dict | None = None,
-        greedy: bool = False,
-    ) -> None:
-        """Runs of ``label`` on ``episodes`` under each of ``masks``, decoded greedily or by
-        sampling; ``theta`` one θ, or a batch (episode ``i`` acts with ``θ[i mod K]``)."""
-        self.blocks.append((label, episodes, tuple(masks)))
-        per = np.tile(episodes, len(masks))
-        self.flags.append(np.full(per.size, bool(greedy)))
-        if theta is None:
-            return
-        if np.ndim(theta["eta"]) == 0:
-            theta = {k: np.asarray(v)[None] for k, v in theta.items()}
-        rows = per % np.shape(theta["eta"])[0]
-        self.thetas.append({k: np.asarray(v)[rows] for k, v in theta.items()})
-
-    def layout(self, keys) -> tuple[np.ndarray, Any, np.ndarray]:
-        """(held-out episode, key, mask name) of every run, block by block, mask-major."""
-        index = np.concatenate([np.tile(e, len(m)) for _, e, m in self.blocks])
-        masks = np.concatenate([np.repeat(np.asarray(m), e.size) for _, e, m in self.blocks])
-        return index, keys[index], masks
-
-    def theta(self) -> dict:
-        """Every run's θ, ``(runs, ...)`` per leaf."""
-        return {k: np.concatenate([t[k] for t in self.thetas]) for k in ("r", "gamma", "eta")}
-
-    def greedy(self) -> np.ndarray:
-        """``(runs,)`` bool: the runs decoded greedily."""
-        return np.concatenate(self.flags)
-
-    def split(self, results: evaluation.EpisodeResults) -> dict[tuple, dict]:
-        """``{(*label, mask): {field: (episodes,)}}``."""
-        out, start = {}, 0
-        for label, episodes, masks in self.blocks:
-            for mask in masks:
-                sl = slice(start, start + episodes.size)
-                out[(*label, mask)] = {f: np.asarray(getattr(results, f))[sl] for f in _FIELDS}
-                start += episodes.size
-        return out
-
-
-def _evaluate(stages, name, policy, heldout, runs, keys, config, env) -> dict:
-    """Roll the planned runs out (resuming from finished chunks) into ``stages/NAME.npz``."""
-    path = stages.path(f"{name}.npz")
-    if not os.path.exists(path):
-        index, run_keys, masks = runs.layout(keys)
-        results = evaluation.rollout_episodes(
-            policy,
-            heldout[index],
-            0,
-            env=env,
-            chunk_size=config.chunk_size,
-            slots=config.slots,
-            progress=False,
-            checkpoint=stages.path(f"{name}.partial"),
-            keys=run_keys,
-            mask=masks,
-        )
-        with fileio.atomic_open(path) as f:
-            np.savez(f, **{k: np.asarray(v) for k, v in results._asdict().items()})
-        remove(stages.path(f"{name}.partial"))
-    with np.load(path) as f:
-        results = evaluation.EpisodeResults(**{k: f[k] for k in f.files})
-    return runs.split(results)
-
-
 def _seed_pipeline(stages: Stages, out_dir: str, k: int, seed: int, config: StudyConfig, env: Env):
     """Seed ``k``'s pipeline: split, demonstrations, fit, BC, ``bc_features``, the sweep.
 
@@ -245,21 +176,11 @@ def _seed_pipeline(stages: Stages, out_dir: str, k: int, seed: int, config: Stud
     folder = os.path.join(out_dir, "seeds", str(k))
     os.makedirs(folder, exist_ok=True)
     path = lambda name: os.path.join(folder, name)
-    if not os.path.exists(path("demos.npz")):
-        train, test = paper_split(seed)
-        save_scenarios(path("eval.npz"), test)
-        # Sampled (the expert's own decoding), on the evaluation's chunk size: one program.
-        recorded = expert.collect_expert_demos(
-            env,
-            train[: config.train_episodes],
-            seed,
-            styles=config.styles,
-            progress=False,
-            chunk_size=config.chunk_size,
-            episode_greedy=False,
-        )
-        demos.save_demos(path("demos.npz"), recorded)
-    recorded = demos.load_demos(path("demos.npz"))
+    if not os.path.exists(path("eval.npz")):
+        save_scenarios(path("eval.npz"), paper_split(seed)[1])
+    # Sampled (the expert's own decoding), on the evaluation's chunk size: one program.
+    collect = expert.collect_expert_demos
+    recorded = recorded_demos(path("demos.npz"), collect, seed, config, env, episode_greedy=False)
     nuts = dict(
         chains=config.chains,
         warmup=config.warmup,
@@ -299,7 +220,10 @@ def _seed_pipeline(stages: Stages, out_dir: str, k: int, seed: int, config: Stud
             bc.train_bc_from_demos(subset, path(bc_dir), grid="none", base=chosen, progress=False)
         sweep[n] = (f"efficiency/fit_{n}.json", bc_dir)
     draws = inference.load_draws(path("fit.json"), record, len(record["modules"]))
-    return {"folder": folder, "fit": record, "draws": draws, "efficiency": sweep}
+    out = {"folder": folder, "fit": record, "draws": draws, "efficiency": sweep}
+    if config.human:
+        out["human"] = human_pipeline(path, seed, config, env, chosen, nuts)
+    return out
 
 
 def run_study(
@@ -339,6 +263,8 @@ def run_study(
         raise InputError(f"--mask: expected names of {', '.join(MASKS)}, got {list(masks)}")
     if config.efficiency_mask not in masks:
         config = dataclasses.replace(config, efficiency_mask=masks[0])
+    human_masks = tuple(m for m in config.human_masks if m in masks) or masks[:1]
+    config = dataclasses.replace(config, human_masks=human_masks)
     os.makedirs(out_dir, exist_ok=True)
     fileio.check_writable(os.path.join(out_dir, "study.json"))
     eval_seed = seed + 10_000
@@ -365,7 +291,7 @@ def run_study(
     outcomes: dict[tuple, dict] = {}
     with timed(stages, "evaluate", bar):
         # Every IRL agent of every seed, both decodings, every mask: one program, one call.
-        plan = _Runs()
+        plan = Runs()
         for d in DECODINGS:
             for k, p in enumerate(pipelines):
                 thetas = study_thetas(p["fit"], p["draws"], config.posterior_draws)
@@ -376,7 +302,7 @@ def run_study(
                     theta, _ = inference.params_from_json(fit)
                     plan.add((f"irl@{n}", d, k), everyone, eff_masks, theta, d == "greedy")
         policy = irl.irl_policy(env, plan.theta(), modules, episode_greedy=plan.greedy())
-        outcomes.update(_evaluate(stages, "eval_irl", policy, heldout, plan, keys, config, env))
+        outcomes.update(evaluate_runs(stages, "eval_irl", policy, heldout, plan, keys, config, env))
         # Each BC network (its weights are data: one program per network shape), both decodings.
         for k, p in enumerate(pipelines):
             networks = {"bc": ("bc", masks), "bc_features": ("bc_features", masks)}
@@ -384,7 +310,7 @@ def run_study(
                 {f"bc@{n}": (folder, eff_masks) for n, (_, folder) in p["efficiency"].items()}
             )
             for agent, (folder, agent_masks) in networks.items():
-                plan = _Runs()
+                plan = Runs()
                 for d in DECODINGS:
                     plan.add((agent, d, k), everyone, agent_masks, greedy=d == "greedy")
                 policy = bc.bc_policy(
@@ -393,8 +319,14 @@ def run_study(
                     env=env,
                 )
                 name = f"eval_{agent.replace('@', '_')}_seed{k}"
-                outcomes.update(_evaluate(stages, name, policy, heldout, plan, keys, config, env))
-        plan = _Runs()
+                outcomes.update(
+                    evaluate_runs(stages, name, policy, heldout, plan, keys, config, env)
+                )
+        if config.human:
+            outcomes.update(
+                evaluate_human(stages, pipelines, heldout, keys, config, human_masks, env)
+            )
+        plan = Runs()
         for d in DECODINGS:
             plan.add(
                 ("expert", d, 0), np.arange(config.expert_episodes), masks, greedy=d == "greedy"
@@ -403,7 +335,9 @@ def run_study(
         policy = expert.styled_expert_policy(
             env, [expert.ExpertStyle()] * flags.size, episode_greedy=flags
         )
-        outcomes.update(_evaluate(stages, "eval_expert", policy, heldout, plan, keys, config, env))
+        outcomes.update(
+            evaluate_runs(stages, "eval_expert", policy, heldout, plan, keys, config, env)
+        )
 
     with timed(stages, "report", bar):
         record = study_record.study_record(config, masks, seed, eval_seed, pipelines, outcomes)
@@ -415,7 +349,7 @@ def run_study(
                 **{
                     "/".join(map(str, key)) + "/" + field: np.asarray(v[field])
                     for key, v in outcomes.items()
-                    for field in _FIELDS
+                    for field in FIELDS
                 },
             )
         record["verdicts"] = study_report.write_report(out_dir, record)

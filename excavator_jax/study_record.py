@@ -18,7 +18,16 @@ from excavator_jax import fileio
 from excavator_jax.policy import DECODINGS
 from excavator_jax.stats import bootstrap_mean_ci, mcnemar_exact, mean_sd
 
-__all__ = ["AGENTS", "study_record"]
+__all__ = [
+    "ADDED_MODULES",
+    "AGENTS",
+    "BAR",
+    "HUMAN_AGENTS",
+    "HUMAN_MODULE_SETS",
+    "PAPER_MODULES",
+    "human_source_record",
+    "study_record",
+]
 
 #: The agents of the study, in report order.
 AGENTS: tuple[str, ...] = (
@@ -31,6 +40,54 @@ AGENTS: tuple[str, ...] = (
     "bc_features",
     "expert",
 )
+
+
+#: The paper's two modules, and the modules the library adds (``modules.available_modules``).
+PAPER_MODULES: tuple[str, ...] = ("obstacle_avoidance", "targeted_placement")
+ADDED_MODULES: tuple[str, ...] = ("joint_limits", "body", "progress")
+
+#: The IRL agents fitted to the human-like operator: the paper's modules, the added ones, and
+#: the added set without each added module (its ablation).
+HUMAN_MODULE_SETS: dict[str, tuple[str, ...]] = {
+    "human_irl": PAPER_MODULES,
+    "human_irl_added": PAPER_MODULES + ADDED_MODULES,
+    **{
+        f"human_irl_added-{m}": PAPER_MODULES + tuple(a for a in ADDED_MODULES if a != m)
+        for m in ADDED_MODULES
+    },
+}
+
+#: The human source's agents, in report order: its IRL agents, BC, and the operator itself.
+HUMAN_AGENTS: tuple[str, ...] = (*HUMAN_MODULE_SETS, "human_bc", "human")
+
+#: The demonstrators: they do not learn, so they play once (seed 0), the first episodes only.
+_DEMONSTRATORS = ("expert", "human")
+
+#: Issue 13's bar for the added modules: greedy, under ``no_obstacles``, from the operator's
+#: demonstrations.
+BAR = {
+    "agent": "human_irl_added",
+    "decoding": "greedy",
+    "mask": "no_obstacles",
+    "success_at_least": 0.95,
+    "collisions_at_most": 0.01,
+}
+
+
+def _runs(outcomes: dict, seeds: int, agent: str, decoding: str, mask: str) -> list[dict]:
+    """The outcomes of ``agent`` per seed (the demonstrators' one run)."""
+    ks = [0] if agent in _DEMONSTRATORS else range(seeds)
+    return [outcomes[(agent, decoding, k, mask)] for k in ks]
+
+
+def _pair_runs(outcomes, config, agent, other, decoding, mask) -> list[dict]:
+    """The runs of ``agent`` paired with ``other``'s, one per seed: a demonstrator's one run
+    stands beside every seed's, on the episodes the demonstrator played."""
+    cut = lambda r: {f: v[: config.expert_episodes] for f, v in r.items()}
+    if agent in _DEMONSTRATORS:
+        return [cut(outcomes[(agent, decoding, 0, mask)])] * config.seeds
+    own = _runs(outcomes, config.seeds, agent, decoding, mask)
+    return [cut(r) for r in own] if other in _DEMONSTRATORS else own
 
 
 def _outcome_stats(runs: list[dict]) -> dict:
@@ -88,9 +145,7 @@ def study_record(config, masks, seed, eval_seed, pipelines, outcomes) -> dict:
         "path_length"}}`` per held-out episode (the expert's under seed 0).
     """
     seeds = range(config.seeds)
-    runs = lambda agent, d, m: [
-        outcomes[(agent, d, k, m)] for k in ([0] if agent == "expert" else seeds)
-    ]
+    runs = lambda agent, d, m: _runs(outcomes, config.seeds, agent, d, m)
     agents = {
         agent: {d: {m: _outcome_stats(runs(agent, d, m)) for m in masks} for d in DECODINGS}
         for agent in AGENTS
@@ -98,15 +153,9 @@ def study_record(config, masks, seed, eval_seed, pipelines, outcomes) -> dict:
     for d in DECODINGS:
         for m in masks:
             agents["expert"][d][m]["episodes"] = config.expert_episodes
-    cut = lambda r: {f: v[: config.expert_episodes] for f, v in r.items()}
 
     def pair_runs(agent, other, d, m):
-        """The runs of ``agent`` paired with ``other``'s, one per seed: the expert's one run
-        stands beside every seed's, on the episodes the expert played."""
-        if agent == "expert":
-            return [cut(outcomes[("expert", d, 0, m)])] * config.seeds
-        own = runs(agent, d, m)
-        return [cut(r) for r in own] if other == "expert" else own
+        return _pair_runs(outcomes, config, agent, other, d, m)
 
     paired = [
         _paired(a, b, d, m, pair_runs(a, b, d, m), pair_runs(b, a, d, m), seed)
@@ -138,7 +187,7 @@ def study_record(config, masks, seed, eval_seed, pipelines, outcomes) -> dict:
         for n in counts
         for d in DECODINGS
     ]
-    return {
+    record = {
         "protocol": {
             "seeds": config.seeds,
             "first_seed": seed,
@@ -173,4 +222,79 @@ def study_record(config, masks, seed, eval_seed, pipelines, outcomes) -> dict:
         "agents": agents,
         "paired": paired,
         "data_efficiency": efficiency,
+    }
+    if config.human:
+        record["human_source"] = human_source_record(config, seed, pipelines, outcomes)
+    return record
+
+
+def human_source_record(config, seed: int, pipelines, outcomes) -> dict:
+    """The ``human_source`` section of ``study.json``: the human-like operator's agents.
+
+    Its learners are paired with each other and with the expert source's ``irl`` and ``bc`` (the
+    same held-out episodes), under ``config.human_masks`` and both decodings; the operator
+    itself is a reference row (its own sampled decoding). ``bar`` is issue 13's target for the
+    added modules, ``met`` or not, where ``no_obstacles`` was evaluated.
+    """
+    masks = config.human_masks
+    learners = HUMAN_AGENTS[:-1]
+    agents = {
+        agent: {
+            d: {m: _outcome_stats(_runs(outcomes, config.seeds, agent, d, m)) for m in masks}
+            for d in DECODINGS
+        }
+        for agent in learners
+    }
+    agents["human"] = {
+        "sample": {
+            m: dict(
+                _outcome_stats(_runs(outcomes, config.seeds, "human", "sample", m)),
+                episodes=config.expert_episodes,
+            )
+            for m in masks
+        }
+    }
+    pairs = [(a, b) for i, a in enumerate(learners) for b in learners[i + 1 :]]
+    pairs += [("human_irl", "irl"), ("human_bc", "bc"), ("human_irl_added", "irl")]
+    paired = [
+        _paired(
+            a,
+            b,
+            d,
+            m,
+            _pair_runs(outcomes, config, a, b, d, m),
+            _pair_runs(outcomes, config, b, a, d, m),
+            seed,
+        )
+        for d in DECODINGS
+        for m in masks
+        for a, b in pairs
+    ]
+    bar = dict(BAR, met=None)
+    if BAR["mask"] in masks:
+        entry = agents[BAR["agent"]][BAR["decoding"]][BAR["mask"]]
+        bar["success"] = entry["success_rate"]["mean"]
+        bar["collisions"] = entry["collision_rate"]
+        bar["met"] = bool(
+            bar["success"] >= BAR["success_at_least"]
+            and bar["collisions"] <= BAR["collisions_at_most"]
+        )
+    return {
+        "demonstrator": f"human-like operator, {config.styles} styles, oracle mask",
+        "masks": list(masks),
+        "module_sets": {agent: list(names) for agent, names in HUMAN_MODULE_SETS.items()},
+        "seeds": [
+            {
+                "k": k,
+                "demos": p["human"]["demos"],
+                "fits": {
+                    agent: {key: fit[key] for key in ("params", "diagnostics")}
+                    for agent, fit in p["human"]["fits"].items()
+                },
+            }
+            for k, p in enumerate(pipelines)
+        ],
+        "agents": agents,
+        "paired": paired,
+        "bar": bar,
     }

@@ -29,13 +29,21 @@ CLAIMS: dict[str, str] = {
     "θ, each module alone, and a BC network given the same lookahead features.",
     "data_efficiency": "Modular IRL learns from fewer demonstrations than BC (the paper's "
     "motivation).",
+    "human_success": "Fitted to the human-like operator (a demonstrator the model does not "
+    "mirror), the IRL agent still succeeds more often than BC.",
+    "added_modules": "The added modules (joint_limits, body, progress) make the agent fitted to "
+    "the human-like operator succeed more often than the paper's two modules.",
+    "module:<name>": "Each added module contributes: the added set succeeds more often than the "
+    "added set without that module (its ablation).",
 }
 
 _ABLATIONS = ("irl_prior", "irl_target_only", "irl_obstacle_only", "bc_features")
 
 
-def _pair(record: dict, a: str, b: str, decoding: str, mask: str) -> dict:
-    for p in record["paired"]:
+def _pair(record: dict, a: str, b: str, decoding: str, mask: str, section: str = "") -> dict:
+    """The paired comparison of ``a`` with ``b`` (flipped if recorded as ``b`` with ``a``), from
+    ``record["paired"]`` or ``record[section]["paired"]``."""
+    for p in (record[section] if section else record)["paired"]:
         if (p["a"], p["b"], p["decoding"], p["mask"]) == (a, b, decoding, mask):
             return p
         if (p["b"], p["a"], p["decoding"], p["mask"]) == (a, b, decoding, mask):
@@ -114,6 +122,7 @@ def verdicts(record: dict) -> list[dict]:
                 "evidence": "; ".join(f"vs {p['b']} ({_success_evidence(p)})" for p in ablations),
             }
         )
+    out += _human_verdicts(record)
     eff = record["data_efficiency"]
     if eff["demos"]:
         smallest = [p for p in eff["paired"] if p["n"] == eff["demos"][0]]
@@ -129,18 +138,60 @@ def verdicts(record: dict) -> list[dict]:
     return out
 
 
+def _human_verdicts(record: dict) -> list[dict]:
+    """The human source's claims, per mask it was evaluated under (none without it)."""
+    source = record.get("human_source")
+    if source is None:
+        return []
+    decodings = record["protocol"]["decodings"]
+    out = []
+    for mask in source["masks"]:
+
+        def pair(a, b, mask=mask):
+            return [_pair(record, a, b, d, mask, "human_source") for d in decodings]
+
+        claims = [("human_success", pair("human_irl", "human_bc"), "")]
+        bar = source["bar"]
+        note = ""
+        if bar["met"] is not None and bar["mask"] == mask:
+            note = (
+                f"; bar ({bar['decoding']}: success ≥ {bar['success_at_least']:.0%}, "
+                f"collisions ≤ {bar['collisions_at_most']:.0%}): "
+                f"{'met' if bar['met'] else 'missed'}, {bar['success']:.1%} success, "
+                f"{bar['collisions']:.1%} collisions"
+            )
+        claims.append(("added_modules", pair("human_irl_added", "human_irl"), note))
+        for agent in source["module_sets"]:
+            if agent.startswith("human_irl_added-"):
+                module = agent.removeprefix("human_irl_added-")
+                claims.append((f"module:{module}", pair("human_irl_added", agent), ""))
+        for claim, pairs, note in claims:
+            out.append(
+                {
+                    "claim": claim,
+                    "mask": mask,
+                    "verdict": _combine([_direction(p) for p in pairs]),
+                    "evidence": "; ".join(_success_evidence(p) for p in pairs) + note,
+                }
+            )
+    return out
+
+
 def _rate(stats: dict) -> str:
     s = stats["success_rate"]
     return f"{s['mean']:.0%} ± {s['sd']:.0%}"
 
 
-def _table(record: dict, decoding: str) -> list[str]:
-    masks = record["protocol"]["masks"]
+def _table(record: dict, decoding: str, section: str = "") -> list[str]:
+    part = record[section] if section else record
+    masks = part["masks"] if section else record["protocol"]["masks"]
     lines = [
         "| agent | " + " | ".join(masks) + " |",
         "| --- | " + " | ".join("---" for _ in masks) + " |",
     ]
-    for agent, by_decoding in record["agents"].items():
+    for agent, by_decoding in part["agents"].items():
+        if decoding not in by_decoding:
+            continue
         cells = []
         for m in masks:
             s = by_decoding[decoding][m]
@@ -178,6 +229,29 @@ def _markdown(record: dict, found: list[dict]) -> str:
             "",
             *_table(record, decoding),
         ]
+    source = record.get("human_source")
+    if source is not None:
+        demos = [s["demos"] for s in source["seeds"]]
+        lines += [
+            "",
+            "## The human-like operator as the data source",
+            "",
+            f"Demonstrations: {source['demonstrator']}, {demos[0]['episodes']} per seed; the "
+            "operator succeeded in "
+            + ", ".join(f"{d['success_rate']:.0%}" for d in demos)
+            + " of them (per seed). Module sets: "
+            + "; ".join(f"`{a}` = {', '.join(m)}" for a, m in source["module_sets"].items())
+            + ". `human_bc` is BC (the configuration BC's grid chose on the expert's "
+            "demonstrations) trained on the operator's; `human` is the operator itself "
+            f"(sampled, the first {proto['expert_episodes']} episodes).",
+        ]
+        for decoding in proto["decodings"]:
+            lines += [
+                "",
+                f"### Success rate, {decoding} decoding (mean ± SD over seeds)",
+                "",
+                *_table(record, decoding, "human_source"),
+            ]
     eff = record["data_efficiency"]
     if eff["demos"]:
         lines += [

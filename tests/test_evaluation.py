@@ -59,6 +59,28 @@ def test_deterministic_across_chunk_sizes(env, scenarios, random_eval):
     assert evaluation.episodes_csv(a) == evaluation.episodes_csv(b)
 
 
+def test_trajectories_of_the_first_episodes_only(env, scenarios, random_eval):
+    """``trajectories=K`` keeps the first K episodes' paths (whole chunks after them keep none),
+    the same as ``trajectories=True`` gives for them; the outcomes are every episode's."""
+    run = lambda kept: evaluation.rollout_episodes(
+        policies.random_policy(),
+        scenarios,
+        3,
+        env=env,
+        chunk_size=3,
+        progress=False,
+        trajectories=kept,
+    )
+    results, every = run(True)
+    first, some = run(4)
+    assert evaluation.episodes_csv(first) == evaluation.episodes_csv(random_eval[1])
+    assert some.qpos.shape[0] == 4 and every.qpos.shape[0] == len(scenarios)
+    np.testing.assert_array_equal(some.qpos, every.qpos[:4])
+    np.testing.assert_array_equal(some.action, every.action[:4])
+    _, none = run(0)
+    assert none is None
+
+
 def test_cli_evaluate_writes_json_and_csv(tmp_path, capsys):
     s, e = str(tmp_path / "s.npz"), str(tmp_path / "e.json")
     assert main(["scenarios", "--n", "3", "--out", s]) == 0

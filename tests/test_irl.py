@@ -103,3 +103,26 @@ def test_decodings_are_data_too(env, episodes, compiles):
     np.testing.assert_array_equal(mixed.decisions[0::2], greedy.decisions[0::2])
     np.testing.assert_array_equal(mixed.decisions[1::2], sample.decisions[1::2])
     assert not np.array_equal(greedy.decisions, sample.decisions)
+
+
+def test_an_embedded_theta_acts_as_its_smaller_module_set():
+    from excavator_jax.dataset import OBJECTS
+    from excavator_jax.modules import modules_by_name
+
+    full = modules_by_name("obstacle_avoidance,targeted_placement,joint_limits,body,progress")
+    sub = modules_by_name("obstacle_avoidance,targeted_placement,progress")
+    theta = {"r": [0.3, 0.5, 0.2], "gamma": [0.7, 0.95, 0.9], "eta": 0.05}
+    embedded = irl.embed_theta(theta, sub, full)
+    np.testing.assert_allclose(embedded["r"], [0.3, 0.5, 0.0, 0.0, 0.2])
+    rng = np.random.default_rng(0)
+    spatial = rng.uniform(0.0, 3.0, (64, 7, len(OBJECTS))).astype(np.float32)
+    temporal = rng.uniform(0.0, 9.0, (64, 7, len(OBJECTS))).astype(np.float32)
+    for s, t in zip(spatial, temporal, strict=True):
+        q_sub = irl.action_values({k: np.asarray(v) for k, v in theta.items()}, s, t, sub)
+        q_full = irl.action_values(embedded, s, t, full)
+        np.testing.assert_allclose(q_full, q_sub, rtol=1e-6)
+        assert int(np.argmax(q_full)) == int(np.argmax(q_sub))
+    with pytest.raises(ex.InputError, match="truck_clearance"):
+        irl.embed_theta(
+            {"r": [1.0], "gamma": [0.5], "eta": 0.1}, modules_by_name("truck_clearance"), full
+        )

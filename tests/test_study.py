@@ -10,7 +10,7 @@ import pytest
 from excavator_jax import stats, study_report
 from excavator_jax.cli import main
 from excavator_jax.config import MASKS
-from excavator_jax.study_record import AGENTS
+from excavator_jax.study_record import ADDED_MODULES, AGENTS, HUMAN_AGENTS, HUMAN_MODULE_SETS
 
 TOP_KEYS = {
     "protocol",
@@ -21,6 +21,12 @@ TOP_KEYS = {
     "timing_s",
     "versions",
     "verdicts",
+    "human_source",
+}
+
+#: The verdicts' claims: one ``module:<name>`` per added module.
+CLAIM_NAMES = {c for c in study_report.CLAIMS if c != "module:<name>"} | {
+    f"module:{m}" for m in ADDED_MODULES
 }
 
 
@@ -65,7 +71,7 @@ def test_quick_study_writes_the_whole_contract(quick_study):
         assert os.path.exists(os.path.join(out, "seeds", str(k), "fit.json"))
         assert os.path.exists(os.path.join(out, "seeds", str(k), "bc", "config.json"))
     claims = {v["claim"] for v in record["verdicts"]}
-    assert claims == set(study_report.CLAIMS)
+    assert claims == CLAIM_NAMES
     assert all(
         v["verdict"] in ("holds", "does not hold", "inconclusive") for v in record["verdicts"]
     )
@@ -73,28 +79,79 @@ def test_quick_study_writes_the_whole_contract(quick_study):
     assert "## Verdicts" in text and "irl_target_only" in text
 
 
+def test_the_human_source_is_in_the_study(quick_study):
+    out, record = quick_study
+    source = record["human_source"]
+    assert source["masks"] == ["no_obstacles"]
+    assert set(source["agents"]) == set(HUMAN_AGENTS)
+    assert source["module_sets"]["human_irl"] == ["obstacle_avoidance", "targeted_placement"]
+    for agent in HUMAN_AGENTS[:-1]:
+        for d in ("greedy", "sample"):
+            rates = source["agents"][agent][d]["no_obstacles"]["success_rate"]["per_seed"]
+            assert len(rates) == 2 and all(0.0 <= r <= 1.0 for r in rates)
+    assert set(source["agents"]["human"]) == {"sample"}
+    for k, seed in enumerate(source["seeds"]):
+        assert seed["demos"]["episodes"] == 8  # the quick study's train_episodes
+        assert set(seed["fits"]) == set(HUMAN_MODULE_SETS)
+        for agent, names in HUMAN_MODULE_SETS.items():
+            fit = json.load(open(f"{out}/seeds/{k}/human/fit_{agent[6:]}.json"))
+            assert [m["name"] for m in fit["modules"]] == list(names)
+            assert len(fit["params"]["r"]) == len(names)
+    bar = source["bar"]
+    assert bar["agent"] == "human_irl_added" and isinstance(bar["met"], bool)
+    assert (
+        bar["success"]
+        == (source["agents"]["human_irl_added"]["greedy"]["no_obstacles"]["success_rate"]["mean"])
+    )
+    pairs = {(p["a"], p["b"], p["decoding"]) for p in source["paired"]}
+    for m in ADDED_MODULES:
+        assert ("human_irl_added", f"human_irl_added-{m}", "greedy") in pairs
+    assert ("human_irl", "irl", "sample") in pairs
+    text = open(os.path.join(out, "study.md")).read()
+    assert "## The human-like operator as the data source" in text
+    assert "human_irl_added-body" in text
+
+
+def _evaluate_greedy_no_obstacles(fit: str, out: str, record: dict, tmp_path) -> dict:
+    """``excavator-jax evaluate`` of ``irl:FIT`` on the study's held-out set, greedy, under the
+    no_obstacles mask, with the study's eval seed: its summary."""
+    e = str(tmp_path / "e.json")
+    argv = ["evaluate", "--policy", f"irl:{fit}", "--scenarios", f"{out}/heldout.npz"]
+    argv += ["--out", e, "--seed", str(record["protocol"]["eval_seed"])]
+    argv += ["--decoding", "greedy", "--mask", "no_obstacles"]
+    assert main(argv) == 0
+    summary = json.loads(open(e).read())
+    assert summary["decoding"] == "greedy" and summary["mask"] == "no_obstacles"
+    return summary
+
+
+def test_an_ablated_module_set_is_what_evaluate_gives(quick_study, tmp_path):
+    """The study runs ``human_irl_added-body`` as the full module set with body's weight 0;
+    ``evaluate`` runs its own 4-module agent: the same episodes' outcomes."""
+    out, record = quick_study
+    fit = f"{out}/seeds/0/human/fit_irl_added-body.json"
+    summary = _evaluate_greedy_no_obstacles(fit, out, record, tmp_path)
+    entry = record["human_source"]["agents"]["human_irl_added-body"]["greedy"]["no_obstacles"]
+    assert summary["success_rate"] == entry["success_rate"]["per_seed"][0]
+
+
 def test_a_per_seed_number_is_what_evaluate_gives(quick_study, tmp_path):
     """The fitted IRL agent of seed 1, greedy, under the no_obstacles mask."""
     out, record = quick_study
-    e = str(tmp_path / "e.json")
-    argv = ["evaluate", "--policy", f"irl:{out}/seeds/1/fit.json"]
-    argv += ["--scenarios", f"{out}/heldout.npz", "--out", e]
-    argv += ["--seed", str(record["protocol"]["eval_seed"]), "--decoding", "greedy"]
-    argv += ["--mask", "no_obstacles"]
-    assert main(argv) == 0
-    summary = json.loads(open(e).read())
+    summary = _evaluate_greedy_no_obstacles(f"{out}/seeds/1/fit.json", out, record, tmp_path)
     study_rate = record["agents"]["irl"]["greedy"]["no_obstacles"]["success_rate"]["per_seed"][1]
     assert summary["success_rate"] == study_rate
-    assert summary["decoding"] == "greedy" and summary["mask"] == "no_obstacles"
 
 
 def test_a_rerun_resumes_from_the_finished_stages(quick_study):
     out, record = quick_study
-    before = os.path.getmtime(os.path.join(out, "seeds", "0", "fit.json"))
+    kept = [os.path.join("seeds", "0", "fit.json"), os.path.join("stages", "eval_irl.npz")]
+    kept.append(os.path.join("stages", "eval_human_irl.npz"))
+    before = [os.path.getmtime(os.path.join(out, name)) for name in kept]
     assert main(["study", "--quick", "--out", out]) == 0
     with open(os.path.join(out, "study.json")) as f:
         again = json.load(f)
-    assert os.path.getmtime(os.path.join(out, "seeds", "0", "fit.json")) == before
+    assert [os.path.getmtime(os.path.join(out, name)) for name in kept] == before
     assert again["agents"] == record["agents"] and again["paired"] == record["paired"]
 
 
@@ -154,3 +211,41 @@ def test_verdicts_follow_the_paired_tests():
     )
     found = {v["claim"]: v["verdict"] for v in study_report.verdicts(weak)}
     assert found["success"] == "inconclusive"
+
+
+def test_the_human_source_verdicts_follow_its_paired_tests():
+    pair = lambda a, b, d, a_only, b_only: {
+        "a": a,
+        "b": b,
+        "decoding": d,
+        "mask": "no_obstacles",
+        "mcnemar_p": 0.001 if abs(a_only - b_only) > 10 else 0.5,
+        "a_only": a_only,
+        "b_only": b_only,
+        "joint_path_length_m": {"n": 0, "a": None, "b": None, "diff_ci95": None},
+    }
+    paired = []
+    for d in ("greedy", "sample"):
+        paired.append(pair("human_irl", "human_bc", d, 40, 5))
+        # Recorded the other way round: the verdict must flip it.
+        paired.append(pair("human_irl", "human_irl_added", d, 3, 30))
+        paired.append(pair("human_irl_added", "human_irl_added-body", d, 12, 11))
+        paired.append(pair("human_irl_added", "human_irl_added-progress", d, 2, 30))
+    record = {
+        "protocol": {"decodings": ["greedy", "sample"], "masks": []},
+        "paired": [],
+        "data_efficiency": {"demos": []},
+        "human_source": {
+            "masks": ["no_obstacles"],
+            "module_sets": {a: [] for a in HUMAN_MODULE_SETS if "body" in a or "progress" in a},
+            "paired": paired,
+            "bar": {"met": None, "mask": "no_obstacles"},
+        },
+    }
+    found = {v["claim"]: v["verdict"] for v in study_report.verdicts(record)}
+    assert found == {
+        "human_success": "holds",
+        "added_modules": "holds",
+        "module:body": "inconclusive",
+        "module:progress": "does not hold",
+    }
