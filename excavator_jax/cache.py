@@ -4,10 +4,18 @@ Short jobs spend most of their time compiling the same functions again. The cach
 executables in a per-user folder: ``$EXCAVATOR_JAX_CACHE`` if set, else
 ``$XDG_CACHE_HOME/excavator_jax/jax`` (``~/.cache/excavator_jax/jax``). Set
 ``EXCAVATOR_JAX_CACHE=off`` to disable it.
+
+Long jobs compile many programs in one process (a study: every seed's fits, networks and agents),
+and each compiled CPU program holds hundreds to thousands of memory mappings. Linux caps a
+process's mappings (``vm.max_map_count``, 65,530 by default); past it, compilation aborts the
+process ("LLVM ERROR: Unable to allocate section memory"). :func:`relieve_memory_maps` drops
+JAX's in-memory compiled programs when the process nears that cap; the persistent cache brings
+back those needed again.
 """
 
 from __future__ import annotations
 
+import gc
 import os
 
 
@@ -35,3 +43,39 @@ def enable_compilation_cache() -> str | None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     return folder
+
+
+def _count_lines(path: str) -> int | None:
+    try:
+        with open(path) as f:
+            return sum(1 for _ in f)
+    except OSError:
+        return None
+
+
+def memory_maps() -> tuple[int, int] | None:
+    """``(mappings in use, the process's cap)`` on Linux; ``None`` where it cannot be read."""
+    used = _count_lines("/proc/self/maps")
+    try:
+        with open("/proc/sys/vm/max_map_count") as f:
+            cap = int(f.read().strip())
+    except (OSError, ValueError):
+        return None
+    return None if used is None else (used, cap)
+
+
+def relieve_memory_maps(fraction: float = 0.5) -> bool:
+    """Clear JAX's compiled programs (``jax.clear_caches``) when the process uses more than
+    ``fraction`` of its memory-mapping cap; returns whether it did.
+
+    Call it between the stages of a long job: a program compiled before it is compiled (or read
+    from the persistent cache) again when next called, nothing else changes.
+    """
+    counts = memory_maps()
+    if counts is None or counts[0] <= fraction * counts[1]:
+        return False
+    import jax
+
+    jax.clear_caches()
+    gc.collect()
+    return True

@@ -17,6 +17,7 @@ from importlib import metadata
 from tqdm.auto import tqdm
 
 from excavator_jax import fileio
+from excavator_jax.cache import relieve_memory_maps
 
 __all__ = ["Stages", "remove", "timed", "versions"]
 
@@ -103,5 +104,6 @@ def timed(stages: Stages, name: str, bar: tqdm):
             stages.add_time(name, time.perf_counter() - self.t)
             if exc[0] is None:
                 bar.update(1)
+                relieve_memory_maps()
 
     return _Timer()

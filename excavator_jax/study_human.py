@@ -14,6 +14,7 @@ import os
 import numpy as np
 
 from excavator_jax import bc, demos, fileio, human, inference, irl, pipeline
+from excavator_jax.cache import relieve_memory_maps
 from excavator_jax.features import LookaheadConfig, features_of_demos
 from excavator_jax.modules import modules_by_name
 from excavator_jax.policy import DECODINGS
@@ -88,6 +89,7 @@ def human_pipeline(path, seed: int, config, env, chosen, nuts: dict) -> dict:
     for agent, names in HUMAN_MODULE_SETS.items():
         name = f"human/fit_{agent.removeprefix('human_')}.json"
         if not os.path.exists(path(name)):
+            relieve_memory_maps()  # every module set compiles its own sampler
             if dataset is None:
                 dataset = features_of_demos(recorded, env, lookahead)
             result, record = pipeline.fit_demos(

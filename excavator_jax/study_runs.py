@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from excavator_jax import evaluation, fileio
+from excavator_jax.cache import relieve_memory_maps
 from excavator_jax.stages import remove
 
 __all__ = ["FIELDS", "Runs", "evaluate_runs"]
@@ -85,6 +86,7 @@ def evaluate_runs(stages, name, policy, heldout, runs, keys, config, env) -> dic
     """Roll the planned runs out (resuming from finished chunks) into ``stages/NAME.npz``."""
     path = stages.path(f"{name}.npz")
     if not os.path.exists(path):
+        relieve_memory_maps()  # a study compiles many programs in one process
         index, run_keys, masks = runs.layout(keys)
         results = evaluation.rollout_episodes(
             policy,

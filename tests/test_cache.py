@@ -1,0 +1,41 @@
+"""The compilation cache's folder, and relief for a process near its memory-mapping cap."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from excavator_jax import cache
+
+
+def test_the_cache_folder_follows_the_environment(monkeypatch, tmp_path):
+    monkeypatch.setenv("EXCAVATOR_JAX_CACHE", str(tmp_path / "c"))
+    assert cache.cache_dir() == str(tmp_path / "c")
+    monkeypatch.setenv("EXCAVATOR_JAX_CACHE", "off")
+    assert cache.cache_dir() is None
+
+
+_RELIEF = """
+import jax, jax.numpy as jnp
+from excavator_jax import cache
+f = jax.jit(lambda x: jnp.cumsum(jnp.sin(x)))
+f(jnp.ones(7)).block_until_ready()
+used, cap = cache.memory_maps()
+assert 0 < used < cap
+assert not cache.relieve_memory_maps(fraction=1.0)  # far below the cap: nothing dropped
+assert f._cache_size() == 1
+assert cache.relieve_memory_maps(fraction=(used - 1) / cap)  # "near" it: dropped
+assert f._cache_size() == 0
+assert abs(float(f(jnp.ones(7))[-1]) - 7 * 0.8414710) < 1e-4
+print("ok")
+"""
+
+
+@pytest.mark.skipif(cache.memory_maps() is None, reason="needs Linux's /proc")
+def test_compiled_programs_are_dropped_only_near_the_cap():
+    """In a process of its own: dropping compiled programs here would slow the tests after it."""
+    env = dict(os.environ, EXCAVATOR_JAX_CACHE="off")
+    out = subprocess.run([sys.executable, "-c", _RELIEF], capture_output=True, text=True, env=env)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "ok"
