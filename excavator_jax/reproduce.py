@@ -7,8 +7,9 @@ Stages (each shown with a progress bar and timed):
 3. the modular-IRL posterior by NUTS, η sampled with r and γ (trace plot like the paper's
    Figure 2);
 4. the BC grid search (the paper's 81 configurations) and the chosen model;
-5. evaluation of the IRL, BC and expert agents on the 30 eval episodes, and of IRL and BC on the
-   further LHS episodes (the expert on a subset);
+5. evaluation of the IRL agent (and its target-only ablation), BC and the expert on the 30 eval
+   episodes and the further LHS episodes (the expert on a subset), under both decodings: one
+   call, one compiled program, per agent family;
 6. ``results.json`` and ``report.md`` with figures.
 
 Every stage writes its output into ``DIR/stages``; a rerun with the same arguments continues from
@@ -118,13 +119,17 @@ def _evaluate_family(stages, family, blocks, make_policy, seed, env, config, mas
         policy = make_policy(todo, greedy)
         kept = sum(b.n for b in todo if b.part == "paper")
         partial = stages.path(f"eval_{family}.partial")
+        # Every chunk ends in a tail of slots with nothing left to run: the family's runs in as
+        # few chunks as memory allows (up to 4 of the configured size each), all of one size.
+        chunks = -(-len(greedy) // (4 * config.chunk_size))
+        chunk_size = -(-len(greedy) // chunks)
         start = time.perf_counter()
         results, traj = evaluation.rollout_episodes(
             policy,
             scenarios,
             seed,
             env=env,
-            chunk_size=config.chunk_size,
+            chunk_size=chunk_size,
             slots=config.slots,
             trajectories=kept,
             checkpoint=partial,
