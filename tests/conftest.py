@@ -18,6 +18,25 @@ jax.devices()
 ex.enable_compilation_cache()
 
 
+#: The test files that take longest (measured: the quick study alone is over a quarter of the
+#: suite), started first: with one worker per core and whole files per worker, a long file
+#: started last runs alone at the end while the other cores idle.
+SLOW_FIRST = (
+    "test_study.py",
+    "test_reproduce.py",
+    "test_evaluation.py",
+    "test_bench.py",
+    "test_human.py",
+    "test_teleop_window.py",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    """The files of :data:`SLOW_FIRST` first, in that order; the others after, as collected."""
+    rank = {name: i for i, name in enumerate(SLOW_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
+
+
 @pytest.fixture(scope="session")
 def env():
     """The process's default environment: the one the in-process command line uses, so that the
