@@ -214,6 +214,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="comma-separated mask variants to evaluate (default: all of oracle, no_rover, "
         "no_obstacles, limits)",
     )
+    p.add_argument(
+        "--no-human",
+        action="store_true",
+        help="leave out the human-like operator as a second data source (its fits and agents)",
+    )
     p.set_defaults(func=commands.cmd_study)
 
     p = sub.add_parser("bench", help="time the library against native MuJoCo and NumPyro peers")

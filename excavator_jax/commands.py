@@ -215,6 +215,7 @@ def cmd_study(args) -> None:
         seed=args.seed,
         episodes=args.episodes,
         masks=masks,
+        human=not args.no_human,
     )
     held = sum(v["verdict"] == "holds" for v in record["verdicts"])
     print(

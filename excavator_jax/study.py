@@ -235,6 +235,7 @@ def run_study(
     episodes: int | None = None,
     masks: tuple[str, ...] | None = None,
     progress: bool = True,
+    human: bool = True,
 ) -> dict[str, Any]:
     """Run the study into ``out_dir``; returns the ``study.json`` record (see the module doc).
 
@@ -248,12 +249,14 @@ def run_study(
       episodes: held-out episodes (1,000; 24 with ``quick``).
       masks: the mask variants to evaluate (every one of ``MASKS`` by default).
       progress: a progress bar over the stages.
+      human: the human-like operator as a second data source (``StudyConfig.human``).
     """
     config = StudyConfig.quick() if quick else StudyConfig()
     if seeds is not None:
         config = dataclasses.replace(config, seeds=int(seeds))
     if episodes is not None:
         config = dataclasses.replace(config, episodes=int(episodes))
+    config = dataclasses.replace(config, human=bool(human))
     config = dataclasses.replace(
         config, expert_episodes=min(config.expert_episodes, config.episodes)
     )

@@ -155,6 +155,22 @@ def test_a_rerun_resumes_from_the_finished_stages(quick_study):
     assert again["agents"] == record["agents"] and again["paired"] == record["paired"]
 
 
+def test_no_human_leaves_the_human_source_out(tmp_path, monkeypatch):
+    from excavator_jax import study
+
+    seen = {}
+
+    def run_study(out, **kwargs):
+        seen.update(kwargs)
+        return {"verdicts": [], "protocol": {"seeds": 1}, "timing_s": {"this_run": 0.0}}
+
+    monkeypatch.setattr(study, "run_study", run_study)
+    assert main(["study", "--quick", "--out", str(tmp_path / "a"), "--no-human"]) == 0
+    assert seen["human"] is False
+    assert main(["study", "--quick", "--out", str(tmp_path / "b")]) == 0
+    assert seen["human"] is True
+
+
 def test_bad_study_arguments_exit_2(tmp_path, capsys):
     assert main(["study", "--quick", "--out", str(tmp_path / "s"), "--mask", "oracle,x"]) == 2
     assert "mask" in capsys.readouterr().err
