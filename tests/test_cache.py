@@ -4,8 +4,6 @@ import os
 import subprocess
 import sys
 
-import pytest
-
 from excavator_jax import cache
 
 
@@ -32,9 +30,11 @@ print("ok")
 """
 
 
-@pytest.mark.skipif(cache.memory_maps() is None, reason="needs Linux's /proc")
 def test_compiled_programs_are_dropped_only_near_the_cap():
     """In a process of its own: dropping compiled programs here would slow the tests after it."""
+    if cache.memory_maps() is None:  # no /proc (not Linux): nothing counted, nothing dropped
+        assert not cache.relieve_memory_maps(fraction=0.0)
+        return
     env = dict(os.environ, EXCAVATOR_JAX_CACHE="off")
     out = subprocess.run([sys.executable, "-c", _RELIEF], capture_output=True, text=True, env=env)
     assert out.returncode == 0, out.stderr[-2000:]
