@@ -34,18 +34,14 @@ import excavator_jax as ex
 from excavator_jax import evaluation, inference, irl
 from excavator_jax.features import LookaheadConfig
 from excavator_jax.modules import modules_by_name
+from excavator_jax.study_record import HUMAN_MODULE_SETS
 from experiments.human_bar import BarConfig, cached_demos, fit, load
 
-PAPER = "obstacle_avoidance,targeted_placement"
-ADDED = PAPER + ",joint_limits,body,progress"
-
-#: The agents: the paper's two modules, the added three, and each of them without one.
+#: The agents: the study's module sets fitted to the operator (``study_record.HUMAN_MODULE_SETS``),
+#: named here ``paper``, ``added`` and ``added-<module>`` (the added set without one module).
 AGENTS: dict[str, str] = {
-    "paper": PAPER,
-    "added": ADDED,
-    "added-joint_limits": PAPER + ",body,progress",
-    "added-body": PAPER + ",joint_limits,progress",
-    "added-progress": PAPER + ",joint_limits,body",
+    (agent.removeprefix("human_irl").removeprefix("_") or "paper"): ",".join(names)
+    for agent, names in HUMAN_MODULE_SETS.items()
 }
 
 
