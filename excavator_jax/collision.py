@@ -12,6 +12,7 @@ batched by broadcasting over leading axes, and differentiable almost everywhere.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import NamedTuple
 
@@ -199,6 +200,41 @@ def _sphere_offsets(arm: ArmGeometry) -> tuple[jax.Array, jax.Array]:
     return jnp.asarray(w), jnp.asarray(radii, jnp.float32)
 
 
+# The box, terrain and body checks keep the x, y and z of points and spheres as separate arrays
+# (``(..., K)`` each) rather than one ``(..., K, 3)``: a last axis of 3 defeats the CPU compiler's
+# vectorisation, and the split layout measured about 3x faster on the planner's poses
+# (experiments/profile_expert.py).
+
+
+def _in_frame(points: jax.Array, centre: jax.Array, cos: jax.Array, sin: jax.Array):
+    """The x, y, z, each ``(..., K)``, of ``(..., K, 3)`` points in the frame at ``centre``
+    ``(..., 3)`` turned about z by the angle whose cosine and sine are ``cos``, ``sin``."""
+    d = points - centre[..., None, :]
+    x, y, z = d[..., 0], d[..., 1], d[..., 2]
+    c, s = cos[..., None], sin[..., None]
+    return c * x + s * y, c * y - s * x, z
+
+
+def _sphere_coordinates(weights: jax.Array, *coordinates: jax.Array) -> list[jax.Array]:
+    """Each coordinate ``(..., 4)`` of the arm's reference points at its spheres, ``(..., S)``."""
+    return [jnp.einsum("sk,...k->...s", weights, v) for v in coordinates]
+
+
+def _spheres_box_clearance(x, y, z, radii, half) -> jax.Array:
+    """Smallest signed clearance, ``(...)``, of spheres at ``x, y, z`` (``(..., S)`` each, in the
+    frame of an axis-aligned box centred at the origin) with ``radii`` ``(S,)`` from the box of
+    half sizes ``half``."""
+    qx, qy, qz = (jnp.abs(v) - float(h) for v, h in zip((x, y, z), half))
+    outside = jnp.sqrt(
+        jnp.square(jnp.maximum(qx, 0.0))
+        + jnp.square(jnp.maximum(qy, 0.0))
+        + jnp.square(jnp.maximum(qz, 0.0))
+        + 1e-12
+    )
+    inside = jnp.minimum(jnp.maximum(jnp.maximum(qx, qy), qz), 0.0)
+    return jnp.min(outside + inside - radii, axis=-1)
+
+
 def box_clearance(
     points: jax.Array, arm: ArmGeometry, centre: jax.Array, yaw: jax.Array, half
 ) -> jax.Array:
@@ -212,13 +248,9 @@ def box_clearance(
       arm: the arm's geometry (radii).
       centre: ``(..., 3)`` box centre; ``yaw``: ``(...)`` radians; ``half``: ``(3,)`` half sizes.
     """
-    local = rotate_z(points - centre[..., None, :], -yaw[..., None])  # (..., 4, 3)
     weights, radii = _sphere_offsets(arm)
-    spheres = jnp.einsum("sk,...kd->...sd", weights, local)  # (..., S, 3)
-    q = jnp.abs(spheres) - jnp.asarray(half, jnp.float32)
-    outside = jnp.sqrt(jnp.sum(jnp.square(jnp.maximum(q, 0.0)), axis=-1) + 1e-12)
-    inside = jnp.minimum(jnp.max(q, axis=-1), 0.0)
-    return jnp.min(outside + inside - radii, axis=-1)
+    local = _in_frame(points, centre, jnp.cos(yaw), jnp.sin(yaw))
+    return _spheres_box_clearance(*_sphere_coordinates(weights, *local), radii, half)
 
 
 def rock_clearance(points: jax.Array, poses: ScenePoses, arm: ArmGeometry) -> jax.Array:
@@ -247,17 +279,18 @@ def rover_clearance(
 def truck_clearance(
     points: jax.Array, poses: ScenePoses, arm: ArmGeometry, objects: ObjectGeometry
 ) -> jax.Array:
-    """Signed clearance of the arm's spheres from the truck's bed and cab."""
-    return jnp.min(
-        jnp.stack(
-            [
-                box_clearance(points, arm, c, poses.truck_yaw, h)
-                for c, h in truck_box_poses(poses, objects)
-            ],
-            -1,
-        ),
-        -1,
-    )
+    """Signed clearance of the arm's spheres from the truck's bed and cab.
+
+    Both boxes are checked in the truck's frame (one rotation of the 4 reference points).
+    """
+    weights, radii = _sphere_offsets(arm)
+    yaw = poses.truck_yaw
+    x, y, z = _in_frame(points, poses.truck_centre, jnp.cos(yaw), jnp.sin(yaw))
+    clearances = []
+    for (cx, cy, cz), half in objects.truck_boxes:
+        spheres = _sphere_coordinates(weights, x - cx, y - cy, z - cz)
+        clearances.append(_spheres_box_clearance(*spheres, radii, half))
+    return functools.reduce(jnp.minimum, clearances)
 
 
 def object_clearances(
@@ -290,6 +323,16 @@ def object_clearances(
     )
 
 
+def _spheres_of(points, arm, spheres) -> tuple[list[jax.Array], jax.Array]:
+    """The spheres' x, y, z (``(..., S)`` each) and radii, from ``spheres`` (``arm_spheres``'
+    output) where the caller has them, else from the 4 reference points."""
+    if spheres is not None:
+        centres, radii = spheres
+        return [centres[..., i] for i in range(3)], radii
+    weights, radii = _sphere_offsets(arm)
+    return _sphere_coordinates(weights, *(points[..., i] for i in range(3))), radii
+
+
 def terrain_clearance(
     points: jax.Array,
     heights: jax.Array,
@@ -298,9 +341,13 @@ def terrain_clearance(
     spheres: tuple[jax.Array, jax.Array] | None = None,
 ) -> jax.Array:
     """Lowest gap between the arm's spheres and the heightfield under them, ``(...)`` metres."""
-    centres, radii = arm_spheres(points, arm) if spheres is None else spheres
-    ground = terrain_lib.height_at(heights, centres[..., :2], terrain_config)
-    return jnp.min(centres[..., 2] - radii - ground, -1)
+    (x, y, z), radii = _spheres_of(points, arm, spheres)
+    return _terrain_gap(x, y, z, radii, heights, terrain_config)
+
+
+def _terrain_gap(x, y, z, radii, heights, terrain_config) -> jax.Array:
+    ground = terrain_lib.height_at_xy(heights, x, y, terrain_config)
+    return jnp.min(z - radii - ground, -1)
 
 
 def body_clearance(
@@ -323,21 +370,32 @@ def body_clearance(
     Returns:
       ``(...)`` clearance in metres; negative means penetration.
     """
-    centres, radii = arm_spheres(points, arm) if spheres is None else spheres
-    centre, half = (jnp.asarray(x, jnp.float32) for x in objects.tracks_box)
-    tracks = jnp.min(
-        box_sdf(centres[..., BODY_TRACKS_FROM:, :], centre, jnp.zeros(()), half)
-        - radii[BODY_TRACKS_FROM:],
-        -1,
+    (x, y, z), radii = _spheres_of(points, arm, spheres)
+    return _body_gap(points, x, y, z, radii, arm, objects)
+
+
+def _body_gap(points, x, y, z, radii, arm: ArmGeometry, objects: ObjectGeometry) -> jax.Array:
+    (tx, ty, tz), half = objects.tracks_box
+    n = BODY_TRACKS_FROM
+    tracks = _spheres_box_clearance(
+        x[..., n:] - tx, y[..., n:] - ty, z[..., n:] - tz, radii[n:], half
     )
-    origin = jnp.asarray(arm.cab_origin, jnp.float32)
-    foot = points[..., 0, :] - origin  # the boom pivot, on the cab at a fixed bearing
-    swing = jnp.arctan2(foot[..., 1], foot[..., 0]) - math.atan2(
-        arm.boom_offset[1], arm.boom_offset[0]
+    # The swing angle from the boom pivot's bearing about the swing axis (the pivot sits at the
+    # fixed bearing ``atan2(boom_offset)`` in the cab's frame): its cosine and sine directly.
+    ox, oy, oz = arm.cab_origin
+    fx, fy = points[..., 0, 0] - ox, points[..., 0, 1] - oy
+    norm = jnp.sqrt(fx * fx + fy * fy)
+    bearing = math.atan2(arm.boom_offset[1], arm.boom_offset[0])
+    cb, sb = math.cos(bearing), math.sin(bearing)
+    c = (fx * cb + fy * sb) / norm
+    s = (fy * cb - fx * sb) / norm
+    n = BODY_CAB_FROM
+    dx, dy, dz = x[..., n:] - ox, y[..., n:] - oy, z[..., n:] - oz
+    c, s = c[..., None], s[..., None]
+    (cx, cy, cz), half = objects.cab_box
+    cab = _spheres_box_clearance(
+        c * dx + s * dy - cx, c * dy - s * dx - cy, dz - cz, radii[n:], half
     )
-    local = rotate_z(centres[..., BODY_CAB_FROM:, :] - origin, -swing[..., None])
-    centre, half = (jnp.asarray(x, jnp.float32) for x in objects.cab_box)
-    cab = jnp.min(box_sdf(local, centre, jnp.zeros(()), half) - radii[BODY_CAB_FROM:], -1)
     return jnp.minimum(tracks, cab)
 
 
@@ -357,8 +415,8 @@ def arm_clearances(
       heights: ``(rows, cols)`` terrain heights, metres.
       arm, objects, terrain_config: geometry.
     """
-    spheres = arm_spheres(points, arm)
+    (x, y, z), radii = _spheres_of(points, arm, None)
     objs = object_clearances(points, poses, arm, objects)
-    ground = terrain_clearance(points, heights, arm, terrain_config, spheres)
-    body = body_clearance(points, arm, objects, spheres)
+    ground = _terrain_gap(x, y, z, radii, heights, terrain_config)
+    body = _body_gap(points, x, y, z, radii, arm, objects)
     return jnp.concatenate([objs, ground[..., None], body[..., None]], axis=-1)

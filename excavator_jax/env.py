@@ -85,6 +85,23 @@ def mask_colliders(mask) -> np.ndarray:
     return np.array([c in MASK_COLLIDERS[mask] for c in collision.COLLIDERS])
 
 
+def episode_masks(masks, n: int) -> np.ndarray | None:
+    """``(n, len(COLLIDERS))`` bool mask variants of ``n`` episodes (see ``rollout.ChunkRunner``)."""
+    if masks is None:
+        return None
+    if isinstance(masks, str):
+        return np.tile(mask_colliders(masks), (n, 1))
+    masks = np.asarray(masks)
+    if masks.dtype.kind in "US":
+        masks = np.stack([mask_colliders(str(m)) for m in masks.reshape(-1)])
+    if masks.shape != (n, len(collision.COLLIDERS)) or masks.dtype.kind not in "bu":
+        raise InputError(
+            f"masks: expected {n} mask names or a ({n}, {len(collision.COLLIDERS)}) bool array, got "
+            f"shape {masks.shape} of {masks.dtype}"
+        )
+    return masks.astype(bool)
+
+
 #: Layout of the observation vector (what an operator sees), in order, with sizes.
 OBS_FIELDS: tuple[tuple[str, int], ...] = (
     ("qpos", 3),  # swing, boom, stick angles, radians

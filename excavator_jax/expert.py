@@ -45,6 +45,11 @@ from excavator_jax.errors import InputError
 from excavator_jax.policy import Policy, greedy_flags
 from excavator_jax.scene import arm_points
 
+#: Episodes whose plans are costed together (``Policy.act_block``): one episode's 82 plans x 24
+#: poses are a few MB of intermediates per collider; 8 episodes at a time keep them in the CPU's
+#: caches, 1.36x faster than all 128 slots of a device at once (experiments/profile_expert.py).
+ACT_BLOCK = 8
+
 
 @struct.dataclass
 class ExpertStyle:
@@ -152,8 +157,8 @@ def expert_styles(k: int, seed: int) -> list[ExpertStyle]:
     ]
 
 
-def _structured_plans(config: ExpertConfig) -> jax.Array:
-    """``(A * A * len(switch_steps), horizon)`` plans: a for k decisions, then b."""
+def _structured_plans(config: ExpertConfig) -> np.ndarray:
+    """``(A * A * len(switch_steps), horizon)`` int32 plans: a for k decisions, then b."""
     h = np.arange(config.horizon)
     rows = [
         np.where(h < k, a, b)
@@ -161,7 +166,7 @@ def _structured_plans(config: ExpertConfig) -> jax.Array:
         for b in range(NUM_ACTIONS)
         for k in config.switch_steps
     ]
-    return jnp.asarray(np.stack(rows), jnp.int32)
+    return np.stack(rows).astype(np.int32)
 
 
 def candidate_plans(carry: ExpertCarry, key: jax.Array, config: ExpertConfig) -> jax.Array:
@@ -190,37 +195,74 @@ def candidate_plans(carry: ExpertCarry, key: jax.Array, config: ExpertConfig) ->
     mutations = jax.vmap(mutate)(jax.random.split(k_mut, config.num_mutations))
     randoms = jax.vmap(three_segments)(jax.random.split(k_rand, config.num_random))
     return jnp.concatenate(
-        [_structured_plans(config), warm[None], mutations, randoms], axis=0
+        [jnp.asarray(_structured_plans(config)), warm[None], mutations, randoms], axis=0
     ).astype(jnp.int32)
+
+
+def _shared_poses(config: ExpertConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Which checked poses of one decision's plans are distinct, by the plans' row order.
+
+    Pose ``j`` of a plan (``2H`` per plan: each decision's midpoint, then its end) depends only
+    on the plan's first ``j // 2 + 1`` actions. The structured plans "a for k decisions, then b"
+    share their first ``2k`` poses for every ``b``, so of their poses only the distinct ones
+    are checked (the other candidates are drawn at run time: all their poses are checked).
+
+    Returns:
+      ``(plan, pose, source)``: the distinct poses as plan rows ``(U,)`` and pose indices
+      ``(U,)``, and ``source`` ``(num_candidates, 2H)``, the index into them of every pose.
+    """
+    structured = _structured_plans(config)
+    poses = 2 * config.horizon
+    seen: dict[tuple[int, ...], int] = {}
+    plan, pose, source = [], [], np.zeros((config.num_candidates, poses), np.int32)
+    for i in range(config.num_candidates):
+        for j in range(poses):
+            key = (j % 2, *structured[i, : j // 2 + 1]) if i < len(structured) else (i, j)
+            if key not in seen:
+                seen[key] = len(plan)
+                plan.append(i)
+                pose.append(j)
+            source[i, j] = seen[key]
+    return np.asarray(plan, np.int32), np.asarray(pose, np.int32), source
 
 
 def plan_cost_fn(env: Env, config: ExpertConfig = ExpertConfig()):
     """Build ``cost(style, plans, last_action, state) -> (K,)``, the cost of each plan.
 
-    ``plans`` is ``(K, horizon)`` int32. The rollout checks each decision's end pose and its
-    midpoint (the environment checks at its physics substeps).
+    ``plans`` is ``(num_candidates, horizon)`` int32 in ``candidate_plans``' row order. The
+    rollout checks each decision's end pose and its midpoint (the environment checks at its
+    physics substeps); poses that several plans share are checked once (``_shared_poses``).
     """
     dt = env.config.decision_dt
     horizon = config.horizon
+    distinct_plan, distinct_pose, source = _shared_poses(config)
 
-    def one(style: ExpertStyle, plan, last_action, qpos, scenario, heights, t0):
+    def checked_angles(plan, qpos):
+        """``(2H, 3)`` joint angles: each decision's midpoint then its end, in time order."""
+
         def integrate(q, a):
             q_next, _ = hold_action(env, q, a, 1)
             return q_next, q_next
 
         _, q_end = jax.lax.scan(integrate, qpos, plan)  # (H, 3)
         q_start = jnp.concatenate([qpos[None], q_end[:-1]])
-        # Poses checked: each decision's midpoint then its end, (2H, 3) in time order.
-        qs = jnp.stack([(q_start + q_end) / 2, q_end], axis=1).reshape(2 * horizon, 3)
+        return jnp.stack([(q_start + q_end) / 2, q_end], axis=1).reshape(2 * horizon, 3)
+
+    def events(plans, qpos, scenario, heights, t0):
+        """Clearances ``(K, 2H, len(COLLIDERS))``, bucket ``(K, 2H, 3)``, dump distance."""
+        qs = jax.vmap(checked_angles, in_axes=(0, None))(plans, qpos)[distinct_plan, distinct_pose]
         times = t0 + dt * (jnp.arange(2 * horizon, dtype=jnp.float32) + 1.0) / 2.0
-        points = arm_points(qs, env.arm)  # (2H, 4, 3)
-        poses = env.poses(scenario, times)
+        poses = jax.tree.map(lambda x: x[distinct_pose], env.poses(scenario, times))
+        points = arm_points(qs, env.arm)  # (U, 4, 3)
         clear = collision.arm_clearances(
             points, poses, heights, env.arm, env.objects, env.config.terrain
-        )  # (2H, len(COLLIDERS))
+        )  # (U, len(COLLIDERS))
         bucket = points[:, 3]
-        dump = collision.dump_sdf(bucket, poses, env.objects)  # (2H,)
+        dump = collision.dump_sdf(bucket, poses, env.objects)
+        rock = poses.rock_centre[:, :2]
+        return clear[source], bucket[source], dump[source], rock[source], poses.rock_radius
 
+    def one(style: ExpertStyle, plan, last_action, clear, bucket, dump, rock, rock_radius):
         arrived = dump < 0.0
         first = jnp.where(jnp.any(arrived), jnp.argmax(arrived), 2 * horizon)
         live = jnp.arange(2 * horizon) <= first  # the episode ends at arrival
@@ -254,10 +296,9 @@ def plan_cost_fn(env: Env, config: ExpertConfig = ExpertConfig()):
         hit = jnp.any(live[:, None] & (clear < 0.0))
 
         # Side of the rock: signed radial offset of the bucket from the rock, horizontally.
-        rock = poses.rock_centre
         radial_bucket = jnp.linalg.norm(bucket[:, :2], axis=-1)
-        radial_rock = jnp.linalg.norm(rock[:, :2], axis=-1)
-        near = jnp.linalg.norm(bucket[:, :2] - rock[:, :2], axis=-1) - poses.rock_radius
+        radial_rock = jnp.linalg.norm(rock, axis=-1)
+        near = jnp.linalg.norm(bucket[:, :2] - rock, axis=-1) - rock_radius
         wrong = jnp.maximum(-style.detour_side * (radial_bucket - radial_rock), 0.0)
         side = config.side_weight * jnp.mean(
             jnp.where(live & (near < config.side_range), wrong, 0.0)
@@ -275,9 +316,10 @@ def plan_cost_fn(env: Env, config: ExpertConfig = ExpertConfig()):
         )
 
     def cost(style: ExpertStyle, plans, last_action, state: State):
-        t0 = env.time_s(state)
-        return jax.vmap(one, in_axes=(None, 0, None, None, None, None, None))(
-            style, plans, last_action, state.qpos, state.scenario, state.heights, t0
+        found = events(plans, state.qpos, state.scenario, state.heights, env.time_s(state))
+        rock_radius = found[-1][0]
+        return jax.vmap(one, in_axes=(None, 0, None, 0, 0, 0, 0, None))(
+            style, plans, last_action, *found[:-1], rock_radius
         )
 
     return cost
@@ -385,6 +427,7 @@ def styled_expert_policy(
         ExpertAct(env, config),
         contexts={"style": stacked, "greedy": flags},
         decoding=label,
+        act_block=ACT_BLOCK,
     )
 
 

@@ -72,6 +72,10 @@ class Policy(NamedTuple):
       contexts: pytree with leading axis ``K``, episode ``i`` gets ``contexts[i % K]``; or None.
       decoding: ``"greedy"``, ``"sample"``, or another word for a policy with its own rule
         (the expert's ``"boltzmann"``); reported with every evaluation.
+      act_block: the rollouts vectorise ``act_fn`` over this many episodes at a time (a loop
+        over blocks), or over all of them at once (None). Results do not depend on it; an act
+        with a large working set per episode (the expert's plans) runs faster in blocks that
+        stay in the CPU's caches.
     """
 
     name: str
@@ -80,6 +84,20 @@ class Policy(NamedTuple):
     params: Any = None
     contexts: Any = None
     decoding: str = "sample"
+    act_block: int | None = None
+
+
+def vmap_act(act_fn, block: int | None = None):
+    """``act_fn`` over a batch of episodes: vmapped at once (``block`` None) or ``block``
+    episodes at a time (``lax.map``), with the same results either way (``Policy.act_block``)."""
+    if block is None:
+        return jax.vmap(act_fn, in_axes=(None, 0, 0, 0))
+
+    def blocked(params, carries, states, keys):
+        one = lambda x: act_fn(params, *x)
+        return jax.lax.map(one, (carries, states, keys), batch_size=int(block))
+
+    return blocked
 
 
 def num_contexts(policy: Policy) -> int | None:

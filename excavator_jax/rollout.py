@@ -26,10 +26,8 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from excavator_jax.collision import COLLIDERS
-from excavator_jax.env import NOOP, Env, State, mask_colliders
-from excavator_jax.errors import InputError
-from excavator_jax.policy import Policy, num_contexts
+from excavator_jax.env import NOOP, Env, State, episode_masks
+from excavator_jax.policy import Policy, num_contexts, vmap_act
 from excavator_jax.scenarios import Scenarios
 from excavator_jax.scene import arm_points
 
@@ -131,7 +129,7 @@ def make_rollout_fn(env: Env, policy: Policy):
         init = jax.vmap(policy.init_fn, in_axes=(None, 0, 0, 0))
         carries = init(params, states, k_init, contexts)
         step_keys = jnp.swapaxes(jax.vmap(lambda k: jax.random.split(k, horizon))(k_steps), 0, 1)
-        act = jax.vmap(policy.act_fn, in_axes=(None, 0, 0, 0))
+        act = vmap_act(policy.act_fn, policy.act_block)
 
         def decide(c, ks):
             states, carries = c
@@ -172,7 +170,14 @@ class _Pool(NamedTuple):
     out: Outcome  # (C,) every queued episode's outcome
 
 
-def make_pool_rollout_fn(env: Env, init_fn, act_fn, slots: int = SLOTS, refill: int | None = None):
+def make_pool_rollout_fn(
+    env: Env,
+    init_fn,
+    act_fn,
+    slots: int = SLOTS,
+    refill: int | None = None,
+    act_block: int | None = None,
+):
     """Episodes from a queue through a fixed pool of ``slots`` parallel slots, in one call.
 
     ``f(params, scenarios (C,), keys (C,), contexts (C, ...) | None, count, masks=None) ->
@@ -194,7 +199,7 @@ def make_pool_rollout_fn(env: Env, init_fn, act_fn, slots: int = SLOTS, refill: 
     """
     horizon = env.config.max_decisions
     init = jax.vmap(init_fn, in_axes=(None, 0, 0, 0))
-    act = jax.vmap(act_fn, in_axes=(None, 0, 0, 0))
+    act = vmap_act(act_fn, act_block)
 
     def rollout(params, scenarios, keys, contexts, count, masks=None):
         queue = keys.shape[0]
@@ -316,11 +321,25 @@ def make_pool_rollout_fn(env: Env, init_fn, act_fn, slots: int = SLOTS, refill: 
     return rollout
 
 
-@functools.partial(jax.jit, static_argnames=("env", "init_fn", "act_fn", "slots", "mesh"))
+@functools.partial(
+    jax.jit, static_argnames=("env", "init_fn", "act_fn", "slots", "mesh", "act_block")
+)
 def run_pool(
-    params, scenarios, keys, contexts, masks, count, *, env, init_fn, act_fn, slots, mesh=None
+    params,
+    scenarios,
+    keys,
+    contexts,
+    masks,
+    count,
+    *,
+    env,
+    init_fn,
+    act_fn,
+    slots,
+    mesh=None,
+    act_block=None,
 ):
-    """The pool rollout, compiled once per ``(env, init_fn, act_fn, slots, mesh)``.
+    """The pool rollout, compiled once per ``(env, init_fn, act_fn, slots, mesh, act_block)``.
 
     ``params``, ``scenarios``, ``keys``, ``contexts``, ``masks`` and ``count`` are traced: new
     weights, new θ or other mask variants run the same program. With a ``mesh`` (one axis, ``"episodes"``) the queue is split
@@ -329,12 +348,12 @@ def run_pool(
     count per device, and ``params`` are replicated.
     """
     if mesh is None:
-        return make_pool_rollout_fn(env, init_fn, act_fn, slots)(
+        return make_pool_rollout_fn(env, init_fn, act_fn, slots, act_block=act_block)(
             params, scenarios, keys, contexts, count, masks
         )
     from jax.sharding import PartitionSpec
 
-    local = make_pool_rollout_fn(env, init_fn, act_fn, slots // mesh.size)
+    local = make_pool_rollout_fn(env, init_fn, act_fn, slots // mesh.size, act_block=act_block)
     split = PartitionSpec("episodes")
     fn = jax.shard_map(
         lambda p, s, k, c, m, n: local(p, s, k, c, n[0], m),
@@ -350,23 +369,6 @@ def episode_keys(seed: int, n: int) -> jax.Array:
     """One key per episode, ``(n,)``: episode ``i``'s key depends only on ``seed`` and ``i``."""
     base = jax.random.key(seed)
     return jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(n))
-
-
-def episode_masks(masks, n: int) -> np.ndarray | None:
-    """``(n, len(COLLIDERS))`` bool mask variants of ``n`` episodes (see ``ChunkRunner``)."""
-    if masks is None:
-        return None
-    if isinstance(masks, str):
-        return np.tile(mask_colliders(masks), (n, 1))
-    masks = np.asarray(masks)
-    if masks.dtype.kind in "US":
-        masks = np.stack([mask_colliders(str(m)) for m in masks.reshape(-1)])
-    if masks.shape != (n, len(COLLIDERS)) or masks.dtype.kind not in "bu":
-        raise InputError(
-            f"masks: expected {n} mask names or a ({n}, {len(COLLIDERS)}) bool array, got "
-            f"shape {masks.shape} of {masks.dtype}"
-        )
-    return masks.astype(bool)
 
 
 def default_mesh():
@@ -458,6 +460,7 @@ class ChunkRunner:
             env=self.env,
             init_fn=self.policy.init_fn,
             act_fn=self.policy.act_fn,
+            act_block=self.policy.act_block,
             slots=self.slots,
             mesh=self.mesh,
         )

@@ -173,18 +173,28 @@ def height_at(
     Returns:
       ``(...)`` heights, metres; differentiable in ``xy`` and ``heights``.
     """
+    return height_at_xy(heights, xy[..., 0], xy[..., 1], config)
+
+
+def height_at_xy(
+    heights: jax.Array, x: jax.Array, y: jax.Array, config: TerrainConfig = TerrainConfig()
+) -> jax.Array:
+    """:func:`height_at` with the coordinates apart: ``x``, ``y`` of the same shape ``(...)``.
+
+    The four corners are gathered from the flattened grid (one index per point and corner).
+    """
     e = config.half_extent
-    u = (xy[..., 0] + e) / (2 * e) * (config.cols - 1)
-    v = (xy[..., 1] + e) / (2 * e) * (config.rows - 1)
+    u = (x + e) / (2 * e) * (config.cols - 1)
+    v = (y + e) / (2 * e) * (config.rows - 1)
     u = jnp.clip(u, 0.0, config.cols - 1.0)
     v = jnp.clip(v, 0.0, config.rows - 1.0)
     i0 = jnp.clip(jnp.floor(v), 0, config.rows - 2).astype(jnp.int32)
     j0 = jnp.clip(jnp.floor(u), 0, config.cols - 2).astype(jnp.int32)
     fv, fu = v - i0, u - j0
-    h00 = heights[i0, j0]
-    h01 = heights[i0, j0 + 1]
-    h10 = heights[i0 + 1, j0]
-    h11 = heights[i0 + 1, j0 + 1]
+    flat = heights.reshape(-1)
+    k = i0 * config.cols + j0
+    h00, h01 = flat[k], flat[k + 1]
+    h10, h11 = flat[k + config.cols], flat[k + config.cols + 1]
     return (1 - fv) * ((1 - fu) * h00 + fu * h01) + fv * ((1 - fu) * h10 + fu * h11)
 
 

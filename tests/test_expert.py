@@ -16,9 +16,13 @@ from excavator_jax.expert import (
     ExpertCarry,
     ExpertConfig,
     ExpertStyle,
+    _shared_poses,
+    _structured_plans,
     candidate_plans,
+    expert_init,
     expert_policy,
     expert_styles,
+    plan_cost_fn,
     styled_expert_policy,
 )
 from excavator_jax.rollout import make_rollout_fn
@@ -129,6 +133,36 @@ def test_candidate_plans_shape_and_warm_start():
     warm = np.concatenate([plan[1:], plan[-1:]])
     assert any(np.array_equal(row, warm) for row in np.asarray(plans))
     np.testing.assert_array_equal(plans, plans_fn(carry, jax.random.key(0), CONFIG))
+
+
+def test_shared_poses_are_those_of_equal_plan_prefixes():
+    plan, pose, source = _shared_poses(CONFIG)
+    structured = len(_structured_plans(CONFIG))
+    assert source.shape == (CONFIG.num_candidates, 2 * CONFIG.horizon)
+    # 7 prefixes of 4 decisions (8 poses) and 49 suffixes of 8 decisions, then 33 drawn plans.
+    assert len(plan) == 7 * 8 + 49 * 16 + (CONFIG.num_candidates - structured) * 24
+    np.testing.assert_array_equal(pose[source], np.broadcast_to(np.arange(24), source.shape))
+    rows = _structured_plans(CONFIG)
+    for i in range(structured):
+        for j in range(2 * CONFIG.horizon):
+            k = plan[source[i, j]]
+            assert np.array_equal(rows[k, : j // 2 + 1], rows[i, : j // 2 + 1])
+    assert np.all(source[structured:] >= source[:structured].max() + 1)
+
+
+def test_a_plan_costs_the_same_whether_its_poses_are_shared_or_not(env, reset_fn, episodes):
+    """The drawn rows' poses are all checked: put structured plans there, same costs."""
+    cost = jax.jit(plan_cost_fn(env, CONFIG))
+    state = jax.tree.map(lambda x: x[0], reset_fn(episodes))
+    carry = expert_init(state, jax.random.key(0), CONFIG)
+    plans = candidate_plans(carry, jax.random.key(3), CONFIG)
+    structured = len(_structured_plans(CONFIG))
+    drawn = CONFIG.num_candidates - structured
+    picked = np.random.default_rng(0).choice(structured, drawn, replace=False)
+    plans = plans.at[structured:].set(plans[picked])
+    costs = np.asarray(cost(_style(safety_margin=0.7), plans, jnp.int32(ex.NOOP), state))
+    assert np.all(np.isfinite(costs)) and np.ptp(costs) > 0
+    np.testing.assert_array_equal(costs[structured:], costs[picked])
 
 
 def test_expert_styles_are_distinct_and_deterministic():

@@ -39,3 +39,19 @@ def test_pool_runs_only_the_counted_episodes(both, scenarios):
     np.testing.assert_array_equal(out.t[:5], final.t[:5])
     assert np.all(np.asarray(out.t[5:]) == 0)
     assert not np.any(np.asarray(traj.active[5:]))
+
+
+def test_an_act_in_blocks_gives_the_same_episodes(both, env, scenarios):
+    """``Policy.act_block``: three slots acted on two at a time (a block and a remainder)."""
+    (final, traj), _, keys = both
+    policy = policies.random_policy()
+    pool = jax.jit(
+        make_pool_rollout_fn(env, policy.init_fn, policy.act_fn, slots=3, refill=2, act_block=2)
+    )
+    out, pooled = pool(None, scenarios, keys, None, jnp.asarray(len(scenarios)))
+    np.testing.assert_array_equal(out.t, final.t)
+    np.testing.assert_array_equal(pooled.action, traj.action)
+    blocked = policy._replace(act_block=3)
+    again, _ = jax.jit(make_rollout_fn(env, blocked))(scenarios, keys, jnp.arange(len(scenarios)))
+    np.testing.assert_array_equal(again.t, final.t)
+    np.testing.assert_array_equal(again.success, final.success)
