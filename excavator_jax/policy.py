@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from excavator_jax.env import NUM_ACTIONS, State
+from excavator_jax.env import NOOP, NUM_ACTIONS, State
 from excavator_jax.errors import InputError
 from excavator_jax.likelihood import masked_logits
 
@@ -88,14 +88,38 @@ class Policy(NamedTuple):
 
 
 def vmap_act(act_fn, block: int | None = None):
-    """``act_fn`` over a batch of episodes: vmapped at once (``block`` None) or ``block``
-    episodes at a time (``lax.map``), with the same results either way (``Policy.act_block``)."""
+    """``act_fn`` over a batch of episodes: vmapped at once (``block`` None), or ``block``
+    episodes at a time (``Policy.act_block``).
+
+    In blocks, the unfinished episodes go first and a block of finished ones is skipped whole
+    (``lax.cond``): its episodes get ``NOOP`` and keep their carry, which is all a rollout
+    keeps of a finished episode. So the last decisions of a pool whose slots are emptying,
+    and its first while they fill, cost only their live episodes.
+    """
+    act = jax.vmap(act_fn, in_axes=(None, 0, 0, 0))
     if block is None:
-        return jax.vmap(act_fn, in_axes=(None, 0, 0, 0))
+        return act
 
     def blocked(params, carries, states, keys):
-        one = lambda x: act_fn(params, *x)
-        return jax.lax.map(one, (carries, states, keys), batch_size=int(block))
+        n = keys.shape[0]
+        size = min(int(block), n)
+        count = -(-n // size)
+        order = jnp.argsort(states.done, stable=True)  # live episodes first
+        order = jnp.concatenate([order, jnp.broadcast_to(order[-1:], (count * size - n,))])
+        split = lambda x: x[order].reshape((count, size) + x.shape[1:])
+
+        def one(x):
+            c, s, k = x
+            run = lambda _: act(params, c, s, k)
+            shapes = jax.eval_shape(run, None)
+            kept = jax.tree.map(lambda a, like: a.astype(like.dtype), c, shapes[1])
+            skip = lambda _: (jnp.full(size, NOOP, shapes[0].dtype), kept)
+            return jax.lax.cond(jnp.all(s.done), skip, run, None)
+
+        out = jax.lax.map(one, jax.tree.map(split, (carries, states, keys)))
+        # Back to the episodes' order (the padding's duplicates dropped).
+        back = jnp.zeros(n, jnp.int32).at[order[:n]].set(jnp.arange(n, dtype=jnp.int32))
+        return jax.tree.map(lambda y: y.reshape((count * size,) + y.shape[2:])[back], out)
 
     return blocked
 
