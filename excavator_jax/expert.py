@@ -45,9 +45,10 @@ from excavator_jax.errors import InputError
 from excavator_jax.policy import Policy, greedy_flags
 from excavator_jax.scene import arm_points
 
-#: Episodes whose plans are costed together (``Policy.act_block``): one episode's 82 plans x 24
-#: poses are a few MB of intermediates per collider; 8 episodes at a time keep them in the CPU's
-#: caches, 1.36x faster than all 128 slots of a device at once (experiments/profile_expert.py).
+#: Episodes whose plans are costed together (``Policy.act_block``). One episode's 1,632 checked
+#: poses x 15 spheres give intermediates of about 100 kB per collider: 8 episodes at a time keep
+#: them in the CPU's caches (1.36x faster than 128 at once, experiments/profile_expert.py), and
+#: blocks of finished episodes are skipped while a pool fills and empties.
 ACT_BLOCK = 8
 
 

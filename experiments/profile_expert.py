@@ -1,7 +1,8 @@
 """Where the expert's decision time goes: its act and the pieces of its plan cost.
 
 One decision of ``B`` episodes (states reset on LHS scenarios and stepped a few random
-decisions), on one CPU device: the whole act (``jit(vmap(act))``), then each piece of the plan
+decisions), on one CPU device: the whole act (``jit(vmap(act))``, and in blocks of
+``expert.ACT_BLOCK`` episodes as the rollouts run it), then each piece of the plan
 cost alone on the same poses (82 plans x 24 checked poses per episode): the kinematics, the
 rock, the rover, the truck, the terrain, the machine's body and the dump area. Medians of
 ``--repeats`` runs after a warm-up, in milliseconds.
@@ -91,6 +92,9 @@ def profile(episodes: int, repeats: int) -> dict:
     keys = jax.random.split(jax.random.key(1), episodes)
     out = {"episodes": episodes, "plans": config.num_candidates, "poses": 2 * config.horizon}
     out["act_ms"] = median_ms(jax.jit(jax.vmap(one_act)), states, keys, repeats=repeats)
+    # The same act in blocks of ``ACT_BLOCK`` episodes, as the rollouts run it.
+    blocked = lambda s, k: jax.lax.map(lambda x: one_act(*x), (s, k), batch_size=expert.ACT_BLOCK)
+    out["act_blocked_ms"] = median_ms(jax.jit(blocked), states, keys, repeats=repeats)
 
     qs, times = checked_poses(env, states, config)
     poses = jax.jit(jax.vmap(env.poses))(states.scenario, times)  # (B, 2H)
