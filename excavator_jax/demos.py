@@ -80,6 +80,8 @@ def collect_demos(
     meta: dict | None = None,
     progress: bool = True,
     mask: str | None = None,
+    slots: int = SLOTS,
+    queue: int | None = None,
 ) -> Demos:
     """Roll ``policy`` out on every scenario (vmapped) and record the episodes.
 
@@ -95,6 +97,8 @@ def collect_demos(
       progress: show a progress bar over chunks.
       mask: the action-mask variant (``env.MASKS``); the environment's ``EnvConfig.mask``
         (``"oracle"`` by default: a demonstrator is competent) when None.
+      slots, queue: the episode pool's slots, and its queue size instead of ``chunk_size``
+        (``rollout.ChunkRunner``). The demonstrations do not depend on them.
     """
     env = env or default_env()
     scenarios = validate_scenarios(scenarios)
@@ -103,7 +107,16 @@ def collect_demos(
         styles = np.arange(len(scenarios)) % count
     parts = []
     for _, _, final, traj in run_chunks(
-        env, policy, scenarios, seed, chunk_size, progress, "demos", masks=mask
+        env,
+        policy,
+        scenarios,
+        seed,
+        chunk_size,
+        progress,
+        "demos",
+        masks=mask,
+        slots=slots,
+        queue=queue,
     ):
         parts.append(jax.tree.map(np.asarray, (final, traj)))
     finals = [p[0] for p in parts]

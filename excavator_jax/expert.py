@@ -457,12 +457,14 @@ def collect_expert_demos(
     decoding: str = "sample",
     mask: str | None = None,
     episode_greedy=None,
+    **pool,
 ) -> Demos:
     """Expert demonstrations from ``styles`` distinct demonstrators across the scenarios.
 
     Episode ``i`` is demonstrated by style ``i % styles``; the demos' ``styles`` field and
     metadata (``meta["styles"]``: the style parameters) say which style made each episode.
-    ``decoding`` and ``episode_greedy`` are those of ``styled_expert_policy``.
+    ``decoding`` and ``episode_greedy`` are those of ``styled_expert_policy``; ``pool``
+    (``slots``, ``queue``) goes to ``collect_demos``.
     """
     chosen = expert_styles(styles, seed)
     policy = styled_expert_policy(
@@ -478,4 +480,5 @@ def collect_expert_demos(
         meta=meta,
         progress=progress,
         mask=mask,
+        **pool,
     )

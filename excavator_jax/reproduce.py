@@ -100,6 +100,14 @@ class _Block(NamedTuple):
         return f"{self.part}_{self.agent}_{self.decoding}"
 
 
+def _family_chunk(runs: int, config: ReproduceConfig) -> int:
+    """The chunk size of a family's ``runs``. Every chunk ends in a tail of slots with nothing
+    left to run: the runs in as few chunks as memory allows (up to 4 of the configured size
+    each), all of one size."""
+    chunks = -(-runs // (4 * config.chunk_size))
+    return -(-runs // chunks)
+
+
 def _evaluate_family(stages, family, blocks, make_policy, seed, env, config, mask) -> dict:
     """Every block of one agent family in one call (one compiled program), resuming.
 
@@ -119,10 +127,7 @@ def _evaluate_family(stages, family, blocks, make_policy, seed, env, config, mas
         policy = make_policy(todo, greedy)
         kept = sum(b.n for b in todo if b.part == "paper")
         partial = stages.path(f"eval_{family}.partial")
-        # Every chunk ends in a tail of slots with nothing left to run: the family's runs in as
-        # few chunks as memory allows (up to 4 of the configured size each), all of one size.
-        chunks = -(-len(greedy) // (4 * config.chunk_size))
-        chunk_size = -(-len(greedy) // chunks)
+        chunk_size = _family_chunk(len(greedy), config)
         start = time.perf_counter()
         results, traj = evaluation.rollout_episodes(
             policy,
@@ -207,8 +212,17 @@ def reproduce(
 
     with timed(stages, "expert_demos", bar):
         if not stages.done("demos.npz"):
+            # Through the program the expert's evaluation runs (its queue and slots): one
+            # compilation for both. The demonstrations do not depend on the pool.
+            runs = len(DECODINGS) * (len(test) + min(config.expert_lhs_episodes, len(lhs)))
             recorded = expert.collect_expert_demos(
-                env, train, seed, styles=config.styles, chunk_size=config.chunk_size
+                env,
+                train,
+                seed,
+                styles=config.styles,
+                chunk_size=config.chunk_size,
+                slots=config.slots,
+                queue=_family_chunk(runs, config),
             )
             demos_lib.save_demos(stages.path("demos.npz"), recorded)
         recorded = demos_lib.load_demos(stages.path("demos.npz"))

@@ -9,8 +9,7 @@
 * :class:`ChunkRunner`: a set of episodes run chunk by chunk through :func:`run_pool`;
   demonstration recording (``demos``) and evaluation (``evaluation``) both run on it.
 * :func:`make_rollout_fn`: the plain form, ``vmap`` over episodes inside a ``lax.scan`` over the
-  150 decisions; a chunk costs what its longest episode needs. The reference the pool is tested
-  against.
+  150 decisions (a chunk costs what its longest episode needs); the pool's reference.
 
 Both give each episode the same keys, so they produce the same episodes.
 """
@@ -396,8 +395,9 @@ class ChunkRunner:
     ``pool_slots(...)`` parallel slots (the last chunk's queue is only partly used). With
     a ``mesh`` of D devices (by default every device JAX sees; on a CPU, the command line gives
     JAX one device per core), the queue is split into D contiguous parts, each run by its own pool
-    on its own device. Results depend only on each episode's key and context, not on the chunk
-    size, the slots or the devices.
+    on its own device, and a chunk's episodes are spread evenly over the parts. Results depend
+    only on each episode's key and context, not on the chunk size, the slots or the devices
+    (the decisions exactly; recorded floats may differ in the last bit with the pool's width).
 
     Args:
       env, policy, scenarios: what to run, ``(n,)`` scenarios.
@@ -409,6 +409,7 @@ class ChunkRunner:
         every posterior draw run on one scenario).
       masks: the episodes' action-mask variants: a name of ``env.MASKS`` for all, ``(n,)``
         names, or ``(n, len(COLLIDERS))`` bool; ``None``: the environment's ``EnvConfig.mask``.
+      queue: chunks of ``queue`` episodes (a smaller set padded), to share a larger run's program.
     """
 
     def __init__(
@@ -423,6 +424,7 @@ class ChunkRunner:
         mesh="default",
         keys: jax.Array | None = None,
         masks=None,
+        queue: int | None = None,
     ):
         mesh = default_mesh() if isinstance(mesh, str) and mesh == "default" else mesh
         self.env, self.policy, self.mesh = env, policy, mesh
@@ -432,10 +434,12 @@ class ChunkRunner:
         # ``MIN_SLOTS``): every queued episode is reset up front, so the queue is kept short, and
         # sets of similar size share one compiled function.
         fit = max(MIN_SLOTS, 1 << max(0, self.n - 1).bit_length())
-        size = min(int(chunk_size), fit)
+        size = min(int(chunk_size), fit) if queue is None else int(queue)
         self.size = int(math.ceil(size / self.devices) * self.devices)
         self.starts = range(0, self.n, self.size)
-        self.slots = pool_slots(self.n, self.size, slots, self.devices)
+        self.slots = pool_slots(
+            self.n if queue is None else self.size, self.size, slots, self.devices
+        )
         self._scenarios = scenarios
         self._keys = episode_keys(seed, self.n) if keys is None else keys
         # Always explicit (the environment's own variant by default): one compiled program
@@ -445,11 +449,15 @@ class ChunkRunner:
     def __call__(self, start: int):
         """``(Outcome, Trajectory)`` of episodes ``start .. start + chunk_size`` (numpy)."""
         stop = min(start + self.size, self.n)
-        idx = np.resize(np.arange(start, stop), self.size)
-        # Episodes of the queue each device runs: its part of the chunk, up to ``stop``.
-        part = self.size // self.devices
-        counts = np.clip(stop - start - part * np.arange(self.devices), 0, part)
-        count = jnp.asarray(counts if self.devices > 1 else counts[0], jnp.int32)
+        # The chunk's episodes spread evenly over the devices' parts (padded with repeats).
+        part, d = self.size // self.devices, self.devices
+        counts = (stop - start) // d + (np.arange(d) < (stop - start) % d)
+        firsts = start + np.concatenate([[0], np.cumsum(counts)[:-1]])
+        idx = np.concatenate(
+            [np.resize(np.arange(f, f + max(c, 1)), part) for f, c in zip(firsts, counts)]
+        )
+        rows = np.concatenate([k * part + np.arange(c) for k, c in enumerate(counts)])
+        count = jnp.asarray(counts if d > 1 else counts[0], jnp.int32)
         out, traj = run_pool(
             self.policy.params,
             self._scenarios[idx],
@@ -464,7 +472,7 @@ class ChunkRunner:
             slots=self.slots,
             mesh=self.mesh,
         )
-        return jax.tree.map(lambda x: np.asarray(x[: stop - start]), (out, traj))
+        return jax.tree.map(lambda x: np.asarray(x)[rows], (out, traj))
 
 
 def run_chunks(
@@ -478,12 +486,15 @@ def run_chunks(
     *,
     slots: int = SLOTS,
     masks=None,
+    queue: int | None = None,
 ):
     """Roll every scenario out, chunk by chunk; yields ``(start, stop, outcome, trajectory)``.
 
     See :class:`ChunkRunner`: results depend only on ``seed`` and each episode's index.
     """
-    runner = ChunkRunner(env, policy, scenarios, seed, chunk_size, slots=slots, masks=masks)
+    runner = ChunkRunner(
+        env, policy, scenarios, seed, chunk_size, slots=slots, masks=masks, queue=queue
+    )
     for start in tqdm(runner.starts, desc=desc, disable=not progress, unit="chunk", leave=False):
         out, traj = runner(start)
         yield start, min(start + runner.size, runner.n), out, traj

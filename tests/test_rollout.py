@@ -55,3 +55,18 @@ def test_an_act_in_blocks_gives_the_same_episodes(both, env, scenarios):
     again, _ = jax.jit(make_rollout_fn(env, blocked))(scenarios, keys, jnp.arange(len(scenarios)))
     np.testing.assert_array_equal(again.t, final.t)
     np.testing.assert_array_equal(again.success, final.success)
+
+
+def test_a_padded_queue_runs_the_same_episodes(env, scenarios):
+    """``ChunkRunner(queue=...)``: a small set in a larger run's program, the same decisions."""
+    from excavator_jax.rollout import ChunkRunner
+
+    policy = policies.random_policy()
+    plain = ChunkRunner(env, policy, scenarios, 3, chunk_size=len(scenarios))
+    padded = ChunkRunner(env, policy, scenarios, 3, chunk_size=len(scenarios), queue=80)
+    assert padded.size >= 80 and padded.starts == range(0, len(scenarios), padded.size)
+    (out, traj), (out_p, traj_p) = plain(0), padded(0)
+    assert out_p.t.shape == out.t.shape == (len(scenarios),)
+    for name in ("success", "collided", "t"):
+        np.testing.assert_array_equal(getattr(out_p, name), getattr(out, name), err_msg=name)
+    np.testing.assert_array_equal(traj_p.action, traj.action)
