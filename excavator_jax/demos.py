@@ -98,7 +98,8 @@ def collect_demos(
       mask: the action-mask variant (``env.MASKS``); the environment's ``EnvConfig.mask``
         (``"oracle"`` by default: a demonstrator is competent) when None.
       slots, queue: the episode pool's slots, and its queue size instead of ``chunk_size``
-        (``rollout.ChunkRunner``). The demonstrations do not depend on them.
+        (``rollout.ChunkRunner``). The demonstrations' decisions do not depend on them (their
+        recorded floats may differ in the last bit).
     """
     env = env or default_env()
     scenarios = validate_scenarios(scenarios)

@@ -213,7 +213,7 @@ def reproduce(
     with timed(stages, "expert_demos", bar):
         if not stages.done("demos.npz"):
             # Through the program the expert's evaluation runs (its queue and slots): one
-            # compilation for both. The demonstrations do not depend on the pool.
+            # compilation for both. Their decisions do not depend on the pool.
             runs = len(DECODINGS) * (len(test) + min(config.expert_lhs_episodes, len(lhs)))
             recorded = expert.collect_expert_demos(
                 env,
