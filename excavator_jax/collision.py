@@ -210,9 +210,12 @@ def _in_frame(points: jax.Array, centre: jax.Array, cos: jax.Array, sin: jax.Arr
     """The x, y, z, each ``(..., K)``, of ``(..., K, 3)`` points in the frame at ``centre``
     ``(..., 3)`` turned about z by the angle whose cosine and sine are ``cos``, ``sin``."""
     d = points - centre[..., None, :]
-    x, y, z = d[..., 0], d[..., 1], d[..., 2]
-    c, s = cos[..., None], sin[..., None]
-    return c * x + s * y, c * y - s * x, z
+    return (*_turn(d[..., 0], d[..., 1], cos[..., None], sin[..., None]), d[..., 2])
+
+
+def _turn(x, y, c, s):
+    """``x, y`` seen from a frame turned about z by the angle of cosine ``c`` and sine ``s``."""
+    return c * x + s * y, c * y - s * x
 
 
 def _sphere_coordinates(weights: jax.Array, *coordinates: jax.Array) -> list[jax.Array]:
@@ -390,12 +393,9 @@ def _body_gap(points, x, y, z, radii, arm: ArmGeometry, objects: ObjectGeometry)
     c = (fx * cb + fy * sb) / norm
     s = (fy * cb - fx * sb) / norm
     n = BODY_CAB_FROM
-    dx, dy, dz = x[..., n:] - ox, y[..., n:] - oy, z[..., n:] - oz
-    c, s = c[..., None], s[..., None]
+    lx, ly = _turn(x[..., n:] - ox, y[..., n:] - oy, c[..., None], s[..., None])
     (cx, cy, cz), half = objects.cab_box
-    cab = _spheres_box_clearance(
-        c * dx + s * dy - cx, c * dy - s * dx - cy, dz - cz, radii[n:], half
-    )
+    cab = _spheres_box_clearance(lx - cx, ly - cy, z[..., n:] - oz - cz, radii[n:], half)
     return jnp.minimum(tracks, cab)
 
 

@@ -105,9 +105,14 @@ def test_two_forced_devices_match_one(tmp_path):
         import excavator_jax as ex
         from excavator_jax import evaluation, policies
         assert len(jax.devices()) == int(sys.argv[1])
-        sc = ex.sample_scenarios(4, seed=5)
-        _, res = evaluation.evaluate(policies.random_policy(), sc, 1, chunk_size=4, progress=False)
+        from excavator_jax.rollout import ChunkRunner
+        sc = ex.sample_scenarios(5, seed=5)
+        # A chunk of 8 for 5 episodes: spread 3 and 2 over two devices.
+        _, res = evaluation.evaluate(policies.random_policy(), sc, 1, chunk_size=8, progress=False)
         print(evaluation.episodes_csv(res), end="")
+        # The same episodes padded into a queue of 16.
+        out, traj = ChunkRunner(ex.make_env(), policies.random_policy(), sc, 1, 8, queue=16)(0)
+        print(out.t.tolist(), out.success.tolist(), traj.action.sum(axis=1).tolist())
         """
     )
     env = dict(os.environ, EXCAVATOR_JAX_CACHE="off")
@@ -117,7 +122,10 @@ def test_two_forced_devices_match_one(tmp_path):
         ).stdout
         for k in ("1", "2")
     ]
-    assert out[0] == out[1] and out[0].count("\n") == 5
+    assert out[0] == out[1] and out[0].count("\n") == 7
+    rows = out[0].splitlines()
+    lengths = [int(r.split(",")[rows[0].split(",").index("decisions")]) for r in rows[1:6]]
+    assert rows[6].startswith(str(lengths))  # the padded queue ran the same episodes
 
 
 _KILLED_AFTER_ONE_CHUNK = textwrap.dedent(
