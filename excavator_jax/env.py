@@ -232,6 +232,12 @@ class Env:
             )
         self.dem = None if dem is None else terrain.validate_dem(dem, config.terrain)
         self.velocities = jnp.asarray(ACTION_DIRECTIONS) * self.arm.speed  # (NUM_ACTIONS, 3) rad/s
+        # ``reset`` and ``step`` trace their bodies once per environment and argument shapes:
+        # every program that steps this environment (each policy's pool, the tests' many
+        # programs) then reuses the traced physics (about 2 s of tracing per program saved;
+        # the compiler inlines the call, so the compiled code is the same).
+        self._reset_traced = jax.jit(self._reset)
+        self._step_traced = jax.jit(self._step)
 
     @property
     def mj_model(self) -> mujoco.MjModel:
@@ -309,8 +315,9 @@ class Env:
             validate_scenarios(jax.tree.map(lambda x: np.asarray(x)[None], scenario), "scenario")
         if mask is None or isinstance(mask, str):
             mask = mask_colliders(self.config.mask if mask is None else mask)
-        masked = jnp.asarray(mask, bool)
-        scenario = jax.tree.map(jnp.asarray, scenario)
+        return self._reset_traced(jax.tree.map(jnp.asarray, scenario), jnp.asarray(mask, bool))
+
+    def _reset(self, scenario: Scenarios, masked: jax.Array) -> State:
         heights = self.terrain_heights(scenario)
         data = mjx.make_data(self.scene.mjx_model)
         data = data.replace(qpos=scenario.start_qpos.astype(jnp.float32))
@@ -369,7 +376,9 @@ class Env:
                 raise InputError(
                     f"action: expected an integer in 0..{NUM_ACTIONS - 1}, got {action!r}"
                 )
-        action = jnp.asarray(action, jnp.int32)
+        return self._step_traced(state, jnp.asarray(action, jnp.int32))
+
+    def _step(self, state: State, action: jax.Array) -> State:
         scenario, heights = state.scenario, state.heights
         model = self.scene.mjx_model
         sub_dt = self.config.decision_dt / self.substeps

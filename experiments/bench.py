@@ -1,7 +1,9 @@
 """Benchmarks against native peers: ``excavator-jax bench [--out B.json] [--quick] [--seed N]``.
 
 Each comparison runs both sides in this one process, warms both up (compilation, first calls),
-then takes the median of ``repeats`` timed runs:
+then times ``repeats`` pairs of runs, the two sides in turn (so that a burst of load on a shared
+machine falls on both), and reports each side's median; ``pair_ratios`` lists each pair's
+ratio beside the ratio of the medians:
 
 * ``eval_irl``: the IRL agent (greedy ``argmax Q``, lookahead horizon 8, θ of the README's
   reproduce fit) on the same LHS episodes, by ``excavator_jax.evaluation.evaluate`` and by the
@@ -107,14 +109,34 @@ def quick_config(seed: int = 0) -> BenchConfig:
     )
 
 
-def _median_time(fn, repeats: int) -> tuple[float, object]:
-    """Median seconds of ``repeats`` calls of ``fn()``, and the last call's result."""
-    runs, out = [], None
+def _paired_times(jax_fn, native_fn, repeats: int) -> dict:
+    """Both sides timed in turn, ``repeats`` pairs (JAX, then native): a burst of load on a
+    shared machine falls on both sides rather than on one. ``jax_fn()`` and ``native_fn()``
+    return ``(seconds, result)``. Returns the medians, the last results, and each pair's
+    native / JAX ratio (``pair_ratios``)."""
+    jax_runs, native_runs = [], []
     for _ in range(repeats):
+        jax_runs.append(jax_fn())
+        native_runs.append(native_fn())
+    jax_s, native_s = ([t for t, _ in runs] for runs in (jax_runs, native_runs))
+    return {
+        "jax_s": statistics.median(jax_s),
+        "native_s": statistics.median(native_s),
+        "jax_result": jax_runs[-1][1],
+        "native_result": native_runs[-1][1],
+        "pair_ratios": [round(n / j, 3) for n, j in zip(native_s, jax_s)],
+    }
+
+
+def _timed(fn):
+    """``fn`` returning ``(seconds, result)`` of one call."""
+
+    def run():
         t0 = time.perf_counter()
         out = fn()
-        runs.append(time.perf_counter() - t0)
-    return statistics.median(runs), out
+        return time.perf_counter() - t0, out
+
+    return run
 
 
 def heightfields(env: Env, scenarios) -> np.ndarray:
@@ -178,14 +200,14 @@ def bench_eval_irl(agents, warm_up, config: BenchConfig, scenarios) -> dict:
     run_native = prepare_native(scenarios)
     warm_up(8, scenarios)  # compiles the chunk
     run_native()
-    jax_s, jax_success = _median_time(lambda: run_jax(scenarios), config.repeats)
-    native_s, native_success = _median_time(run_native, config.repeats)
+    t = _paired_times(_timed(lambda: run_jax(scenarios)), _timed(run_native), config.repeats)
     return {
-        "jax_s": jax_s,
-        "native_s": native_s,
-        "ratio": native_s / jax_s,
-        "jax_success": jax_success,
-        "native_success": native_success,
+        "jax_s": t["jax_s"],
+        "native_s": t["native_s"],
+        "ratio": t["native_s"] / t["jax_s"],
+        "pair_ratios": t["pair_ratios"],
+        "jax_success": t["jax_result"],
+        "native_success": t["native_result"],
     }
 
 
@@ -193,7 +215,7 @@ def bench_env_pair(env: Env, config: BenchConfig) -> dict:
     n = config.env_episodes
     scenarios = sample_scenarios(n, config.seed + 1)
     states = jax.jit(jax.vmap(env.reset))(scenarios)
-    jax_rate = bench_env.time_batched(bench_env.make_random_step(env), states, n, config.repeats)
+    run_jax, _ = bench_env.prepare_batched(bench_env.make_random_step(env), states, n)
     peer = native_peer.make_native(env, scenarios, heightfields(env, scenarios))
     start = peer.reset()
     rng = np.random.default_rng(config.seed)
@@ -202,12 +224,16 @@ def bench_env_pair(env: Env, config: BenchConfig) -> dict:
         return peer.step(start, peer.random_actions(start, rng))
 
     native_decision()  # warm-up
-    native_s, _ = _median_time(native_decision, config.repeats)
-    native_rate = n / native_s
+    repeat = iter(range(config.repeats))
+    t = _paired_times(
+        lambda: (run_jax(next(repeat)), None), _timed(native_decision), config.repeats
+    )
+    jax_rate, native_rate = n / t["jax_s"], n / t["native_s"]
     return {
-        "jax_steps_per_s": jax_rate["per_s"],
+        "jax_steps_per_s": jax_rate,
         "native_steps_per_s": native_rate,
-        "ratio": jax_rate["per_s"] / native_rate,
+        "ratio": jax_rate / native_rate,
+        "pair_ratios": t["pair_ratios"],
     }
 
 
@@ -219,8 +245,10 @@ def bench_scaling(agents, warm_up, config: BenchConfig, progress=print) -> dict:
         scenarios = sample_scenarios(n, config.seed + 2)
         run_native = prepare_native(scenarios)
         warm_up(8, scenarios)
-        jax_s, _ = _median_time(lambda s=scenarios: run_jax(s), config.repeats)
-        native_s, _ = _median_time(run_native, config.repeats)
+        t = _paired_times(
+            _timed(lambda s=scenarios: run_jax(s)), _timed(run_native), config.repeats
+        )
+        jax_s, native_s = t["jax_s"], t["native_s"]
         row = (("n", n), ("jax_s", jax_s), ("native_s", native_s), ("repeats", config.repeats))
         for key, value in row:
             out["episodes"][key].append(value)
@@ -233,8 +261,10 @@ def bench_scaling(agents, warm_up, config: BenchConfig, progress=print) -> dict:
         run_native = prepare_native(scenarios)
         warm_up(h, scenarios)
         run_native()
-        jax_s, _ = _median_time(lambda r=run_jax: r(scenarios), config.repeats)
-        native_s, _ = _median_time(run_native, config.repeats)
+        t = _paired_times(
+            _timed(lambda r=run_jax: r(scenarios)), _timed(run_native), config.repeats
+        )
+        jax_s, native_s = t["jax_s"], t["native_s"]
         for key, value in (("h", h), ("jax_s", jax_s), ("native_s", native_s)):
             out["horizon"][key].append(value)
         progress(f"  scaling: horizon {h}, JAX {jax_s:.2f} s, native {native_s:.2f} s")

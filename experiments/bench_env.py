@@ -33,11 +33,9 @@ def make_random_step(env):
     return policy_step
 
 
-def time_batched(fn, states, episodes: int, repeats: int) -> dict:
-    """``{"per_s", "compile_s"}`` of ``jit(vmap(fn))(states, keys)``: episodes per second.
-
-    Compiled ahead of time and run once before the ``repeats`` timed runs (median).
-    """
+def prepare_batched(fn, states, episodes: int):
+    """``(run, compile_s)``: ``jit(vmap(fn))`` compiled ahead of time and run once; ``run(r)``
+    times one call with the keys of repeat ``r`` (seconds)."""
     f = jax.jit(jax.vmap(fn))
     # With several devices (e.g. one CPU device per core, as the command line sets up) the
     # episodes are split over them: each device steps its own part.
@@ -52,12 +50,23 @@ def time_batched(fn, states, episodes: int, repeats: int) -> dict:
     compiled = f.lower(states, keys).compile()
     compile_s = time.perf_counter() - t0
     jax.block_until_ready(compiled(states, keys))
-    runs = []
-    for r in range(repeats):
+
+    def run(r: int) -> float:
         keys = place(jax.random.split(jax.random.key(r + 1), episodes))
         t0 = time.perf_counter()
         jax.block_until_ready(compiled(states, keys))
-        runs.append(time.perf_counter() - t0)
+        return time.perf_counter() - t0
+
+    return run, compile_s
+
+
+def time_batched(fn, states, episodes: int, repeats: int) -> dict:
+    """``{"per_s", "compile_s"}`` of ``jit(vmap(fn))(states, keys)``: episodes per second.
+
+    Compiled ahead of time and run once before the ``repeats`` timed runs (median).
+    """
+    run, compile_s = prepare_batched(fn, states, episodes)
+    runs = [run(r) for r in range(repeats)]
     return {"per_s": episodes / float(np.median(runs)), "compile_s": compile_s}
 
 
@@ -72,7 +81,7 @@ def make_bench(episodes: int, repeats: int):
         return data
 
     def mask(state, key):
-        return env._mask(state.data.qpos, state.scenario, state.heights, state.t)
+        return env._mask(state.data.qpos, state.scenario, state.heights, state.t, state.masked)
 
     def timed(fn, states, label):
         return {label: time_batched(fn, states, episodes, repeats)}

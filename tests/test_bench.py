@@ -23,10 +23,10 @@ NUTS = {
     "numpyro_s",
 }
 CONTRACT = {
-    "eval_irl": {"jax_s", "native_s", "ratio", "jax_success", "native_success"},
+    "eval_irl": {"jax_s", "native_s", "ratio", "pair_ratios", "jax_success", "native_success"},
     "nuts": NUTS,
     "nuts_fit": NUTS,
-    "env": {"jax_steps_per_s", "native_steps_per_s", "ratio"},
+    "env": {"jax_steps_per_s", "native_steps_per_s", "ratio", "pair_ratios"},
     "scaling": None,
     "machine": None,
 }
@@ -99,6 +99,12 @@ def test_bench_quick_writes_the_contract(tmp_path, capsys):
         if keys is not None:
             assert set(record[name]) == keys
             for key, value in record[name].items():
+                if key == "pair_ratios":
+                    # Each side's runs dominate the other's by these factors, so the ratio of
+                    # the medians lies between the extremes.
+                    assert len(value) == 3 and min(value) > 0, (name, value)
+                    assert min(value) - 2e-3 <= record[name]["ratio"] <= max(value) + 2e-3
+                    continue
                 assert isinstance(value, float) and math.isfinite(value), (name, key)
                 assert 0.0 <= value <= 1.0 if key.endswith("success") else value > 0, (name, key)
     e = record["eval_irl"]
