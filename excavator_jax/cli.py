@@ -151,7 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--chunk-size",
         type=_positive_int,
-        default=1024,
+        default=4096,  # evaluation.CHUNK_SIZE (imported lazily: JAX starts after the devices)
         help="episodes per jitted call; a killed run resumes from the finished chunks",
     )
     p.add_argument("--slots", type=_positive_int, default=256, help="episodes stepped in parallel")

@@ -3,9 +3,12 @@
 Times ``evaluation.evaluate`` of the reproduce protocol's fitted agent (θ = the fit's point
 estimate, the reproduce protocol's 40 expert demonstrations, η sampled) on ``--episodes`` LHS
 scenarios of seed 1 (the reproduce run's further LHS set), with one JAX CPU device per core as
-the command line sets up, under both decodings (sampling is the agent's own). One untimed call
-compiles the rollout first; each decoding is then timed ``--repeats`` times and the median
-reported, with the load average, since shared machines are noisy.
+the command line sets up, under both decodings (sampling is the agent's own). The first call, the
+sampled agent on all the episodes, is timed with its compilation (``first_call_s``: from an empty
+compilation cache when ``EXCAVATOR_JAX_CACHE`` names an empty folder and the fit is already in
+``--work``, so that nothing but the evaluation is compiled; ``cache_entries_before`` says how
+many programs the cache held); each decoding is then timed ``--repeats`` times and the
+median reported, with the load average, since shared machines are noisy.
 
     python -m experiments.bench_irl_lhs [--episodes 10000] [--repeats 3] [--work DIR] [--out J.json]
 """
@@ -33,10 +36,11 @@ def main() -> None:
     _use_host_cores()
     import jax
 
-    from excavator_jax import evaluation, fileio, inference, irl
+    from excavator_jax import cache, evaluation, fileio, inference, irl
     from excavator_jax.env import default_env
     from excavator_jax.scenarios import sample_scenarios
 
+    cache.enable_compilation_cache()  # as the command line does
     os.makedirs(args.work, exist_ok=True)
     fit_path = _fit(args.work, args.seed)
     theta, modules = inference.params_from_json(fileio.read_json(fit_path, "fit"))
@@ -47,15 +51,18 @@ def main() -> None:
         policy = irl.irl_policy(env, theta, modules, decoding=decoding)
         return evaluation.evaluate(policy, scenarios, args.seed, env=env, progress=False)[0]
 
+    folder = cache.cache_dir()
+    entries = len(os.listdir(folder)) if folder and os.path.isdir(folder) else 0
+    load = os.getloadavg()
     t0 = time.perf_counter()
-    evaluation.evaluate(
-        irl.irl_policy(env, theta, modules), scenarios[:1024], 0, env=env, progress=False
-    )
+    first = run("sample")
     out = {
         "episodes": args.episodes,
         "devices": len(jax.devices()),
-        "compile_and_first_s": round(time.perf_counter() - t0, 2),
-        "load_average_start": os.getloadavg(),
+        "first_call_s": round(time.perf_counter() - t0, 2),
+        "first_call_success_rate": first["success_rate"],
+        "cache_entries_before": entries,
+        "load_average_start": load,
     }
     for decoding in ("sample", "greedy"):
         times, summary = [], None

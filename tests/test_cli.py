@@ -302,3 +302,7 @@ def test_every_help_line_shows_its_default():
             assert "default" in text or "(required)" in text, (name, action.dest, text)
     fit_help = commands["fit"].format_help()
     assert "(default: 200)" in fit_help and "--fix-eta VALUE" in fit_help
+    from excavator_jax.evaluation import CHUNK_SIZE
+
+    evaluate = {a.dest: a.default for a in commands["evaluate"]._actions}
+    assert evaluate["chunk_size"] == CHUNK_SIZE  # the command line runs evaluate's default
