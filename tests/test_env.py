@@ -201,3 +201,36 @@ def test_bad_actions_and_scenarios_are_rejected(env, scenarios, reset1):
             env.step(state, bad)
     with pytest.raises(ValueError, match="rock_radius"):
         env.reset(scenarios[0].replace(rock_radius=np.float32(np.nan)))
+
+
+def test_every_program_that_steps_an_environment_shares_one_trace(monkeypatch, scenarios):
+    """``reset`` and ``step`` trace their bodies once per environment and shapes: a second and a
+    third program that step the same environment (another policy's pool, a longer rollout)
+    reuse that trace instead of tracing MJX again."""
+    from excavator_jax.env import Env
+
+    traced = {"reset": 0, "step": 0}
+    reset, step = Env._reset, Env._step
+
+    def counting(name, body):
+        def wrapper(self, *args):
+            traced[name] += 1
+            return body(self, *args)
+
+        return wrapper
+
+    monkeypatch.setattr(Env, "_reset", counting("reset", reset))
+    monkeypatch.setattr(Env, "_step", counting("step", step))
+    env = ex.make_env()  # its traced bodies wrap the counting ones
+    states = jax.jit(jax.vmap(env.reset)).trace(scenarios).out_info
+    states = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype), states)
+    actions = jax.ShapeDtypeStruct((len(scenarios),), jnp.int32)
+    programs = (
+        lambda s, a: env.step(s, a),
+        lambda s, a: env.step(env.step(s, a), (a + 1) % env.num_actions),
+        lambda s, a: env.step(s, jnp.zeros_like(a)).obs,
+    )
+    for program in programs:
+        jax.jit(jax.vmap(program)).trace(states, actions)
+    jax.jit(jax.vmap(env.reset)).trace(scenarios)
+    assert traced == {"reset": 1, "step": 1}
