@@ -224,10 +224,7 @@ def bench_env_pair(env: Env, config: BenchConfig) -> dict:
         return peer.step(start, peer.random_actions(start, rng))
 
     native_decision()  # warm-up
-    repeat = iter(range(config.repeats))
-    t = _paired_times(
-        lambda: (run_jax(next(repeat)), None), _timed(native_decision), config.repeats
-    )
+    t = _paired_times(lambda: (run_jax(), None), _timed(native_decision), config.repeats)
     jax_rate, native_rate = n / t["jax_s"], n / t["native_s"]
     return {
         "jax_steps_per_s": jax_rate,

@@ -10,6 +10,7 @@ cost of each is visible, and the scenario sampler (10,000 scenarios).
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import time
 
@@ -34,8 +35,8 @@ def make_random_step(env):
 
 
 def prepare_batched(fn, states, episodes: int):
-    """``(run, compile_s)``: ``jit(vmap(fn))`` compiled ahead of time and run once; ``run(r)``
-    times one call with the keys of repeat ``r`` (seconds)."""
+    """``(run, compile_s)``: ``jit(vmap(fn))`` compiled ahead of time and run once; each
+    ``run()`` times one call (seconds) with the next repeat's keys."""
     f = jax.jit(jax.vmap(fn))
     # With several devices (e.g. one CPU device per core, as the command line sets up) the
     # episodes are split over them: each device steps its own part.
@@ -51,8 +52,10 @@ def prepare_batched(fn, states, episodes: int):
     compile_s = time.perf_counter() - t0
     jax.block_until_ready(compiled(states, keys))
 
-    def run(r: int) -> float:
-        keys = place(jax.random.split(jax.random.key(r + 1), episodes))
+    repeat = itertools.count(1)
+
+    def run() -> float:
+        keys = place(jax.random.split(jax.random.key(next(repeat)), episodes))
         t0 = time.perf_counter()
         jax.block_until_ready(compiled(states, keys))
         return time.perf_counter() - t0
@@ -66,7 +69,7 @@ def time_batched(fn, states, episodes: int, repeats: int) -> dict:
     Compiled ahead of time and run once before the ``repeats`` timed runs (median).
     """
     run, compile_s = prepare_batched(fn, states, episodes)
-    runs = [run(r) for r in range(repeats)]
+    runs = [run() for _ in range(repeats)]
     return {"per_s": episodes / float(np.median(runs)), "compile_s": compile_s}
 
 
