@@ -291,8 +291,10 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``excavator-jax`` console script; returns the exit status."""
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
     try:
-        args = build_parser().parse_args(argv)
+        # Before the parser: building it imports modules (BlackJAX) that start JAX's backend,
+        # after which the device count is fixed.
         _use_host_cores()
+        args = build_parser().parse_args(argv)
         from excavator_jax.cache import enable_compilation_cache
 
         enable_compilation_cache()

@@ -256,6 +256,14 @@ def test_command_line_gives_jax_one_cpu_device_per_core_or_as_asked(tmp_path):
     )
     assert run("-c", script, count="3").stdout.strip() == "3"
     assert run("-c", script, count="1").stdout.strip() == "1"
+    # Through ``main``, whose parser imports modules that start JAX's backend: the devices must
+    # be set before it is built.
+    through_main = (
+        "import sys, jax; from excavator_jax import cli, commands; "
+        "commands.cmd_scenarios = lambda args: print(len(jax.devices('cpu'))); "
+        f"sys.exit(cli.main(['scenarios', '--n', '1', '--out', {str(tmp_path / 'm.npz')!r}]))"
+    )
+    assert run("-c", through_main, count="2").stdout.strip() == "2"
     out = str(tmp_path / "s.npz")
     bad = run("-m", "excavator_jax.cli", "scenarios", "--n", "1", "--out", out, count="many")
     assert bad.returncode == 2 and not os.path.exists(out)
