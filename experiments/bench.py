@@ -21,7 +21,10 @@ ratio beside the ratio of the medians:
   the reset states of the same episodes, ``jit(vmap(env.step))`` vs the peer's ``step``;
   ``ratio`` = JAX / native;
 * ``scaling``: wall time of ``eval_irl`` on both sides against the number of episodes and against
-  the lookahead horizon, plotted to ``<out>_scaling.png``.
+  the lookahead horizon, plotted to ``<out>_scaling.png``. Every comparison of the IRL agent
+  draws its ``n`` episodes with the same seed, and a point is measured once: the curve's
+  ``episodes`` point is ``eval_irl``'s measurement, and the horizon curve's horizon-8 point the
+  episode curve's ``horizon_episodes`` point (``make_measure``).
 
 ``machine`` records the cores, the platform, the package versions, the load average at start and
 end, and the settings of the run. ``--only NAME[,NAME]`` runs some of the comparisons
@@ -40,15 +43,18 @@ import os
 import platform
 import statistics
 import time
+from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from excavator_jax import evaluation, fileio, policies, terrain
-from excavator_jax.demos import SLOTS, pool_slots
+from excavator_jax.demos import SLOTS
 from excavator_jax.env import Env, default_env
 from excavator_jax.features import LookaheadConfig
+from excavator_jax.rollout import ChunkRunner
 from excavator_jax.scenarios import sample_scenarios
 from experiments import bench_env, bench_nuts, native_peer
 
@@ -145,32 +151,21 @@ def heightfields(env: Env, scenarios) -> np.ndarray:
     return np.asarray(gen(jnp.asarray(scenarios.terrain_seed)))
 
 
-def make_agents(env: Env, config: BenchConfig):
-    """``agents(horizon) -> (run_jax, prepare_native)``: the greedy IRL agent on both sides.
+class EvalPair(NamedTuple):
+    """The greedy IRL agent of one lookahead horizon on both sides.
 
     ``run_jax(scenarios)`` evaluates every episode to its end with ``evaluate`` and returns the
     success rate; ``prepare_native(scenarios)`` builds the peer for the scenarios (untimed) and
-    returns the timed ``run() -> success rate``. ``warm_up(horizon, n, scenarios)`` runs the JAX
-    side once where that horizon and chunk shape have not run yet (the compilation). One policy
-    per horizon is kept, so that its compiled chunks are reused.
+    returns the timed ``run() -> success rate``; ``program(scenarios)`` is the shape of the
+    jitted chunk that ``evaluate`` runs them with (its queue and slots).
     """
-    cache, warmed = {}, set()
 
-    def agents(horizon: int = 8):
-        if horizon not in cache:
-            cache[horizon] = _make_eval_pair(env, config, horizon)
-        return cache[horizon]
-
-    def warm_up(horizon: int, scenarios) -> None:
-        key = (horizon, pool_slots(len(scenarios), config.chunk_size, config.slots))
-        if key not in warmed:
-            agents(horizon)[0](scenarios)
-            warmed.add(key)
-
-    return agents, warm_up
+    run_jax: Callable
+    prepare_native: Callable
+    program: Callable
 
 
-def _make_eval_pair(env: Env, config: BenchConfig, horizon: int):
+def _make_eval_pair(env: Env, config: BenchConfig, horizon: int) -> EvalPair:
     lookahead = LookaheadConfig(horizon=horizon)
     policy = policies.irl_policy(env, THETA, greedy=True, lookahead_config=lookahead)
 
@@ -192,15 +187,52 @@ def _make_eval_pair(env: Env, config: BenchConfig, horizon: int):
         )
         return lambda: float(peer.evaluate(THETA).success.mean())
 
-    return run_jax, prepare_native
+    def program(scenarios) -> tuple[int, int]:
+        runner = ChunkRunner(
+            env, policy, scenarios, config.seed, config.chunk_size, slots=config.slots
+        )
+        return runner.size, runner.slots
+
+    return EvalPair(run_jax, prepare_native, program)
 
 
-def bench_eval_irl(agents, warm_up, config: BenchConfig, scenarios) -> dict:
-    run_jax, prepare_native = agents(8)
-    run_native = prepare_native(scenarios)
-    warm_up(8, scenarios)  # compiles the chunk
-    run_native()
-    t = _paired_times(_timed(lambda: run_jax(scenarios)), _timed(run_native), config.repeats)
+def make_measure(env: Env, config: BenchConfig):
+    """``measure(n, horizon=8)``: both sides' paired timings (``_paired_times``) of the greedy IRL
+    agent with that lookahead horizon on the ``n`` LHS episodes of ``config.seed``.
+
+    Each ``(n, horizon)`` is measured once and remembered: ``eval_irl``, the scaling curve's
+    episode points (horizon 8) and its horizon points share the points they have in common. Before
+    the timed pairs, the JAX side runs once where its chunk program (the horizon, the queue and
+    the slots) has not run yet (the compilation), and the native side once for each new horizon
+    (its first call).
+    """
+    pairs, warmed, done = {}, set(), {}
+
+    def measure(n: int, horizon: int = 8) -> dict:
+        if (n, horizon) in done:
+            return done[n, horizon]
+        new_horizon = horizon not in pairs
+        if new_horizon:
+            pairs[horizon] = _make_eval_pair(env, config, horizon)
+        pair = pairs[horizon]
+        scenarios = sample_scenarios(n, config.seed)
+        run_native = pair.prepare_native(scenarios)
+        program = (horizon, *pair.program(scenarios))
+        if program not in warmed:
+            pair.run_jax(scenarios)
+            warmed.add(program)
+        if new_horizon:
+            run_native()
+        done[n, horizon] = _paired_times(
+            _timed(lambda: pair.run_jax(scenarios)), _timed(run_native), config.repeats
+        )
+        return done[n, horizon]
+
+    return measure
+
+
+def bench_eval_irl(measure, config: BenchConfig) -> dict:
+    t = measure(config.episodes)
     return {
         "jax_s": t["jax_s"],
         "native_s": t["native_s"],
@@ -234,37 +266,29 @@ def bench_env_pair(env: Env, config: BenchConfig) -> dict:
     }
 
 
-def bench_scaling(agents, warm_up, config: BenchConfig, progress=print) -> dict:
-    """Seconds of both sides against episodes (horizon 8) and against the horizon."""
-    out = {"episodes": {"n": [], "jax_s": [], "native_s": [], "repeats": []}}
-    run_jax, prepare_native = agents(8)
-    for n in config.scaling_episodes:
-        scenarios = sample_scenarios(n, config.seed + 2)
-        run_native = prepare_native(scenarios)
-        warm_up(8, scenarios)
-        t = _paired_times(
-            _timed(lambda s=scenarios: run_jax(s)), _timed(run_native), config.repeats
-        )
-        jax_s, native_s = t["jax_s"], t["native_s"]
-        row = (("n", n), ("jax_s", jax_s), ("native_s", native_s), ("repeats", config.repeats))
-        for key, value in row:
-            out["episodes"][key].append(value)
-        progress(f"  scaling: {n} episodes, JAX {jax_s:.2f} s, native {native_s:.2f} s")
-    n = config.horizon_episodes
-    out["horizon"] = {"h": [], "episodes": n, "jax_s": [], "native_s": []}
-    scenarios = sample_scenarios(n, config.seed + 3)
-    for h in config.scaling_horizons:
-        run_jax, prepare_native = agents(h)
-        run_native = prepare_native(scenarios)
-        warm_up(h, scenarios)
-        run_native()
-        t = _paired_times(
-            _timed(lambda r=run_jax: r(scenarios)), _timed(run_native), config.repeats
-        )
-        jax_s, native_s = t["jax_s"], t["native_s"]
-        for key, value in (("h", h), ("jax_s", jax_s), ("native_s", native_s)):
-            out["horizon"][key].append(value)
-        progress(f"  scaling: horizon {h}, JAX {jax_s:.2f} s, native {native_s:.2f} s")
+def bench_scaling(measure, config: BenchConfig, progress=print) -> dict:
+    """Seconds of both sides against episodes (horizon 8) and against the horizon (at
+    ``horizon_episodes``); points ``measure`` has already taken are not taken again."""
+    curves = {
+        "episodes": [("n", n, 8) for n in config.scaling_episodes],
+        "horizon": [("h", h, config.horizon_episodes) for h in config.scaling_horizons],
+    }
+    out = {
+        "episodes": {"n": [], "jax_s": [], "native_s": [], "pair_ratios": []},
+        "horizon": {"h": [], "episodes": config.horizon_episodes},
+    }
+    out["horizon"].update(jax_s=[], native_s=[], pair_ratios=[])
+    for curve, points in curves.items():
+        for axis, value, other in points:
+            n, h = (value, other) if axis == "n" else (other, value)
+            t = measure(n, h)
+            row = out[curve]
+            row[axis].append(value)
+            for key in ("jax_s", "native_s", "pair_ratios"):
+                row[key].append(t[key])
+            label = f"{n} episodes" if axis == "n" else f"horizon {h}"
+            progress(f"  scaling: {label}, JAX {t['jax_s']:.2f} s, native {t['native_s']:.2f} s")
+    out["episodes"]["repeats"] = [config.repeats] * len(config.scaling_episodes)
     return out
 
 
@@ -353,12 +377,10 @@ def run_bench(
     machine["settings"]["only"] = list(only)
     env = default_env()
     record = {}
-    if "eval_irl" in only or "scaling" in only:
-        agents, warm_up = make_agents(env, config)
+    measure = make_measure(env, config)
     if "eval_irl" in only:
         progress(f"eval_irl: {config.episodes} episodes")
-        scenarios = sample_scenarios(config.episodes, config.seed)
-        record["eval_irl"] = bench_eval_irl(agents, warm_up, config, scenarios)
+        record["eval_irl"] = bench_eval_irl(measure, config)
         progress(f"  {record['eval_irl']}")
     if "nuts" in only:
         progress("nuts: the synthetic log density")
@@ -371,7 +393,7 @@ def run_bench(
         progress(f"  {record['env']}")
     if "scaling" in only:
         progress("scaling")
-        scaling = bench_scaling(agents, warm_up, config, progress)
+        scaling = bench_scaling(measure, config, progress)
         png = scaling_png(out)
         plot_scaling(scaling, png)
         scaling["plot"] = os.path.basename(png)

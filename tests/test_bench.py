@@ -113,6 +113,10 @@ def test_bench_quick_writes_the_contract(tmp_path, capsys):
     scaling = record["scaling"]
     assert scaling["episodes"]["n"] == [8, 16] and len(scaling["episodes"]["native_s"]) == 2
     assert scaling["horizon"]["h"] == [8] and len(scaling["horizon"]["jax_s"]) == 1
+    # One measurement of the 8 episodes at horizon 8 serves all three.
+    for curve in ("episodes", "horizon"):
+        assert scaling[curve]["jax_s"][0] == e["jax_s"]
+        assert scaling[curve]["pair_ratios"][0] == e["pair_ratios"]
     for name in ("nuts", "nuts_fit"):
         n = record[name]
         assert n["ratio"] == pytest.approx(n["blackjax_ess_per_s"] / n["numpyro_ess_per_s"])
@@ -124,6 +128,35 @@ def test_bench_quick_writes_the_contract(tmp_path, capsys):
     png = tmp_path / "B_scaling.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "wrote" in capsys.readouterr().out
+
+
+def test_measure_warms_each_program_and_horizon_once_and_measures_each_point_once(monkeypatch):
+    """The JAX side runs untimed once per new chunk program, the native side once per new
+    horizon; a point asked for again is not measured again."""
+    calls = []
+
+    def fake_pair(env, config, horizon):
+        def run_jax(n):
+            calls.append(("jax", n, horizon))
+            return 0.5
+
+        def prepare_native(n):
+            return lambda: calls.append(("native", n, horizon)) or 0.5
+
+        # Sets of up to 64 episodes share one program, larger ones another.
+        return bench.EvalPair(run_jax, prepare_native, lambda n: (64 if n <= 64 else 128, 8))
+
+    monkeypatch.setattr(bench, "_make_eval_pair", fake_pair)
+    monkeypatch.setattr(bench, "sample_scenarios", lambda n, seed: n)
+    measure = bench.make_measure(None, bench.BenchConfig(repeats=2))
+    for n, h in ((8, 8), (16, 8), (8, 8), (100, 8), (8, 4)):
+        measure(n, h)
+    untimed = [("jax", 8, 8), ("native", 8, 8), ("jax", 100, 8), ("jax", 8, 4), ("native", 8, 4)]
+    timed = {(n, h): [("jax", n, h), ("native", n, h)] * 2 for n, h in ((8, 8), (16, 8))}
+    assert calls[:6] == untimed[:2] + timed[8, 8]
+    assert calls[6:10] == timed[16, 8]  # same program, same horizon: no warm-up
+    assert calls[10] == untimed[2] and calls[15:17] == untimed[3:]
+    assert len(calls) == 6 + 4 + 5 + 6
 
 
 def test_bench_only_runs_the_comparisons_named(tmp_path, capsys):
