@@ -120,7 +120,8 @@ class State:
     """Environment state of one episode (add leading axes with ``vmap``).
 
     Attributes:
-      data: the ``mjx.Data`` of the scene.
+      data: the ``mjx.Data`` of the arm's dynamics (``Scene.physics_mjx_model``: joint angles
+        ``qpos``, rates ``qvel``, servo targets ``ctrl``).
       obs: ``(OBS_SIZE,)`` observation, see ``OBS_FIELDS``.
       mask: ``(NUM_ACTIONS,)`` bool, actions allowed in this state.
       done: episode over (success, collision or timeout).
@@ -245,6 +246,8 @@ class Env:
 
     @property
     def mjx_model(self) -> mjx.Model:
+        """The whole scene's MJX model (its kinematics and gradients); ``step`` integrates the
+        arm's dynamics alone, ``scene.physics_mjx_model``."""
         return self.scene.mjx_model
 
     def time_s(self, state: State) -> jax.Array:
@@ -319,10 +322,8 @@ class Env:
 
     def _reset(self, scenario: Scenarios, masked: jax.Array) -> State:
         heights = self.terrain_heights(scenario)
-        data = mjx.make_data(self.scene.mjx_model)
+        data = mjx.make_data(self.scene.physics_mjx_model)
         data = data.replace(qpos=scenario.start_qpos.astype(jnp.float32))
-        data = data.replace(mocap_pos=self._mocap_pos(scenario, 0.0))
-        data = data.replace(mocap_quat=self._mocap_quat(scenario))
         t = jnp.zeros((), jnp.int32)
         clear = self.clearances(data.qpos, scenario, heights, 0.0)
         false = jnp.zeros((), bool)
@@ -344,6 +345,8 @@ class Env:
         )
 
     def _mocap_pos(self, scenario: Scenarios, time_s) -> jax.Array:
+        """``(3, 3)`` the whole scene's mocap positions (truck, rock, rover) at ``time_s``, for
+        drawing it; the arm's dynamics (``scene.physics_mjx_model``) has no mocap bodies."""
         poses = self.poses(scenario, time_s)
         rows = {
             self.scene.mocap_truck: poses.truck_centre,
@@ -380,15 +383,14 @@ class Env:
 
     def _step(self, state: State, action: jax.Array) -> State:
         scenario, heights = state.scenario, state.heights
-        model = self.scene.mjx_model
+        model = self.scene.physics_mjx_model
         sub_dt = self.config.decision_dt / self.substeps
         t0 = state.t.astype(jnp.float32) * self.config.decision_dt
         data = state.data.replace(ctrl=self.velocities[action])
         bucket0 = arm_points(data.qpos, self.arm)[3]
 
         def substep(c: _Substep, k):
-            data = c.data.replace(mocap_pos=self._mocap_pos(scenario, t0 + k * sub_dt))
-            data = mjx.step(model, data)
+            data = mjx.step(model, c.data)
             # Hydraulic end stops: the mask keeps commanded motion within range; servo lag is
             # absorbed here.
             qpos = jnp.clip(data.qpos, self.arm.lower, self.arm.upper)

@@ -48,6 +48,34 @@ def load_model(path: str | None = None) -> mujoco.MjModel:
     return mujoco.MjModel.from_xml_path(path or asset_path())
 
 
+def load_physics_model(path: str | None = None) -> mujoco.MjModel:
+    """The scene's arm dynamics alone: the MJCF without what does not act on the arm.
+
+    Contacts and constraints are off, so the mocap bodies (truck, rock, rover), the geoms, sites,
+    cameras, lights, sensors and assets do not move the arm; each moving body keeps the inertia
+    of the whole scene's compiled model, wherever that came from. Stepping this model moves the
+    arm as the whole scene does (the same floats to rounding: XLA compiles the smaller model
+    differently; tests check an episode's joint angles to 1e-5 rad) at about two thirds of the
+    cost, because ``mjx.kinematics`` has nothing else to place.
+    """
+    full = load_model(path)
+    spec = mujoco.MjSpec.from_file(path or asset_path())
+    for body in [b for b in spec.bodies if b.mocap]:
+        spec.delete(body)
+    for kind in ("sensors", "geoms", "sites", "cameras", "lights"):
+        for element in list(getattr(spec, kind)):
+            spec.delete(element)
+    for kind in ("hfields", "meshes", "materials", "textures"):
+        for element in list(getattr(spec, kind)):
+            spec.delete(element)
+    for body in spec.bodies:
+        if body.name and full.body(body.name).dofnum[0] > 0:
+            b = full.body(body.name)
+            body.mass, body.ipos, body.iquat, body.inertia = b.mass[0], b.ipos, b.iquat, b.inertia
+            body.explicitinertial = True
+    return spec.compile()
+
+
 @dataclasses.dataclass(frozen=True)
 class ArmGeometry:
     """The arm's kinematic chain and collision radii, read from the compiled model.
@@ -149,10 +177,13 @@ def arm_points(qpos: jax.Array, geometry: ArmGeometry) -> jax.Array:
 
 @dataclasses.dataclass(frozen=True)
 class Scene:
-    """The compiled scene: host model, MJX model, ids and arm geometry, looked up once."""
+    """The compiled scene: host model, MJX model, ids and arm geometry, looked up once; and the
+    arm's dynamics alone (``load_physics_model``), host and MJX, which the environment steps."""
 
     mj_model: mujoco.MjModel
     mjx_model: mjx.Model
+    physics_mj_model: mujoco.MjModel
+    physics_mjx_model: mjx.Model
     geometry: ArmGeometry
     site_ids: tuple[int, ...]
     mocap_truck: int
@@ -162,10 +193,12 @@ class Scene:
 
 def make_scene(path: str | None = None) -> Scene:
     """Load the MJCF scene and put it on the device."""
-    model = load_model(path)
+    model, physics = load_model(path), load_physics_model(path)
     return Scene(
         mj_model=model,
         mjx_model=mjx.put_model(model),
+        physics_mj_model=physics,
+        physics_mjx_model=mjx.put_model(physics),
         geometry=arm_geometry(model),
         site_ids=tuple(model.site(name).id for name in ARM_SITES),
         mocap_truck=int(model.body("truck").mocapid[0]),

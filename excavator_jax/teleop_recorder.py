@@ -156,7 +156,7 @@ def _jitted(env: Env):
     return (
         jax.jit(env.reset),
         jax.jit(env.step),
-        jax.jit(env._mocap_pos),  # the poses reset and step give MJX
+        jax.jit(env._mocap_pos),  # the drawn scene's object poses
         jax.jit(env.clearances),
     )
 

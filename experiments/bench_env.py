@@ -80,7 +80,7 @@ def make_bench(episodes: int, repeats: int):
     def physics(state, key):
         data = state.data.replace(ctrl=jnp.zeros(3))
         for _ in range(env.substeps):
-            data = mjx.step(env.mjx_model, data)
+            data = mjx.step(env.scene.physics_mjx_model, data)
         return data
 
     def mask(state, key):

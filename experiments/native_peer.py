@@ -10,11 +10,11 @@ releases the GIL inside its array loops).
 Semantics, matched to ``excavator_jax.env`` and ``excavator_jax.features``:
 
 * one decision holds the action's servo targets for ``env.substeps`` physics steps of the same
-  model; before each substep the rover's mocap body moves to that instant; after each the joint
+  model (the arm's dynamics alone, ``scene.load_physics_model``); after each substep the joint
   angles are clipped to their stops and the arm's clearances (rock, rover, truck, terrain, the
-  machine's own body) and
-  the bucket's dump-area distance are evaluated at the end of the substep; the events (success,
-  collision, timeout) are decided exactly as the library decides them;
+  machine's own body, the rover where it has moved by then) and the bucket's dump-area distance
+  are evaluated at the end of the substep; the events (success, collision, timeout) are decided
+  exactly as the library decides them;
 * the mask: an action is allowed when, after one decision at its commanded speed, the joints stay
   within range and every clearance exceeds ``mask_margin``; no-op always;
 * the lookahead: every action held for ``horizon`` decisions with joint stops, the rover
@@ -398,11 +398,9 @@ def make_native(
     nthread = nthread or cores()
     sc = {k: np.asarray(v) for k, v in dataclasses.asdict(scenarios).items()}
     heights = np.ascontiguousarray(heights, F32)
-    batch = mujoco.batch.Batch(env.mj_model, nsim=n, nthread=nthread)
+    # The arm's dynamics alone, as the library steps it (``scene.load_physics_model``).
+    batch = mujoco.batch.Batch(env.scene.physics_mj_model, nsim=n, nthread=nthread)
     b_qpos, b_qvel, b_ctrl = batch.bind("qpos"), batch.bind("qvel"), batch.bind("ctrl")
-    b_mocap_pos, b_mocap_quat = batch.bind("mocap_pos"), batch.bind("mocap_quat")
-    mocap = {"truck": env.scene.mocap_truck, "rock": env.scene.mocap_rock}
-    rover_id = env.scene.mocap_rover
     dt, substeps = cfg.decision_dt, env.substeps
     sub_dt = dt / substeps
     pool = concurrent.futures.ThreadPoolExecutor(nthread) if nthread > 1 else None
@@ -463,15 +461,6 @@ def make_native(
         qpos = sc["start_qpos"].astype(np.float64)
         qvel = np.zeros((n, 3))
         t = np.zeros(n, np.int32)
-        p0 = poses(sc, np.zeros(n, F32), g)
-        b_mocap_pos[:, mocap["truck"]] = p0.truck
-        b_mocap_pos[:, mocap["rock"]] = p0.rock
-        b_mocap_pos[:, rover_id] = p0.rover
-        quat = np.zeros((n, 3, 4))
-        quat[:, :, 0] = 1.0
-        for i, yaw in ((mocap["truck"], sc["truck_yaw"]), (rover_id, sc["rover_heading"])):
-            quat[:, i, 0], quat[:, i, 3] = np.cos(yaw / 2), np.sin(yaw / 2)
-        b_mocap_quat[:] = quat
         idx = np.arange(n)
         false = np.zeros(n, bool)
         return NativeState(
@@ -508,14 +497,7 @@ def make_native(
         length = state.path_length[idx]
         hit_any = state.collided_with[idx]
         inside = np.zeros(idx.size, bool)
-        heading = sc["rover_heading"][idx]
-        direction = np.stack([np.cos(heading), np.sin(heading)], -1)
         for k in range(substeps):
-            moved = (
-                sc["rover_xy"][idx]
-                + (sc["rover_speed"][idx] * (t0 + k * sub_dt))[:, None] * direction
-            )
-            b_mocap_pos[idx, rover_id, :2] = moved
             batch.step(ids=idx)
             qpos = np.clip(b_qpos[idx], g.lower, g.upper)
             b_qpos[idx] = qpos

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import excavator_jax as ex
-from excavator_jax.scene import ARM_SITES, mjx_arm_points
+from excavator_jax.scene import ARM_SITES, mjx, mjx_arm_points
 
 
 def test_asset_has_the_scene(env):
@@ -37,3 +37,44 @@ def test_arm_geometry_is_a_20_tonne_class_machine(env):
     # Reach at ground level about 9–10 m.
     q = jnp.array([0.0, 0.0, env.arm.upper[2]])
     assert 8.5 < float(ex.arm_points(q, arm)[3, 0]) < 10.5
+
+
+def test_physics_model_moves_the_arm_as_the_whole_scene_does(env):
+    """The arm's dynamics alone (what the environment steps) against the whole scene with its
+    mocap bodies placed: the same inertias, and the same joint angles and rates over 150
+    decisions of random commands from 8 random poses."""
+    full, arm = env.scene.mj_model, env.scene.physics_mj_model
+    assert arm.nmocap == arm.ngeom == arm.nsite == 0 and arm.nq == full.nq and arm.nu == full.nu
+    for name in ("cab", "boom", "stick", "bucket"):
+        i, j = arm.body(name).id, full.body(name).id
+        for field in ("mass", "ipos", "iquat", "inertia", "gravcomp"):
+            key = "body_" + field
+            np.testing.assert_array_equal(getattr(arm, key)[i], getattr(full, key)[j])
+    rng = np.random.default_rng(3)
+    lo, hi = np.asarray(env.arm.lower), np.asarray(env.arm.upper)
+    qpos = jnp.asarray(rng.uniform(lo, hi, size=(8, 3)), jnp.float32)
+    speed = np.asarray(env.arm.speed)
+    ctrl = jnp.asarray(rng.uniform(-1, 1, size=(8, 150, 3)) * speed, jnp.float32)
+    scenarios = ex.sample_scenarios(8, seed=3)
+
+    def run(model, data, commands):
+        def decision(d, c):
+            d = d.replace(ctrl=c)
+            for _ in range(env.substeps):
+                d = mjx.step(model, d)
+            return d, (d.qpos, d.qvel)
+
+        return jax.lax.scan(decision, data, commands)[1]
+
+    def whole(q, s):
+        d = mjx.make_data(env.scene.mjx_model).replace(qpos=q)
+        return d.replace(mocap_pos=env._mocap_pos(s, 0.0), mocap_quat=env._mocap_quat(s))
+
+    batched = jax.jit(jax.vmap(run, (None, 0, 0)))
+    d_full = jax.vmap(whole)(qpos, scenarios)
+    d_arm = jax.vmap(lambda q: mjx.make_data(env.scene.physics_mjx_model).replace(qpos=q))(qpos)
+    q_full, v_full = batched(env.scene.mjx_model, d_full, ctrl)
+    q_arm, v_arm = batched(env.scene.physics_mjx_model, d_arm, ctrl)
+    np.testing.assert_allclose(q_arm, q_full, atol=1e-5)
+    np.testing.assert_allclose(v_arm, v_full, atol=1e-4)
+    assert float(jnp.max(jnp.abs(q_full[:, -1] - q_full[:, 0]))) > 0.1  # the arm moved
