@@ -269,27 +269,24 @@ def bench_env_pair(env: Env, config: BenchConfig) -> dict:
 def bench_scaling(measure, config: BenchConfig, progress=print) -> dict:
     """Seconds of both sides against episodes (horizon 8) and against the horizon (at
     ``horizon_episodes``); points ``measure`` has already taken are not taken again."""
-    curves = {
-        "episodes": [("n", n, 8) for n in config.scaling_episodes],
-        "horizon": [("h", h, config.horizon_episodes) for h in config.scaling_horizons],
-    }
-    out = {
-        "episodes": {"n": [], "jax_s": [], "native_s": [], "pair_ratios": []},
-        "horizon": {"h": [], "episodes": config.horizon_episodes},
-    }
-    out["horizon"].update(jax_s=[], native_s=[], pair_ratios=[])
-    for curve, points in curves.items():
-        for axis, value, other in points:
-            n, h = (value, other) if axis == "n" else (other, value)
+
+    def curve(axis: str, points) -> dict:
+        row = {axis: [], "jax_s": [], "native_s": [], "pair_ratios": []}
+        for value, n, h in points:
             t = measure(n, h)
-            row = out[curve]
             row[axis].append(value)
             for key in ("jax_s", "native_s", "pair_ratios"):
                 row[key].append(t[key])
             label = f"{n} episodes" if axis == "n" else f"horizon {h}"
             progress(f"  scaling: {label}, JAX {t['jax_s']:.2f} s, native {t['native_s']:.2f} s")
-    out["episodes"]["repeats"] = [config.repeats] * len(config.scaling_episodes)
-    return out
+        return row
+
+    episodes = curve("n", [(n, n, 8) for n in config.scaling_episodes])
+    horizon = curve("h", [(h, config.horizon_episodes, h) for h in config.scaling_horizons])
+    return {
+        "episodes": {**episodes, "repeats": [config.repeats] * len(config.scaling_episodes)},
+        "horizon": {**horizon, "episodes": config.horizon_episodes},
+    }
 
 
 def plot_scaling(scaling: dict, path: str) -> None:
