@@ -48,7 +48,9 @@ def load_model(path: str | None = None) -> mujoco.MjModel:
     return mujoco.MjModel.from_xml_path(path or asset_path())
 
 
-def load_physics_model(path: str | None = None) -> mujoco.MjModel:
+def load_physics_model(
+    path: str | None = None, model: mujoco.MjModel | None = None
+) -> mujoco.MjModel:
     """The scene's arm dynamics alone: the MJCF without what does not act on the arm.
 
     Contacts and constraints are off, so the mocap bodies (truck, rock, rover), the geoms, sites,
@@ -57,8 +59,12 @@ def load_physics_model(path: str | None = None) -> mujoco.MjModel:
     arm as the whole scene does (the same floats to rounding: XLA compiles the smaller model
     differently; tests check an episode's joint angles to 1e-5 rad) at about two thirds of the
     cost, because ``mjx.kinematics`` has nothing else to place.
+
+    Args:
+      path: the MJCF file (the packaged scene by default).
+      model: the whole scene compiled from it, if already loaded.
     """
-    full = load_model(path)
+    full = load_model(path) if model is None else model
     spec = mujoco.MjSpec.from_file(path or asset_path())
     for body in [b for b in spec.bodies if b.mocap]:
         spec.delete(body)
@@ -193,7 +199,8 @@ class Scene:
 
 def make_scene(path: str | None = None) -> Scene:
     """Load the MJCF scene and put it on the device."""
-    model, physics = load_model(path), load_physics_model(path)
+    model = load_model(path)
+    physics = load_physics_model(path, model)
     return Scene(
         mj_model=model,
         mjx_model=mjx.put_model(model),
