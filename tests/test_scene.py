@@ -41,15 +41,21 @@ def test_arm_geometry_is_a_20_tonne_class_machine(env):
 
 def test_physics_model_moves_the_arm_as_the_whole_scene_does(env):
     """The arm's dynamics alone (what the environment steps) against the whole scene with its
-    mocap bodies placed: the same inertias, and the same joint angles and rates over 150
-    decisions of random commands from 8 random poses."""
+    mocap bodies placed: the same inertias (the bucket fused into the stick), and the same joint
+    angles and rates over 150 decisions of random commands from 8 random poses."""
     full, arm = env.scene.mj_model, env.scene.physics_mj_model
     assert arm.nmocap == arm.ngeom == arm.nsite == 0 and arm.nq == full.nq and arm.nu == full.nu
-    for name in ("cab", "boom", "stick", "bucket"):
+    # The bodies without joints are fused into their parents: the stick carries the bucket.
+    assert [arm.body(i).name for i in range(arm.nbody)] == ["world", "cab", "boom", "stick"]
+    for name in ("cab", "boom"):
         i, j = arm.body(name).id, full.body(name).id
         for field in ("mass", "ipos", "iquat", "inertia", "gravcomp"):
             key = "body_" + field
             np.testing.assert_array_equal(getattr(arm, key)[i], getattr(full, key)[j])
+    for name in ("cab", "boom", "stick"):
+        i, j = arm.body(name).id, full.body(name).id
+        assert arm.body_subtreemass[i] == pytest.approx(full.body_subtreemass[j])
+        assert arm.body_gravcomp[i] == full.body_gravcomp[j] == 1.0
     rng = np.random.default_rng(3)
     lo, hi = np.asarray(env.arm.lower), np.asarray(env.arm.upper)
     qpos = jnp.asarray(rng.uniform(lo, hi, size=(8, 3)), jnp.float32)
