@@ -5,6 +5,9 @@ All functions take plain arrays, write one PNG atomically, and use matplotlib's 
 
 from __future__ import annotations
 
+import functools
+
+import jax
 import matplotlib
 
 matplotlib.use("Agg")
@@ -58,9 +61,20 @@ def _box(ax, centre, half, yaw, colour) -> None:
     ax.fill(pts[:, 0], pts[:, 1], color=colour, alpha=0.35)
 
 
+@functools.partial(jax.jit, static_argnums=1)
+def _bucket_centres(qpos, geometry):
+    return arm_points(qpos, geometry)[..., 3, :]
+
+
 def bucket_path(env, qpos: np.ndarray, length: int) -> np.ndarray:
-    """``(length, 3)`` bucket centres for the first ``length`` recorded joint angles."""
-    return np.asarray(arm_points(np.asarray(qpos[:length]), env.arm)[:, 3])
+    """``(length, 3)`` bucket centres for the first ``length`` recorded joint angles.
+
+    One compiled program per power of two of ``length`` (the angles padded with their last row),
+    rather than a score of small eager ones for every episode's length."""
+    q = np.asarray(qpos[:length], np.float32)
+    rows = max(16, 1 << max(0, len(q) - 1).bit_length())
+    padded = np.concatenate([q, np.repeat(q[-1:], rows - len(q), 0)]) if len(q) else q
+    return np.asarray(_bucket_centres(padded, env.arm))[: len(q)]
 
 
 def plot_trajectories(
@@ -101,7 +115,7 @@ def plot_failures(env, cases: list[tuple[object, np.ndarray, str]], path: str) -
     n = max(1, len(cases))
     fig, axes = plt.subplots(2, n, figsize=(4.2 * n, 7), squeeze=False)
     for i, (scenario, qpos, label) in enumerate(cases):
-        p = np.asarray(arm_points(np.asarray(qpos), env.arm)[:, 3])
+        p = bucket_path(env, qpos, len(qpos))
         _scene_top(axes[0, i], env, scenario)
         axes[0, i].plot(p[:, 0], p[:, 1], color="tab:blue", lw=2)
         axes[0, i].set_aspect("equal")

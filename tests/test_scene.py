@@ -84,3 +84,18 @@ def test_physics_model_moves_the_arm_as_the_whole_scene_does(env):
     np.testing.assert_allclose(q_arm, q_full, atol=1e-5)
     np.testing.assert_allclose(v_arm, v_full, atol=1e-4)
     assert float(jnp.max(jnp.abs(q_full[:, -1] - q_full[:, 0]))) > 0.1  # the arm moved
+
+
+def test_a_figures_bucket_path_is_the_arm_points_of_its_rows(env):
+    """``plots.bucket_path`` pads the angles to a power of two for one compiled program; the
+    centres it returns are those of the rows asked for, and only those."""
+    from excavator_jax import plots
+
+    rng = np.random.default_rng(0)
+    lo, hi = np.asarray(env.arm.lower), np.asarray(env.arm.upper)
+    qpos = rng.uniform(lo, hi, size=(40, 3)).astype(np.float32)
+    for length in (1, 23, 40):
+        path = plots.bucket_path(env, qpos, length)
+        assert path.shape == (length, 3)
+        eager = np.asarray(ex.arm_points(qpos[:length], env.arm))[:, 3]
+        np.testing.assert_allclose(path, eager, rtol=0, atol=1e-5)  # float32 rounding, metres
