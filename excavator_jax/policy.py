@@ -28,7 +28,8 @@ decodings of an agent run one compiled program, and one call may mix them
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import dataclasses
+from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
 import jax
@@ -43,6 +44,7 @@ __all__ = [
     "DECODINGS",
     "PER_EPISODE",
     "Policy",
+    "SharedProgram",
     "carry_context",
     "check_decoding",
     "decode",
@@ -126,9 +128,8 @@ def vmap_act(act_fn, block: int | None = None):
 
 def num_contexts(policy: Policy) -> int | None:
     """``K``, the number of contexts a policy carries, or None without contexts."""
-    if policy.contexts is None:
-        return None
-    return int(jax.tree.leaves(policy.contexts)[0].shape[0])
+    leaves = jax.tree.leaves(policy.contexts)
+    return int(leaves[0].shape[0]) if leaves else None
 
 
 def check_decoding(decoding: str) -> str:
@@ -195,3 +196,92 @@ def _uniform_act(params, carry, state: State, key: jax.Array):
 def random_policy() -> Policy:
     """Uniform over the allowed actions."""
     return Policy("random", no_memory, _uniform_act, decoding="sample")
+
+
+@dataclasses.dataclass(frozen=True)
+class _MembersInit:
+    """``init_fn`` of a :class:`SharedProgram`: every member's carry, a tuple."""
+
+    members: tuple
+
+    def __call__(self, params, state: State, key: jax.Array, context):
+        _, parts = params
+        context = (None,) * len(self.members) if context is None else context
+        return tuple(f(p, state, key, c) for f, p, c in zip(self.members, parts, context))
+
+
+@dataclasses.dataclass(frozen=True)
+class _MembersAct:
+    """``act_fn`` of a :class:`SharedProgram`: the member ``params[0]`` acts (``lax.switch``:
+    the index is the same for every episode of a call, so only that member's act runs)."""
+
+    members: tuple
+
+    def __call__(self, params, carry, state: State, key: jax.Array):
+        index, parts = params
+
+        def branch(i):
+            def run(carry):
+                action, own = self.members[i](parts[i], carry[i], state, key)
+                return action.astype(jnp.int32), carry[:i] + (own,) + carry[i + 1 :]
+
+            return run
+
+        return jax.lax.switch(index, [branch(i) for i in range(len(self.members))], carry)
+
+
+def _first_rows(contexts, k: int):
+    return jax.tree.map(lambda x: jnp.repeat(jnp.asarray(x)[:1], k, 0), contexts)
+
+
+class SharedProgram:
+    """Agents of different families as members of one compiled rollout.
+
+    Every pool program holds the environment's reset and step, most of its compilation; agents
+    whose ``act_fn`` differ (the IRL agent, BC) would compile it once each. ``member(policy)``
+    returns ``policy`` as a member of the program: it plays exactly as ``policy`` (its own
+    ``params``, ``contexts``, name and decoding; the others' carried along, unused), and every
+    member shares one ``init_fn`` and one ``act_fn``, so ``rollout.run_pool`` compiles them once
+    for a given queue and slots. Which member acts is data (``params[0]``, the same for every
+    episode of a call).
+
+    Args:
+      templates: one policy of each member family (their functions; their ``params`` and first
+        context stand in for the absent members of a call). The ``act_block`` of every template
+        must be the same.
+    """
+
+    def __init__(self, templates: Sequence[Policy]):
+        self.templates = tuple(templates)
+        blocks = {t.act_block for t in self.templates}
+        if len(blocks) != 1:
+            raise InputError(f"SharedProgram: members of different act_block {sorted(blocks)}")
+        self.init_fn = _MembersInit(tuple(t.init_fn for t in self.templates))
+        self.act_fn = _MembersAct(tuple(t.act_fn for t in self.templates))
+
+    def member(self, policy: Policy) -> Policy:
+        """``policy`` (of one of the templates' families) as a member of the program."""
+        index = next(
+            (
+                i
+                for i, t in enumerate(self.templates)
+                if (t.init_fn, t.act_fn) == (policy.init_fn, policy.act_fn)
+            ),
+            None,
+        )
+        if index is None:
+            raise InputError(f"SharedProgram: {policy.name!r} is not of a member family")
+        k = num_contexts(policy) or 1
+        parts = tuple(
+            policy.params if i == index else t.params for i, t in enumerate(self.templates)
+        )
+        contexts = tuple(
+            policy.contexts if i == index else _first_rows(t.contexts, k)
+            for i, t in enumerate(self.templates)
+        )
+        return policy._replace(
+            init_fn=self.init_fn,
+            act_fn=self.act_fn,
+            params=(jnp.asarray(index, jnp.int32), parts),
+            contexts=contexts,
+        )

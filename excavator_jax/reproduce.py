@@ -42,7 +42,7 @@ from excavator_jax import (
 from excavator_jax import demos as demos_lib
 from excavator_jax.env import default_env
 from excavator_jax.modules import default_modules, modules_by_name
-from excavator_jax.policy import DECODINGS
+from excavator_jax.policy import DECODINGS, SharedProgram
 from excavator_jax.reproduce_report import report_markdown, write_figures
 from excavator_jax.rollout import episode_keys
 from excavator_jax.scenarios import load_scenarios, paper_split, sample_scenarios, save_scenarios
@@ -108,14 +108,16 @@ def _family_chunk(runs: int, config: ReproduceConfig) -> int:
     return -(-runs // chunks)
 
 
-def _evaluate_family(stages, family, blocks, make_policy, seed, env, config, mask) -> dict:
+def _evaluate_family(stages, family, blocks, make_policy, seed, env, config, mask, chunk) -> dict:
     """Every block of one agent family in one call (one compiled program), resuming.
 
     Each block's outcomes go to ``DIR/stages/eval_<part>_<agent>_<decoding>.json`` (and its CSV),
     the ``paper`` blocks' joint paths to ``traj_...npz`` for the figures. Episode ``i`` of a
     block uses ``episode_keys(seed, n)[i]``, as ``excavator-jax evaluate --seed`` on that set
     alone would. ``make_policy(todo, greedy)`` builds the family's agent for the runs of the
-    blocks ``todo`` (``greedy``: a flag per run). Returns ``{block.stage: summary}``.
+    blocks ``todo`` (``greedy``: a flag per run); ``chunk`` the chunk size of the call (families
+    of one shared program use one, so their chunks are one compiled program). Returns
+    ``{block.stage: summary}``.
     """
     path = lambda b: stages.path(f"eval_{b.stage}.json")
     todo = [b for b in blocks if not os.path.exists(path(b))]
@@ -127,14 +129,13 @@ def _evaluate_family(stages, family, blocks, make_policy, seed, env, config, mas
         policy = make_policy(todo, greedy)
         kept = sum(b.n for b in todo if b.part == "paper")
         partial = stages.path(f"eval_{family}.partial")
-        chunk_size = _family_chunk(len(greedy), config)
         start = time.perf_counter()
         results, traj = evaluation.rollout_episodes(
             policy,
             scenarios,
             seed,
             env=env,
-            chunk_size=chunk_size,
+            chunk_size=chunk,
             slots=config.slots,
             trajectories=kept,
             checkpoint=partial,
@@ -285,9 +286,21 @@ def reproduce(
             env, per_run, modules, episode_greedy=greedy, lookahead_config=lookahead
         )
 
+    # The IRL agents and BC are members of one compiled program: the environment's reset and
+    # step, most of a pool's compilation, compile once for both (in chunks of one size).
+    shared = SharedProgram(
+        [
+            irl.irl_policy(env, theta, modules, lookahead_config=lookahead),
+            bc.bc_policy(bc_dir, env=env),
+        ]
+    )
+    runs = lambda family_blocks: sum(b.n for b in family_blocks)
     families = {
-        "irl": (blocks(list(thetas)), irl_family),
-        "bc": (blocks(["bc"]), lambda todo, g: bc.bc_policy(bc_dir, episode_greedy=g, env=env)),
+        "irl": (blocks(list(thetas)), lambda todo, g: shared.member(irl_family(todo, g))),
+        "bc": (
+            blocks(["bc"]),
+            lambda todo, g: shared.member(bc.bc_policy(bc_dir, episode_greedy=g, env=env)),
+        ),
         "expert": (
             blocks(["expert"], config.expert_lhs_episodes),
             lambda todo, g: expert.styled_expert_policy(
@@ -295,11 +308,15 @@ def reproduce(
             ),
         ),
     }
+    chunks = {"expert": _family_chunk(runs(families["expert"][0]), config)}
+    chunks["irl"] = chunks["bc"] = _family_chunk(
+        max(runs(families[f][0]) for f in ("irl", "bc")), config
+    )
     by_decoding = {d: {"paper": {}, "lhs": {}} for d in DECODINGS}
     with timed(stages, "evaluate", bar):
         for family, (family_blocks, make_policy) in families.items():
             done = _evaluate_family(
-                stages, family, family_blocks, make_policy, seed, env, config, mask
+                stages, family, family_blocks, make_policy, seed, env, config, mask, chunks[family]
             )
             for blk in family_blocks:
                 by_decoding[blk.decoding][blk.part][blk.agent] = done[blk.stage]

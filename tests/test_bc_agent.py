@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 
 import excavator_jax as ex
 from excavator_jax import bc, demos, evaluation, policies
@@ -63,3 +64,39 @@ def test_cli_train_bc(env, scenarios, tmp_path, capsys):
     )
     assert "no such file" in capsys.readouterr().err
     assert not (tmp_path / "b2").exists()
+
+
+def test_irl_and_bc_as_members_of_one_program_play_as_themselves(env, scenarios, tmp_path):
+    """``policy.SharedProgram``: each member gives its own episodes (bitwise), keeps its name
+    and decoding, and both members run one compiled pool program."""
+    from flax import nnx
+
+    from excavator_jax import irl, rollout
+    from excavator_jax.bc.checkpoint import save_bc
+    from excavator_jax.bc.model import MLP
+    from excavator_jax.bc.train import BCConfig
+    from excavator_jax.errors import InputError
+    from excavator_jax.policy import SharedProgram
+
+    config = BCConfig(width=16, depth=1)
+    save_bc(MLP(ex.OBS_SIZE, width=16, depth=1, rngs=nnx.Rngs(3)), config, tmp_path / "bc")
+    theta = {"r": [[0.3, 0.7], [0.9, 0.1]], "gamma": [[0.9, 0.8]] * 2, "eta": [0.02, 0.05]}
+    agents = [
+        irl.irl_policy(env, theta, episode_greedy=[True, False]),
+        bc.bc_policy(str(tmp_path / "bc"), episode_greedy=[False, True], env=env),
+    ]
+    shared = SharedProgram(agents)
+    run = lambda p: evaluation.rollout_episodes(
+        p, scenarios[:4], 7, env=env, chunk_size=4, slots=4, progress=False
+    )
+    before = rollout.run_pool._cache_size()
+    members = [shared.member(p) for p in agents]
+    played = [run(p) for p in members]
+    assert rollout.run_pool._cache_size() == before + 1  # one program for both members
+    for agent, member, results in zip(agents, members, played):
+        assert (member.name, member.decoding) == (agent.name, agent.decoding)
+        for name, got, own in zip(results._fields, results, run(agent)):
+            np.testing.assert_array_equal(got, own, err_msg=f"{agent.name}: {name}")
+    assert not np.array_equal(played[0].decisions, played[1].decisions)
+    with pytest.raises(InputError, match="'random' is not of a member family"):
+        shared.member(policies.random_policy())
