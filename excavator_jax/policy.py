@@ -259,16 +259,20 @@ class SharedProgram:
         self.init_fn = _MembersInit(tuple(t.init_fn for t in self.templates))
         self.act_fn = _MembersAct(tuple(t.act_fn for t in self.templates))
 
+    def _index(self, policy: Policy) -> int | None:
+        functions = (policy.init_fn, policy.act_fn)
+        return next(
+            (i for i, t in enumerate(self.templates) if (t.init_fn, t.act_fn) == functions), None
+        )
+
+    def join(self, policy: Policy) -> Policy:
+        """``policy`` as a member where it is of a member family (``member``), else itself (a
+        program of its own: a BC network of another shape, say)."""
+        return policy if self._index(policy) is None else self.member(policy)
+
     def member(self, policy: Policy) -> Policy:
         """``policy`` (of one of the templates' families) as a member of the program."""
-        index = next(
-            (
-                i
-                for i, t in enumerate(self.templates)
-                if (t.init_fn, t.act_fn) == (policy.init_fn, policy.act_fn)
-            ),
-            None,
-        )
+        index = self._index(policy)
         if index is None:
             raise InputError(f"SharedProgram: {policy.name!r} is not of a member family")
         k = num_contexts(policy) or 1

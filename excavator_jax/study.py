@@ -32,7 +32,9 @@ weight 0 on the modules it lacks (``irl.embed_theta``), which is the same ``Q``.
 
 All IRL agents of all seeds are one compiled program (θ is data, each run its own θ), and so
 are the mask variants (each run its own mask); BC and ``bc_features`` are one program each,
-their weights data. The data-efficiency sweep refits IRL and retrains BC (with the
+their weights data. And these are members of one pool program (``policy.SharedProgram``: which
+member acts is data too), so the environment compiles once for every agent that learns; the
+expert and the operator run their own. The data-efficiency sweep refits IRL and retrains BC (with the
 configuration BC's grid chose on all 40 demonstrations) on the first 5, 10 and 20 demonstrations
 of the first ``efficiency_seeds`` seeds, and evaluates them under ``efficiency_mask``.
 
@@ -67,12 +69,13 @@ from excavator_jax.config import MASKS
 from excavator_jax.env import Env, default_env
 from excavator_jax.errors import InputError
 from excavator_jax.features import features_of_demos
-from excavator_jax.policy import DECODINGS
+from excavator_jax.modules import modules_by_name
+from excavator_jax.policy import DECODINGS, SharedProgram
 from excavator_jax.rollout import episode_keys
 from excavator_jax.scenarios import load_scenarios, paper_split, sample_scenarios, save_scenarios
 from excavator_jax.stages import Stages, timed, versions
 from excavator_jax.study_human import evaluate_human, human_pipeline, recorded_demos
-from excavator_jax.study_record import AGENTS
+from excavator_jax.study_record import AGENTS, HUMAN_MODULE_SETS
 from excavator_jax.study_runs import FIELDS, Runs, evaluate_runs
 
 __all__ = ["AGENTS", "IRL_AGENTS", "StudyConfig", "run_study", "study_thetas"]
@@ -226,6 +229,20 @@ def _seed_pipeline(stages: Stages, out_dir: str, k: int, seed: int, config: Stud
     return out
 
 
+def _shared_program(env: Env, pipeline: dict, modules, config: StudyConfig) -> SharedProgram:
+    """The study's IRL agents (the paper's modules; with ``human``, the full module set too)
+    and BC networks (the observation's and the features', of the first seed's shape) as members
+    of one compiled pool program: the environment compiles once for all of them."""
+    theta, _ = inference.params_from_json(pipeline["fit"])
+    templates = [irl.irl_policy(env, theta, modules)]
+    if config.human:
+        full = modules_by_name(HUMAN_MODULE_SETS["human_irl_added"])
+        templates.append(irl.irl_policy(env, irl.embed_theta(theta, modules, full), full))
+    for folder in ("bc", "bc_features"):
+        templates.append(bc.bc_policy(os.path.join(pipeline["folder"], folder), env=env))
+    return SharedProgram(templates)
+
+
 def run_study(
     out_dir: str = "study",
     *,
@@ -291,6 +308,7 @@ def run_study(
     eff_masks = (config.efficiency_mask,)
     everyone = np.arange(config.episodes)
     _, modules = inference.params_from_json(pipelines[0]["fit"])
+    join = _shared_program(env, pipelines[0], modules, config).join
     outcomes: dict[tuple, dict] = {}
     with timed(stages, "evaluate", bar):
         # Every IRL agent of every seed, both decodings, every mask: one program, one call.
@@ -304,7 +322,7 @@ def run_study(
                     fit = fileio.read_json(os.path.join(p["folder"], fit_name), "study fit")
                     theta, _ = inference.params_from_json(fit)
                     plan.add((f"irl@{n}", d, k), everyone, eff_masks, theta, d == "greedy")
-        policy = irl.irl_policy(env, plan.theta(), modules, episode_greedy=plan.greedy())
+        policy = join(irl.irl_policy(env, plan.theta(), modules, episode_greedy=plan.greedy()))
         outcomes.update(evaluate_runs(stages, "eval_irl", policy, heldout, plan, keys, config, env))
         # Each BC network (its weights are data: one program per network shape), both decodings.
         for k, p in enumerate(pipelines):
@@ -316,10 +334,10 @@ def run_study(
                 plan = Runs()
                 for d in DECODINGS:
                     plan.add((agent, d, k), everyone, agent_masks, greedy=d == "greedy")
-                policy = bc.bc_policy(
-                    os.path.join(p["folder"], folder),
-                    episode_greedy=plan.greedy(),
-                    env=env,
+                policy = join(
+                    bc.bc_policy(
+                        os.path.join(p["folder"], folder), episode_greedy=plan.greedy(), env=env
+                    )
                 )
                 name = f"eval_{agent.replace('@', '_')}_seed{k}"
                 outcomes.update(
@@ -327,7 +345,7 @@ def run_study(
                 )
         if config.human:
             outcomes.update(
-                evaluate_human(stages, pipelines, heldout, keys, config, human_masks, env)
+                evaluate_human(stages, pipelines, heldout, keys, config, human_masks, env, join)
             )
         plan = Runs()
         for d in DECODINGS:

@@ -25,10 +25,12 @@ from excavator_jax.study_runs import Runs, evaluate_runs
 __all__ = ["evaluate_human", "human_pipeline", "recorded_demos"]
 
 
-def evaluate_human(stages, pipelines, heldout, keys, config, masks, env) -> dict:
+def evaluate_human(stages, pipelines, heldout, keys, config, masks, env, join=None) -> dict:
     """The human source's agents on the held-out set under ``masks``: every module set's IRL
     agent of every seed (one program, the full module set), each seed's ``human_bc``, and the
-    operator itself (sampled, on the first ``expert_episodes``)."""
+    operator itself (sampled, on the first ``expert_episodes``). ``join(policy)`` makes the IRL
+    agent and BC members of the study's shared program (``policy.SharedProgram.join``)."""
+    join = join or (lambda policy: policy)
     full = modules_by_name(HUMAN_MODULE_SETS["human_irl_added"])
     everyone = np.arange(config.episodes)
     outcomes = {}
@@ -39,7 +41,7 @@ def evaluate_human(stages, pipelines, heldout, keys, config, masks, env) -> dict
                 theta, modules = inference.params_from_json(fit)
                 embedded = irl.embed_theta(theta, modules, full)
                 plan.add((agent, d, k), everyone, masks, embedded, d == "greedy")
-    policy = irl.irl_policy(env, plan.theta(), full, episode_greedy=plan.greedy())
+    policy = join(irl.irl_policy(env, plan.theta(), full, episode_greedy=plan.greedy()))
     outcomes.update(
         evaluate_runs(stages, "eval_human_irl", policy, heldout, plan, keys, config, env)
     )
@@ -48,7 +50,7 @@ def evaluate_human(stages, pipelines, heldout, keys, config, masks, env) -> dict
         for d in DECODINGS:
             plan.add(("human_bc", d, k), everyone, masks, greedy=d == "greedy")
         folder = os.path.join(p["folder"], p["human"]["bc"])
-        policy = bc.bc_policy(folder, episode_greedy=plan.greedy(), env=env)
+        policy = join(bc.bc_policy(folder, episode_greedy=plan.greedy(), env=env))
         name = f"eval_human_bc_seed{k}"
         outcomes.update(evaluate_runs(stages, name, policy, heldout, plan, keys, config, env))
     plan = Runs()
