@@ -24,6 +24,9 @@ allowed action, ``"sample"`` draws from the softmax over the allowed actions. Th
 data too: each episode's context carries a bool ``greedy`` (:func:`greedy_flags`), so both
 decodings of an agent run one compiled program, and one call may mix them
 (``decoding="per_episode"``, :data:`PER_EPISODE`: each episode its own flag).
+
+Agents of different families (the IRL agent and BC, whose functions differ) can still run one
+compiled rollout as members of a :class:`SharedProgram`: which member acts is data as well.
 """
 
 from __future__ import annotations
