@@ -236,8 +236,10 @@ def _shared_program(env: Env, pipeline: dict, modules, config: StudyConfig) -> S
     theta, _ = inference.params_from_json(pipeline["fit"])
     templates = [irl.irl_policy(env, theta, modules)]
     if config.human:
+        # A template's θ stands in for nothing but its shapes: equal weights on the full set.
         full = modules_by_name(HUMAN_MODULE_SETS["human_irl_added"])
-        templates.append(irl.irl_policy(env, irl.embed_theta(theta, modules, full), full))
+        even = {"r": np.full(len(full), 1 / len(full)), "gamma": np.full(len(full), 0.9)}
+        templates.append(irl.irl_policy(env, dict(even, eta=theta["eta"]), full))
     for folder in ("bc", "bc_features"):
         templates.append(bc.bc_policy(os.path.join(pipeline["folder"], folder), env=env))
     return SharedProgram(templates)
