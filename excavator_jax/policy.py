@@ -256,9 +256,9 @@ class SharedProgram:
 
     def __init__(self, templates: Sequence[Policy]):
         self.templates = tuple(templates)
-        blocks = {t.act_block for t in self.templates}
-        if len(blocks) != 1:
-            raise InputError(f"SharedProgram: members of different act_block {sorted(blocks)}")
+        blocks = [t.act_block for t in self.templates]
+        if len(set(blocks)) != 1:
+            raise InputError(f"SharedProgram: members of different act_block {blocks}")
         self.init_fn = _MembersInit(tuple(t.init_fn for t in self.templates))
         self.act_fn = _MembersAct(tuple(t.act_fn for t in self.templates))
 

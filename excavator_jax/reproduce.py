@@ -9,7 +9,8 @@ Stages (each shown with a progress bar and timed):
 4. the BC grid search (the paper's 81 configurations) and the chosen model;
 5. evaluation of the IRL agent (and its target-only ablation), BC and the expert on the 30 eval
    episodes and the further LHS episodes (the expert on a subset), under both decodings: one
-   call, one compiled program, per agent family;
+   call per agent family, the IRL agents and BC members of one compiled program
+   (``policy.SharedProgram``), the expert the program of its demonstrations;
 6. ``results.json`` and ``report.md`` with figures.
 
 Every stage writes its output into ``DIR/stages``; a rerun with the same arguments continues from

@@ -34,9 +34,10 @@ All IRL agents of all seeds are one compiled program (θ is data, each run its o
 are the mask variants (each run its own mask); BC and ``bc_features`` are one program each,
 their weights data. And these are members of one pool program (``policy.SharedProgram``: which
 member acts is data too), so the environment compiles once for every agent that learns; the
-expert and the operator run their own. The data-efficiency sweep refits IRL and retrains BC (with the
-configuration BC's grid chose on all 40 demonstrations) on the first 5, 10 and 20 demonstrations
-of the first ``efficiency_seeds`` seeds, and evaluates them under ``efficiency_mask``.
+expert and the operator run their own. The data-efficiency sweep refits IRL and retrains BC
+(with the configuration BC's grid chose on all 40 demonstrations) on the first 5, 10 and 20
+demonstrations of the first ``efficiency_seeds`` seeds, and evaluates them under
+``efficiency_mask``.
 
 Every stage writes its output under ``DIR/stages`` and ``DIR/seeds/<k>``; a rerun with the same
 arguments resumes, and a per-seed number of ``study.json`` is what ``excavator-jax evaluate``

@@ -100,3 +100,7 @@ def test_irl_and_bc_as_members_of_one_program_play_as_themselves(env, scenarios,
     assert not np.array_equal(played[0].decisions, played[1].decisions)
     with pytest.raises(InputError, match="'random' is not of a member family"):
         shared.member(policies.random_policy())
+    assert shared.join(policies.random_policy()) == policies.random_policy()  # its own program
+    blocked = policies.random_policy()._replace(act_block=8)
+    with pytest.raises(InputError, match=r"different act_block \[None, None, 8\]"):
+        SharedProgram([*agents, blocked])
