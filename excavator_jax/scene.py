@@ -60,8 +60,9 @@ def load_physics_model(
     bucket). Stepping this model moves the arm as the whole scene does (the same floats to
     rounding: XLA compiles the smaller model differently; tests check an episode's joint angles
     to 1e-5 rad) at a fraction of the cost, because ``mjx.kinematics`` has nothing else to place
-    and a shorter chain to walk (two substeps of 1,024 episodes: 9.1 ms for the whole scene,
-    6.3 ms without what does not act on the arm, 5.2 ms with the static bodies fused too).
+    and a shorter chain to walk (two substeps of 1,024 episodes, each pair in one process:
+    9.1 → 5.9 ms for what does not act on the arm removed, 6.3 → 5.2 ms for the static bodies
+    fused).
 
     Args:
       path: the MJCF file (the packaged scene by default).
