@@ -211,12 +211,14 @@ def reproduce(
         train = load_scenarios(stages.path("train.npz"))
         test = load_scenarios(stages.path("eval.npz"))
         lhs = load_scenarios(stages.path("lhs.npz"))
+    # The expert's evaluation runs (both decodings, the 30 episodes and its LHS subset) set the
+    # chunk of its program, which its demonstrations run through too.
+    expert_runs = len(DECODINGS) * (len(test) + min(config.expert_lhs_episodes, len(lhs)))
 
     with timed(stages, "expert_demos", bar):
         if not stages.done("demos.npz"):
             # Through the program the expert's evaluation runs (its queue and slots): one
             # compilation for both. Their decisions do not depend on the pool.
-            runs = len(DECODINGS) * (len(test) + min(config.expert_lhs_episodes, len(lhs)))
             recorded = expert.collect_expert_demos(
                 env,
                 train,
@@ -224,7 +226,7 @@ def reproduce(
                 styles=config.styles,
                 chunk_size=config.chunk_size,
                 slots=config.slots,
-                queue=_family_chunk(runs, config),
+                queue=_family_chunk(expert_runs, config),
             )
             demos_lib.save_demos(stages.path("demos.npz"), recorded)
         recorded = demos_lib.load_demos(stages.path("demos.npz"))
@@ -309,7 +311,7 @@ def reproduce(
             ),
         ),
     }
-    chunks = {"expert": _family_chunk(runs(families["expert"][0]), config)}
+    chunks = {"expert": _family_chunk(expert_runs, config)}
     chunks["irl"] = chunks["bc"] = _family_chunk(
         max(runs(families[f][0]) for f in ("irl", "bc")), config
     )
