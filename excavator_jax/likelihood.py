@@ -50,6 +50,7 @@ __all__ = [
     "masked_log_softmax",
     "masked_logits",
     "pad_design",
+    "pad_to_bucket",
     "pair_distances",
     "pair_owners",
     "q_values",
@@ -382,6 +383,23 @@ def pad_design(design: Design, timesteps: int) -> Design:
         bias=jnp.concatenate([design.bias, bias], axis=1),
         actions_onehot=jnp.concatenate([design.actions_onehot, onehot], axis=1),
     )
+
+
+#: Timesteps a fit's design is padded to a multiple of (``pad_to_bucket``).
+DESIGN_BUCKET = 1024
+
+
+def pad_to_bucket(design: Design, bucket: int = DESIGN_BUCKET) -> Design:
+    """``design`` padded (``pad_design``) to the next multiple of ``bucket`` timesteps.
+
+    Designs of one bucket run on one compiled sampler: the fits of a study (seeds, module sets,
+    demonstration counts) compile a sampler per bucket, not per data set. A small fit's
+    compilation is almost all of its time (the quick study's fits of 200 to 560 timesteps, in the
+    test suite: 13-15 s of compilation each against 0.1-0.4 s of warm-up and sampling), and a
+    padding timestep costs what a real one does.
+    """
+    m = design.dist.shape[-1]
+    return pad_design(design, max(bucket, -(-m // bucket) * bucket))
 
 
 def _is_concrete(tree) -> bool:

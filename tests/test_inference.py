@@ -352,12 +352,12 @@ def test_a_chain_started_on_the_ridge_leaves_it(recovery_data):
 
 def test_one_compiled_sampler_serves_designs_of_one_shape(fit, recovery_data):
     """A second dataset padded to the first one's timesteps runs on the sampler the ``fit``
-    fixture compiled (the design is traced; the log-density and settings compare equal), and the
-    padding leaves the log posterior as it was."""
-    from excavator_jax.likelihood import pad_design
+    fixture compiled for its bucket (the design is traced; the log-density and settings compare
+    equal), and the padding leaves the log posterior as it was."""
+    from excavator_jax.likelihood import pad_design, pad_to_bucket
 
     other = synthetic_dataset(jax.random.key(12), TRUE, default_modules(), SyntheticConfig(30, 20))
-    design, small = design_tensor(recovery_data), design_tensor(other)
+    design, small = pad_to_bucket(design_tensor(recovery_data)), design_tensor(other)
     padded = pad_design(small, design.dist.shape[-1])
     f = log_posterior_fn(None)
     z = to_unconstrained(TRUE, coordinates="contrast")
@@ -370,6 +370,26 @@ def test_one_compiled_sampler_serves_designs_of_one_shape(fit, recovery_data):
         assert sampler.compile_s < 1.0  # found compiled, not compiled again
         means.append(run_sampler(sampler, jax.random.key(0), init, data).position["log_contrast"])
     assert np.isfinite(means).all() and not np.allclose(means[0], means[1])
+
+
+def test_fits_of_one_bucket_share_one_compiled_sampler(fit, recovery_data):
+    """``fit_nuts`` pads a design to a multiple of ``DESIGN_BUCKET`` timesteps: a data set of
+    another length in the ``fit`` fixture's bucket runs on the sampler that fixture compiled, and
+    the padding leaves the log posterior as it was."""
+    from excavator_jax.likelihood import DESIGN_BUCKET, pad_to_bucket
+
+    other = synthetic_dataset(jax.random.key(13), TRUE, default_modules(), SyntheticConfig(30, 50))
+    small, large = design_tensor(other), design_tensor(recovery_data)
+    m, bucket = small.dist.shape[-1], fit.diagnostics["design_timesteps"]
+    assert m != large.dist.shape[-1] and bucket % DESIGN_BUCKET == 0
+    assert bucket - DESIGN_BUCKET < min(m, large.dist.shape[-1]) <= bucket
+    f = jax.jit(log_posterior_fn(None))
+    z = to_unconstrained(TRUE, coordinates="contrast")
+    np.testing.assert_allclose(float(f(z, pad_to_bucket(small))), float(f(z, small)), rtol=1e-5)
+    second = fit_nuts(other, chains=2, warmup=150, samples=300, seed=1, progress=False)
+    assert second.diagnostics["design_timesteps"] == bucket
+    assert second.timing["compile"] < 1.0  # found compiled, not compiled again
+    assert second.diagnostics["rhat_max"] < 1.05
 
 
 def test_map_recovers_theta(recovery_data):

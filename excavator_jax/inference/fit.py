@@ -25,7 +25,7 @@ from excavator_jax.inference.posterior import (
     to_constrained,
     to_unconstrained,
 )
-from excavator_jax.likelihood import Design, design_tensor
+from excavator_jax.likelihood import DESIGN_BUCKET, Design, design_tensor, pad_to_bucket
 from excavator_jax.modules import Module
 
 __all__ = ["FitResult", "fit_map", "fit_nuts", "fit_result", "initial_positions"]
@@ -189,6 +189,7 @@ def fit_nuts(
     dense_mass: bool = True,
     coordinates: str | None = None,
     init: Position | None = None,
+    bucket: int | None = DESIGN_BUCKET,
 ) -> FitResult:
     """Posterior of ``theta`` by NUTS, every chain started from its own draw of the prior.
 
@@ -211,6 +212,9 @@ def fit_nuts(
       dense_mass: Dense inverse mass matrix (default) or diagonal.
       coordinates: ``"contrast"`` or ``"logit"``; default: contrast when ``eta`` is sampled.
       init: Starting positions ``(chains, ...)`` in those coordinates; default: prior draws.
+      bucket: the design is padded to a multiple of this many timesteps
+        (``likelihood.pad_to_bucket``: the same posterior; fits of one bucket share one compiled
+        sampler); None: as it is.
 
     Returns:
       A :class:`FitResult`.
@@ -222,6 +226,8 @@ def fit_nuts(
     coordinates = _coordinates(sample_eta, coordinates)
     t_start = time.perf_counter()
     design = _as_design(dataset, modules)
+    if bucket is not None:
+        design = pad_to_bucket(design, bucket)
     jax.block_until_ready(design)
     t_features = time.perf_counter() - t_start
 
@@ -250,6 +256,7 @@ def fit_nuts(
     trace = run_sampler(sampler, key_run, init, design, progress=progress)
     result = fit_result(trace, prior, sample_eta, adaptation)
     result.diagnostics["warmup"] = warmup
+    result.diagnostics["design_timesteps"] = int(design.dist.shape[-1])
     timing = dict(result.timing, features=t_features, total=time.perf_counter() - t_start)
     return result._replace(timing=timing)
 

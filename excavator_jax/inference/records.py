@@ -62,6 +62,7 @@ DIAGNOSTICS = (
     "gradients",
     "coordinates",
     "adaptation",
+    "design_timesteps",
 )
 
 #: The ``timing_s`` of a fit record.
