@@ -1,0 +1,126 @@
+"""XLA compiler options against compile time and runtime, on the library's two hot programs.
+
+Compiles each program twice in one process, with XLA's defaults and with ``--options`` (by
+default ``xla_cpu_use_fusion_emitters=false``: the CPU backend's older elemental emitters for
+loop fusions instead of its MLIR fusion emitters), then times the two executables in turn,
+``--rounds`` rounds, and reports each one's compile seconds, median runtime and the per-round
+runtime ratios (options / default), and whether their outputs agree:
+
+* ``pool``: one chunk of the greedy IRL agent (θ of ``experiments/bench.py``, horizon 8) on
+  ``--episodes`` LHS episodes, the ``run_pool`` program ``evaluation.evaluate`` runs;
+* ``env``: one decision of a uniformly random allowed action on ``--episodes`` episodes,
+  ``jit(vmap(env.step))`` as ``bench``'s ``env`` comparison runs it.
+
+With one JAX CPU device per core, as the command line sets up. No persistent cache (both
+programs are compiled here).
+
+    python -m experiments.bench_compile_options [--episodes 1024] [--rounds 7] [--out J.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+from excavator_jax.cli import _use_host_cores
+
+
+def _parse_options(text: str) -> dict:
+    out = {}
+    for item in filter(None, text.split(",")):
+        name, _, value = item.partition("=")
+        low = value.strip().lower()
+        out[name.strip()] = {"true": True, "false": False}.get(low, value.strip())
+    return out
+
+
+def _interleaved(a, b, rounds: int) -> dict:
+    """Both callables timed in turn, ``rounds`` times; medians and per-round ratios b / a."""
+    ta, tb = [], []
+    for _ in range(rounds):
+        for f, ts in ((a, ta), (b, tb)):
+            t0 = time.perf_counter()
+            f()
+            ts.append(time.perf_counter() - t0)
+    return {
+        "default_s": statistics.median(ta),
+        "options_s": statistics.median(tb),
+        "ratios": [round(y / x, 3) for x, y in zip(ta, tb)],
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=1024)
+    parser.add_argument("--rounds", type=int, default=7)
+    parser.add_argument("--options", default="xla_cpu_use_fusion_emitters=false")
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args()
+    _use_host_cores()
+    import jax
+    import numpy as np
+
+    from excavator_jax import policies, rollout
+    from excavator_jax.env import default_env
+    from excavator_jax.rollout import ChunkRunner
+    from excavator_jax.scenarios import sample_scenarios
+    from experiments import bench, bench_env
+
+    options = _parse_options(args.options)
+    env = default_env()
+    scenarios = sample_scenarios(args.episodes, 0)
+    report = {"options": options, "episodes": args.episodes, "devices": jax.device_count()}
+
+    # The pool: the arguments ChunkRunner passes run_pool for its first chunk.
+    policy = policies.irl_policy(env, bench.THETA, greedy=True)
+    runner = ChunkRunner(env, policy, scenarios, 0, args.episodes)
+    captured = {}
+    original = rollout.run_pool
+    rollout.run_pool = lambda *a, **k: captured.update(args=a, kwargs=k) or original(*a, **k)
+    try:
+        runner(0)
+    finally:
+        rollout.run_pool = original
+    lowered = original.lower(*captured["args"], **captured["kwargs"])
+    inputs = captured["args"]  # the static keyword arguments are part of the program
+
+    def compile_both(lowered):
+        t0 = time.perf_counter()
+        default = lowered.compile()
+        t1 = time.perf_counter()
+        chosen = lowered.compile(compiler_options=options)
+        t2 = time.perf_counter()
+        return default, chosen, {"default_s": t1 - t0, "options_s": t2 - t1}
+
+    default, chosen, compile_s = compile_both(lowered)
+    run = lambda exe: jax.block_until_ready(exe(*inputs))
+    same = jax.tree.map(lambda x, y: bool(np.array_equal(x, y)), run(default)[0], run(chosen)[0])
+    report["pool"] = {
+        "compile": compile_s,
+        "run": _interleaved(lambda: run(default), lambda: run(chosen), args.rounds),
+        "outcomes_equal": all(jax.tree.leaves(same)),
+    }
+    print("pool", report["pool"], flush=True)
+
+    # The environment's decision.
+    states = jax.jit(jax.vmap(env.reset))(sample_scenarios(args.episodes, 1))
+    step = jax.jit(jax.vmap(bench_env.make_random_step(env)))
+    keys = jax.random.split(jax.random.key(0), args.episodes)
+    default, chosen, compile_s = compile_both(step.lower(states, keys))
+    run = lambda exe: jax.block_until_ready(exe(states, keys))
+    same = jax.tree.map(lambda x, y: bool(np.array_equal(x, y)), run(default), run(chosen))
+    report["env"] = {
+        "compile": compile_s,
+        "run": _interleaved(lambda: run(default), lambda: run(chosen), args.rounds * 3),
+        "outputs_equal": all(jax.tree.leaves(same)),
+    }
+    print("env", report["env"], flush=True)
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(report, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
