@@ -101,6 +101,9 @@ def vmap_act(act_fn, block: int | None = None):
     keeps of a finished episode. So the last decisions of a pool whose slots are emptying,
     and its first while they fill, cost only their live episodes.
     """
+    batched = getattr(act_fn, "batched", None)
+    if batched is not None:  # an act that batches itself (a SharedProgram's members, each its way)
+        return batched
     act = jax.vmap(act_fn, in_axes=(None, 0, 0, 0))
     if block is None:
         return act
@@ -216,21 +219,37 @@ class _MembersInit:
 @dataclasses.dataclass(frozen=True)
 class _MembersAct:
     """``act_fn`` of a :class:`SharedProgram`: the member ``params[0]`` acts (``lax.switch``:
-    the index is the same for every episode of a call, so only that member's act runs)."""
+    the index is the same for every episode of a call, so only that member's act runs).
+
+    Over a batch (``batched``, what the rollouts call through :func:`vmap_act`) the switch is
+    outside the vectorised acts, and each member's act runs over the episodes as its own policy
+    would (in its ``act_block``)."""
 
     members: tuple
+    blocks: tuple
 
-    def __call__(self, params, carry, state: State, key: jax.Array):
+    def _switch(self, params, carry, act_of):
         index, parts = params
 
         def branch(i):
             def run(carry):
-                action, own = self.members[i](parts[i], carry[i], state, key)
+                action, own = act_of(i)(parts[i], carry[i])
                 return action.astype(jnp.int32), carry[:i] + (own,) + carry[i + 1 :]
 
             return run
 
         return jax.lax.switch(index, [branch(i) for i in range(len(self.members))], carry)
+
+    def __call__(self, params, carry, state: State, key: jax.Array):
+        act_of = lambda i: lambda p, c: self.members[i](p, c, state, key)
+        return self._switch(params, carry, act_of)
+
+    def batched(self, params, carries, states: State, keys: jax.Array):
+        def act_of(i):
+            act = vmap_act(self.members[i], self.blocks[i])
+            return lambda p, c: act(p, c, states, keys)
+
+        return self._switch(params, carries, act_of)
 
 
 def _first_rows(contexts, k: int):
@@ -243,29 +262,32 @@ class SharedProgram:
     Every pool program holds the environment's reset and step, most of its compilation; agents
     whose ``act_fn`` differ (the IRL agent, BC) would compile it once each. ``member(policy)``
     returns ``policy`` as a member of the program: it plays exactly as ``policy`` (its own
-    ``params``, ``contexts``, name and decoding; the others' carried along, unused), and every
-    member shares one ``init_fn`` and one ``act_fn``, so ``rollout.run_pool`` compiles them once
-    for a given queue and slots. Which member acts is data (``params[0]``, the same for every
-    episode of a call).
+    ``params``, ``contexts``, name and decoding, its act over the episodes in its own
+    ``act_block``; the others' carried along, unused), and every member shares one ``init_fn``
+    and one ``act_fn``, so ``rollout.run_pool`` compiles them once for a given queue and slots.
+    Which member acts is data (``params[0]``, the same for every episode of a call).
 
     Args:
-      templates: one policy of each member family (their functions; their ``params`` and first
-        context stand in for the absent members of a call). The ``act_block`` of every template
-        must be the same.
+      templates: one policy of each member family (their functions and ``act_block``; their
+        ``params`` and first context stand in for the absent members of a call).
     """
 
     def __init__(self, templates: Sequence[Policy]):
         self.templates = tuple(templates)
-        blocks = [t.act_block for t in self.templates]
-        if len(set(blocks)) != 1:
-            raise InputError(f"SharedProgram: members of different act_block {blocks}")
         self.init_fn = _MembersInit(tuple(t.init_fn for t in self.templates))
-        self.act_fn = _MembersAct(tuple(t.act_fn for t in self.templates))
+        self.act_fn = _MembersAct(
+            tuple(t.act_fn for t in self.templates), tuple(t.act_block for t in self.templates)
+        )
 
     def _index(self, policy: Policy) -> int | None:
-        functions = (policy.init_fn, policy.act_fn)
+        family = (policy.init_fn, policy.act_fn, policy.act_block)
         return next(
-            (i for i, t in enumerate(self.templates) if (t.init_fn, t.act_fn) == functions), None
+            (
+                i
+                for i, t in enumerate(self.templates)
+                if (t.init_fn, t.act_fn, t.act_block) == family
+            ),
+            None,
         )
 
     def join(self, policy: Policy) -> Policy:
@@ -291,4 +313,5 @@ class SharedProgram:
             act_fn=self.act_fn,
             params=(jnp.asarray(index, jnp.int32), parts),
             contexts=contexts,
+            act_block=None,  # each member's own, inside the shared act
         )

@@ -68,7 +68,8 @@ def test_cli_train_bc(env, scenarios, tmp_path, capsys):
 
 def test_irl_and_bc_as_members_of_one_program_play_as_themselves(env, scenarios, tmp_path):
     """``policy.SharedProgram``: each member gives its own episodes (bitwise), keeps its name
-    and decoding, and both members run one compiled pool program."""
+    and decoding, and all members run one compiled pool program, a member whose act runs in
+    blocks (``act_block``) included."""
     from flax import nnx
 
     from excavator_jax import irl, rollout
@@ -84,6 +85,7 @@ def test_irl_and_bc_as_members_of_one_program_play_as_themselves(env, scenarios,
     agents = [
         irl.irl_policy(env, theta, episode_greedy=[True, False]),
         bc.bc_policy(str(tmp_path / "bc"), episode_greedy=[False, True], env=env),
+        policies.random_policy()._replace(name="blocked", act_block=3),
     ]
     shared = SharedProgram(agents)
     run = lambda p: evaluation.rollout_episodes(
@@ -92,15 +94,13 @@ def test_irl_and_bc_as_members_of_one_program_play_as_themselves(env, scenarios,
     before = rollout.run_pool._cache_size()
     members = [shared.member(p) for p in agents]
     played = [run(p) for p in members]
-    assert rollout.run_pool._cache_size() == before + 1  # one program for both members
+    assert rollout.run_pool._cache_size() == before + 1  # one program for every member
     for agent, member, results in zip(agents, members, played):
         assert (member.name, member.decoding) == (agent.name, agent.decoding)
         for name, got, own in zip(results._fields, results, run(agent)):
             np.testing.assert_array_equal(got, own, err_msg=f"{agent.name}: {name}")
     assert not np.array_equal(played[0].decisions, played[1].decisions)
+    # The act block is part of a family: the random policy without one is not a member.
     with pytest.raises(InputError, match="'random' is not of a member family"):
         shared.member(policies.random_policy())
     assert shared.join(policies.random_policy()) == policies.random_policy()  # its own program
-    blocked = policies.random_policy()._replace(act_block=8)
-    with pytest.raises(InputError, match=r"different act_block \[None, None, 8\]"):
-        SharedProgram([*agents, blocked])
