@@ -182,6 +182,7 @@ def rollout_episodes(
     stamp: dict | None = None,
     keys=None,
     mask=None,
+    queue: int | None = None,
 ):
     """Roll every scenario out to the end and collect per-episode outcomes.
 
@@ -201,6 +202,8 @@ def rollout_episodes(
       keys: ``(n,)`` episode keys instead of those of ``seed`` (``rollout.ChunkRunner``).
       mask: the action-mask variant (a name of ``env.MASKS``, or one per episode); the
         environment's ``EnvConfig.mask`` when None.
+      queue: chunks of ``queue`` episodes, a smaller set padded (``rollout.ChunkRunner``): runs
+        of different sizes on one compiled program.
 
     Returns:
       ``EpisodeResults``, or ``(EpisodeResults, Trajectory)`` with ``trajectories``.
@@ -208,7 +211,7 @@ def rollout_episodes(
     env = env or default_env()
     scenarios = validate_scenarios(scenarios)
     runner = ChunkRunner(
-        env, policy, scenarios, seed, chunk_size, slots=slots, keys=keys, masks=mask
+        env, policy, scenarios, seed, chunk_size, slots=slots, keys=keys, masks=mask, queue=queue
     )
     store = None
     if checkpoint is not None:

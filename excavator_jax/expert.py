@@ -457,6 +457,7 @@ def collect_expert_demos(
     decoding: str = "sample",
     mask: str | None = None,
     episode_greedy=None,
+    join=None,
     **pool,
 ) -> Demos:
     """Expert demonstrations from ``styles`` distinct demonstrators across the scenarios.
@@ -464,12 +465,14 @@ def collect_expert_demos(
     Episode ``i`` is demonstrated by style ``i % styles``; the demos' ``styles`` field and
     metadata (``meta["styles"]``: the style parameters) say which style made each episode.
     ``decoding`` and ``episode_greedy`` are those of ``styled_expert_policy``; ``pool``
-    (``slots``, ``queue``) goes to ``collect_demos``.
+    (``slots``, ``queue``) goes to ``collect_demos``. ``join``, when given, takes the policy
+    before it runs (``policy.SharedProgram.member``: the demonstrations run on that program).
     """
     chosen = expert_styles(styles, seed)
     policy = styled_expert_policy(
         env, chosen, config, decoding=decoding, episode_greedy=episode_greedy
     )
+    policy = policy if join is None else join(policy)
     meta = styles_meta("expert", chosen)
     return collect_demos(
         policy,

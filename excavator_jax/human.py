@@ -438,14 +438,19 @@ def collect_human_demos(
     config: HumanConfig = HumanConfig(),
     decoding: str = "sample",
     mask: str | None = None,
+    join=None,
+    **pool,
 ) -> Demos:
     """Demonstrations from ``styles`` distinct operators across the scenarios.
 
     Episode ``i`` is driven by style ``i % styles``; the demos' ``styles`` field and metadata
-    (``meta["styles"]``: the style parameters) say which made each episode.
+    (``meta["styles"]``: the style parameters) say which made each episode. ``pool`` (``slots``,
+    ``queue``) goes to ``collect_demos``; ``join``, when given, takes the policy before it runs
+    (``policy.SharedProgram.member``).
     """
     chosen = human_styles(styles, seed)
     policy = styled_human_policy(env, chosen, config, decoding=decoding)
+    policy = policy if join is None else join(policy)
     meta = styles_meta("human", chosen)
     return collect_demos(
         policy,
@@ -456,4 +461,5 @@ def collect_human_demos(
         meta=meta,
         progress=progress,
         mask=mask,
+        **pool,
     )

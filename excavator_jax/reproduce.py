@@ -9,8 +9,8 @@ Stages (each shown with a progress bar and timed):
 4. the BC grid search (the paper's 81 configurations) and the chosen model;
 5. evaluation of the IRL agent (and its target-only ablation), BC and the expert on the 30 eval
    episodes and the further LHS episodes (the expert on a subset), under both decodings: one
-   call per agent family, the IRL agents and BC members of one compiled program
-   (``policy.SharedProgram``), the expert the program of its demonstrations;
+   call per agent family, every agent (and the expert's demonstrations) a member of one
+   compiled program (``policy.SharedProgram``);
 6. ``results.json`` and ``report.md`` with figures.
 
 Every stage writes its output into ``DIR/stages``; a rerun with the same arguments continues from
@@ -109,6 +109,22 @@ def _family_chunk(runs: int, config: ReproduceConfig) -> int:
     return -(-runs // chunks)
 
 
+def _shared_program(env, modules, config: ReproduceConfig) -> SharedProgram:
+    """Every agent of the protocol as a member of one compiled pool program: the expert, the
+    IRL agent (a template θ of equal weights stands for its shapes) and BC (an untrained network
+    of each shape its grid may choose: the program exists before the demonstrations). The
+    environment's reset and step, most of a pool's compilation, compile once for all."""
+    n = len(modules)
+    even = {"r": np.full(n, 1.0 / n), "gamma": np.full(n, 0.9), "eta": 0.02}
+    return SharedProgram(
+        [
+            expert.styled_expert_policy(env, [expert.ExpertStyle()]),
+            irl.irl_policy(env, even, modules),
+            *[bc.bc_template(w, d) for w, d in bc.grid_shapes(config.bc_grid)],
+        ]
+    )
+
+
 def _evaluate_family(stages, family, blocks, make_policy, seed, env, config, mask, chunk) -> dict:
     """Every block of one agent family in one call (one compiled program), resuming.
 
@@ -116,8 +132,8 @@ def _evaluate_family(stages, family, blocks, make_policy, seed, env, config, mas
     the ``paper`` blocks' joint paths to ``traj_...npz`` for the figures. Episode ``i`` of a
     block uses ``episode_keys(seed, n)[i]``, as ``excavator-jax evaluate --seed`` on that set
     alone would. ``make_policy(todo, greedy)`` builds the family's agent for the runs of the
-    blocks ``todo`` (``greedy``: a flag per run); ``chunk`` the chunk size of the call (families
-    of one shared program use one, so their chunks are one compiled program). Returns
+    blocks ``todo`` (``greedy``: a flag per run); ``chunk`` the chunk and queue size of the
+    call (every family uses one, so that their chunks are one compiled program). Returns
     ``{block.stage: summary}``.
     """
     path = lambda b: stages.path(f"eval_{b.stage}.json")
@@ -138,6 +154,7 @@ def _evaluate_family(stages, family, blocks, make_policy, seed, env, config, mas
             env=env,
             chunk_size=chunk,
             slots=config.slots,
+            queue=chunk,
             trajectories=kept,
             checkpoint=partial,
             keys=keys,
@@ -211,14 +228,22 @@ def reproduce(
         train = load_scenarios(stages.path("train.npz"))
         test = load_scenarios(stages.path("eval.npz"))
         lhs = load_scenarios(stages.path("lhs.npz"))
-    # The expert's evaluation runs (both decodings, the 30 episodes and its LHS subset) set the
-    # chunk of its program, which its demonstrations run through too.
-    expert_runs = len(DECODINGS) * (len(test) + min(config.expert_lhs_episodes, len(lhs)))
+    # The target-only ablation exists when the reward has the targeted-placement module.
+    irl_agents = ["irl"] + ["irl_target_only"] * ("targeted_placement" in [m.name for m in chosen])
+    # Every agent's runs (its demonstrations, then both decodings on both episode sets) go
+    # through one compiled pool program, in chunks of one size: the largest family's.
+    runs = {
+        "expert_demos": len(train),
+        "expert": len(DECODINGS) * (len(test) + min(config.expert_lhs_episodes, len(lhs))),
+        "irl": len(irl_agents) * len(DECODINGS) * (len(test) + len(lhs)),
+        "bc": len(DECODINGS) * (len(test) + len(lhs)),
+    }
+    chunk = _family_chunk(max(runs.values()), config)
+    shared = _shared_program(env, chosen, config)
 
     with timed(stages, "expert_demos", bar):
         if not stages.done("demos.npz"):
-            # Through the program the expert's evaluation runs (its queue and slots): one
-            # compilation for both. Their decisions do not depend on the pool.
+            # A member of the shared program: the decisions do not depend on the pool.
             recorded = expert.collect_expert_demos(
                 env,
                 train,
@@ -226,7 +251,8 @@ def reproduce(
                 styles=config.styles,
                 chunk_size=config.chunk_size,
                 slots=config.slots,
-                queue=_family_chunk(expert_runs, config),
+                queue=chunk,
+                join=shared.member,
             )
             demos_lib.save_demos(stages.path("demos.npz"), recorded)
         recorded = demos_lib.load_demos(stages.path("demos.npz"))
@@ -262,13 +288,11 @@ def reproduce(
     theta, modules = inference.params_from_json(fit)
     stored = fit.get("data", {}).get("lookahead")
     lookahead = None if stored is None else features.lookahead_from_dict(stored)
-    # The target-only ablation exists when the reward has the targeted-placement module.
-    ablate = "targeted_placement" in [m.name for m in modules]
 
-    # Every run of one agent family (the IRL agent and its ablation are one program: θ and the
-    # decoding are data; BC; the expert) in one call over both episode sets and decodings.
+    # Every run of one agent family (the IRL agent and its ablation: θ and the decoding are
+    # data; BC; the expert) in one call over both episode sets and decodings.
     thetas = {"irl": theta}
-    if ablate:
+    if "irl_target_only" in irl_agents:
         thetas["irl_target_only"] = irl.single_module_theta(theta, modules, "targeted_placement")
     sets = {"paper": test, "lhs": lhs}
     blocks = lambda names, limit=None: [
@@ -289,15 +313,6 @@ def reproduce(
             env, per_run, modules, episode_greedy=greedy, lookahead_config=lookahead
         )
 
-    # The IRL agents and BC are members of one compiled program: the environment's reset and
-    # step, most of a pool's compilation, compile once for both (in chunks of one size).
-    shared = SharedProgram(
-        [
-            irl.irl_policy(env, theta, modules, lookahead_config=lookahead),
-            bc.bc_policy(bc_dir, env=env),
-        ]
-    )
-    runs = lambda family_blocks: sum(b.n for b in family_blocks)
     families = {
         "irl": (blocks(list(thetas)), lambda todo, g: shared.member(irl_family(todo, g))),
         "bc": (
@@ -306,20 +321,16 @@ def reproduce(
         ),
         "expert": (
             blocks(["expert"], config.expert_lhs_episodes),
-            lambda todo, g: expert.styled_expert_policy(
-                env, [expert.ExpertStyle()] * g.size, episode_greedy=g
+            lambda todo, g: shared.member(
+                expert.styled_expert_policy(env, [expert.ExpertStyle()] * g.size, episode_greedy=g)
             ),
         ),
     }
-    chunks = {"expert": _family_chunk(expert_runs, config)}
-    chunks["irl"] = chunks["bc"] = _family_chunk(
-        max(runs(families[f][0]) for f in ("irl", "bc")), config
-    )
     by_decoding = {d: {"paper": {}, "lhs": {}} for d in DECODINGS}
     with timed(stages, "evaluate", bar):
         for family, (family_blocks, make_policy) in families.items():
             done = _evaluate_family(
-                stages, family, family_blocks, make_policy, seed, env, config, mask, chunks[family]
+                stages, family, family_blocks, make_policy, seed, env, config, mask, chunk
             )
             for blk in family_blocks:
                 by_decoding[blk.decoding][blk.part][blk.agent] = done[blk.stage]

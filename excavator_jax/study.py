@@ -32,9 +32,10 @@ weight 0 on the modules it lacks (``irl.embed_theta``), which is the same ``Q``.
 
 All IRL agents of all seeds are one compiled program (θ is data, each run its own θ), and so
 are the mask variants (each run its own mask); BC and ``bc_features`` are one program each,
-their weights data. And these are members of one pool program (``policy.SharedProgram``: which
-member acts is data too), so the environment compiles once for every agent that learns; the
-expert and the operator run their own. The data-efficiency sweep refits IRL and retrains BC
+their weights data. And these, the expert and the operator (their demonstrations too) are
+members of one pool program (``policy.SharedProgram``: which member acts is data too; every call
+in chunks of one queue size), so the environment compiles once for every agent. The
+data-efficiency sweep refits IRL and retrains BC
 (with the configuration BC's grid chose on all 40 demonstrations) on the first 5, 10 and 20
 demonstrations of the first ``efficiency_seeds`` seeds, and evaluates them under
 ``efficiency_mask``.
@@ -60,6 +61,7 @@ from excavator_jax import (
     demos,
     expert,
     fileio,
+    human,
     inference,
     irl,
     pipeline,
@@ -70,7 +72,7 @@ from excavator_jax.config import MASKS
 from excavator_jax.env import Env, default_env
 from excavator_jax.errors import InputError
 from excavator_jax.features import features_of_demos
-from excavator_jax.modules import modules_by_name
+from excavator_jax.modules import default_modules, modules_by_name
 from excavator_jax.policy import DECODINGS, SharedProgram
 from excavator_jax.rollout import episode_keys
 from excavator_jax.scenarios import load_scenarios, paper_split, sample_scenarios, save_scenarios
@@ -171,8 +173,11 @@ def study_thetas(fit: dict, draws: dict, count: int) -> dict[str, dict]:
     }
 
 
-def _seed_pipeline(stages: Stages, out_dir: str, k: int, seed: int, config: StudyConfig, env: Env):
-    """Seed ``k``'s pipeline: split, demonstrations, fit, BC, ``bc_features``, the sweep.
+def _seed_pipeline(
+    stages: Stages, out_dir: str, k: int, seed: int, config: StudyConfig, env: Env, shared
+):
+    """Seed ``k``'s pipeline: split, demonstrations, fit, BC, ``bc_features``, the sweep; the
+    demonstrations run as members of the study's ``shared`` program.
 
     Returns:
       ``{"fit": record, "draws", "bc": dir, "bc_features": dir, "efficiency": {n: (fit, bc)}}``.
@@ -182,9 +187,11 @@ def _seed_pipeline(stages: Stages, out_dir: str, k: int, seed: int, config: Stud
     path = lambda name: os.path.join(folder, name)
     if not os.path.exists(path("eval.npz")):
         save_scenarios(path("eval.npz"), paper_split(seed)[1])
-    # Sampled (the expert's own decoding), on the evaluation's chunk size: one program.
+    # Sampled (the expert's own decoding), a member of the shared program.
     collect = expert.collect_expert_demos
-    recorded = recorded_demos(path("demos.npz"), collect, seed, config, env, episode_greedy=False)
+    recorded = recorded_demos(
+        path("demos.npz"), collect, seed, config, env, shared, episode_greedy=False
+    )
     nuts = dict(
         chains=config.chains,
         warmup=config.warmup,
@@ -226,23 +233,27 @@ def _seed_pipeline(stages: Stages, out_dir: str, k: int, seed: int, config: Stud
     draws = inference.load_draws(path("fit.json"), record, len(record["modules"]))
     out = {"folder": folder, "fit": record, "draws": draws, "efficiency": sweep}
     if config.human:
-        out["human"] = human_pipeline(path, seed, config, env, chosen, nuts)
+        out["human"] = human_pipeline(path, seed, config, env, chosen, nuts, shared)
     return out
 
 
-def _shared_program(env: Env, pipeline: dict, modules, config: StudyConfig) -> SharedProgram:
-    """The study's IRL agents (the paper's modules; with ``human``, the full module set too)
-    and BC networks (the observation's and the features', of the first seed's shape) as members
-    of one compiled pool program: the environment compiles once for all of them."""
-    theta, _ = inference.params_from_json(pipeline["fit"])
-    templates = [irl.irl_policy(env, theta, modules)]
+def _shared_program(env: Env, config: StudyConfig) -> SharedProgram:
+    """Every agent of the study as a member of one compiled pool program: the IRL agents (the
+    paper's modules; with ``human``, the full module set too; a template θ of equal weights
+    stands for their shapes), BC networks of each shape the grid may choose (the observation's
+    and the features'; untrained templates: the program exists before the demonstrations), the
+    expert and, with ``human``, the operator. The environment compiles once for all of them."""
+    even = lambda n: {"r": np.full(n, 1 / n), "gamma": np.full(n, 0.9), "eta": 0.02}
+    sets = [default_modules()]
     if config.human:
-        # A template's θ stands in for nothing but its shapes: equal weights on the full set.
-        full = modules_by_name(HUMAN_MODULE_SETS["human_irl_added"])
-        even = {"r": np.full(len(full), 1 / len(full)), "gamma": np.full(len(full), 0.9)}
-        templates.append(irl.irl_policy(env, dict(even, eta=theta["eta"]), full))
-    for folder in ("bc", "bc_features"):
-        templates.append(bc.bc_policy(os.path.join(pipeline["folder"], folder), env=env))
+        sets.append(modules_by_name(HUMAN_MODULE_SETS["human_irl_added"]))
+    templates = [irl.irl_policy(env, even(len(m)), m) for m in sets]
+    for width, depth in bc.grid_shapes(config.bc_grid):
+        templates.append(bc.bc_template(width, depth))
+        templates.append(bc.bc_template(width, depth, inputs="lookahead", env=env))
+    templates.append(expert.styled_expert_policy(env, [expert.ExpertStyle()]))
+    if config.human:
+        templates.append(human.styled_human_policy(env, [human.HumanStyle()]))
     return SharedProgram(templates)
 
 
@@ -302,16 +313,17 @@ def run_study(
         if not os.path.exists(heldout_path):
             save_scenarios(heldout_path, sample_scenarios(config.episodes, eval_seed))
         heldout = load_scenarios(heldout_path)
+    shared = _shared_program(env, config)
     pipelines = []
     for k in range(config.seeds):
         with timed(stages, f"seed_{k}", bar):
-            pipelines.append(_seed_pipeline(stages, out_dir, k, seed + k, config, env))
+            pipelines.append(_seed_pipeline(stages, out_dir, k, seed + k, config, env, shared))
 
     keys = episode_keys(eval_seed, config.episodes)
     eff_masks = (config.efficiency_mask,)
     everyone = np.arange(config.episodes)
     _, modules = inference.params_from_json(pipelines[0]["fit"])
-    join = _shared_program(env, pipelines[0], modules, config).join
+    join = shared.join
     outcomes: dict[tuple, dict] = {}
     with timed(stages, "evaluate", bar):
         # Every IRL agent of every seed, both decodings, every mask: one program, one call.
@@ -356,8 +368,10 @@ def run_study(
                 ("expert", d, 0), np.arange(config.expert_episodes), masks, greedy=d == "greedy"
             )
         flags = plan.greedy()
-        policy = expert.styled_expert_policy(
-            env, [expert.ExpertStyle()] * flags.size, episode_greedy=flags
+        policy = join(
+            expert.styled_expert_policy(
+                env, [expert.ExpertStyle()] * flags.size, episode_greedy=flags
+            )
         )
         outcomes.update(
             evaluate_runs(stages, "eval_expert", policy, heldout, plan, keys, config, env)

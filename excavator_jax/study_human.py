@@ -28,8 +28,8 @@ __all__ = ["evaluate_human", "human_pipeline", "recorded_demos"]
 def evaluate_human(stages, pipelines, heldout, keys, config, masks, env, join=None) -> dict:
     """The human source's agents on the held-out set under ``masks``: every module set's IRL
     agent of every seed (one program, the full module set), each seed's ``human_bc``, and the
-    operator itself (sampled, on the first ``expert_episodes``). ``join(policy)`` makes the IRL
-    agent and BC members of the study's shared program (``policy.SharedProgram.join``)."""
+    operator itself (sampled, on the first ``expert_episodes``). ``join(policy)`` makes them
+    members of the study's shared program (``policy.SharedProgram.join``)."""
     join = join or (lambda policy: policy)
     full = modules_by_name(HUMAN_MODULE_SETS["human_irl_added"])
     everyone = np.arange(config.episodes)
@@ -55,14 +55,15 @@ def evaluate_human(stages, pipelines, heldout, keys, config, masks, env, join=No
         outcomes.update(evaluate_runs(stages, name, policy, heldout, plan, keys, config, env))
     plan = Runs()
     plan.add(("human", "sample", 0), np.arange(config.expert_episodes), masks)
-    policy = human.styled_human_policy(env, [human.HumanStyle()])
+    policy = join(human.styled_human_policy(env, [human.HumanStyle()]))
     outcomes.update(evaluate_runs(stages, "eval_human", policy, heldout, plan, keys, config, env))
     return outcomes
 
 
-def recorded_demos(file: str, collect, seed: int, config, env, **kwargs):
+def recorded_demos(file: str, collect, seed: int, config, env, shared, **kwargs):
     """``collect``'s demonstrations of the seed's first ``train_episodes`` training scenarios
-    from ``config.styles`` styles, recorded once into ``file``."""
+    from ``config.styles`` styles, recorded once into ``file``, as a member of the study's
+    ``shared`` program (its queue and slots)."""
     if not os.path.exists(file):
         train, _ = paper_split(seed)
         recorded = collect(
@@ -72,13 +73,16 @@ def recorded_demos(file: str, collect, seed: int, config, env, **kwargs):
             styles=config.styles,
             progress=False,
             chunk_size=config.chunk_size,
+            slots=config.slots,
+            queue=config.chunk_size,
+            join=shared.member,
             **kwargs,
         )
         demos.save_demos(file, recorded)
     return demos.load_demos(file)
 
 
-def human_pipeline(path, seed: int, config, env, chosen, nuts: dict) -> dict:
+def human_pipeline(path, seed: int, config, env, chosen, nuts: dict, shared) -> dict:
     """The human-like operator's demonstrations of the seed's training scenarios, a fit of each
     module set of :data:`HUMAN_MODULE_SETS` (one feature pass for all) and BC with ``chosen``.
 
@@ -86,7 +90,8 @@ def human_pipeline(path, seed: int, config, env, chosen, nuts: dict) -> dict:
       ``{"fits": {agent: fit record}, "bc": folder (relative), "demos": {...}}``.
     """
     os.makedirs(path("human"), exist_ok=True)
-    recorded = recorded_demos(path("human/demos.npz"), human.collect_human_demos, seed, config, env)
+    collect = human.collect_human_demos
+    recorded = recorded_demos(path("human/demos.npz"), collect, seed, config, env, shared)
     lookahead, dataset, fits = LookaheadConfig(), None, {}
     for agent, names in HUMAN_MODULE_SETS.items():
         name = f"human/fit_{agent.removeprefix('human_')}.json"

@@ -95,6 +95,7 @@ def evaluate_runs(stages, name, policy, heldout, runs, keys, config, env) -> dic
             env=env,
             chunk_size=config.chunk_size,
             slots=config.slots,
+            queue=config.chunk_size,  # every call of the study on one program
             progress=False,
             checkpoint=stages.path(f"{name}.partial"),
             keys=run_keys,

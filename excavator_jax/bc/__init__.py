@@ -5,7 +5,8 @@
 * ``train``: one training run with early stopping (``BCConfig``, ``train_bc``);
 * ``grid``: the paper's hyperparameter grid search (``grid_search``, ``train_bc_from_demos``);
 * ``checkpoint``: ``save_bc`` / ``load_bc``;
-* ``agent``: the trained network as a ``Policy`` (``bc_policy``).
+* ``agent``: the trained network as a ``Policy`` (``bc_policy``; ``bc_template``, an untrained
+  one of a shape, for a ``policy.SharedProgram`` built before training).
 
 Every public name is importable from ``excavator_jax.bc`` as before the split.
 """
@@ -17,6 +18,7 @@ from excavator_jax.bc.agent import (
     bc_logits,
     bc_policy,
     bc_sample,
+    bc_template,
     lookahead_inputs,
 )
 from excavator_jax.bc.checkpoint import INPUTS, bc_inputs, load_bc, save_bc
@@ -27,6 +29,7 @@ from excavator_jax.bc.grid import (
     BCGrid,
     GridResult,
     grid_search,
+    grid_shapes,
     train_bc_features_from_demos,
     train_bc_from_demos,
 )
@@ -52,8 +55,10 @@ __all__ = [
     "bc_logits",
     "bc_policy",
     "bc_sample",
+    "bc_template",
     "dropout",
     "grid_search",
+    "grid_shapes",
     "load_bc",
     "lookahead_inputs",
     "masked_logits",

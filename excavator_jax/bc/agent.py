@@ -26,6 +26,7 @@ __all__ = [
     "bc_logits",
     "bc_policy",
     "bc_sample",
+    "bc_template",
     "lookahead_inputs",
 ]
 
@@ -110,6 +111,36 @@ class BCAct:
             inputs = lookahead_inputs(spatial, temporal)
         logits = bc_logits(self.graphdef, weights, inputs, state.mask)
         return decode(key, logits, state.mask, carry["greedy"]), carry
+
+
+def bc_template(
+    width: int,
+    depth: int,
+    *,
+    inputs: str = "observation",
+    env: Env | None = None,
+    lookahead_config: LookaheadConfig | None = None,
+) -> Policy:
+    """An untrained BC network of one shape: of the same family as every checkpoint of that
+    shape and ``inputs`` (``bc_policy``, with the same ``env`` and ``lookahead_config``), so it
+    stands for networks not trained yet in a ``policy.SharedProgram``.
+
+    Args:
+      inputs: ``"observation"`` (the paper's BC) or ``"lookahead"`` (``bc_features``).
+    """
+    if inputs == "lookahead":
+        env = env or default_env()
+        lookahead_config = lookahead_config or LookaheadConfig()
+        features_in, name = 2 * NUM_ACTIONS * len(OBJECTS), "bc_features"
+    else:
+        env, lookahead_config, features_in, name = None, None, OBS_SIZE, "bc"
+    model = MLP(features_in, width=width, depth=depth, rngs=nnx.Rngs(0), num_actions=NUM_ACTIONS)
+    graphdef, weights = nnx.split(model)
+    flags, label = greedy_flags("greedy", 1)
+    act = BCAct(graphdef, env, lookahead_config)
+    return Policy(
+        name, carry_context, act, params=weights, contexts={"greedy": flags}, decoding=label
+    )
 
 
 def bc_policy(

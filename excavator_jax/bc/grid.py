@@ -29,6 +29,7 @@ __all__ = [
     "BCGrid",
     "GridResult",
     "grid_search",
+    "grid_shapes",
     "train_bc_features_from_demos",
     "train_bc_from_demos",
 ]
@@ -223,6 +224,17 @@ def _json_safe(x: Any) -> Any:
     if isinstance(x, float) and not np.isfinite(x):
         return None
     return x
+
+
+def grid_shapes(grid: str, base: BCConfig | None = None) -> list[tuple[int, int]]:
+    """The network shapes ``(width, depth)`` that ``train_bc_from_demos(grid=grid, base=base)``
+    may choose: the grid's, or ``base``'s alone for ``"none"``."""
+    if grid not in (*_GRIDS, "none"):
+        raise InputError(f"grid: expected one of paper, quick, none; got {grid!r}")
+    if grid == "none":
+        base = BCConfig() if base is None else base
+        return [(base.width, base.depth)]
+    return list(itertools.product(_GRIDS[grid].width, _GRIDS[grid].depth))
 
 
 def train_bc_from_demos(
