@@ -104,3 +104,35 @@ def test_irl_and_bc_as_members_of_one_program_play_as_themselves(env, scenarios,
     with pytest.raises(InputError, match="'random' is not of a member family"):
         shared.member(policies.random_policy())
     assert shared.join(policies.random_policy()) == policies.random_policy()  # its own program
+
+
+def test_a_template_is_of_the_family_of_every_checkpoint_of_its_shape(env, tmp_path):
+    """``bc.bc_template``: an untrained network of a grid shape has the functions of a trained
+    checkpoint of that shape and inputs (so it stands for it in a ``SharedProgram``), and not
+    those of another shape; ``bc.grid_shapes`` lists the shapes a grid may choose."""
+    from flax import nnx
+
+    from excavator_jax.bc.checkpoint import save_bc
+    from excavator_jax.bc.model import MLP
+    from excavator_jax.bc.train import BCConfig
+    from excavator_jax.dataset import OBJECTS
+    from excavator_jax.errors import InputError
+
+    assert bc.grid_shapes("quick") == [(64, 3), (256, 3)]
+    assert len(bc.grid_shapes("paper")) == 9
+    assert bc.grid_shapes("none", BCConfig(width=32, depth=2)) == [(32, 2)]
+    with pytest.raises(InputError, match="grid: expected one of"):
+        bc.grid_shapes("huge")
+    features_in = 2 * ex.NUM_ACTIONS * len(OBJECTS)
+    for inputs, size in (("obs", ex.OBS_SIZE), ("lookahead", features_in)):
+        folder = tmp_path / inputs
+        model = MLP(size, width=16, depth=2, rngs=nnx.Rngs(5))
+        save_bc(model, BCConfig(width=16, depth=2), folder, inputs=inputs)
+        trained = bc.bc_policy(str(folder), env=env)
+        template = bc.bc_template(16, 2, inputs=inputs, env=env)
+        assert (template.init_fn, template.act_fn) == (trained.init_fn, trained.act_fn)
+        assert template.name == trained.name
+        other = bc.bc_template(16, 3, inputs=inputs, env=env)
+        assert other.act_fn != trained.act_fn
+    with pytest.raises(InputError, match="inputs: expected one of obs, lookahead"):
+        bc.bc_template(16, 2, inputs="pixels")

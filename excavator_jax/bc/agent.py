@@ -11,7 +11,7 @@ import numpy as np
 from flax import nnx
 
 from excavator_jax import features
-from excavator_jax.bc.checkpoint import bc_inputs, load_bc
+from excavator_jax.bc.checkpoint import INPUTS, bc_inputs, load_bc
 from excavator_jax.bc.model import MLP, NUM_ACTIONS
 from excavator_jax.dataset import OBJECTS
 from excavator_jax.env import OBS_SIZE, Env, State, default_env
@@ -117,7 +117,7 @@ def bc_template(
     width: int,
     depth: int,
     *,
-    inputs: str = "observation",
+    inputs: str = "obs",
     env: Env | None = None,
     lookahead_config: LookaheadConfig | None = None,
 ) -> Policy:
@@ -126,8 +126,13 @@ def bc_template(
     stands for networks not trained yet in a ``policy.SharedProgram``.
 
     Args:
-      inputs: ``"observation"`` (the paper's BC) or ``"lookahead"`` (``bc_features``).
+      inputs: what the network reads, one of ``checkpoint.INPUTS``: ``"obs"`` (the paper's BC)
+        or ``"lookahead"`` (``bc_features``).
     """
+    if inputs not in INPUTS:
+        raise InputError(
+            f"bc_template: inputs: expected one of {', '.join(INPUTS)}, got {inputs!r}"
+        )
     if inputs == "lookahead":
         env = env or default_env()
         lookahead_config = lookahead_config or LookaheadConfig()
