@@ -102,3 +102,30 @@ def still_demos(scenarios):
         styles=np.full(e, -1, np.int32),
         meta={"demonstrator": "still", "seed": 0},
     )
+
+
+@pytest.fixture(scope="module")
+def pool_programs():
+    """``record()``: a context in which every ``rollout.run_pool`` call is also noted by its
+    program (the static arguments and the shapes of the traced ones); yields the set of them.
+    Unlike the jit's cache size, it does not depend on what ran before in the process or on
+    ``jax.clear_caches``."""
+    import contextlib
+
+    from excavator_jax import rollout
+
+    @contextlib.contextmanager
+    def record():
+        seen, original = set(), rollout.run_pool
+
+        def noting(*args, **kwargs):
+            leaves = jax.tree.leaves(args)
+            shapes = tuple((np.shape(x), str(getattr(x, "dtype", type(x)))) for x in leaves)
+            seen.add((str(jax.tree.structure(args)), shapes, tuple(sorted(kwargs.items()))))
+            return original(*args, **kwargs)
+
+        with pytest.MonkeyPatch.context() as patch:
+            patch.setattr(rollout, "run_pool", noting)
+            yield seen
+
+    return record

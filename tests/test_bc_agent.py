@@ -82,10 +82,10 @@ def test_irl_and_bc_as_members_of_one_program_play_as_themselves(env, scenarios,
     config = BCConfig(width=16, depth=1)
     save_bc(MLP(ex.OBS_SIZE, width=16, depth=1, rngs=nnx.Rngs(3)), config, tmp_path / "bc")
     theta = {"r": [[0.3, 0.7], [0.9, 0.1]], "gamma": [[0.9, 0.8]] * 2, "eta": [0.02, 0.05]}
+    plain_bc = bc.bc_policy(str(tmp_path / "bc"), episode_greedy=[False, True], env=env)
     agents = [
         irl.irl_policy(env, theta, episode_greedy=[True, False]),
-        bc.bc_policy(str(tmp_path / "bc"), episode_greedy=[False, True], env=env),
-        policies.random_policy()._replace(name="blocked", act_block=3),
+        plain_bc._replace(act_block=3),  # its act over the episodes in blocks of 3
     ]
     shared = SharedProgram(agents)
     run = lambda p: evaluation.rollout_episodes(
@@ -100,10 +100,11 @@ def test_irl_and_bc_as_members_of_one_program_play_as_themselves(env, scenarios,
         for name, got, own in zip(results._fields, results, run(agent)):
             np.testing.assert_array_equal(got, own, err_msg=f"{agent.name}: {name}")
     assert not np.array_equal(played[0].decisions, played[1].decisions)
-    # The act block is part of a family: the random policy without one is not a member.
     with pytest.raises(InputError, match="'random' is not of a member family"):
         shared.member(policies.random_policy())
     assert shared.join(policies.random_policy()) == policies.random_policy()  # its own program
+    # The act block is part of a family: the network acting on all episodes at once is not one.
+    assert shared.join(plain_bc) is plain_bc
 
 
 def test_a_template_is_of_the_family_of_every_checkpoint_of_its_shape(env, tmp_path):

@@ -3,16 +3,15 @@
 import json
 import os
 
-from excavator_jax import rollout
 from excavator_jax.cli import main
 
 
-def test_reproduce_quick_writes_results_report_and_resumes(tmp_path, capsys):
+def test_reproduce_quick_writes_results_report_and_resumes(tmp_path, capsys, pool_programs):
     out = str(tmp_path / "results")
-    programs = rollout.run_pool._cache_size()
-    assert main(["reproduce", "--quick", "--out", out]) == 0
+    with pool_programs() as programs:
+        assert main(["reproduce", "--quick", "--out", out]) == 0
     # Every agent, the expert's demonstrations included, ran on one compiled pool program.
-    assert rollout.run_pool._cache_size() == programs + 1
+    assert len(programs) == 1
     results = json.loads(open(os.path.join(out, "results.json")).read())
     assert list(results) == [
         "protocol",

@@ -7,7 +7,7 @@ import os
 import numpy as np
 import pytest
 
-from excavator_jax import rollout, stats, study_report
+from excavator_jax import stats, study_report
 from excavator_jax.cli import main
 from excavator_jax.config import MASKS
 from excavator_jax.study_record import ADDED_MODULES, AGENTS, HUMAN_AGENTS, HUMAN_MODULE_SETS
@@ -31,12 +31,12 @@ CLAIM_NAMES = {c for c in study_report.CLAIMS if c != "module:<name>"} | {
 
 
 @pytest.fixture(scope="module")
-def quick_study(tmp_path_factory):
+def quick_study(tmp_path_factory, pool_programs):
     out = str(tmp_path_factory.mktemp("study") / "s")
-    programs = rollout.run_pool._cache_size()
-    assert main(["study", "--quick", "--out", out]) == 0
+    with pool_programs() as programs:
+        assert main(["study", "--quick", "--out", out]) == 0
     # Every agent, the demonstrations included, ran on one compiled pool program.
-    assert rollout.run_pool._cache_size() == programs + 1
+    assert len(programs) == 1
     with open(os.path.join(out, "study.json")) as f:
         return out, json.load(f)
 
