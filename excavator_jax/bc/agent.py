@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -113,6 +114,33 @@ class BCAct:
         return decode(key, logits, state.mask, carry["greedy"]), carry
 
 
+class _Reads(NamedTuple):
+    """What a BC network of one input kind reads: the environment and lookahead it needs (None
+    for the observation), its input size, the size's name and the agent's name."""
+
+    env: Env | None
+    lookahead_config: LookaheadConfig | None
+    size: int
+    what: str
+    name: str
+
+
+def _reads(inputs: str, env: Env | None, lookahead_config: LookaheadConfig | None) -> _Reads:
+    if inputs == "lookahead":
+        env, lookahead_config = env or default_env(), lookahead_config or LookaheadConfig()
+        return _Reads(
+            env, lookahead_config, 2 * NUM_ACTIONS * len(OBJECTS), "lookahead", "bc_features"
+        )
+    return _Reads(None, None, OBS_SIZE, "observation", "bc")
+
+
+def _bc_agent(model: MLP, reads: _Reads, flags, label: str) -> Policy:
+    graphdef, weights = nnx.split(model)
+    act = BCAct(graphdef, reads.env, reads.lookahead_config)
+    contexts = {"greedy": flags}
+    return Policy(reads.name, carry_context, act, params=weights, contexts=contexts, decoding=label)
+
+
 def bc_template(
     width: int,
     depth: int,
@@ -133,19 +161,9 @@ def bc_template(
         raise InputError(
             f"bc_template: inputs: expected one of {', '.join(INPUTS)}, got {inputs!r}"
         )
-    if inputs == "lookahead":
-        env = env or default_env()
-        lookahead_config = lookahead_config or LookaheadConfig()
-        features_in, name = 2 * NUM_ACTIONS * len(OBJECTS), "bc_features"
-    else:
-        env, lookahead_config, features_in, name = None, None, OBS_SIZE, "bc"
-    model = MLP(features_in, width=width, depth=depth, rngs=nnx.Rngs(0), num_actions=NUM_ACTIONS)
-    graphdef, weights = nnx.split(model)
-    flags, label = greedy_flags("greedy", 1)
-    act = BCAct(graphdef, env, lookahead_config)
-    return Policy(
-        name, carry_context, act, params=weights, contexts={"greedy": flags}, decoding=label
-    )
+    reads = _reads(inputs, env, lookahead_config)
+    model = MLP(reads.size, width=width, depth=depth, rngs=nnx.Rngs(0), num_actions=NUM_ACTIONS)
+    return _bc_agent(model, reads, *greedy_flags("greedy", 1))
 
 
 def bc_policy(
@@ -174,23 +192,12 @@ def bc_policy(
         decoding = "sample" if greedy is False else "greedy"
     count = 1 if episode_greedy is None else np.size(episode_greedy)
     flags, label = greedy_flags(decoding, count, episode_greedy)
-    inputs = bc_inputs(directory)
+    reads = _reads(bc_inputs(directory), env, lookahead_config)
     model, _ = load_bc(directory)
-    if inputs == "lookahead":
-        env = env or default_env()
-        lookahead_config = lookahead_config or LookaheadConfig()
-        expected, name = 2 * NUM_ACTIONS * len(OBJECTS), "lookahead"
-    else:
-        env, lookahead_config = None, None
-        expected, name = OBS_SIZE, "observation"
     shape = (int(model.obs_mean[...].shape[-1]), int(model.head.out_features))
-    if shape != (expected, NUM_ACTIONS):
+    if shape != (reads.size, NUM_ACTIONS):
         raise InputError(
             f"{os.path.join(directory, 'config.json')}: a model of {shape[0]} input features "
-            f"and {shape[1]} actions, expected {expected} {name} features and {NUM_ACTIONS}"
+            f"and {shape[1]} actions, expected {reads.size} {reads.what} features and {NUM_ACTIONS}"
         )
-    graphdef, weights = nnx.split(model)
-    act = BCAct(graphdef, env, lookahead_config)
-    name = "bc_features" if inputs == "lookahead" else "bc"
-    contexts = {"greedy": flags}
-    return Policy(name, carry_context, act, params=weights, contexts=contexts, decoding=label)
+    return _bc_agent(model, reads, flags, label)
