@@ -8,9 +8,9 @@ collision (failure), when the bucket's centre enters the dump area without a col
 (success), or after ``max_decisions`` decisions (timeout). A finished episode stays frozen, so
 batches of different lengths step together.
 
-Positions are computed in closed form from ``qpos`` (``scene.arm_points``); ``data``'s own
-kinematic fields (``xpos``, ``site_xpos``) are those MJX computed at the start of the last
-substep, so call ``mjx.kinematics`` when you need them current.
+Positions are computed in closed form from ``qpos`` (``scene.arm_points``). An episode carries
+the arm's ``qpos``, ``qvel`` and ``ctrl`` (``ArmState``), not ``mjx.Data``: ``Env.physics_data``
+rebuilds the ``mjx.Data`` a physics step reads (call ``mjx.kinematics`` on it for ``xpos``).
 
 Everything is a pure function of arrays: ``jax.jit(env.step)`` and ``jax.vmap(env.step)`` work,
 and the environment object only carries static configuration (the compiled model and geometry).
@@ -116,12 +116,24 @@ OBS_SIZE = sum(size for _, size in OBS_FIELDS)
 
 
 @struct.dataclass
+class ArmState:
+    """What the arm's next physics step reads, ``(3,)`` each: joint angles ``qpos``, rates
+    ``qvel``, servo targets ``ctrl``. The arm's dynamics has no contacts, constraints, mocap
+    bodies or actuator states, so ``mjx.step`` computes the rest of ``mjx.Data`` from these
+    (``Env.physics_data``): 3 arrays per episode instead of 84 for a pool to copy and scatter."""
+
+    qpos: jax.Array
+    qvel: jax.Array
+    ctrl: jax.Array
+
+
+@struct.dataclass
 class State:
     """Environment state of one episode (add leading axes with ``vmap``).
 
     Attributes:
-      data: the ``mjx.Data`` of the arm's dynamics (``Scene.physics_mjx_model``: joint angles
-        ``qpos``, rates ``qvel``, servo targets ``ctrl``).
+      data: the arm's :class:`ArmState` (joint angles ``qpos``, rates ``qvel``, servo targets
+        ``ctrl``).
       obs: ``(OBS_SIZE,)`` observation, see ``OBS_FIELDS``.
       mask: ``(NUM_ACTIONS,)`` bool, actions allowed in this state.
       done: episode over (success, collision or timeout).
@@ -138,7 +150,7 @@ class State:
       heights: ``(rows, cols)`` terrain heights, metres.
     """
 
-    data: mjx.Data
+    data: ArmState
     obs: jax.Array
     mask: jax.Array
     done: jax.Array
@@ -201,7 +213,7 @@ def hold_action(
 class _Substep(NamedTuple):
     """What ``Env.step`` carries from one physics substep to the next."""
 
-    data: mjx.Data
+    arm: ArmState
     bucket: jax.Array  # (3,) bucket centre, metres
     path_length: jax.Array  # () metres so far
     collided_with: jax.Array  # (len(COLLIDERS),) bool
@@ -250,6 +262,12 @@ class Env:
         arm's dynamics alone, ``scene.physics_mjx_model``."""
         return self.scene.mjx_model
 
+    def physics_data(self, arm: ArmState) -> mjx.Data:
+        """The ``mjx.Data`` of the arm's dynamics at ``arm``, for ``mjx.step`` (which recomputes
+        everything else in it)."""
+        data = mjx.make_data(self.scene.physics_mjx_model)
+        return data.replace(qpos=arm.qpos, qvel=arm.qvel, ctrl=arm.ctrl)
+
     def time_s(self, state: State) -> jax.Array:
         """Seconds since the start of the episode."""
         return state.t.astype(jnp.float32) * self.config.decision_dt
@@ -274,7 +292,7 @@ class Env:
             points, poses, heights, self.arm, self.objects, self.config.terrain
         )
 
-    def _observe(self, data: mjx.Data, scenario: Scenarios, time_s) -> jax.Array:
+    def _observe(self, data: ArmState, scenario: Scenarios, time_s) -> jax.Array:
         poses = self.poses(scenario, time_s)
         bucket = arm_points(data.qpos, self.arm)[3]
         dump = poses.truck_centre + collision.rotate_z(
@@ -322,8 +340,8 @@ class Env:
 
     def _reset(self, scenario: Scenarios, masked: jax.Array) -> State:
         heights = self.terrain_heights(scenario)
-        data = mjx.make_data(self.scene.physics_mjx_model)
-        data = data.replace(qpos=scenario.start_qpos.astype(jnp.float32))
+        still = jnp.zeros((self.scene.physics_mjx_model.nv,), jnp.float32)
+        data = ArmState(qpos=scenario.start_qpos.astype(jnp.float32), qvel=still, ctrl=still)
         t = jnp.zeros((), jnp.int32)
         clear = self.clearances(data.qpos, scenario, heights, 0.0)
         false = jnp.zeros((), bool)
@@ -386,15 +404,14 @@ class Env:
         model = self.scene.physics_mjx_model
         sub_dt = self.config.decision_dt / self.substeps
         t0 = state.t.astype(jnp.float32) * self.config.decision_dt
-        data = state.data.replace(ctrl=self.velocities[action])
-        bucket0 = arm_points(data.qpos, self.arm)[3]
+        arm = state.data.replace(ctrl=self.velocities[action])
+        bucket0 = arm_points(arm.qpos, self.arm)[3]
 
         def substep(c: _Substep, k):
-            data = mjx.step(model, c.data)
+            data = mjx.step(model, self.physics_data(c.arm))
             # Hydraulic end stops: the mask keeps commanded motion within range; servo lag is
             # absorbed here.
             qpos = jnp.clip(data.qpos, self.arm.lower, self.arm.upper)
-            data = data.replace(qpos=qpos)
             time_k = t0 + (k + 1) * sub_dt
             points = arm_points(qpos, self.arm)
             poses = self.poses(scenario, time_k)
@@ -404,7 +421,7 @@ class Env:
             in_dump = collision.dump_sdf(points[3], poses, self.objects) < 0.0
             collided_with = c.collided_with | (clear < 0.0)
             return _Substep(
-                data=data,
+                arm=c.arm.replace(qpos=qpos, qvel=data.qvel),
                 bucket=points[3],
                 path_length=c.path_length + jnp.linalg.norm(points[3] - c.bucket),
                 collided_with=collided_with,
@@ -414,7 +431,7 @@ class Env:
             ), None
 
         init = _Substep(
-            data=data,
+            arm=arm,
             bucket=bucket0,
             path_length=state.path_length,
             collided_with=state.collided_with,
@@ -422,8 +439,8 @@ class Env:
             min_clearance=state.min_clearance,
         )
         end, _ = jax.lax.scan(substep, init, jnp.arange(self.substeps, dtype=jnp.float32))
-        data, length, collided_with, min_clear = (
-            end.data,
+        arm, length, collided_with, min_clear = (
+            end.arm,
             end.path_length,
             end.collided_with,
             end.min_clearance,
@@ -435,9 +452,9 @@ class Env:
         timed_out = ~success & ~collided & (t >= self.config.max_decisions)
         time_s = t.astype(jnp.float32) * self.config.decision_dt
         new = State(
-            data=data,
-            obs=self._observe(data, scenario, time_s),
-            mask=self._mask(data.qpos, scenario, heights, t, state.masked),
+            data=arm,
+            obs=self._observe(arm, scenario, time_s),
+            mask=self._mask(arm.qpos, scenario, heights, t, state.masked),
             done=success | collided | timed_out,
             success=success,
             collided=collided,

@@ -78,7 +78,7 @@ def make_bench(episodes: int, repeats: int):
     scenarios = ex.sample_scenarios(episodes, seed=0)
 
     def physics(state, key):
-        data = state.data.replace(ctrl=jnp.zeros(3))
+        data = env.physics_data(state.data.replace(ctrl=jnp.zeros(3)))
         for _ in range(env.substeps):
             data = mjx.step(env.scene.physics_mjx_model, data)
         return data

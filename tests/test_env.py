@@ -176,6 +176,30 @@ def test_vmapped_batch_equals_one_by_one(env, scenarios, reset_fn, step_fn, rese
         np.testing.assert_allclose(batch.path_length[i], one.path_length, rtol=1e-4, atol=1e-5)
 
 
+def test_the_arm_state_is_all_a_physics_step_reads(env, scenarios):
+    """``mjx.Data`` carried from step to step (its warm start, time and derived arrays
+    included) and ``Env.physics_data`` of its ``qpos``, ``qvel`` and ``ctrl`` give bitwise the
+    same next step, so ``State`` carries the three alone."""
+    from excavator_jax.env import ArmState
+    from excavator_jax.scene import mjx
+
+    model = env.scene.physics_mjx_model
+    step = jax.jit(jax.vmap(lambda d: mjx.step(model, d)))
+    qpos = jnp.asarray(scenarios.start_qpos, jnp.float32)
+    ctrl = jnp.tile(jnp.asarray(env.velocities[4] + env.velocities[0]), (len(scenarios), 1))
+    carried = jax.vmap(lambda q, c: env.physics_data(ArmState(q, q * 0.0, c)))(qpos, ctrl)
+    for _ in range(12):
+        carried = step(carried)
+    rebuilt = jax.vmap(lambda a: env.physics_data(a))(
+        ArmState(carried.qpos, carried.qvel, carried.ctrl)
+    )
+    assert not np.array_equal(carried.time, rebuilt.time)  # what the rebuilt data lacks
+    a, b = step(carried), step(rebuilt)
+    assert float(jnp.abs(a.qvel).max()) > 0.01  # the arm moves
+    np.testing.assert_array_equal(a.qpos, b.qpos)
+    np.testing.assert_array_equal(a.qvel, b.qvel)
+
+
 def test_reset_and_step_compile_once_per_shape(env, scenarios):
     @jax.jit
     @chex.assert_max_traces(n=1)
