@@ -18,16 +18,31 @@ jax.devices()
 ex.enable_compilation_cache()
 
 
-#: The test files that take longest (measured: the quick study alone is over a quarter of the
-#: suite), started first: with one worker per core and whole files per worker, a long file
-#: started last runs alone at the end while the other cores idle.
+#: The test files that take longest, longest first (measured in a cold suite of 2 workers: the
+#: quick study alone is about a sixth of it). With one worker per core and whole files per
+#: worker (``--dist loadfile --no-loadscope-reorder``: pytest-xdist would otherwise order files by
+#: their number of tests), a long file started last runs alone at the end while the other core
+#: idles; the short files fill in at the end.
 SLOW_FIRST = (
     "test_study.py",
-    "test_reproduce.py",
-    "test_evaluation.py",
     "test_bench.py",
+    "test_cli.py",
+    "test_evaluation.py",
+    "test_inference.py",
+    "test_rollout.py",
+    "test_bc_agent.py",
+    "test_reproduce.py",
+    "test_scene.py",
+    "test_features.py",
     "test_human.py",
+    "test_expert.py",
     "test_teleop_window.py",
+    "test_env.py",
+    "test_bc.py",
+    "test_collision.py",
+    "test_determinism.py",
+    "test_calibrate.py",
+    "test_notebook.py",
 )
 
 

@@ -85,7 +85,7 @@ def test_cli_evaluate_writes_json_and_csv(tmp_path, capsys):
     s, e = str(tmp_path / "s.npz"), str(tmp_path / "e.json")
     assert main(["scenarios", "--n", "3", "--out", s]) == 0
     assert (
-        main(["evaluate", "--policy", "random", "--scenarios", s, "--out", e, "--chunk-size", "2"])
+        main(["evaluate", "--policy", "random", "--scenarios", s, "--out", e, "--chunk-size", "3"])
         == 0
     )
     summary = json.loads(open(e).read())
@@ -94,38 +94,30 @@ def test_cli_evaluate_writes_json_and_csv(tmp_path, capsys):
     assert len(rows) == 4 and rows[0].startswith("episode,success")
 
 
-def test_two_forced_devices_match_one(tmp_path):
-    """Sharded over two CPU devices, the results equal the single-device run."""
+def test_two_forced_devices_match_one(random_eval):
+    """Sharded over two CPU devices, five episodes padded into a queue of 16 (parts of 8: 3 and
+    2 episodes) give the episodes of the single-device run in this process."""
     script = textwrap.dedent(
         """
-        import os, sys
-        if sys.argv[1] == "2":
-            os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
+        import os
+        os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
         import jax
         import excavator_jax as ex
         from excavator_jax import evaluation, policies
-        assert len(jax.devices()) == int(sys.argv[1])
-        from excavator_jax.rollout import ChunkRunner
-        sc = ex.sample_scenarios(5, seed=5)
-        # A chunk of 8 for 5 episodes: spread 3 and 2 over two devices.
-        _, res = evaluation.evaluate(policies.random_policy(), sc, 1, chunk_size=8, progress=False)
-        print(evaluation.episodes_csv(res), end="")
-        # The same episodes padded into a queue of 16.
-        out, traj = ChunkRunner(ex.make_env(), policies.random_policy(), sc, 1, 8, queue=16)(0)
-        print(out.t.tolist(), out.success.tolist(), traj.action.sum(axis=1).tolist())
+        assert len(jax.devices()) == 2
+        ex.enable_compilation_cache()
+        sc = ex.sample_scenarios(8, seed=123)[:5]
+        results = evaluation.rollout_episodes(
+            policies.random_policy(), sc, 3, chunk_size=8, queue=16, progress=False
+        )
+        print(evaluation.episodes_csv(results), end="")
         """
     )
-    env = dict(os.environ, EXCAVATOR_JAX_CACHE="off")
-    out = [
-        subprocess.run(
-            [sys.executable, "-c", script, k], capture_output=True, text=True, env=env, check=True
-        ).stdout
-        for k in ("1", "2")
-    ]
-    assert out[0] == out[1] and out[0].count("\n") == 7
-    rows = out[0].splitlines()
-    lengths = [int(r.split(",")[rows[0].split(",").index("decisions")]) for r in rows[1:6]]
-    assert rows[6].startswith(str(lengths))  # the padded queue ran the same episodes
+    two = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, check=True
+    ).stdout
+    one = evaluation.episodes_csv(random_eval[1]).splitlines()[:6]  # the header and 5 episodes
+    assert two.splitlines() == one
 
 
 _KILLED_AFTER_ONE_CHUNK = textwrap.dedent(
@@ -159,11 +151,11 @@ def test_evaluate_resumes_after_kill_9(tmp_path, scenarios, random_eval):
     s, e = str(tmp_path / "s.npz"), str(tmp_path / "e.json")
     save_scenarios(s, scenarios)
     args = ["evaluate", "--policy", "random", "--scenarios", s, "--out", e, "--seed", "3"]
-    args += ["--chunk-size", "2", "--slots", "2"]
-    # Two CPU devices, one pool each: chunks of two episodes whatever the machine's cores.
-    env = dict(
-        os.environ, EXCAVATOR_JAX_CACHE=str(tmp_path / "cache"), EXCAVATOR_JAX_CPU_DEVICES="2"
-    )
+    args += ["--chunk-size", "3", "--slots", "3"]
+    # One CPU device whatever the machine's cores, chunks of three: the program of
+    # test_deterministic_across_chunk_sizes (and of the command line's chunks of three in
+    # test_cli_evaluate_writes_json_and_csv), found in the session's compilation cache.
+    env = dict(os.environ, EXCAVATOR_JAX_CPU_DEVICES="1")
     run = lambda mode: subprocess.run(
         [sys.executable, "-c", _KILLED_AFTER_ONE_CHUNK, mode, *args],
         capture_output=True,
@@ -177,7 +169,7 @@ def test_evaluate_resumes_after_kill_9(tmp_path, scenarios, random_eval):
     resumed = run("resume")
     assert resumed.returncode == 0, resumed.stderr
     # (The progress bar shares standard error: find the marks within its lines.)
-    assert re.findall(r"ran chunk (\d+)", resumed.stderr) == ["2", "4", "6"]
+    assert re.findall(r"ran chunk (\d+)", resumed.stderr) == ["3", "6"]
     assert not os.path.exists(e + ".partial")
     summary, results = random_eval
     assert open(str(tmp_path / "e_episodes.csv")).read() == evaluation.episodes_csv(results)
