@@ -48,7 +48,14 @@ from excavator_jax.errors import InputError
 from excavator_jax.policy import Policy, check_decoding
 from excavator_jax.scene import arm_points
 
+#: Episodes whose plans are scored together (``Policy.act_block``), as the expert's: blocks of 8
+#: keep the candidates' intermediates in the CPU's caches, and blocks of finished episodes are
+#: skipped (``experiments/bench_human_block.py``, a pool of 64 slots on one device: 64 episodes
+#: 14.0 s at once, 6.4 s in blocks of 8, 7.6 s of 4, 8.0 s of 16; 8 episodes 7.8 s and 1.0 s).
+ACT_BLOCK = 8
+
 __all__ = [
+    "ACT_BLOCK",
     "HumanCarry",
     "HumanConfig",
     "HumanStyle",
@@ -411,6 +418,7 @@ def styled_human_policy(
         HumanAct(env, config, decoding),
         contexts=stacked,
         decoding=decoding,
+        act_block=ACT_BLOCK,
     )
 
 
