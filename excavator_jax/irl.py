@@ -28,6 +28,13 @@ from excavator_jax.likelihood import pair_distances, pair_owners, q_values, vali
 from excavator_jax.modules import Module, default_modules
 from excavator_jax.policy import Policy, carry_context, decode, greedy_flags
 
+#: Episodes whose lookaheads are computed together (``Policy.act_block``): blocks keep a
+#: lookahead's intermediates in the CPU's caches and skip blocks of finished episodes (one
+#: device, a pool of 256 slots, ``experiments/bench_act_block.py``, medians of 3: 256 episodes
+#: 1.01 s at once, 0.81-0.90 s in blocks of 4 to 16; 32 episodes 0.89 s and 0.52-0.58 s; the
+#: same decisions).
+ACT_BLOCK = 8
+
 __all__ = [
     "IRLAct",
     "action_values",
@@ -202,4 +209,11 @@ def irl_policy(
     thetas = stack_thetas(params, len(modules))
     decoding = decoding or ("greedy" if greedy else "sample")
     flags, label = greedy_flags(decoding, thetas["eta"].shape[0], episode_greedy)
-    return Policy("irl", carry_context, act, contexts=dict(thetas, greedy=flags), decoding=label)
+    return Policy(
+        "irl",
+        carry_context,
+        act,
+        contexts=dict(thetas, greedy=flags),
+        decoding=label,
+        act_block=ACT_BLOCK,
+    )
