@@ -19,6 +19,7 @@ the finished stages (so a killed run resumes), and its results equal an uninterr
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import json
 import os
@@ -41,6 +42,7 @@ from excavator_jax import (
     pipeline,
 )
 from excavator_jax import demos as demos_lib
+from excavator_jax.cache import relieve_memory_maps
 from excavator_jax.env import default_env
 from excavator_jax.modules import default_modules, modules_by_name
 from excavator_jax.policy import DECODINGS, SharedProgram
@@ -123,6 +125,19 @@ def _shared_program(env, modules, config: ReproduceConfig) -> SharedProgram:
             *[bc.bc_template(w, d) for w, d in bc.grid_shapes(config.bc_grid)],
         ]
     )
+
+
+def _bc_stage(stages, bar, recorded, bc_dir, config, seed) -> dict:
+    """BC's grid search on the demonstrations into ``bc_dir`` (once); its record."""
+    with timed(stages, "bc", bar, relieve=False):
+        grid_path = stages.path("bc_grid.json")
+        if not os.path.exists(grid_path):
+            grid = bc.train_bc_from_demos(
+                recorded, bc_dir, grid=config.bc_grid, seed=seed, progress=False
+            )
+            fileio.write_json(grid_path, grid)
+        with open(grid_path) as f:
+            return json.load(f)
 
 
 def _evaluate_family(stages, family, blocks, make_policy, seed, env, config, mask, chunk) -> dict:
@@ -257,33 +272,31 @@ def reproduce(
             demos_lib.save_demos(stages.path("demos.npz"), recorded)
         recorded = demos_lib.load_demos(stages.path("demos.npz"))
 
-    with timed(stages, "fit", bar):
-        fit_path = stages.path("fit.json")
-        if not os.path.exists(fit_path):
-            result, record = pipeline.fit_demos(
-                recorded,
-                chosen,
-                env=env,
-                chains=config.chains,
-                warmup=config.warmup,
-                samples=config.samples,
-                seed=seed,
-                progress=progress,
-                sample_eta=True,
-            )
-            inference.plot_traces(result, os.path.join(out_dir, "fig_traces.png"))
-            inference.write_fit(fit_path, result, record)
-        with open(fit_path) as f:
-            fit = json.load(f)
-
-    with timed(stages, "bc", bar):
-        bc_dir = stages.path("bc")
-        grid_path = stages.path("bc_grid.json")
-        if not os.path.exists(grid_path):
-            grid = bc.train_bc_from_demos(recorded, bc_dir, grid=config.bc_grid, seed=seed)
-            fileio.write_json(grid_path, grid)
-        with open(grid_path) as f:
-            bc_grid = json.load(f)
+    # The fit and BC's grid search read the demonstrations alone, and neither keeps both cores
+    # busy: BC trains in a second thread while the fit runs (their stage times overlap).
+    bc_dir = stages.path("bc")
+    with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="bc") as second:
+        bc_done = second.submit(_bc_stage, stages, bar, recorded, bc_dir, config, seed)
+        with timed(stages, "fit", bar, relieve=False):
+            fit_path = stages.path("fit.json")
+            if not os.path.exists(fit_path):
+                result, record = pipeline.fit_demos(
+                    recorded,
+                    chosen,
+                    env=env,
+                    chains=config.chains,
+                    warmup=config.warmup,
+                    samples=config.samples,
+                    seed=seed,
+                    progress=progress,
+                    sample_eta=True,
+                )
+                inference.plot_traces(result, os.path.join(out_dir, "fig_traces.png"))
+                inference.write_fit(fit_path, result, record)
+            with open(fit_path) as f:
+                fit = json.load(f)
+        bc_grid = bc_done.result()
+    relieve_memory_maps()
 
     theta, modules = inference.params_from_json(fit)
     stored = fit.get("data", {}).get("lookahead")

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import threading
 import time
 from importlib import metadata
 
@@ -65,14 +66,16 @@ class Stages:
                     for name in os.listdir(self.dir):
                         remove(os.path.join(self.dir, name))
         fileio.write_json(stamp, args)
+        self._lock = threading.Lock()
         self.timing: dict[str, float] = {}
         if os.path.exists(self.path("timing.json")):
             with open(self.path("timing.json")) as f:
                 self.timing = json.load(f)
 
     def add_time(self, name: str, seconds: float) -> None:
-        self.timing[name] = round(self.timing.get(name, 0.0) + seconds, 3)
-        fileio.write_json(self.path("timing.json"), self.timing)
+        with self._lock:  # stages may run in threads side by side
+            self.timing[name] = round(self.timing.get(name, 0.0) + seconds, 3)
+            fileio.write_json(self.path("timing.json"), self.timing)
 
     def path(self, name: str) -> str:
         return os.path.join(self.dir, name)
@@ -91,8 +94,9 @@ def remove(path: str) -> None:
         os.remove(path)
 
 
-def timed(stages: Stages, name: str, bar: tqdm):
-    """A context that adds the time spent in it to stage ``name`` and advances ``bar``."""
+def timed(stages: Stages, name: str, bar: tqdm, *, relieve: bool = True):
+    """A context that adds the time spent in it to stage ``name`` and advances ``bar``; then,
+    with ``relieve``, :func:`relieve_memory_maps` (not while another thread compiles)."""
 
     class _Timer:
         def __enter__(self):
@@ -104,6 +108,7 @@ def timed(stages: Stages, name: str, bar: tqdm):
             stages.add_time(name, time.perf_counter() - self.t)
             if exc[0] is None:
                 bar.update(1)
-                relieve_memory_maps()
+                if relieve:
+                    relieve_memory_maps()
 
     return _Timer()
