@@ -1,12 +1,14 @@
 """An agent's pool time by ``Policy.act_block`` (``human.ACT_BLOCK``, ``irl.ACT_BLOCK``).
 
 One device, a queue as long as the pool; the human-like operator in a pool of 64 slots (the
-quick study's) with 64 and 8 episodes (its demonstrations), the IRL agent in one of 256 with 256
-and 32. Each block size runs in its own process with the compilation cache off: the first call
-(compilation included) and the median of ``--repeats`` calls after it::
+quick study's) with 64 and 8 episodes (its demonstrations), the IRL agent and BC on the
+lookahead (``bc_features``, an untrained network) in one of 256 with 256 and 32. Each block size
+runs in its own process with the compilation cache off: the first call (compilation included)
+and the median of ``--repeats`` calls after it::
 
     python -m experiments.bench_act_block --agent human --blocks none,4,8,16
-    python -m experiments.bench_act_block --agent irl --blocks none,4,8,16,32
+    python -m experiments.bench_act_block --agent irl --blocks none,4,8,16
+    python -m experiments.bench_act_block --agent bc_features --blocks none,8
 """
 
 from __future__ import annotations
@@ -18,17 +20,19 @@ import sys
 import time
 
 #: Per agent: (pool slots, episode counts).
-SIZES = {"human": (64, (64, 8)), "irl": (256, (256, 32))}
+SIZES = {"human": (64, (64, 8)), "irl": (256, (256, 32)), "bc_features": (256, (256, 32))}
 
 
 def _policy(agent: str, env):
     import numpy as np
 
-    from excavator_jax import human, irl
+    from excavator_jax import bc, human, irl
     from excavator_jax.modules import default_modules
 
     if agent == "human":
         return human.styled_human_policy(env, human.human_styles(2, 0))
+    if agent == "bc_features":  # an untrained network of the lookahead: its decisions, not good
+        return bc.bc_template(256, 3, inputs="lookahead", env=env)
     theta = {"r": np.array([0.165, 0.835]), "gamma": np.array([0.93, 0.977]), "eta": 0.012}
     return irl.irl_policy(env, theta, default_modules())
 
