@@ -66,7 +66,7 @@ def test_scenarios_twice_same_arrays(tmp_path):
 def test_evaluate_twice_same_json_and_csv(tmp_path, monkeypatch, scenarios):
     excavator_jax.save_scenarios(str(tmp_path / "s.npz"), scenarios[:4])
     argv = ["evaluate", "--policy", "random", "--scenarios", "s.npz", "--seed", "3"]
-    argv += ["--chunk-size", "2"]
+    argv += ["--chunk-size", "3"]  # the program of test_evaluation.py's chunks of three
     _twice(argv, tmp_path, monkeypatch)
     assert _without_timing(tmp_path / "a.json") == _without_timing(tmp_path / "b.json")
     a_csv = (tmp_path / "a_episodes.csv").read_bytes()
