@@ -340,8 +340,9 @@ class Env:
 
     def _reset(self, scenario: Scenarios, masked: jax.Array) -> State:
         heights = self.terrain_heights(scenario)
-        still = jnp.zeros((self.scene.physics_mjx_model.nv,), jnp.float32)
-        data = ArmState(qpos=scenario.start_qpos.astype(jnp.float32), qvel=still, ctrl=still)
+        model = self.scene.physics_mjx_model  # at rest, the servos' targets zero
+        still = lambda size: jnp.zeros((size,), jnp.float32)
+        data = ArmState(scenario.start_qpos.astype(jnp.float32), still(model.nv), still(model.nu))
         t = jnp.zeros((), jnp.int32)
         clear = self.clearances(data.qpos, scenario, heights, 0.0)
         false = jnp.zeros((), bool)

@@ -273,7 +273,8 @@ def reproduce(
         recorded = demos_lib.load_demos(stages.path("demos.npz"))
 
     # The fit and BC's grid search read the demonstrations alone, and neither keeps both cores
-    # busy: BC trains in a second thread while the fit runs (their stage times overlap).
+    # busy: BC trains in a second thread while the fit runs (their stage times overlap; a fit
+    # that fails or is interrupted waits for BC's stage to end, which a rerun then reuses).
     bc_dir = stages.path("bc")
     with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="bc") as second:
         bc_done = second.submit(_bc_stage, stages, bar, recorded, bc_dir, config, seed)
