@@ -41,6 +41,7 @@ __all__ = [
     "carry_context",
     "embed_theta",
     "irl_policy",
+    "irl_template",
     "single_module_theta",
     "stack_thetas",
 ]
@@ -217,3 +218,17 @@ def irl_policy(
         decoding=label,
         act_block=ACT_BLOCK,
     )
+
+
+def irl_template(
+    env: Env,
+    modules: Sequence[Module] | None = None,
+    *,
+    lookahead_config: LookaheadConfig | None = None,
+) -> Policy:
+    """An IRL agent of equal weights over ``modules``: of the same family as the agent of any θ
+    of those modules (``irl_policy`` with the same ``env`` and ``lookahead_config``), so it
+    stands for agents not fitted yet in a ``policy.SharedProgram``."""
+    n = len(default_modules() if modules is None else modules)
+    even = {"r": np.full(n, 1.0 / n), "gamma": np.full(n, 0.9), "eta": 0.02}
+    return irl_policy(env, even, modules, lookahead_config=lookahead_config)

@@ -116,12 +116,10 @@ def _shared_program(env, modules, config: ReproduceConfig) -> SharedProgram:
     IRL agent (a template θ of equal weights stands for its shapes) and BC (an untrained network
     of each shape its grid may choose: the program exists before the demonstrations). The
     environment's reset and step, most of a pool's compilation, compile once for all."""
-    n = len(modules)
-    even = {"r": np.full(n, 1.0 / n), "gamma": np.full(n, 0.9), "eta": 0.02}
     return SharedProgram(
         [
             expert.styled_expert_policy(env, [expert.ExpertStyle()]),
-            irl.irl_policy(env, even, modules),
+            irl.irl_template(env, modules),
             *[bc.bc_template(w, d) for w, d in bc.grid_shapes(config.bc_grid)],
         ]
     )

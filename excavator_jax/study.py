@@ -243,11 +243,10 @@ def _shared_program(env: Env, config: StudyConfig) -> SharedProgram:
     stands for their shapes), BC networks of each shape the grid may choose (the observation's
     and the features'; untrained templates: the program exists before the demonstrations), the
     expert and, with ``human``, the operator. The environment compiles once for all of them."""
-    even = lambda n: {"r": np.full(n, 1 / n), "gamma": np.full(n, 0.9), "eta": 0.02}
     sets = [default_modules()]
     if config.human:
         sets.append(modules_by_name(HUMAN_MODULE_SETS["human_irl_added"]))
-    templates = [irl.irl_policy(env, even(len(m)), m) for m in sets]
+    templates = [irl.irl_template(env, m) for m in sets]
     for width, depth in bc.grid_shapes(config.bc_grid):
         templates.append(bc.bc_template(width, depth))
         templates.append(bc.bc_template(width, depth, inputs="lookahead", env=env))

@@ -126,3 +126,18 @@ def test_an_embedded_theta_acts_as_its_smaller_module_set():
         irl.embed_theta(
             {"r": [1.0], "gamma": [0.5], "eta": 0.1}, modules_by_name("truck_clearance"), full
         )
+
+
+def test_a_template_is_of_the_family_of_every_fitted_agent(env):
+    """``irl.irl_template``: the equal-weight agent has the functions and act block of the
+    agent of any θ of its modules (so it stands for it in a ``SharedProgram``), and not those of
+    another module set."""
+    from excavator_jax.modules import default_modules, modules_by_name
+
+    fitted = irl.irl_policy(env, {"r": [0.3, 0.7], "gamma": [0.8, 0.95], "eta": 0.05})
+    template = irl.irl_template(env)
+    family = lambda p: (p.init_fn, p.act_fn, p.act_block)
+    assert family(template) == family(fitted) and template.name == fitted.name
+    np.testing.assert_allclose(np.asarray(template.contexts["r"]), [[0.5, 0.5]])
+    three = modules_by_name([m.name for m in default_modules()] + ["joint_limits"])
+    assert irl.irl_template(env, three).act_fn != fitted.act_fn
