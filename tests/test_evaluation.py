@@ -94,27 +94,31 @@ def test_cli_evaluate_writes_json_and_csv(tmp_path, capsys):
     assert len(rows) == 4 and rows[0].startswith("episode,success")
 
 
-def test_two_forced_devices_match_one(random_eval):
+def test_two_forced_devices_match_one(random_eval, scenarios, tmp_path):
     """Sharded over two CPU devices, five episodes padded into a queue of 16 (parts of 8: 3 and
     2 episodes) give the episodes of the single-device run in this process."""
     script = textwrap.dedent(
         """
-        import os
+        import os, sys
         os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
         import jax
         import excavator_jax as ex
         from excavator_jax import evaluation, policies
         assert len(jax.devices()) == 2
         ex.enable_compilation_cache()
-        sc = ex.sample_scenarios(8, seed=123)[:5]
+        sc = ex.load_scenarios(sys.argv[1])
         results = evaluation.rollout_episodes(
             policies.random_policy(), sc, 3, chunk_size=8, queue=16, progress=False
         )
         print(evaluation.episodes_csv(results), end="")
         """
     )
+    from excavator_jax.scenarios import save_scenarios
+
+    first = str(tmp_path / "first5.npz")
+    save_scenarios(first, scenarios[:5])  # the fixture's first five episodes
     two = subprocess.run(
-        [sys.executable, "-c", script], capture_output=True, text=True, check=True
+        [sys.executable, "-c", script, first], capture_output=True, text=True, check=True
     ).stdout
     one = evaluation.episodes_csv(random_eval[1]).splitlines()[:6]  # the header and 5 episodes
     assert two.splitlines() == one
