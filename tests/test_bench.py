@@ -83,7 +83,7 @@ def test_peer_clearances_match_collision(env, scenarios):
         ],
         -1,
     )
-    theirs = jax.vmap(lambda qq, s, h: env.clearances(qq, s, h, 3.0))(
+    theirs = jax.jit(jax.vmap(lambda qq, s, h: env.clearances(qq, s, h, 3.0)))(
         jnp.asarray(q), scenarios, jnp.asarray(heights)
     )
     np.testing.assert_allclose(mine, np.asarray(theirs), atol=1e-4)

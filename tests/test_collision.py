@@ -24,7 +24,8 @@ def test_body_clearance_equals_the_brute_force_one(env):
     a = env.arm
     q = rng.uniform(a.joint_lower, a.joint_upper, size=(64, 3)).astype(np.float32)
     q[:32, 1] = rng.uniform(a.joint_lower[1], 0.1, 32)  # boom low: often in the tracks
-    mine = np.asarray(collision.body_clearance(ex.arm_points(jnp.asarray(q), a), a, env.objects))
+    clearance = jax.jit(lambda q: collision.body_clearance(ex.arm_points(q, a), a, env.objects))
+    mine = np.asarray(clearance(jnp.asarray(q)))
     theirs = np.array([brute_body_clearance(env, qq) for qq in q])
     np.testing.assert_allclose(mine, theirs, atol=1e-4)
     assert (mine < 0).any() and (mine > 0).any()
@@ -34,17 +35,21 @@ def test_what_the_body_collider_skips_and_what_it_can_reach(env):
     """The boom's foot pin sits in the cab at every pose, and the boom is hinged to the cab, so
     they are not checked against it; within the ranges the tracks can be hit, the cab cannot."""
     q = jnp.asarray(joint_grid(env))
-    points = ex.arm_points(q, env.arm)
-    centres, radii = collision.arm_spheres(points, env.arm)
-    swing = q[:, 0]
-    cab_centre, cab_half = (jnp.asarray(x) for x in env.objects.cab_box)
-    origin = jnp.asarray(env.arm.cab_origin)
-    world = origin + collision.rotate_z(cab_centre, swing)
-    to_cab = collision.box_sdf(centres, world[:, None], swing[:, None], cab_half) - radii
+
+    @jax.jit
+    def clearances(q):
+        points = ex.arm_points(q, env.arm)
+        centres, radii = collision.arm_spheres(points, env.arm)
+        swing = q[:, 0]
+        cab_centre, cab_half = (jnp.asarray(x) for x in env.objects.cab_box)
+        world = jnp.asarray(env.arm.cab_origin) + collision.rotate_z(cab_centre, swing)
+        to_cab = collision.box_sdf(centres, world[:, None], swing[:, None], cab_half) - radii
+        return to_cab, collision.body_clearance(points, env.arm, env.objects)
+
+    to_cab, body = clearances(q)
     assert float(jnp.max(to_cab[:, 0])) < 0  # the foot pin: inside the cab
     assert float(jnp.max(to_cab[:, 1])) < 0.2 and float(jnp.min(to_cab[:, 2:BOOM_SPHERES])) > 0.6
     assert float(jnp.min(to_cab[:, BODY_CAB_FROM:])) > 1.0  # stick, bucket: cab out of reach
-    body = collision.body_clearance(points, env.arm, env.objects)
     assert float(jnp.mean(body < 0)) > 0.05  # the boom low over the tracks, the bucket folded in
     assert float(jnp.max(jnp.where(body < 0, q[:, 1], -9.0))) < 0.05  # only with the boom low
 
@@ -67,7 +72,7 @@ def boom_down_run(scenarios):
     step = jax.jit(env.step)
 
     def run(mask):
-        state = env.reset(scenario, mask=mask)
+        state = jax.jit(lambda s: env.reset(s, mask=mask))(scenario)
         states = [state]
         for _ in range(24):
             state = step(state, jnp.where(state.mask[down], down, ex.NOOP))
@@ -86,7 +91,8 @@ def test_self_collision_fires_where_the_geometry_says(boom_down_run):
     assert not any(bool(s.collided_with[i]) for s in states for i in range(BODY))
     # The env checks at its substeps: the body clearance is negative at the end of the decision
     # that set the flag (the joint angles there), and positive at the start of it.
-    clear = lambda s: float(env.clearances(s.qpos, scenario, s.heights, env.time_s(s))[BODY])
+    clearances = jax.jit(env.clearances)
+    clear = lambda s: float(clearances(s.qpos, scenario, s.heights, env.time_s(s))[BODY])
     assert clear(states[first]) < 0 < clear(states[first - 1])
     assert clear(states[first]) == pytest.approx(
         brute_body_clearance(env, states[first].qpos), abs=1e-4

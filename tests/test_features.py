@@ -45,6 +45,10 @@ def test_closed_form_and_mjx_lookahead_agree(env, scenarios):
         np.testing.assert_allclose(x, y, atol=2e-4, rtol=1e-4)
 
 
+#: ``features.lookahead`` compiled whole (eagerly it compiles each of its operations apart).
+_lookahead = jax.jit(features.lookahead, static_argnums=0, static_argnames=("config", "objects"))
+
+
 @pytest.mark.parametrize(
     "objects", [("rock", "dump"), ("joint_limits",), ("rover", "body", "truck")]
 )
@@ -53,8 +57,8 @@ def test_a_lookahead_of_some_objects_is_the_full_one_on_those(env, scenarios, ob
     the others NaN (never silently zero)."""
     s = scenarios[2]
     q = jnp.asarray(s.start_qpos)
-    full = features.lookahead(env, q, s, 5)
-    some = features.lookahead(env, q, s, 5, objects=objects)
+    full = _lookahead(env, q, s, 5)
+    some = _lookahead(env, q, s, 5, objects=objects)
     asked = np.array([o in objects for o in OBJECTS])
     for x, y in zip(full, some):
         np.testing.assert_array_equal(np.asarray(y)[:, asked], np.asarray(x)[:, asked])
@@ -64,7 +68,7 @@ def test_a_lookahead_of_some_objects_is_the_full_one_on_those(env, scenarios, ob
 def test_spatial_distance_of_noop_is_the_current_distance(env, scenarios):
     s = scenarios[2]
     q = jnp.asarray(s.start_qpos)
-    spatial, temporal = features.lookahead(env, q, s, 0)
+    spatial, temporal = _lookahead(env, q, s, 0)
     bucket = ex.arm_points(q, env.arm)[3]
     poses = env.poses(s, env.config.decision_dt)
     rock = float(

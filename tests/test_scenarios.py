@@ -34,26 +34,38 @@ def test_constraints_hold_for_every_drawn_scenario(env, scenarios, reset_fn):
     objects = env.objects
     times = jnp.linspace(0.0, env.config.episode_seconds, env.config.max_decisions + 1)
     rover_r = float(np.hypot(*objects.rover_half[:2]))
+    # Every scenario's rover path and truck boxes, in one compiled call.
+    paths, trucks = jax.jit(
+        jax.vmap(
+            lambda s: (
+                env.poses(s, times).rover_centre[:, :2],
+                collision.truck_box_poses(env.poses(s, 0.0), objects),
+            )
+        )
+    )(scenarios)
     for i in range(len(scenarios)):
         s = scenarios[i]
-        poses = env.poses(s, times)
-        rover = np.asarray(poses.rover_centre[:, :2])
+        rover = np.asarray(paths[i])
         # Rover keeps clear of the rock, the machine and the truck over its whole path.
         d_rock = np.linalg.norm(rover - s.rock_xy, axis=-1) - s.rock_radius - rover_r
         d_machine = np.linalg.norm(rover, axis=-1) - objects.machine_radius - rover_r
         assert d_rock.min() >= cfg.rover_path_clearance - 1e-3
         assert d_machine.min() >= cfg.rover_path_clearance - 1e-3
         assert d_rock[0] >= cfg.rover_min_distance - 1e-3
-        for c, h in collision.truck_box_poses(env.poses(s, 0.0), objects):
+        for c, h in trucks:
             d_truck = (
-                np.linalg.norm(rover - np.asarray(c[:2]), axis=-1) - np.hypot(*h[:2]) - rover_r
+                np.linalg.norm(rover - np.asarray(c[i, :2]), axis=-1)
+                - np.hypot(*np.asarray(h[i, :2]))
+                - rover_r
             )
             assert d_truck.min() >= cfg.rover_path_clearance - 1e-3
         # The rover crosses the workspace.
         assert np.linalg.norm(rover, axis=-1).min() <= cfg.rover_offset[1] + 1e-3
     # Start pose collision-free on the environment's own terrain grid, not in the dump area.
     states = reset_fn(scenarios)
-    clear = jax.vmap(lambda st: env.clearances(st.data.qpos, st.scenario, st.heights, 0.0))(states)
+    clear = jax.jit(
+        jax.vmap(lambda st: env.clearances(st.data.qpos, st.scenario, st.heights, 0.0))
+    )(states)
     assert np.all(np.asarray(clear) > 0.0)
     # The dump area is reachable: some boom/stick pose at the dump's azimuth puts the bucket in it.
     boom = np.linspace(env.arm.joint_lower[1], env.arm.joint_upper[1], 41)

@@ -25,7 +25,7 @@ def test_closed_form_kinematics_matches_mjx(env):
     lo, hi = np.asarray(env.arm.lower), np.asarray(env.arm.upper)
     q = jnp.asarray(rng.uniform(lo, hi, size=(16, 3)), jnp.float32)
     closed = ex.arm_points(q, env.arm)
-    viamjx = jax.vmap(lambda qq: mjx_arm_points(env.scene, qq))(q)
+    viamjx = jax.jit(jax.vmap(lambda qq: mjx_arm_points(env.scene, qq)))(q)
     assert closed.shape == (16, len(ARM_SITES), 3)
     np.testing.assert_allclose(closed, viamjx, atol=2e-5)
 
