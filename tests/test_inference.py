@@ -320,10 +320,11 @@ def test_the_fit_agrees_with_the_previous_sampler(fit, recovery_data):
             assert np.all(gap < (4 if stat == "mean" else 8) * se), (name, stat, gap, se)
 
 
-def test_a_chain_started_on_the_ridge_leaves_it(recovery_data):
+def test_a_chain_started_on_the_ridge_leaves_it(fit, recovery_data):
     """The ridge r_2 ln(1/gamma_2) / eta = const as gamma_2 -> 1, eta -> 0 (where a NumPyro
     chain once froze): start every chain on it, with no mode search, and the chains come off
-    it within the warm-up and agree."""
+    it within the warm-up and agree. Its warm-up differs from the ``fit`` fixture's (no mode
+    search), its sampling does not: it runs the sampling program the fixture compiled."""
     slope = float(TRUE["r"][1] * -np.log(TRUE["gamma"][1]) / TRUE["eta"])  # what the data fix
     gamma_2 = 0.99997
     r = np.array([0.004, 0.996])
@@ -333,16 +334,23 @@ def test_a_chain_started_on_the_ridge_leaves_it(recovery_data):
         {k: jnp.asarray(v, jnp.float32) for k, v in theta.items()}, coordinates="contrast"
     )
     init = jax.tree.map(lambda x: jnp.stack([x, x]), ridge)
-    fit = fit_nuts(
-        recovery_data,
-        chains=2,
-        warmup=150,
-        samples=300,
-        seed=4,
-        progress=False,
-        init=init,
-        mode_steps=0,
-    )
+    compiled = []
+    listen = lambda event, seconds, **kw: compiled.append(kw.get("fun_name"))
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        fit = fit_nuts(
+            recovery_data,
+            chains=2,
+            warmup=150,
+            samples=300,
+            seed=4,
+            progress=False,
+            init=init,
+            mode_steps=0,
+        )
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+    assert "jit(_sample_program)" not in compiled
     assert fit.samples["gamma"][:, :, 1].max() < 0.99
     assert fit.samples["eta"].min() > 1e-2
     assert fit.diagnostics["rhat_max"] < 1.05 and fit.diagnostics["divergences"] == 0

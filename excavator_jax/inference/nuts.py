@@ -198,13 +198,19 @@ def _warmup_program(keys, positions, data, *, logdensity_fn, options: _Options):
     return _over_chains(one, options.chain_method, keys.shape[0])((keys, positions), data)
 
 
-@functools.partial(jax.jit, static_argnames=("logdensity_fn", "options", "block_size"))
-def _sample_program(keys, states, parameters, data, *, logdensity_fn, options, block_size):
+@functools.partial(
+    jax.jit, static_argnames=("logdensity_fn", "integrator", "chain_method", "block_size")
+)
+def _sample_program(
+    keys, states, parameters, data, *, logdensity_fn, integrator, chain_method, block_size
+):
+    # Only the settings sampling reads are static: fits that differ in their warm-up alone
+    # (its length, its adaptation, the mode search) share this program.
     def one(key, state, parameters, data):
         kernel = blackjax.nuts(
             lambda p: logdensity_fn(p, data),
             **parameters,
-            integrator=INTEGRATORS[options.integrator][0],
+            integrator=INTEGRATORS[integrator][0],
         )
 
         def body(state, key):
@@ -222,7 +228,7 @@ def _sample_program(keys, states, parameters, data, *, logdensity_fn, options, b
         return jax.lax.scan(body, state, jax.random.split(key, block_size))
 
     chains = keys.shape[0]
-    return _over_chains(one, options.chain_method, chains)((keys, states, parameters), data)
+    return _over_chains(one, chain_method, chains)((keys, states, parameters), data)
 
 
 def build_sampler(
@@ -290,12 +296,20 @@ def build_sampler(
     blocks = max(1, min(blocks, samples))
     block_size = -(-samples // blocks)
     keys = jax.random.split(jax.random.key(0), chains)
-    static = {"logdensity_fn": logdensity_fn, "options": options}
     t0 = time.perf_counter()
-    warmup_compiled = _warmup_program.lower(keys, initial_positions, data, **static).compile()
+    warmup_compiled = _warmup_program.lower(
+        keys, initial_positions, data, logdensity_fn=logdensity_fn, options=options
+    ).compile()
     state_shapes, param_shapes, _ = warmup_compiled.out_info  # no second trace
     sample_compiled = _sample_program.lower(
-        keys, state_shapes, param_shapes, data, block_size=block_size, **static
+        keys,
+        state_shapes,
+        param_shapes,
+        data,
+        logdensity_fn=logdensity_fn,
+        integrator=integrator,
+        chain_method=chain_method,
+        block_size=block_size,
     ).compile()
     return Sampler(
         warmup_compiled,
