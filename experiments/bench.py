@@ -35,8 +35,10 @@ those and ``machine``.
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import dataclasses
 import datetime
+import functools
 import importlib.metadata
 import importlib.util
 import os
@@ -145,10 +147,30 @@ def _timed(fn):
     return run
 
 
+#: Terrains are generated in blocks of this many scenarios: one compiled generator for every
+#: set size.
+HEIGHTFIELD_BLOCK = 256
+
+#: Episodes of each side's untimed first run: the JAX side's for each new chunk program (in that
+#: program's queue), the native side's for each new horizon.
+WARMUP_EPISODES = 64
+
+#: Programs compiled at once by ``measure.compile``.
+COMPILE_THREADS = 2
+
+
 def heightfields(env: Env, scenarios) -> np.ndarray:
     """``(E, rows, cols)`` terrains of the scenarios (the peer's scenario data)."""
-    gen = jax.jit(jax.vmap(lambda s: terrain.generate_heightfield(s, env.config.terrain)))
-    return np.asarray(gen(jnp.asarray(scenarios.terrain_seed)))
+    seeds = np.asarray(scenarios.terrain_seed)
+    blocks = -(-len(seeds) // HEIGHTFIELD_BLOCK)
+    padded = np.resize(seeds, blocks * HEIGHTFIELD_BLOCK).reshape(blocks, HEIGHTFIELD_BLOCK)
+    out = [np.asarray(_heightfield_block(jnp.asarray(b), env.config.terrain)) for b in padded]
+    return np.concatenate(out)[: len(seeds)]
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _heightfield_block(seeds, config):
+    return jax.vmap(lambda s: terrain.generate_heightfield(s, config))(seeds)
 
 
 class EvalPair(NamedTuple):
@@ -156,13 +178,14 @@ class EvalPair(NamedTuple):
 
     ``run_jax(scenarios)`` evaluates every episode to its end with ``evaluate`` and returns the
     success rate; ``prepare_native(scenarios)`` builds the peer for the scenarios (untimed) and
-    returns the timed ``run() -> success rate``; ``program(scenarios)`` is the shape of the
-    jitted chunk that ``evaluate`` runs them with (its queue and slots).
+    returns the timed ``run() -> success rate``; ``runner(scenarios, queue=None)`` is the
+    ``ChunkRunner`` that ``evaluate`` runs them with (its program: the queue and the slots), or
+    with ``queue`` the scenarios in a queue of that size.
     """
 
     run_jax: Callable
     prepare_native: Callable
-    program: Callable
+    runner: Callable
 
 
 def _make_eval_pair(env: Env, config: BenchConfig, horizon: int) -> EvalPair:
@@ -187,13 +210,12 @@ def _make_eval_pair(env: Env, config: BenchConfig, horizon: int) -> EvalPair:
         )
         return lambda: float(peer.evaluate(THETA).success.mean())
 
-    def program(scenarios) -> tuple[int, int]:
-        runner = ChunkRunner(
-            env, policy, scenarios, config.seed, config.chunk_size, slots=config.slots
+    def runner(scenarios, queue: int | None = None) -> ChunkRunner:
+        return ChunkRunner(
+            env, policy, scenarios, config.seed, config.chunk_size, slots=config.slots, queue=queue
         )
-        return runner.size, runner.slots
 
-    return EvalPair(run_jax, prepare_native, program)
+    return EvalPair(run_jax, prepare_native, runner)
 
 
 def make_measure(env: Env, config: BenchConfig):
@@ -202,32 +224,64 @@ def make_measure(env: Env, config: BenchConfig):
 
     Each ``(n, horizon)`` is measured once and remembered: ``eval_irl``, the scaling curve's
     episode points (horizon 8) and its horizon points share the points they have in common. Before
-    the timed pairs, the JAX side runs once where its chunk program (the horizon, the queue and
-    the slots) has not run yet (the compilation), and the native side once for each new horizon
-    (its first call).
+    the timed pairs, the JAX side's chunk program (the horizon, the queue and the slots) is
+    compiled ahead of time where it is new (``ChunkRunner.compile``) and run once untimed on the
+    first ``WARMUP_EPISODES`` episodes in its queue (its first execution), and the native side
+    runs untimed once for each new horizon on those episodes (its first call). Neither warm-up
+    runs the point's whole set; the timed runs are the same.
+
+    ``measure.compile(points)`` compiles the programs of ``(n, horizon)`` points before any is
+    measured, two at a time (a compilation keeps about one and a half cores busy), so that
+    nothing compiles while a point is timed.
     """
-    pairs, warmed, done = {}, set(), {}
+    pairs, compiled, ran, done = {}, set(), set(), {}
+
+    def pair_of(horizon: int) -> EvalPair:
+        if horizon not in pairs:
+            pairs[horizon] = _make_eval_pair(env, config, horizon)
+        return pairs[horizon]
+
+    def new_programs(points) -> list[ChunkRunner]:
+        runners = {}
+        for n, horizon in points:
+            runner = pair_of(horizon).runner(sample_scenarios(n, config.seed))
+            program = (horizon, runner.size, runner.slots)
+            if program not in compiled:
+                runners.setdefault(program, runner)
+        compiled.update(runners)
+        return list(runners.values())
+
+    def compile_points(points) -> None:
+        with concurrent.futures.ThreadPoolExecutor(COMPILE_THREADS) as pool:
+            list(pool.map(lambda runner: runner.compile(), new_programs(points)))
+
+    warmed = set()
 
     def measure(n: int, horizon: int = 8) -> dict:
         if (n, horizon) in done:
             return done[n, horizon]
-        new_horizon = horizon not in pairs
-        if new_horizon:
-            pairs[horizon] = _make_eval_pair(env, config, horizon)
-        pair = pairs[horizon]
+        pair = pair_of(horizon)
+        for runner in new_programs([(n, horizon)]):
+            runner.compile()
         scenarios = sample_scenarios(n, config.seed)
+        first = scenarios[: min(n, WARMUP_EPISODES)]
+        runner = pair.runner(scenarios)
+        program = (horizon, runner.size, runner.slots)
+        if program not in ran:
+            warm = pair.runner(first, queue=runner.size)
+            assert (warm.size, warm.slots) == (runner.size, runner.slots), "not the same program"
+            warm(0)
+            ran.add(program)
+        if horizon not in warmed:
+            pair.prepare_native(first)()
+            warmed.add(horizon)
         run_native = pair.prepare_native(scenarios)
-        program = (horizon, *pair.program(scenarios))
-        if program not in warmed:
-            pair.run_jax(scenarios)
-            warmed.add(program)
-        if new_horizon:
-            run_native()
         done[n, horizon] = _paired_times(
             _timed(lambda: pair.run_jax(scenarios)), _timed(run_native), config.repeats
         )
         return done[n, horizon]
 
+    measure.compile = compile_points
     return measure
 
 
@@ -264,6 +318,16 @@ def bench_env_pair(env: Env, config: BenchConfig) -> dict:
         "ratio": jax_rate / native_rate,
         "pair_ratios": t["pair_ratios"],
     }
+
+
+def eval_points(config: BenchConfig, only) -> list[tuple[int, int]]:
+    """The ``(episodes, horizon)`` points that ``eval_irl`` and ``scaling`` (where in ``only``)
+    measure."""
+    points = [(config.episodes, 8)] if "eval_irl" in only else []
+    if "scaling" in only:
+        points += [(n, 8) for n in config.scaling_episodes]
+        points += [(config.horizon_episodes, h) for h in config.scaling_horizons]
+    return points
 
 
 def bench_scaling(measure, config: BenchConfig, progress=print) -> dict:
@@ -375,6 +439,10 @@ def run_bench(
     env = default_env()
     record = {}
     measure = make_measure(env, config)
+    points = eval_points(config, only)
+    if points:
+        progress(f"compiling the IRL agent's programs of {len(points)} points")
+        measure.compile(points)
     if "eval_irl" in only:
         progress(f"eval_irl: {config.episodes} episodes")
         record["eval_irl"] = bench_eval_irl(measure, config)

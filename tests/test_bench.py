@@ -131,32 +131,67 @@ def test_bench_quick_writes_the_contract(tmp_path, capsys):
 
 
 def test_measure_warms_each_program_and_horizon_once_and_measures_each_point_once(monkeypatch):
-    """The JAX side runs untimed once per new chunk program, the native side once per new
-    horizon; a point asked for again is not measured again."""
+    """The JAX side's chunk program is compiled once where it is new and run once untimed on at
+    most ``WARMUP_EPISODES`` episodes in its queue; the native side runs untimed once per new
+    horizon on those episodes; a point asked for again is not measured again."""
     calls = []
 
+    class FakeRunner:
+        def __init__(self, n, horizon, queue):
+            # Sets of up to 64 episodes share one program, larger ones another.
+            self.n, self.horizon, self.slots = n, horizon, 8
+            self.size = queue or (64 if n <= 64 else 128)
+
+        def compile(self):
+            calls.append(("compile", self.n, self.horizon))
+
+        def __call__(self, start):
+            calls.append(("warm", self.n, self.horizon, self.size))
+
     def fake_pair(env, config, horizon):
-        def run_jax(n):
-            calls.append(("jax", n, horizon))
+        def run_jax(scenarios):
+            calls.append(("jax", len(scenarios), horizon))
             return 0.5
 
-        def prepare_native(n):
-            return lambda: calls.append(("native", n, horizon)) or 0.5
+        def prepare_native(scenarios):
+            return lambda: calls.append(("native", len(scenarios), horizon)) or 0.5
 
-        # Sets of up to 64 episodes share one program, larger ones another.
-        return bench.EvalPair(run_jax, prepare_native, lambda n: (64 if n <= 64 else 128, 8))
+        def runner(scenarios, queue=None):
+            return FakeRunner(len(scenarios), horizon, queue)
+
+        return bench.EvalPair(run_jax, prepare_native, runner)
 
     monkeypatch.setattr(bench, "_make_eval_pair", fake_pair)
-    monkeypatch.setattr(bench, "sample_scenarios", lambda n, seed: n)
+    monkeypatch.setattr(bench, "sample_scenarios", lambda n, seed: range(n))
     measure = bench.make_measure(None, bench.BenchConfig(repeats=2))
-    for n, h in ((8, 8), (16, 8), (8, 8), (100, 8), (8, 4)):
+    for n, h in ((8, 8), (16, 8), (8, 8), (100, 8), (8, 4), (100, 4)):
         measure(n, h)
-    untimed = [("jax", 8, 8), ("native", 8, 8), ("jax", 100, 8), ("jax", 8, 4), ("native", 8, 4)]
-    timed = {(n, h): [("jax", n, h), ("native", n, h)] * 2 for n, h in ((8, 8), (16, 8))}
-    assert calls[:6] == untimed[:2] + timed[8, 8]
-    assert calls[6:10] == timed[16, 8]  # same program, same horizon: no warm-up
-    assert calls[10] == untimed[2] and calls[15:17] == untimed[3:]
-    assert len(calls) == 6 + 4 + 5 + 6
+    timed = {(n, h): [("jax", n, h), ("native", n, h)] * 2 for n in (8, 16, 100) for h in (4, 8)}
+    k = bench.WARMUP_EPISODES
+    assert k < 100
+    assert calls == [
+        ("compile", 8, 8),
+        ("warm", 8, 8, 64),
+        ("native", 8, 8),
+        *timed[8, 8],
+        *timed[16, 8],  # same program, same horizon: no warm-up
+        ("compile", 100, 8),  # a new program: compiled, then run on k episodes in its queue
+        ("warm", k, 8, 128),
+        *timed[100, 8],
+        ("compile", 8, 4),
+        ("warm", 8, 4, 64),
+        ("native", 8, 4),  # a new horizon: the native side's first call
+        *timed[8, 4],
+        ("compile", 100, 4),
+        ("warm", k, 4, 128),
+        *timed[100, 4],
+    ]
+    calls.clear()
+    measure = bench.make_measure(None, bench.BenchConfig(repeats=1))
+    measure.compile([(100, 2), (8, 2), (100, 2)])  # ahead of time, each program once
+    assert calls == [("compile", 100, 2), ("compile", 8, 2)]
+    measure(100, 2)
+    assert calls[2:4] == [("warm", k, 2, 128), ("native", k, 2)]  # not the whole set
 
 
 def test_bench_only_runs_the_comparisons_named(tmp_path, capsys):
@@ -183,3 +218,17 @@ def test_bench_needs_the_source_checkout(tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "experiments/bench.py" in err
     assert not (tmp_path / "B.json").exists()
+
+
+def test_heightfields_in_blocks_are_each_scenarios_terrain(env, scenarios, monkeypatch):
+    """Generated in padded blocks (one compiled generator for every set size), each terrain is
+    its scenario's own."""
+    from excavator_jax import terrain
+
+    monkeypatch.setattr(bench, "HEIGHTFIELD_BLOCK", 3)
+    subset = scenarios[:5]
+    heights = bench.heightfields(env, subset)
+    assert heights.shape[0] == 5
+    for i in range(5):
+        expected = terrain.generate_heightfield(int(subset.terrain_seed[i]), env.config.terrain)
+        np.testing.assert_allclose(heights[i], np.asarray(expected), rtol=0, atol=1e-6)
