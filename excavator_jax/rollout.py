@@ -446,9 +446,8 @@ class ChunkRunner:
         # whether or not a run mixes variants.
         self._masks = episode_masks(env.config.mask if masks is None else masks, self.n)
 
-    def arguments(self, start: int):
-        """``(args, kwargs, rows)``: the :func:`run_pool` call of the chunk at ``start``, and the
-        queue rows of its episodes."""
+    def __call__(self, start: int):
+        """``(Outcome, Trajectory)`` of episodes ``start .. start + chunk_size`` (numpy)."""
         stop = min(start + self.size, self.n)
         # The chunk's episodes spread evenly over the devices' parts (padded with repeats).
         part, d = self.size // self.devices, self.devices
@@ -459,20 +458,20 @@ class ChunkRunner:
         )
         rows = np.concatenate([k * part + np.arange(c) for k, c in enumerate(counts)])
         count = jnp.asarray(counts if d > 1 else counts[0], jnp.int32)
-        p, contexts, masks = self.policy, _contexts_of(self.policy, jnp.asarray(idx)), self._masks
-        args = (p.params, self._scenarios[idx], self._keys[idx], contexts, jnp.asarray(masks[idx]))
-        static = dict(env=self.env, init_fn=p.init_fn, act_fn=p.act_fn, act_block=p.act_block)
-        return (*args, count), {**static, "slots": self.slots, "mesh": self.mesh}, rows
-
-    def compile(self) -> None:
-        """Compile the chunk program without running it (the calls that follow do not compile)."""
-        args, kwargs, _ = self.arguments(0)
-        run_pool.lower(*args, **kwargs).compile()
-
-    def __call__(self, start: int):
-        """``(Outcome, Trajectory)`` of episodes ``start .. start + chunk_size`` (numpy)."""
-        args, kwargs, rows = self.arguments(start)
-        out, traj = run_pool(*args, **kwargs)
+        out, traj = run_pool(
+            self.policy.params,
+            self._scenarios[idx],
+            self._keys[idx],
+            _contexts_of(self.policy, jnp.asarray(idx)),
+            jnp.asarray(self._masks[idx]),
+            count,
+            env=self.env,
+            init_fn=self.policy.init_fn,
+            act_fn=self.policy.act_fn,
+            act_block=self.policy.act_block,
+            slots=self.slots,
+            mesh=self.mesh,
+        )
         return jax.tree.map(lambda x: np.asarray(x)[rows], (out, traj))
 
 
@@ -489,8 +488,10 @@ def run_chunks(
     masks=None,
     queue: int | None = None,
 ):
-    """Every scenario rolled out by a :class:`ChunkRunner` (results depend only on ``seed`` and
-    each episode's index); yields ``(start, stop, outcome, trajectory)`` chunk by chunk."""
+    """Roll every scenario out, chunk by chunk; yields ``(start, stop, outcome, trajectory)``.
+
+    See :class:`ChunkRunner`: results depend only on ``seed`` and each episode's index.
+    """
     runner = ChunkRunner(
         env, policy, scenarios, seed, chunk_size, slots=slots, masks=masks, queue=queue
     )

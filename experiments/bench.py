@@ -35,7 +35,6 @@ those and ``machine``.
 from __future__ import annotations
 
 import argparse
-import concurrent.futures
 import dataclasses
 import datetime
 import functools
@@ -155,9 +154,6 @@ HEIGHTFIELD_BLOCK = 256
 #: program's queue), the native side's for each new horizon.
 WARMUP_EPISODES = 64
 
-#: Programs compiled at once by ``measure.compile``.
-COMPILE_THREADS = 2
-
 
 def heightfields(env: Env, scenarios) -> np.ndarray:
     """``(E, rows, cols)`` terrains of the scenarios (the peer's scenario data)."""
@@ -224,45 +220,20 @@ def make_measure(env: Env, config: BenchConfig):
 
     Each ``(n, horizon)`` is measured once and remembered: ``eval_irl``, the scaling curve's
     episode points (horizon 8) and its horizon points share the points they have in common. Before
-    the timed pairs, the JAX side's chunk program (the horizon, the queue and the slots) is
-    compiled ahead of time where it is new (``ChunkRunner.compile``) and run once untimed on the
-    first ``WARMUP_EPISODES`` episodes in its queue (its first execution), and the native side
-    runs untimed once for each new horizon on those episodes (its first call). Neither warm-up
-    runs the point's whole set; the timed runs are the same.
-
-    ``measure.compile(points)`` compiles the programs of ``(n, horizon)`` points before any is
-    measured, two at a time (a compilation keeps about one and a half cores busy), so that
-    nothing compiles while a point is timed.
+    the timed pairs, the JAX side runs untimed once where its chunk program (the horizon, the
+    queue and the slots) has not run yet, on the first ``WARMUP_EPISODES`` episodes in that
+    program's queue (the compilation and the program's first execution), and the native side
+    once for each new horizon on those episodes (its first call). Neither warm-up runs the
+    point's whole set; the timed runs do.
     """
-    pairs, compiled, ran, done = {}, set(), set(), {}
-
-    def pair_of(horizon: int) -> EvalPair:
-        if horizon not in pairs:
-            pairs[horizon] = _make_eval_pair(env, config, horizon)
-        return pairs[horizon]
-
-    def new_programs(points) -> list[ChunkRunner]:
-        runners = {}
-        for n, horizon in points:
-            runner = pair_of(horizon).runner(sample_scenarios(n, config.seed))
-            program = (horizon, runner.size, runner.slots)
-            if program not in compiled:
-                runners.setdefault(program, runner)
-        compiled.update(runners)
-        return list(runners.values())
-
-    def compile_points(points) -> None:
-        with concurrent.futures.ThreadPoolExecutor(COMPILE_THREADS) as pool:
-            list(pool.map(lambda runner: runner.compile(), new_programs(points)))
-
-    warmed = set()
+    pairs, ran, warmed, done = {}, set(), set(), {}
 
     def measure(n: int, horizon: int = 8) -> dict:
         if (n, horizon) in done:
             return done[n, horizon]
-        pair = pair_of(horizon)
-        for runner in new_programs([(n, horizon)]):
-            runner.compile()
+        if horizon not in pairs:
+            pairs[horizon] = _make_eval_pair(env, config, horizon)
+        pair = pairs[horizon]
         scenarios = sample_scenarios(n, config.seed)
         first = scenarios[: min(n, WARMUP_EPISODES)]
         runner = pair.runner(scenarios)
@@ -281,7 +252,6 @@ def make_measure(env: Env, config: BenchConfig):
         )
         return done[n, horizon]
 
-    measure.compile = compile_points
     return measure
 
 
@@ -318,16 +288,6 @@ def bench_env_pair(env: Env, config: BenchConfig) -> dict:
         "ratio": jax_rate / native_rate,
         "pair_ratios": t["pair_ratios"],
     }
-
-
-def eval_points(config: BenchConfig, only) -> list[tuple[int, int]]:
-    """The ``(episodes, horizon)`` points that ``eval_irl`` and ``scaling`` (where in ``only``)
-    measure."""
-    points = [(config.episodes, 8)] if "eval_irl" in only else []
-    if "scaling" in only:
-        points += [(n, 8) for n in config.scaling_episodes]
-        points += [(config.horizon_episodes, h) for h in config.scaling_horizons]
-    return points
 
 
 def bench_scaling(measure, config: BenchConfig, progress=print) -> dict:
@@ -439,10 +399,6 @@ def run_bench(
     env = default_env()
     record = {}
     measure = make_measure(env, config)
-    points = eval_points(config, only)
-    if points:
-        progress(f"compiling the IRL agent's programs of {len(points)} points")
-        measure.compile(points)
     if "eval_irl" in only:
         progress(f"eval_irl: {config.episodes} episodes")
         record["eval_irl"] = bench_eval_irl(measure, config)

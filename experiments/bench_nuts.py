@@ -28,7 +28,6 @@ Run from the repository root::
 from __future__ import annotations
 
 import argparse
-import concurrent.futures
 import json
 import os
 import time
@@ -164,20 +163,12 @@ def compare(
 ) -> dict:
     """Both samplers on ``logdensity(position, design)`` from ``positions`` ``(C, ...)``."""
     c = config
+    sampler = inference.build_sampler(
+        logdensity, positions, design, warmup=c.warmup, samples=c.samples
+    )
     numpyro_fn = make_numpyro_nuts(lambda p: logdensity(p, design), c.warmup, c.samples)
     keys = jax.random.split(jax.random.key(c.seed), c.chains)
-    # Both compiled ahead of time, side by side (nothing is timed yet).
-    with concurrent.futures.ThreadPoolExecutor(2) as pool:
-        building = pool.submit(
-            inference.build_sampler,
-            logdensity,
-            positions,
-            design,
-            warmup=c.warmup,
-            samples=c.samples,
-        )
-        numpyro_compiled = pool.submit(lambda: numpyro_fn.lower(keys, positions).compile())
-        sampler, numpyro_compiled = building.result(), numpyro_compiled.result()
+    numpyro_compiled = numpyro_fn.lower(keys, positions).compile()
 
     def blackjax(seed):
         trace = inference.run_sampler(sampler, jax.random.key(seed), positions, design)

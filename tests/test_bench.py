@@ -131,9 +131,9 @@ def test_bench_quick_writes_the_contract(tmp_path, capsys):
 
 
 def test_measure_warms_each_program_and_horizon_once_and_measures_each_point_once(monkeypatch):
-    """The JAX side's chunk program is compiled once where it is new and run once untimed on at
-    most ``WARMUP_EPISODES`` episodes in its queue; the native side runs untimed once per new
-    horizon on those episodes; a point asked for again is not measured again."""
+    """The JAX side runs untimed once per new chunk program, on at most ``WARMUP_EPISODES``
+    episodes in that program's queue; the native side once per new horizon on those episodes; a
+    point asked for again is not measured again."""
     calls = []
 
     class FakeRunner:
@@ -141,9 +141,6 @@ def test_measure_warms_each_program_and_horizon_once_and_measures_each_point_onc
             # Sets of up to 64 episodes share one program, larger ones another.
             self.n, self.horizon, self.slots = n, horizon, 8
             self.size = queue or (64 if n <= 64 else 128)
-
-        def compile(self):
-            calls.append(("compile", self.n, self.horizon))
 
         def __call__(self, start):
             calls.append(("warm", self.n, self.horizon, self.size))
@@ -170,28 +167,21 @@ def test_measure_warms_each_program_and_horizon_once_and_measures_each_point_onc
     k = bench.WARMUP_EPISODES
     assert k < 100
     assert calls == [
-        ("compile", 8, 8),
         ("warm", 8, 8, 64),
         ("native", 8, 8),
         *timed[8, 8],
         *timed[16, 8],  # same program, same horizon: no warm-up
-        ("compile", 100, 8),  # a new program: compiled, then run on k episodes in its queue
-        ("warm", k, 8, 128),
+        ("warm", k, 8, 128),  # a new program: k episodes in its own queue, not the whole set
         *timed[100, 8],
-        ("compile", 8, 4),
         ("warm", 8, 4, 64),
         ("native", 8, 4),  # a new horizon: the native side's first call
         *timed[8, 4],
-        ("compile", 100, 4),
         ("warm", k, 4, 128),
         *timed[100, 4],
     ]
     calls.clear()
-    measure = bench.make_measure(None, bench.BenchConfig(repeats=1))
-    measure.compile([(100, 2), (8, 2), (100, 2)])  # ahead of time, each program once
-    assert calls == [("compile", 100, 2), ("compile", 8, 2)]
-    measure(100, 2)
-    assert calls[2:4] == [("warm", k, 2, 128), ("native", k, 2)]  # not the whole set
+    bench.make_measure(None, bench.BenchConfig(repeats=1))(100, 2)
+    assert calls[:2] == [("warm", k, 2, 128), ("native", k, 2)]  # not the whole set
 
 
 def test_bench_only_runs_the_comparisons_named(tmp_path, capsys):

@@ -65,17 +65,7 @@ def test_a_padded_queue_runs_the_same_episodes(env, scenarios):
     plain = ChunkRunner(env, policy, scenarios, 3, chunk_size=len(scenarios))
     padded = ChunkRunner(env, policy, scenarios, 3, chunk_size=len(scenarios), queue=80)
     assert padded.size >= 80 and padded.starts == range(0, len(scenarios), padded.size)
-    # Compiled ahead of time, the chunk program runs without compiling again.
-    compiles = []
-    listen = lambda event, seconds, **kw: compiles.append(kw.get("fun_name"))
-    plain.compile()
-    jax.monitoring.register_event_duration_secs_listener(listen)
-    try:
-        out, traj = plain(0)
-    finally:
-        jax.monitoring.unregister_event_duration_listener(listen)
-    assert "jit(run_pool)" not in compiles
-    out_p, traj_p = padded(0)
+    (out, traj), (out_p, traj_p) = plain(0), padded(0)
     assert out_p.t.shape == out.t.shape == (len(scenarios),)
     for name in ("success", "collided", "t"):
         np.testing.assert_array_equal(getattr(out_p, name), getattr(out, name), err_msg=name)
