@@ -7,6 +7,7 @@ Distances are random rather than simulated, so these datasets need no simulator.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -60,9 +61,25 @@ def synthetic_dataset(
 
     Returns:
       A :class:`FeatureDataset` of numpy arrays, shapes ``(E, T, A, K)`` etc. Every timestep keeps
-      at least one allowed action; the demonstrated action is always allowed. (The policy
-      evaluation inside is jitted, an exception to the library's rule, since this runs once.)
+      at least one allowed action; the demonstrated action is always allowed. (The draws are two
+      jitted programs, an exception to the library's rule for a one-shot host utility: drawn op
+      by op, each random draw of each shape compiles a small program of its own.)
     """
+    e, t = config.episodes, config.steps
+    k_act, drawn = _draw_distances(key, config)
+    spatial, temporal, mask, valid = (np.asarray(x) for x in drawn)
+    # Draw actions on the full grid (every row valid), then mark padding.
+    placeholder = np.argmax(mask, axis=-1).astype(np.int32)  # an allowed action
+    full = FeatureDataset(spatial, temporal, mask, placeholder, np.ones((e, t), bool))
+    actions = _draw_actions(k_act, params, design_tensor(full, modules)).reshape(e, t)
+    return FeatureDataset(
+        spatial=spatial, temporal=temporal, mask=mask, actions=np.asarray(actions), valid=valid
+    )
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _draw_distances(key, config):
+    """The key of the actions and the distances, masks and padding of ``config``'s sizes."""
     e, t, a, k = config.episodes, config.steps, config.actions, len(OBJECTS)
     k_sp, k_tm, k_mask, k_act, k_pad = jax.random.split(key, 5)
     spatial = jax.random.uniform(k_sp, (e, t, a, k), maxval=config.max_spatial)
@@ -71,16 +88,10 @@ def synthetic_dataset(
     mask = mask.at[..., 0].set(mask[..., 0] | ~mask.any(-1))  # never an empty row
     pad = jax.random.randint(k_pad, (e,), 0, config.max_pad + 1)
     valid = jnp.arange(t)[None, :] < (t - pad)[:, None]
-    # Draw actions on the full grid (every row valid), then mark padding.
-    placeholder = jnp.argmax(mask, axis=-1).astype(jnp.int32)  # an allowed action
-    full = FeatureDataset(spatial, temporal, mask, placeholder, jnp.ones((e, t), bool))
-    # Jitted here because this is a one-shot host utility: op-by-op dispatch costs seconds.
-    logp = jax.jit(log_policy)(params, design_tensor(full, modules))  # (E * T, A)
-    actions = jax.random.categorical(k_act, logp).reshape(e, t).astype(jnp.int32)
-    return FeatureDataset(
-        spatial=np.asarray(spatial, np.float32),
-        temporal=np.asarray(temporal, np.float32),
-        mask=np.asarray(mask),
-        actions=np.asarray(actions),
-        valid=np.asarray(valid),
-    )
+    return k_act, (spatial, temporal, mask, valid)
+
+
+@jax.jit
+def _draw_actions(key, params, design):
+    """One action per row of ``design`` from the modular policy with ``params``."""
+    return jax.random.categorical(key, log_policy(params, design)).astype(jnp.int32)

@@ -88,9 +88,8 @@ def test_irl_and_bc_as_members_of_one_program_play_as_themselves(env, scenarios,
         plain_bc._replace(act_block=3),  # its act over the episodes in blocks of 3
     ]
     shared = SharedProgram(agents)
-    run = lambda p: evaluation.rollout_episodes(
-        p, scenarios[:4], 7, env=env, chunk_size=4, slots=4, progress=False
-    )
+    # The default chunk: the IRL agent alone runs the program of every small IRL evaluation.
+    run = lambda p: evaluation.rollout_episodes(p, scenarios[:4], 7, env=env, progress=False)
     before = rollout.run_pool._cache_size()
     members = [shared.member(p) for p in agents]
     played = [run(p) for p in members]

@@ -200,22 +200,15 @@ def test_the_arm_state_is_all_a_physics_step_reads(env, scenarios):
     np.testing.assert_array_equal(a.qvel, b.qvel)
 
 
-def test_reset_and_step_compile_once_per_shape(env, scenarios):
-    @jax.jit
-    @chex.assert_max_traces(n=1)
-    def step(state, action):
-        return env.step(state, action)
-
-    @jax.jit
-    @chex.assert_max_traces(n=1)
-    def reset(s):
-        return env.reset(s)
-
-    state = reset(scenarios[0])
-    for a in [0, 3, 6, 4]:
-        state = step(state, jnp.int32(a))
-    reset(scenarios[1])
-    chex.clear_trace_counter()
+def test_reset_and_step_compile_once_per_shape(scenarios, reset1, step1):
+    """New scenarios, states and actions of the same shapes run the programs already compiled
+    (the module's single-episode ``reset`` and ``step``): nothing is traced again."""
+    state = step1(reset1(scenarios[0]), jnp.int32(0))
+    programs = reset1._cache_size(), step1._cache_size()
+    for a in [3, 6, 4]:
+        state = step1(state, jnp.int32(a))
+    step1(reset1(scenarios[1]), jnp.int32(5))
+    assert (reset1._cache_size(), step1._cache_size()) == programs
 
 
 def test_bad_actions_and_scenarios_are_rejected(env, scenarios, reset1):
