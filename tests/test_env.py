@@ -203,11 +203,11 @@ def test_the_arm_state_is_all_a_physics_step_reads(env, scenarios):
 def test_reset_and_step_compile_once_per_shape(scenarios, reset1, step1):
     """New scenarios, states and actions of the same shapes run the programs already compiled
     (the module's single-episode ``reset`` and ``step``): nothing is traced again."""
-    state = step1(reset1(scenarios[0]), jnp.int32(0))
+    state = step1(reset1(scenarios[0]), NOOP)  # actions as the module's other tests give them
     programs = reset1._cache_size(), step1._cache_size()
     for a in [3, 6, 4]:
-        state = step1(state, jnp.int32(a))
-    step1(reset1(scenarios[1]), jnp.int32(5))
+        state = step1(state, a)
+    step1(reset1(scenarios[1]), 5)
     assert (reset1._cache_size(), step1._cache_size()) == programs
 
 
