@@ -7,6 +7,7 @@ Distances are random rather than simulated, so these datasets need no simulator.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -19,7 +20,10 @@ from excavator_jax.dataset import OBJECTS, FeatureDataset
 from excavator_jax.likelihood import design_tensor, log_policy
 from excavator_jax.modules import Module
 
-__all__ = ["SyntheticConfig", "synthetic_dataset"]
+__all__ = ["EPISODE_BUCKET", "SyntheticConfig", "synthetic_dataset"]
+
+#: Episodes the distances are drawn for, a multiple of this (see ``synthetic_dataset``).
+EPISODE_BUCKET = 64
 
 
 @dataclass(frozen=True)
@@ -66,8 +70,12 @@ def synthetic_dataset(
       by op, each random draw of each shape compiles a small program of its own.)
     """
     e, t = config.episodes, config.steps
-    k_act, drawn = _draw_distances(key, config)
-    spatial, temporal, mask, valid = (np.asarray(x) for x in drawn)
+    # Drawn for a multiple of ``EPISODE_BUCKET`` episodes, the first ``e`` kept: JAX's random
+    # draws of an array's first rows do not depend on how many rows follow, so the data are
+    # those of ``e`` episodes, and sets that differ only in their episodes share a program.
+    bucket = dataclasses.replace(config, episodes=-(-e // EPISODE_BUCKET) * EPISODE_BUCKET)
+    k_act, drawn = _draw_distances(key, bucket)
+    spatial, temporal, mask, valid = (np.asarray(x)[:e] for x in drawn)
     # Draw actions on the full grid (every row valid), then mark padding.
     placeholder = np.argmax(mask, axis=-1).astype(np.int32)  # an allowed action
     full = FeatureDataset(spatial, temporal, mask, placeholder, np.ones((e, t), bool))

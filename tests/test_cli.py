@@ -277,7 +277,9 @@ def test_fit_fixes_eta_only_when_asked(tmp_path, capsys, still_demos):
 
     d = str(tmp_path / "d.npz")
     demos.save_demos(d, still_demos)
-    small = ["--chains", "2", "--warmup", "20", "--samples", "20", "--seed", "2"]
+    # The sizes of test_scenarios_demos_fit and the quick study (the same bucket): the sampled
+    # fit runs their compiled programs.
+    small = ["--chains", "2", "--warmup", "100", "--samples", "100", "--seed", "2"]
     records = {}
     for name, extra in (("sampled", ["--sample-eta"]), ("fixed", ["--fix-eta", "0.25"])):
         out = str(tmp_path / f"{name}.json")

@@ -76,14 +76,15 @@ def test_evaluate_twice_same_json_and_csv(tmp_path, monkeypatch, scenarios):
 
 def test_fit_twice_same_json(tmp_path, monkeypatch, still_demos):
     demos.save_demos(str(tmp_path / "d.npz"), still_demos)
-    argv = ["fit", "--demos", "d.npz", "--chains", "2", "--warmup", "20", "--samples", "20"]
+    # The sizes of the other small fits (tests/test_cli.py, the quick study): their programs.
+    argv = ["fit", "--demos", "d.npz", "--chains", "2", "--warmup", "100", "--samples", "100"]
     argv += ["--seed", "2"]
     _twice(argv, tmp_path, monkeypatch)
     a, b = (json.loads(_without_timing(tmp_path / f"{n}.json")) for n in "ab")
     assert (a.pop("draws_file"), b.pop("draws_file")) == ("a_draws.npz", "b_draws.npz")
     assert (a.pop("netcdf_file"), b.pop("netcdf_file")) == ("a.nc", "b.nc")
     assert a == b
-    assert a["diagnostics"]["samples"] == 20
+    assert a["diagnostics"]["samples"] == 100
     da, db = (read_draws(str(tmp_path / f"{n}.nc")) for n in "ab")
     for name in ("r", "gamma", "eta"):
         np.testing.assert_array_equal(da[name], db[name])

@@ -54,10 +54,11 @@ def test_a_finished_episode_stays_frozen_whatever_the_action(env, scenarios, res
     buckets = np.asarray(ex.arm_points(jnp.asarray(scenarios.start_qpos), env.arm)[:, 3])
     radius = np.maximum(1.0, buckets[:, 2] / env.objects.rock_embed).astype(np.float32)
     states = reset_fn(scenarios.replace(rock_xy=buckets[:, :2], rock_radius=radius))
-    done = step_fn(states, jnp.full(len(scenarios), NOOP))
+    # Actions as int32 arrays, as the other batched steps give them: the same compiled step.
+    done = step_fn(states, np.full(len(scenarios), NOOP, np.int32))
     assert np.all(done.done) and np.all(done.collided)
     for action in range(ex.NUM_ACTIONS):
-        again = step_fn(done, jnp.full(len(scenarios), action))
+        again = step_fn(done, np.full(len(scenarios), action, np.int32))
         for before, after in zip(jax.tree.leaves(done), jax.tree.leaves(again), strict=True):
             np.testing.assert_array_equal(np.asarray(before), np.asarray(after))
 

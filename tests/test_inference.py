@@ -237,15 +237,18 @@ def recovery_data():
 
 @pytest.fixture(scope="module")
 def fit(recovery_data):
-    """The default fit: eta sampled, contrast coordinates, Laplace warm-up, prior-drawn starts."""
-    return fit_nuts(recovery_data, chains=2, warmup=150, samples=300, seed=1, progress=False)
+    """The default fit: eta sampled, contrast coordinates, Laplace warm-up, prior-drawn starts.
+    The sizes are ``reproduce --quick``'s (2 chains, 200 warm-up iterations, 200 draws): its
+    fit's design has this one's bucket, so the two fits run one warm-up and one sampling
+    program."""
+    return fit_nuts(recovery_data, chains=2, warmup=200, samples=200, seed=1, progress=False)
 
 
 def test_fit_result_shapes(fit):
     assert isinstance(fit, FitResult)
     assert set(fit.samples) == {"r", "gamma", "eta"}
-    chex.assert_shape([fit.samples["r"], fit.samples["gamma"]], (2, 300, 2))
-    chex.assert_shape(fit.samples["eta"], (2, 300))
+    chex.assert_shape([fit.samples["r"], fit.samples["gamma"]], (2, 200, 2))
+    chex.assert_shape(fit.samples["eta"], (2, 200))
     np.testing.assert_allclose(fit.samples["r"].sum(-1), 1.0, rtol=1e-5)
     np.testing.assert_allclose(fit.params["r"].sum(), 1.0, rtol=1e-12)
     for key in ("rhat_max", "ess_bulk_min", "divergences", "chains", "warmup", "samples"):
@@ -341,8 +344,8 @@ def test_a_chain_started_on_the_ridge_leaves_it(fit, recovery_data):
         fit = fit_nuts(
             recovery_data,
             chains=2,
-            warmup=150,
-            samples=300,
+            warmup=200,
+            samples=200,
             seed=4,
             progress=False,
             init=init,
@@ -374,7 +377,7 @@ def test_one_compiled_sampler_serves_designs_of_one_shape(fit, recovery_data):
     init = jax.tree.map(lambda x: jnp.stack([x, x]), z)
     means = []
     for data in (design, padded):
-        sampler = build_sampler(f, init, data, warmup=150, samples=300, blocks=4)
+        sampler = build_sampler(f, init, data, warmup=200, samples=200, blocks=4)
         assert sampler.compile_s < 1.0  # found compiled, not compiled again
         means.append(run_sampler(sampler, jax.random.key(0), init, data).position["log_contrast"])
     assert np.isfinite(means).all() and not np.allclose(means[0], means[1])
@@ -394,7 +397,7 @@ def test_fits_of_one_bucket_share_one_compiled_sampler(fit, recovery_data):
     f = jax.jit(log_posterior_fn(None))
     z = to_unconstrained(TRUE, coordinates="contrast")
     np.testing.assert_allclose(float(f(z, pad_to_bucket(small))), float(f(z, small)), rtol=1e-5)
-    second = fit_nuts(other, chains=2, warmup=150, samples=300, seed=1, progress=False)
+    second = fit_nuts(other, chains=2, warmup=200, samples=200, seed=1, progress=False)
     assert second.diagnostics["design_timesteps"] == bucket
     assert second.timing["compile"] < 1.0  # found compiled, not compiled again
     assert second.diagnostics["rhat_max"] < 1.05
@@ -512,7 +515,7 @@ def test_fit_nc_opens_in_arviz_with_its_structure_and_diagnostics(fit, recovery_
     idata = az.from_netcdf(draws)
     assert set(idata.groups()) >= {"posterior", "sample_stats"}
     post, stats = idata.posterior, idata.sample_stats
-    assert dict(post.sizes) == {"chain": 2, "draw": 300, "module": 2}
+    assert dict(post.sizes) == {"chain": 2, "draw": 200, "module": 2}
     assert list(post["module"].values) == [m.name for m in default_modules()]
     assert post["r"].dims == post["gamma"].dims == ("chain", "draw", "module")
     assert post["eta"].dims == ("chain", "draw")
