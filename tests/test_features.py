@@ -130,8 +130,10 @@ def test_scene_gradient_matches_finite_differences(env, small_demos):
         def fn(r, v):
             return f({"rock_xy": r, "rover_speed": v})
 
-        fj = jax.jit(fn)
-        g_rock, g_speed = jax.jit(jax.grad(fn, (0, 1)))(rock, speed)
+        # One program for the value and the gradient; the finite differences read its value.
+        value_and_grad = jax.jit(jax.value_and_grad(fn, (0, 1)))
+        fj = lambda r, v: value_and_grad(r, v)[0]
+        _, (g_rock, g_speed) = value_and_grad(rock, speed)
         assert np.all(np.isfinite(g_rock)) and np.all(np.isfinite(g_speed))
         rng = np.random.default_rng(0)
         direction = rng.normal(size=rock.shape)

@@ -278,12 +278,14 @@ def test_posterior_recovers_theta(fit):
 
 
 def test_fixed_eta_fit_recovers_theta(recovery_data):
-    """``sample_eta=False`` (the command line's ``--fix-eta``): logit coordinates, eta given."""
+    """``sample_eta=False`` (the command line's ``--fix-eta``): logit coordinates, eta given.
+    The sizes are those of ``tests/test_recovery.py``'s fits (the same bucket): one warm-up and
+    one sampling program for both."""
     fit = fit_nuts(
         recovery_data,
         chains=2,
         warmup=150,
-        samples=200,
+        samples=150,
         seed=2,
         progress=False,
         sample_eta=False,

@@ -8,6 +8,7 @@ from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import optax
 
@@ -28,7 +29,7 @@ from excavator_jax.inference.posterior import (
 from excavator_jax.likelihood import DESIGN_BUCKET, Design, design_tensor, pad_to_bucket
 from excavator_jax.modules import Module
 
-__all__ = ["FitResult", "fit_map", "fit_nuts", "fit_result", "initial_positions"]
+__all__ = ["CHAIN_BUCKET", "FitResult", "fit_map", "fit_nuts", "fit_result", "initial_positions"]
 
 
 class FitResult(NamedTuple):
@@ -71,9 +72,18 @@ def initial_positions(
 
     A start from the prior is far wider than the posterior of any data set worth fitting, so
     chains that agree after warm-up (R-hat) have forgotten where they began. One jitted program
-    (drawn op by op, the Dirichlet and Beta samplers' small programs cost seconds per process).
+    (drawn op by op, the Dirichlet and Beta samplers' small programs cost seconds per process),
+    drawn for a multiple of ``CHAIN_BUCKET`` chains and cut to ``chains``: JAX's draws of an
+    array's first rows do not depend on how many rows follow, so the starts are those of
+    ``chains`` chains, and fits of 1 to 8 chains share the program.
     """
-    return _prior_starts(key, prior, num_modules, chains, sample_eta, coordinates)
+    drawn = -(-int(chains) // CHAIN_BUCKET) * CHAIN_BUCKET
+    starts = _prior_starts(key, prior, num_modules, drawn, sample_eta, coordinates)
+    return jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[:chains]), starts)  # no program
+
+
+#: Chains the prior starts are drawn for, a multiple of this (see :func:`initial_positions`).
+CHAIN_BUCKET = 8
 
 
 @functools.partial(jax.jit, static_argnums=(1, 2, 3, 4, 5))
