@@ -44,23 +44,10 @@ def test_the_plugin_logs_a_suites_compilations(tmp_path):
     prefix = str(tmp_path / "log")
     env = dict(os.environ, COMPILE_LOG=prefix, EXCAVATOR_JAX_CACHE="off", JAX_PLATFORMS="cpu")
     env["PYTHONPATH"] = os.pathsep.join([ROOT, env.get("PYTHONPATH", "")])
-    run = subprocess.run(
-        [sys.executable, "-m", "pytest", str(test), "-q", "-p", "experiments.compile_log"]
-        + [
-            "-p",
-            "no:xdist",
-            "-p",
-            "no:cacheprovider",
-            "-o",
-            "addopts=",
-            "--rootdir",
-            str(tmp_path),
-        ],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    plugin = ["-p", "experiments.compile_log", "-p", "no:xdist", "-p", "no:cacheprovider"]
+    argv = [sys.executable, "-m", "pytest", str(test), "-q", *plugin, "-o", "addopts="]
+    argv += ["--rootdir", str(tmp_path)]
+    run = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stdout + run.stderr
     summary = compile_log.summarize(compile_log.read_logs(prefix))
     lambdas = [p for p in summary["programs"].values() if p["name"] == "jit(<lambda>)"]
