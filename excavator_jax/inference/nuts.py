@@ -18,12 +18,16 @@ chain stuck in a bad region cannot spoil the others' tuning. Two warm-ups (:data
 The mass matrix is dense by default (``dense_mass``): the posterior's parameters are correlated.
 The integrator is leapfrog by default (:data:`INTEGRATORS`).
 
-Sampling is a ``lax.scan`` of ``nuts.step`` per chain, the chains run by ``lax.map`` (default),
+Sampling is a loop of ``nuts.step`` per chain, the chains run by ``lax.map`` (default),
 ``vmap``, or split over the host's devices (``"devices"``: one share of the chains per device by
 ``shard_map``), in a few equal blocks (one compiled function, called repeatedly) so a progress bar
 can advance between them. Both programs are compiled ahead of time (``lower().compile()``, the
 ``compile`` timing) by :func:`build_sampler`; the log-density may take a ``data`` argument that
-is traced, so that one compiled sampler serves every data set of the same shape.
+is traced, so that one compiled sampler serves every data set of the same shape. The Laplace
+warm-up's length and a block's draws are traced counts too, within a capacity
+(:func:`length_capacity`): fits of up to 1,024 warm-up iterations and draws per block run one
+pair of programs per log-density and shapes, with the keys (and so the draws) a loop of exactly
+that length would use.
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ from typing import Any, NamedTuple
 
 import blackjax
 import jax
+import jax.numpy as jnp
 import numpy as np
 from blackjax.mcmc import integrators
 from jax.sharding import Mesh, PartitionSpec
@@ -52,6 +57,7 @@ __all__ = [
     "NUTSTrace",
     "Sampler",
     "build_sampler",
+    "length_capacity",
     "run_nuts",
     "run_sampler",
 ]
@@ -104,7 +110,8 @@ class Sampler(NamedTuple):
 
     Attributes:
       warmup: ``(keys (C,), positions (C, ...), data) -> (states, parameters, warmup_steps)``.
-      sample: ``(keys (C,), states, parameters, data) -> (states, draws)``, one block.
+      sample: ``(keys (C,), states, parameters, data) -> (states, draws)``, one block (draws on
+        the host, ``(C, block_size, ...)``).
       samples: draws kept per chain.
       blocks: number of sampling blocks; each is ``block_size`` draws.
       block_size: draws per block.
@@ -159,8 +166,25 @@ INTEGRATORS = {
 }
 
 
+#: The smallest loop capacity: warm-ups and sampling blocks up to this length share a program.
+MIN_CAPACITY = 1024
+
+
+def length_capacity(n: int) -> int:
+    """The loop capacity of ``n`` warm-up iterations or draws: ``MIN_CAPACITY``, or the next
+    power of two above it.
+
+    The programs take the count itself as traced data, so runs whose counts share a capacity
+    share their compiled programs (and draw with the same keys as a loop of exactly ``n``). A
+    capacity costs its keys and, for sampling, its rows of zeros: a few kilobytes per chain.
+    """
+    return max(MIN_CAPACITY, 1 << (int(n) - 1).bit_length())
+
+
 class _Options(NamedTuple):
-    """The settings a compiled program depends on (hashable: a static argument)."""
+    """The settings a compiled warm-up depends on (hashable: a static argument). ``warmup`` is
+    the loop's capacity (``length_capacity``) for the Laplace warm-up, the length itself for
+    the window adaptation."""
 
     warmup: int
     chain_method: str
@@ -172,8 +196,9 @@ class _Options(NamedTuple):
 
 
 @functools.partial(jax.jit, static_argnames=("logdensity_fn", "options"))
-def _warmup_program(keys, positions, data, *, logdensity_fn, options: _Options):
-    def one(key, position, data):
+def _warmup_program(keys, positions, data, num_steps, *, logdensity_fn, options: _Options):
+    def one(key, position, data_and_steps):
+        data, num_steps = data_and_steps
         logdensity = lambda p: logdensity_fn(p, data)
         integrator = INTEGRATORS[options.integrator][0]
         if options.adaptation == "laplace":
@@ -193,27 +218,30 @@ def _warmup_program(keys, positions, data, *, logdensity_fn, options: _Options):
                 options.target_acceptance,
                 integrator,
             )
-        return fn(key, position)
+        return fn(key, position, num_steps)
 
-    return _over_chains(one, options.chain_method, keys.shape[0])((keys, positions), data)
+    over_chains = _over_chains(one, options.chain_method, keys.shape[0])
+    return over_chains((keys, positions), (data, num_steps))
 
 
 @functools.partial(
-    jax.jit, static_argnames=("logdensity_fn", "integrator", "chain_method", "block_size")
+    jax.jit, static_argnames=("logdensity_fn", "integrator", "chain_method", "capacity")
 )
 def _sample_program(
-    keys, states, parameters, data, *, logdensity_fn, integrator, chain_method, block_size
+    keys, states, parameters, data, count, *, logdensity_fn, integrator, chain_method, capacity
 ):
     # Only the settings sampling reads are static: fits that differ in their warm-up alone
-    # (its length, its adaptation, the mode search) share this program.
-    def one(key, state, parameters, data):
+    # (its length, its adaptation, the mode search) share this program, and so do blocks of
+    # ``count`` draws of one capacity (rows from ``count`` on are zeros).
+    def one(key, state, parameters, data_and_count):
+        data, count = data_and_count
         kernel = blackjax.nuts(
             lambda p: logdensity_fn(p, data),
             **parameters,
             integrator=INTEGRATORS[integrator][0],
         )
 
-        def body(state, key):
+        def draw(state, key):
             state, info = kernel.step(key, state)
             stats = (
                 state.logdensity,
@@ -225,10 +253,19 @@ def _sample_program(
             )
             return state, (state.position, *stats)
 
-        return jax.lax.scan(body, state, jax.random.split(key, block_size))
+        step_keys = jax.random.split(key, capacity)
+        rows = jax.eval_shape(draw, state, step_keys[0])[1]
+        empty = jax.tree.map(lambda x: jnp.zeros((capacity, *x.shape), x.dtype), rows)
+
+        def body(i, carry):
+            state, out = carry
+            state, row = draw(state, step_keys[i])
+            return state, jax.tree.map(lambda buffer, x: buffer.at[i].set(x), out, row)
+
+        return jax.lax.fori_loop(0, count, body, (state, empty))
 
     chains = keys.shape[0]
-    return _over_chains(one, chain_method, chains)((keys, states, parameters), data)
+    return _over_chains(one, chain_method, chains)((keys, states, parameters), (data, count))
 
 
 def build_sampler(
@@ -250,7 +287,9 @@ def build_sampler(
 
     The programs are jitted with ``logdensity_fn`` and the settings as static arguments, so a
     second sampler of an equal (``==``) log-density, the same settings and the same shapes
-    reuses them without compiling (``inference.LogPosterior`` is such a log-density).
+    reuses them without compiling (``inference.LogPosterior`` is such a log-density); warm-up
+    lengths (``"laplace"``) and block sizes count as the same setting within one
+    :func:`length_capacity`.
 
     Args:
       logdensity_fn: ``f(position, data) -> ()``, pure and hashable.
@@ -284,7 +323,7 @@ def build_sampler(
             f"got {warmup}, {samples}, {mode_steps}, {target_acceptance}"
         )
     options = _Options(
-        int(warmup),
+        length_capacity(warmup) if adaptation == "laplace" else int(warmup),
         chain_method,
         adaptation,
         int(mode_steps),
@@ -296,9 +335,10 @@ def build_sampler(
     blocks = max(1, min(blocks, samples))
     block_size = -(-samples // blocks)
     keys = jax.random.split(jax.random.key(0), chains)
+    warmup_count, block_count = np.int32(warmup), np.int32(block_size)
     t0 = time.perf_counter()
     warmup_compiled = _warmup_program.lower(
-        keys, initial_positions, data, logdensity_fn=logdensity_fn, options=options
+        keys, initial_positions, data, warmup_count, logdensity_fn=logdensity_fn, options=options
     ).compile()
     state_shapes, param_shapes, _ = warmup_compiled.out_info  # no second trace
     sample_compiled = _sample_program.lower(
@@ -306,14 +346,23 @@ def build_sampler(
         state_shapes,
         param_shapes,
         data,
+        block_count,
         logdensity_fn=logdensity_fn,
         integrator=integrator,
         chain_method=chain_method,
-        block_size=block_size,
+        capacity=length_capacity(block_size),
     ).compile()
+
+    def run_warmup(keys, positions, data):
+        return warmup_compiled(keys, positions, data, warmup_count)
+
+    def run_block(keys, states, parameters, data):
+        states, rows = sample_compiled(keys, states, parameters, data, block_count)
+        return states, jax.tree.map(lambda x: np.asarray(x)[:, :block_size], rows)
+
     return Sampler(
-        warmup_compiled,
-        sample_compiled,
+        run_warmup,
+        run_block,
         samples,
         blocks,
         block_size,

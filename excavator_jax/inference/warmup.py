@@ -4,9 +4,13 @@
   approximation's covariance there as the first metric, then a short window adaptation;
 * :func:`window_warmup`: BlackJAX's Stan-style ``window_adaptation`` from the start itself.
 
-Each returns ``f(key, position) -> (state, parameters, warmup_steps)`` for one chain, with
-``parameters = {"step_size", "inverse_mass_matrix"}`` for ``blackjax.nuts`` and
+Each returns ``f(key, position, num_steps) -> (state, parameters, warmup_steps)`` for one chain,
+with ``parameters = {"step_size", "inverse_mass_matrix"}`` for ``blackjax.nuts`` and
 ``warmup_steps`` the leapfrog steps (gradient evaluations) the warm-up's NUTS iterations took.
+The Laplace warm-up's length is traced (at most ``capacity`` iterations), so warm-ups that
+differ only in their lengths run one compiled program; iteration ``i`` draws with
+``jax.random.split(key, capacity)[i]``, the key ``jax.random.split(key, num_steps)[i]`` would
+give (JAX's partitionable threefry: the first rows of a split do not depend on how many follow).
 """
 
 from __future__ import annotations
@@ -64,24 +68,27 @@ def laplace_metric(loss: Callable, x: jax.Array, dense: bool) -> jax.Array:
 
 
 def laplace_warmup(
-    logdensity, num_steps, mode_steps, dense, target_acceptance, integrator=velocity_verlet
+    logdensity, capacity, mode_steps, dense, target_acceptance, integrator=velocity_verlet
 ):
-    """``f(key, position) -> (state, parameters, warmup_steps)``: the ``"laplace"`` warm-up.
+    """``f(key, position, num_steps) -> (state, parameters, warmup_steps)``: the ``"laplace"``
+    warm-up, ``num_steps`` (traced, at most ``capacity``) iterations.
 
-    One ``lax.scan`` over the three windows (one NUTS kernel to trace): the step size adapts
-    throughout by dual averaging; draws of the middle window feed a Welford covariance, shrunk
-    towards the Laplace metric, which becomes the metric of the last window, where dual averaging
-    restarts.
+    One loop over the three windows (one NUTS kernel to trace): the step size adapts throughout
+    by dual averaging; draws of the middle window feed a Welford covariance, shrunk towards the
+    Laplace metric, which becomes the metric of the last window, where dual averaging restarts.
+    Under 20 iterations, all of them adapt the step size alone.
     """
     kernel = blackjax.nuts.build_kernel(integrator)
     da_init, da_update, da_final = dual_averaging_adaptation(target_acceptance)
     mm_init, mm_update, mm_final = mass_matrix_adaptation(
         not dense, imm_shrinkage_to_previous=_SHRINKAGE
     )
-    fast = num_steps if num_steps < 20 else num_steps // 4
-    slow_end = fast if num_steps < 20 else fast + num_steps // 2
 
-    def warmup(key, position):
+    def warmup(key, position, num_steps):
+        short = num_steps < 20
+        fast = jnp.where(short, num_steps, num_steps // 4)
+        slow_end = jnp.where(short, fast, fast + num_steps // 2)
+        keys = jax.random.split(key, capacity)
         flat = ravel_pytree(position)[0]
         if mode_steps > 0:
             x, loss, unravel = find_mode(logdensity, position, mode_steps)
@@ -91,10 +98,9 @@ def laplace_warmup(
             imm = jnp.eye(flat.size, dtype=flat.dtype) if dense else jnp.ones_like(flat)
         mm = mm_init(flat.size)._replace(inverse_mass_matrix=imm)
 
-        def body(carry, step):
-            i, key = step
+        def body(i, carry):
             state, da, mm, imm, steps = carry
-            state, info = kernel(key, state, logdensity, jnp.exp(da.log_step_size), imm)
+            state, info = kernel(keys[i], state, logdensity, jnp.exp(da.log_step_size), imm)
             da = da_update(da, info.acceptance_rate)
             slow = (i >= fast) & (i < slow_end)
             mm = jax.tree.map(
@@ -108,21 +114,21 @@ def laplace_warmup(
             da = jax.tree.map(
                 lambda new, old: jnp.where(switch, new, old), da_init(da_final(da)), da
             )
-            return (state, da, mm, imm, steps + info.num_integration_steps), None
+            return state, da, mm, imm, steps + info.num_integration_steps
 
         state = blackjax.nuts.init(position, logdensity)
         carry = (state, da_init(1.0), mm, imm, jnp.zeros((), jnp.int32))
-        steps = (jnp.arange(num_steps), jax.random.split(key, num_steps))
-        (state, da, _, imm, count), _ = jax.lax.scan(body, carry, steps)
+        state, da, _, imm, count = jax.lax.fori_loop(0, num_steps, body, carry)
         return state, {"step_size": da_final(da), "inverse_mass_matrix": imm}, count
 
     return warmup
 
 
 def window_warmup(logdensity, num_steps, dense, target_acceptance, integrator=velocity_verlet):
-    """``f(key, position) -> (state, parameters, warmup_steps)``: BlackJAX's window adaptation."""
+    """``f(key, position, num_steps) -> (state, parameters, warmup_steps)``: BlackJAX's window
+    adaptation, ``num_steps`` iterations (static here: its windows are laid out in Python)."""
 
-    def warmup(key, position):
+    def warmup(key, position, _):
         adaptation = blackjax.window_adaptation(
             blackjax.nuts,
             logdensity,
