@@ -208,6 +208,27 @@ def test_early_stopping_restores_the_best_epoch(small_demos):
     np.testing.assert_allclose(val_loss, history["val_loss"][best], rtol=1e-4)
 
 
+def test_epoch_limits_are_traced(small_demos, small_run):
+    """Runs that differ from ``SMALL`` in their epoch limit and patience alone (within one
+    ``epoch_capacity``) run the training program ``small_run`` compiled, and stop at the limits
+    they were given."""
+    assert bc.train.epoch_capacity(SMALL.max_epochs) == bc.train.epoch_capacity(300) == 512
+    compiled = []
+    listen = lambda event, seconds, **kw: compiled.append(kw.get("fun_name"))
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        _, capped = bc.train_bc(*small_demos, dataclasses.replace(SMALL, max_epochs=7))
+        overfit = dataclasses.replace(SMALL, dropout=0.0, learning_rate=3e-2, patience=1)
+        _, impatient = bc.train_bc(*small_demos, overfit)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+    assert "jit(run)" not in compiled and "jit(init)" not in compiled
+    assert capped["epochs"] == 7 and capped["val_loss"].shape == (7,)
+    _, history = small_run
+    np.testing.assert_array_equal(capped["val_loss"], history["val_loss"][:7])
+    assert impatient["epochs"] == impatient["best_epoch"] + 2 < SMALL.max_epochs
+
+
 def test_same_seed_gives_identical_params(small_demos, small_run):
     model, history = small_run
     again, history_again = bc.train_bc(*small_demos, SMALL)

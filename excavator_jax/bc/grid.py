@@ -20,7 +20,15 @@ from tqdm.auto import tqdm
 from excavator_jax.bc.checkpoint import save_bc
 from excavator_jax.bc.data import _prepare, _Prepared, _validate
 from excavator_jax.bc.model import MLP
-from excavator_jax.bc.train import BCConfig, _compiled, _graphdefs, _history, _keys, _shape_of
+from excavator_jax.bc.train import (
+    BCConfig,
+    _compiled,
+    _graphdefs,
+    _history,
+    _keys,
+    _limits,
+    _shape_of,
+)
 from excavator_jax.errors import InputError
 
 __all__ = [
@@ -116,7 +124,7 @@ def _train_group(configs: Sequence[BCConfig], prep: _Prepared, in_features: int,
         for c in configs:
             init_key, train_key = _keys(c)
             ms, os_ = init(init_key, jnp.float32(c.learning_rate), prep.obs_mean, prep.obs_std)
-            out = run(ms, os_, jnp.float32(c.dropout), train_key, prep.split)
+            out = run(ms, os_, jnp.float32(c.dropout), train_key, prep.split, *_limits(c))
             results.append((out.best, _history(out)))
         return results
     keys = [_keys(c) for c in configs]
@@ -125,7 +133,7 @@ def _train_group(configs: Sequence[BCConfig], prep: _Prepared, in_features: int,
     lrs = jnp.asarray([c.learning_rate for c in configs], jnp.float32)
     rates = jnp.asarray([c.dropout for c in configs], jnp.float32)
     ms, os_ = init(init_keys, lrs, prep.obs_mean, prep.obs_std)
-    out = run(ms, os_, rates, train_keys, prep.split)
+    out = run(ms, os_, rates, train_keys, prep.split, *_limits(configs[0]))
     return [
         (jax.tree.map(lambda a, i=i: a[i], out.best), _history(out, i)) for i in range(len(configs))
     ]

@@ -5,8 +5,9 @@ demonstration *episodes* and restores the best validation checkpoint. A whole tr
 (every epoch, every minibatch, the early-stopping bookkeeping) is one ``lax.while_loop`` over
 epochs around one ``lax.scan`` over minibatches, so it compiles once per network shape and runs
 without returning to Python. Dropout rate and learning rate are traced arrays (the learning rate
-injected into Adam's state with ``optax.inject_hyperparams``), so configurations of one shape run
-one after another without recompiling, or together under ``jax.vmap``.
+injected into Adam's state with ``optax.inject_hyperparams``), and so are the epoch limit and the
+patience (the histories have room for :func:`epoch_capacity` epochs), so configurations of one
+shape run one after another without recompiling, or together under ``jax.vmap``.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from excavator_jax.bc.data import _prepare, _Split, _validate
 from excavator_jax.bc.model import MLP
 from excavator_jax.errors import InputError
 
-__all__ = ["BCConfig", "train_bc"]
+__all__ = ["BCConfig", "epoch_capacity", "train_bc"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,18 +84,18 @@ class _Loop(NamedTuple):
     best_epoch: jax.Array  # () int32, -1 before the first epoch
     bad_epochs: jax.Array  # () int32, epochs since the last improvement
     key: jax.Array  # PRNG key
-    train_loss: jax.Array  # (max_epochs,) float32, mean minibatch loss (NaN: not run)
-    val_loss: jax.Array  # (max_epochs,) float32
-    val_accuracy: jax.Array  # (max_epochs,) float32
+    train_loss: jax.Array  # (capacity,) float32, mean minibatch loss (NaN: not run)
+    val_loss: jax.Array  # (capacity,) float32
+    val_accuracy: jax.Array  # (capacity,) float32
 
 
 class _RunOut(NamedTuple):
     best: nnx.State  # restored best model state
     epochs: jax.Array  # () int32, epochs run
     best_epoch: jax.Array  # () int32
-    train_loss: jax.Array  # (max_epochs,)
-    val_loss: jax.Array  # (max_epochs,)
-    val_accuracy: jax.Array  # (max_epochs,)
+    train_loss: jax.Array  # (capacity,)
+    val_loss: jax.Array  # (capacity,)
+    val_accuracy: jax.Array  # (capacity,)
     final_train_loss: jax.Array  # () eval-mode cross-entropy of ``best`` on the training set
 
 
@@ -106,8 +107,13 @@ class _Shape(NamedTuple):
     depth: int
     batch_size: int
     num_batches: int
-    max_epochs: int
-    patience: int
+    epoch_capacity: int
+
+
+def epoch_capacity(max_epochs: int) -> int:
+    """Room for ``max_epochs`` in a run's histories: 512, or the next power of two above (runs
+    with limits under one capacity share their compiled program)."""
+    return max(512, 1 << (int(max_epochs) - 1).bit_length())
 
 
 def _cross_entropy(logits, actions):
@@ -156,7 +162,8 @@ def _make_init_fn(shape: _Shape):
 
 
 def _make_run_fn(shape: _Shape):
-    """``run(model_state, opt_state, dropout_rate, key, split) -> _RunOut``, pure and vmappable.
+    """``run(model_state, opt_state, dropout_rate, key, split, max_epochs, patience) -> _RunOut``,
+    pure and vmappable (``max_epochs`` at most ``shape.epoch_capacity``).
 
     One whole training run with early stopping: a ``while_loop`` over epochs (it ends at
     ``max_epochs`` or after ``patience`` epochs without improvement) around a ``scan`` over the
@@ -167,7 +174,7 @@ def _make_run_fn(shape: _Shape):
     model_def, opt_def = _graphdefs(shape)
     bs, nb = shape.batch_size, shape.num_batches
 
-    def run(model_state, opt_state, dropout_rate, key, data: _Split) -> _RunOut:
+    def run(model_state, opt_state, dropout_rate, key, data: _Split, max_epochs, patience):
         n_train = data.train_obs.shape[0]
 
         def loss_fn(model, obs, actions, mask, key):
@@ -211,9 +218,9 @@ def _make_run_fn(shape: _Shape):
             )
 
         def keep_going(c: _Loop):
-            return (c.epoch < shape.max_epochs) & (c.bad_epochs < shape.patience)
+            return (c.epoch < max_epochs) & (c.bad_epochs < patience)
 
-        nan = jnp.full(shape.max_epochs, jnp.nan, jnp.float32)
+        nan = jnp.full(shape.epoch_capacity, jnp.nan, jnp.float32)
         init = _Loop(
             epoch=jnp.int32(0),
             model=model_state,
@@ -254,7 +261,7 @@ def _compiled(shape: _Shape, vectorized: bool):
     init, run = _make_init_fn(shape), _make_run_fn(shape)
     if vectorized:
         init = jax.vmap(init, in_axes=(0, 0, None, None))
-        run = jax.vmap(run, in_axes=(0, 0, 0, 0, None))
+        run = jax.vmap(run, in_axes=(0, 0, 0, 0, None, None, None))
     return jax.jit(init), jax.jit(run)
 
 
@@ -266,9 +273,13 @@ def _shape_of(config: BCConfig, in_features: int, n_train: int) -> _Shape:
         depth=config.depth,
         batch_size=batch_size,
         num_batches=n_train // batch_size,
-        max_epochs=config.max_epochs,
-        patience=config.patience,
+        epoch_capacity=epoch_capacity(config.max_epochs),
     )
+
+
+def _limits(config: BCConfig) -> tuple[jax.Array, jax.Array]:
+    """``(max_epochs, patience)``, the run's traced stopping limits."""
+    return jnp.int32(config.max_epochs), jnp.int32(config.patience)
 
 
 def _keys(config: BCConfig):
@@ -324,6 +335,8 @@ def train_bc(obs, actions, mask, episode_ids, config: BCConfig = BCConfig()):
     init_key, train_key = _keys(config)
     lr = jnp.float32(config.learning_rate)
     model_state, opt_state = init(init_key, lr, prep.obs_mean, prep.obs_std)
-    out = run(model_state, opt_state, jnp.float32(config.dropout), train_key, prep.split)
+    out = run(
+        model_state, opt_state, jnp.float32(config.dropout), train_key, prep.split, *_limits(config)
+    )
     model = nnx.merge(_graphdefs(shape)[0], out.best)
     return model, _history(out)
