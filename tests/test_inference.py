@@ -405,8 +405,8 @@ def test_fits_of_one_bucket_share_one_compiled_sampler(fit, recovery_data):
     assert second.diagnostics["rhat_max"] < 1.05
 
 
-def _correlated_normal(position, data):
-    """A 3-D Gaussian log-density (of the position; ``data`` unused)."""
+def _scaled_normal(position, data):
+    """An axis-aligned 3-D Gaussian log-density of unequal scales (``data`` unused)."""
     del data
     return -0.5 * jnp.sum((position - jnp.array([0.0, 1.0, -1.0])) ** 2 * jnp.array([1, 4, 9]))
 
@@ -419,13 +419,13 @@ def test_sampler_lengths_are_traced_counts_within_one_capacity(monkeypatch):
 
     init = jnp.array([[0.5, 0.5, 0.5], [-0.5, 0.0, 0.5]])
     settings = dict(mode_steps=0, dense_mass=False)
-    build_sampler(_correlated_normal, init, warmup=30, samples=40, **settings)
-    wide = build_sampler(_correlated_normal, init, warmup=70, samples=50, blocks=2, **settings)
+    build_sampler(_scaled_normal, init, warmup=30, samples=40, **settings)
+    wide = build_sampler(_scaled_normal, init, warmup=70, samples=50, blocks=2, **settings)
     assert wide.compile_s < 1.0  # found compiled, not compiled again
     assert nuts.length_capacity(70) == nuts.length_capacity(25) == nuts.MIN_CAPACITY
     monkeypatch.setattr(nuts, "MIN_CAPACITY", 1)
     assert nuts.length_capacity(70) == 128 and nuts.length_capacity(25) == 32
-    tight = build_sampler(_correlated_normal, init, warmup=70, samples=50, blocks=2, **settings)
+    tight = build_sampler(_scaled_normal, init, warmup=70, samples=50, blocks=2, **settings)
     assert tight.compile_s > 0.05  # compiled for the smaller capacities
     runs = [run_sampler(s, jax.random.key(4), init) for s in (wide, tight)]
     assert runs[0].position.shape == (2, 50, 3)
