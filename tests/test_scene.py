@@ -40,9 +40,10 @@ def test_arm_geometry_is_a_20_tonne_class_machine(env):
 
 
 def test_physics_model_moves_the_arm_as_the_whole_scene_does(env):
-    """The arm's dynamics alone (what the environment steps) against the whole scene with its
-    mocap bodies placed: the same inertias (the bucket fused into the stick), and the same joint
-    angles and rates over 150 decisions of random commands from 8 random poses."""
+    """The arm's dynamics alone, stepped by MJX (what the environment steps), against the whole
+    scene with its mocap bodies placed, stepped by MuJoCo itself: the same inertias (the bucket
+    fused into the stick), and the same joint angles and rates over 150 decisions of random
+    commands from 8 random poses."""
     full, arm = env.scene.mj_model, env.scene.physics_mj_model
     assert arm.nmocap == arm.ngeom == arm.nsite == 0 and arm.nq == full.nq and arm.nu == full.nu
     # The bodies without joints are fused into their parents: the stick carries the bucket.
@@ -58,32 +59,38 @@ def test_physics_model_moves_the_arm_as_the_whole_scene_does(env):
         assert arm.body_gravcomp[i] == full.body_gravcomp[j] == 1.0
     rng = np.random.default_rng(3)
     lo, hi = np.asarray(env.arm.lower), np.asarray(env.arm.upper)
-    qpos = jnp.asarray(rng.uniform(lo, hi, size=(8, 3)), jnp.float32)
+    qpos = rng.uniform(lo, hi, size=(8, 3)).astype(np.float32)
     speed = np.asarray(env.arm.speed)
-    ctrl = jnp.asarray(rng.uniform(-1, 1, size=(8, 150, 3)) * speed, jnp.float32)
+    ctrl = (rng.uniform(-1, 1, size=(8, 150, 3)) * speed).astype(np.float32)
     scenarios = ex.sample_scenarios(8, seed=3)
 
-    def run(model, data, commands):
+    def run(data, commands):
         def decision(d, c):
-            d = d.replace(ctrl=c)
-            for _ in range(env.substeps):
-                d = mjx.step(model, d)
+            step = lambda _, d: mjx.step(env.scene.physics_mjx_model, d)
+            d = jax.lax.fori_loop(0, env.substeps, step, d.replace(ctrl=c))
             return d, (d.qpos, d.qvel)
 
         return jax.lax.scan(decision, data, commands)[1]
 
-    def whole(q, s):
-        d = mjx.make_data(env.scene.mjx_model).replace(qpos=q)
-        return d.replace(mocap_pos=env._mocap_pos(s, 0.0), mocap_quat=env._mocap_quat(s))
-
-    batched = jax.jit(jax.vmap(run, (None, 0, 0)))
-    d_full = jax.vmap(whole)(qpos, scenarios)
     d_arm = jax.vmap(lambda q: mjx.make_data(env.scene.physics_mjx_model).replace(qpos=q))(qpos)
-    q_full, v_full = batched(env.scene.mjx_model, d_full, ctrl)
-    q_arm, v_arm = batched(env.scene.physics_mjx_model, d_arm, ctrl)
+    q_arm, v_arm = jax.jit(jax.vmap(run))(d_arm, jnp.asarray(ctrl))
+    # The whole scene, on MuJoCo's own engine: every body, the mocap bodies where the episode's
+    # scenario puts them.
+    mocap_pos = np.asarray(jax.vmap(lambda s: env._mocap_pos(s, 0.0))(scenarios))
+    mocap_quat = np.asarray(jax.vmap(env._mocap_quat)(scenarios))
+    q_full, v_full = np.zeros(ctrl.shape), np.zeros(ctrl.shape)
+    data = mujoco.MjData(full)
+    for e in range(len(qpos)):
+        mujoco.mj_resetData(full, data)
+        data.qpos[:], data.mocap_pos[:], data.mocap_quat[:] = qpos[e], mocap_pos[e], mocap_quat[e]
+        for k in range(ctrl.shape[1]):
+            data.ctrl[:] = ctrl[e, k]
+            for _ in range(env.substeps):
+                mujoco.mj_step(full, data)
+            q_full[e, k], v_full[e, k] = data.qpos, data.qvel
     np.testing.assert_allclose(q_arm, q_full, atol=1e-5)
     np.testing.assert_allclose(v_arm, v_full, atol=1e-4)
-    assert float(jnp.max(jnp.abs(q_full[:, -1] - q_full[:, 0]))) > 0.1  # the arm moved
+    assert float(np.max(np.abs(q_full[:, -1] - q_full[:, 0]))) > 0.1  # the arm moved
 
 
 def test_a_figures_bucket_path_is_the_arm_points_of_its_rows(env):
