@@ -55,6 +55,7 @@ from excavator_jax import evaluation, fileio, policies, terrain
 from excavator_jax.demos import SLOTS
 from excavator_jax.env import Env, default_env
 from excavator_jax.features import LookaheadConfig
+from excavator_jax.likelihood import DESIGN_BUCKET
 from excavator_jax.rollout import MIN_SLOTS, ChunkRunner
 from excavator_jax.scenarios import sample_scenarios
 from experiments import bench_env, bench_nuts, native_peer
@@ -101,7 +102,8 @@ class BenchConfig:
 def quick_config(seed: int = 0) -> BenchConfig:
     """Tiny sizes, every stage and output (for the tests): one compiled chunk shape throughout,
     the smallest ``evaluate`` gives (a queue of ``MIN_SLOTS``), which is the program of every
-    small IRL evaluation (``excavator-jax evaluate`` of a few episodes, the quick study's)."""
+    small IRL evaluation (``excavator-jax evaluate`` of a few episodes, the quick study's); the
+    NUTS designs padded to the fits' bucket, so the samplers are those of small fits."""
     return BenchConfig(
         episodes=8,
         repeats=3,
@@ -110,7 +112,14 @@ def quick_config(seed: int = 0) -> BenchConfig:
         slots=MIN_SLOTS,
         env_episodes=8,
         nuts=bench_nuts.BenchConfig(
-            episodes=4, steps=10, chains=2, warmup=30, samples=40, expert_episodes=2, styles=2
+            episodes=4,
+            steps=10,
+            chains=2,
+            warmup=30,
+            samples=40,
+            expert_episodes=2,
+            styles=2,
+            bucket=DESIGN_BUCKET,
         ),
         scaling_episodes=(8, 16),
         scaling_horizons=(8,),

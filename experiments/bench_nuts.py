@@ -40,7 +40,7 @@ import numpy as np
 
 from excavator_jax import inference
 from excavator_jax.dataset import FeatureDataset
-from excavator_jax.likelihood import Design, design_tensor
+from excavator_jax.likelihood import Design, design_tensor, pad_to_bucket
 from excavator_jax.modules import default_modules
 from excavator_jax.synthetic import SyntheticConfig, synthetic_dataset
 
@@ -78,6 +78,9 @@ class BenchConfig:
       styles: expert styles of those demonstrations.
       seed: seed of the data, the starts and the samplers.
       r, gamma, eta: θ of the synthetic dataset.
+      bucket: both designs padded to a multiple of this many timesteps
+        (``likelihood.pad_to_bucket``, as ``inference.fit_nuts`` pads), so that the samplers
+        are the programs of fits of that bucket; None (the default): as they are.
     """
 
     episodes: int = 40
@@ -92,6 +95,7 @@ class BenchConfig:
     r: tuple[float, ...] = (0.3, 0.7)
     gamma: tuple[float, ...] = (0.6, 0.8)
     eta: float = 0.1
+    bucket: int | None = None
 
 
 def make_dataset(config: BenchConfig) -> FeatureDataset:
@@ -113,6 +117,10 @@ def expert_design(config: BenchConfig, env=None) -> Design:
         env, train, config.seed, styles=config.styles, chunk_size=1024, progress=False
     )
     return design_tensor(features_of_demos(demos, env, LookaheadConfig()))  # as fit_demos does
+
+
+def _padded(design: Design, config: BenchConfig) -> Design:
+    return design if config.bucket is None else pad_to_bucket(design, config.bucket)
 
 
 def make_numpyro_nuts(logdensity_fn: Callable, warmup: int, samples: int):
@@ -209,7 +217,7 @@ def compare(
 
 def synthetic_pair(config: BenchConfig, progress=print) -> dict:
     """:func:`compare` on the synthetic log density (``eta`` fixed, logit coordinates)."""
-    design = design_tensor(make_dataset(config))
+    design = _padded(design_tensor(make_dataset(config)), config)
     positions = inference.initial_positions(
         jax.random.key(config.seed),
         inference.Prior(),
@@ -223,7 +231,7 @@ def synthetic_pair(config: BenchConfig, progress=print) -> dict:
 
 def fit_pair(config: BenchConfig, env=None, progress=print) -> dict:
     """:func:`compare` on the real fit's log density (``eta`` sampled, contrast coordinates)."""
-    design = expert_design(config, env)
+    design = _padded(expert_design(config, env), config)
     positions = inference.initial_positions(
         jax.random.key(config.seed), inference.Prior(), design.num_modules, config.chains
     )
