@@ -25,7 +25,7 @@ from excavator_jax.expert import (
     plan_cost_fn,
     styled_expert_policy,
 )
-from excavator_jax.rollout import make_rollout_fn
+from excavator_jax.rollout import MIN_SLOTS, ChunkRunner, run_pool
 
 EPISODES = 4
 CONFIG = ExpertConfig()
@@ -39,23 +39,23 @@ def _style(**kw) -> ExpertStyle:
 
 @pytest.fixture(scope="module")
 def rollout_fn(env):
-    """``f(style, scenarios, key) -> (final, actions (T, B), masks (T, B, 7), live (T, B))``.
+    """``f(style, scenarios, seed) -> (outcome, actions (T, B), masks (T, B, 7), live (T, B))``.
 
-    The library's rollout with the style a traced argument, so every style shares one compile.
+    The episodes as the library's demonstrations run them (``rollout.ChunkRunner``, a queue of
+    ``MIN_SLOTS``), the style a traced context: every style runs one compiled program, the one
+    ``expert.collect_expert_demos`` of a few scenarios runs.
     """
 
-    @jax.jit
-    @chex.assert_max_traces(n=1)
-    def rollout(style, scenarios, key):
+    def rollout(style, scenarios, seed):
         policy = styled_expert_policy(env, [style], CONFIG)
-        batch = scenarios.rock_radius.shape[0]
-        keys = jax.random.split(key, batch)
-        final, traj = make_rollout_fn(env, policy)(scenarios, keys, jnp.arange(batch))
-        return final, traj.action.T, jnp.swapaxes(traj.mask, 0, 1), traj.active.T
+        before = run_pool._cache_size()
+        out, traj = ChunkRunner(env, policy, scenarios, seed, chunk_size=MIN_SLOTS)(0)
+        compiled.append(run_pool._cache_size() - before)
+        assert sum(compiled) <= 1, "a style compiled a program of its own"
+        return out, traj.action.T, np.swapaxes(traj.mask, 0, 1), traj.active.T
 
+    compiled = []
     return rollout
-
-
 @pytest.fixture(scope="module")
 def episodes(scenarios):
     return scenarios[:EPISODES]
@@ -63,7 +63,7 @@ def episodes(scenarios):
 
 @pytest.fixture(scope="module")
 def default_run(rollout_fn, episodes):
-    return jax.device_get(rollout_fn(_style(), episodes, jax.random.key(0)))
+    return jax.device_get(rollout_fn(_style(), episodes, 0))
 
 
 def test_expert_only_picks_allowed_actions(default_run):
@@ -77,13 +77,13 @@ def test_expert_only_picks_allowed_actions(default_run):
 def test_expert_succeeds_quickly(default_run):
     final, *_ = default_run
     assert int(final.success.sum()) >= EPISODES - 1, (final.success, final.collided_with)
-    assert np.all(final.done)
+    assert np.all(final.success | final.collided | final.timed_out)  # every episode ended
     # An expert needs about a third of the 150-decision limit.
     assert np.median(final.t[final.success]) <= 70, final.t
 
 
 def test_expert_is_deterministic_per_key(rollout_fn, episodes, default_run):
-    again = jax.device_get(rollout_fn(_style(), episodes, jax.random.key(0)))
+    again = jax.device_get(rollout_fn(_style(), episodes, 0))
     np.testing.assert_array_equal(again[1], default_run[1])
     np.testing.assert_array_equal(again[0].t, default_run[0].t)
 
@@ -91,8 +91,8 @@ def test_expert_is_deterministic_per_key(rollout_fn, episodes, default_run):
 def test_safety_margin_changes_behaviour(rollout_fn, episodes, default_run):
     """The expert knows its arm's clearance (the modular-IRL model has no notion of it): a wider
     margin keeps the arm further from the rock and the rover, with the same keys."""
-    bold = jax.device_get(rollout_fn(_style(safety_margin=0.2), episodes, jax.random.key(0)))
-    careful = jax.device_get(rollout_fn(_style(safety_margin=1.2), episodes, jax.random.key(0)))
+    bold = jax.device_get(rollout_fn(_style(safety_margin=0.2), episodes, 0))
+    careful = jax.device_get(rollout_fn(_style(safety_margin=1.2), episodes, 0))
     assert not np.array_equal(bold[1], careful[1])
     both = bold[0].success & careful[0].success
     assert both.sum() >= 2
