@@ -4,7 +4,8 @@ For ``thetas`` parameter sets drawn from the prior (r ~ Dirichlet, γ ~ Beta, η
 policy with that θ demonstrates ``episodes`` LHS scenarios in the environment; the lookahead
 features of its demonstrations are computed and NUTS fits θ back. Reported: how often the 90 %
 intervals cover the truth (near 90 % when calibrated), the error of the posterior means, R̂,
-ESS and divergences. θ is an argument of the jitted rollout, so one compile serves every θ.
+ESS and divergences. θ is data of the episode pool (``rollout.ChunkRunner``, the IRL agent's
+per-episode context), so one compiled program serves every θ: that of every small IRL evaluation.
 
     python experiments/parameter_recovery.py [--thetas 20] [--episodes 40] [--out recovery.json]
 
@@ -22,11 +23,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from excavator_jax import features, inference, policies
+from excavator_jax import evaluation, features, inference, policies
 from excavator_jax.dataset import FeatureDataset
 from excavator_jax.env import default_env
 from excavator_jax.modules import default_modules
-from excavator_jax.rollout import episode_keys, make_rollout_fn
+from excavator_jax.rollout import ChunkRunner, episode_keys
 from excavator_jax.scenarios import sample_scenarios
 
 
@@ -46,13 +47,13 @@ def make_recovery(config: RecoveryConfig):
     modules = default_modules()
     prior = inference.Prior()
     scenarios = sample_scenarios(config.episodes, seed=config.seed + 1000)
-    index = jnp.arange(config.episodes)
 
-    @jax.jit
     def demonstrate(r, gamma, keys):
-        theta = {"r": r, "gamma": gamma, "eta": jnp.float32(prior.eta)}
-        _, traj = make_rollout_fn(env, policies.irl_policy(env, theta))(scenarios, keys, index)
-        return traj
+        theta = {"r": r, "gamma": gamma, "eta": np.float32(prior.eta)}
+        policy = policies.irl_policy(env, theta)
+        chunk = evaluation.CHUNK_SIZE  # one queue for the set, as evaluate runs it
+        runner = ChunkRunner(env, policy, scenarios, config.seed, chunk, keys=keys)
+        return runner(0)[1]
 
     features_fn = jax.jit(features.make_features_fn(env))
 
@@ -63,9 +64,7 @@ def make_recovery(config: RecoveryConfig):
 
     def one(i, rng):
         r, gamma = draw_theta(rng)
-        traj = demonstrate(
-            jnp.asarray(r), jnp.asarray(gamma), episode_keys(config.seed + i, config.episodes)
-        )
+        traj = demonstrate(r, gamma, episode_keys(config.seed + i, config.episodes))
         num_t = traj.action.shape[1]
         t = jnp.broadcast_to(jnp.arange(num_t, dtype=jnp.int32), traj.action.shape)
         spatial, temporal = features_fn(traj.qpos, t, scenarios)
