@@ -69,7 +69,9 @@ def test_cli_train_bc(env, scenarios, tmp_path, capsys):
 def test_irl_and_bc_as_members_of_one_program_play_as_themselves(env, scenarios, tmp_path):
     """``policy.SharedProgram``: each member gives its own episodes (bitwise), keeps its name
     and decoding, and all members run one compiled pool program, a member whose act runs in
-    blocks (``act_block``) included."""
+    blocks (``act_block``) included: the network acting on the 64 slots in blocks of 3 (21 and
+    a remainder) plays the episodes of the network alone acting on all slots at once, the
+    program of ``test_bc_from_demos_acts_within_the_mask`` (the same shape)."""
     from flax import nnx
 
     from excavator_jax import irl, rollout
@@ -79,14 +81,16 @@ def test_irl_and_bc_as_members_of_one_program_play_as_themselves(env, scenarios,
     from excavator_jax.errors import InputError
     from excavator_jax.policy import SharedProgram
 
-    config = BCConfig(width=16, depth=1)
-    save_bc(MLP(ex.OBS_SIZE, width=16, depth=1, rngs=nnx.Rngs(3)), config, tmp_path / "bc")
+    config = BCConfig()  # the default shape, as train_bc_from_demos above trains
+    model = MLP(ex.OBS_SIZE, width=config.width, depth=config.depth, rngs=nnx.Rngs(3))
+    save_bc(model, config, tmp_path / "bc")
     theta = {"r": [[0.3, 0.7], [0.9, 0.1]], "gamma": [[0.9, 0.8]] * 2, "eta": [0.02, 0.05]}
     plain_bc = bc.bc_policy(str(tmp_path / "bc"), episode_greedy=[False, True], env=env)
     agents = [
         irl.irl_policy(env, theta, episode_greedy=[True, False]),
         plain_bc._replace(act_block=3),  # its act over the episodes in blocks of 3
     ]
+    alone = [agents[0], plain_bc]
     shared = SharedProgram(agents)
     # The default chunk: the IRL agent alone runs the program of every small IRL evaluation.
     run = lambda p: evaluation.rollout_episodes(p, scenarios[:4], 7, env=env, progress=False)
@@ -94,9 +98,9 @@ def test_irl_and_bc_as_members_of_one_program_play_as_themselves(env, scenarios,
     members = [shared.member(p) for p in agents]
     played = [run(p) for p in members]
     assert rollout.run_pool._cache_size() == before + 1  # one program for every member
-    for agent, member, results in zip(agents, members, played):
+    for agent, member, results, own_agent in zip(agents, members, played, alone):
         assert (member.name, member.decoding) == (agent.name, agent.decoding)
-        for name, got, own in zip(results._fields, results, run(agent)):
+        for name, got, own in zip(results._fields, results, run(own_agent)):
             np.testing.assert_array_equal(got, own, err_msg=f"{agent.name}: {name}")
     assert not np.array_equal(played[0].decisions, played[1].decisions)
     with pytest.raises(InputError, match="'random' is not of a member family"):
