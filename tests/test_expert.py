@@ -56,6 +56,8 @@ def rollout_fn(env):
 
     compiled = []
     return rollout
+
+
 @pytest.fixture(scope="module")
 def episodes(scenarios):
     return scenarios[:EPISODES]
