@@ -189,6 +189,8 @@ def test_the_arm_state_is_all_a_physics_step_reads(env, scenarios):
     qpos = jnp.asarray(scenarios.start_qpos, jnp.float32)
     ctrl = jnp.tile(jnp.asarray(env.velocities[4] + env.velocities[0]), (len(scenarios), 1))
     carried = jax.vmap(lambda q, c: env.physics_data(ArmState(q, q * 0.0, c)))(qpos, ctrl)
+    # Committed to the device, as the step's outputs are: one program for every call below.
+    carried = jax.device_put(carried, jax.devices()[0])
     for _ in range(12):
         carried = step(carried)
     rebuilt = jax.vmap(lambda a: env.physics_data(a))(

@@ -344,20 +344,29 @@ def test_finite_at_float32_edges_of_gamma_and_simplex_corners(dataset, value_and
                     np.testing.assert_allclose(np.asarray(leaf), 0.0, atol=1e-6)
 
 
-@pytest.mark.parametrize("case", ["as drawn", "zero", "huge", "single"])
-def test_log_posterior_finite_at_extreme_unconstrained_positions(dataset, case):
-    """What NUTS differentiates: gamma = sigmoid(+-100) (within 1e-43 of 0 or 1) and r_logits
-    of +-100 (r at a corner to float32 precision), with eta fixed and sampled."""
+@pytest.fixture(scope="module")
+def posterior_value_and_grad():
+    """``(position, design) -> (value, gradient)`` of the log posterior, the design an argument
+    (as the sampler takes it): one program per position's shape, for every design."""
     from excavator_jax.inference import log_posterior_fn
 
-    value_and_grad = jax.jit(jax.value_and_grad(log_posterior_fn(_edge_design(dataset, case))))
+    return jax.jit(jax.value_and_grad(log_posterior_fn(None)))
+
+
+@pytest.mark.parametrize("case", ["as drawn", "zero", "huge", "single"])
+def test_log_posterior_finite_at_extreme_unconstrained_positions(
+    dataset, posterior_value_and_grad, case
+):
+    """What NUTS differentiates: gamma = sigmoid(+-100) (within 1e-43 of 0 or 1) and r_logits
+    of +-100 (r at a corner to float32 precision), with eta fixed and sampled."""
+    design = _edge_design(dataset, case)
     for z in (-100.0, 100.0):
         for r_logit in (-100.0, 100.0):
             for sample_eta in (False, True):
                 position = {"r_logits": jnp.array([r_logit]), "gamma_logit": jnp.array([z, -z])}
                 if sample_eta:
                     position["log_eta"] = jnp.float32(-4.0)
-                value, grad = value_and_grad(position)
+                value, grad = posterior_value_and_grad(position, design)
                 assert np.isfinite(float(value)), (z, r_logit, sample_eta)
                 for leaf in jax.tree.leaves(grad):
                     assert np.all(np.isfinite(np.asarray(leaf))), (z, r_logit, sample_eta)
