@@ -25,9 +25,9 @@ def test_wilson_interval_known_values():
 
 @pytest.fixture(scope="module")
 def random_eval(env, scenarios):
-    return evaluation.evaluate(
-        policies.random_policy(), scenarios, 3, env=env, chunk_size=8, progress=False
-    )
+    """The eight episodes in one default chunk (a queue of ``MIN_SLOTS``): the program of every
+    small random run, the command line's and the demonstrations' in other files."""
+    return evaluation.evaluate(policies.random_policy(), scenarios, 3, env=env, progress=False)
 
 
 def test_summary_has_the_contract_keys(random_eval):

@@ -60,16 +60,17 @@ def test_an_act_in_blocks_gives_the_same_episodes(both, env, scenarios):
 def test_a_padded_queue_runs_the_same_episodes(env, scenarios):
     """``ChunkRunner(queue=...)``: a small set in a larger run's program, the same decisions.
 
-    Three episodes alone (a queue of three) and padded into a queue of eight: the programs of
-    ``tests/test_evaluation.py``'s chunks of three and of eight, which the session's compilation
-    cache holds when that file ran first."""
-    from excavator_jax.rollout import ChunkRunner
+    Three episodes alone (a queue of three) and padded into a queue of ``MIN_SLOTS``: the
+    programs of ``tests/test_evaluation.py``'s chunks of three and of its default chunk, which
+    the session's compilation cache holds when that file ran first."""
+    from excavator_jax.rollout import MIN_SLOTS, ChunkRunner
 
     policy, few = policies.random_policy(), scenarios[:3]
     plain = ChunkRunner(env, policy, few, 3, chunk_size=len(few))
-    padded = ChunkRunner(env, policy, few, 3, chunk_size=len(few), queue=len(scenarios))
+    padded = ChunkRunner(env, policy, few, 3, chunk_size=len(few), queue=MIN_SLOTS)
     assert (plain.size, plain.slots) == (3, 3)
-    assert (padded.size, padded.slots) == (8, 8) and padded.starts == range(0, 3, 8)
+    assert (padded.size, padded.slots) == (MIN_SLOTS, MIN_SLOTS)
+    assert padded.starts == range(0, 3, MIN_SLOTS)
     (out, traj), (out_p, traj_p) = plain(0), padded(0)
     assert out_p.t.shape == out.t.shape == (len(few),)
     for name in ("success", "collided", "t"):
