@@ -167,7 +167,10 @@ def test_keys_in_the_window_are_recorded_and_the_exit_is_clean(display, scenario
         time.sleep(0.5)
         _x(display, "import", "-window", window, shot)
         _key(display, window, "space")
-        title = _wait_phase(display, proc, window, ("success", "collision", "timeout"), 40)
+        # At most 150 decisions; the loop draws a frame at each, so with the other worker's
+        # compilations on the same cores the software renderer sets the pace, not 10 Hz (one
+        # run of the suite on 2026-12-20 was still in control after 40 s).
+        title = _wait_phase(display, proc, window, ("success", "collision", "timeout"), 120)
         stdout, stderr = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
