@@ -46,6 +46,8 @@ def rollout_fn(env):
     ``expert.collect_expert_demos`` of a few scenarios runs.
     """
 
+    compiled = []  # the pool programs each call added
+
     def rollout(style, scenarios, seed):
         policy = styled_expert_policy(env, [style], CONFIG)
         before = run_pool._cache_size()
@@ -54,7 +56,6 @@ def rollout_fn(env):
         assert sum(compiled) <= 1, "a style compiled a program of its own"
         return out, traj.action.T, np.swapaxes(traj.mask, 0, 1), traj.active.T
 
-    compiled = []
     return rollout
 
 
@@ -65,7 +66,7 @@ def episodes(scenarios):
 
 @pytest.fixture(scope="module")
 def default_run(rollout_fn, episodes):
-    return jax.device_get(rollout_fn(_style(), episodes, 0))
+    return rollout_fn(_style(), episodes, 0)
 
 
 def test_expert_only_picks_allowed_actions(default_run):
@@ -85,7 +86,7 @@ def test_expert_succeeds_quickly(default_run):
 
 
 def test_expert_is_deterministic_per_key(rollout_fn, episodes, default_run):
-    again = jax.device_get(rollout_fn(_style(), episodes, 0))
+    again = rollout_fn(_style(), episodes, 0)
     np.testing.assert_array_equal(again[1], default_run[1])
     np.testing.assert_array_equal(again[0].t, default_run[0].t)
 
@@ -93,8 +94,8 @@ def test_expert_is_deterministic_per_key(rollout_fn, episodes, default_run):
 def test_safety_margin_changes_behaviour(rollout_fn, episodes, default_run):
     """The expert knows its arm's clearance (the modular-IRL model has no notion of it): a wider
     margin keeps the arm further from the rock and the rover, with the same keys."""
-    bold = jax.device_get(rollout_fn(_style(safety_margin=0.2), episodes, 0))
-    careful = jax.device_get(rollout_fn(_style(safety_margin=1.2), episodes, 0))
+    bold = rollout_fn(_style(safety_margin=0.2), episodes, 0)
+    careful = rollout_fn(_style(safety_margin=1.2), episodes, 0)
     assert not np.array_equal(bold[1], careful[1])
     both = bold[0].success & careful[0].success
     assert both.sum() >= 2
