@@ -45,6 +45,29 @@ def compile_seconds(lower) -> tuple[float, float]:
     return time.perf_counter() - wall, _cpu_s() - cpu
 
 
+def report_start(episodes: int, rounds: int) -> dict:
+    """The report's header (date, sizes, load average), once JAX's CPU backend has started and
+    with the persistent cache off (unless ``EXCAVATOR_JAX_CACHE`` says otherwise)."""
+    os.environ.setdefault("EXCAVATOR_JAX_CACHE", "off")
+    load, date = list(os.getloadavg()), datetime.datetime.now(datetime.UTC)
+    import jax
+    import jax.numpy as jnp
+
+    jax.jit(lambda x: x + 1).lower(jnp.ones(3)).compile()  # the backend's one-time start-up
+    return {
+        "date": date.isoformat(timespec="seconds"),
+        "episodes": episodes,
+        "rounds": rounds,
+        "load_average_start": load,
+    }
+
+
+def medians(runs) -> dict:
+    """``{"wall_s", "cpu_s"}``: the medians of ``(wall, cpu)`` pairs."""
+    wall, cpu = zip(*runs)
+    return {"wall_s": round(statistics.median(wall), 2), "cpu_s": round(statistics.median(cpu), 2)}
+
+
 def pool_call(runner) -> tuple[tuple, dict]:
     """``(args, kwargs)`` of the ``rollout.run_pool`` call a ``ChunkRunner``'s first chunk
     makes (run once here: that call compiles the program)."""
@@ -123,30 +146,15 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
-    os.environ.setdefault("EXCAVATOR_JAX_CACHE", "off")
-    load, date = list(os.getloadavg()), datetime.datetime.now(datetime.UTC)
-    import jax
-    import jax.numpy as jnp
-
-    jax.jit(lambda x: x + 1).lower(jnp.ones(3)).compile()  # the backend's one-time start-up
+    report = report_start(args.episodes, args.rounds)
     lowerings = pieces(args.episodes)
     times = {name: [] for name in lowerings}
     for _ in range(args.rounds):
         for name, lower in lowerings.items():
             times[name].append(compile_seconds(lower))
-    report = {
-        "date": date.isoformat(timespec="seconds"),
-        "episodes": args.episodes,
-        "rounds": args.rounds,
-        "load_average_start": load,
-        "pieces": {},
-    }
+    report["pieces"] = {}
     for name, runs in times.items():
-        wall, cpu = zip(*runs)
-        entry = {
-            "wall_s": round(statistics.median(wall), 2),
-            "cpu_s": round(statistics.median(cpu), 2),
-        }
+        entry = medians(runs)
         report["pieces"][name] = entry
         print(f"{name:12s} wall {entry['wall_s']:6.2f} s  cpu {entry['cpu_s']:6.2f} s", flush=True)
     if args.out:
