@@ -68,6 +68,13 @@ def medians(runs) -> dict:
     return {"wall_s": round(statistics.median(wall), 2), "cpu_s": round(statistics.median(cpu), 2)}
 
 
+def write_report(report: dict, out: str | None) -> None:
+    """``report`` as JSON to ``out`` (nothing without one)."""
+    if out:
+        with open(out, "w") as f:
+            json.dump(report, f, indent=2)
+
+
 def pool_call(runner) -> tuple[tuple, dict]:
     """``(args, kwargs)`` of the ``rollout.run_pool`` call a ``ChunkRunner``'s first chunk
     makes (run once here: that call compiles the program)."""
@@ -157,9 +164,7 @@ def main() -> None:
         entry = medians(runs)
         report["pieces"][name] = entry
         print(f"{name:12s} wall {entry['wall_s']:6.2f} s  cpu {entry['cpu_s']:6.2f} s", flush=True)
-    if args.out:
-        with open(args.out, "w") as f:
-            json.dump(report, f, indent=2)
+    write_report(report, args.out)
 
 
 if __name__ == "__main__":

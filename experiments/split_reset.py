@@ -4,9 +4,10 @@ Every episode pool (``rollout.run_pool``) resets its whole queue (``vmap(env.res
 loop, so every policy's pool program compiles the reset again. A reset program of its own, one
 per queue size, would serve every policy's pool, each then compiled from start states. Here the
 pool from start states is the library's own pool (``rollout.make_pool_rollout_fn``) on
-:class:`StartsEnv`, the environment with a ``reset`` that returns the start state it is given. This compiles, in one process with one JAX CPU device and no
-persistent cache, for each ``--agents`` policy on a queue of ``--episodes`` LHS episodes
-(``jax.clear_caches()`` and a new lowering before each compilation, ``--rounds`` times, medians):
+:class:`StartsEnv`, the environment with a ``reset`` that returns the start state it is given.
+This compiles, in one process with one JAX CPU device and no persistent cache, for each
+``--agents`` policy on a queue of ``--episodes`` LHS episodes (``jax.clear_caches()`` and a new
+lowering before each compilation, ``--rounds`` times, medians):
 
 * ``fused``: the pool as the library compiles it (``make_pool_rollout_fn``, reset inside);
 * ``reset``: ``vmap(env.reset)`` of the queue alone;
@@ -23,9 +24,16 @@ from_starts``.
 from __future__ import annotations
 
 import argparse
-import json
 
-from experiments.compile_pieces import compile_seconds, medians, pool_call, report_start
+from experiments.compile_pieces import (
+    compile_seconds,
+    medians,
+    pool_call,
+    report_start,
+    write_report,
+)
+
+AGENTS = ("irl", "expert", "random")
 
 
 class StartsEnv:
@@ -50,9 +58,7 @@ def _agent(name: str, env):
         return policies.irl_policy(env, THETA, greedy=True)
     if name == "expert":
         return expert.expert_policy(env)
-    if name == "random":
-        return policies.random_policy()
-    raise SystemExit(f"--agents: expected irl, expert or random, got {name!r}")
+    return policies.random_policy()
 
 
 def _same_bits(a, b) -> bool:
@@ -82,8 +88,9 @@ def measure(agent: str, episodes: int, rounds: int) -> dict:
     parts = (env, policy.init_fn, policy.act_fn, static["slots"])
     fused = jax.jit(rollout.make_pool_rollout_fn(*parts, act_block=policy.act_block))
     reset = jax.jit(jax.vmap(env.reset))
-    pool = rollout.make_pool_rollout_fn(StartsEnv(env), *parts[1:], act_block=policy.act_block)
-    from_starts = jax.jit(lambda p, s, k, c, n: pool(p, s, k, c, n))
+    from_starts = jax.jit(
+        rollout.make_pool_rollout_fn(StartsEnv(env), *parts[1:], act_block=policy.act_block)
+    )
     starts = reset(queued, masks)
     lowerings = {
         "fused": lambda: fused.lower(params, queued, keys, contexts, count, masks),
@@ -107,21 +114,23 @@ def measure(agent: str, episodes: int, rounds: int) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=64)
-    parser.add_argument("--agents", default="irl,expert,random")
+    parser.add_argument("--agents", default=",".join(AGENTS))
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
+    agents = args.agents.split(",")
+    unknown = [a for a in agents if a not in AGENTS]
+    if unknown:
+        parser.error(f"--agents: expected names of {', '.join(AGENTS)}, got {unknown}")
     report = {**report_start(args.episodes, args.rounds), "agents": {}}
-    for agent in args.agents.split(","):
+    for agent in agents:
         entry = report["agents"][agent] = measure(agent, args.episodes, args.rounds)
         cells = "  ".join(
             f"{name} {entry[name]['wall_s']:.1f} s ({entry[name]['cpu_s']:.1f} CPU)"
             for name in ("fused", "reset", "from_starts")
         )
         print(f"{agent:7s} {cells}  same bits: {entry['same_bits']}", flush=True)
-    if args.out:
-        with open(args.out, "w") as f:
-            json.dump(report, f, indent=2)
+    write_report(report, args.out)
 
 
 if __name__ == "__main__":
