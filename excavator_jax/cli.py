@@ -21,13 +21,19 @@ from excavator_jax.arguments import positive_int as _positive_int
 from excavator_jax.arguments import seed as _seed
 from excavator_jax.devices import use_host_cores as _use_host_cores
 from excavator_jax.errors import InputError
+from excavator_jax.names import (
+    DECODINGS,
+    GAMEPAD_DEAD_ZONE,
+    MASKS,
+    MODULE_NAMES,
+    OVERHEAD_SECONDS,
+    SPEC_HELP,
+)
 
 __all__ = ["UsageError", "build_parser", "main"]
 
 
 def _add_mask(parser, default: str) -> None:
-    from excavator_jax.config import MASKS
-
     parser.add_argument(
         "--mask",
         choices=MASKS,
@@ -39,14 +45,37 @@ def _add_mask(parser, default: str) -> None:
 
 
 def _add_modules(parser) -> None:
-    from excavator_jax.modules import available_modules
-
     parser.add_argument(
         "--modules",
         default=None,
         metavar="NAME,NAME,...",
-        help=f"the reward's modules by name, of {', '.join(available_modules())}; default: the "
+        help=f"the reward's modules by name, of {', '.join(MODULE_NAMES)}; default: the "
         "paper's two (obstacle_avoidance,targeted_placement)",
+    )
+
+
+def _teleop_description() -> str:
+    """``teleop --help``'s description, with the key and gamepad bindings of ``teleop``."""
+    from excavator_jax import teleop
+
+    return (
+        textwrap.fill(
+            "Opens a window on one scenario: --overview seconds of overhead view (keys pressed "
+            "then are held from the first decision), then one decision per decision_dt of wall "
+            "time with the held action until the episode ends (success, collision or timeout), "
+            "recorded as a demonstration episode. A key stays held until another action key or "
+            "Space replaces it; a gamepad stick holds its action while pushed and no-op once "
+            "centred; the latest input wins. The window shows the held action, the decisions "
+            "and time left, the clearance to the nearest obstacle, and the outcome for "
+            "two seconds at the end. Exit status 0 after a recorded or an aborted episode (one "
+            "line on standard output either way). Needs a display."
+        )
+        + "\n\nkeys:\n"
+        + teleop.keys_help()
+        + "\n\ngamepad:\n"
+        + teleop.gamepad_help()
+        + "\n\nmouse (after the overview): drag to rotate the camera, right drag to pan, wheel "
+        "to zoom"
     )
 
 
@@ -59,9 +88,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_seed, default=0, help="LHS seed")
     p.add_argument("--out", required=True, help="output .npz file")
     p.set_defaults(func=commands.cmd_scenarios)
-
-    from excavator_jax.policies import SPEC_HELP
-    from excavator_jax.policy import DECODINGS
 
     p = sub.add_parser("demos", help="record a policy's episodes as a demonstration set")
     p.add_argument("--scenarios", required=True, help="scenario .npz (excavator-jax scenarios)")
@@ -238,29 +264,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=commands.cmd_bench)
 
-    from excavator_jax import teleop
-
     p = sub.add_parser(
         "teleop",
         help="drive one scenario from the keyboard or a gamepad and record it as demos",
-        description=textwrap.fill(
-            "Opens a window on one scenario: --overview seconds of overhead view (keys pressed "
-            "then are held from the first decision), then one decision per decision_dt of wall "
-            "time with the held action until the episode ends (success, collision or timeout), "
-            "recorded as a demonstration episode. A key stays held until another action key or "
-            "Space replaces it; a gamepad stick holds its action while pushed and no-op once "
-            "centred; the latest input wins. The window shows the held action, the decisions "
-            "and time left, the clearance to the nearest obstacle, and the outcome for "
-            "two seconds at the end. Exit status 0 after a recorded or an aborted episode (one "
-            "line on standard output either way). Needs a display."
-        )
-        + "\n\nkeys:\n"
-        + teleop.keys_help()
-        + "\n\ngamepad:\n"
-        + teleop.gamepad_help()
-        + "\n\nmouse (after the overview): drag to rotate the camera, right drag to pan, wheel "
-        "to zoom",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        describe=_teleop_description,
     )
     p.add_argument("--scenarios", required=True, help="scenario .npz (excavator-jax scenarios)")
     p.add_argument(
@@ -273,15 +280,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--overview",
         type=float,
-        default=teleop.OVERHEAD_SECONDS,
+        default=OVERHEAD_SECONDS,
         metavar="SECONDS",
-        help=f"seconds of overhead view before control starts (default {teleop.OVERHEAD_SECONDS:g})",
+        help=f"seconds of overhead view before control starts (default {OVERHEAD_SECONDS:g})",
     )
     p.add_argument(
         "--dead-zone",
         type=float,
-        default=teleop.GAMEPAD_DEAD_ZONE,
-        help=f"gamepad stick deflection ignored, in [0, 1) (default {teleop.GAMEPAD_DEAD_ZONE:g})",
+        default=GAMEPAD_DEAD_ZONE,
+        help=f"gamepad stick deflection ignored, in [0, 1) (default {GAMEPAD_DEAD_ZONE:g})",
     )
     p.set_defaults(func=commands.cmd_teleop)
     return parser
@@ -291,8 +298,8 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``excavator-jax`` console script; returns the exit status."""
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
     try:
-        # Before the parser: building it imports modules (BlackJAX) that start JAX's backend,
-        # after which the device count is fixed.
+        # First: once JAX's backend starts, its device count is fixed. (The parser imports no
+        # JAX, so ``--help`` and usage errors answer at once.)
         _use_host_cores()
         args = build_parser().parse_args(argv)
         from excavator_jax.cache import enable_compilation_cache

@@ -10,17 +10,9 @@ import dataclasses
 
 from excavator_jax import terrain
 from excavator_jax.errors import InputError
+from excavator_jax.names import MASKS
 
 __all__ = ["MASKS", "EnvConfig"]
-
-#: The action-mask variants (``EnvConfig.mask``), from the most to the least protective:
-#:
-#: * ``"oracle"``: joint ranges and every collider, the rover at its true future position;
-#: * ``"no_rover"``: the rover is not masked (avoiding it is the agent's job);
-#: * ``"no_obstacles"``: neither the rock nor the rover is masked (the obstacles of the paper's
-#:   modules are left to the agent); joint ranges, truck and terrain still are;
-#: * ``"limits"``: joint ranges only.
-MASKS: tuple[str, ...] = ("oracle", "no_rover", "no_obstacles", "limits")
 
 
 @dataclasses.dataclass(frozen=True)

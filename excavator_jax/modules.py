@@ -15,6 +15,7 @@ from typing import Any
 
 from excavator_jax.dataset import DISTANCES, OBJECTS
 from excavator_jax.errors import InputError
+from excavator_jax.names import MODULE_NAMES
 
 __all__ = [
     "Module",
@@ -124,6 +125,10 @@ def available_modules() -> dict[str, Module]:
         Module("truck_clearance", ("truck",), -1.0, "spatial"),
     )
     return {m.name: m for m in modules}
+
+
+# The command line lists the names without importing this module (JAX comes with ``dataset``).
+assert tuple(available_modules()) == MODULE_NAMES, "names.MODULE_NAMES must list them in order"
 
 
 def modules_by_name(names) -> tuple[Module, ...]:

@@ -20,6 +20,7 @@ from excavator_jax.errors import InputError
 from excavator_jax.features import lookahead_from_dict
 from excavator_jax.inference import params_from_json
 from excavator_jax.irl import action_values, irl_policy
+from excavator_jax.names import SPEC_HELP
 from excavator_jax.policy import (
     DECODINGS,
     Policy,
@@ -46,9 +47,6 @@ __all__ = [
 
 #: ``Q`` of one state's lookahead features (the name this had before ``irl.action_values``).
 module_q_values = action_values
-
-#: Policy specs understood by ``policy_from_spec`` (and the CLI's ``--policy``).
-SPEC_HELP = "random | expert | human | irl:FIT.json | bc:DIR"
 
 #: The demonstrators with styles (``demos --policy NAME --styles K``): each name's collector.
 STYLED = {"expert": expert.collect_expert_demos, "human": human.collect_human_demos}

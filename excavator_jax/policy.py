@@ -42,6 +42,7 @@ import numpy as np
 from excavator_jax.env import NOOP, NUM_ACTIONS, State
 from excavator_jax.errors import InputError
 from excavator_jax.likelihood import masked_logits
+from excavator_jax.names import DECODINGS
 
 __all__ = [
     "DECODINGS",
@@ -58,9 +59,6 @@ __all__ = [
     "num_contexts",
     "random_policy",
 ]
-
-#: How a policy turns scores into an action: the best allowed one, or a draw from their softmax.
-DECODINGS: tuple[str, ...] = ("greedy", "sample")
 
 #: The decoding label of a policy whose episodes each have their own ``greedy`` flag.
 PER_EPISODE = "per_episode"

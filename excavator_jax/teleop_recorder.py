@@ -41,16 +41,11 @@ from excavator_jax import collision, terrain
 from excavator_jax import demos as demos_lib
 from excavator_jax.env import ACTIONS, NOOP, Env, State
 from excavator_jax.errors import InputError
+from excavator_jax.names import GAMEPAD_DEAD_ZONE, OVERHEAD_SECONDS
 from excavator_jax.scenarios import Scenarios, validate_scenarios
-
-#: Seconds of overhead view before the operator takes control (the paper's five seconds).
-OVERHEAD_SECONDS = 5.0
 
 #: Pseudo-action of the abort keys: stop without recording anything.
 ABORT = -1
-
-#: Gamepad stick deflection (of 1) below which a stick counts as centred.
-GAMEPAD_DEAD_ZONE = 0.25
 
 #: GLFW key codes (what GLFW's key callback receives).
 _KEY_RIGHT, _KEY_LEFT, _KEY_DOWN, _KEY_UP = 262, 263, 264, 265

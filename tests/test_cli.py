@@ -270,6 +270,42 @@ def test_command_line_gives_jax_one_cpu_device_per_core_or_as_asked(tmp_path):
     assert bad.stderr.count("\n") == 1 and "EXCAVATOR_JAX_CPU_DEVICES" in bad.stderr
 
 
+def test_help_and_usage_errors_answer_without_importing_jax():
+    """The parser is built from ``excavator_jax.names`` alone: ``--help`` and a usage error end
+    the command before JAX (seconds of imports) is loaded; ``teleop --help`` still lists the
+    bindings, which it builds on demand."""
+    script = (
+        "import sys; from excavator_jax.cli import main\n"
+        "try:\n    status = main(sys.argv[1:])\n"
+        "except SystemExit as done:  # argparse's --help\n    status = done.code\n"
+        "heavy = sorted({m.split('.')[0] for m in sys.modules} & {'jax', 'mujoco', 'flax'})\n"
+        "print('imported:', heavy); sys.exit(status)"
+    )
+    run = lambda *argv: subprocess.run(
+        [sys.executable, "-c", script, *argv], capture_output=True, text=True
+    )
+    bad = run("fit", "--demos", "d.npz")
+    assert bad.returncode == 2 and "imported: []" in bad.stdout
+    assert bad.stderr.count("\n") == 1 and "--out" in bad.stderr
+    helped = run("--help")
+    assert helped.returncode == 0 and "teleop" in helped.stdout and not helped.stderr
+    assert "imported: []" in helped.stdout
+    teleop_help = run("teleop", "--help")
+    assert teleop_help.returncode == 0 and "swing_left" in teleop_help.stdout
+    assert "left stick x" in teleop_help.stdout and "(default 5)" in teleop_help.stdout
+
+
+def test_the_parser_s_names_are_the_library_s():
+    from excavator_jax import config, names, policies, policy, teleop
+
+    assert config.MASKS is names.MASKS and policy.DECODINGS is names.DECODINGS
+    assert policies.SPEC_HELP is names.SPEC_HELP  # and modules: test_modules.py
+    assert (teleop.OVERHEAD_SECONDS, teleop.GAMEPAD_DEAD_ZONE) == (
+        names.OVERHEAD_SECONDS,
+        names.GAMEPAD_DEAD_ZONE,
+    )
+
+
 def test_fit_fixes_eta_only_when_asked(tmp_path, capsys, still_demos):
     """``fit`` samples eta by default (``--sample-eta`` is still accepted); ``--fix-eta VALUE``
     fixes it, as the old default did."""

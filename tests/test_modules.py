@@ -77,16 +77,11 @@ def test_a_user_module_is_just_data():
 
 def test_available_modules_name_every_module_and_keep_the_papers_two():
     from excavator_jax.modules import available_modules
+    from excavator_jax.names import MODULE_NAMES
 
     known = available_modules()
-    assert list(known) == [
-        "obstacle_avoidance",
-        "targeted_placement",
-        "joint_limits",
-        "body",
-        "progress",
-        "truck_clearance",
-    ]
+    assert tuple(known) == MODULE_NAMES  # the names the command line's parser lists
+    assert len(MODULE_NAMES) == 6
     assert all(name == m.name for name, m in known.items())
     assert tuple(known.values())[:2] == default_modules()
     # Every object has a module; progress is the dump area's temporal distance, a target.
