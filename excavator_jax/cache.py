@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import gc
 import os
+import sys
 
 
 def cache_dir() -> str | None:
@@ -30,8 +31,6 @@ def cache_dir() -> str | None:
 
 def enable_compilation_cache() -> str | None:
     """Turn on JAX's persistent compilation cache; returns the folder (``None``: disabled)."""
-    import jax
-
     folder = cache_dir()
     if folder is None:
         return None
@@ -39,12 +38,23 @@ def enable_compilation_cache() -> str | None:
         os.makedirs(folder, exist_ok=True)
     except OSError:
         return None
-    jax.config.update("jax_compilation_cache_dir", folder)
     # Every program, however quick to compile: a job's many small eager operations (scenario
     # sampling, the evaluation's setup, the figures) cost seconds to compile again and
     # milliseconds to read back.
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    settings = {
+        "jax_compilation_cache_dir": folder,
+        "jax_persistent_cache_min_compile_time_secs": 0.0,
+        "jax_persistent_cache_min_entry_size_bytes": 0,
+    }
+    if "jax" not in sys.modules:
+        # JAX reads these from the environment when it is imported: a command that ends before
+        # its first JAX import (bad input) never loads it.
+        os.environ.update({name.upper(): str(value) for name, value in settings.items()})
+        return folder
+    import jax
+
+    for name, value in settings.items():
+        jax.config.update(name, value)
     return folder
 
 

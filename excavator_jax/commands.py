@@ -2,7 +2,9 @@
 
 ``excavator_jax.cli`` parses the arguments and calls one of these with them; everything a command
 does is a library call one import away. Bad input raises ``InputError`` (or ``UsageError``, a
-contradiction between flags), which the command line reports in one line with exit status 2.
+contradiction between flags), which the command line reports in one line with exit status 2. A
+command checks its output path before it imports the library (JAX, MJX: seconds), so that an
+unwritable folder is reported at once.
 """
 
 from __future__ import annotations
@@ -11,24 +13,25 @@ import os
 import shutil
 import sys
 
+from excavator_jax import fileio
 from excavator_jax.arguments import UsageError
 from excavator_jax.errors import InputError
 
 
 def cmd_scenarios(args) -> None:
-    from excavator_jax import fileio, scenarios
-
     fileio.check_writable(args.out)
+    from excavator_jax import scenarios
+
     batch = scenarios.sample_scenarios(args.n, args.seed)
     scenarios.save_scenarios(args.out, batch)
     print(f"wrote {len(batch)} scenarios (seed {args.seed}) to {args.out}")
 
 
 def cmd_demos(args) -> None:
-    from excavator_jax import demos, fileio, policies, scenarios
+    fileio.check_writable(args.out)
+    from excavator_jax import demos, policies, scenarios
     from excavator_jax.env import default_env
 
-    fileio.check_writable(args.out)
     batch = scenarios.load_scenarios(args.scenarios)
     env = default_env()
     if args.styles is not None:
@@ -46,10 +49,10 @@ def cmd_demos(args) -> None:
 
 
 def cmd_fit(args) -> None:
-    from excavator_jax import demos, features, fileio, inference, pipeline
+    fileio.check_writable(args.out)
+    from excavator_jax import demos, features, inference, pipeline
     from excavator_jax import modules as module_lib
 
-    fileio.check_writable(args.out)
     fileio.check_writable(inference.draws_path(args.out))
     fileio.check_writable(inference.netcdf_path(args.out))
     modules = None if args.modules is None else module_lib.modules_by_name(args.modules)
@@ -81,7 +84,7 @@ def cmd_fit(args) -> None:
 
 
 def cmd_calibrate(args) -> None:
-    from excavator_jax import calibrate, fileio
+    from excavator_jax import calibrate
 
     fileio.check_writable(calibrate.ranks_png(args.out))
     config = calibrate.CalibrateConfig(n=args.n, episodes=args.episodes, seed=args.seed)
@@ -120,7 +123,7 @@ def _decoding(args) -> str | None:
 
 def _irl_draws(spec: str, count: int):
     """θ of ``count`` posterior draws of the fit an ``irl:FIT.json`` spec names, and its modules."""
-    from excavator_jax import fileio, inference
+    from excavator_jax import inference
 
     kind, _, path = spec.partition(":")
     if kind != "irl" or not path:
@@ -135,10 +138,10 @@ def _irl_draws(spec: str, count: int):
 
 
 def cmd_evaluate(args) -> None:
-    from excavator_jax import evaluation, fileio, policies, scenarios
+    fileio.check_writable(args.out)
+    from excavator_jax import evaluation, policies, scenarios
     from excavator_jax.env import default_env
 
-    fileio.check_writable(args.out)
     decoding = _decoding(args)
     batch = scenarios.load_scenarios(args.scenarios)
     env = default_env()
@@ -173,9 +176,9 @@ def cmd_evaluate(args) -> None:
 
 
 def cmd_train_bc(args) -> None:
-    from excavator_jax import bc, demos, fileio
-
     fileio.check_writable_folder(args.out)
+    from excavator_jax import bc, demos
+
     recorded = demos.load_demos(args.demos)
     os.makedirs(args.out, exist_ok=True)
     grid = bc.train_bc_from_demos(recorded, args.out, grid=args.grid, seed=args.seed)
@@ -188,9 +191,9 @@ def cmd_train_bc(args) -> None:
 
 
 def cmd_reproduce(args) -> None:
-    from excavator_jax import fileio, reproduce
-
     fileio.check_writable_folder(args.out)
+    from excavator_jax import reproduce
+
     results = reproduce.reproduce(
         args.out, quick=args.quick, seed=args.seed, mask=args.mask, modules=args.modules
     )
@@ -204,9 +207,9 @@ def cmd_reproduce(args) -> None:
 
 
 def cmd_study(args) -> None:
-    from excavator_jax import fileio, study
-
     fileio.check_writable_folder(args.out)
+    from excavator_jax import study
+
     masks = None if args.mask is None else tuple(m.strip() for m in args.mask.split(","))
     record = study.run_study(
         args.out,
@@ -241,8 +244,6 @@ def _load_bench():
 
 
 def cmd_bench(args) -> None:
-    from excavator_jax import fileio
-
     fileio.check_writable(args.out)
     bench = _load_bench()
     config = bench.config_for(args.quick, args.seed, args.episodes)
@@ -253,9 +254,6 @@ def cmd_bench(args) -> None:
 def cmd_teleop(args) -> None:
     import math
 
-    from excavator_jax import demos, fileio, scenarios, teleop
-    from excavator_jax.env import default_env
-
     if not (math.isfinite(args.overview) and args.overview >= 0):
         raise InputError(
             f"--overview: expected a non-negative number of seconds, got {args.overview}"
@@ -263,6 +261,9 @@ def cmd_teleop(args) -> None:
     if not (math.isfinite(args.dead_zone) and 0 <= args.dead_zone < 1):
         raise InputError(f"--dead-zone: expected a value in [0, 1), got {args.dead_zone}")
     fileio.check_writable(args.out)
+    from excavator_jax import demos, scenarios, teleop
+    from excavator_jax.env import default_env
+
     exists = os.path.exists(args.out)
     if exists and not args.append:
         raise InputError(f"--out: {args.out} exists (pass --append to add the episode to it)")

@@ -14,6 +14,31 @@ def test_the_cache_folder_follows_the_environment(monkeypatch, tmp_path):
     assert cache.cache_dir() is None
 
 
+_BEFORE_JAX = """
+import sys
+from excavator_jax import cache
+folder = cache.enable_compilation_cache()
+assert "jax" not in sys.modules
+import jax, jax.numpy as jnp
+assert jax.config.jax_compilation_cache_dir == folder
+assert jax.config.jax_persistent_cache_min_compile_time_secs == 0.0
+jax.jit(lambda x: x + 1)(jnp.ones(3)).block_until_ready()
+print(folder)
+"""
+
+
+def test_the_cache_turned_on_before_jax_is_imported_keeps_every_program(tmp_path):
+    """The command line turns the cache on before any JAX import (through JAX's environment
+    variables): the programs still land in the folder, however quick they were to compile."""
+    env = dict(os.environ, EXCAVATOR_JAX_CACHE=str(tmp_path / "c"))
+    out = subprocess.run(
+        [sys.executable, "-c", _BEFORE_JAX], capture_output=True, text=True, env=env
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == str(tmp_path / "c")
+    assert any(name.startswith("jit__lambda") for name in os.listdir(tmp_path / "c"))
+
+
 _RELIEF = """
 import jax, jax.numpy as jnp
 from excavator_jax import cache

@@ -270,10 +270,11 @@ def test_command_line_gives_jax_one_cpu_device_per_core_or_as_asked(tmp_path):
     assert bad.stderr.count("\n") == 1 and "EXCAVATOR_JAX_CPU_DEVICES" in bad.stderr
 
 
-def test_help_and_usage_errors_answer_without_importing_jax():
-    """The parser is built from ``excavator_jax.names`` alone: ``--help`` and a usage error end
-    the command before JAX (seconds of imports) is loaded; ``teleop --help`` still lists the
-    bindings, which it builds on demand."""
+def test_help_and_usage_errors_answer_without_importing_jax(tmp_path):
+    """The parser is built from ``excavator_jax.names`` alone and a command checks its output
+    path first: ``--help``, a usage error and a missing output folder end the command before
+    JAX (seconds of imports) is loaded; ``teleop --help`` still lists the bindings, which it
+    builds on demand."""
     script = (
         "import sys; from excavator_jax.cli import main\n"
         "try:\n    status = main(sys.argv[1:])\n"
@@ -287,6 +288,12 @@ def test_help_and_usage_errors_answer_without_importing_jax():
     bad = run("fit", "--demos", "d.npz")
     assert bad.returncode == 2 and "imported: []" in bad.stdout
     assert bad.stderr.count("\n") == 1 and "--out" in bad.stderr
+    missing = str(tmp_path / "missing" / "s.npz")
+    for argv in (["scenarios", "--n", "2"], ["evaluate", "--policy", "random", "--scenarios", "s"]):
+        bad = run(*argv, "--out", missing)
+        assert bad.returncode == 2 and "imported: []" in bad.stdout
+        assert bad.stderr.count("\n") == 1 and "does not exist" in bad.stderr
+    assert not os.path.exists(tmp_path / "missing")
     helped = run("--help")
     assert helped.returncode == 0 and "teleop" in helped.stdout and not helped.stderr
     assert "imported: []" in helped.stdout
