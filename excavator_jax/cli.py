@@ -55,8 +55,8 @@ def _add_modules(parser) -> None:
 
 
 def _teleop_description() -> str:
-    """``teleop --help``'s description, with the key and gamepad bindings of ``teleop``."""
-    from excavator_jax import teleop
+    """``teleop --help``'s description, with the key and gamepad bindings (``teleop_keys``)."""
+    from excavator_jax import teleop_keys as teleop
 
     return (
         textwrap.fill(

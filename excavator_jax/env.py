@@ -30,19 +30,10 @@ from flax import struct
 from excavator_jax import collision, terrain
 from excavator_jax.config import MASKS, EnvConfig
 from excavator_jax.errors import InputError
+from excavator_jax.names import ACTIONS
 from excavator_jax.scenarios import Scenarios, scene_poses, validate_scenarios
 from excavator_jax.scene import Scene, arm_points, make_scene, mjx
 
-#: The discrete actions, in index order.
-ACTIONS: tuple[str, ...] = (
-    "boom_up",
-    "boom_down",
-    "stick_in",
-    "stick_out",
-    "swing_left",
-    "swing_right",
-    "no_op",
-)
 NUM_ACTIONS: int = len(ACTIONS)
 NOOP: int = ACTIONS.index("no_op")
 

@@ -9,6 +9,7 @@ and the library cannot disagree.
 from __future__ import annotations
 
 __all__ = [
+    "ACTIONS",
     "DECODINGS",
     "GAMEPAD_DEAD_ZONE",
     "MASKS",
@@ -16,6 +17,17 @@ __all__ = [
     "OVERHEAD_SECONDS",
     "SPEC_HELP",
 ]
+
+#: The discrete actions, in index order (``env.ACTIONS``).
+ACTIONS: tuple[str, ...] = (
+    "boom_up",
+    "boom_down",
+    "stick_in",
+    "stick_out",
+    "swing_left",
+    "swing_right",
+    "no_op",
+)
 
 #: The action-mask variants (``EnvConfig.mask``), from the most to the least protective:
 #:

@@ -6,10 +6,11 @@ seconds of overview), then controls the arm with the keys in ``KEYMAP`` or a gam
 episode ends (success, collision or timeout). The episode is recorded exactly as a policy's, so a
 human demonstration is interchangeable with a policy's in ``demos``.
 
-Two modules underneath: ``teleop_recorder`` (everything headless: bindings, ``TeleopRecorder``,
-``run_scripted``, ``save_episode``) and ``teleop_window`` (the library's own GLFW window on the
-main thread, so no viewer shortcut can fire on an action key and nothing is left running when
-it closes). Every name is importable from here.
+Three modules underneath: ``teleop_keys`` (the key and gamepad bindings, without JAX),
+``teleop_recorder`` (everything headless: ``TeleopRecorder``, ``run_scripted``, ``save_episode``)
+and ``teleop_window`` (the library's own GLFW window on the main thread, so no viewer shortcut can
+fire on an action key and nothing is left running when it closes). Every name is importable from
+here.
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ the episode), and its shortcuts fire on the action keys (D hid the terrain; W, S
 wireframe, lighting, camera and equality display). Here the calling thread creates the window,
 renders into it with ``mujoco.mjr_render`` and destroys it before terminating GLFW; the only
 other thread compiles the episode's functions while the window says so, and it is joined before
-the window closes. The window binds the keys of ``teleop_recorder.KEYMAP`` and nothing else; the mouse
+the window closes. The window binds the keys of ``teleop_keys.KEYMAP`` and nothing else; the mouse
 moves the camera after the overview (left drag: rotate, right drag: pan, wheel: zoom).
 
 Gamepads are read through GLFW's joystick API before every decision (``read_gamepad``): the
@@ -22,7 +22,7 @@ import time
 import jax
 import numpy as np
 
-from excavator_jax import collision, teleop_recorder
+from excavator_jax import collision, teleop_keys, teleop_recorder
 from excavator_jax.env import ACTIONS, Env
 from excavator_jax.errors import InputError
 from excavator_jax.scenarios import Scenarios, validate_scenarios
@@ -70,7 +70,7 @@ def overlay_text(
         rows.append(("Held action", "none (no-op)"))
     else:
         source = (
-            teleop_recorder.key_labels(held) if recorder.held_by == "keyboard" else recorder.held_by
+            teleop_keys.key_labels(held) if recorder.held_by == "keyboard" else recorder.held_by
         )
         rows.append(("Held action", f"{_action_name(held)}  [{source}]"))
     n = recorder.decisions
@@ -103,7 +103,7 @@ def outcome_text(recorder: teleop_recorder.TeleopRecorder) -> str:
 def help_text(compact: bool = False) -> tuple[str, str]:
     """The key, gamepad and mouse bindings as ``(inputs, meanings)`` columns (from ``KEYMAP``);
     ``compact``: the keys in one row (shown during control, to keep the scene in view)."""
-    label = teleop_recorder.key_labels
+    label = teleop_keys.key_labels
     noop = ACTIONS.index("no_op")
     if compact:
 
@@ -113,7 +113,7 @@ def help_text(compact: bool = False) -> tuple[str, str]:
 
         keys = (
             f"{pair(0, 1)}: boom   {pair(2, 3)}: stick   {pair(4, 5)}: swing   "
-            f"{label(noop)}: no-op   {label(teleop_recorder.ABORT).replace(' ', '')}: abort"
+            f"{label(noop)}: no-op   {label(teleop_keys.ABORT).replace(' ', '')}: abort"
         )
         return "Keys", keys
     rows = [
@@ -121,7 +121,7 @@ def help_text(compact: bool = False) -> tuple[str, str]:
         (f"{label(2)}, {label(3)}", "stick in, out"),
         (f"{label(4)}, {label(5)}", "swing left, right"),
         (label(noop), "no-op"),
-        (label(teleop_recorder.ABORT), "abort (nothing is written)"),
+        (label(teleop_keys.ABORT), "abort (nothing is written)"),
         ("gamepad", "left stick: swing, boom; right stick: stick"),
         ("mouse", "after the overview: drag to rotate, right drag to pan, wheel to zoom"),
     ]
@@ -129,7 +129,7 @@ def help_text(compact: bool = False) -> tuple[str, str]:
 
 
 def read_gamepad(glfw, dead_zone: float) -> tuple[int | None, str | None]:
-    """``(action, name)`` of the first connected joystick (``teleop_recorder.gamepad_action``);
+    """``(action, name)`` of the first connected joystick (``teleop_keys.gamepad_action``);
     ``(None, None)`` when none is connected."""
     for jid in range(glfw.JOYSTICK_1, glfw.JOYSTICK_LAST + 1):
         if not glfw.joystick_present(jid):
@@ -149,7 +149,7 @@ def read_gamepad(glfw, dead_zone: float) -> tuple[int | None, str | None]:
             ry = axes[3] if count > 3 else axes[2] if count > 2 else 0.0
         name = glfw.get_joystick_name(jid)
         name = name.decode(errors="replace") if isinstance(name, bytes) else str(name)
-        return teleop_recorder.gamepad_action(lx, ly, ry, dead_zone), name or f"joystick {jid}"
+        return teleop_keys.gamepad_action(lx, ly, ry, dead_zone), name or f"joystick {jid}"
     return None, None
 
 
@@ -329,12 +329,12 @@ class _Session:
         self.leave = False
 
     def on_key(self, key: int) -> None:
-        action = teleop_recorder.key_to_action(key)
+        action = teleop_keys.key_to_action(key)
         if self.outcome_shown:
-            self.leave = self.leave or action == teleop_recorder.ABORT
+            self.leave = self.leave or action == teleop_keys.ABORT
         elif self.recorder is not None:
             self.recorder.press(key)
-        elif action == teleop_recorder.ABORT:
+        elif action == teleop_keys.ABORT:
             self.aborted = True
         elif action is not None:
             self.pending.append(key)

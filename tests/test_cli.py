@@ -272,9 +272,8 @@ def test_command_line_gives_jax_one_cpu_device_per_core_or_as_asked(tmp_path):
 
 def test_help_and_usage_errors_answer_without_importing_jax(tmp_path):
     """The parser is built from ``excavator_jax.names`` alone and a command checks its output
-    path first: ``--help``, a usage error and a missing output folder end the command before
-    JAX (seconds of imports) is loaded; ``teleop --help`` still lists the bindings, which it
-    builds on demand."""
+    path first: ``--help`` (``teleop``'s with its bindings, from ``teleop_keys``), a usage error
+    and a missing output folder end the command before JAX (seconds of imports) is loaded."""
     script = (
         "import sys; from excavator_jax.cli import main\n"
         "try:\n    status = main(sys.argv[1:])\n"
@@ -298,14 +297,16 @@ def test_help_and_usage_errors_answer_without_importing_jax(tmp_path):
     assert helped.returncode == 0 and "teleop" in helped.stdout and not helped.stderr
     assert "imported: []" in helped.stdout
     teleop_help = run("teleop", "--help")
-    assert teleop_help.returncode == 0 and "swing_left" in teleop_help.stdout
+    assert teleop_help.returncode == 0 and "imported: []" in teleop_help.stdout
+    assert "swing_left" in teleop_help.stdout and "Backspace" in teleop_help.stdout
     assert "left stick x" in teleop_help.stdout and "(default 5)" in teleop_help.stdout
 
 
 def test_the_parser_s_names_are_the_library_s():
-    from excavator_jax import config, names, policies, policy, teleop
+    from excavator_jax import config, env, names, policies, policy, teleop, teleop_keys
 
     assert config.MASKS is names.MASKS and policy.DECODINGS is names.DECODINGS
+    assert env.ACTIONS is names.ACTIONS and teleop.KEYMAP is teleop_keys.KEYMAP
     assert policies.SPEC_HELP is names.SPEC_HELP  # and modules: test_modules.py
     assert (teleop.OVERHEAD_SECONDS, teleop.GAMEPAD_DEAD_ZONE) == (
         names.OVERHEAD_SECONDS,
