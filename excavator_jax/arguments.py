@@ -32,21 +32,11 @@ class DefaultsHelpFormatter(argparse.RawDescriptionHelpFormatter):
 
 class Parser(argparse.ArgumentParser):
     """An ``ArgumentParser`` whose errors are one :class:`UsageError` line, no usage dump, and
-    whose help shows every default.
+    whose help shows every default."""
 
-    ``describe``, a function returning the description, defers building it to the first help:
-    a description made from modules that import JAX costs nothing when no help is asked for.
-    """
-
-    def __init__(self, *args, describe=None, **kwargs):
+    def __init__(self, *args, **kwargs):
         kwargs["formatter_class"] = DefaultsHelpFormatter
         super().__init__(*args, **kwargs)
-        self._describe = describe
-
-    def format_help(self):
-        if self._describe is not None:
-            self.description, self._describe = self._describe(), None
-        return super().format_help()
 
     def error(self, message):
         raise UsageError(f"{self.prog}: {message}")

@@ -13,7 +13,7 @@ import os
 import sys
 import textwrap
 
-from excavator_jax import commands
+from excavator_jax import commands, teleop_keys
 from excavator_jax.arguments import Parser as _Parser
 from excavator_jax.arguments import UsageError, int_at_least, names_from, positive_float
 from excavator_jax.arguments import index as _index
@@ -55,9 +55,7 @@ def _add_modules(parser) -> None:
 
 
 def _teleop_description() -> str:
-    """``teleop --help``'s description, with the key and gamepad bindings (``teleop_keys``)."""
-    from excavator_jax import teleop_keys as teleop
-
+    """``teleop --help``'s description, with the key and gamepad bindings."""
     return (
         textwrap.fill(
             "Opens a window on one scenario: --overview seconds of overhead view (keys pressed "
@@ -71,9 +69,9 @@ def _teleop_description() -> str:
             "line on standard output either way). Needs a display."
         )
         + "\n\nkeys:\n"
-        + teleop.keys_help()
+        + teleop_keys.keys_help()
         + "\n\ngamepad:\n"
-        + teleop.gamepad_help()
+        + teleop_keys.gamepad_help()
         + "\n\nmouse (after the overview): drag to rotate the camera, right drag to pan, wheel "
         "to zoom"
     )
@@ -267,7 +265,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "teleop",
         help="drive one scenario from the keyboard or a gamepad and record it as demos",
-        describe=_teleop_description,
+        description=_teleop_description(),
     )
     p.add_argument("--scenarios", required=True, help="scenario .npz (excavator-jax scenarios)")
     p.add_argument(
