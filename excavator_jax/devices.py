@@ -14,15 +14,18 @@ def use_host_cores() -> None:
     """Give JAX one CPU device per core (before its backend starts), so that evaluations and
     demos run one episode pool per core (``rollout.ChunkRunner``); results are the same on any
     number of devices. ``EXCAVATOR_JAX_CPU_DEVICES=N`` sets the count (1: a single device); a
-    device count already in ``XLA_FLAGS`` or ``JAX_NUM_CPU_DEVICES`` is left alone.
+    device count already in ``XLA_FLAGS``, or in ``JAX_NUM_CPU_DEVICES`` when
+    ``EXCAVATOR_JAX_CPU_DEVICES`` is not set, is left alone.
 
     Before JAX is imported this only sets ``JAX_NUM_CPU_DEVICES``, which JAX reads when it is:
     a command that ends at its parser (``--help``, a usage error) never imports JAX."""
     if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
         return
-    if "JAX_NUM_CPU_DEVICES" in os.environ:
-        return
-    text = os.environ.get("EXCAVATOR_JAX_CPU_DEVICES", str(os.cpu_count() or 1))
+    text = os.environ.get("EXCAVATOR_JAX_CPU_DEVICES")
+    if text is None:
+        if "JAX_NUM_CPU_DEVICES" in os.environ:
+            return
+        text = str(os.cpu_count() or 1)
     try:
         count = int(text)
     except ValueError:

@@ -256,8 +256,19 @@ def test_command_line_gives_jax_one_cpu_device_per_core_or_as_asked(tmp_path):
     )
     assert run("-c", script, count="3").stdout.strip() == "3"
     assert run("-c", script, count="1").stdout.strip() == "1"
-    # Through ``main``, whose parser imports modules that start JAX's backend: the devices must
-    # be set before it is built.
+    # JAX's own variable (a command line's child inherits the one its parent set) counts only
+    # where the library's is not set.
+    for library, expected in (("1", "1"), (None, "3")):
+        child = dict(os.environ, JAX_NUM_CPU_DEVICES="3")
+        child.pop("EXCAVATOR_JAX_CPU_DEVICES", None)
+        if library is not None:
+            child["EXCAVATOR_JAX_CPU_DEVICES"] = library
+        done = subprocess.run(
+            [sys.executable, "-c", script], capture_output=True, text=True, env=child
+        )
+        assert done.stdout.strip() == expected, done.stderr[-2000:]
+    # Through ``main`` in a script that imported JAX first: the count goes through
+    # ``jax.config`` (JAX has read its environment already), before the backend starts.
     through_main = (
         "import sys, jax; from excavator_jax import cli, commands; "
         "commands.cmd_scenarios = lambda args: print(len(jax.devices('cpu'))); "
