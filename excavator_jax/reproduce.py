@@ -120,7 +120,7 @@ def _shared_program(env, modules, config: ReproduceConfig) -> SharedProgram:
         [
             expert.styled_expert_policy(env, [expert.ExpertStyle()]),
             irl.irl_template(env, modules),
-            *[bc.bc_template(w, d) for w, d in bc.grid_shapes(config.bc_grid)],
+            *[bc.bc_template(w, d, placeholder=True) for w, d in bc.grid_shapes(config.bc_grid)],
         ]
     )
 

@@ -248,8 +248,10 @@ def _shared_program(env: Env, config: StudyConfig) -> SharedProgram:
         sets.append(modules_by_name(HUMAN_MODULE_SETS["human_irl_added"]))
     templates = [irl.irl_template(env, m) for m in sets]
     for width, depth in bc.grid_shapes(config.bc_grid):
-        templates.append(bc.bc_template(width, depth))
-        templates.append(bc.bc_template(width, depth, inputs="lookahead", env=env))
+        templates.append(bc.bc_template(width, depth, placeholder=True))
+        templates.append(
+            bc.bc_template(width, depth, inputs="lookahead", env=env, placeholder=True)
+        )
     templates.append(expert.styled_expert_policy(env, [expert.ExpertStyle()]))
     if config.human:
         templates.append(human.styled_human_policy(env, [human.HumanStyle()]))

@@ -2,6 +2,7 @@
 
 import json
 
+import jax
 import numpy as np
 import pytest
 
@@ -116,6 +117,7 @@ def test_a_template_is_of_the_family_of_every_checkpoint_of_its_shape(env, tmp_p
     those of another shape; ``bc.grid_shapes`` lists the shapes a grid may choose."""
     from flax import nnx
 
+    from excavator_jax.bc.agent import bc_logits
     from excavator_jax.bc.checkpoint import save_bc
     from excavator_jax.bc.model import MLP
     from excavator_jax.bc.train import BCConfig
@@ -138,5 +140,15 @@ def test_a_template_is_of_the_family_of_every_checkpoint_of_its_shape(env, tmp_p
         assert template.name == trained.name
         other = bc.bc_template(16, 3, inputs=inputs, env=env)
         assert other.act_fn != trained.act_fn
+        # A placeholder: the same family and weights of the same shapes, made in NumPy (nothing
+        # compiled), every logit 0 and finite.
+        held = bc.bc_template(16, 2, inputs=inputs, env=env, placeholder=True)
+        assert (held.init_fn, held.act_fn) == (trained.init_fn, trained.act_fn)
+        assert jax.tree.structure(held.params) == jax.tree.structure(trained.params)
+        for mine, theirs in zip(jax.tree.leaves(held.params), jax.tree.leaves(trained.params)):
+            assert isinstance(mine, np.ndarray) and mine.dtype == theirs.dtype
+            assert mine.shape == theirs.shape
+        logits = bc_logits(held.act_fn.graphdef, held.params, np.ones(size, np.float32), None)
+        assert np.array_equal(np.asarray(logits), np.zeros(ex.NUM_ACTIONS))
     with pytest.raises(InputError, match="inputs: expected one of obs, lookahead"):
         bc.bc_template(16, 2, inputs="pixels")

@@ -13,7 +13,7 @@ from flax import nnx
 
 from excavator_jax import features
 from excavator_jax.bc.checkpoint import INPUTS, bc_inputs, load_bc
-from excavator_jax.bc.model import MLP, NUM_ACTIONS
+from excavator_jax.bc.model import MLP, NUM_ACTIONS, ObsStat
 from excavator_jax.dataset import OBJECTS
 from excavator_jax.env import OBS_SIZE, Env, State, default_env
 from excavator_jax.errors import InputError
@@ -148,6 +148,7 @@ def bc_template(
     inputs: str = "obs",
     env: Env | None = None,
     lookahead_config: LookaheadConfig | None = None,
+    placeholder: bool = False,
 ) -> Policy:
     """An untrained BC network of one shape: of the same family as every checkpoint of that
     shape and ``inputs`` (``bc_policy``, with the same ``env`` and ``lookahead_config``), so it
@@ -156,14 +157,31 @@ def bc_template(
     Args:
       inputs: what the network reads, one of ``checkpoint.INPUTS``: ``"obs"`` (the paper's BC)
         or ``"lookahead"`` (``bc_features``).
+      placeholder: zero weights (unit observation statistics: every logit 0) instead of the
+        network's random initialisation, made without compiling anything. For a member that
+        only holds a place in a shared program until trained weights replace its own (the
+        random initialisation compiles a few programs per layer shape, about a second each on
+        a CPU).
     """
     if inputs not in INPUTS:
         raise InputError(
             f"bc_template: inputs: expected one of {', '.join(INPUTS)}, got {inputs!r}"
         )
     reads = _reads(inputs, env, lookahead_config)
-    model = MLP(reads.size, width=width, depth=depth, rngs=nnx.Rngs(0), num_actions=NUM_ACTIONS)
-    return _bc_agent(model, reads, *greedy_flags("greedy", 1))
+
+    def build() -> MLP:
+        return MLP(reads.size, width=width, depth=depth, rngs=nnx.Rngs(0), num_actions=NUM_ACTIONS)
+
+    if not placeholder:
+        return _bc_agent(build(), reads, *greedy_flags("greedy", 1))
+    graphdef, shapes = nnx.split(nnx.eval_shape(build))
+
+    def fill(variable: nnx.Variable) -> nnx.Variable:
+        value = np.ones if isinstance(variable, ObsStat) else np.zeros
+        return variable.replace(value(variable.shape, variable.dtype))
+
+    weights = jax.tree.map(fill, shapes, is_leaf=lambda x: isinstance(x, nnx.Variable))
+    return _bc_agent(nnx.merge(graphdef, weights), reads, *greedy_flags("greedy", 1))
 
 
 def bc_policy(
