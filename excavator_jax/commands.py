@@ -84,6 +84,7 @@ def cmd_fit(args) -> None:
 
 
 def cmd_calibrate(args) -> None:
+    fileio.check_writable(args.out)
     from excavator_jax import calibrate
 
     fileio.check_writable(calibrate.ranks_png(args.out))

@@ -299,7 +299,19 @@ def test_help_and_usage_errors_answer_without_importing_jax(tmp_path):
     assert bad.returncode == 2 and "imported: []" in bad.stdout
     assert bad.stderr.count("\n") == 1 and "--out" in bad.stderr
     missing = str(tmp_path / "missing" / "s.npz")
-    for argv in (["scenarios", "--n", "2"], ["evaluate", "--policy", "random", "--scenarios", "s"]):
+    commands = (  # every command that writes, with its other required arguments
+        ["scenarios", "--n", "2"],
+        ["demos", "--scenarios", "s", "--policy", "random"],
+        ["fit", "--demos", "d"],
+        ["calibrate"],
+        ["evaluate", "--policy", "random", "--scenarios", "s"],
+        ["train-bc", "--demos", "d"],
+        ["reproduce", "--quick"],
+        ["study", "--quick"],
+        ["bench", "--quick"],
+        ["teleop", "--scenarios", "s", "--index", "0"],
+    )
+    for argv in commands:
         bad = run(*argv, "--out", missing)
         assert bad.returncode == 2 and "imported: []" in bad.stdout
         assert bad.stderr.count("\n") == 1 and "does not exist" in bad.stderr
