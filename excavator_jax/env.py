@@ -30,12 +30,9 @@ from flax import struct
 from excavator_jax import collision, terrain
 from excavator_jax.config import MASKS, EnvConfig
 from excavator_jax.errors import InputError
-from excavator_jax.names import ACTIONS
+from excavator_jax.names import ACTIONS, NOOP, NUM_ACTIONS
 from excavator_jax.scenarios import Scenarios, scene_poses, validate_scenarios
 from excavator_jax.scene import Scene, arm_points, make_scene, mjx
-
-NUM_ACTIONS: int = len(ACTIONS)
-NOOP: int = ACTIONS.index("no_op")
 
 #: Commanded joint velocity of each action as a fraction of the joint's speed limit, over
 #: (swing, boom, stick). Stick "in" folds the stick towards the machine (angle decreases);

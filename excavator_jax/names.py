@@ -14,6 +14,8 @@ __all__ = [
     "GAMEPAD_DEAD_ZONE",
     "MASKS",
     "MODULE_NAMES",
+    "NOOP",
+    "NUM_ACTIONS",
     "OVERHEAD_SECONDS",
     "SPEC_HELP",
 ]
@@ -28,6 +30,8 @@ ACTIONS: tuple[str, ...] = (
     "swing_right",
     "no_op",
 )
+NUM_ACTIONS: int = len(ACTIONS)
+NOOP: int = ACTIONS.index("no_op")
 
 #: The action-mask variants (``EnvConfig.mask``), from the most to the least protective:
 #:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 
 from excavator_jax.errors import InputError
-from excavator_jax.names import ACTIONS, GAMEPAD_DEAD_ZONE
+from excavator_jax.names import ACTIONS, GAMEPAD_DEAD_ZONE, NOOP
 
 __all__ = [
     "ABORT",
@@ -20,8 +20,6 @@ __all__ = [
     "key_to_action",
     "keys_help",
 ]
-
-NOOP = ACTIONS.index("no_op")
 
 #: Pseudo-action of the abort keys: stop without recording anything.
 ABORT = -1
