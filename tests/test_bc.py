@@ -363,3 +363,9 @@ def test_masked_logits_and_dropout_helpers():
     dropped = bc.dropout(x, 0.5, jax.random.key(0))
     assert set(np.unique(np.asarray(dropped))) <= {0.0, 2.0}
     assert 0.4 < float(jnp.mean(dropped == 0)) < 0.6
+    # Drawn flat, the mask is JAX's draw of the activations' shape, bit for bit.
+    h = jax.random.normal(jax.random.key(1), (16, 9))
+    keep = jax.random.bernoulli(jax.random.key(2), 0.7, h.shape)
+    np.testing.assert_array_equal(
+        bc.dropout(h, 0.3, jax.random.key(2)), jnp.where(keep, h / 0.7, 0.0)
+    )

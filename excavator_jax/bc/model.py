@@ -38,7 +38,9 @@ def dropout(x: jax.Array, rate: jax.Array | float, key: jax.Array | None) -> jax
     if key is None:
         return x
     keep_prob = 1.0 - rate
-    keep = jax.random.bernoulli(key, keep_prob, x.shape)
+    # Drawn flat and reshaped: the same bits as a draw of ``x.shape`` (JAX numbers an array's
+    # elements in row-major order), and a smaller program for XLA's CPU backend to compile.
+    keep = jax.random.bernoulli(key, keep_prob, (x.size,)).reshape(x.shape)
     return jnp.where(keep, x / keep_prob, 0.0)
 
 
