@@ -401,7 +401,7 @@ def test_synthetic_flat_draws_are_jax_s_shaped_draws_bitwise():
 
     key = jax.random.key(7)
     for shape, maxval in (((3, 5, 7, 3), 5.0), ((4, 6, 7), 1.0), ((9,), 8.0)):
-        shaped = jax.jit(lambda k: jax.random.uniform(k, shape, maxval=maxval))(key)
-        flat = jax.jit(lambda k: _flat_uniform(k, shape, maxval=maxval))(key)
+        shaped = jax.jit(jax.random.uniform, static_argnums=1)(key, shape, maxval=maxval)
+        flat = jax.jit(_flat_uniform, static_argnums=1)(key, shape, maxval=maxval)
         assert flat.shape == shape
         np.testing.assert_array_equal(np.asarray(flat), np.asarray(shaped))
