@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -17,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from excavator_jax import draws
 from excavator_jax.dataset import OBJECTS, FeatureDataset
 from excavator_jax.likelihood import design_tensor, log_policy
 from excavator_jax.modules import Module
@@ -86,24 +86,14 @@ def synthetic_dataset(
     )
 
 
-def _flat_uniform(key, shape, maxval=1.0) -> jax.Array:
-    """``jax.random.uniform(key, shape, maxval=maxval)``, bitwise, drawn as one flat vector.
-
-    JAX's counter-based draws number an array's elements in row-major order, so a flat draw
-    reshaped is the shaped draw; XLA's CPU backend compiles the flat one several times faster
-    (a draw of 64 × 50 × 7 × 3 floats: about 0.25 s against 1.3 s).
-    """
-    return jax.random.uniform(key, (math.prod(shape),), maxval=maxval).reshape(shape)
-
-
 @functools.partial(jax.jit, static_argnums=1)
 def _draw_distances(key, config):
     """The key of the actions and the distances, masks and padding of ``config``'s sizes."""
     e, t, a, k = config.episodes, config.steps, config.actions, len(OBJECTS)
     k_sp, k_tm, k_mask, k_act, k_pad = jax.random.split(key, 5)
-    spatial = _flat_uniform(k_sp, (e, t, a, k), maxval=config.max_spatial)
-    temporal = _flat_uniform(k_tm, (e, t, a, k), maxval=config.max_temporal)
-    mask = _flat_uniform(k_mask, (e, t, a)) >= config.mask_prob
+    spatial = draws.uniform(k_sp, (e, t, a, k), maxval=config.max_spatial)
+    temporal = draws.uniform(k_tm, (e, t, a, k), maxval=config.max_temporal)
+    mask = draws.uniform(k_mask, (e, t, a)) >= config.mask_prob
     mask = mask.at[..., 0].set(mask[..., 0] | ~mask.any(-1))  # never an empty row
     pad = jax.random.randint(k_pad, (e,), 0, config.max_pad + 1)
     valid = jnp.arange(t)[None, :] < (t - pad)[:, None]

@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from excavator_jax import draws
 from excavator_jax.errors import InputError
 
 
@@ -79,11 +80,12 @@ def _draw(seed: jax.Array | int, config: TerrainConfig):
     # Inverse CDF of a power law truncated to [lo, hi]: P(D > d) ∝ d^-b.
     u = jax.random.uniform(k_size, (config.num_craters,))
     diameters = (lo**-b - u * (lo**-b - hi**-b)) ** (-1.0 / b)
-    centres = jax.random.uniform(
+    # The multi-axis draws flat (``draws``: the same bits, less for XLA to compile).
+    centres = draws.uniform(
         k_pos, (config.num_craters, 2), minval=-config.half_extent, maxval=config.half_extent
     )
-    freqs = jax.random.uniform(k_freq, (2, config.roughness_modes), minval=0.3, maxval=2.0)
-    phases = jax.random.uniform(k_phase, (2, config.roughness_modes), maxval=2 * jnp.pi)
+    freqs = draws.uniform(k_freq, (2, config.roughness_modes), minval=0.3, maxval=2.0)
+    phases = draws.uniform(k_phase, (2, config.roughness_modes), maxval=2 * jnp.pi)
     amps = jax.random.normal(k_amp, (config.roughness_modes,))
     return diameters, centres, freqs, phases, amps
 

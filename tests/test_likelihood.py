@@ -392,16 +392,3 @@ def test_user_defined_module(dataset):
     assert design.owner == (0, 0, 1, 2)
     params = _params([0.2, 0.5, 0.3], [0.6, 0.8, 0.7])
     assert np.isfinite(float(log_likelihood_fn(design)(params)))
-
-
-def test_synthetic_flat_draws_are_jax_s_shaped_draws_bitwise():
-    """The synthetic distances are drawn flat (faster to compile) and reshaped: the same floats,
-    bit for bit, as JAX's draws of the shaped arrays."""
-    from excavator_jax.synthetic import _flat_uniform
-
-    key = jax.random.key(7)
-    for shape, maxval in (((3, 5, 7, 3), 5.0), ((4, 6, 7), 1.0), ((9,), 8.0)):
-        shaped = jax.jit(jax.random.uniform, static_argnums=1)(key, shape, maxval=maxval)
-        flat = jax.jit(_flat_uniform, static_argnums=1)(key, shape, maxval=maxval)
-        assert flat.shape == shape
-        np.testing.assert_array_equal(np.asarray(flat), np.asarray(shaped))

@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
+from excavator_jax import draws
 from excavator_jax.env import NUM_ACTIONS
 from excavator_jax.likelihood import masked_logits as _masked_logits
 
@@ -38,9 +39,7 @@ def dropout(x: jax.Array, rate: jax.Array | float, key: jax.Array | None) -> jax
     if key is None:
         return x
     keep_prob = 1.0 - rate
-    # Drawn flat and reshaped: the same bits as a draw of ``x.shape`` (JAX numbers an array's
-    # elements in row-major order), and a smaller program for XLA's CPU backend to compile.
-    keep = jax.random.bernoulli(key, keep_prob, (x.size,)).reshape(x.shape)
+    keep = draws.bernoulli(key, keep_prob, x.shape)  # JAX's bits, less to compile
     return jnp.where(keep, x / keep_prob, 0.0)
 
 
