@@ -4,7 +4,8 @@ JAX's counter-based generator numbers an array's elements in row-major order, so
 ``math.prod(shape)`` elements reshaped to ``shape`` is, bit for bit, the draw of ``shape``. XLA's
 CPU backend compiles the flat draw several times faster than the shaped one (its counters are one
 index instead of one per axis): a uniform draw of 64 × 50 × 7 × 3 floats compiles in about 0.25 s
-against 1.3 s. The library draws its standalone programs' multi-axis arrays through these.
+against 1.3 s, and BC's initialisation program in about 1.5 s against 3.9 s. The library draws its
+multi-axis arrays through these.
 """
 
 from __future__ import annotations
@@ -12,8 +13,9 @@ from __future__ import annotations
 import math
 
 import jax
+import jax.numpy as jnp
 
-__all__ = ["bernoulli", "uniform"]
+__all__ = ["bernoulli", "lecun_normal", "uniform"]
 
 
 def uniform(key: jax.Array, shape: tuple[int, ...], minval=0.0, maxval=1.0) -> jax.Array:
@@ -25,3 +27,15 @@ def uniform(key: jax.Array, shape: tuple[int, ...], minval=0.0, maxval=1.0) -> j
 def bernoulli(key: jax.Array, p, shape: tuple[int, ...]) -> jax.Array:
     """``jax.random.bernoulli(key, p, shape)`` for a scalar ``p``, bitwise."""
     return jax.random.bernoulli(key, p, (math.prod(shape),)).reshape(shape)
+
+
+def lecun_normal(key: jax.Array, shape: tuple[int, ...], dtype=jnp.float32) -> jax.Array:
+    """``jax.nn.initializers.lecun_normal()(key, shape, dtype)`` (Flax's default kernel
+    initialiser), bitwise: a normal truncated to two standard deviations, scaled by the fan-in
+    (``shape[-2]`` times the receptive field ``shape[:-2]``)."""
+    fan_in = shape[-2] * math.prod(shape[:-2])
+    variance = jnp.array(1.0 / fan_in, dtype=dtype)
+    # The standard deviation of a standard normal truncated to (-2, 2).
+    stddev = jnp.sqrt(variance) / jnp.array(0.87962566103423978, dtype)
+    flat = jax.random.truncated_normal(key, -2, 2, (math.prod(shape),), dtype)
+    return flat.reshape(shape) * stddev

@@ -32,3 +32,22 @@ def test_a_flat_bernoulli_draw_is_jax_s_shaped_draw():
         flat = jax.jit(draws.bernoulli, static_argnums=2)(key, p, shape)
         np.testing.assert_array_equal(np.asarray(flat), np.asarray(shaped))
         assert flat.any() and not flat.all()
+
+
+def test_flat_lecun_kernels_are_flax_s_default_kernels():
+    """BC's layers draw Flax's default kernels flat: the same weights, bit for bit."""
+    from flax import nnx
+
+    key = jax.random.key(5)
+    for shape in ((18, 64), (256, 256), (64, 7), (3, 4, 5)):
+        theirs = jax.jit(nnx.initializers.lecun_normal(), static_argnums=1)(key, shape)
+        mine = jax.jit(draws.lecun_normal, static_argnums=1)(key, shape)
+        np.testing.assert_array_equal(np.asarray(mine), np.asarray(theirs))
+    # Eagerly too (a template's random initialisation runs op by op).
+    np.testing.assert_array_equal(
+        np.asarray(draws.lecun_normal(key, (18, 64))),
+        np.asarray(nnx.initializers.lecun_normal()(key, (18, 64))),
+    )
+    layer = nnx.Linear(18, 64, rngs=nnx.Rngs(params=3))
+    flat = nnx.Linear(18, 64, kernel_init=draws.lecun_normal, rngs=nnx.Rngs(params=3))
+    np.testing.assert_array_equal(np.asarray(flat.kernel[...]), np.asarray(layer.kernel[...]))

@@ -81,8 +81,10 @@ class MLP(nnx.Module):
         self.obs_mean = ObsStat(mean.astype(jnp.float32))
         self.obs_std = ObsStat(std.astype(jnp.float32))
         sizes = [in_features] + [width] * depth
-        self.hidden = nnx.List([nnx.Linear(a, b, rngs=rngs) for a, b in itertools.pairwise(sizes)])
-        self.head = nnx.Linear(width, num_actions, rngs=rngs)
+        # Flax's default kernels (LeCun normal), drawn flat: the same weights, less to compile.
+        linear = lambda a, b: nnx.Linear(a, b, kernel_init=draws.lecun_normal, rngs=rngs)
+        self.hidden = nnx.List([linear(a, b) for a, b in itertools.pairwise(sizes)])
+        self.head = linear(width, num_actions)
 
     def __call__(
         self,
