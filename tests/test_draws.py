@@ -7,11 +7,12 @@ from excavator_jax import draws, terrain
 
 #: Shapes and ranges the library draws through ``draws`` (the synthetic distances and the
 #: terrain's crater centres and roughness modes) and a few more.
+_TERRAIN = terrain.TerrainConfig()
 UNIFORM_CASES = (
     ((3, 5, 7, 3), 0.0, 5.0),
     ((4, 6, 7), 0.0, 1.0),
-    ((terrain.TerrainConfig().num_craters, 2), -12.0, 12.0),
-    ((2, terrain.TerrainConfig().roughness_modes), 0.3, 2.0),
+    ((_TERRAIN.num_craters, 2), -_TERRAIN.half_extent, _TERRAIN.half_extent),
+    ((2, _TERRAIN.roughness_modes), 0.3, 2.0),
     ((9,), 0.0, 8.0),
 )
 
