@@ -123,33 +123,36 @@ def _read_json(path: str) -> dict:
         return {}
 
 
-def _entry(run: Run, figure: float | None, status: str, **more) -> dict:
-    """A target's record: the process's costs (not its command line, which names this
-    machine's folders), the figure and the verdict."""
+def entry(name: str, run: Run, figure: float | None, ok: bool = True, **more) -> dict:
+    """Target ``name``'s record: the process's costs (not its command line, which names this
+    machine's folders), the figure, the limit and the verdict (``missed`` unless ``ok``)."""
     costs = {k: v for k, v in dataclasses.asdict(run).items() if k != "argv"}
-    return dict(costs, figure_s=figure, limit_s=None, status=status, **more)
+    status = verdict(name, figure, ok)
+    return dict(costs, figure_s=figure, limit_s=LIMITS[name], status=status, **more)
 
 
 def measure_reproduce(work: str, name: str, cli: str) -> dict:
+    """``reproduce`` (``name`` "reproduce") or ``reproduce --quick`` ("quick"): its timer."""
     out = os.path.join(work, name)
     shutil.rmtree(out, ignore_errors=True)
     argv = [cli, "reproduce", "--out", out] + (["--quick"] if name == "quick" else [])
     run = run_process(argv, work, empty_cache_env(work, name), os.path.join(work, f"{name}.log"))
     timer = _read_json(os.path.join(out, "results.json")).get("timing_s", {}).get("total")
-    ok = run.rc == 0 and timer is not None
-    return _entry(run, timer, verdict(name, timer, ok))
+    return entry(name, run, timer, run.rc == 0)
 
 
 def measure_bench(work: str, cli: str, repo: str) -> dict:
+    """The whole ``bench`` (run in the source checkout it needs): the process's wall time."""
     out = os.path.join(work, "bench.json")
     argv = [cli, "bench", "--out", out]
     run = run_process(argv, repo, empty_cache_env(work, "bench"), os.path.join(work, "bench.log"))
     checks = bench_checks(_read_json(out))
     figure = run.wall_s if run.rc == 0 else None
-    return _entry(run, figure, verdict("bench", figure, checks["ok"]), checks=checks)
+    return entry("bench", run, figure, checks["ok"], checks=checks)
 
 
 def measure_irl_lhs(work: str, repo: str) -> dict:
+    """``experiments.bench_irl_lhs``'s first call, its fit made first with a cache of its own."""
     fit_dir = os.path.join(work, "irl_lhs")
     os.makedirs(fit_dir, exist_ok=True)
     code = f"from experiments.bench_draws import _fit; _fit({fit_dir!r}, 0)"
@@ -165,17 +168,18 @@ def measure_irl_lhs(work: str, repo: str) -> dict:
     run = run_process(argv, repo, empty_cache_env(work, "irl_lhs"), os.path.join(work, "irl.log"))
     record = _read_json(out)
     figure = record.get("first_call_s") if prepared.rc == 0 and run.rc == 0 else None
-    return _entry(run, figure, verdict("irl_lhs", figure), record=record)
+    return entry("irl_lhs", run, figure, record=record)
 
 
 def measure_tests(work: str, repo: str) -> dict:
+    """The README's test line in a fresh clone of ``repo``'s ``HEAD``: the line's wall time."""
     clone = os.path.join(work, "clone")
     shutil.rmtree(clone, ignore_errors=True)
     subprocess.check_call(["git", "clone", "-q", repo, clone])
     argv = ["bash", "-c", TEST_LINE]
     run = run_process(argv, clone, empty_cache_env(work, "tests"), os.path.join(work, "tests.log"))
     figure = run.wall_s if run.rc == 0 else None
-    return _entry(run, figure, verdict("tests", figure))
+    return entry("tests", run, figure)
 
 
 def _commit(repo: str) -> str | None:
@@ -224,11 +228,9 @@ def main(argv=None) -> int:
         "tests": lambda: measure_tests(work, repo),
     }
     for name in names:
-        entry = measures[name]()
-        entry["limit_s"] = LIMITS[name]
-        record["targets"][name] = entry
-        figure = "-" if entry["figure_s"] is None else f"{entry['figure_s']:.1f} s"
-        print(f"{name:10s} {figure:>10s}  (≤ {LIMITS[name]:.0f} s)  {entry['status']}", flush=True)
+        done = record["targets"][name] = measures[name]()
+        figure = "-" if done["figure_s"] is None else f"{done['figure_s']:.1f} s"
+        print(f"{name:10s} {figure:>10s}  (≤ {LIMITS[name]:.0f} s)  {done['status']}", flush=True)
         if args.out:  # after every target: a sitting cut short keeps what it measured
             fileio.write_json(args.out, record)
     return 0 if all(e["status"] == "met" for e in record["targets"].values()) else 1

@@ -63,7 +63,7 @@ def test_a_sitting_records_every_target_and_fails_on_a_miss(tmp_path, monkeypatc
 
     def fake(work, name, cli):
         figure = {"quick": 61.0, "reproduce": 190.0}[name]
-        return targets._entry(run, figure, targets.verdict(name, figure))
+        return targets.entry(name, run, figure)
 
     monkeypatch.setattr(targets, "measure_reproduce", fake)
     out = str(tmp_path / "t.json")
@@ -86,3 +86,21 @@ def test_bad_targets_arguments_exit_2(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         targets.main(["--out", str(tmp_path), "--work", str(tmp_path)])
     assert e.value.code == 2 and "folder" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "rc, total, status", [(0, 42.0, "met"), (1, 42.0, "missed"), (0, None, "missed")]
+)
+def test_reproduce_is_read_by_its_own_timer(tmp_path, monkeypatch, rc, total, status):
+    def fake_run(argv, cwd, env, log):
+        assert os.listdir(env["EXCAVATOR_JAX_CACHE"]) == [] and "--quick" in argv
+        out = argv[argv.index("--out") + 1]
+        os.makedirs(out)
+        if total is not None:
+            json.dump({"timing_s": {"total": total}}, open(os.path.join(out, "results.json"), "w"))
+        return targets.Run(argv, rc, 50.0, 90.0, 3.0, [0.0] * 3, [1.0] * 3)
+
+    monkeypatch.setattr(targets, "run_process", fake_run)
+    got = targets.measure_reproduce(str(tmp_path), "quick", "excavator-jax")
+    assert (got["figure_s"], got["status"], got["wall_s"]) == (total, status, 50.0)
+    assert "argv" not in got
