@@ -13,8 +13,9 @@ that line: two compilations with one hash are one function and shapes compiled t
 arguments differ, or two workers compiled it at once), a cache hit is a compilation another test
 paid for. Without ``COMPILE_LOG`` the plugin does nothing.
 
-The summary: seconds per event, XLA seconds per test file, and the programs by XLA seconds with
-their compilations, cache hits and files (``*``: the file that compiled it).
+The summary: seconds per event, XLA seconds per test file, the function names by XLA seconds (all
+the programs of one name: every pool program is ``jit(run_pool)``), and the programs by XLA
+seconds with their compilations, cache hits and files (``*``: the file that compiled it).
 """
 
 from __future__ import annotations
@@ -73,7 +74,8 @@ def pytest_runtest_teardown(item) -> None:
 
 
 def summarize(rows_by_worker: dict[str, list[dict]]) -> dict:
-    """``{"events": {event: s}, "files": {file: XLA s}, "programs": {hash: {...}}}`` of logs.
+    """``{"events": {event: s}, "files": {file: XLA s}, "programs": {hash: {...}}, "names":
+    {function: {...}}}`` of logs (``names``: the programs of one function name together).
 
     Within each worker's rows, a ``Compiling`` line is paired with the next XLA compilation (its
     seconds) or the next cache hit; a program's ``files`` count its compilations (``file*``) and
@@ -107,7 +109,13 @@ def summarize(rows_by_worker: dict[str, list[dict]]) -> dict:
                 p["compiles"] += 1
                 p["xla_s"] += row["s"]
                 files[line["test"].split("::")[0]] += row["s"]
-    return {"events": dict(events), "files": dict(files), "programs": programs}
+    names: dict[str, dict] = {}
+    for p in programs.values():
+        n = names.setdefault(p["name"], {"programs": 0, "compiles": 0, "hits": 0, "xla_s": 0.0})
+        n["programs"] += 1
+        for key in ("compiles", "hits", "xla_s"):
+            n[key] += p[key]
+    return {"events": dict(events), "files": dict(files), "programs": programs, "names": names}
 
 
 def read_logs(prefix: str) -> dict[str, list[dict]]:
@@ -133,6 +141,10 @@ def main(argv=None) -> int:
     print("--- XLA seconds per test file")
     for name, s in sorted(summary["files"].items(), key=lambda kv: -kv[1]):
         print(f"{s:8.1f} s  {name}")
+    print("--- function names by XLA seconds (programs, compilations, cache hits)")
+    by_name = sorted(summary["names"].items(), key=lambda kv: -kv[1]["xla_s"])
+    for name, n in by_name[: args.top]:
+        print(f"{n['xla_s']:8.1f} s  {n['programs']:4d} {n['compiles']:4d} {n['hits']:4d}  {name}")
     print("--- programs by XLA seconds (compilations, cache hits; * the file that compiled)")
     ranked = sorted(summary["programs"].items(), key=lambda kv: -kv[1]["xla_s"])
     for key, p in ranked[: args.top]:

@@ -32,6 +32,7 @@ def test_summary_pairs_each_compiling_line_with_its_compilation_or_cache_hit():
     assert (three["compiles"], three["hits"], three["xla_s"]) == (2, 1, 3.5)
     assert three["files"] == {"tests/test_a.py*": 2, "tests/test_b.py": 1}
     assert (four["compiles"], four["hits"], four["xla_s"], four["name"]) == (1, 0, 3.0, "jit(f)")
+    assert summary["names"] == {"jit(f)": {"programs": 2, "compiles": 3, "hits": 1, "xla_s": 6.5}}
 
 
 def test_the_plugin_logs_a_suites_compilations(tmp_path):
