@@ -179,7 +179,7 @@ def measure_tests(work: str, repo: str) -> dict:
     argv = ["bash", "-c", TEST_LINE]
     run = run_process(argv, clone, empty_cache_env(work, "tests"), os.path.join(work, "tests.log"))
     figure = run.wall_s if run.rc == 0 else None
-    return entry("tests", run, figure)
+    return entry("tests", run, figure, commit=_commit(clone))  # HEAD may have moved on
 
 
 def _commit(repo: str) -> str | None:
