@@ -15,9 +15,11 @@ machine's cores), with a new, empty ``EXCAVATOR_JAX_CACHE`` folder under ``--wor
   install and the suite) in a fresh clone of the repository's ``HEAD``, ≤ 600 s.
 
 For each it records the process's wall seconds, its user and system CPU seconds, the load
-average before and after, and the figure its target reads, and says ``met`` or ``missed``. The
-machine's speed varies by a third within an hour here, so ``--gauge`` (on by default) first
-compiles the pools of ``experiments.compile_pieces`` once, a yardstick for comparing sittings.
+average before and after, and the figure its target reads, and says ``met`` or ``missed``. A
+shared machine's speed can vary by a third within an hour, so a sitting first compiles the pieces
+and pools of ``experiments.compile_pieces`` once (``gauge`` in the record; ``--no-gauge`` skips
+it), a yardstick for comparing sittings. The exit status is 0 when every target is met, 1 when
+one is missed.
 
     python -m experiments.targets [--only quick,reproduce,bench,irl_lhs,tests] [--work DIR]
         [--out T.json] [--no-gauge]
