@@ -59,7 +59,6 @@ BENCH_RATIOS = ("eval_irl", "env")
 class Run:
     """One process: what it cost and how it ended."""
 
-    argv: list[str]
     rc: int
     wall_s: float
     user_s: float
@@ -83,7 +82,6 @@ def run_process(argv: list[str], cwd: str, env: dict[str, str], log: str) -> Run
     wall = time.perf_counter() - start
     user2, system2 = _children_cpu()
     return Run(
-        argv,
         rc,
         round(wall, 2),
         round(user2 - user, 2),
@@ -128,9 +126,10 @@ def _read_json(path: str) -> dict:
 def entry(name: str, run: Run, figure: float | None, ok: bool = True, **more) -> dict:
     """Target ``name``'s record: the process's costs (not its command line, which names this
     machine's folders), the figure, the limit and the verdict (``missed`` unless ``ok``)."""
-    costs = {k: v for k, v in dataclasses.asdict(run).items() if k != "argv"}
     status = verdict(name, figure, ok)
-    return dict(costs, figure_s=figure, limit_s=LIMITS[name], status=status, **more)
+    return dict(
+        dataclasses.asdict(run), figure_s=figure, limit_s=LIMITS[name], status=status, **more
+    )
 
 
 def measure_reproduce(work: str, name: str, cli: str) -> dict:

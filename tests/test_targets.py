@@ -59,7 +59,7 @@ def test_each_target_gets_an_empty_cache(tmp_path):
 
 
 def test_a_sitting_records_every_target_and_fails_on_a_miss(tmp_path, monkeypatch):
-    run = targets.Run(["x"], 0, 61.0, 100.0, 2.0, [1.0] * 3, [1.5] * 3)
+    run = targets.Run(0, 61.0, 100.0, 2.0, [1.0] * 3, [1.5] * 3)
 
     def fake(work, name, cli):
         figure = {"quick": 61.0, "reproduce": 190.0}[name]
@@ -98,7 +98,7 @@ def test_reproduce_is_read_by_its_own_timer(tmp_path, monkeypatch, rc, total, st
         os.makedirs(out)
         if total is not None:
             json.dump({"timing_s": {"total": total}}, open(os.path.join(out, "results.json"), "w"))
-        return targets.Run(argv, rc, 50.0, 90.0, 3.0, [0.0] * 3, [1.0] * 3)
+        return targets.Run(rc, 50.0, 90.0, 3.0, [0.0] * 3, [1.0] * 3)
 
     monkeypatch.setattr(targets, "run_process", fake_run)
     got = targets.measure_reproduce(str(tmp_path), "quick", "excavator-jax")
