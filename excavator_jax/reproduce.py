@@ -10,7 +10,10 @@ Stages (each shown with a progress bar and timed):
 5. evaluation of the IRL agent (and its target-only ablation), BC and the expert on the 30 eval
    episodes and the further LHS episodes (the expert on a subset), under both decodings: one
    call per agent family, every agent (and the expert's demonstrations) a member of one
-   compiled program (``policy.SharedProgram``);
+   compiled program (``policy.SharedProgram``). Stages 3 to 5 share two threads: a family's
+   evaluation runs on the first thread free once what it needs exists (the expert's needs
+   nothing more, the IRL agents' the fit, BC's its grid), so stage times add up to more than
+   the total;
 6. ``results.json`` and ``report.md`` with figures.
 
 Every stage writes its output into ``DIR/stages``; a rerun with the same arguments continues from
@@ -232,6 +235,15 @@ def reproduce(
     start = time.perf_counter()
     bar = tqdm(total=7, desc="reproduce", disable=not progress, unit="stage")
 
+    # The fit's starting points (prior draws) depend on the seed alone: they are drawn, and
+    # their program compiled, on a thread of their own while the scenarios are drawn and the
+    # demonstrations' program is traced, which keeps one core busy.
+    starts = None
+    if not stages.done("fit.json"):
+        head_start = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="starts")
+        starts = head_start.submit(inference.prior_starts, seed, len(chosen), config.chains)
+        head_start.shutdown(wait=False)
+
     with timed(stages, "scenarios", bar):
         if not stages.done("lhs.npz"):
             train, test = paper_split(seed)
@@ -270,12 +282,27 @@ def reproduce(
             demos_lib.save_demos(stages.path("demos.npz"), recorded)
         recorded = demos_lib.load_demos(stages.path("demos.npz"))
 
-    # The fit and BC's grid search read the demonstrations alone, and neither keeps both cores
-    # busy: BC trains in a second thread while the fit runs (their stage times overlap; a fit
-    # that fails or is interrupted waits for BC's stage to end, which a rerun then reuses).
+    # What follows the demonstrations runs on two threads, in this order as each frees up:
+    # the fit, BC's grid search, the expert's evaluation (it learns nothing, so it waits for
+    # neither), the IRL agents' (after the fit) and BC's (after its grid). None of them keeps
+    # both cores busy the whole time (NUTS's chains and BC's training run on one), so each
+    # fills the other's idle core; every evaluation is a call of the shared program, whose
+    # decisions depend only on each episode's key, so the results are those of one thread.
     bc_dir = stages.path("bc")
-    with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="bc") as second:
-        bc_done = second.submit(_bc_stage, stages, bar, recorded, bc_dir, config, seed)
+    sets = {"paper": test, "lhs": lhs}
+    blocks = lambda names, limit=None: [
+        _Block(name, d, part, sets[part] if part == "paper" else sets[part][:limit])
+        for part in sets
+        for name in names
+        for d in DECODINGS
+    ]
+    family_blocks = {
+        "expert": blocks(["expert"], config.expert_lhs_episodes),
+        "irl": blocks(irl_agents),
+        "bc": blocks(["bc"]),
+    }
+
+    def fit_stage() -> dict:
         with timed(stages, "fit", bar, relieve=False):
             fit_path = stages.path("fit.json")
             if not os.path.exists(fit_path):
@@ -289,63 +316,84 @@ def reproduce(
                     seed=seed,
                     progress=progress,
                     sample_eta=True,
+                    init=starts.result(),
                 )
                 inference.plot_traces(result, os.path.join(out_dir, "fig_traces.png"))
                 inference.write_fit(fit_path, result, record)
             with open(fit_path) as f:
-                fit = json.load(f)
-        bc_grid = bc_done.result()
-    relieve_memory_maps()
+                return json.load(f)
 
-    theta, modules = inference.params_from_json(fit)
-    stored = fit.get("data", {}).get("lookahead")
-    lookahead = None if stored is None else features.lookahead_from_dict(stored)
-
-    # Every run of one agent family (the IRL agent and its ablation: θ and the decoding are
-    # data; BC; the expert) in one call over both episode sets and decodings.
-    thetas = {"irl": theta}
-    if "irl_target_only" in irl_agents:
-        thetas["irl_target_only"] = irl.single_module_theta(theta, modules, "targeted_placement")
-    sets = {"paper": test, "lhs": lhs}
-    blocks = lambda names, limit=None: [
-        _Block(name, d, part, sets[part] if part == "paper" else sets[part][:limit])
-        for part in sets
-        for name in names
-        for d in DECODINGS
-    ]
-
-    def irl_family(todo, greedy):
-        per_run = {
-            k: np.concatenate(
-                [np.repeat(np.asarray(thetas[b.agent][k], np.float64)[None], b.n, 0) for b in todo]
+    def evaluate(family: str, make_policy) -> dict:
+        """One family's blocks (``_evaluate_family``); its seconds add to stage ``evaluate``."""
+        t = time.perf_counter()
+        try:
+            return _evaluate_family(
+                stages, family, family_blocks[family], make_policy, seed, env, config, mask, chunk
             )
-            for k in ("r", "gamma", "eta")
-        }
-        return irl.irl_policy(
-            env, per_run, modules, episode_greedy=greedy, lookahead_config=lookahead
+        finally:
+            stages.add_time("evaluate", time.perf_counter() - t)
+
+    def expert_family(todo, greedy):
+        styles = [expert.ExpertStyle()] * greedy.size
+        return shared.member(expert.styled_expert_policy(env, styles, episode_greedy=greedy))
+
+    def irl_evaluation(fit_done) -> dict:
+        """The IRL agent (and its ablation) with the fit's θ; θ and the decoding are data."""
+        theta, modules = inference.params_from_json(fit_done.result())
+        stored = fit_done.result().get("data", {}).get("lookahead")
+        lookahead = None if stored is None else features.lookahead_from_dict(stored)
+        thetas = {"irl": theta}
+        if "irl_target_only" in irl_agents:
+            thetas["irl_target_only"] = irl.single_module_theta(
+                theta, modules, "targeted_placement"
+            )
+
+        def irl_family(todo, greedy):
+            per_run = {
+                k: np.concatenate(
+                    [
+                        np.repeat(np.asarray(thetas[b.agent][k], np.float64)[None], b.n, 0)
+                        for b in todo
+                    ]
+                )
+                for k in ("r", "gamma", "eta")
+            }
+            return shared.member(
+                irl.irl_policy(
+                    env, per_run, modules, episode_greedy=greedy, lookahead_config=lookahead
+                )
+            )
+
+        return evaluate("irl", irl_family)
+
+    def bc_evaluation(bc_done) -> dict:
+        bc_done.result()
+        return evaluate(
+            "bc", lambda todo, g: shared.member(bc.bc_policy(bc_dir, episode_greedy=g, env=env))
         )
 
-    families = {
-        "irl": (blocks(list(thetas)), lambda todo, g: shared.member(irl_family(todo, g))),
-        "bc": (
-            blocks(["bc"]),
-            lambda todo, g: shared.member(bc.bc_policy(bc_dir, episode_greedy=g, env=env)),
-        ),
-        "expert": (
-            blocks(["expert"], config.expert_lhs_episodes),
-            lambda todo, g: shared.member(
-                expert.styled_expert_policy(env, [expert.ExpertStyle()] * g.size, episode_greedy=g)
-            ),
-        ),
-    }
+    with concurrent.futures.ThreadPoolExecutor(2, thread_name_prefix="reproduce") as pool:
+        fit_done = pool.submit(fit_stage)
+        bc_done = pool.submit(_bc_stage, stages, bar, recorded, bc_dir, config, seed)
+        evaluated = {
+            "expert": pool.submit(evaluate, "expert", expert_family),
+            "irl": pool.submit(irl_evaluation, fit_done),
+            "bc": pool.submit(bc_evaluation, bc_done),
+        }
+        try:
+            fit, bc_grid = fit_done.result(), bc_done.result()
+            done = {family: evaluated[family].result() for family in ("irl", "bc", "expert")}
+        except BaseException:
+            # What has not started is not started; what runs finishes (a rerun reuses it).
+            pool.shutdown(cancel_futures=True)
+            raise
+    bar.update(1)  # the evaluate stage
+    relieve_memory_maps()
+
     by_decoding = {d: {"paper": {}, "lhs": {}} for d in DECODINGS}
-    with timed(stages, "evaluate", bar):
-        for family, (family_blocks, make_policy) in families.items():
-            done = _evaluate_family(
-                stages, family, family_blocks, make_policy, seed, env, config, mask, chunk
-            )
-            for blk in family_blocks:
-                by_decoding[blk.decoding][blk.part][blk.agent] = done[blk.stage]
+    for family, family_done in done.items():
+        for blk in family_blocks[family]:
+            by_decoding[blk.decoding][blk.part][blk.agent] = family_done[blk.stage]
     # Each agent's own decoding, as the paper's table reports it.
     own = {"irl": "sample", "irl_target_only": "sample", "bc": "greedy", "expert": "sample"}
     own = {name: d for name, d in own.items() if name in by_decoding[d]["paper"]}

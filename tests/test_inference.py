@@ -26,6 +26,7 @@ from excavator_jax.inference import (
     log_prior_fn,
     params_from_json,
     plot_traces,
+    prior_starts,
     rhat,
     run_nuts,
     run_sampler,
@@ -259,6 +260,20 @@ def test_fit_result_shapes(fit):
     assert set(fit.timing) == {"features", "compile", "warmup", "draws", "sampling", "total"}
     assert fit.timing["total"] >= fit.timing["compile"] + fit.timing["sampling"]
     assert set(fit.trace.position) == {"log_contrast", "gamma_logit"}
+
+
+def test_prior_starts_are_the_starts_fit_nuts_draws(fit, recovery_data):
+    """A pipeline draws the starts before its data exist (``prior_starts``, what ``reproduce``
+    does): the fit from them is the fit that draws them itself, draw for draw."""
+    starts = prior_starts(1, 2, 2)
+    assert set(starts) == set(fit.trace.position)
+    given = fit_nuts(
+        recovery_data, chains=2, warmup=200, samples=200, seed=1, progress=False, init=starts
+    )
+    for name, draws in fit.samples.items():
+        np.testing.assert_array_equal(given.samples[name], draws, err_msg=name)
+    other = prior_starts(2, 2, 2)
+    assert not np.allclose(other["log_contrast"], starts["log_contrast"])
 
 
 def test_host_conversion_matches_to_constrained(fit):

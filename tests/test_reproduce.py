@@ -2,11 +2,17 @@
 
 import json
 import os
+import time
 
+import pytest
+
+from excavator_jax import pipeline
 from excavator_jax.cli import main
 
 
-def test_reproduce_quick_writes_results_report_and_resumes(tmp_path, capsys, pool_programs):
+def test_reproduce_quick_writes_results_report_and_resumes(
+    tmp_path, capsys, pool_programs, monkeypatch
+):
     out = str(tmp_path / "results")
     with pool_programs() as programs:
         assert main(["reproduce", "--quick", "--out", out]) == 0
@@ -64,3 +70,27 @@ def test_reproduce_quick_writes_results_report_and_resumes(tmp_path, capsys, poo
     for stage, seconds in results["timing_s"].items():
         if stage != "this_run":
             assert again["timing_s"][stage] >= seconds
+    # After the demonstrations, the expert's evaluation waits for neither the fit nor BC: a fit
+    # that waits for the expert's results and then fails stops the run with its own error, the
+    # expert's results written and the finished run's results.json left as it was.
+    stages = os.path.join(out, "stages")
+    expert_run = os.path.join(stages, "eval_paper_expert_sample.json")
+    for name in os.listdir(stages):
+        if name.startswith(("fit", "eval_paper_irl", "eval_lhs_irl", "traj_paper_irl")):
+            os.remove(os.path.join(stages, name))
+    os.remove(expert_run)
+
+    def fit_after_the_expert(*args, **kwargs):
+        deadline = time.monotonic() + 120
+        while not os.path.exists(expert_run):
+            assert time.monotonic() < deadline, "the expert's evaluation waited for the fit"
+            time.sleep(0.05)
+        raise RuntimeError("the fit fails")
+
+    monkeypatch.setattr(pipeline, "fit_demos", fit_after_the_expert)
+    finished = open(os.path.join(out, "results.json")).read()
+    with pytest.raises(RuntimeError, match="the fit fails"):
+        main(["reproduce", "--quick", "--out", out])
+    assert not os.path.exists(os.path.join(stages, "fit.json"))
+    assert not any(n.startswith("eval_paper_irl") for n in os.listdir(stages))
+    assert open(os.path.join(out, "results.json")).read() == finished

@@ -21,6 +21,7 @@ from excavator_jax.inference.fit import (
     fit_nuts,
     fit_result,
     initial_positions,
+    prior_starts,
 )
 from excavator_jax.inference.nuts import (
     ADAPTATIONS,
@@ -87,6 +88,7 @@ __all__ = [
     "log_prior_fn",
     "params_from_json",
     "plot_traces",
+    "prior_starts",
     "rhat",
     "run_nuts",
     "run_sampler",

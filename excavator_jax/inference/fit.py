@@ -82,6 +82,27 @@ def initial_positions(
     return jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[:chains]), starts)  # no program
 
 
+def prior_starts(
+    seed: int,
+    num_modules: int,
+    chains: int,
+    *,
+    prior: Prior = Prior(),
+    sample_eta: bool = True,
+    coordinates: str | None = None,
+) -> Position:
+    """The starts :func:`fit_nuts` draws with these arguments when it is given no ``init``.
+
+    They depend on neither the data nor the design, so a pipeline can draw them (and compile
+    their program) before its demonstrations exist, and pass them as ``init``: the same fit.
+    """
+    coordinates = _coordinates(sample_eta, coordinates)
+    key_init, _ = jax.random.split(jax.random.key(seed))
+    return initial_positions(
+        key_init, prior, num_modules, chains, sample_eta=sample_eta, coordinates=coordinates
+    )
+
+
 #: Chains the prior starts are drawn for, a multiple of this (see :func:`initial_positions`).
 CHAIN_BUCKET = 8
 
@@ -241,13 +262,13 @@ def fit_nuts(
     jax.block_until_ready(design)
     t_features = time.perf_counter() - t_start
 
-    key_init, key_run = jax.random.split(jax.random.key(seed))
+    _, key_run = jax.random.split(jax.random.key(seed))
     if init is None:
-        init = initial_positions(
-            key_init,
-            prior,
+        init = prior_starts(
+            seed,
             design.num_modules,
             chains,
+            prior=prior,
             sample_eta=sample_eta,
             coordinates=coordinates,
         )
