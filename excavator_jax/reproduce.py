@@ -282,12 +282,13 @@ def reproduce(
             demos_lib.save_demos(stages.path("demos.npz"), recorded)
         recorded = demos_lib.load_demos(stages.path("demos.npz"))
 
-    # What follows the demonstrations runs on two threads, in this order as each frees up:
-    # the fit, BC's grid search, the expert's evaluation (it learns nothing, so it waits for
-    # neither), the IRL agents' (after the fit) and BC's (after its grid). None of them keeps
-    # both cores busy the whole time (NUTS's chains and BC's training run on one), so each
-    # fills the other's idle core; every evaluation is a call of the shared program, whose
-    # decisions depend only on each episode's key, so the results are those of one thread.
+    # What follows the demonstrations runs on two threads. This one fits, then evaluates the IRL
+    # agents; a second trains BC's grid, then evaluates the expert (it learns nothing, so it
+    # waits for neither) and BC. When the fit and the IRL agents are done first, this thread
+    # takes over the expert's evaluation if it has not started. None of these keeps both cores
+    # busy the whole time (NUTS's chains and BC's training run on one), so each fills the other's
+    # idle core; every evaluation is a call of the shared program, whose decisions depend only
+    # on each episode's key, so the results are those of one thread.
     bc_dir = stages.path("bc")
     sets = {"paper": test, "lhs": lhs}
     blocks = lambda names, limit=None: [
@@ -337,10 +338,10 @@ def reproduce(
         styles = [expert.ExpertStyle()] * greedy.size
         return shared.member(expert.styled_expert_policy(env, styles, episode_greedy=greedy))
 
-    def irl_evaluation(fit_done) -> dict:
+    def irl_evaluation(fit: dict) -> dict:
         """The IRL agent (and its ablation) with the fit's θ; θ and the decoding are data."""
-        theta, modules = inference.params_from_json(fit_done.result())
-        stored = fit_done.result().get("data", {}).get("lookahead")
+        theta, modules = inference.params_from_json(fit)
+        stored = fit.get("data", {}).get("lookahead")
         lookahead = None if stored is None else features.lookahead_from_dict(stored)
         thetas = {"irl": theta}
         if "irl_target_only" in irl_agents:
@@ -367,31 +368,34 @@ def reproduce(
         return evaluate("irl", irl_family)
 
     def bc_evaluation(bc_done) -> dict:
-        bc_done.result()
+        bc_done.result()  # BC's grid, trained before on the same thread (or its error)
         return evaluate(
             "bc", lambda todo, g: shared.member(bc.bc_policy(bc_dir, episode_greedy=g, env=env))
         )
 
-    with concurrent.futures.ThreadPoolExecutor(2, thread_name_prefix="reproduce") as pool:
-        fit_done = pool.submit(fit_stage)
-        bc_done = pool.submit(_bc_stage, stages, bar, recorded, bc_dir, config, seed)
-        evaluated = {
-            "expert": pool.submit(evaluate, "expert", expert_family),
-            "irl": pool.submit(irl_evaluation, fit_done),
-            "bc": pool.submit(bc_evaluation, bc_done),
-        }
+    with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="second") as second:
         try:
-            fit, bc_grid = fit_done.result(), bc_done.result()
-            done = {family: evaluated[family].result() for family in ("irl", "bc", "expert")}
+            bc_done = second.submit(_bc_stage, stages, bar, recorded, bc_dir, config, seed)
+            expert_done = second.submit(evaluate, "expert", expert_family)
+            bc_evaluated = second.submit(bc_evaluation, bc_done)
+            fit = fit_stage()
+            done = {"irl": irl_evaluation(fit)}
+            if expert_done.cancel():  # not started: the second thread is still on BC
+                done["expert"] = evaluate("expert", expert_family)
+            else:
+                done["expert"] = expert_done.result()
+            bc_grid, done["bc"] = bc_done.result(), bc_evaluated.result()
         except BaseException:
-            # What has not started is not started; what runs finishes (a rerun reuses it).
-            pool.shutdown(cancel_futures=True)
+            # What has not started does not start; BC's grid, if it is training, finishes (a
+            # rerun reuses it), as does an evaluation under way.
+            second.shutdown(cancel_futures=True)
             raise
     bar.update(1)  # the evaluate stage
     relieve_memory_maps()
 
     by_decoding = {d: {"paper": {}, "lhs": {}} for d in DECODINGS}
-    for family, family_done in done.items():
+    for family in ("irl", "bc", "expert"):
+        family_done = done[family]
         for blk in family_blocks[family]:
             by_decoding[blk.decoding][blk.part][blk.agent] = family_done[blk.stage]
     # Each agent's own decoding, as the paper's table reports it.
