@@ -233,7 +233,7 @@ def reproduce(
     stages = Stages(out_dir, args)
     env = default_env()
     start = time.perf_counter()
-    bar = tqdm(total=7, desc="reproduce", disable=not progress, unit="stage")
+    bar = tqdm(total=6, desc="reproduce", disable=not progress, unit="stage")
 
     # The fit's starting points (prior draws) depend on the seed alone: they are drawn, and
     # their program compiled, on a thread of their own while the scenarios are drawn and the
@@ -317,7 +317,7 @@ def reproduce(
                     seed=seed,
                     progress=progress,
                     sample_eta=True,
-                    init=starts.result(),
+                    init=None if starts is None else starts.result(),
                 )
                 inference.plot_traces(result, os.path.join(out_dir, "fig_traces.png"))
                 inference.write_fit(fit_path, result, record)
