@@ -1,4 +1,5 @@
-"""`excavator-jax reproduce --quick` end to end: every stage, every output, and a resumed rerun."""
+"""`excavator-jax reproduce --quick` end to end: every stage, every output, a resumed rerun, and
+a rerun whose fit fails while the expert is evaluated beside it."""
 
 import json
 import os
