@@ -32,8 +32,9 @@ from tqdm.auto import tqdm
 from excavator_jax import collision, fileio
 from excavator_jax.env import Env, default_env
 from excavator_jax.irl import irl_policy
+from excavator_jax.keys import episode_keys, take_keys
 from excavator_jax.policy import Policy
-from excavator_jax.rollout import SLOTS, ChunkRunner, Trajectory, episode_keys
+from excavator_jax.rollout import SLOTS, ChunkRunner, Trajectory
 from excavator_jax.scenarios import Scenarios, validate_scenarios
 
 #: Digits kept for continuous per-episode figures in the outputs (sub-millimetre), so that
@@ -400,7 +401,7 @@ def evaluate_draws(
         progress=progress,
         checkpoint=checkpoint,
         stamp=dict(stamp or {}, draws=n_draws),
-        keys=episode_keys(seed, n)[scenario_of],
+        keys=take_keys(episode_keys(seed, n), scenario_of),
         mask=mask if mask is None or isinstance(mask, str) else np.asarray(mask)[scenario_of],
     )
     draw = np.tile(np.arange(n_draws), n)

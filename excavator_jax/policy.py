@@ -251,7 +251,8 @@ class _MembersAct:
 
 
 def _first_rows(contexts, k: int):
-    return jax.tree.map(lambda x: jnp.repeat(jnp.asarray(x)[:1], k, 0), contexts)
+    # On the host: eager ``jnp.repeat`` would compile for every ``k``.
+    return jax.tree.map(lambda x: np.repeat(np.asarray(x)[:1], k, 0), contexts)
 
 
 class SharedProgram:

@@ -30,7 +30,6 @@ import time
 from typing import Any, NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
@@ -47,10 +46,10 @@ from excavator_jax import (
 from excavator_jax import demos as demos_lib
 from excavator_jax.cache import relieve_memory_maps
 from excavator_jax.env import default_env
+from excavator_jax.keys import concat_keys, episode_keys
 from excavator_jax.modules import default_modules, modules_by_name
 from excavator_jax.policy import DECODINGS, SharedProgram
 from excavator_jax.reproduce_report import report_markdown, write_figures
-from excavator_jax.rollout import episode_keys
 from excavator_jax.scenarios import load_scenarios, paper_split, sample_scenarios, save_scenarios
 from excavator_jax.stages import Stages, remove, timed, versions
 
@@ -157,7 +156,7 @@ def _evaluate_family(stages, family, blocks, make_policy, seed, env, config, mas
     todo.sort(key=lambda b: b.part != "paper")  # the paper blocks first: their paths are kept
     if todo:
         scenarios = jax.tree.map(lambda *xs: np.concatenate(xs), *[b.scenarios for b in todo])
-        keys = jnp.concatenate([episode_keys(seed, b.n) for b in todo])
+        keys = concat_keys(episode_keys(seed, b.n) for b in todo)
         greedy = np.concatenate([np.full(b.n, b.decoding == "greedy") for b in todo])
         policy = make_policy(todo, greedy)
         kept = sum(b.n for b in todo if b.part == "paper")

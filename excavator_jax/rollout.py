@@ -26,6 +26,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from excavator_jax.env import NOOP, Env, State, episode_masks
+from excavator_jax.keys import episode_keys, take_keys
 from excavator_jax.policy import Policy, num_contexts, vmap_act
 from excavator_jax.scenarios import Scenarios
 from excavator_jax.scene import arm_points
@@ -364,12 +365,6 @@ def run_pool(
     return fn(params, scenarios, keys, contexts, masks, count)
 
 
-def episode_keys(seed: int, n: int) -> jax.Array:
-    """One key per episode, ``(n,)``: episode ``i``'s key depends only on ``seed`` and ``i``."""
-    base = jax.random.key(seed)
-    return jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(n))
-
-
 def default_mesh():
     """A one-axis mesh (``"episodes"``) over every JAX device, or ``None`` with one device."""
     devices = jax.devices()
@@ -440,8 +435,11 @@ class ChunkRunner:
         self.slots = pool_slots(
             self.n if queue is None else self.size, self.size, slots, self.devices
         )
-        self._scenarios = scenarios
+        # Chunks are cut on the host (NumPy): indexing device arrays would compile a few small
+        # gathers for every new chunk size.
+        self._scenarios = jax.tree.map(np.asarray, scenarios)
         self._keys = episode_keys(seed, self.n) if keys is None else keys
+        self._host_policy = policy._replace(contexts=jax.tree.map(np.asarray, policy.contexts))
         # Always explicit (the environment's own variant by default): one compiled program
         # whether or not a run mixes variants.
         self._masks = episode_masks(env.config.mask if masks is None else masks, self.n)
@@ -457,13 +455,13 @@ class ChunkRunner:
             [np.resize(np.arange(f, f + max(c, 1)), part) for f, c in zip(firsts, counts)]
         )
         rows = np.concatenate([k * part + np.arange(c) for k, c in enumerate(counts)])
-        count = jnp.asarray(counts if d > 1 else counts[0], jnp.int32)
+        count = np.asarray(counts if d > 1 else counts[0], np.int32)
         out, traj = run_pool(
             self.policy.params,
             self._scenarios[idx],
-            self._keys[idx],
-            _contexts_of(self.policy, jnp.asarray(idx)),
-            jnp.asarray(self._masks[idx]),
+            take_keys(self._keys, idx),
+            _contexts_of(self._host_policy, idx),
+            self._masks[idx],
             count,
             env=self.env,
             init_fn=self.policy.init_fn,

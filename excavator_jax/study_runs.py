@@ -15,6 +15,7 @@ import numpy as np
 
 from excavator_jax import evaluation, fileio
 from excavator_jax.cache import relieve_memory_maps
+from excavator_jax.keys import take_keys
 from excavator_jax.stages import remove
 
 __all__ = ["FIELDS", "Runs", "evaluate_runs"]
@@ -61,7 +62,7 @@ class Runs:
         """(held-out episode, key, mask name) of every run, block by block, mask-major."""
         index = np.concatenate([np.tile(e, len(m)) for _, e, m in self.blocks])
         masks = np.concatenate([np.repeat(np.asarray(m), e.size) for _, e, m in self.blocks])
-        return index, keys[index], masks
+        return index, take_keys(keys, index), masks
 
     def theta(self) -> dict:
         """Every run's θ, ``(runs, ...)`` per leaf."""

@@ -1,0 +1,78 @@
+"""Episode keys, and key arrays cut and joined on the host: the same keys as JAX's indexing."""
+
+import contextlib
+import logging
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from excavator_jax import policies
+from excavator_jax.keys import concat_keys, episode_keys, take_keys
+from excavator_jax.rollout import MIN_SLOTS, ChunkRunner
+
+
+def _data(keys):
+    return np.asarray(jax.random.key_data(keys))
+
+
+def test_episode_keys_fold_each_index_into_the_seed():
+    keys = episode_keys(7, 5)
+    base = jax.random.key(7)
+    for i in range(5):
+        np.testing.assert_array_equal(_data(keys[i]), _data(jax.random.fold_in(base, i)))
+    # A longer set starts with the same keys.
+    np.testing.assert_array_equal(_data(episode_keys(7, 9))[:5], _data(keys))
+
+
+def test_taken_and_joined_keys_are_jax_s():
+    keys = episode_keys(3, 6)
+    index = np.array([5, 0, 0, 2])
+    taken = take_keys(keys, index)
+    assert jax.random.key_impl(taken) == jax.random.key_impl(keys)
+    np.testing.assert_array_equal(_data(taken), _data(keys[jnp.asarray(index)]))
+    joined = concat_keys([keys[:2], episode_keys(4, 3)])
+    np.testing.assert_array_equal(
+        _data(joined), _data(jnp.concatenate([keys[:2], episode_keys(4, 3)]))
+    )
+    # The keys draw what the original keys draw.
+    np.testing.assert_array_equal(
+        jax.random.uniform(taken[0], (3,)), jax.random.uniform(keys[5], (3,))
+    )
+
+
+@contextlib.contextmanager
+def _compiled_names():
+    names = []
+
+    class Noting(logging.Handler):
+        def emit(self, record):
+            message = record.getMessage()
+            if message.startswith("Compiling "):
+                names.append(message.split(" with ")[0].removeprefix("Compiling "))
+
+    logger, handler = logging.getLogger("jax"), Noting()
+    logger.addHandler(handler)
+    try:
+        with jax.log_compiles(True):
+            yield names
+    finally:
+        logger.removeHandler(handler)
+
+
+def test_sets_of_new_sizes_on_one_program_compile_no_gathers(env, scenarios):
+    """A chunk is cut on the host: sets of sizes not seen before, padded into one compiled
+    queue, compile their episode keys (one small program per size) and nothing else."""
+    policy = policies.random_policy()
+    first = ChunkRunner(env, policy, scenarios[:3], 3, chunk_size=3, queue=MIN_SLOTS)(0)
+    # Sizes no other test runs (the fixture's scenarios repeated), so nothing is compiled yet.
+    more = jax.tree.map(lambda x: np.concatenate([x, x]), scenarios)
+    with _compiled_names() as names:
+        runs = [
+            ChunkRunner(env, policy, more[:n], 3, chunk_size=n, queue=MIN_SLOTS)(0)
+            for n in (11, 13)
+        ]
+    assert names and set(names) == {"jit(_fold_in_each)"}, names
+    # Episode i's decisions depend on its key and scenario alone.
+    for out, _ in runs:
+        np.testing.assert_array_equal(out.t[:3], first[0].t)
