@@ -103,8 +103,9 @@ def _take(tree, idx):
     return jax.tree.map(lambda x: x[idx], tree)
 
 
-def _contexts_of(policy: Policy, index: jax.Array):
-    """Episode ``index``'s contexts, ``contexts[index % K]`` (None without contexts)."""
+def _contexts_of(policy: Policy, index):
+    """Episode ``index``'s contexts, ``contexts[index % K]`` (None without contexts): traced, or
+    on the host for NumPy contexts and index."""
     count = num_contexts(policy)
     return None if count is None else _take(policy.contexts, index % count)
 
