@@ -100,12 +100,13 @@ def _outcome(states: State) -> Outcome:
 
 
 def _take(tree, idx):
-    return jax.tree.map(lambda x: x[idx], tree)
+    # A NumPy leaf indexed by a traced index becomes a JAX array first (NumPy cannot take one).
+    take = (lambda x: jnp.asarray(x)[idx]) if isinstance(idx, jax.Array) else (lambda x: x[idx])
+    return jax.tree.map(take, tree)
 
 
 def _contexts_of(policy: Policy, index):
-    """Episode ``index``'s contexts, ``contexts[index % K]`` (None without contexts): traced, or
-    on the host for NumPy contexts and index."""
+    """Episode ``index``'s contexts, ``contexts[index % K]`` (None without contexts)."""
     count = num_contexts(policy)
     return None if count is None else _take(policy.contexts, index % count)
 

@@ -9,7 +9,7 @@ import numpy as np
 
 from excavator_jax import policies
 from excavator_jax.keys import concat_keys, episode_keys, take_keys
-from excavator_jax.rollout import MIN_SLOTS, ChunkRunner
+from excavator_jax.rollout import MIN_SLOTS, ChunkRunner, _contexts_of
 
 
 def _data(keys):
@@ -76,3 +76,15 @@ def test_sets_of_new_sizes_on_one_program_compile_no_gathers(env, scenarios):
     # Episode i's decisions depend on its key and scenario alone.
     for out, _ in runs:
         np.testing.assert_array_equal(out.t[:3], first[0].t)
+
+
+def test_numpy_contexts_are_taken_on_the_host_and_traced():
+    """A policy's NumPy contexts (``SharedProgram``'s absent members carry such) are cut with
+    NumPy by ``ChunkRunner`` and taken by a traced index inside a plain rollout's program."""
+    policy = policies.random_policy()._replace(contexts={"a": np.arange(6.0).reshape(3, 2)})
+    index = np.array([4, 0, 2])
+    host = _contexts_of(policy, index)
+    assert isinstance(host["a"], np.ndarray)
+    traced = jax.jit(lambda i: _contexts_of(policy, i))(jnp.asarray(index))
+    np.testing.assert_array_equal(traced["a"], host["a"])
+    np.testing.assert_array_equal(host["a"], [[2.0, 3.0], [0.0, 1.0], [4.0, 5.0]])
