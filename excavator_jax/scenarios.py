@@ -272,16 +272,25 @@ def _violations(
     dz = np.abs(reach[None, :, 1] - objects.dump_centre[2]) < 0.8 * objects.dump_half[2]
     bad |= ~np.any(dr & dz, axis=-1)
 
-    # The start-pose check generates each terrain: run it only on layouts that passed so far,
-    # padded to a multiple of 256 so that it compiles once per size class.
+    # The start-pose check generates each terrain: run it only on layouts that passed so far, in
+    # blocks of CHECK_BLOCK (the last one padded), so that it compiles once for every set size.
     idx = np.flatnonzero(~bad)
     if idx.size:
-        padded = np.resize(idx, int(np.ceil(idx.size / 256) * 256))
-        clear, dump_gap = start_clearance_fn(sc[padded])
-        clear, dump_gap = np.asarray(clear)[: idx.size], np.asarray(dump_gap)[: idx.size]
+        padded = np.resize(idx, int(np.ceil(idx.size / CHECK_BLOCK) * CHECK_BLOCK))
+        blocks = [
+            start_clearance_fn(sc[padded[i : i + CHECK_BLOCK]])
+            for i in range(0, padded.size, CHECK_BLOCK)
+        ]
+        clear, dump_gap = (
+            np.concatenate([np.asarray(b[j]) for b in blocks])[: idx.size] for j in (0, 1)
+        )
         bad[idx] |= np.min(clear, -1) < config.start_clearance
         bad[idx] |= dump_gap < config.start_dump_distance
     return bad
+
+
+#: Layouts per call of the start-pose check: every set size runs the one compiled program.
+CHECK_BLOCK = 256
 
 
 def _make_start_check(arm, objects, terrain_config):
@@ -303,7 +312,7 @@ def _make_start_check(arm, objects, terrain_config):
             )
             return clear, collision.dump_sdf(pts[3], poses, objects)
 
-        return jax.lax.map(one, sc, batch_size=256)
+        return jax.lax.map(one, sc, batch_size=CHECK_BLOCK)
 
     return check
 

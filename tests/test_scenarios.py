@@ -23,6 +23,19 @@ def test_exactly_n_deterministic_per_seed(scenarios):
         assert np.shape(getattr(scenarios, name)) == (8, *shape)
 
 
+def test_the_start_check_compiles_once_for_every_set_size():
+    """``sample_scenarios`` checks the drawn layouts' start poses in blocks of ``CHECK_BLOCK``: a
+    set whose layouts fill several blocks runs the program a small set compiled, not one of its
+    own size."""
+    from excavator_jax import scenarios
+
+    ex.sample_scenarios(8, seed=123)
+    compiled = {key: check._cache_size() for key, check in scenarios._CHECKS.items()}
+    big = ex.sample_scenarios(300, seed=123)  # 750 layouts drawn, a few hundred checked
+    assert len(big) == 300 and 300 > scenarios.CHECK_BLOCK
+    assert {key: check._cache_size() for key, check in scenarios._CHECKS.items()} == compiled
+
+
 def test_paper_split_sizes():
     train, evaluation = ex.paper_split(seed=0)
     assert len(train) == 40 and len(evaluation) == 30
