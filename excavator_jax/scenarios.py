@@ -281,9 +281,8 @@ def _violations(
             start_clearance_fn(sc[padded[i : i + CHECK_BLOCK]])
             for i in range(0, padded.size, CHECK_BLOCK)
         ]
-        clear, dump_gap = (
-            np.concatenate([np.asarray(b[j]) for b in blocks])[: idx.size] for j in (0, 1)
-        )
+        clear = np.concatenate([np.asarray(c) for c, _ in blocks])[: idx.size]
+        dump_gap = np.concatenate([np.asarray(d) for _, d in blocks])[: idx.size]
         bad[idx] |= np.min(clear, -1) < config.start_clearance
         bad[idx] |= dump_gap < config.start_dump_distance
     return bad
