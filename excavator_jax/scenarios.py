@@ -217,6 +217,10 @@ def _path_clearance_to_disc(start, velocity, duration, centre, radius):
     return np.linalg.norm(centre - closest, axis=-1) - radius
 
 
+#: Layouts per call of the start-pose check: every set size runs the one compiled program.
+CHECK_BLOCK = 256
+
+
 def _violations(
     sc: Scenarios,
     arm: ArmGeometry,
@@ -286,10 +290,6 @@ def _violations(
         bad[idx] |= np.min(clear, -1) < config.start_clearance
         bad[idx] |= dump_gap < config.start_dump_distance
     return bad
-
-
-#: Layouts per call of the start-pose check: every set size runs the one compiled program.
-CHECK_BLOCK = 256
 
 
 def _make_start_check(arm, objects, terrain_config):
