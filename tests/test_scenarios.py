@@ -23,17 +23,24 @@ def test_exactly_n_deterministic_per_seed(scenarios):
         assert np.shape(getattr(scenarios, name)) == (8, *shape)
 
 
-def test_the_start_check_compiles_once_for_every_set_size():
+def test_the_start_check_compiles_once_for_every_set_size(monkeypatch):
     """``sample_scenarios`` checks the drawn layouts' start poses in blocks of ``CHECK_BLOCK``: a
     set whose layouts fill several blocks runs the program a small set compiled, not one of its
     own size."""
     from excavator_jax import scenarios
 
     ex.sample_scenarios(8, seed=123)
-    compiled = {key: check._cache_size() for key, check in scenarios._CHECKS.items()}
-    big = ex.sample_scenarios(300, seed=123)  # 750 layouts drawn, a few hundred checked
-    assert len(big) == 300 and 300 > scenarios.CHECK_BLOCK
-    assert {key: check._cache_size() for key, check in scenarios._CHECKS.items()} == compiled
+    checks = dict(scenarios._CHECKS)
+    compiled = {key: check._cache_size() for key, check in checks.items()}
+    calls = []
+    for key, check in checks.items():
+        monkeypatch.setitem(
+            scenarios._CHECKS, key, lambda sc, check=check: calls.append(len(sc)) or check(sc)
+        )
+    big = ex.sample_scenarios(300, seed=123)  # 750 layouts drawn
+    assert len(big) == 300
+    assert len(calls) > 1 and set(calls) == {scenarios.CHECK_BLOCK}  # several blocks checked
+    assert {key: check._cache_size() for key, check in checks.items()} == compiled
 
 
 def test_paper_split_sizes():
