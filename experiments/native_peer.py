@@ -366,6 +366,12 @@ def first_crossing(s: np.ndarray, cap: float) -> np.ndarray:
 
 # -- the environment and the agent --------------------------------------------------------------
 
+#: The fewest unfinished episodes a thread is given a slice of. With fewer, each NumPy call is
+#: so short that handing slices to threads, which take turns for the GIL between calls, costs
+#: more than it saves: 100 episodes took 1.36 s this way against 2.32 s with two threads down to
+#: 4 unfinished episodes, 1,000 episodes 5.80 s against 5.73 s (medians of 3 and of 5 runs).
+PER_THREAD = 64
+
 
 def make_native(
     env: Env,
@@ -375,6 +381,7 @@ def make_native(
     nthread: int | None = None,
     lookahead: LookaheadConfig = LookaheadConfig(),
     modules: tuple[Module, ...] | None = None,
+    per_thread: int = PER_THREAD,
 ):
     """Build the native peer for a batch of ``E`` episodes.
 
@@ -385,6 +392,7 @@ def make_native(
       nthread: threads for MuJoCo and NumPy (default: all cores).
       lookahead: the agent's lookahead settings (``horizon`` decisions).
       modules: the reward's modules (the paper's two if None).
+      per_thread: the fewest episodes a thread is given (see ``PER_THREAD``).
 
     Returns:
       A namespace with ``reset() -> NativeState``, ``step(state, actions) -> NativeState``,
@@ -409,10 +417,12 @@ def make_native(
         return {k: v[idx] for k, v in sc.items()}
 
     def parallel(fn, idx, *args):
-        """``fn(idx_part, *args_part)`` over ``nthread`` slices of the episodes ``idx``."""
-        if pool is None or idx.size < 2 * nthread:
+        """``fn(idx_part, *args_part)`` over slices of the episodes ``idx``, one per thread, each
+        of at least ``per_thread`` episodes (fewer threads, or none, for fewer episodes)."""
+        threads = min(nthread, idx.size // per_thread)
+        if pool is None or threads < 2:
             return fn(idx, *args)
-        parts = np.array_split(np.arange(idx.size), nthread)
+        parts = np.array_split(np.arange(idx.size), threads)
         futures = [pool.submit(fn, idx[p], *(a[p] for a in args)) for p in parts]
         outs = [f.result() for f in futures]
         if isinstance(outs[0], tuple):

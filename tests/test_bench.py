@@ -34,7 +34,9 @@ CONTRACT = {
 
 @pytest.fixture(scope="module")
 def peer(env, scenarios):
-    return native_peer.make_native(env, scenarios, bench.heightfields(env, scenarios), nthread=2)
+    # Two threads while at least 4 of the 8 episodes run: the threaded path is tested too.
+    heights = bench.heightfields(env, scenarios)
+    return native_peer.make_native(env, scenarios, heights, nthread=2, per_thread=2)
 
 
 def test_peer_steps_like_the_env(env, scenarios, reset_fn, step_fn, peer):
@@ -60,6 +62,17 @@ def test_peer_steps_like_the_env(env, scenarios, reset_fn, step_fn, peer):
         np.testing.assert_array_equal(np.asarray(getattr(js, field)), getattr(ns, field))
     np.testing.assert_allclose(np.asarray(js.path_length), ns.path_length, atol=1e-3)
     assert ns.done.all() and ns.success.any()
+
+
+def test_the_peer_s_threads_change_nothing(env, scenarios, peer):
+    """Slices on two threads (``peer``) and one call on one thread: the same episodes, bitwise."""
+    alone = native_peer.make_native(
+        env, scenarios, bench.heightfields(env, scenarios), nthread=2, per_thread=len(scenarios)
+    )
+    threaded, single = peer.evaluate(bench.THETA), alone.evaluate(bench.THETA)
+    for name in threaded._fields:
+        np.testing.assert_array_equal(getattr(threaded, name), getattr(single, name), name)
+    assert threaded.done.all() and threaded.t.min() > 1  # every episode ran to its end
 
 
 def test_peer_clearances_match_collision(env, scenarios):
