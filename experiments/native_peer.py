@@ -404,6 +404,8 @@ def make_native(
     modules = tuple(default_modules() if modules is None else modules)
     n = len(scenarios)
     nthread = nthread or cores()
+    if per_thread < 1:
+        raise ValueError(f"per_thread must be at least 1, got {per_thread}")
     sc = {k: np.asarray(v) for k, v in dataclasses.asdict(scenarios).items()}
     heights = np.ascontiguousarray(heights, F32)
     # The arm's dynamics alone, as the library steps it (``scene.load_physics_model``).
