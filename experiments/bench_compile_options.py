@@ -7,7 +7,8 @@ loop fusions instead of its MLIR fusion emitters), then times the two executable
 runtime ratios (options / default), and whether their outputs agree:
 
 * ``pool``: one chunk of the greedy IRL agent (θ of ``experiments/bench.py``, horizon 8) on
-  ``--episodes`` LHS episodes, the ``run_pool`` program ``evaluation.evaluate`` runs;
+  ``--episodes`` LHS episodes, the pool program ``evaluation.evaluate`` runs
+  (``rollout.run_pool_from_starts``, from the queue's start states);
 * ``env``: one decision of a uniformly random allowed action on ``--episodes`` episodes,
   ``jit(vmap(env.step))`` as ``bench``'s ``env`` comparison runs it.
 
@@ -67,19 +68,19 @@ def main() -> None:
     from excavator_jax.rollout import ChunkRunner
     from excavator_jax.scenarios import sample_scenarios
     from experiments import bench, bench_env
-    from experiments.compile_pieces import pool_call
+    from experiments.compile_pieces import pool_from_starts_call
 
     options = _parse_options(args.options)
     env = default_env()
     scenarios = sample_scenarios(args.episodes, 0)
     report = {"options": options, "episodes": args.episodes, "devices": jax.device_count()}
 
-    # The pool: the arguments ChunkRunner passes run_pool for its first chunk.
+    # The pool: the arguments ChunkRunner passes the policy's pool program for its first chunk.
     policy = policies.irl_policy(env, bench.THETA, greedy=True)
-    captured, static = pool_call(ChunkRunner(env, policy, scenarios, 0, args.episodes))
+    captured, static = pool_from_starts_call(ChunkRunner(env, policy, scenarios, 0, args.episodes))
     # The chunk above compiled the default program; cleared, it is compiled again below.
     jax.clear_caches()
-    lowered = rollout.run_pool.lower(*captured, **static)
+    lowered = rollout.run_pool_from_starts.lower(*captured, **static)
     inputs = captured  # the static keyword arguments are part of the program
 
     def compile_both(lowered):

@@ -14,8 +14,9 @@ arguments differ, or two workers compiled it at once), a cache hit is a compilat
 paid for. Without ``COMPILE_LOG`` the plugin does nothing.
 
 The summary: seconds per event, XLA seconds per test file, the function names by XLA seconds (all
-the programs of one name: every pool program is ``jit(run_pool)``), and the programs by XLA
-seconds with their compilations, cache hits and files (``*``: the file that compiled it).
+the programs of one name: every pool program is ``jit(run_pool_from_starts)``, every queue reset
+``jit(reset_queue)``), and the programs by XLA seconds with their compilations, cache hits and
+files (``*``: the file that compiled it).
 """
 
 from __future__ import annotations

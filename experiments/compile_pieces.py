@@ -1,7 +1,7 @@
 """Where a pool program's compilation goes: its pieces compiled alone, fresh, wall and CPU time.
 
-Every episode pool (``rollout.run_pool``) holds the environment's reset and step, the policy's
-act and the pool's own loop. This compiles, in one process with one JAX CPU device (no sharding)
+Every episode pool (``rollout.run_pool``) is the queue's reset and a pool program that holds the
+environment's step, the policy's act and the pool's own loop. This compiles, in one process with one JAX CPU device (no sharding)
 and no persistent cache, each piece on its own and then whole pools, ``--rounds`` times
 (``jax.clear_caches()`` and a new lowering before each compilation, so none is served from
 memory), and reports for each the median wall seconds of ``Lowered.compile()`` and the process's
@@ -12,8 +12,11 @@ core for it):
 * ``mjx_step``: one physics step of the arm (``mjx.step`` on ``scene.physics_mjx_model``);
 * ``env_reset``, ``env_step``: ``vmap(env.reset)``, ``vmap(env.step)``;
 * ``act_irl``, ``act_expert``: the policies' acts over the batch (``policy.vmap_act``);
-* ``pool_random``, ``pool_irl``, ``pool_expert``: the pool programs ``ChunkRunner`` runs for a
-  set of ``--episodes`` (a queue of at least ``MIN_SLOTS``).
+* ``queue_reset``: ``rollout.reset_queue`` of the queue, the reset program every policy's pool
+  of that queue shares;
+* ``pool_random``, ``pool_irl``, ``pool_expert``: the policies' pool programs ``ChunkRunner``
+  runs for a set of ``--episodes`` (a queue of at least ``MIN_SLOTS``), from the queue's start
+  states (``rollout.run_pool_from_starts``).
 
     python -m experiments.compile_pieces [--episodes 64] [--rounds 3] [--out J.json]
 """
@@ -90,14 +93,35 @@ def pool_call(runner) -> tuple[tuple, dict]:
     return seen["args"], seen["kwargs"]
 
 
-def _pool_lowering(env, policy, scenarios):
-    """``lower()`` of the ``run_pool`` call ``ChunkRunner`` makes for its first chunk."""
+def pool_from_starts_call(runner) -> tuple[tuple, dict]:
+    """``(args, kwargs)`` of the ``rollout.run_pool_from_starts`` call (the policy's pool, from
+    the queue's start states) that a ``ChunkRunner``'s first chunk makes."""
     from excavator_jax import rollout
 
-    args, kwargs = pool_call(
+    (params, scenarios, keys, contexts, masks, count), kwargs = pool_call(runner)
+    starts = rollout.reset_queue(scenarios, masks, env=kwargs["env"], mesh=kwargs["mesh"])
+    return (params, starts, keys, contexts, count), kwargs
+
+
+def _pool_lowering(env, policy, scenarios):
+    """``lower()`` of the policy's pool program ``ChunkRunner`` runs for its first chunk."""
+    from excavator_jax import rollout
+
+    args, kwargs = pool_from_starts_call(
         rollout.ChunkRunner(env, policy, scenarios, 0, len(scenarios), mesh=None)
     )
-    return lambda: rollout.run_pool.lower(*args, **kwargs)
+    return lambda: rollout.run_pool_from_starts.lower(*args, **kwargs)
+
+
+def _reset_lowering(env, scenarios):
+    """``lower()`` of the queue reset ``ChunkRunner`` runs for its first chunk."""
+    from excavator_jax import policies, rollout
+
+    runner = rollout.ChunkRunner(
+        env, policies.random_policy(), scenarios, 0, len(scenarios), mesh=None
+    )
+    (_, queued, _, _, masks, _), kwargs = pool_call(runner)
+    return lambda: rollout.reset_queue.lower(queued, masks, env=env, mesh=None)
 
 
 def _act_lowering(policy, states, keys):
@@ -139,6 +163,7 @@ def pieces(episodes: int) -> dict:
         "mjx_step": lambda: jax.jit(physics).lower(states),
         "env_reset": lambda: jax.jit(jax.vmap(env.reset)).lower(batch),
         "env_step": lambda: jax.jit(jax.vmap(env.step)).lower(states, actions),
+        "queue_reset": _reset_lowering(env, scenarios),
         "act_irl": _act_lowering(irl, states, keys),
         "act_expert": _act_lowering(planner, states, keys),
         "pool_random": _pool_lowering(env, policies.random_policy(), scenarios),

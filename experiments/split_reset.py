@@ -1,15 +1,16 @@
-"""What resetting the queue in a program of its own would save: pools compiled fused and apart.
+"""What resetting the queue in a program of its own saves: pools compiled fused and apart.
 
-Every episode pool (``rollout.run_pool``) resets its whole queue (``vmap(env.reset)``) before its
-loop, so every policy's pool program compiles the reset again. A reset program of its own, one
-per queue size, would serve every policy's pool, each then compiled from start states. Here the
-pool from start states is the library's own pool (``rollout.make_pool_rollout_fn``) on
-:class:`StartsEnv`, the environment with a ``reset`` that returns the start state it is given.
-This compiles, in one process with one JAX CPU device and no persistent cache, for each
+A pool that resets its whole queue (``vmap(env.reset)``) inside its own program compiles the reset
+again for every policy. The library's ``rollout.run_pool`` runs the split form instead: a reset
+program of its own, one per queue shape (``rollout.reset_queue``), serves every policy's pool,
+each compiled from start states (``rollout.run_pool_from_starts``). Here the fused form is
+``rollout.make_pool_rollout_fn`` (the reset and the pool in one program), and the pool from start
+states is the same pool on :class:`StartsEnv`, the environment with a ``reset`` that returns the
+start state it is given. This compiles, in one process with one JAX CPU device and no persistent cache, for each
 ``--agents`` policy on a queue of ``--episodes`` LHS episodes (``jax.clear_caches()`` and a new
 lowering before each compilation, ``--rounds`` times, medians):
 
-* ``fused``: the pool as the library compiles it (``make_pool_rollout_fn``, reset inside);
+* ``fused``: the pool with the reset inside (``make_pool_rollout_fn``);
 * ``reset``: ``vmap(env.reset)`` of the queue alone;
 * ``from_starts``: the pool from the queue's start states;
 

@@ -95,14 +95,18 @@ def test_irl_and_bc_as_members_of_one_program_play_as_themselves(env, scenarios,
     shared = SharedProgram(agents)
     # The default chunk: the IRL agent alone runs the program of every small IRL evaluation.
     run = lambda p: evaluation.rollout_episodes(p, scenarios[:4], 7, env=env, progress=False)
-    before = rollout.run_pool._cache_size()
+    before = rollout.run_pool_from_starts._cache_size()
     members = [shared.member(p) for p in agents]
-    played = [run(p) for p in members]
-    assert rollout.run_pool._cache_size() == before + 1  # one program for every member
+    played = [run(members[0])]
+    resets = rollout.reset_queue._cache_size()
+    played.append(run(members[1]))
+    assert rollout.run_pool_from_starts._cache_size() == before + 1  # one for every member
     for agent, member, results, own_agent in zip(agents, members, played, alone):
         assert (member.name, member.decoding) == (agent.name, agent.decoding)
         for name, got, own in zip(results._fields, results, run(own_agent)):
             np.testing.assert_array_equal(got, own, err_msg=f"{agent.name}: {name}")
+    # Three pool programs ran on this queue (the members', each agent's alone), one reset.
+    assert rollout.reset_queue._cache_size() == resets
     assert not np.array_equal(played[0].decisions, played[1].decisions)
     with pytest.raises(InputError, match="'random' is not of a member family"):
         shared.member(policies.random_policy())

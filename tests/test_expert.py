@@ -25,7 +25,7 @@ from excavator_jax.expert import (
     plan_cost_fn,
     styled_expert_policy,
 )
-from excavator_jax.rollout import MIN_SLOTS, ChunkRunner, run_pool
+from excavator_jax.rollout import MIN_SLOTS, ChunkRunner, reset_queue, run_pool_from_starts
 
 EPISODES = 4
 CONFIG = ExpertConfig()
@@ -50,10 +50,11 @@ def rollout_fn(env):
 
     def rollout(style, scenarios, seed):
         policy = styled_expert_policy(env, [style], CONFIG)
-        before = run_pool._cache_size()
+        programs = lambda: reset_queue._cache_size() + run_pool_from_starts._cache_size()
+        before = programs()
         out, traj = ChunkRunner(env, policy, scenarios, seed, chunk_size=MIN_SLOTS)(0)
-        compiled.append(run_pool._cache_size() - before)
-        assert sum(compiled) <= 1, "a style compiled a program of its own"
+        compiled.append(programs() - before)
+        assert sum(compiled) <= 2, "a style compiled a program of its own"  # a reset, a pool
         return out, traj.action.T, np.swapaxes(traj.mask, 0, 1), traj.active.T
 
     return rollout

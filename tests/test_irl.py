@@ -10,6 +10,11 @@ from excavator_jax import evaluation, irl, rollout
 THETA = {"r": [0.2, 0.8], "gamma": [0.8, 0.96], "eta": 0.02}
 
 
+def _pool_programs() -> int:
+    """Programs ``rollout.run_pool`` has compiled in this process: queue resets and pools."""
+    return rollout.reset_queue._cache_size() + rollout.run_pool_from_starts._cache_size()
+
+
 @pytest.fixture(scope="module")
 def episodes():
     return ex.sample_scenarios(6, seed=21)
@@ -38,12 +43,12 @@ def test_five_thetas_compile_the_rollout_once(env, episodes, compiles):
         irl.irl_policy(env, theta), episodes, 3, env=env, progress=False
     )
     first, _ = run(THETA)
-    programs = rollout.run_pool._cache_size()
+    programs = _pool_programs()
     compiles.active = True
     rates = [run(dict(THETA, eta=eta))[0]["success_rate"] for eta in (0.01, 0.03, 0.05, 0.2)]
     compiles.active = False
     assert compiles.count == 0
-    assert rollout.run_pool._cache_size() == programs
+    assert _pool_programs() == programs
     assert first["decoding"] == "sample"
     assert len(set([first["success_rate"], *rates])) > 1  # θ does change the agent
 
@@ -54,9 +59,9 @@ def test_a_batch_of_thetas_equals_one_theta_at_a_time(env, episodes, compiles):
         "gamma": np.array([[0.8, 0.96], [0.6, 0.9], [0.9, 0.98]]),
         "eta": np.array([0.02, 0.05, 0.01]),
     }
-    programs = rollout.run_pool._cache_size()
+    programs = _pool_programs()
     summary, results, draw = evaluation.evaluate_draws(env, draws, episodes, 3, progress=False)
-    assert rollout.run_pool._cache_size() == programs  # the same program as one θ
+    assert _pool_programs() == programs  # the same program as one θ
     assert summary["n_episodes"] == 18 and summary["draws"]["n"] == 3
     np.testing.assert_array_equal(draw, np.tile([0, 1, 2], 6))
     rates = []
@@ -92,14 +97,14 @@ def test_theta_outside_its_domain_names_which(env):
 
 def test_decodings_are_data_too(env, episodes, compiles):
     """Greedy and sampling agents share the program; a call mixing them equals separate calls."""
-    programs = rollout.run_pool._cache_size()
+    programs = _pool_programs()
     run = lambda policy: evaluation.evaluate(policy, episodes, 3, env=env, progress=False)[1]
     greedy = run(irl.irl_policy(env, THETA, decoding="greedy"))
     sample = run(irl.irl_policy(env, THETA))
     mixed_policy = irl.irl_policy(env, [THETA, THETA], episode_greedy=[True, False])
     assert mixed_policy.decoding == "per_episode"
     mixed = run(mixed_policy)
-    assert rollout.run_pool._cache_size() == programs
+    assert _pool_programs() == programs
     np.testing.assert_array_equal(mixed.decisions[0::2], greedy.decisions[0::2])
     np.testing.assert_array_equal(mixed.decisions[1::2], sample.decisions[1::2])
     assert not np.array_equal(greedy.decisions, sample.decisions)

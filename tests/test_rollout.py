@@ -57,6 +57,24 @@ def test_an_act_in_blocks_gives_the_same_episodes(both, env, scenarios):
     np.testing.assert_array_equal(again.success, final.success)
 
 
+def test_the_runner_s_reset_and_pool_programs_play_the_plain_rollout(both, env, scenarios):
+    """``run_pool``: the queue's reset (``reset_queue``) and the pool from its start states
+    (``run_pool_from_starts``), two programs, play the plain rollout's episodes. (A queue of
+    ``MIN_SLOTS``: the programs of the padded queue below.)"""
+    from excavator_jax.rollout import MIN_SLOTS, ChunkRunner
+
+    (final, traj), _, _ = both
+    runner = ChunkRunner(
+        env, policies.random_policy(), scenarios, 5, len(scenarios), queue=MIN_SLOTS
+    )
+    out, pooled = runner(0)
+    for name in ("success", "collided", "timed_out", "collided_with", "t"):
+        np.testing.assert_array_equal(getattr(out, name), getattr(final, name), err_msg=name)
+    for name in ("mask", "action", "active"):
+        np.testing.assert_array_equal(getattr(pooled, name), getattr(traj, name), err_msg=name)
+    np.testing.assert_allclose(pooled.qpos, traj.qpos, atol=1e-4)
+
+
 def test_a_padded_queue_runs_the_same_episodes(env, scenarios):
     """``ChunkRunner(queue=...)``: a small set in a larger run's program, the same decisions.
 
