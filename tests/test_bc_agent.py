@@ -99,6 +99,7 @@ def test_irl_and_bc_as_members_of_one_program_play_as_themselves(env, scenarios,
     members = [shared.member(p) for p in agents]
     played = [run(members[0])]
     resets = rollout.reset_queue._cache_size()
+    assert resets >= 1  # the queue's reset ran as a program of its own
     played.append(run(members[1]))
     assert rollout.run_pool_from_starts._cache_size() == before + 1  # one for every member
     for agent, member, results, own_agent in zip(agents, members, played, alone):
