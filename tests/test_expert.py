@@ -46,15 +46,16 @@ def rollout_fn(env):
     ``expert.collect_expert_demos`` of a few scenarios runs.
     """
 
-    compiled = []  # the pool programs each call added
+    compiled, resets = [], []  # the pool and reset programs each call added
 
     def rollout(style, scenarios, seed):
         policy = styled_expert_policy(env, [style], CONFIG)
-        programs = lambda: reset_queue._cache_size() + run_pool_from_starts._cache_size()
-        before = programs()
+        before = run_pool_from_starts._cache_size(), reset_queue._cache_size()
         out, traj = ChunkRunner(env, policy, scenarios, seed, chunk_size=MIN_SLOTS)(0)
-        compiled.append(programs() - before)
-        assert sum(compiled) <= 2, "a style compiled a program of its own"  # a reset, a pool
+        compiled.append(run_pool_from_starts._cache_size() - before[0])
+        resets.append(reset_queue._cache_size() - before[1])
+        assert sum(compiled) <= 1, "a style compiled a pool program of its own"
+        assert sum(resets) <= 1, "a style compiled a reset of its own"
         return out, traj.action.T, np.swapaxes(traj.mask, 0, 1), traj.active.T
 
     return rollout
