@@ -26,6 +26,7 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import PartitionSpec
 from tqdm.auto import tqdm
 
 from excavator_jax.env import NOOP, Env, State, episode_masks
@@ -144,12 +145,6 @@ def _reset_all(env: Env, scenarios, masks):
     return reset(scenarios) if masks is None else reset(scenarios, masks)
 
 
-def _episodes_spec():
-    from jax.sharding import PartitionSpec
-
-    return PartitionSpec("episodes")
-
-
 @functools.partial(jax.jit, static_argnames=("env", "mesh"))
 def reset_queue(scenarios, masks, *, env, mesh=None):
     """Every queued episode's start state (``vmap(env.reset)``), compiled once per ``(env, mesh)``
@@ -158,7 +153,7 @@ def reset_queue(scenarios, masks, *, env, mesh=None):
     own contiguous part of the queue."""
     if mesh is None:
         return _reset_all(env, scenarios, masks)
-    split = _episodes_spec()
+    split = PartitionSpec("episodes")
     return jax.shard_map(
         lambda s, m: _reset_all(env, s, m),
         mesh=mesh,
@@ -186,10 +181,8 @@ def run_pool_from_starts(
     if mesh is None:
         pool = make_pool_from_starts_fn(env, init_fn, act_fn, slots, act_block=act_block)
         return pool(params, starts, keys, contexts, count)
-    from jax.sharding import PartitionSpec
-
     local = make_pool_from_starts_fn(env, init_fn, act_fn, slots // mesh.size, act_block=act_block)
-    split = _episodes_spec()
+    split = PartitionSpec("episodes")
     return jax.shard_map(
         lambda p, s, k, c, n: local(p, s, k, c, n[0]),
         mesh=mesh,
