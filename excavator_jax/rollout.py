@@ -20,13 +20,14 @@ Both give each episode the same keys, so they produce the same episodes.
 
 from __future__ import annotations
 
+import concurrent.futures
 import functools
 import math
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import PartitionSpec
+from jax.sharding import NamedSharding, PartitionSpec
 from tqdm.auto import tqdm
 
 from excavator_jax.env import NOOP, Env, State, episode_masks
@@ -210,21 +211,25 @@ def run_pool(
     """The pool rollout of a queue of scenarios: :func:`reset_queue`, then
     :func:`run_pool_from_starts` (the arguments as there; ``masks`` the episodes' mask variants,
     ``(C, len(COLLIDERS))`` bool, or ``None`` for the environment's). Two programs, so that a
-    second policy on a queue of the same shape compiles only its pool."""
-    starts = reset_queue(scenarios, masks, env=env, mesh=mesh)
-    return run_pool_from_starts(
-        params,
-        starts,
-        keys,
-        contexts,
-        count,
-        env=env,
-        init_fn=init_fn,
-        act_fn=act_fn,
-        slots=slots,
-        mesh=mesh,
-        act_block=act_block,
+    second policy on a queue of the same shape compiles only its pool.
+
+    The pool's program is traced, lowered and compiled from the start states' shapes while a
+    second thread compiles and runs the reset: tracing holds the interpreter, XLA's compilation
+    does not, so a first call on a machine with a core to spare costs the longer of the two
+    rather than both. Programs already compiled are read from JAX's caches either way."""
+    static = dict(
+        env=env, init_fn=init_fn, act_fn=act_fn, slots=slots, mesh=mesh, act_block=act_block
     )
+    reset = reset_queue.lower(scenarios, masks, env=env, mesh=mesh)
+    with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="reset") as background:
+        starts = background.submit(reset_queue, scenarios, masks, env=env, mesh=mesh)
+        # The reset's outputs as they will come: committed to the device, or split over the mesh.
+        sharding = None if mesh is None else NamedSharding(mesh, PartitionSpec("episodes"))
+        shapes = jax.tree.map(
+            lambda o: jax.ShapeDtypeStruct(o.shape, o.dtype, sharding=sharding), reset.out_info
+        )
+        run_pool_from_starts.lower(params, shapes, keys, contexts, count, **static).compile()
+        return run_pool_from_starts(params, starts.result(), keys, contexts, count, **static)
 
 
 def default_mesh():

@@ -94,14 +94,33 @@ def test_cli_evaluate_writes_json_and_csv(tmp_path, capsys):
     assert len(rows) == 4 and rows[0].startswith("episode,success")
 
 
+#: Prepended to a script run in a process of its own: at exit it writes, to standard error, how
+#: many times the queue's reset and the pool were compiled (``jax.monitoring``'s backend-compile
+#: events, one per compilation or persistent-cache read). ``rollout.run_pool`` lowers the pool
+#: from the reset's output shapes while the reset compiles: were those shapes' shardings not the
+#: reset's, the real call would compile the pool a second time.
+_COUNT_POOL_COMPILES = """
+import atexit, collections, sys
+import jax
+_compiled = collections.Counter()
+def _listen(event, duration, **kwargs):
+    if event == "/jax/core/compile/backend_compile_duration":
+        _compiled[kwargs.get("fun_name")] += 1
+jax.monitoring.register_event_duration_secs_listener(_listen)
+atexit.register(lambda: print(
+    "compiled reset", _compiled["jit(reset_queue)"], "pool", _compiled["jit(run_pool_from_starts)"],
+    file=sys.stderr,
+))
+"""
+
+
 def test_two_forced_devices_match_one(random_eval, scenarios, tmp_path):
     """Sharded over two CPU devices, five episodes padded into a queue of 16 (parts of 8: 3 and
-    2 episodes) give the episodes of the single-device run in this process."""
-    script = textwrap.dedent(
+    2 episodes) give the episodes of the single-device run in this process, and the reset and
+    the pool compile once each."""
+    devices = 'import os\nos.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"\n'
+    run = textwrap.dedent(
         """
-        import os, sys
-        os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
-        import jax
         import excavator_jax as ex
         from excavator_jax import evaluation, policies
         assert len(jax.devices()) == 2
@@ -113,18 +132,20 @@ def test_two_forced_devices_match_one(random_eval, scenarios, tmp_path):
         print(evaluation.episodes_csv(results), end="")
         """
     )
+    script = devices + _COUNT_POOL_COMPILES + run
     from excavator_jax.scenarios import save_scenarios
 
     first = str(tmp_path / "first5.npz")
     save_scenarios(first, scenarios[:5])  # the fixture's first five episodes
     two = subprocess.run(
         [sys.executable, "-c", script, first], capture_output=True, text=True, check=True
-    ).stdout
+    )
     one = evaluation.episodes_csv(random_eval[1]).splitlines()[:6]  # the header and 5 episodes
-    assert two.splitlines() == one
+    assert two.stdout.splitlines() == one
+    assert "compiled reset 1 pool 1" in two.stderr
 
 
-_KILLED_AFTER_ONE_CHUNK = textwrap.dedent(
+_KILLED_AFTER_ONE_CHUNK = _COUNT_POOL_COMPILES + textwrap.dedent(
     """
     import os, signal, sys
     from excavator_jax import evaluation, rollout
@@ -174,6 +195,7 @@ def test_evaluate_resumes_after_kill_9(tmp_path, scenarios, random_eval):
     assert resumed.returncode == 0, resumed.stderr
     # (The progress bar shares standard error: find the marks within its lines.)
     assert re.findall(r"ran chunk (\d+)", resumed.stderr) == ["3", "6"]
+    assert "compiled reset 1 pool 1" in resumed.stderr  # one device: two chunks, one program
     assert not os.path.exists(e + ".partial")
     summary, results = random_eval
     assert open(str(tmp_path / "e_episodes.csv")).read() == evaluation.episodes_csv(results)
