@@ -215,8 +215,8 @@ def run_pool(
 
     The pool's program is traced, lowered and compiled from the start states' shapes while a
     second thread compiles and runs the reset: tracing holds the interpreter, XLA's compilation
-    does not, so a first call on a machine with a core to spare costs the longer of the two
-    rather than both. Programs already compiled are read from JAX's caches either way."""
+    does not, so on a machine with a core to spare a first call costs less than the two one
+    after the other. Programs already compiled are read from JAX's caches either way."""
     static = dict(
         env=env, init_fn=init_fn, act_fn=act_fn, slots=slots, mesh=mesh, act_block=act_block
     )
