@@ -1,9 +1,17 @@
 """excavator_jax: JAX-native simulation and modular inverse reinforcement learning for a lunar
 excavator swing task (after Kim & Ham).
 
-The data flow, one module a step: ``scenarios`` (LHS layouts) → ``env`` (the MJX scene, pure
-``reset``/``step``) → ``features`` (lookahead psychological distances) → ``likelihood`` (modular
-IRL) → ``inference`` (BlackJAX NUTS) → ``irl`` (the agent, θ as data) → ``evaluation``.
+The folders read as the data flow, each importing only the ones before it:
+
+* ``core``: errors, files, the compilation cache, keys, names, statistics, stages;
+* ``sim``: the MJX scene, LHS scenarios and the environment (``reset``/``step``/mask);
+* ``irl``: lookahead features, the modular-IRL likelihood and its inference (BlackJAX NUTS);
+* ``agents``: the policy interface, the IRL agent (θ as data), the demonstrators, BC;
+* ``runs``: episode pools, demonstrations, evaluation, fits, the loaders of the library's files;
+* ``studies``: the paper's reproduction, the study of its claims, calibration;
+* ``apps``: the command line and teleoperation.
+
+The names most scripts need are importable from here (``excavator_jax.make_env``, ...).
 """
 
 import importlib
@@ -13,8 +21,8 @@ import importlib.util
 # ``import excavator_jax`` (and the command line) starts without JAX's backend: the command line
 # can still choose the number of CPU devices.
 _EXPORTS = {
-    "enable_compilation_cache": "cache",
-    **dict.fromkeys(("Demos", "collect_demos", "load_demos", "save_demos"), "demos"),
+    "enable_compilation_cache": "core.cache",
+    "InputError": "core.errors",
     **dict.fromkeys(
         (
             "ACTIONS",
@@ -28,21 +36,8 @@ _EXPORTS = {
             "hold_action",
             "make_env",
         ),
-        "env",
+        "sim.env",
     ),
-    "InputError": "errors",
-    **dict.fromkeys(("evaluate", "evaluate_draws"), "evaluation"),
-    "FeatureDataset": "dataset",
-    "fit_demos": "pipeline",
-    **dict.fromkeys(
-        ("LookaheadConfig", "features_of_demos", "make_scene_log_likelihood"), "features"
-    ),
-    **dict.fromkeys(("fit_map", "fit_nuts"), "inference"),
-    "make_log_likelihood": "likelihood",
-    **dict.fromkeys(("Module", "available_modules", "default_modules"), "modules"),
-    **dict.fromkeys(("Policy", "random_policy"), "policy"),
-    "irl_policy": "irl",
-    "policy_from_spec": "policies",
     **dict.fromkeys(
         (
             "ScenarioConfig",
@@ -53,9 +48,24 @@ _EXPORTS = {
             "save_scenarios",
             "validate_scenarios",
         ),
-        "scenarios",
+        "sim.scenarios",
     ),
-    **dict.fromkeys(("Scene", "arm_points", "make_scene"), "scene"),
+    **dict.fromkeys(("Scene", "arm_points", "make_scene"), "sim.scene"),
+    "FeatureDataset": "irl.dataset",
+    **dict.fromkeys(("Module", "available_modules", "default_modules"), "irl.modules"),
+    **dict.fromkeys(
+        ("LookaheadConfig", "features_of_demos", "make_scene_log_likelihood"), "irl.features"
+    ),
+    "make_log_likelihood": "irl.likelihood",
+    **dict.fromkeys(("fit_map", "fit_nuts"), "irl.inference"),
+    **dict.fromkeys(("Policy", "random_policy"), "agents.policy"),
+    "irl_policy": "agents.modular",
+    **dict.fromkeys(("Demos", "collect_demos", "load_demos", "save_demos"), "runs.demos"),
+    "evaluate": "runs.evaluation",
+    "evaluate_draws": "runs.predictive",
+    **dict.fromkeys(("Fit", "load_fit"), "runs.artefacts"),
+    "fit_demos": "runs.fitting",
+    "policy_from_spec": "runs.registry",
 }
 
 
@@ -65,7 +75,7 @@ def __getattr__(name: str):
         globals()[name] = value
         return value
     if not name.startswith("_") and importlib.util.find_spec(f"excavator_jax.{name}") is not None:
-        return importlib.import_module(f"excavator_jax.{name}")  # a submodule, e.g. ex.evaluation
+        return importlib.import_module(f"excavator_jax.{name}")  # a folder, e.g. ex.sim
     raise AttributeError(f"module 'excavator_jax' has no attribute {name!r}")
 
 
@@ -85,6 +95,7 @@ __all__ = [
     "Env",
     "EnvConfig",
     "FeatureDataset",
+    "Fit",
     "InputError",
     "LookaheadConfig",
     "Module",
@@ -106,6 +117,7 @@ __all__ = [
     "fit_nuts",
     "irl_policy",
     "load_demos",
+    "load_fit",
     "load_scenarios",
     "hold_action",
     "make_env",

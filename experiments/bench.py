@@ -6,7 +6,7 @@ machine falls on both), and reports each side's median; ``pair_ratios`` lists ea
 ratio beside the ratio of the medians:
 
 * ``eval_irl``: the IRL agent (greedy ``argmax Q``, lookahead horizon 8, θ of the README's
-  reproduce fit) on the same LHS episodes, by ``excavator_jax.evaluation.evaluate`` and by the
+  reproduce fit) on the same LHS episodes, by ``excavator_jax.runs.evaluation.evaluate`` and by the
   NumPy + ``mujoco.batch`` peer of ``experiments/native_peer.py`` on all cores; seconds and
   success rates of both; ``ratio`` = native seconds / JAX seconds (the library's speed-up);
 * ``nuts``: BlackJAX NUTS (the library's sampler: ``inference.build_sampler`` / ``run_sampler``)
@@ -51,13 +51,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from excavator_jax import evaluation, fileio, policies, terrain
-from excavator_jax.demos import SLOTS
-from excavator_jax.env import Env, default_env
-from excavator_jax.features import LookaheadConfig
-from excavator_jax.likelihood import DESIGN_BUCKET
-from excavator_jax.rollout import MIN_SLOTS, ChunkRunner
-from excavator_jax.scenarios import sample_scenarios
+from excavator_jax.agents.modular import irl_policy
+from excavator_jax.core import fileio
+from excavator_jax.irl.features import LookaheadConfig
+from excavator_jax.irl.likelihood import DESIGN_BUCKET
+from excavator_jax.runs import evaluation
+from excavator_jax.runs.rollout import MIN_SLOTS, SLOTS, ChunkRunner
+from excavator_jax.sim import terrain
+from excavator_jax.sim.env import Env, default_env
+from excavator_jax.sim.scenarios import sample_scenarios
 from experiments import bench_env, bench_nuts, native_peer
 
 #: θ of the README's ``excavator-jax reproduce`` fit (posterior means, η sampled).
@@ -197,7 +199,7 @@ class EvalPair(NamedTuple):
 
 def _make_eval_pair(env: Env, config: BenchConfig, horizon: int) -> EvalPair:
     lookahead = LookaheadConfig(horizon=horizon)
-    policy = policies.irl_policy(env, THETA, greedy=True, lookahead_config=lookahead)
+    policy = irl_policy(env, THETA, greedy=True, lookahead_config=lookahead)
 
     def run_jax(scenarios) -> float:
         summary, _ = evaluation.evaluate(

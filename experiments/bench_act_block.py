@@ -26,11 +26,12 @@ SIZES = {"human": (64, (64, 8)), "irl": (256, (256, 32)), "bc_features": (256, (
 def _policy(agent: str, env):
     import numpy as np
 
-    from excavator_jax import bc, human, irl
-    from excavator_jax.modules import default_modules
+    from excavator_jax.agents import bc, human
+    from excavator_jax.agents import modular as irl
+    from excavator_jax.irl.modules import default_modules
 
     if agent == "human":
-        return human.styled_human_policy(env, human.human_styles(2, 0))
+        return human.human_policy(env, human.human_styles(2, 0))
     if agent == "bc_features":  # an untrained network of the lookahead: its decisions, not good
         return bc.bc_template(256, 3, inputs="lookahead", env=env)
     theta = {"r": np.array([0.165, 0.835]), "gamma": np.array([0.93, 0.977]), "eta": 0.012}
@@ -43,8 +44,8 @@ def measure(agent: str, block: str, repeats: int) -> dict:
 
     jax.config.update("jax_enable_compilation_cache", False)
     import excavator_jax as ex
-    from excavator_jax import rollout
-    from excavator_jax.env import default_env
+    from excavator_jax.runs import rollout
+    from excavator_jax.sim.env import default_env
 
     env = default_env()
     slots, counts = SIZES[agent]

@@ -24,7 +24,7 @@ import jax
 import numpy as np
 from flax import nnx
 
-from excavator_jax import bc
+from excavator_jax.agents import bc
 
 
 @dataclasses.dataclass(frozen=True)

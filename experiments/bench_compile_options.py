@@ -25,7 +25,7 @@ import json
 import statistics
 import time
 
-from excavator_jax.cli import _use_host_cores
+from excavator_jax.apps.cli import _use_host_cores
 
 
 def _parse_options(text: str) -> dict:
@@ -63,10 +63,11 @@ def main() -> None:
     import jax
     import numpy as np
 
-    from excavator_jax import policies, rollout
-    from excavator_jax.env import default_env
-    from excavator_jax.rollout import ChunkRunner
-    from excavator_jax.scenarios import sample_scenarios
+    from excavator_jax.agents.modular import irl_policy
+    from excavator_jax.runs import rollout
+    from excavator_jax.runs.rollout import ChunkRunner
+    from excavator_jax.sim.env import default_env
+    from excavator_jax.sim.scenarios import sample_scenarios
     from experiments import bench, bench_env
     from experiments.compile_pieces import pool_from_starts_call
 
@@ -76,7 +77,7 @@ def main() -> None:
     report = {"options": options, "episodes": args.episodes, "devices": jax.device_count()}
 
     # The pool: the arguments ChunkRunner passes the policy's pool program for its first chunk.
-    policy = policies.irl_policy(env, bench.THETA, greedy=True)
+    policy = irl_policy(env, bench.THETA, greedy=True)
     captured, static = pool_from_starts_call(ChunkRunner(env, policy, scenarios, 0, args.episodes))
     # The chunk above compiled the default program; cleared, it is compiled again below.
     jax.clear_caches()

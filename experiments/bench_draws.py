@@ -1,7 +1,7 @@
 """Posterior-predictive evaluation against a single θ: the cost of carrying θ as data.
 
 ``excavator-jax evaluate --policy irl:FIT.json --draws 64`` runs 64 posterior draws on each of
-1,000 LHS scenarios: 64,000 episode runs in one compiled program (``evaluation.evaluate_draws``).
+1,000 LHS scenarios: 64,000 episode runs in one compiled program (``predictive.evaluate_draws``).
 This script times it against 64,000 episodes of a single θ (the fit's point estimate: the same
 1,000 scenarios, each run 64 times with its own key), both in this process, with one JAX CPU
 device per core as the command line sets up, after a warm-up call of each that compiles the
@@ -21,20 +21,23 @@ import json
 import os
 import time
 
-from excavator_jax.cli import _use_host_cores
+from excavator_jax.apps.cli import _use_host_cores
 
 
 def _fit(work: str, seed: int) -> str:
     """The reproduce protocol's fit (with its draws file), computed once into ``work``."""
-    from excavator_jax import expert, inference, pipeline
-    from excavator_jax.env import default_env
-    from excavator_jax.scenarios import paper_split
+    from excavator_jax.agents import expert
+    from excavator_jax.irl import inference
+    from excavator_jax.runs import fitting as pipeline
+    from excavator_jax.runs.demos import collect_styled_demos
+    from excavator_jax.sim.env import default_env
+    from excavator_jax.sim.scenarios import paper_split
 
     path = os.path.join(work, "fit.json")
     if not os.path.exists(path):
         env = default_env()
         train, _ = paper_split(seed)
-        demos = expert.collect_expert_demos(env, train, seed, styles=3)
+        demos = collect_styled_demos(expert.EXPERT, env, train, seed, styles=3)
         result, record = pipeline.fit_demos(demos, env=env, seed=seed, sample_eta=True)
         inference.write_fit(path, result, record)
     return path
@@ -52,24 +55,24 @@ def main() -> None:
     import jax
     import numpy as np
 
-    from excavator_jax import evaluation, fileio, inference, irl
-    from excavator_jax.env import default_env
-    from excavator_jax.scenarios import sample_scenarios
+    from excavator_jax.core import fileio
+    from excavator_jax.runs import artefacts, evaluation, predictive
+    from excavator_jax.sim.env import default_env
+    from excavator_jax.sim.scenarios import sample_scenarios
 
     os.makedirs(args.work, exist_ok=True)
     fit_path = _fit(args.work, args.seed)
-    record = fileio.read_json(fit_path, "fit")
-    theta, modules = inference.params_from_json(record)
-    draws = inference.thin_draws(inference.load_draws(fit_path, record, len(modules)), args.draws)
+    fit = artefacts.load_fit(fit_path)
+    modules, draws = fit.modules, artefacts.load_fit(fit_path, draws=args.draws).theta
     env = default_env()
     scenarios = sample_scenarios(args.episodes, args.seed + 1)
     tiled = scenarios[np.repeat(np.arange(args.episodes), args.draws)]
 
     def run_draws(sc, d):
-        return evaluation.evaluate_draws(env, d, sc, args.seed, modules, progress=False)[0]
+        return predictive.evaluate_draws(env, d, sc, args.seed, modules, progress=False)[0]
 
     def run_single(sc):
-        policy = irl.irl_policy(env, theta, modules)
+        policy = artefacts.irl_agent(fit, env)
         return evaluation.evaluate(policy, sc, args.seed, env=env, progress=False)[0]
 
     # Warm-up: compile both (the same rollout program, so the second compiles nothing).

@@ -20,8 +20,8 @@ import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec
 
 import excavator_jax as ex
-from excavator_jax.demos import default_mesh
-from excavator_jax.scene import mjx
+from excavator_jax.runs.rollout import default_mesh
+from excavator_jax.sim.scene import mjx
 
 
 def make_random_step(env):

@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from excavator_jax.devices import use_host_cores
+from excavator_jax.core.devices import use_host_cores
 
 
 def main(argv=None) -> None:
@@ -24,14 +24,15 @@ def main(argv=None) -> None:
     import numpy as np
 
     import excavator_jax as ex
-    from excavator_jax import evaluation, expert
-    from excavator_jax.env import default_env
+    from excavator_jax.agents import expert
+    from excavator_jax.runs import evaluation
+    from excavator_jax.sim.env import default_env
 
     env = default_env()
     n = args.runs
     scenarios = ex.sample_scenarios(n, seed=1)
     greedy = np.arange(n) % 2 == 0
-    policy = expert.styled_expert_policy(env, [expert.ExpertStyle()] * n, episode_greedy=greedy)
+    policy = expert.expert_policy(env, [expert.ExpertStyle()] * n, episode_greedy=greedy)
     for call in ("first", "second"):
         t0 = time.perf_counter()
         res = evaluation.rollout_episodes(

@@ -14,10 +14,11 @@ import time
 
 import numpy as np
 
-from excavator_jax import demos as demos_lib
-from excavator_jax import features, policies
-from excavator_jax.env import default_env
-from excavator_jax.scenarios import paper_split
+from excavator_jax.agents.policy import random_policy
+from excavator_jax.irl import features
+from excavator_jax.runs import demos as demos_lib
+from excavator_jax.sim.env import default_env
+from excavator_jax.sim.scenarios import paper_split
 
 
 def make_bench(demos_path: str | None, repeats: int):
@@ -28,7 +29,7 @@ def make_bench(demos_path: str | None, repeats: int):
             recorded = demos_lib.load_demos(demos_path)
         else:
             recorded = demos_lib.collect_demos(
-                policies.random_policy(), paper_split(0)[0], 0, env=env, progress=False
+                random_policy(), paper_split(0)[0], 0, env=env, progress=False
             )
         t0 = time.perf_counter()
         features.features_of_demos(recorded, env)

@@ -26,12 +26,14 @@ import time
 
 import numpy as np
 
-from excavator_jax import demos as demos_lib
-from excavator_jax import expert, inference, pipeline
-from excavator_jax.cache import enable_compilation_cache
-from excavator_jax.env import default_env
-from excavator_jax.features import LookaheadConfig, features_of_demos
-from excavator_jax.scenarios import paper_split
+from excavator_jax.agents import expert
+from excavator_jax.core.cache import enable_compilation_cache
+from excavator_jax.irl import inference
+from excavator_jax.irl.features import LookaheadConfig, features_of_demos
+from excavator_jax.runs import demos as demos_lib
+from excavator_jax.runs import fitting as pipeline
+from excavator_jax.sim.env import default_env
+from excavator_jax.sim.scenarios import paper_split
 
 #: The previous sampler's settings, for the comparison.
 PREVIOUS = dict(coordinates="logit", adaptation="window", dense_mass=False, warmup=500)
@@ -43,7 +45,9 @@ def expert_demos(cache: str, seed: int = 0):
     if not os.path.exists(path):
         os.makedirs(cache, exist_ok=True)
         train, _ = paper_split(seed)
-        recorded = expert.collect_expert_demos(default_env(), train, seed, styles=3)
+        recorded = demos_lib.collect_styled_demos(
+            expert.EXPERT, default_env(), train, seed, styles=3
+        )
         demos_lib.save_demos(path, recorded)
     return demos_lib.load_demos(path)
 

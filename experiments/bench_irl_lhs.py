@@ -21,7 +21,7 @@ import os
 import statistics
 import time
 
-from excavator_jax.cli import _use_host_cores
+from excavator_jax.apps.cli import _use_host_cores
 from experiments.bench_draws import _fit
 
 
@@ -36,9 +36,12 @@ def main() -> None:
     _use_host_cores()
     import jax
 
-    from excavator_jax import cache, evaluation, fileio, inference, irl
-    from excavator_jax.env import default_env
-    from excavator_jax.scenarios import sample_scenarios
+    from excavator_jax.agents import modular as irl
+    from excavator_jax.core import cache, fileio
+    from excavator_jax.irl import inference
+    from excavator_jax.runs import evaluation
+    from excavator_jax.sim.env import default_env
+    from excavator_jax.sim.scenarios import sample_scenarios
 
     cache.enable_compilation_cache()  # as the command line does
     os.makedirs(args.work, exist_ok=True)

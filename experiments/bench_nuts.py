@@ -38,11 +38,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from excavator_jax import inference
-from excavator_jax.dataset import FeatureDataset
-from excavator_jax.likelihood import Design, design_tensor, pad_to_bucket
-from excavator_jax.modules import default_modules
-from excavator_jax.synthetic import SyntheticConfig, synthetic_dataset
+from excavator_jax.irl import inference
+from excavator_jax.irl.dataset import FeatureDataset
+from excavator_jax.irl.likelihood import Design, design_tensor, pad_to_bucket
+from excavator_jax.irl.modules import default_modules
+from excavator_jax.irl.synthetic import SyntheticConfig, synthetic_dataset
 
 #: What ``bench`` records for each log density.
 KEYS = (
@@ -106,15 +106,22 @@ def make_dataset(config: BenchConfig) -> FeatureDataset:
 
 def expert_design(config: BenchConfig, env=None) -> Design:
     """The design of the reproduce protocol's expert demonstrations (recorded here, ~40 s)."""
-    from excavator_jax import expert
-    from excavator_jax.env import default_env
-    from excavator_jax.features import LookaheadConfig, features_of_demos
-    from excavator_jax.scenarios import paper_split
+    from excavator_jax.agents import expert
+    from excavator_jax.irl.features import LookaheadConfig, features_of_demos
+    from excavator_jax.runs.demos import collect_styled_demos
+    from excavator_jax.sim.env import default_env
+    from excavator_jax.sim.scenarios import paper_split
 
     env = env or default_env()
     train = paper_split(config.seed)[0][: config.expert_episodes]
-    demos = expert.collect_expert_demos(
-        env, train, config.seed, styles=config.styles, chunk_size=1024, progress=False
+    demos = collect_styled_demos(
+        expert.EXPERT,
+        env,
+        train,
+        config.seed,
+        styles=config.styles,
+        chunk_size=1024,
+        progress=False,
     )
     return design_tensor(features_of_demos(demos, env, LookaheadConfig()))  # as fit_demos does
 

@@ -1,4 +1,4 @@
-"""Shaped against flat random draws: compile time of the programs ``excavator_jax.draws`` serves.
+"""Shaped against flat random draws: compile time of the programs ``excavator_jax.core.rng`` serves.
 
 JAX's counter-based draws of a multi-axis array equal a flat draw reshaped, bit for bit; XLA's
 CPU backend compiles the flat one faster. This compiles each pair in one process, afresh
@@ -25,11 +25,11 @@ from experiments.compile_pieces import compile_seconds, medians, report_start, w
 
 @contextlib.contextmanager
 def shaped_draws():
-    """Within: ``excavator_jax.draws`` draws each array in its own shape (JAX's plain calls)."""
+    """Within: ``excavator_jax.core.rng`` draws each array in its own shape (JAX's plain calls)."""
     import jax
     from flax import nnx
 
-    from excavator_jax import draws
+    from excavator_jax.core import rng as draws
 
     saved = draws.uniform, draws.bernoulli, draws.lecun_normal
     draws.uniform = lambda key, shape, minval=0.0, maxval=1.0: jax.random.uniform(
@@ -50,8 +50,9 @@ def programs() -> dict:
     import jax
     import jax.numpy as jnp
 
-    from excavator_jax import synthetic, terrain
-    from excavator_jax.bc import train
+    from excavator_jax.agents.bc import train
+    from excavator_jax.irl import synthetic
+    from excavator_jax.sim import terrain
 
     key = jax.random.key(0)
     data = dataclasses.replace(synthetic.SyntheticConfig(), episodes=64)

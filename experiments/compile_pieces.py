@@ -81,7 +81,7 @@ def write_report(report: dict, out: str | None) -> None:
 def pool_call(runner) -> tuple[tuple, dict]:
     """``(args, kwargs)`` of the ``rollout.run_pool`` call a ``ChunkRunner``'s first chunk
     makes (run once here: that call compiles the program)."""
-    from excavator_jax import rollout
+    from excavator_jax.runs import rollout
 
     seen = {}
     original = rollout.run_pool
@@ -96,7 +96,7 @@ def pool_call(runner) -> tuple[tuple, dict]:
 def pool_from_starts_call(runner) -> tuple[tuple, dict]:
     """``(args, kwargs)`` of the ``rollout.run_pool_from_starts`` call (the policy's pool, from
     the queue's start states) that a ``ChunkRunner``'s first chunk makes."""
-    from excavator_jax import rollout
+    from excavator_jax.runs import rollout
 
     (params, scenarios, keys, contexts, masks, count), kwargs = pool_call(runner)
     starts = rollout.reset_queue(scenarios, masks, env=kwargs["env"], mesh=kwargs["mesh"])
@@ -105,7 +105,7 @@ def pool_from_starts_call(runner) -> tuple[tuple, dict]:
 
 def _pool_lowering(env, policy, scenarios):
     """``lower()`` of the policy's pool program ``ChunkRunner`` runs for its first chunk."""
-    from excavator_jax import rollout
+    from excavator_jax.runs import rollout
 
     args, kwargs = pool_from_starts_call(
         rollout.ChunkRunner(env, policy, scenarios, 0, len(scenarios), mesh=None)
@@ -115,11 +115,10 @@ def _pool_lowering(env, policy, scenarios):
 
 def _reset_lowering(env, scenarios):
     """``lower()`` of the queue reset ``ChunkRunner`` runs for its first chunk."""
-    from excavator_jax import policies, rollout
+    from excavator_jax.agents.policy import random_policy
+    from excavator_jax.runs import rollout
 
-    runner = rollout.ChunkRunner(
-        env, policies.random_policy(), scenarios, 0, len(scenarios), mesh=None
-    )
+    runner = rollout.ChunkRunner(env, random_policy(), scenarios, 0, len(scenarios), mesh=None)
     (_, queued, _, _, masks, _), kwargs = pool_call(runner)
     return lambda: rollout.reset_queue.lower(queued, masks, env=env, mesh=None)
 
@@ -128,8 +127,8 @@ def _act_lowering(policy, states, keys):
     import jax
     import jax.numpy as jnp
 
-    from excavator_jax.policy import vmap_act
-    from excavator_jax.rollout import _contexts_of
+    from excavator_jax.agents.policy import vmap_act
+    from excavator_jax.runs.rollout import _contexts_of
 
     contexts = _contexts_of(policy, jnp.arange(keys.shape[0]))
     init = jax.vmap(policy.init_fn, in_axes=(None, 0, 0, 0))
@@ -143,10 +142,12 @@ def pieces(episodes: int) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from excavator_jax import expert, policies
-    from excavator_jax.env import default_env
-    from excavator_jax.scenarios import sample_scenarios
-    from excavator_jax.scene import mjx
+    from excavator_jax.agents import expert
+    from excavator_jax.agents.modular import irl_policy
+    from excavator_jax.agents.policy import random_policy
+    from excavator_jax.sim.env import default_env
+    from excavator_jax.sim.scenarios import sample_scenarios
+    from excavator_jax.sim.scene import mjx
     from experiments.bench import THETA
 
     env = default_env()
@@ -157,7 +158,7 @@ def pieces(episodes: int) -> dict:
     actions = jnp.zeros((episodes,), jnp.int32)
     model = env.scene.physics_mjx_model
     physics = jax.vmap(lambda s: mjx.step(model, env.physics_data(s.data)))
-    irl = policies.irl_policy(env, THETA, greedy=True)
+    irl = irl_policy(env, THETA, greedy=True)
     planner = expert.expert_policy(env)
     return {
         "mjx_step": lambda: jax.jit(physics).lower(states),
@@ -166,7 +167,7 @@ def pieces(episodes: int) -> dict:
         "queue_reset": _reset_lowering(env, scenarios),
         "act_irl": _act_lowering(irl, states, keys),
         "act_expert": _act_lowering(planner, states, keys),
-        "pool_random": _pool_lowering(env, policies.random_policy(), scenarios),
+        "pool_random": _pool_lowering(env, random_policy(), scenarios),
         "pool_irl": _pool_lowering(env, irl, scenarios),
         "pool_expert": _pool_lowering(env, planner, scenarios),
     }

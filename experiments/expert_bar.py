@@ -1,6 +1,6 @@
 """The expert's bar: success, collisions, timeouts and episode lengths of its demonstrations.
 
-Rolls the expert (``excavator_jax.expert``) out with the library's rollout (``demos.run_chunks``:
+Rolls the expert (``excavator_jax.agents.expert``) out with the library's rollout (``rollout.run_chunks``:
 a queue of episodes through a pool of parallel slots, one jitted call per chunk), on the paper's
 40 training scenarios (``paper_split(0)[0]``) and on ``--n`` further LHS scenarios (``sample_scenarios(n, seed=1)``).
 The bar: success >= 95 % and a median episode of <= 60 decisions. The wall time of the 40 is
@@ -26,9 +26,9 @@ import jax
 import numpy as np
 
 import excavator_jax as ex
-from excavator_jax import collision
-from excavator_jax.demos import run_chunks
-from excavator_jax.expert import ExpertConfig, ExpertStyle, expert_policy
+from excavator_jax.agents.expert import ExpertConfig, ExpertStyle, expert_policy
+from excavator_jax.runs.rollout import run_chunks
+from excavator_jax.sim import collision
 
 
 @dataclass(frozen=True)
@@ -72,7 +72,7 @@ def make_run(
     style = ExpertStyle() if style is None else style
     expert = ExpertConfig() if expert is None else expert
     env = ex.make_env()
-    policy = expert_policy(env, style, expert)
+    policy = expert_policy(env, [style], expert)
 
     def roll(scenarios, seed):
         finals = [

@@ -22,10 +22,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from excavator_jax import demos as demos_lib
-from excavator_jax import features, likelihood, policies
-from excavator_jax.env import default_env
-from excavator_jax.scenarios import sample_scenarios
+from excavator_jax.agents.modular import irl_policy
+from excavator_jax.irl import features, likelihood
+from excavator_jax.runs import demos as demos_lib
+from excavator_jax.sim.env import default_env
+from excavator_jax.sim.scenarios import sample_scenarios
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,7 +48,7 @@ def make_study(config: StudyConfig, demos_path: str | None = None):
         else:
             theta = {"r": np.array(config.r), "gamma": np.array([0.75, 0.95]), "eta": config.eta}
             recorded = demos_lib.collect_demos(
-                policies.irl_policy(env, theta),
+                irl_policy(env, theta),
                 sample_scenarios(config.episodes, seed=11),
                 0,
                 env=env,

@@ -1,6 +1,6 @@
 """The human-like demonstrator's bar, and how far it is from the IRL model.
 
-Rolls the human-like operator (``excavator_jax.human``, ``K`` styles drawn from ``--seed``,
+Rolls the human-like operator (``excavator_jax.agents.human``, ``K`` styles drawn from ``--seed``,
 sampled decoding, the ``oracle`` mask) out on ``--n`` held-out LHS scenarios
 (``sample_scenarios(n, seed=1)``: the reproduce run's further LHS set, never looked at while the
 operator was designed; its settings were chosen on the paper's 40 training scenarios and on 100
@@ -30,10 +30,12 @@ import jax.numpy as jnp
 import numpy as np
 
 import excavator_jax as ex
-from excavator_jax import demos as demos_lib
-from excavator_jax import expert, human, likelihood, pipeline
-from excavator_jax.features import features_of_demos
-from excavator_jax.modules import default_modules
+from excavator_jax.agents import expert, human
+from excavator_jax.irl import likelihood
+from excavator_jax.irl.features import features_of_demos
+from excavator_jax.irl.modules import default_modules
+from excavator_jax.runs import demos as demos_lib
+from excavator_jax.runs import fitting as pipeline
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,8 +60,10 @@ def load() -> list[float]:
 
 def demonstrate(name: str, env, scenarios, seed: int, styles: int, chunk: int):
     """Demonstrations of ``name`` (``"human"`` or ``"expert"``) from ``styles`` styles."""
-    collect = human.collect_human_demos if name == "human" else expert.collect_expert_demos
-    return collect(env, scenarios, seed, styles=styles, chunk_size=chunk, progress=False)
+    demonstrator = human.HUMAN if name == "human" else expert.EXPERT
+    return demos_lib.collect_styled_demos(
+        demonstrator, env, scenarios, seed, styles=styles, chunk_size=chunk, progress=False
+    )
 
 
 def cached_demos(name: str, env, scenarios, seed: int, styles: int, cache: str | None, tag: str):

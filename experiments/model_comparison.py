@@ -35,9 +35,9 @@ import jax.numpy as jnp
 import numpy as np
 
 import excavator_jax as ex
-from excavator_jax import likelihood
-from excavator_jax.features import LookaheadConfig, features_of_demos
-from excavator_jax.modules import modules_by_name
+from excavator_jax.irl import likelihood
+from excavator_jax.irl.features import LookaheadConfig, features_of_demos
+from excavator_jax.irl.modules import modules_by_name
 from experiments.human_bar import BarConfig, cached_demos, fit, load
 
 PAPER = "obstacle_avoidance,targeted_placement"

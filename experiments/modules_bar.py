@@ -31,10 +31,12 @@ import jax
 import numpy as np
 
 import excavator_jax as ex
-from excavator_jax import evaluation, inference, irl
-from excavator_jax.features import LookaheadConfig
-from excavator_jax.modules import modules_by_name
-from excavator_jax.study_record import HUMAN_MODULE_SETS
+from excavator_jax.agents import modular as irl
+from excavator_jax.irl import inference
+from excavator_jax.irl.features import LookaheadConfig
+from excavator_jax.irl.modules import modules_by_name
+from excavator_jax.runs import evaluation
+from excavator_jax.studies.study.record import HUMAN_MODULE_SETS
 from experiments.human_bar import BarConfig, cached_demos, fit, load
 
 #: The agents: the study's module sets fitted to the operator (``study_record.HUMAN_MODULE_SETS``),

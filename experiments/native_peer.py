@@ -7,7 +7,7 @@ everything else — scene poses, signed distances, events, the action mask, the 
 decision rule — is vectorised NumPy over episodes, split over the same number of threads (NumPy
 releases the GIL inside its array loops).
 
-Semantics, matched to ``excavator_jax.env`` and ``excavator_jax.features``:
+Semantics, matched to ``excavator_jax.sim.env`` and ``excavator_jax.irl.features``:
 
 * one decision holds the action's servo targets for ``env.substeps`` physics steps of the same
   model (the arm's dynamics alone, ``scene.load_physics_model``); after each substep the joint
@@ -40,17 +40,17 @@ import mujoco
 import mujoco.batch
 import numpy as np
 
-from excavator_jax.collision import (
+from excavator_jax.irl.features import LookaheadConfig
+from excavator_jax.irl.modules import Module, default_modules
+from excavator_jax.sim.collision import (
     BODY_CAB_FROM,
     BODY_TRACKS_FROM,
     BOOM_SPHERES,
     COLLIDERS,
     STICK_SPHERES,
 )
-from excavator_jax.env import ACTION_DIRECTIONS, NOOP, Env
-from excavator_jax.features import LookaheadConfig
-from excavator_jax.modules import Module, default_modules
-from excavator_jax.scenarios import Scenarios
+from excavator_jax.sim.env import ACTION_DIRECTIONS, NOOP, Env
+from excavator_jax.sim.scenarios import Scenarios
 
 F32 = np.float32
 
@@ -64,7 +64,7 @@ def cores() -> int:
 
 
 class NativeState(NamedTuple):
-    """State of a batch of episodes, leading axis ``E`` (NumPy; see ``excavator_jax.env.State``).
+    """State of a batch of episodes, leading axis ``E`` (NumPy; see ``excavator_jax.sim.env.State``).
 
     Attributes:
       qpos, qvel: ``(E, 3)`` float64 joint angles (radians) and rates (rad/s).

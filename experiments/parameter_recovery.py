@@ -23,12 +23,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from excavator_jax import evaluation, features, inference, policies
-from excavator_jax.dataset import FeatureDataset
-from excavator_jax.env import default_env
-from excavator_jax.modules import default_modules
-from excavator_jax.rollout import ChunkRunner, episode_keys
-from excavator_jax.scenarios import sample_scenarios
+from excavator_jax.agents.modular import irl_policy
+from excavator_jax.irl import features, inference
+from excavator_jax.irl.dataset import FeatureDataset
+from excavator_jax.irl.modules import default_modules
+from excavator_jax.runs import evaluation
+from excavator_jax.runs.rollout import ChunkRunner, episode_keys
+from excavator_jax.sim.env import default_env
+from excavator_jax.sim.scenarios import sample_scenarios
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,7 +52,7 @@ def make_recovery(config: RecoveryConfig):
 
     def demonstrate(r, gamma, keys):
         theta = {"r": r, "gamma": gamma, "eta": np.float32(prior.eta)}
-        policy = policies.irl_policy(env, theta)
+        policy = irl_policy(env, theta)
         chunk = evaluation.CHUNK_SIZE  # one queue for the set, as evaluate runs it
         runner = ChunkRunner(env, policy, scenarios, config.seed, chunk, keys=keys)
         return runner(0)[1]

@@ -21,9 +21,10 @@ import jax.numpy as jnp
 import numpy as np
 
 import excavator_jax as ex
-from excavator_jax import collision, expert, terrain
-from excavator_jax.env import hold_action
-from excavator_jax.scene import arm_points
+from excavator_jax.agents import expert
+from excavator_jax.sim import collision, terrain
+from excavator_jax.sim.env import hold_action
+from excavator_jax.sim.scene import arm_points
 
 
 def median_ms(fn, *args, repeats: int) -> float:

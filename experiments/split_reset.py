@@ -52,14 +52,16 @@ class StartsEnv:
 
 
 def _agent(name: str, env):
-    from excavator_jax import expert, policies
+    from excavator_jax.agents import expert
+    from excavator_jax.agents.modular import irl_policy
+    from excavator_jax.agents.policy import random_policy
     from experiments.bench import THETA
 
     if name == "irl":
-        return policies.irl_policy(env, THETA, greedy=True)
+        return irl_policy(env, THETA, greedy=True)
     if name == "expert":
         return expert.expert_policy(env)
-    return policies.random_policy()
+    return random_policy()
 
 
 def _same_bits(a, b) -> bool:
@@ -76,9 +78,9 @@ def measure(agent: str, episodes: int, rounds: int) -> dict:
     """Median compile seconds of the three programs for ``agent``, and whether they agree."""
     import jax
 
-    from excavator_jax import rollout
-    from excavator_jax.env import default_env
-    from excavator_jax.scenarios import sample_scenarios
+    from excavator_jax.runs import rollout
+    from excavator_jax.sim.env import default_env
+    from excavator_jax.sim.scenarios import sample_scenarios
 
     env = default_env()
     policy = _agent(agent, env)

@@ -39,8 +39,8 @@ import sys
 import time
 from typing import Any
 
-from excavator_jax import fileio
-from excavator_jax.errors import InputError
+from excavator_jax.core import fileio
+from excavator_jax.core.errors import InputError
 
 #: The README's test command, word for word (``tests/test_targets.py`` checks the README).
 TEST_LINE = (

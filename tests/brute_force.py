@@ -3,9 +3,9 @@
 import mujoco
 import numpy as np
 
-import excavator_jax as ex
-from excavator_jax import collision
-from excavator_jax.collision import BODY_CAB_FROM, BODY_TRACKS_FROM, BOOM_SPHERES
+from excavator_jax.sim import collision
+from excavator_jax.sim.collision import BODY_CAB_FROM, BODY_TRACKS_FROM, BOOM_SPHERES
+from excavator_jax.sim.scene import ARM_SITES
 
 
 def box_distance(p, centre, rotation, half):
@@ -29,7 +29,7 @@ def kinematics(env, q):
 def arm_spheres(env, q):
     """Centres ``(S, 3)`` and radii ``(S,)`` of the arm's spheres, from MuJoCo's site positions."""
     model, data = kinematics(env, q)
-    site = {n: data.site_xpos[model.site(n).id] for n in ex.scene.ARM_SITES}
+    site = {n: data.site_xpos[model.site(n).id] for n in ARM_SITES}
     boom = np.linspace(site["boom_base"], site["stick_base"], BOOM_SPHERES)
     stick = np.linspace(site["stick_base"], site["stick_tip"], collision.STICK_SPHERES)
     centres = np.concatenate([boom, stick, site["bucket"][None]])

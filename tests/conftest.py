@@ -56,7 +56,7 @@ def pytest_collection_modifyitems(config, items):
 def env():
     """The process's default environment: the one the in-process command line uses, so that the
     tests and the command line share compiled rollouts."""
-    from excavator_jax.env import default_env
+    from excavator_jax.sim.env import default_env
 
     return default_env()
 
@@ -98,8 +98,8 @@ def random_rollout_fn(env):
 @pytest.fixture(scope="session")
 def still_demos(scenarios):
     """A valid three-episode demonstration set made without a simulator: the arm holds still."""
-    from excavator_jax.demos import Demos
-    from excavator_jax.env import OBS_SIZE
+    from excavator_jax.runs.demos import Demos
+    from excavator_jax.sim.env import OBS_SIZE
 
     batch = scenarios[:3]
     e, t = len(batch), 150
@@ -127,7 +127,7 @@ def pool_programs():
     ``jax.clear_caches``."""
     import contextlib
 
-    from excavator_jax import rollout
+    from excavator_jax.runs import rollout
 
     @contextlib.contextmanager
     def record():

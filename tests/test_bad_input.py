@@ -19,10 +19,12 @@ import numpy as np
 import pytest
 from flax import nnx
 
-from excavator_jax import bc, demos, fileio
-from excavator_jax.cli import main
-from excavator_jax.env import OBS_SIZE
-from excavator_jax.scenarios import save_scenarios
+from excavator_jax.agents import bc
+from excavator_jax.apps.cli import main
+from excavator_jax.core import fileio
+from excavator_jax.runs import demos
+from excavator_jax.sim.env import OBS_SIZE
+from excavator_jax.sim.scenarios import save_scenarios
 
 
 @pytest.fixture(scope="module")

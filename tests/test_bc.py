@@ -1,4 +1,4 @@
-"""Tests of the behaviour-cloning baseline (``excavator_jax.bc``) on small synthetic demos."""
+"""Tests of the behaviour-cloning baseline (``excavator_jax.agents.bc``) on small synthetic demos."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from flax import nnx
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from excavator_jax import bc
+from excavator_jax.agents import bc
 
 A = bc.NUM_ACTIONS
 D = 12

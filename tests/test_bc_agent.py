@@ -7,19 +7,19 @@ import numpy as np
 import pytest
 
 import excavator_jax as ex
-from excavator_jax import bc, demos, evaluation, policies
+from excavator_jax.agents import bc
+from excavator_jax.agents.policy import random_policy
+from excavator_jax.runs import demos, evaluation, registry
 
 
 def test_bc_from_demos_acts_within_the_mask(env, scenarios, tmp_path):
-    recorded = demos.collect_demos(
-        policies.random_policy(), scenarios[:4], 0, env=env, progress=False
-    )
+    recorded = demos.collect_demos(random_policy(), scenarios[:4], 0, env=env, progress=False)
     out = bc.train_bc_from_demos(
         recorded, str(tmp_path / "bc"), grid="none", seed=0, progress=False
     )
     json.dumps(out)
     assert set(out) == {"best", "table"} and len(out["table"]) == 1
-    policy = policies.policy_from_spec(f"bc:{tmp_path / 'bc'}", env)
+    policy = registry.policy_from_spec(f"bc:{tmp_path / 'bc'}", env)
     assert policy.name == "bc"
     again = demos.collect_demos(policy, scenarios[4:6], 1, env=env, progress=False)
     chosen = np.take_along_axis(again.masks, again.actions[..., None], -1)[..., 0]
@@ -27,7 +27,7 @@ def test_bc_from_demos_acts_within_the_mask(env, scenarios, tmp_path):
     summary, _ = evaluation.evaluate(policy, scenarios[4:6], 1, env=env, progress=False)
     assert summary["n_episodes"] == 2 and summary["decoding"] == "greedy"
     # Sampled, the same network picks other actions than its argmax somewhere.
-    sampler = policies.policy_from_spec(f"bc:{tmp_path / 'bc'}", env, decoding="sample")
+    sampler = registry.policy_from_spec(f"bc:{tmp_path / 'bc'}", env, decoding="sample")
     assert sampler.decoding == "sample" and sampler.act_fn == policy.act_fn  # one program
     assert not bool(sampler.contexts["greedy"][0]) and bool(policy.contexts["greedy"][0])
     sampled = demos.collect_demos(sampler, scenarios[4:6], 1, env=env, progress=False)
@@ -37,18 +37,16 @@ def test_bc_from_demos_acts_within_the_mask(env, scenarios, tmp_path):
 
 
 def test_cli_train_bc(env, scenarios, tmp_path, capsys):
-    from excavator_jax.cli import main
+    from excavator_jax.apps.cli import main
 
-    recorded = demos.collect_demos(
-        policies.random_policy(), scenarios[:3], 2, env=env, progress=False
-    )
+    recorded = demos.collect_demos(random_policy(), scenarios[:3], 2, env=env, progress=False)
     path = str(tmp_path / "d.npz")
     demos.save_demos(path, recorded)
     out = str(tmp_path / "bc")
     assert main(["train-bc", "--demos", path, "--out", out, "--grid", "none"]) == 0
     grid = json.loads(open(tmp_path / "bc" / "grid.json").read())
     assert set(grid) == {"best", "table"}
-    assert policies.policy_from_spec(f"bc:{out}", env).name == "bc"
+    assert registry.policy_from_spec(f"bc:{out}", env).name == "bc"
     s, e = str(tmp_path / "s.npz"), str(tmp_path / "e.json")
     ex.save_scenarios(s, scenarios[:2])
     argv = ["evaluate", "--policy", f"bc:{out}", "--scenarios", s, "--out", e]
@@ -75,12 +73,13 @@ def test_irl_and_bc_as_members_of_one_program_play_as_themselves(env, scenarios,
     program of ``test_bc_from_demos_acts_within_the_mask`` (the same shape)."""
     from flax import nnx
 
-    from excavator_jax import irl, rollout
-    from excavator_jax.bc.checkpoint import save_bc
-    from excavator_jax.bc.model import MLP
-    from excavator_jax.bc.train import BCConfig
-    from excavator_jax.errors import InputError
-    from excavator_jax.policy import SharedProgram
+    from excavator_jax.agents import modular as irl
+    from excavator_jax.agents.bc.checkpoint import save_bc
+    from excavator_jax.agents.bc.model import MLP
+    from excavator_jax.agents.bc.train import BCConfig
+    from excavator_jax.agents.policy import SharedProgram
+    from excavator_jax.core.errors import InputError
+    from excavator_jax.runs import rollout
 
     config = BCConfig()  # the default shape, as train_bc_from_demos above trains
     model = MLP(ex.OBS_SIZE, width=config.width, depth=config.depth, rngs=nnx.Rngs(3))
@@ -110,8 +109,8 @@ def test_irl_and_bc_as_members_of_one_program_play_as_themselves(env, scenarios,
     assert rollout.reset_queue._cache_size() == resets
     assert not np.array_equal(played[0].decisions, played[1].decisions)
     with pytest.raises(InputError, match="'random' is not of a member family"):
-        shared.member(policies.random_policy())
-    assert shared.join(policies.random_policy()) == policies.random_policy()  # its own program
+        shared.member(random_policy())
+    assert shared.join(random_policy()) == random_policy()  # its own program
     # The act block is part of a family: the network acting on all episodes at once is not one.
     assert shared.join(plain_bc) is plain_bc
 
@@ -122,12 +121,12 @@ def test_a_template_is_of_the_family_of_every_checkpoint_of_its_shape(env, tmp_p
     those of another shape; ``bc.grid_shapes`` lists the shapes a grid may choose."""
     from flax import nnx
 
-    from excavator_jax.bc.agent import bc_logits
-    from excavator_jax.bc.checkpoint import save_bc
-    from excavator_jax.bc.model import MLP
-    from excavator_jax.bc.train import BCConfig
-    from excavator_jax.dataset import OBJECTS
-    from excavator_jax.errors import InputError
+    from excavator_jax.agents.bc.agent import bc_logits
+    from excavator_jax.agents.bc.checkpoint import save_bc
+    from excavator_jax.agents.bc.model import MLP
+    from excavator_jax.agents.bc.train import BCConfig
+    from excavator_jax.core.errors import InputError
+    from excavator_jax.irl.dataset import OBJECTS
 
     assert bc.grid_shapes("quick") == [(64, 3), (256, 3)]
     assert len(bc.grid_shapes("paper")) == 9

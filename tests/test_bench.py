@@ -9,8 +9,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from excavator_jax import commands, policies
-from excavator_jax.cli import main
+from excavator_jax.agents.modular import irl_policy
+from excavator_jax.apps import commands
+from excavator_jax.apps.cli import main
 from experiments import bench, native_peer
 
 NUTS = {
@@ -41,7 +42,7 @@ def peer(env, scenarios):
 
 def test_peer_steps_like_the_env(env, scenarios, reset_fn, step_fn, peer):
     """The same actions in give the same joint angles, masks, events and greedy choices out."""
-    policy = policies.irl_policy(env, bench.THETA, greedy=True)
+    policy = irl_policy(env, bench.THETA, greedy=True)
     theta = jax.tree.map(lambda c: c[0], policy.contexts)
     act = jax.jit(jax.vmap(lambda s: policy.act_fn(None, theta, s, jax.random.key(0))[0]))
     rng = np.random.default_rng(0)
@@ -226,7 +227,7 @@ def test_bench_needs_the_source_checkout(tmp_path, capsys, monkeypatch):
 def test_heightfields_in_blocks_are_each_scenarios_terrain(env, scenarios, monkeypatch):
     """Generated in padded blocks (one compiled generator for every set size), each terrain is
     its scenario's own."""
-    from excavator_jax import terrain
+    from excavator_jax.sim import terrain
 
     monkeypatch.setattr(bench, "HEIGHTFIELD_BLOCK", 3)
     subset = scenarios[:5]

@@ -4,7 +4,7 @@ import os
 import subprocess
 import sys
 
-from excavator_jax import cache
+from excavator_jax.core import cache
 
 
 def test_the_cache_folder_follows_the_environment(monkeypatch, tmp_path):
@@ -16,7 +16,7 @@ def test_the_cache_folder_follows_the_environment(monkeypatch, tmp_path):
 
 _BEFORE_JAX = """
 import sys
-from excavator_jax import cache
+from excavator_jax.core import cache
 folder = cache.enable_compilation_cache()
 assert "jax" not in sys.modules
 import jax, jax.numpy as jnp
@@ -41,7 +41,7 @@ def test_the_cache_turned_on_before_jax_is_imported_keeps_every_program(tmp_path
 
 _RELIEF = """
 import jax, jax.numpy as jnp
-from excavator_jax import cache
+from excavator_jax.core import cache
 f = jax.jit(lambda x: jnp.cumsum(jnp.sin(x)))
 f(jnp.ones(7)).block_until_ready()
 used, cap = cache.memory_maps()

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from excavator_jax import calibrate
-from excavator_jax.cli import main
+from excavator_jax.apps.cli import main
+from excavator_jax.studies import calibrate
 
 #: Tiny sizes: the command's stages and outputs, not a calibration.
 TINY = dict(draws=9, bins=5, chains=2, warmup=40, samples=30, pad_to=64)

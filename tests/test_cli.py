@@ -8,8 +8,8 @@ import sys
 import numpy as np
 import pytest
 
-from excavator_jax.cli import main
-from excavator_jax.inference.netcdf import read_draws
+from excavator_jax.apps.cli import main
+from excavator_jax.irl.inference.netcdf import read_draws
 
 
 def test_scenarios_demos_fit(tmp_path, capsys):
@@ -93,11 +93,12 @@ def test_scenarios_demos_fit(tmp_path, capsys):
     ]
 
 
-def test_fit_with_named_modules_round_trips_through_the_fit_json(tmp_path, capsys):
-    from excavator_jax import policies
-    from excavator_jax.env import default_env
-    from excavator_jax.inference import params_from_json
-    from excavator_jax.modules import modules_by_name
+def test_fit_with_named_modules_round_trips_through_the_fit_json(tmp_path, capsys, monkeypatch):
+    from excavator_jax.agents.policy import num_contexts
+    from excavator_jax.irl.inference import params_from_json
+    from excavator_jax.irl.modules import modules_by_name
+    from excavator_jax.runs import evaluation, registry
+    from excavator_jax.sim.env import default_env
 
     s, d, f = (str(tmp_path / n) for n in ("s.npz", "d.npz", "fit.json"))
     assert main(["scenarios", "--n", "2", "--seed", "4", "--out", s]) == 0
@@ -111,9 +112,27 @@ def test_fit_with_named_modules_round_trips_through_the_fit_json(tmp_path, capsy
     assert record["data"]["lookahead"] == {"horizon": 8, "spatial_step": 2, "arrival_cap": 150.0}
     _, modules = params_from_json(record)
     assert modules == modules_by_name(names)
-    agent = policies.policy_from_spec(f"irl:{f}", default_env())
+    agent = registry.policy_from_spec(f"irl:{f}", default_env())
     assert agent.act_fn.modules == modules  # the agent acts with the fit's modules ...
     assert agent.act_fn.lookahead.spatial_step == 2  # ... and its lookahead
+    # So does the agent of its posterior draws (evaluate --draws): the evaluator is stopped
+    # once it has the agent, before it compiles anything.
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def capture(policy, *args, **kwargs):
+        seen["policy"] = policy
+        raise Stop
+
+    monkeypatch.setattr(evaluation, "evaluate_contexts", capture)
+    e = str(tmp_path / "e.json")
+    with pytest.raises(Stop):
+        main(["evaluate", "--policy", f"irl:{f}", "--scenarios", s, "--out", e, "--draws", "2"])
+    assert seen["policy"].act_fn.modules == modules
+    assert seen["policy"].act_fn.lookahead.spatial_step == 2
+    assert num_contexts(seen["policy"]) == 2 and not os.path.exists(e)
 
 
 def test_an_unknown_module_exits_2_naming_the_known_ones(tmp_path, capsys):
@@ -235,7 +254,7 @@ def test_bad_input_one_line_exit_2_no_output(tmp_path, capsys, argv):
 def test_a_bug_is_not_reported_as_bad_input(monkeypatch, tmp_path):
     """Only ``InputError`` (and usage errors) become the one-line exit 2: anything else is a bug
     of the library and keeps its traceback."""
-    from excavator_jax import scenarios
+    from excavator_jax.sim import scenarios
 
     def broken(*args, **kwargs):
         raise ValueError("an internal inconsistency")
@@ -247,7 +266,7 @@ def test_a_bug_is_not_reported_as_bad_input(monkeypatch, tmp_path):
 
 def test_command_line_gives_jax_one_cpu_device_per_core_or_as_asked(tmp_path):
     script = (
-        "from excavator_jax.cli import _use_host_cores; _use_host_cores(); "
+        "from excavator_jax.apps.cli import _use_host_cores; _use_host_cores(); "
         "import jax; print(len(jax.devices('cpu')))"
     )
     env = lambda count: dict(os.environ, EXCAVATOR_JAX_CPU_DEVICES=count)
@@ -270,23 +289,23 @@ def test_command_line_gives_jax_one_cpu_device_per_core_or_as_asked(tmp_path):
     # Through ``main`` in a script that imported JAX first: the count goes through
     # ``jax.config`` (JAX has read its environment already), before the backend starts.
     through_main = (
-        "import sys, jax; from excavator_jax import cli, commands; "
+        "import sys, jax; from excavator_jax.apps import cli, commands; "
         "commands.cmd_scenarios = lambda args: print(len(jax.devices('cpu'))); "
         f"sys.exit(cli.main(['scenarios', '--n', '1', '--out', {str(tmp_path / 'm.npz')!r}]))"
     )
     assert run("-c", through_main, count="2").stdout.strip() == "2"
     out = str(tmp_path / "s.npz")
-    bad = run("-m", "excavator_jax.cli", "scenarios", "--n", "1", "--out", out, count="many")
+    bad = run("-m", "excavator_jax.apps.cli", "scenarios", "--n", "1", "--out", out, count="many")
     assert bad.returncode == 2 and not os.path.exists(out)
     assert bad.stderr.count("\n") == 1 and "EXCAVATOR_JAX_CPU_DEVICES" in bad.stderr
 
 
 def test_help_and_usage_errors_answer_without_importing_jax(tmp_path):
-    """The parser is built from ``excavator_jax.names`` alone and a command checks its output
+    """The parser is built from ``excavator_jax.core.names`` alone and a command checks its output
     path first: ``--help`` (``teleop``'s with its bindings, from ``teleop_keys``), a usage error
     and a missing output folder end the command before JAX (seconds of imports) is loaded."""
     script = (
-        "import sys; from excavator_jax.cli import main\n"
+        "import sys; from excavator_jax.apps.cli import main\n"
         "try:\n    status = main(sys.argv[1:])\n"
         "except SystemExit as done:  # argparse's --help\n    status = done.code\n"
         "heavy = sorted({m.split('.')[0] for m in sys.modules} & {'jax', 'mujoco', 'flax'})\n"
@@ -326,11 +345,16 @@ def test_help_and_usage_errors_answer_without_importing_jax(tmp_path):
 
 
 def test_the_parser_s_names_are_the_library_s():
-    from excavator_jax import config, env, names, policies, policy, teleop, teleop_keys
+    from excavator_jax.agents import policy
+    from excavator_jax.apps.teleop import keys as teleop_keys
+    from excavator_jax.apps.teleop import session as teleop
+    from excavator_jax.core import names
+    from excavator_jax.runs import registry
+    from excavator_jax.sim import config, env
 
     assert config.MASKS is names.MASKS and policy.DECODINGS is names.DECODINGS
     assert env.ACTIONS is names.ACTIONS and teleop.KEYMAP is teleop_keys.KEYMAP
-    assert policies.SPEC_HELP is names.SPEC_HELP  # and modules: test_modules.py
+    assert registry.SPEC_HELP is names.SPEC_HELP  # and modules: test_modules.py
     assert (teleop.OVERHEAD_SECONDS, teleop.GAMEPAD_DEAD_ZONE) == (
         names.OVERHEAD_SECONDS,
         names.GAMEPAD_DEAD_ZONE,
@@ -340,7 +364,7 @@ def test_the_parser_s_names_are_the_library_s():
 def test_fit_fixes_eta_only_when_asked(tmp_path, capsys, still_demos):
     """``fit`` samples eta by default (``--sample-eta`` is still accepted); ``--fix-eta VALUE``
     fixes it, as the old default did."""
-    from excavator_jax import demos
+    from excavator_jax.runs import demos
 
     d = str(tmp_path / "d.npz")
     demos.save_demos(d, still_demos)
@@ -363,8 +387,8 @@ def test_fit_fixes_eta_only_when_asked(tmp_path, capsys, still_demos):
 
 
 def test_every_help_line_shows_its_default():
-    from excavator_jax.arguments import DefaultsHelpFormatter
-    from excavator_jax.cli import build_parser
+    from excavator_jax.apps.arguments import DefaultsHelpFormatter
+    from excavator_jax.apps.cli import build_parser
 
     parser = build_parser()
     commands = parser._subparsers._group_actions[0].choices
@@ -379,7 +403,7 @@ def test_every_help_line_shows_its_default():
             assert "default" in text or "(required)" in text, (name, action.dest, text)
     fit_help = commands["fit"].format_help()
     assert "(default: 200)" in fit_help and "--fix-eta VALUE" in fit_help
-    from excavator_jax.evaluation import CHUNK_SIZE
+    from excavator_jax.runs.evaluation import CHUNK_SIZE
 
     evaluate = {a.dest: a.default for a in commands["evaluate"]._actions}
     assert evaluate["chunk_size"] == CHUNK_SIZE  # the command line runs evaluate's default

@@ -7,8 +7,8 @@ import pytest
 from brute_force import brute_body_clearance
 
 import excavator_jax as ex
-from excavator_jax import collision
-from excavator_jax.collision import BODY_CAB_FROM, BOOM_SPHERES, COLLIDERS
+from excavator_jax.sim import collision
+from excavator_jax.sim.collision import BODY_CAB_FROM, BOOM_SPHERES, COLLIDERS
 
 BODY = COLLIDERS.index("body")
 

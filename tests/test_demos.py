@@ -4,15 +4,14 @@ import jax
 import numpy as np
 import pytest
 
-from excavator_jax import demos as demos_lib
-from excavator_jax import policies
+from excavator_jax.agents.policy import random_policy
+from excavator_jax.runs import demos as demos_lib
+from excavator_jax.runs import registry
 
 
 @pytest.fixture(scope="module")
 def recorded(env, scenarios):
-    return demos_lib.collect_demos(
-        policies.random_policy(), scenarios[:4], 7, env=env, progress=False
-    )
+    return demos_lib.collect_demos(random_policy(), scenarios[:4], 7, env=env, progress=False)
 
 
 def _leaves(d):
@@ -32,7 +31,7 @@ def test_collect_records_valid_episodes(env, recorded):
 
 def test_same_seed_same_demos_across_chunk_sizes(env, scenarios, recorded):
     again = demos_lib.collect_demos(
-        policies.random_policy(), scenarios[:4], 7, env=env, chunk_size=3, progress=False
+        random_policy(), scenarios[:4], 7, env=env, chunk_size=3, progress=False
     )
     # Decisions are identical; XLA may vectorise float arithmetic differently per batch size, so
     # continuous states agree to float precision.
@@ -101,10 +100,10 @@ def test_bad_files_get_clear_errors(tmp_path, recorded):
 
 
 def test_policy_specs(env, tmp_path):
-    assert policies.policy_from_spec("random", env).name == "random"
+    assert registry.policy_from_spec("random", env).name == "random"
     fit = tmp_path / "theta.json"
     fit.write_text(json.dumps({"params": {"r": [0.3, 0.7], "gamma": [0.5, 0.9], "eta": 0.1}}))
-    assert policies.policy_from_spec(f"irl:{fit}", env).name == "irl"
+    assert registry.policy_from_spec(f"irl:{fit}", env).name == "irl"
     for bad, message in [
         ("nonsense", "unknown spec"),
         ("irl:", "unknown spec"),
@@ -112,7 +111,7 @@ def test_policy_specs(env, tmp_path):
         (f"bc:{tmp_path / 'absent'}", "no such checkpoint"),
     ]:
         with pytest.raises(ValueError, match=message):
-            policies.policy_from_spec(bad, env)
+            registry.policy_from_spec(bad, env)
     (tmp_path / "junk.json").write_text("{not json")
     with pytest.raises(ValueError, match="cannot read"):
-        policies.policy_from_spec(f"irl:{tmp_path / 'junk.json'}", env)
+        registry.policy_from_spec(f"irl:{tmp_path / 'junk.json'}", env)

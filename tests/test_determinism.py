@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 
 import excavator_jax
-from excavator_jax import demos
-from excavator_jax.cli import main
-from excavator_jax.inference.netcdf import read_draws
+from excavator_jax.apps.cli import main
+from excavator_jax.irl.inference.netcdf import read_draws
+from excavator_jax.runs import demos
 
 
 def _twice(argv, folder, monkeypatch):
@@ -35,7 +35,7 @@ def _fresh_process(argv, cwd):
     path = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)
     env = dict(os.environ, PYTHONHASHSEED="1", PYTHONPATH=path, EXCAVATOR_JAX_CPU_DEVICES="1")
     subprocess.run(
-        [sys.executable, "-m", "excavator_jax.cli", *argv],
+        [sys.executable, "-m", "excavator_jax.apps.cli", *argv],
         cwd=cwd,
         env=env,
         check=True,

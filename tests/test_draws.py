@@ -3,7 +3,8 @@
 import jax
 import numpy as np
 
-from excavator_jax import draws, terrain
+from excavator_jax.core import rng as draws
+from excavator_jax.sim import terrain
 
 #: Shapes and ranges the library draws through ``draws`` (the synthetic distances and the
 #: terrain's crater centres and roughness modes) and a few more.

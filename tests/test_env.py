@@ -7,8 +7,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import excavator_jax as ex
-from excavator_jax import collision
-from excavator_jax.env import ACTION_DIRECTIONS, NOOP
+from excavator_jax.sim import collision
+from excavator_jax.sim.env import ACTION_DIRECTIONS, NOOP
 
 
 def test_api_shape(env, scenarios, reset_fn):
@@ -181,8 +181,8 @@ def test_the_arm_state_is_all_a_physics_step_reads(env, scenarios):
     """``mjx.Data`` carried from step to step (its warm start, time and derived arrays
     included) and ``Env.physics_data`` of its ``qpos``, ``qvel`` and ``ctrl`` give bitwise the
     same next step, so ``State`` carries the three alone."""
-    from excavator_jax.env import ArmState
-    from excavator_jax.scene import mjx
+    from excavator_jax.sim.env import ArmState
+    from excavator_jax.sim.scene import mjx
 
     model = env.scene.physics_mjx_model
     step = jax.jit(jax.vmap(lambda d: mjx.step(model, d)))
@@ -227,7 +227,7 @@ def test_every_program_that_steps_an_environment_shares_one_trace(monkeypatch, s
     """``reset`` and ``step`` trace their bodies once per environment and shapes: a second and a
     third program that step the same environment (another policy's pool, a longer rollout)
     reuse that trace instead of tracing MJX again."""
-    from excavator_jax.env import Env
+    from excavator_jax.sim.env import Env
 
     traced = {"reset": 0, "step": 0}
     reset, step = Env._reset, Env._step

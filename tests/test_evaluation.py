@@ -8,8 +8,9 @@ import textwrap
 import numpy as np
 import pytest
 
-from excavator_jax import evaluation, policies
-from excavator_jax.cli import main
+from excavator_jax.agents.policy import random_policy
+from excavator_jax.apps.cli import main
+from excavator_jax.runs import evaluation
 
 
 def test_wilson_interval_known_values():
@@ -27,7 +28,7 @@ def test_wilson_interval_known_values():
 def random_eval(env, scenarios):
     """The eight episodes in one default chunk (a queue of ``MIN_SLOTS``): the program of every
     small random run, the command line's and the demonstrations' in other files."""
-    return evaluation.evaluate(policies.random_policy(), scenarios, 3, env=env, progress=False)
+    return evaluation.evaluate(random_policy(), scenarios, 3, env=env, progress=False)
 
 
 def test_summary_has_the_contract_keys(random_eval):
@@ -53,9 +54,7 @@ def test_summary_has_the_contract_keys(random_eval):
 
 def test_deterministic_across_chunk_sizes(env, scenarios, random_eval):
     _, a = random_eval
-    _, b = evaluation.evaluate(
-        policies.random_policy(), scenarios, 3, env=env, chunk_size=3, progress=False
-    )
+    _, b = evaluation.evaluate(random_policy(), scenarios, 3, env=env, chunk_size=3, progress=False)
     assert evaluation.episodes_csv(a) == evaluation.episodes_csv(b)
 
 
@@ -63,7 +62,7 @@ def test_trajectories_of_the_first_episodes_only(env, scenarios, random_eval):
     """``trajectories=K`` keeps the first K episodes' paths (whole chunks after them keep none),
     the same as ``trajectories=True`` gives for them; the outcomes are every episode's."""
     run = lambda kept: evaluation.rollout_episodes(
-        policies.random_policy(),
+        random_policy(),
         scenarios,
         3,
         env=env,
@@ -122,18 +121,18 @@ def test_two_forced_devices_match_one(random_eval, scenarios, tmp_path):
     run = textwrap.dedent(
         """
         import excavator_jax as ex
-        from excavator_jax import evaluation, policies
+        from excavator_jax.runs import evaluation, registry as policies
         assert len(jax.devices()) == 2
         ex.enable_compilation_cache()
         sc = ex.load_scenarios(sys.argv[1])
         results = evaluation.rollout_episodes(
-            policies.random_policy(), sc, 3, chunk_size=8, queue=16, progress=False
+            random_policy(), sc, 3, chunk_size=8, queue=16, progress=False
         )
         print(evaluation.episodes_csv(results), end="")
         """
     )
     script = devices + _COUNT_POOL_COMPILES + run
-    from excavator_jax.scenarios import save_scenarios
+    from excavator_jax.sim.scenarios import save_scenarios
 
     first = str(tmp_path / "first5.npz")
     save_scenarios(first, scenarios[:5])  # the fixture's first five episodes
@@ -148,8 +147,8 @@ def test_two_forced_devices_match_one(random_eval, scenarios, tmp_path):
 _KILLED_AFTER_ONE_CHUNK = _COUNT_POOL_COMPILES + textwrap.dedent(
     """
     import os, signal, sys
-    from excavator_jax import evaluation, rollout
-    from excavator_jax.cli import main
+    from excavator_jax.runs import evaluation, rollout
+    from excavator_jax.apps.cli import main
 
     if sys.argv[1] == "kill":
         save = evaluation._Checkpoint.save
@@ -171,7 +170,7 @@ _KILLED_AFTER_ONE_CHUNK = _COUNT_POOL_COMPILES + textwrap.dedent(
 def test_evaluate_resumes_after_kill_9(tmp_path, scenarios, random_eval):
     """Killed mid-run, a rerun with the same arguments finishes the remaining chunks only, and
     its outputs equal an uninterrupted run's."""
-    from excavator_jax.scenarios import save_scenarios
+    from excavator_jax.sim.scenarios import save_scenarios
 
     s, e = str(tmp_path / "s.npz"), str(tmp_path / "e.json")
     save_scenarios(s, scenarios)

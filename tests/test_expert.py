@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import excavator_jax as ex
-from excavator_jax.expert import (
+from excavator_jax.agents.expert import (
     ExpertCarry,
     ExpertConfig,
     ExpertStyle,
@@ -23,9 +23,8 @@ from excavator_jax.expert import (
     expert_policy,
     expert_styles,
     plan_cost_fn,
-    styled_expert_policy,
 )
-from excavator_jax.rollout import MIN_SLOTS, ChunkRunner, reset_queue, run_pool_from_starts
+from excavator_jax.runs.rollout import MIN_SLOTS, ChunkRunner, reset_queue, run_pool_from_starts
 
 EPISODES = 4
 CONFIG = ExpertConfig()
@@ -43,13 +42,13 @@ def rollout_fn(env):
 
     The episodes as the library's demonstrations run them (``rollout.ChunkRunner``, a queue of
     ``MIN_SLOTS``), the style a traced context: every style runs one compiled program, the one
-    ``expert.collect_expert_demos`` of a few scenarios runs.
+    ``demos.collect_styled_demos(expert.EXPERT, ...)`` of a few scenarios runs.
     """
 
     compiled, resets = [], []  # the pool and reset programs each call added
 
     def rollout(style, scenarios, seed):
-        policy = styled_expert_policy(env, [style], CONFIG)
+        policy = expert_policy(env, [style], CONFIG)
         before = run_pool_from_starts._cache_size(), reset_queue._cache_size()
         out, traj = ChunkRunner(env, policy, scenarios, seed, chunk_size=MIN_SLOTS)(0)
         compiled.append(run_pool_from_starts._cache_size() - before[0])
@@ -106,7 +105,7 @@ def test_safety_margin_changes_behaviour(rollout_fn, episodes, default_run):
 
 @pytest.fixture(scope="module")
 def act_fn(env):
-    policy = expert_policy(env, ExpertStyle(), CONFIG)
+    policy = expert_policy(env, [ExpertStyle()], CONFIG)
     return jax.jit(jax.vmap(policy.act_fn, in_axes=(None, 0, 0, 0))), policy
 
 

@@ -5,10 +5,12 @@ import pytest
 from brute_force import brute_body_clearance
 
 import excavator_jax as ex
-from excavator_jax import demos as demos_lib
-from excavator_jax import features, policies
-from excavator_jax.dataset import OBJECTS
-from excavator_jax.features import LookaheadConfig, _first_crossing
+from excavator_jax.agents.policy import random_policy
+from excavator_jax.irl import features
+from excavator_jax.irl.dataset import OBJECTS
+from excavator_jax.irl.features import LookaheadConfig, _first_crossing
+from excavator_jax.runs import demos as demos_lib
+from excavator_jax.sim.env import ACTION_DIRECTIONS
 
 THETA = {"r": np.array([0.4, 0.6]), "gamma": np.array([0.6, 0.8]), "eta": 0.1}
 
@@ -16,9 +18,7 @@ THETA = {"r": np.array([0.4, 0.6]), "gamma": np.array([0.6, 0.8]), "eta": 0.1}
 @pytest.fixture(scope="module")
 def small_demos(env, scenarios):
     """Four short random-policy episodes (the demos' own validity is checked in test_demos)."""
-    return demos_lib.collect_demos(
-        policies.random_policy(), scenarios[:4], 0, env=env, progress=False
-    )
+    return demos_lib.collect_demos(random_policy(), scenarios[:4], 0, env=env, progress=False)
 
 
 def test_first_crossing_interpolates_and_caps():
@@ -115,7 +115,7 @@ def test_features_of_demos_equal_the_lookahead_at_sampled_timesteps(env, small_d
 
 def test_scene_gradient_matches_finite_differences(env, small_demos):
 
-    from excavator_jax.modules import Module
+    from excavator_jax.irl.modules import Module
 
     # Spatial obstacle distances: the bucket-to-rock distance moves smoothly with the rock.
     modules = (
@@ -185,7 +185,7 @@ def test_joint_limit_distances_equal_a_brute_force_rollout(env, sampled_lookahea
     fine = 1000  # sub-steps per decision of the dense rollout
     for i in range(len(q)):
         for a in range(ex.NUM_ACTIONS):
-            v = np.asarray(ex.env.ACTION_DIRECTIONS[a]) * speed
+            v = np.asarray(ACTION_DIRECTIONS[a]) * speed
             end = np.clip(q[i] + v * cfg.horizon * dt, lo, hi)
             margins = [min(end[j] - lo[j], hi[j] - end[j]) for j in range(3)]
             assert spatial[i, a, k] == pytest.approx(min(margins), abs=1e-5)

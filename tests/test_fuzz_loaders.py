@@ -19,11 +19,13 @@ from flax import nnx
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from excavator_jax import bc, demos, fileio, policies
-from excavator_jax.env import OBS_SIZE
-from excavator_jax.inference import params_from_json
-from excavator_jax.modules import default_modules, module_to_dict
-from excavator_jax.scenarios import FIELDS, load_scenarios, save_scenarios
+from excavator_jax.agents import bc
+from excavator_jax.core import fileio
+from excavator_jax.irl.inference import params_from_json
+from excavator_jax.irl.modules import default_modules, module_to_dict
+from excavator_jax.runs import demos, registry
+from excavator_jax.sim.env import OBS_SIZE
+from excavator_jax.sim.scenarios import FIELDS, load_scenarios, save_scenarios
 
 FUZZ = settings(
     max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True
@@ -283,7 +285,7 @@ def test_edited_bc_configs(files, edits):
     )
 )
 def test_random_policy_specs(env, spec):
-    policy = loads_or_one_clear_error(policies.policy_from_spec, spec, env)
+    policy = loads_or_one_clear_error(registry.policy_from_spec, spec, env)
     assert policy is None or spec in ("random", "expert")
 
 
@@ -293,5 +295,5 @@ def test_policy_spec_files_of_any_content(files, env, content):
     path = os.path.join(files["work"], "spec.json")
     with open(path, "wb" if isinstance(content, bytes) else "w") as f:
         f.write(content)
-    policy = loads_or_one_clear_error(policies.policy_from_spec, f"irl:{path}", env)
+    policy = loads_or_one_clear_error(registry.policy_from_spec, f"irl:{path}", env)
     assert policy is None or policy.name == "irl"

@@ -8,8 +8,10 @@ import numpy as np
 import pytest
 
 import excavator_jax as ex
-from excavator_jax import human, policies
-from excavator_jax.human import HumanConfig, HumanStyle, human_styles
+from excavator_jax.agents import human
+from excavator_jax.agents.human import HumanConfig, HumanStyle, human_styles
+from excavator_jax.runs import registry
+from excavator_jax.runs.demos import validate_demos
 
 
 def _style(**kw) -> HumanStyle:
@@ -21,11 +23,11 @@ def _style(**kw) -> HumanStyle:
 @pytest.fixture(scope="module")
 def recorded(env, scenarios):
     """Three episodes from two operator styles, through the registry (the command line's path)."""
-    return policies.collect_styled_demos("human", env, scenarios[:3], 0, 2, progress=False)
+    return registry.styled_demos_from_spec("human", env, scenarios[:3], 0, 2, progress=False)
 
 
 def test_demos_from_styles_are_valid_and_finish(recorded):
-    ex.demos.validate_demos(recorded)  # every action was allowed by its mask
+    validate_demos(recorded)  # every action was allowed by its mask
     assert (
         recorded.meta["policy"] == "human --styles 2" and recorded.meta["demonstrator"] == "human"
     )
@@ -58,39 +60,55 @@ def test_it_holds_an_action_unless_forced_or_letting_go(recorded):
 
 
 @pytest.fixture(scope="module")
-def act(env):
-    """One decision of the operator, jitted per decoding."""
+def planner(env):
+    return human.HumanPlanner(env, HumanConfig())
 
-    def make(decoding):
-        init = human.HumanInit(HumanConfig(), decoding)
-        step = human.HumanAct(env, HumanConfig(), decoding)
-        return jax.jit(
-            lambda style, state, key: step(None, init(None, state, key, style), state, key)
-        )
 
-    return {d: make(d) for d in ("greedy", "sample")}
+@pytest.fixture(scope="module")
+def act(planner):
+    """The operator's first decision of an episode, the decoding a traced flag."""
+
+    @jax.jit
+    def first(style, state, key, greedy):
+        return planner.act(style, planner.init(style, state, key, greedy), state, key, greedy)
+
+    return first
 
 
 def test_greedy_draws_nothing_at_random(env, scenarios, act):
     state = env.reset(scenarios[0])
     style = _style(pause_rate=1.0)
-    a1, (_, c1) = act["greedy"](style, state, jax.random.key(1))
-    a2, (_, c2) = act["greedy"](style, state, jax.random.key(2))
+    a1, c1 = act(style, state, jax.random.key(1), True)
+    a2, _ = act(style, state, jax.random.key(2), True)
     assert int(a1) == int(a2) and int(c1.pause_left) == 0
     assert float(c1.rover_speed) == pytest.approx(float(scenarios[0].rover_speed))
     # Sampling, the same operator always lets go: a pause of at least one decision.
-    a3, (_, c3) = act["sample"](style, state, jax.random.key(1))
+    a3, c3 = act(style, state, jax.random.key(1), False)
     assert int(a3) == ex.NOOP and int(c3.held) == ex.NOOP
+    assert act._cache_size() == 1  # both decodings: one program
 
 
-def test_it_remembers_what_it_saw_newest_first(env, scenarios, act):
+def test_both_decodings_run_one_compiled_pool(env, scenarios, recorded):
+    """The decoding is a traced flag, as the expert's: the greedy operator's demonstrations of
+    the sampled ones' queue compile no pool and no reset of their own."""
+    from excavator_jax.runs.rollout import reset_queue, run_pool_from_starts
+
+    before = run_pool_from_starts._cache_size(), reset_queue._cache_size()
+    greedy = registry.styled_demos_from_spec(
+        "human", env, scenarios[:3], 0, 2, decoding="greedy", progress=False
+    )
+    assert (run_pool_from_starts._cache_size(), reset_queue._cache_size()) == before
+    assert greedy.meta["decoding"] == "greedy" and recorded.meta["decoding"] == "sample"
+    assert not np.array_equal(greedy.actions, recorded.actions)
+
+
+def test_it_remembers_what_it_saw_newest_first(env, scenarios, act, planner):
     state = env.reset(scenarios[1])
     style = _style(pause_rate=0.0)
-    _, (_, carry) = act["greedy"](style, state, jax.random.key(0))
+    _, carry = act(style, state, jax.random.key(0), True)
     np.testing.assert_allclose(carry.seen, np.broadcast_to(state.qpos, carry.seen.shape))
-    step = human.HumanAct(env, HumanConfig(), "greedy")
     moved = env.step(state, 0)
-    _, (_, after) = jax.jit(step)(None, (style, carry), moved, jax.random.key(0))
+    _, after = jax.jit(planner.act)(style, carry, moved, jax.random.key(0), True)
     np.testing.assert_allclose(after.seen[0], moved.qpos)
     np.testing.assert_allclose(after.seen[1:], carry.seen[:-1])
 
@@ -137,9 +155,9 @@ def test_styles_are_distinct_deterministic_and_whole_where_they_count():
 
 
 def test_the_registry_knows_the_operator(env):
-    policy = policies.policy_from_spec("human", env)
+    policy = registry.policy_from_spec("human", env)
     assert policy.name == "human" and policy.decoding == "sample"
-    assert policies.policy_from_spec("human", env, decoding="greedy").decoding == "greedy"
-    assert policies.default_decoding("human") == "sample"
+    assert registry.policy_from_spec("human", env, decoding="greedy").decoding == "greedy"
+    assert registry.default_decoding("human") == "sample"
     with pytest.raises(ex.InputError, match="only the expert and human policies have styles"):
-        policies.collect_styled_demos("random", env, None, 0, 2)
+        registry.styled_demos_from_spec("random", env, None, 0, 2)

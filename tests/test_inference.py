@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from excavator_jax.inference import (
+from excavator_jax.irl.inference import (
     FitResult,
     Prior,
     build_sampler,
@@ -35,10 +35,10 @@ from excavator_jax.inference import (
     to_unconstrained,
     write_fit,
 )
-from excavator_jax.inference.records import DIAGNOSTICS, TIMING
-from excavator_jax.likelihood import design_tensor
-from excavator_jax.modules import Module, default_modules
-from excavator_jax.synthetic import SyntheticConfig, synthetic_dataset
+from excavator_jax.irl.inference.records import DIAGNOSTICS, TIMING
+from excavator_jax.irl.likelihood import design_tensor
+from excavator_jax.irl.modules import Module, default_modules
+from excavator_jax.irl.synthetic import SyntheticConfig, synthetic_dataset
 
 TRUE = {"r": jnp.array([0.3, 0.7]), "gamma": jnp.array([0.6, 0.8]), "eta": jnp.array(0.1)}
 
@@ -382,7 +382,7 @@ def test_one_compiled_sampler_serves_designs_of_one_shape(fit, recovery_data):
     """A second dataset padded to the first one's timesteps runs on the sampler the ``fit``
     fixture compiled for its bucket (the design is traced; the log-density and settings compare
     equal), and the padding leaves the log posterior as it was."""
-    from excavator_jax.likelihood import pad_design, pad_to_bucket
+    from excavator_jax.irl.likelihood import pad_design, pad_to_bucket
 
     other = synthetic_dataset(jax.random.key(12), TRUE, default_modules(), SyntheticConfig(30, 20))
     design, small = pad_to_bucket(design_tensor(recovery_data)), design_tensor(other)
@@ -404,7 +404,7 @@ def test_fits_of_one_bucket_share_one_compiled_sampler(fit, recovery_data):
     """``fit_nuts`` pads a design to a multiple of ``DESIGN_BUCKET`` timesteps: a data set of
     another length in the ``fit`` fixture's bucket runs on the sampler that fixture compiled, and
     the padding leaves the log posterior as it was."""
-    from excavator_jax.likelihood import DESIGN_BUCKET, pad_to_bucket
+    from excavator_jax.irl.likelihood import DESIGN_BUCKET, pad_to_bucket
 
     other = synthetic_dataset(jax.random.key(13), TRUE, default_modules(), SyntheticConfig(30, 50))
     small, large = design_tensor(other), design_tensor(recovery_data)
@@ -430,7 +430,7 @@ def test_sampler_lengths_are_traced_counts_within_one_capacity(monkeypatch):
     """Warm-ups and sampling blocks of other lengths within one ``length_capacity`` run the
     programs the first sampler compiled, and the capacity does not change the draws: a sampler
     compiled with the smallest capacities the lengths allow draws bitwise the same."""
-    from excavator_jax.inference import nuts
+    from excavator_jax.irl.inference import nuts
 
     init = jnp.array([[0.5, 0.5, 0.5], [-0.5, 0.0, 0.5]])
     settings = dict(mode_steps=0, dense_mass=False)
@@ -584,7 +584,7 @@ def test_fit_nc_opens_in_arviz_with_its_structure_and_diagnostics(fit, recovery_
 
 
 def test_load_draws_reads_fit_nc(fit, recovery_data, tmp_path):
-    from excavator_jax.inference import load_draws
+    from excavator_jax.irl.inference import load_draws
 
     path = str(tmp_path / "fit.json")
     record = dict(fit_to_json(fit, default_modules(), data_info(recovery_data)))

@@ -5,7 +5,9 @@ import numpy as np
 import pytest
 
 import excavator_jax as ex
-from excavator_jax import evaluation, irl, rollout
+from excavator_jax.agents import modular as irl
+from excavator_jax.runs import evaluation, rollout
+from excavator_jax.runs.predictive import evaluate_draws
 
 THETA = {"r": [0.2, 0.8], "gamma": [0.8, 0.96], "eta": 0.02}
 
@@ -60,7 +62,7 @@ def test_a_batch_of_thetas_equals_one_theta_at_a_time(env, episodes, compiles):
         "eta": np.array([0.02, 0.05, 0.01]),
     }
     programs = _pool_programs()
-    summary, results, draw = evaluation.evaluate_draws(env, draws, episodes, 3, progress=False)
+    summary, results, draw = evaluate_draws(env, draws, episodes, 3, progress=False)
     assert _pool_programs() == programs  # the same program as one θ
     assert summary["n_episodes"] == 18 and summary["draws"]["n"] == 3
     np.testing.assert_array_equal(draw, np.tile([0, 1, 2], 6))
@@ -111,8 +113,8 @@ def test_decodings_are_data_too(env, episodes, compiles):
 
 
 def test_an_embedded_theta_acts_as_its_smaller_module_set():
-    from excavator_jax.dataset import OBJECTS
-    from excavator_jax.modules import modules_by_name
+    from excavator_jax.irl.dataset import OBJECTS
+    from excavator_jax.irl.modules import modules_by_name
 
     full = modules_by_name("obstacle_avoidance,targeted_placement,joint_limits,body,progress")
     sub = modules_by_name("obstacle_avoidance,targeted_placement,progress")
@@ -137,7 +139,7 @@ def test_a_template_is_of_the_family_of_every_fitted_agent(env):
     """``irl.irl_template``: the equal-weight agent has the functions and act block of the
     agent of any θ of its modules (so it stands for it in a ``SharedProgram``), and not those of
     another module set."""
-    from excavator_jax.modules import default_modules, modules_by_name
+    from excavator_jax.irl.modules import default_modules, modules_by_name
 
     fitted = irl.irl_policy(env, {"r": [0.3, 0.7], "gamma": [0.8, 0.95], "eta": 0.05})
     template = irl.irl_template(env)

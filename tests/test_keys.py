@@ -7,9 +7,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from excavator_jax import policies
-from excavator_jax.keys import concat_keys, episode_keys, take_keys
-from excavator_jax.rollout import MIN_SLOTS, ChunkRunner, _contexts_of
+from excavator_jax.agents.policy import random_policy
+from excavator_jax.core.keys import concat_keys, episode_keys, take_keys
+from excavator_jax.runs.rollout import MIN_SLOTS, ChunkRunner, _contexts_of
 
 
 def _data(keys):
@@ -63,7 +63,7 @@ def _compiled_names():
 def test_sets_of_new_sizes_on_one_program_compile_no_gathers(env, scenarios):
     """A chunk is cut on the host: sets of sizes not seen before, padded into one compiled
     queue, compile their episode keys (one small program per size) and nothing else."""
-    policy = policies.random_policy()
+    policy = random_policy()
     first = ChunkRunner(env, policy, scenarios[:3], 3, chunk_size=3, queue=MIN_SLOTS)(0)
     # Sizes no other test runs (the fixture's scenarios repeated), so nothing is compiled yet.
     more = jax.tree.map(lambda x: np.concatenate([x, x]), scenarios)
@@ -81,7 +81,7 @@ def test_sets_of_new_sizes_on_one_program_compile_no_gathers(env, scenarios):
 def test_numpy_contexts_are_taken_on_the_host_and_traced():
     """A policy's NumPy contexts (``SharedProgram``'s absent members carry such) are cut with
     NumPy by ``ChunkRunner`` and taken by a traced index inside a plain rollout's program."""
-    policy = policies.random_policy()._replace(contexts={"a": np.arange(6.0).reshape(3, 2)})
+    policy = random_policy()._replace(contexts={"a": np.arange(6.0).reshape(3, 2)})
     index = np.array([4, 0, 2])
     host = _contexts_of(policy, index)
     assert isinstance(host["a"], np.ndarray)

@@ -1,4 +1,5 @@
-"""The package reads downhill: no import cycle (imports inside functions included), small modules."""
+"""The package reads downhill: folders by concept in a layer order, no import cycle (imports
+inside functions included), small modules, and nothing imported from ``experiments/``."""
 
 import ast
 import pathlib
@@ -9,6 +10,13 @@ PACKAGE = pathlib.Path(excavator_jax.__file__).parent
 
 #: The size a library module stays under (lines).
 MAX_LINES = 500
+
+#: The package's folders, lowest first: a module imports only from its own folder or lower ones.
+LAYERS = ("core", "sim", "irl", "agents", "runs", "studies", "apps")
+
+#: What an agent family may import of the other agents: the interface and the demonstrators'
+#: scaffolding, never another family.
+AGENT_SHARED = {"excavator_jax.agents.policy", "excavator_jax.agents.demonstrator"}
 
 
 def _modules() -> dict[str, pathlib.Path]:
@@ -21,6 +29,13 @@ def _modules() -> dict[str, pathlib.Path]:
     return out
 
 
+def _imported_names(path: pathlib.Path):
+    """Every ``import`` and ``from ... import`` node of a file, anywhere in its body."""
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            yield node
+
+
 def import_graph() -> dict[str, set[str]]:
     """Module -> the package modules it imports anywhere in its body (functions included)."""
     modules = _modules()
@@ -28,7 +43,7 @@ def import_graph() -> dict[str, set[str]]:
     for name, path in modules.items():
         package = name if path.name == "__init__.py" else name.rpartition(".")[0]
         deps = set()
-        for node in ast.walk(ast.parse(path.read_text())):
+        for node in _imported_names(path):
             if isinstance(node, ast.Import):
                 targets = [alias.name for alias in node.names]
             elif isinstance(node, ast.ImportFrom):
@@ -85,16 +100,53 @@ def test_the_cycle_finder_finds_a_cycle():
     assert _find_cycle({"a": {"b"}, "b": set()}) is None
 
 
-def test_the_registry_and_the_applications_are_imported_by_nothing_below_them():
-    graph = import_graph()
-    tops = {
-        "excavator_jax.policies",
-        "excavator_jax.cli",
-        "excavator_jax.commands",
-        "excavator_jax.reproduce",
+def layer_of(module: str) -> int | None:
+    """The index in :data:`LAYERS` of a module's folder; None for the package's own files."""
+    parts = module.split(".")
+    return LAYERS.index(parts[1]) if len(parts) > 1 and parts[1] in LAYERS else None
+
+
+def upward_imports(graph: dict[str, set[str]]) -> list[str]:
+    """Every import of a higher folder, as ``"importer -> imported"``."""
+    return sorted(
+        f"{name} -> {dep}"
+        for name, deps in graph.items()
+        for dep in deps
+        if layer_of(name) is not None and (layer_of(dep) or 0) > layer_of(name)
+    )
+
+
+def test_every_module_lives_in_a_folder_of_the_layers():
+    loose = [n for n in _modules() if n.count(".") == 1 and n.split(".")[1] not in LAYERS]
+    assert loose == ["excavator_jax.__main__"], loose
+
+
+def test_no_module_imports_a_higher_folder():
+    assert not upward_imports(import_graph())
+
+
+def test_the_layer_check_finds_an_upward_import():
+    graph = {"excavator_jax.sim.env": {"excavator_jax.runs.pool", "excavator_jax.core.errors"}}
+    assert upward_imports(graph) == ["excavator_jax.sim.env -> excavator_jax.runs.pool"]
+
+
+def test_no_agent_family_imports_another():
+    crossing = {
+        f"{name} -> {dep}"
+        for name, deps in import_graph().items()
+        if name.startswith("excavator_jax.agents.") and name not in AGENT_SHARED
+        for dep in deps
+        if dep.startswith("excavator_jax.agents.")
+        and dep not in AGENT_SHARED
+        and dep.split(".")[2] != name.split(".")[2]  # bc's own modules import each other
     }
-    importers = {name for name, deps in graph.items() if deps & {"excavator_jax.policies"}}
-    assert importers <= tops, importers
+    assert not crossing, crossing
+
+
+def test_the_registry_is_imported_only_by_the_studies_and_the_applications():
+    graph = import_graph()
+    importers = {name for name, deps in graph.items() if "excavator_jax.runs.registry" in deps}
+    assert importers and all(layer_of(n) >= LAYERS.index("studies") for n in importers), importers
 
 
 def test_no_module_is_longer_than_the_limit():

@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from excavator_jax.dataset import OBJECTS, FeatureDataset
-from excavator_jax.likelihood import (
+from excavator_jax.irl.dataset import OBJECTS, FeatureDataset
+from excavator_jax.irl.likelihood import (
     MASKED_LOGIT,
     design_tensor,
     log_likelihood_fn,
@@ -19,8 +19,8 @@ from excavator_jax.likelihood import (
     q_values,
     validate_params,
 )
-from excavator_jax.modules import Module, default_modules
-from excavator_jax.synthetic import SyntheticConfig, synthetic_dataset
+from excavator_jax.irl.modules import Module, default_modules
+from excavator_jax.irl.synthetic import SyntheticConfig, synthetic_dataset
 
 TRUE = {"r": jnp.array([0.3, 0.7]), "gamma": jnp.array([0.6, 0.8]), "eta": jnp.array(0.1)}
 SMALL = SyntheticConfig(episodes=5, steps=8, max_pad=3)
@@ -256,7 +256,7 @@ def test_missing_param_raises():
 @pytest.fixture(scope="module")
 def value_and_grad_fn():
     """One jitted value-and-gradient for every robustness case (the design is an argument)."""
-    from excavator_jax.likelihood import log_likelihood_from_log_gamma
+    from excavator_jax.irl.likelihood import log_likelihood_from_log_gamma
 
     def f(params, design):
         return log_likelihood_from_log_gamma(
@@ -348,7 +348,7 @@ def test_finite_at_float32_edges_of_gamma_and_simplex_corners(dataset, value_and
 def posterior_value_and_grad():
     """``(position, design) -> (value, gradient)`` of the log posterior, the design an argument
     (as the sampler takes it): one program per position's shape, for every design."""
-    from excavator_jax.inference import log_posterior_fn
+    from excavator_jax.irl.inference import log_posterior_fn
 
     return jax.jit(jax.value_and_grad(log_posterior_fn(None)))
 

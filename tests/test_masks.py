@@ -4,10 +4,11 @@ import numpy as np
 import pytest
 
 import excavator_jax as ex
-from excavator_jax import evaluation, policies
-from excavator_jax.collision import COLLIDERS
-from excavator_jax.config import MASKS
-from excavator_jax.env import MASK_COLLIDERS, mask_colliders
+from excavator_jax.agents.policy import random_policy
+from excavator_jax.runs import evaluation
+from excavator_jax.sim.collision import COLLIDERS
+from excavator_jax.sim.config import MASKS
+from excavator_jax.sim.env import MASK_COLLIDERS, mask_colliders
 
 
 def test_variants_check_the_documented_colliders():
@@ -28,7 +29,7 @@ def by_mask(env):
     """Random agents on 16 scenarios, once with every episode's own variant, once per variant."""
     scenarios = ex.sample_scenarios(16, seed=31)
     names = np.array([MASKS[i % len(MASKS)] for i in range(16)])
-    policy = policies.random_policy()
+    policy = random_policy()
     run = lambda mask: evaluation.evaluate(policy, scenarios, 7, env=env, progress=False, mask=mask)
     mixed = run(names)[1]
     alone = {m: run(m)[1] for m in ("oracle", "limits")}

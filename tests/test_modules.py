@@ -7,9 +7,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from excavator_jax.dataset import DISTANCES, OBJECTS
-from excavator_jax.errors import InputError
-from excavator_jax.modules import Module, default_modules, module_from_dict, module_to_dict
+from excavator_jax.core.errors import InputError
+from excavator_jax.irl.dataset import DISTANCES, OBJECTS
+from excavator_jax.irl.modules import Module, default_modules, module_from_dict, module_to_dict
 
 
 def test_default_modules_are_the_papers_two():
@@ -76,8 +76,8 @@ def test_a_user_module_is_just_data():
 
 
 def test_available_modules_name_every_module_and_keep_the_papers_two():
-    from excavator_jax.modules import available_modules
-    from excavator_jax.names import MODULE_NAMES
+    from excavator_jax.core.names import MODULE_NAMES
+    from excavator_jax.irl.modules import available_modules
 
     known = available_modules()
     assert tuple(known) == MODULE_NAMES  # the names the command line's parser lists
@@ -90,7 +90,7 @@ def test_available_modules_name_every_module_and_keep_the_papers_two():
 
 
 def test_modules_by_name_keeps_the_order_and_names_the_known_ones():
-    from excavator_jax.modules import available_modules, modules_by_name
+    from excavator_jax.irl.modules import available_modules, modules_by_name
 
     chosen = modules_by_name("joint_limits, obstacle_avoidance,targeted_placement")
     assert [m.name for m in chosen] == ["joint_limits", "obstacle_avoidance", "targeted_placement"]

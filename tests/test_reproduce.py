@@ -7,8 +7,8 @@ import time
 
 import pytest
 
-from excavator_jax import pipeline
-from excavator_jax.cli import main
+from excavator_jax.apps.cli import main
+from excavator_jax.runs import fitting as pipeline
 
 
 def test_reproduce_quick_writes_results_report_and_resumes(

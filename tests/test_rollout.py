@@ -5,13 +5,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from excavator_jax import policies
-from excavator_jax.rollout import episode_keys, make_pool_rollout_fn, make_rollout_fn
+from excavator_jax.agents.policy import random_policy
+from excavator_jax.runs.rollout import episode_keys, make_pool_rollout_fn, make_rollout_fn
 
 
 @pytest.fixture(scope="module")
 def both(env, scenarios):
-    policy = policies.random_policy()
+    policy = random_policy()
     keys = episode_keys(5, len(scenarios))
     plain = jax.jit(make_rollout_fn(env, policy))(scenarios, keys, jnp.arange(len(scenarios)))
     # Three slots for eight episodes, at most two restarted per decision: episodes wait in the
@@ -44,7 +44,7 @@ def test_pool_runs_only_the_counted_episodes(both, scenarios):
 def test_an_act_in_blocks_gives_the_same_episodes(both, env, scenarios):
     """``Policy.act_block``: three slots acted on two at a time (a block and a remainder)."""
     (final, traj), _, keys = both
-    policy = policies.random_policy()
+    policy = random_policy()
     pool = jax.jit(
         make_pool_rollout_fn(env, policy.init_fn, policy.act_fn, slots=3, refill=2, act_block=2)
     )
@@ -61,12 +61,10 @@ def test_the_runner_s_reset_and_pool_programs_play_the_plain_rollout(both, env, 
     """``run_pool``: the queue's reset (``reset_queue``) and the pool from its start states
     (``run_pool_from_starts``), two programs, play the plain rollout's episodes. (A queue of
     ``MIN_SLOTS``: the programs of the padded queue below.)"""
-    from excavator_jax.rollout import MIN_SLOTS, ChunkRunner
+    from excavator_jax.runs.rollout import MIN_SLOTS, ChunkRunner
 
     (final, traj), _, _ = both
-    runner = ChunkRunner(
-        env, policies.random_policy(), scenarios, 5, len(scenarios), queue=MIN_SLOTS
-    )
+    runner = ChunkRunner(env, random_policy(), scenarios, 5, len(scenarios), queue=MIN_SLOTS)
     out, pooled = runner(0)
     for name in ("success", "collided", "timed_out", "collided_with", "t"):
         np.testing.assert_array_equal(getattr(out, name), getattr(final, name), err_msg=name)
@@ -81,9 +79,9 @@ def test_a_padded_queue_runs_the_same_episodes(env, scenarios):
     Three episodes alone (a queue of three) and padded into a queue of ``MIN_SLOTS``: the
     programs of ``tests/test_evaluation.py``'s chunks of three and of its default chunk, which
     the session's compilation cache holds when that file ran first."""
-    from excavator_jax.rollout import MIN_SLOTS, ChunkRunner
+    from excavator_jax.runs.rollout import MIN_SLOTS, ChunkRunner
 
-    policy, few = policies.random_policy(), scenarios[:3]
+    policy, few = random_policy(), scenarios[:3]
     plain = ChunkRunner(env, policy, few, 3, chunk_size=len(few))
     padded = ChunkRunner(env, policy, few, 3, chunk_size=len(few), queue=MIN_SLOTS)
     assert (plain.size, plain.slots) == (3, 3)

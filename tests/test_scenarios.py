@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import excavator_jax as ex
-from excavator_jax import collision
-from excavator_jax.scenarios import FIELDS, ScenarioConfig
+from excavator_jax.sim import collision
+from excavator_jax.sim.scenarios import FIELDS, ScenarioConfig
 
 
 def _same(a, b):
@@ -27,7 +27,7 @@ def test_the_start_check_compiles_once_for_every_set_size(monkeypatch):
     """``sample_scenarios`` checks the drawn layouts' start poses in blocks of ``CHECK_BLOCK``: a
     set whose layouts fill several blocks runs the program a small set compiled, not one of its
     own size."""
-    from excavator_jax import scenarios
+    from excavator_jax.sim import scenarios
 
     ex.sample_scenarios(8, seed=123)
     checks = dict(scenarios._CHECKS)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import excavator_jax as ex
-from excavator_jax.scene import ARM_SITES, mjx, mjx_arm_points
+from excavator_jax.sim.scene import ARM_SITES, mjx, mjx_arm_points
 
 
 def test_asset_has_the_scene(env):
@@ -96,7 +96,7 @@ def test_physics_model_moves_the_arm_as_the_whole_scene_does(env):
 def test_a_figures_bucket_path_is_the_arm_points_of_its_rows(env):
     """``plots.bucket_path`` pads the angles to a power of two for one compiled program; the
     centres it returns are those of the rows asked for, and only those."""
-    from excavator_jax import plots
+    from excavator_jax.studies import plots
 
     rng = np.random.default_rng(0)
     lo, hi = np.asarray(env.arm.lower), np.asarray(env.arm.upper)

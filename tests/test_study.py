@@ -7,10 +7,16 @@ import os
 import numpy as np
 import pytest
 
-from excavator_jax import stats, study_report
-from excavator_jax.cli import main
-from excavator_jax.config import MASKS
-from excavator_jax.study_record import ADDED_MODULES, AGENTS, HUMAN_AGENTS, HUMAN_MODULE_SETS
+from excavator_jax.apps.cli import main
+from excavator_jax.core import stats
+from excavator_jax.sim.config import MASKS
+from excavator_jax.studies.study import report as study_report
+from excavator_jax.studies.study.record import (
+    ADDED_MODULES,
+    AGENTS,
+    HUMAN_AGENTS,
+    HUMAN_MODULE_SETS,
+)
 
 TOP_KEYS = {
     "protocol",
@@ -159,7 +165,7 @@ def test_a_rerun_resumes_from_the_finished_stages(quick_study):
 
 
 def test_no_human_leaves_the_human_source_out(tmp_path, monkeypatch):
-    from excavator_jax import study
+    from excavator_jax.studies.study import protocol as study
 
     seen = {}
 

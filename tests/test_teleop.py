@@ -8,8 +8,12 @@ import numpy as np
 import pytest
 
 import excavator_jax as ex
-from excavator_jax import cli, collision, demos, teleop, teleop_window, terrain
-from excavator_jax.env import ACTIONS, NOOP
+from excavator_jax.apps import cli
+from excavator_jax.apps.teleop import session as teleop
+from excavator_jax.apps.teleop import window as teleop_window
+from excavator_jax.runs import demos
+from excavator_jax.sim import collision, terrain
+from excavator_jax.sim.env import ACTIONS, NOOP
 
 # Documented bindings (GLFW codes) -> action; the arrows are 262 right, 263 left, 264 down, 265 up.
 DOCUMENTED = {

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 import excavator_jax as ex
-from excavator_jax.env import NOOP
+from excavator_jax.sim.env import NOOP
 
 TITLE = "excavator-jax teleop"
 
@@ -78,7 +78,7 @@ def _env(display: str) -> dict:
 
 def _start(display, scenario_file, out, overview):
     script = os.path.join(os.path.dirname(sys.executable), "excavator-jax")
-    cmd = [script] if os.path.exists(script) else [sys.executable, "-m", "excavator_jax.cli"]
+    cmd = [script] if os.path.exists(script) else [sys.executable, "-m", "excavator_jax.apps.cli"]
     cmd += ["teleop", "--scenarios", scenario_file, "--index", "0", "--out", out]
     cmd += ["--overview", str(overview)]
     return subprocess.Popen(

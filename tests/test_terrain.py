@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from excavator_jax import terrain
+from excavator_jax.sim import terrain
 
 CFG = terrain.TerrainConfig()
 gen = jax.jit(terrain.generate_heightfield)

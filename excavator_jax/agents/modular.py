@@ -1,0 +1,234 @@
+"""The modular-IRL agent, with θ as data.
+
+At every decision the agent computes the lookahead features of its state
+(``features.lookahead``), the modular ``Q`` of every action (``likelihood.q_values``, the same
+function the likelihood uses) and decodes ``Q / eta`` over the allowed actions, greedily or by
+sampling.
+
+θ = ``{"r": (N,), "gamma": (N,), "eta": ()}`` is not part of the program: it is the policy's
+per-episode *context*, a traced argument of the compiled rollout. One compiled rollout serves
+every θ of the same modules and lookahead, and a batch of θ (every leaf with a leading axis
+``K``: posterior draws, ablations, a calibration study) runs in one call, episode ``i`` acting
+with ``θ[i % K]``. The decoding is data too: each θ carries a ``greedy`` flag.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from excavator_jax.agents.policy import Policy, carry_context, decode, greedy_flags
+from excavator_jax.core.errors import InputError
+from excavator_jax.irl.features import LookaheadConfig, lookahead
+from excavator_jax.irl.likelihood import pair_distances, pair_owners, q_values, validate_params
+from excavator_jax.irl.modules import Module, default_modules
+from excavator_jax.sim.env import Env, State
+
+#: Episodes whose lookaheads are computed together (``Policy.act_block``): blocks keep a
+#: lookahead's intermediates in the CPU's caches and skip blocks of finished episodes (one
+#: device, a pool of 256 slots, ``experiments/bench_act_block.py``, medians of 3: 256 episodes
+#: 1.01 s at once, 0.81-0.90 s in blocks of 4 to 16; 32 episodes 0.89 s and 0.52-0.58 s; the
+#: same decisions).
+ACT_BLOCK = 8
+
+__all__ = [
+    "IRLAct",
+    "action_values",
+    "carry_context",
+    "embed_theta",
+    "irl_policy",
+    "irl_template",
+    "single_module_theta",
+    "stack_thetas",
+]
+
+Theta = dict[str, jax.Array]
+
+
+def action_values(
+    theta: Theta, spatial: jax.Array, temporal: jax.Array, modules: Sequence[Module]
+) -> jax.Array:
+    """``Q(s, a)`` of the modular reward for one state's lookahead features.
+
+    Args:
+      theta: ``{"r": (N,), "gamma": (N,), ...}`` constrained.
+      spatial, temporal: ``(A, K)`` from ``features.lookahead``.
+      modules: the ``N`` modules.
+
+    Returns:
+      ``(A,)`` action values.
+    """
+    unit = jnp.asarray([m.unit_reward for m in modules], spatial.dtype)
+    dist = pair_distances(modules, spatial, temporal)  # (P, A)
+    return q_values(theta["r"], jnp.log(theta["gamma"]), dist, pair_owners(modules), unit)
+
+
+@dataclasses.dataclass(frozen=True)
+class IRLAct:
+    """``act_fn`` of the IRL agent: ``(params, theta, state, key) -> (action, theta)``.
+
+    A frozen dataclass, so that two agents of the same environment, modules and lookahead
+    compare equal and share one compiled rollout, whatever their θ and decoding; the carry is
+    the episode's θ with its ``greedy`` flag.
+    """
+
+    env: Env
+    modules: tuple[Module, ...]
+    lookahead: LookaheadConfig
+
+    def __call__(self, params, theta: Theta, state: State, key: jax.Array):
+        del params
+        objects = {o for m in self.modules for o in m.objects}  # only what the reward reads
+        spatial, temporal = lookahead(
+            self.env, state.data.qpos, state.scenario, state.t, self.lookahead, objects=objects
+        )
+        logits = action_values(theta, spatial, temporal, self.modules) / theta["eta"]
+        return decode(key, logits, state.mask, theta["greedy"]), theta
+
+
+def single_module_theta(theta: Theta, modules: Sequence[Module], name: str) -> Theta:
+    """θ with all the weight on module ``name`` (its fitted ``γ`` and ``η`` kept): an ablation.
+
+    Raises:
+      InputError: there is no module ``name``.
+    """
+    names = [m.name for m in modules]
+    if name not in names:
+        raise InputError(f"theta: no module {name!r} among {names}")
+    r = np.zeros(len(names))
+    r[names.index(name)] = 1.0
+    return dict(theta, r=r)
+
+
+def embed_theta(theta: Theta, modules: Sequence[Module], into: Sequence[Module]) -> Theta:
+    """θ of ``modules`` as a θ of the larger set ``into``: weight 0 on the modules it lacks.
+
+    ``Q`` is a sum over modules of ``r_n u_n γ_n ** d``, so a module of weight 0 adds exactly 0
+    (its γ, here 0.5, never matters) and the embedded agent acts as the smaller one does. Agents
+    of several module sets (ablations) then run as one compiled program of ``into``. Leading
+    batch axes of θ are kept.
+
+    Raises:
+      InputError: a module of ``modules`` is not in ``into``.
+    """
+    names, into_names = [m.name for m in modules], [m.name for m in into]
+    missing = [n for n in names if n not in into_names]
+    if missing:
+        raise InputError(f"theta: modules {missing} are not among {into_names}")
+    r, gamma = np.asarray(theta["r"], np.float64), np.asarray(theta["gamma"], np.float64)
+    batch = r.shape[:-1]
+    out_r = np.zeros((*batch, len(into_names)))
+    out_gamma = np.full((*batch, len(into_names)), 0.5)
+    for i, name in enumerate(names):
+        out_r[..., into_names.index(name)] = r[..., i]
+        out_gamma[..., into_names.index(name)] = gamma[..., i]
+    return dict(theta, r=out_r, gamma=out_gamma)
+
+
+def stack_thetas(thetas, num_modules: int) -> Theta:
+    """θ as a batch: every leaf with a leading axis ``K``, float32, validated when concrete.
+
+    Args:
+      thetas: one θ (``r``, ``gamma`` of shape ``(N,)``, ``eta`` a scalar), a batch of them
+        (leaves with a leading axis ``K``), or a list of θ.
+      num_modules: ``N``.
+
+    Raises:
+      InputError: a θ outside its domain or of the wrong shape, naming which one.
+    """
+    if isinstance(thetas, (list, tuple)):
+        if not thetas or not all(isinstance(t, dict) for t in thetas):
+            raise InputError("theta: expected a non-empty list of dicts with r, gamma, eta")
+        missing = {k for t in thetas for k in ("r", "gamma", "eta") if k not in t}
+        if missing:
+            raise InputError(f"theta is missing {sorted(missing)}; expected keys r, gamma, eta")
+        try:
+            thetas = {
+                k: np.stack([np.asarray(t[k], np.float64) for t in thetas])
+                for k in ("r", "gamma", "eta")
+            }
+        except ValueError:
+            raise InputError("theta: the θ of the list have different shapes") from None
+    if not isinstance(thetas, dict):
+        raise InputError(f"theta: expected a dict with r, gamma, eta, got {type(thetas).__name__}")
+    missing = [k for k in ("r", "gamma", "eta") if k not in thetas]
+    if missing:
+        raise InputError(f"theta is missing {missing}; expected keys r, gamma, eta")
+    if any(isinstance(thetas[k], jax.core.Tracer) for k in ("r", "gamma", "eta")):
+        # Traced θ (inside jit, vmap or grad): its values are unknown here, only its shape.
+        traced = {k: jnp.asarray(thetas[k], jnp.float32) for k in ("r", "gamma", "eta")}
+        if traced["eta"].ndim == 0:
+            traced = {k: v[None] for k, v in traced.items()}
+        return traced
+    arrays = {k: np.asarray(thetas[k], np.float64) for k in ("r", "gamma", "eta")}
+    if arrays["eta"].ndim == 0:
+        arrays = {k: v[None] for k, v in arrays.items()}
+    if arrays["eta"].ndim != 1:
+        raise InputError(
+            f"theta['eta']: expected a scalar or (K,), got shape {arrays['eta'].shape}"
+        )
+    if len({v.shape[0] if v.ndim else None for v in arrays.values()}) != 1:
+        raise InputError("theta: r, gamma and eta have different leading sizes")
+    for i in range(arrays["eta"].shape[0]):
+        try:
+            validate_params({k: v[i] for k, v in arrays.items()}, num_modules)
+        except InputError as err:
+            raise InputError(f"theta {i}: {err}") from None
+    return {k: jnp.asarray(v, jnp.float32) for k, v in arrays.items()}
+
+
+def irl_policy(
+    env: Env,
+    params,
+    modules: Sequence[Module] | None = None,
+    *,
+    greedy: bool = False,
+    decoding: str | None = None,
+    lookahead_config: LookaheadConfig | None = None,
+    episode_greedy=None,
+) -> Policy:
+    """The modular-IRL agent: lookahead features of the state, then ``Q / eta`` decoded.
+
+    Args:
+      env: the environment (geometry for the lookahead).
+      params: θ = ``{"r", "gamma", "eta"}`` constrained (a fit's point estimate, known θ), or a
+        batch of θ (leaves with a leading axis ``K``, or a list): episode ``i`` uses ``θ[i % K]``.
+      modules: the reward's modules (the paper's two if None).
+      greedy: shorthand for ``decoding="greedy"``.
+      decoding: ``"sample"`` (the default: a draw from ``softmax(Q / eta)``) or ``"greedy"``
+        (``argmax Q``).
+      lookahead_config: ``features.LookaheadConfig`` (closed-form kinematics by default).
+      episode_greedy: instead of ``decoding``, ``(K,)`` bool, one per θ of the batch: which θ
+        decode greedily (a study of both decodings in one call).
+    """
+    modules = tuple(default_modules() if modules is None else modules)
+    act = IRLAct(env, modules, lookahead_config or LookaheadConfig())
+    thetas = stack_thetas(params, len(modules))
+    decoding = decoding or ("greedy" if greedy else "sample")
+    flags, label = greedy_flags(decoding, thetas["eta"].shape[0], episode_greedy)
+    return Policy(
+        "irl",
+        carry_context,
+        act,
+        contexts=dict(thetas, greedy=flags),
+        decoding=label,
+        act_block=ACT_BLOCK,
+    )
+
+
+def irl_template(
+    env: Env,
+    modules: Sequence[Module] | None = None,
+    *,
+    lookahead_config: LookaheadConfig | None = None,
+) -> Policy:
+    """An IRL agent of equal weights over ``modules``: of the same family as the agent of any θ
+    of those modules (``irl_policy`` with the same ``env`` and ``lookahead_config``), so it
+    stands for agents not fitted yet in a ``policy.SharedProgram``."""
+    n = len(default_modules() if modules is None else modules)
+    even = {"r": np.full(n, 1.0 / n), "gamma": np.full(n, 0.9), "eta": 0.02}
+    return irl_policy(env, even, modules, lookahead_config=lookahead_config)

@@ -1,0 +1,413 @@
+"""Lookahead features: the psychological distances of every action, from a brief forward rollout.
+
+For a state and each action, the arm is rolled forward ``horizon`` decisions holding that action
+(joint stops clamp it; the rover moves along its straight path) and two distances come out per
+scene object (``dataset.OBJECTS``: rock, rover, dump area, joint limits, the machine's body, the
+truck):
+
+* **spatial** (metres): Euclidean distance from the bucket to the object's surface where the
+  action leads, at the end of the lookahead (``spatial_step``; 0 when touching or, for the dump
+  area, inside it). One decision moves the bucket only a few decimetres, too little for the
+  distances of different actions to differ much; the end of the lookahead is where the action
+  is heading. For ``body`` it is the whole arm's clearance from the cab and the tracks
+  (``collision.body_clearance``), for ``truck`` from the truck's bed and cab, for
+  ``joint_limits`` the smallest margin of any joint to either end of its range, in **radians**;
+* **temporal** (decisions): time until the first contact of the arm with the object (for
+  ``joint_limits``: a joint reaching a range end, from the commanded angles ``env.hold_target``
+  before the stops clip them) along the lookahead, linearly interpolated between lookahead
+  steps, so that it is differentiable almost everywhere; ``horizon + 1`` (the cap) when it does
+  not happen within the lookahead, 0 when it already holds now. For the dump area it is the
+  estimated time until the bucket's arrival: the crossing when it is within the lookahead, else
+  extrapolated from the closing speed at the lookahead's end, ``arrival_cap`` when the bucket
+  is not closing in (a potential that a motionless arm never improves: the ``progress``
+  module's distance).
+
+The rollout runs either through ``mjx.kinematics`` on the MJX model (``kinematics="mjx"``, used
+for demonstration datasets and for gradients with respect to the model) or through the same
+kinematic chain in closed form (``"closed_form"``, used by agents acting thousands of episodes at
+once). Both give the same numbers (tests check it).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Collection
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from excavator_jax.core.errors import InputError
+from excavator_jax.irl.dataset import OBJECTS, FeatureDataset
+from excavator_jax.irl.likelihood import masked_log_softmax, pair_distances, pair_owners, q_values
+from excavator_jax.irl.modules import default_modules
+from excavator_jax.sim import collision
+from excavator_jax.sim.env import NUM_ACTIONS, Env, default_env, hold_action, hold_target
+from excavator_jax.sim.scene import arm_points, mjx, mjx_arm_points
+
+
+@dataclasses.dataclass(frozen=True)
+class LookaheadConfig:
+    """Settings of the lookahead rollout.
+
+    Attributes:
+      horizon: decisions simulated holding each action (0.8 s at the default 0.1 s decisions).
+      kinematics: ``"closed_form"`` or ``"mjx"`` (see the module docstring).
+      spatial_step: lookahead step at which the spatial distance is taken (``None``: the end of
+        the horizon; 1: right after one decision).
+      arrival_cap: decisions, the dump area's temporal distance when the bucket neither arrives
+        within the horizon nor still approaches the dump area at its end (the estimate's
+        ceiling; the episode's length by default).
+    """
+
+    horizon: int = 8
+    kinematics: str = "closed_form"
+    spatial_step: int | None = None
+    arrival_cap: float = 150.0
+
+    @property
+    def cap(self) -> float:
+        """Temporal distance reported when nothing happens within the horizon, decisions."""
+        return float(self.horizon + 1)
+
+
+def lookahead_to_dict(config: LookaheadConfig) -> dict:
+    """The settings that shape the features, JSON-ready (the kinematics backend does not)."""
+    return {
+        "horizon": int(config.horizon),
+        "spatial_step": None if config.spatial_step is None else int(config.spatial_step),
+        "arrival_cap": float(config.arrival_cap),
+    }
+
+
+def lookahead_from_dict(d: dict, kinematics: str = "closed_form") -> LookaheadConfig:
+    """Inverse of :func:`lookahead_to_dict`, validated.
+
+    Raises:
+      InputError: a key missing or unknown, or a value out of range.
+    """
+    keys = set(lookahead_to_dict(LookaheadConfig()))
+    if not isinstance(d, dict) or set(d) != keys:
+        raise InputError(f"lookahead: expected an object with keys {sorted(keys)}, got {d!r}")
+    horizon, step, cap = d["horizon"], d["spatial_step"], d["arrival_cap"]
+    if not isinstance(horizon, int) or isinstance(horizon, bool) or horizon < 1:
+        raise InputError(f"lookahead.horizon: expected a positive integer, got {horizon!r}")
+    if step is not None and (not isinstance(step, int) or not 0 <= step <= horizon):
+        raise InputError(f"lookahead.spatial_step: expected null or 0..{horizon}, got {step!r}")
+    if not isinstance(cap, (int, float)) or not cap > horizon:
+        raise InputError(f"lookahead.arrival_cap: expected a number above {horizon}, got {cap!r}")
+    return LookaheadConfig(horizon, kinematics, step, float(cap))
+
+
+def _first_crossing(s: jax.Array, cap: float) -> jax.Array:
+    """Interpolated index of the first step where ``s`` drops to ≤ 0.
+
+    Args:
+      s: ``(..., H + 1)`` signed distances at lookahead steps 0..H (step 0 is now).
+      cap: value when ``s`` stays positive.
+
+    Returns:
+      ``(...)`` decisions until the crossing: 0 if ``s[..., 0] <= 0``.
+    """
+    positive = s > 0
+    alive = jnp.cumprod(positive, axis=-1)  # all positive up to and including k
+    before, after = s[..., :-1], s[..., 1:]
+    first = alive[..., :-1] * (1 - positive[..., 1:])  # (..., H): one-hot of the first crossing
+    frac = jnp.clip(before / jnp.where(first > 0, before - after, 1.0), 0.0, 1.0)
+    steps = jnp.arange(s.shape[-1] - 1, dtype=s.dtype)
+    crossed = jnp.sum(first * (steps + frac), -1)
+    never = alive[..., -1]
+    out = jnp.where(never > 0, cap, crossed)
+    return jnp.where(positive[..., 0], out, 0.0)
+
+
+def joint_margin(env: Env, q: jax.Array) -> jax.Array:
+    """``(...)`` radians: the smallest margin of any joint of ``q`` ``(..., 3)`` to its range ends.
+
+    Negative where a joint is beyond its range (commanded angles, ``env.hold_target``).
+    """
+    return jnp.min(jnp.minimum(q - env.arm.lower, env.arm.upper - q), axis=-1)
+
+
+def _arrival_estimate(gap: jax.Array, within: jax.Array, config: LookaheadConfig) -> jax.Array:
+    """Estimated decisions until the bucket arrives in the dump area, holding the action.
+
+    Within the horizon it is the interpolated crossing (``within``); beyond it, the gap left at
+    the lookahead's end over the closing speed of its last step, ``H + gap_H / (gap_{H-1} -
+    gap_H)``; ``arrival_cap`` when the action does not close in at the end (or the estimate
+    exceeds it).
+
+    Args:
+      gap: ``(..., H + 1)`` the bucket's signed distance to the dump area at the lookahead steps.
+      within: ``(...)`` the first-crossing distance (``config.cap`` when none).
+    """
+    h = config.horizon
+    closing = gap[..., h - 1] - gap[..., h]  # metres per decision
+    beyond = h + gap[..., h] / jnp.where(closing > 0, closing, 1.0)
+    beyond = jnp.where(closing > 0, jnp.minimum(beyond, config.arrival_cap), config.arrival_cap)
+    return jnp.where(within < config.cap, within, beyond)
+
+
+def _bucket_surface_distances(bucket, poses, env: Env) -> dict[str, jax.Array]:
+    """Distances, metres, from the bucket sphere to the rock's, the rover's and the dump area's
+    surfaces (≥ 0), each ``(...)``."""
+    r = env.arm.bucket_radius
+    rock = jnp.linalg.norm(bucket - poses.rock_centre, axis=-1) - poses.rock_radius - r
+    rover = (
+        collision.box_sdf(
+            bucket, poses.rover_centre, poses.rover_yaw, jnp.asarray(env.objects.rover_half)
+        )
+        - r
+    )
+    dump = collision.dump_sdf(bucket, poses, env.objects)
+    return {k: jnp.maximum(v, 0.0) for k, v in (("rock", rock), ("rover", rover), ("dump", dump))}
+
+
+def _signed_events(points, poses, env: Env, objects: frozenset[str]) -> dict[str, jax.Array]:
+    """Signed distances, metres, each ``(...)``, of those of ``objects`` that are arm events: the
+    arm's clearance from the rock, the rover, the truck and the machine's body, and the bucket's
+    distance to the dump area. Only what is asked for is computed."""
+    events = {
+        "rock": lambda: collision.rock_clearance(points, poses, env.arm),
+        "rover": lambda: collision.rover_clearance(points, poses, env.arm, env.objects),
+        "truck": lambda: collision.truck_clearance(points, poses, env.arm, env.objects),
+        "dump": lambda: collision.dump_sdf(points[..., 3, :], poses, env.objects),
+        "body": lambda: collision.body_clearance(points, env.arm, env.objects),
+    }
+    return {name: distance() for name, distance in events.items() if name in objects}
+
+
+def lookahead(
+    env: Env,
+    qpos: jax.Array,
+    scenario,
+    t: jax.Array,
+    config: LookaheadConfig = LookaheadConfig(),
+    mjx_model: mjx.Model | None = None,
+    objects: Collection[str] = OBJECTS,
+) -> tuple[jax.Array, jax.Array]:
+    """Spatial and temporal distances of all actions from one state.
+
+    Args:
+      env: the environment (geometry and speeds).
+      qpos: ``(3,)`` joint angles, radians.
+      scenario: the episode's ``Scenarios`` (single).
+      t: decisions taken so far (sets the rover's position).
+      config: horizon and kinematics backend.
+      mjx_model: with ``kinematics="mjx"``, optionally a modified MJX model (gradients).
+      objects: the objects whose distances are computed (an agent asks only for its modules'
+        objects); the others' columns are NaN.
+
+    Returns:
+      ``(spatial, temporal)``, each ``(NUM_ACTIONS, K)`` with ``K = len(OBJECTS)``: metres and
+      decisions.
+    """
+    objects = frozenset(objects)
+    dt = env.config.decision_dt
+    h = config.horizon
+    steps = jnp.arange(h + 1, dtype=jnp.float32)  # 0 = now
+    actions = jnp.arange(NUM_ACTIONS)[:, None]
+    q, _ = hold_action(env, qpos, actions, steps[None, :])  # (A, H+1, 3)
+    target = hold_target(env, qpos, actions, steps[None, :])  # unclipped
+    if config.kinematics == "mjx":
+        fk = jax.vmap(jax.vmap(lambda qq: mjx_arm_points(env.scene, qq, mjx_model)))
+        points = fk(q)
+    elif config.kinematics == "closed_form":
+        points = arm_points(q, env.arm)
+    else:
+        raise InputError(f"kinematics: expected 'closed_form' or 'mjx', got {config.kinematics!r}")
+    times = (jnp.asarray(t, jnp.float32) + steps) * dt  # (H+1,)
+    poses = env.poses(scenario, times)  # leading (H+1,), broadcast over actions
+    k = h if config.spatial_step is None else config.spatial_step
+    surfaces = _bucket_surface_distances(
+        points[:, k, 3, :], jax.tree.map(lambda x: x[k], poses), env
+    )
+    names = [o for o in OBJECTS if o in objects]
+    events = _signed_events(points, poses, env, objects)  # each (A, H+1)
+    if "joint_limits" in objects:
+        events["joint_limits"] = joint_margin(env, target)  # radians
+    crossing = _first_crossing(jnp.stack([events[o] for o in names], -2), config.cap)  # (A, K')
+    temporal = {o: crossing[:, i] for i, o in enumerate(names)}
+    if "dump" in temporal:
+        temporal["dump"] = _arrival_estimate(events["dump"], temporal["dump"], config)
+    spatial = {
+        o: surfaces[o] if o in surfaces else jnp.maximum(events[o][:, k], 0.0) for o in names
+    }
+    missing = jnp.full((NUM_ACTIONS,), jnp.nan, jnp.float32)
+    return tuple(jnp.stack([d.get(o, missing) for o in OBJECTS], -1) for d in (spatial, temporal))
+
+
+def features_of_states(
+    env: Env,
+    qpos: jax.Array,
+    t: jax.Array,
+    scenario,
+    config: LookaheadConfig = LookaheadConfig(),
+) -> tuple[jax.Array, jax.Array]:
+    """Lookahead features of a batch of states of one episode.
+
+    Args:
+      qpos: ``(T, 3)``; t: ``(T,)`` decisions; scenario: single ``Scenarios``.
+
+    Returns:
+      spatial, temporal: ``(T, NUM_ACTIONS, K)``.
+    """
+    return jax.vmap(lambda q, tt: lookahead(env, q, scenario, tt, config))(qpos, t)
+
+
+def make_features_fn(env: Env, config: LookaheadConfig = LookaheadConfig(kinematics="mjx")):
+    """``f(qpos (E, T, 3), t (E, T), scenarios (E,)) -> (spatial, temporal)``, ``(E, T, A, K)``.
+
+    One call computes the features of every action at every timestep of every episode; jit it.
+    """
+
+    def features(qpos, t, scenarios):
+        return jax.vmap(lambda q, tt, s: features_of_states(env, q, tt, s, config))(
+            qpos, t, scenarios
+        )
+
+    return features
+
+
+def make_rows_features_fn(env: Env, config: LookaheadConfig = LookaheadConfig(kinematics="mjx")):
+    """``f(qpos (M, 3), t (M,), scenarios (M,)) -> (spatial, temporal)`` of ``(M, A, K)``.
+
+    One row per state, each with its own scenario: the layout for demonstration sets, where only
+    the recorded (non-padding) timesteps need features.
+    """
+
+    def features(qpos, t, scenarios):
+        return jax.vmap(lambda q, tt, s: lookahead(env, q, s, tt, config))(qpos, t, scenarios)
+
+    return features
+
+
+#: Rows are padded to a multiple of this, so datasets of similar size share one compilation.
+_ROW_BLOCK = 512
+
+
+@functools.partial(jax.jit, static_argnames=("env", "config"))
+def _rows_features(qpos, t, scenarios, *, env: Env, config: LookaheadConfig):
+    return make_rows_features_fn(env, config)(qpos, t, scenarios)
+
+
+def features_of_demos(
+    demos,
+    env: Env | None = None,
+    config: LookaheadConfig = LookaheadConfig(kinematics="mjx"),
+) -> FeatureDataset:
+    """The ``FeatureDataset`` of a demonstration set, in one jitted call.
+
+    ``demos`` is anything with the fields of ``demos.Demos`` this needs: ``scenarios`` ``(E,)``,
+    ``qpos`` ``(E, T, 3)``, ``masks`` ``(E, T, A)``, ``actions`` and ``valid`` ``(E, T)``. Only
+    recorded timesteps are computed; padding timesteps hold zeros (and ``valid`` False). One
+    compiled function serves every set of similar size (rows padded to a multiple of 512).
+    """
+    env = env or default_env()
+    valid = np.asarray(demos.valid)
+    episode, step = np.nonzero(valid)
+    rows = int(np.ceil(max(episode.size, 1) / _ROW_BLOCK) * _ROW_BLOCK)
+    episode_p, step_p = np.resize(episode, rows), np.resize(step, rows)
+    scenarios = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[episode_p]), demos.scenarios)
+    spatial_rows, temporal_rows = _rows_features(
+        jnp.asarray(demos.qpos[episode_p, step_p]),
+        jnp.asarray(step_p, jnp.int32),
+        scenarios,
+        env=env,
+        config=config,
+    )
+    shape = valid.shape + tuple(spatial_rows.shape[1:])
+    spatial = np.zeros(shape, np.float32)
+    temporal = np.zeros(shape, np.float32)
+    spatial[episode, step] = np.asarray(spatial_rows)[: episode.size]
+    temporal[episode, step] = np.asarray(temporal_rows)[: episode.size]
+    return FeatureDataset(
+        spatial=spatial,
+        temporal=temporal,
+        mask=np.asarray(demos.masks),
+        actions=np.asarray(demos.actions),
+        valid=valid,
+    )
+
+
+#: Scene parameters ``make_scene_log_likelihood`` can differentiate with respect to.
+SCENE_PARAMETERS: tuple[str, ...] = (
+    "rock_xy",
+    "rock_radius",
+    "rover_xy",
+    "rover_heading",
+    "rover_speed",
+    "truck_xy",
+    "truck_yaw",
+)
+
+
+def make_scene_log_likelihood(
+    demos,
+    params,
+    modules=None,
+    env: Env | None = None,
+    config: LookaheadConfig = LookaheadConfig(kinematics="mjx"),
+):
+    """The demonstrations' log-likelihood as a function of scene parameters, through the MJX lookahead.
+
+    For fixed demonstrations (joint angles, actions, masks) and fixed θ, the features are
+    recomputed from the scene with the given parameters replaced, so ``jax.grad`` tells how the
+    fit would change had the rock (or the rover, or the truck) been elsewhere.
+
+    Args:
+      demos: a demonstration set.
+      params: θ, ``{"r", "gamma", "eta"}`` constrained.
+      modules: the reward's modules (the paper's two if None).
+      env: the environment (the default one if None).
+      config: lookahead settings (MJX kinematics by default).
+
+    Returns:
+      ``f(overrides) -> scalar`` where ``overrides`` maps names in ``SCENE_PARAMETERS`` to arrays
+      shaped like the demos' scenario fields (``(E, 2)`` or ``(E,)``).
+    """
+    env = env or default_env()
+    modules = tuple(default_modules() if modules is None else modules)
+    base = jax.tree.map(jnp.asarray, demos.scenarios)
+    num_t = demos.actions.shape[1]
+    qpos = jnp.asarray(demos.qpos[:, :num_t])
+    t = jnp.broadcast_to(jnp.arange(num_t, dtype=jnp.int32), demos.actions.shape)
+    mask = jnp.asarray(demos.masks)
+    onehot = jax.nn.one_hot(jnp.asarray(demos.actions), NUM_ACTIONS)
+    valid = jnp.asarray(demos.valid)
+    theta = {k: jnp.asarray(v, jnp.float32) for k, v in params.items()}
+    unit = jnp.asarray([m.unit_reward for m in modules], jnp.float32)
+    owner = pair_owners(modules)
+    features = make_features_fn(env, config)
+
+    def log_likelihood(overrides):
+        unknown = set(overrides) - set(SCENE_PARAMETERS)
+        if unknown:
+            raise InputError(
+                f"scene parameters: unknown {sorted(unknown)}; expected {SCENE_PARAMETERS}"
+            )
+        scenarios = base.replace(**overrides)
+        spatial, temporal = features(qpos, t, scenarios)
+        dist = pair_distances(modules, spatial, temporal)  # (P, E, T, A)
+        q = q_values(theta["r"], jnp.log(theta["gamma"]), dist, owner, unit)  # (E, T, A)
+        logp = masked_log_softmax(q / theta["eta"], mask)
+        return jnp.sum(jnp.where(valid, jnp.sum(onehot * logp, -1), 0.0))
+
+    return log_likelihood
+
+
+__all__ = [
+    "OBJECTS",
+    "SCENE_PARAMETERS",
+    "LookaheadConfig",
+    "features_of_demos",
+    "features_of_states",
+    "joint_margin",
+    "lookahead",
+    "lookahead_from_dict",
+    "lookahead_to_dict",
+    "make_features_fn",
+    "make_rows_features_fn",
+    "make_scene_log_likelihood",
+]

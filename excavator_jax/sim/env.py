@@ -1,0 +1,486 @@
+"""The excavator swing environment: pure ``reset``/``step`` over an MJX scene, Brax-style.
+
+One decision holds one of seven discrete actions (``ACTIONS``) for ``decision_dt`` seconds,
+integrated by MJX in ``substeps`` contact-free physics steps (velocity servos, lunar gravity).
+After every substep the arm's signed clearances to the rock, the rover, the truck, the terrain
+and the machine's own body (tracks and cab) are evaluated (``collision``): an episode ends on a
+collision (failure), when the bucket's centre enters the dump area without a collision
+(success), or after ``max_decisions`` decisions (timeout). A finished episode stays frozen, so
+batches of different lengths step together.
+
+Positions are computed in closed form from ``qpos`` (``scene.arm_points``). An episode carries
+the arm's ``qpos``, ``qvel`` and ``ctrl`` (``ArmState``), not ``mjx.Data``: ``Env.physics_data``
+rebuilds the ``mjx.Data`` a physics step reads (call ``mjx.kinematics`` on it for ``xpos``).
+
+Everything is a pure function of arrays: ``jax.jit(env.step)`` and ``jax.vmap(env.step)`` work,
+and the environment object only carries static configuration (the compiled model and geometry).
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+
+from excavator_jax.core.errors import InputError
+from excavator_jax.core.names import ACTIONS, NOOP, NUM_ACTIONS
+from excavator_jax.sim import collision, terrain
+from excavator_jax.sim.config import MASKS, EnvConfig
+from excavator_jax.sim.scenarios import Scenarios, scene_poses, validate_scenarios
+from excavator_jax.sim.scene import Scene, arm_points, make_scene, mjx
+
+#: Commanded joint velocity of each action as a fraction of the joint's speed limit, over
+#: (swing, boom, stick). Stick "in" folds the stick towards the machine (angle decreases);
+#: swing "left" is counter-clockwise seen from above.
+_DIRECTIONS: dict[str, tuple[int, int, int]] = {
+    "boom_up": (0, 1, 0),
+    "boom_down": (0, -1, 0),
+    "stick_in": (0, 0, -1),
+    "stick_out": (0, 0, 1),
+    "swing_left": (1, 0, 0),
+    "swing_right": (-1, 0, 0),
+    "no_op": (0, 0, 0),
+}
+#: ``(NUM_ACTIONS, 3)`` float32, the rows of ``_DIRECTIONS`` in the order of ``ACTIONS``.
+ACTION_DIRECTIONS = np.array([_DIRECTIONS[a] for a in ACTIONS], dtype=np.float32)
+
+#: The colliders each action-mask variant (``EnvConfig.mask``) keeps the arm away from. The
+#: machine's own body is masked wherever the truck is (``oracle``, ``no_rover``,
+#: ``no_obstacles``): like the truck it is part of the worksite the operator's machine protects,
+#: not one of the paper's obstacles; ``limits`` masks joint ranges only.
+MASK_COLLIDERS: dict[str, tuple[str, ...]] = {
+    "oracle": collision.COLLIDERS,
+    "no_rover": tuple(c for c in collision.COLLIDERS if c != "rover"),
+    "no_obstacles": tuple(c for c in collision.COLLIDERS if c not in ("rock", "rover")),
+    "limits": (),
+}
+assert set(MASK_COLLIDERS) == set(MASKS)
+
+
+def mask_colliders(mask) -> np.ndarray:
+    """``(len(COLLIDERS),)`` bool: the colliders mask variant ``mask`` (a name of ``MASKS``) checks.
+
+    Raises:
+      InputError: an unknown variant.
+    """
+    if mask not in MASK_COLLIDERS:
+        raise InputError(f"mask: expected one of {', '.join(MASKS)}, got {mask!r}")
+    return np.array([c in MASK_COLLIDERS[mask] for c in collision.COLLIDERS])
+
+
+def episode_masks(masks, n: int) -> np.ndarray | None:
+    """``(n, len(COLLIDERS))`` bool mask variants of ``n`` episodes (see ``rollout.ChunkRunner``)."""
+    if masks is None:
+        return None
+    if isinstance(masks, str):
+        return np.tile(mask_colliders(masks), (n, 1))
+    masks = np.asarray(masks)
+    if masks.dtype.kind in "US":
+        masks = np.stack([mask_colliders(str(m)) for m in masks.reshape(-1)])
+    if masks.shape != (n, len(collision.COLLIDERS)) or masks.dtype.kind not in "bu":
+        raise InputError(
+            f"masks: expected {n} mask names or a ({n}, {len(collision.COLLIDERS)}) bool array, got "
+            f"shape {masks.shape} of {masks.dtype}"
+        )
+    return masks.astype(bool)
+
+
+#: Layout of the observation vector (what an operator sees), in order, with sizes.
+OBS_FIELDS: tuple[tuple[str, int], ...] = (
+    ("qpos", 3),  # swing, boom, stick angles, radians
+    ("qvel", 3),  # their rates, rad/s
+    ("rock_rel", 3),  # rock centre minus bucket centre, metres
+    ("rock_radius", 1),  # metres
+    ("rover_rel", 3),  # rover centre minus bucket centre, metres
+    ("rover_vel", 2),  # rover velocity, m/s
+    ("dump_rel", 3),  # dump-area centre minus bucket centre, metres
+)
+OBS_SIZE = sum(size for _, size in OBS_FIELDS)
+
+
+@struct.dataclass
+class ArmState:
+    """What the arm's next physics step reads, ``(3,)`` each: joint angles ``qpos``, rates
+    ``qvel``, servo targets ``ctrl``. The arm's dynamics has no contacts, constraints, mocap
+    bodies or actuator states, so ``mjx.step`` computes the rest of ``mjx.Data`` from these
+    (``Env.physics_data``): 3 arrays per episode instead of 84 for a pool to copy and scatter."""
+
+    qpos: jax.Array
+    qvel: jax.Array
+    ctrl: jax.Array
+
+
+@struct.dataclass
+class State:
+    """Environment state of one episode (add leading axes with ``vmap``).
+
+    Attributes:
+      data: the arm's :class:`ArmState` (joint angles ``qpos``, rates ``qvel``, servo targets
+        ``ctrl``).
+      obs: ``(OBS_SIZE,)`` observation, see ``OBS_FIELDS``.
+      mask: ``(NUM_ACTIONS,)`` bool, actions allowed in this state.
+      done: episode over (success, collision or timeout).
+      success: the bucket reached the dump area without a collision.
+      collided: an arm part penetrated a collider.
+      collided_with: ``(len(COLLIDERS),)`` bool over ``collision.COLLIDERS``.
+      timed_out: reached ``max_decisions`` without success or collision.
+      masked: ``(len(COLLIDERS),)`` bool, the colliders this episode's action mask checks
+        (``MASK_COLLIDERS`` of its mask variant).
+      t: decisions taken, int32.
+      path_length: metres the bucket's centre has travelled.
+      min_clearance: smallest clearance so far from the rock and the rover, metres.
+      scenario: the episode's scene parameters.
+      heights: ``(rows, cols)`` terrain heights, metres.
+    """
+
+    data: ArmState
+    obs: jax.Array
+    mask: jax.Array
+    done: jax.Array
+    success: jax.Array
+    collided: jax.Array
+    collided_with: jax.Array
+    timed_out: jax.Array
+    masked: jax.Array
+    t: jax.Array
+    path_length: jax.Array
+    min_clearance: jax.Array
+    scenario: Scenarios
+    heights: jax.Array
+
+    @property
+    def qpos(self) -> jax.Array:
+        return self.data.qpos
+
+
+def hold_target(env: Env, qpos: jax.Array, actions: jax.Array, decisions) -> jax.Array:
+    """``(..., 3)`` commanded joint angles after holding actions, before the end stops clip them.
+
+    ``qpos + direction * speed * decisions * decision_dt`` (see :func:`hold_action`, which clips
+    it); past a range end this is where the command points, so a joint's signed margin to its
+    range end crosses zero when the joint reaches its stop (the lookahead's ``joint_limits``).
+    """
+    velocity = env.velocities[actions]  # (..., 3)
+    return qpos + velocity * (
+        jnp.asarray(decisions, jnp.float32)[..., None] * env.config.decision_dt
+    )
+
+
+def hold_action(
+    env: Env, qpos: jax.Array, actions: jax.Array, decisions
+) -> tuple[jax.Array, jax.Array]:
+    """Joint angles after holding actions for a number of decisions, and whether they stay in range.
+
+    The one "hold action a for k decisions" of the library: the mask (k = 1), the lookahead
+    (k = 0..horizon) and the expert's plans (one decision at a time) all move the arm with it.
+    Commanded motion is integrated as ``qpos + direction * speed * k * decision_dt`` and stopped
+    at the joint ranges (the hydraulic end stops); the servos track the command within a few
+    hundredths of a second, which the mask's margin covers.
+
+    Args:
+      env: the environment (speeds, ranges, ``decision_dt``).
+      qpos: ``(..., 3)`` joint angles, radians.
+      actions: int action indices, broadcastable against ``qpos``'s leading axes.
+      decisions: number of decisions held (float or int, broadcastable like ``actions``).
+
+    Returns:
+      ``(q, within)``: ``(..., 3)`` angles clipped to the joint ranges, and ``(...)`` bool, True
+      where the unclipped motion stays within every range.
+    """
+    target = hold_target(env, qpos, actions, decisions)
+    q = jnp.clip(target, env.arm.lower, env.arm.upper)
+    within = jnp.all((target >= env.arm.lower) & (target <= env.arm.upper), axis=-1)
+    return q, within
+
+
+class _Substep(NamedTuple):
+    """What ``Env.step`` carries from one physics substep to the next."""
+
+    arm: ArmState
+    bucket: jax.Array  # (3,) bucket centre, metres
+    path_length: jax.Array  # () metres so far
+    collided_with: jax.Array  # (len(COLLIDERS),) bool
+    arrived: jax.Array  # () bool: entered the dump area with nothing hit so far
+    min_clearance: jax.Array  # () metres, rock and rover
+
+
+class Env:
+    """The lunar excavator swing environment.
+
+    Build with ``make_env()``. ``reset(scenario) -> State``, ``step(state, action) -> State`` and
+    ``action_mask(state) -> bool[NUM_ACTIONS]`` are pure and jit-/vmap-able.
+    """
+
+    num_actions = NUM_ACTIONS
+    observation_size = OBS_SIZE
+
+    def __init__(self, scene: Scene, config: EnvConfig, dem: np.ndarray | None = None):
+        self.scene = scene
+        self.config = config
+        self.objects = collision.object_geometry(scene.mj_model)
+        self.arm = scene.geometry
+        timestep = float(scene.mj_model.opt.timestep)
+        self.substeps = int(round(config.decision_dt / timestep))
+        if self.substeps < 1 or abs(self.substeps * timestep - config.decision_dt) > 1e-6:
+            raise InputError(
+                f"decision_dt: {config.decision_dt} s is not a multiple of the model's "
+                f"timestep {timestep} s"
+            )
+        self.dem = None if dem is None else terrain.validate_dem(dem, config.terrain)
+        self.velocities = jnp.asarray(ACTION_DIRECTIONS) * self.arm.speed  # (NUM_ACTIONS, 3) rad/s
+        # ``reset`` and ``step`` trace their bodies once per environment and argument shapes:
+        # every program that steps this environment (each policy's pool, the tests' many
+        # programs) then reuses the traced physics (about 2 s of tracing per program saved;
+        # the compiler inlines the call, so the compiled code is the same).
+        self._reset_traced = jax.jit(self._reset)
+        self._step_traced = jax.jit(self._step)
+
+    @property
+    def mj_model(self) -> mujoco.MjModel:
+        return self.scene.mj_model
+
+    @property
+    def mjx_model(self) -> mjx.Model:
+        """The whole scene's MJX model (its kinematics and gradients); ``step`` integrates the
+        arm's dynamics alone, ``scene.physics_mjx_model``."""
+        return self.scene.mjx_model
+
+    def physics_data(self, arm: ArmState) -> mjx.Data:
+        """The ``mjx.Data`` of the arm's dynamics at ``arm``, for ``mjx.step`` (which recomputes
+        everything else in it)."""
+        data = mjx.make_data(self.scene.physics_mjx_model)
+        return data.replace(qpos=arm.qpos, qvel=arm.qvel, ctrl=arm.ctrl)
+
+    def time_s(self, state: State) -> jax.Array:
+        """Seconds since the start of the episode."""
+        return state.t.astype(jnp.float32) * self.config.decision_dt
+
+    # -- pieces shared by reset, step, the mask and the lookahead ---------------------------
+
+    def poses(self, scenario: Scenarios, time_s: jax.Array) -> collision.ScenePoses:
+        """Object poses of ``scenario`` at ``time_s`` seconds."""
+        return scene_poses(scenario, time_s, self.objects)
+
+    def terrain_heights(self, scenario: Scenarios) -> jax.Array:
+        """The episode's ``(rows, cols)`` terrain: the user DEM, or generated from its seed."""
+        if self.dem is not None:
+            return jnp.asarray(self.dem)
+        return terrain.generate_heightfield(scenario.terrain_seed, self.config.terrain)
+
+    def clearances(self, qpos, scenario, heights, time_s) -> jax.Array:
+        """``(..., len(COLLIDERS))`` arm clearances over ``collision.COLLIDERS`` at ``qpos``."""
+        points = arm_points(qpos, self.arm)
+        poses = self.poses(scenario, time_s)
+        return collision.arm_clearances(
+            points, poses, heights, self.arm, self.objects, self.config.terrain
+        )
+
+    def _observe(self, data: ArmState, scenario: Scenarios, time_s) -> jax.Array:
+        poses = self.poses(scenario, time_s)
+        bucket = arm_points(data.qpos, self.arm)[3]
+        dump = poses.truck_centre + collision.rotate_z(
+            jnp.asarray(self.objects.dump_centre), poses.truck_yaw
+        )
+        heading = scenario.rover_heading
+        rover_vel = scenario.rover_speed * jnp.stack([jnp.cos(heading), jnp.sin(heading)])
+        return jnp.concatenate(
+            [
+                data.qpos,
+                data.qvel,
+                poses.rock_centre - bucket,
+                scenario.rock_radius[None],
+                poses.rover_centre - bucket,
+                rover_vel,
+                dump - bucket,
+            ]
+        ).astype(jnp.float32)
+
+    def _mask(self, qpos, scenario, heights, t, masked) -> jax.Array:
+        """Actions that stay within the joint ranges and keep ``mask_margin`` from the ``masked``
+        colliders at the end of the next decision."""
+        q_next, within = hold_action(self, qpos, jnp.arange(NUM_ACTIONS), 1)  # (A, 3), (A,)
+        time_next = (t + 1).astype(jnp.float32) * self.config.decision_dt
+        clear = self.clearances(q_next, scenario, heights, time_next)  # (A, len(COLLIDERS))
+        safe = jnp.all((clear > self.config.mask_margin) | ~masked, axis=-1)
+        return (within & safe).at[NOOP].set(True)
+
+    # -- the environment API ----------------------------------------------------------------
+
+    def reset(self, scenario: Scenarios, mask=None) -> State:
+        """Start an episode of ``scenario`` (a single one; vmap for batches).
+
+        Args:
+          scenario: the episode's layout.
+          mask: the episode's action-mask variant: a name of ``MASKS``, or a
+            ``(len(COLLIDERS),)`` bool array of the colliders to check (traced: episodes of one
+            batch may differ); ``EnvConfig.mask`` when None.
+        """
+        if not isinstance(scenario.rock_radius, jax.core.Tracer):
+            validate_scenarios(jax.tree.map(lambda x: np.asarray(x)[None], scenario), "scenario")
+        if mask is None or isinstance(mask, str):
+            mask = mask_colliders(self.config.mask if mask is None else mask)
+        return self._reset_traced(jax.tree.map(jnp.asarray, scenario), jnp.asarray(mask, bool))
+
+    def _reset(self, scenario: Scenarios, masked: jax.Array) -> State:
+        heights = self.terrain_heights(scenario)
+        model = self.scene.physics_mjx_model  # at rest, the servos' targets zero
+        still = lambda size: jnp.zeros((size,), jnp.float32)
+        data = ArmState(scenario.start_qpos.astype(jnp.float32), still(model.nv), still(model.nu))
+        t = jnp.zeros((), jnp.int32)
+        clear = self.clearances(data.qpos, scenario, heights, 0.0)
+        false = jnp.zeros((), bool)
+        return State(
+            data=data,
+            obs=self._observe(data, scenario, 0.0),
+            mask=self._mask(data.qpos, scenario, heights, t, masked),
+            done=false,
+            success=false,
+            collided=false,
+            collided_with=jnp.zeros((len(collision.COLLIDERS),), bool),
+            timed_out=false,
+            masked=masked,
+            t=t,
+            path_length=jnp.zeros((), jnp.float32),
+            min_clearance=jnp.min(clear[:2]),
+            scenario=scenario,
+            heights=heights,
+        )
+
+    def _mocap_pos(self, scenario: Scenarios, time_s) -> jax.Array:
+        """``(3, 3)`` the whole scene's mocap positions (truck, rock, rover) at ``time_s``, for
+        drawing it; the arm's dynamics (``scene.physics_mjx_model``) has no mocap bodies."""
+        poses = self.poses(scenario, time_s)
+        rows = {
+            self.scene.mocap_truck: poses.truck_centre,
+            self.scene.mocap_rock: poses.rock_centre,
+            self.scene.mocap_rover: poses.rover_centre,
+        }
+        return jnp.stack([rows[i] for i in range(3)])
+
+    def _mocap_quat(self, scenario: Scenarios) -> jax.Array:
+        def yaw_quat(yaw):
+            return jnp.stack([jnp.cos(yaw / 2), 0.0 * yaw, 0.0 * yaw, jnp.sin(yaw / 2)])
+
+        rows = {
+            self.scene.mocap_truck: yaw_quat(scenario.truck_yaw),
+            self.scene.mocap_rock: yaw_quat(0.0 * scenario.truck_yaw),
+            self.scene.mocap_rover: yaw_quat(scenario.rover_heading),
+        }
+        return jnp.stack([rows[i] for i in range(3)])
+
+    def action_mask(self, state: State) -> jax.Array:
+        """``(NUM_ACTIONS,)`` bool: actions allowed in ``state`` (no-op always)."""
+        return state.mask
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """Hold ``action`` (an index into ``ACTIONS``) for one decision; a finished episode stays
+        unchanged."""
+        if not isinstance(action, jax.core.Tracer):
+            a = np.asarray(action)
+            if a.shape != () or not np.issubdtype(a.dtype, np.integer) or not 0 <= a < NUM_ACTIONS:
+                raise InputError(
+                    f"action: expected an integer in 0..{NUM_ACTIONS - 1}, got {action!r}"
+                )
+        return self._step_traced(state, jnp.asarray(action, jnp.int32))
+
+    def _step(self, state: State, action: jax.Array) -> State:
+        scenario, heights = state.scenario, state.heights
+        model = self.scene.physics_mjx_model
+        sub_dt = self.config.decision_dt / self.substeps
+        t0 = state.t.astype(jnp.float32) * self.config.decision_dt
+        arm = state.data.replace(ctrl=self.velocities[action])
+        bucket0 = arm_points(arm.qpos, self.arm)[3]
+
+        def substep(c: _Substep, k):
+            data = mjx.step(model, self.physics_data(c.arm))
+            # Hydraulic end stops: the mask keeps commanded motion within range; servo lag is
+            # absorbed here.
+            qpos = jnp.clip(data.qpos, self.arm.lower, self.arm.upper)
+            time_k = t0 + (k + 1) * sub_dt
+            points = arm_points(qpos, self.arm)
+            poses = self.poses(scenario, time_k)
+            clear = collision.arm_clearances(
+                points, poses, heights, self.arm, self.objects, self.config.terrain
+            )
+            in_dump = collision.dump_sdf(points[3], poses, self.objects) < 0.0
+            collided_with = c.collided_with | (clear < 0.0)
+            return _Substep(
+                arm=c.arm.replace(qpos=qpos, qvel=data.qvel),
+                bucket=points[3],
+                path_length=c.path_length + jnp.linalg.norm(points[3] - c.bucket),
+                collided_with=collided_with,
+                # Arrival counts only if nothing was hit up to and including this substep.
+                arrived=c.arrived | (in_dump & ~jnp.any(collided_with)),
+                min_clearance=jnp.minimum(c.min_clearance, jnp.min(clear[:2])),
+            ), None
+
+        init = _Substep(
+            arm=arm,
+            bucket=bucket0,
+            path_length=state.path_length,
+            collided_with=state.collided_with,
+            arrived=jnp.zeros((), bool),
+            min_clearance=state.min_clearance,
+        )
+        end, _ = jax.lax.scan(substep, init, jnp.arange(self.substeps, dtype=jnp.float32))
+        arm, length, collided_with, min_clear = (
+            end.arm,
+            end.path_length,
+            end.collided_with,
+            end.min_clearance,
+        )
+        inside = end.arrived
+        t = state.t + 1
+        collided = jnp.any(collided_with)
+        success = inside & ~collided
+        timed_out = ~success & ~collided & (t >= self.config.max_decisions)
+        time_s = t.astype(jnp.float32) * self.config.decision_dt
+        new = State(
+            data=arm,
+            obs=self._observe(arm, scenario, time_s),
+            mask=self._mask(arm.qpos, scenario, heights, t, state.masked),
+            done=success | collided | timed_out,
+            success=success,
+            collided=collided,
+            collided_with=collided_with,
+            timed_out=timed_out,
+            masked=state.masked,
+            t=t,
+            path_length=length,
+            min_clearance=min_clear,
+            scenario=scenario,
+            heights=heights,
+        )
+        frozen = jax.tree.map(
+            lambda old, nw: jnp.where(state.done, old, nw),
+            state.replace(scenario=None, heights=None),
+            new.replace(scenario=None, heights=None),
+        )
+        return frozen.replace(scenario=scenario, heights=heights)
+
+
+def make_env(
+    config: EnvConfig = EnvConfig(), dem: np.ndarray | str | None = None, scene: Scene | None = None
+) -> Env:
+    """Build the environment.
+
+    Args:
+      config: static settings.
+      dem: optional user terrain, an array or a ``.npy`` path of ``(rows, cols)`` heights in
+        metres, used for every scenario instead of the generated terrain.
+      scene: optionally a pre-built ``Scene`` (from ``scene.make_scene``).
+    """
+    if isinstance(dem, str):
+        dem = terrain.load_dem(dem, config.terrain)
+    return Env(scene or make_scene(), config, dem)
+
+
+@functools.lru_cache(maxsize=1)
+def default_env() -> Env:
+    """The environment with default settings, built once per process and shared."""
+    return make_env()

@@ -1,0 +1,205 @@
+"""Lunar-like terrain: a seeded cratered heightfield, user DEMs, and differentiable height queries.
+
+A terrain is a ``(rows, cols)`` float32 grid of heights in metres over the square
+``[-half_extent, half_extent]²`` centred on the excavator (row index along y, column index along
+x, as MuJoCo's heightfields). Generated terrains are a sum of craters whose diameters follow a
+power-law size–frequency distribution (cumulative ``N(>D) ∝ D^-slope``, the form of lunar crater
+counts) plus fine roughness, and a graded pad where the excavator stands. Heights are queried by
+bilinear interpolation, differentiable in the query point and in the grid.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from excavator_jax.core import rng as draws
+from excavator_jax.core.errors import InputError
+
+
+@dataclasses.dataclass(frozen=True)
+class TerrainConfig:
+    """Parameters of the terrain grid and of the crater model.
+
+    Attributes:
+      rows, cols: grid size; must match the ``terrain`` hfield of the MJCF asset.
+      half_extent: metres from the centre to the grid's edge (the hfield's radius).
+      num_craters: craters drawn per terrain.
+      min_diameter, max_diameter: crater diameter range, metres.
+      slope: exponent of the cumulative size–frequency distribution ``N(>D) ∝ D^-slope``.
+      depth_ratio: crater depth over diameter (fresh small lunar craters: about 0.1–0.2).
+      rim_ratio: rim height over diameter.
+      roughness: standard deviation of the fine roughness, metres.
+      roughness_modes: number of random Fourier modes making up the roughness.
+      pad_radius: radius of the graded pad around the excavator, metres (height 0 inside).
+      max_abs_height: heights are clipped to this range, metres (the hfield spans ±1 m).
+    """
+
+    rows: int = 48
+    cols: int = 48
+    half_extent: float = 12.0
+    num_craters: int = 16
+    min_diameter: float = 0.8
+    max_diameter: float = 7.0
+    slope: float = 2.0
+    depth_ratio: float = 0.12
+    rim_ratio: float = 0.03
+    roughness: float = 0.03
+    roughness_modes: int = 12
+    pad_radius: float = 3.5
+    max_abs_height: float = 1.0
+
+
+def grid_xy(config: TerrainConfig = TerrainConfig()) -> tuple[jax.Array, jax.Array]:
+    """World x and y coordinates of the grid nodes, each ``(rows, cols)``, metres."""
+    xs = jnp.linspace(-config.half_extent, config.half_extent, config.cols)
+    ys = jnp.linspace(-config.half_extent, config.half_extent, config.rows)
+    return jnp.meshgrid(xs, ys, indexing="xy")
+
+
+def _crater_profile(r: jax.Array, diameter: jax.Array, config: TerrainConfig) -> jax.Array:
+    """Height of a simple bowl crater with a raised rim at distance ``r`` from its centre."""
+    radius = 0.5 * diameter
+    depth = config.depth_ratio * diameter
+    rim = config.rim_ratio * diameter
+    x = r / radius
+    inside = (rim + depth) * x**2 - depth
+    xc = jnp.maximum(x, 1.0)
+    outside = rim / (xc * xc * xc)
+    return jnp.where(x < 1.0, inside, outside)
+
+
+def _draw(seed: jax.Array | int, config: TerrainConfig):
+    """Crater and roughness parameters of one terrain seed."""
+    key = jax.random.key(jnp.asarray(seed, jnp.uint32))
+    k_pos, k_size, k_freq, k_phase, k_amp = jax.random.split(key, 5)
+    lo, hi, b = config.min_diameter, config.max_diameter, config.slope
+    # Inverse CDF of a power law truncated to [lo, hi]: P(D > d) ∝ d^-b.
+    u = jax.random.uniform(k_size, (config.num_craters,))
+    diameters = (lo**-b - u * (lo**-b - hi**-b)) ** (-1.0 / b)
+    # The multi-axis draws flat (``draws``: the same bits, less for XLA to compile).
+    centres = draws.uniform(
+        k_pos, (config.num_craters, 2), minval=-config.half_extent, maxval=config.half_extent
+    )
+    freqs = draws.uniform(k_freq, (2, config.roughness_modes), minval=0.3, maxval=2.0)
+    phases = draws.uniform(k_phase, (2, config.roughness_modes), maxval=2 * jnp.pi)
+    amps = jax.random.normal(k_amp, (config.roughness_modes,))
+    return diameters, centres, freqs, phases, amps
+
+
+def terrain_height(
+    seed: jax.Array | int, x: jax.Array, y: jax.Array, config: TerrainConfig = TerrainConfig()
+) -> jax.Array:
+    """Exact height of a generated terrain at points ``(x, y)`` (broadcast together), metres.
+
+    ``generate_heightfield`` evaluates this on the grid; the environment then queries the grid by
+    bilinear interpolation (``height_at``), which differs from this by the interpolation error.
+    """
+    diameters, centres, freqs, phases, amps = _draw(seed, config)
+    x, y = jnp.asarray(x)[..., None], jnp.asarray(y)[..., None]
+    dist = jnp.sqrt(jnp.square(x - centres[:, 0]) + jnp.square(y - centres[:, 1]))
+    heights = jnp.sum(_crater_profile(dist, diameters, config), axis=-1)
+    # Separable modes: sin(kx·x + φx)·sin(ky·y + φy), cheap on a grid (outer products).
+    waves = jnp.sin(x * freqs[0] + phases[0]) * jnp.sin(y * freqs[1] + phases[1])
+    heights = heights + config.roughness * 2.0 / jnp.sqrt(config.roughness_modes) * jnp.sum(
+        waves * amps, -1
+    )
+    r = jnp.sqrt(jnp.square(x[..., 0]) + jnp.square(y[..., 0]))
+    pad = jnp.clip((r - config.pad_radius) / 2.0, 0.0, 1.0)
+    limit = config.max_abs_height
+    return jnp.clip(heights * pad, -limit, limit).astype(jnp.float32)
+
+
+def generate_heightfield(
+    seed: jax.Array | int, config: TerrainConfig = TerrainConfig()
+) -> jax.Array:
+    """Draw a cratered lunar-like heightfield on the grid.
+
+    Args:
+      seed: integer terrain seed (a scenario's ``terrain_seed``); traced values are fine.
+      config: terrain parameters.
+
+    Returns:
+      ``(rows, cols)`` float32 heights, metres.
+    """
+    xs = jnp.linspace(-config.half_extent, config.half_extent, config.cols)
+    ys = jnp.linspace(-config.half_extent, config.half_extent, config.rows)
+    return terrain_height(seed, xs[None, :], ys[:, None], config)
+
+
+def validate_dem(heights: np.ndarray, config: TerrainConfig = TerrainConfig()) -> np.ndarray:
+    """Check a user DEM and return it as float32.
+
+    Raises:
+      InputError: naming what is wrong (shape, non-finite values, heights out of range).
+    """
+    heights = np.asarray(heights)
+    if heights.shape != (config.rows, config.cols):
+        raise InputError(
+            f"dem: expected shape ({config.rows}, {config.cols}) heights in metres, got {heights.shape}"
+        )
+    if not np.issubdtype(heights.dtype, np.number):
+        raise InputError(f"dem: expected numeric heights, got dtype {heights.dtype}")
+    if not np.all(np.isfinite(heights)):
+        raise InputError("dem: contains NaN or inf heights")
+    if np.max(np.abs(heights)) > config.max_abs_height:
+        raise InputError(
+            f"dem: heights must lie within ±{config.max_abs_height} m, "
+            f"got range [{heights.min():.3g}, {heights.max():.3g}]"
+        )
+    return heights.astype(np.float32)
+
+
+def load_dem(path: str, config: TerrainConfig = TerrainConfig()) -> np.ndarray:
+    """Load a user digital elevation model from a ``.npy`` file of heights in metres."""
+    try:
+        heights = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as err:
+        raise InputError(f"dem: cannot read {path!r} as a .npy array ({err})") from None
+    return validate_dem(heights, config)
+
+
+def height_at(
+    heights: jax.Array, xy: jax.Array, config: TerrainConfig = TerrainConfig()
+) -> jax.Array:
+    """Terrain height under points, by bilinear interpolation (clamped at the grid's edge).
+
+    Args:
+      heights: ``(rows, cols)`` heights, metres.
+      xy: ``(..., 2)`` world x, y, metres.
+      config: the grid's layout.
+
+    Returns:
+      ``(...)`` heights, metres; differentiable in ``xy`` and ``heights``.
+    """
+    return height_at_xy(heights, xy[..., 0], xy[..., 1], config)
+
+
+def height_at_xy(
+    heights: jax.Array, x: jax.Array, y: jax.Array, config: TerrainConfig = TerrainConfig()
+) -> jax.Array:
+    """:func:`height_at` with the coordinates apart: ``x``, ``y`` of the same shape ``(...)``.
+
+    The four corners are gathered from the flattened grid (one index per point and corner).
+    """
+    e = config.half_extent
+    u = (x + e) / (2 * e) * (config.cols - 1)
+    v = (y + e) / (2 * e) * (config.rows - 1)
+    u = jnp.clip(u, 0.0, config.cols - 1.0)
+    v = jnp.clip(v, 0.0, config.rows - 1.0)
+    i0 = jnp.clip(jnp.floor(v), 0, config.rows - 2).astype(jnp.int32)
+    j0 = jnp.clip(jnp.floor(u), 0, config.cols - 2).astype(jnp.int32)
+    fv, fu = v - i0, u - j0
+    flat = heights.reshape(-1)
+    k = i0 * config.cols + j0
+    h00, h01 = flat[k], flat[k + 1]
+    h10, h11 = flat[k + config.cols], flat[k + config.cols + 1]
+    return (1 - fv) * ((1 - fu) * h00 + fu * h01) + fv * ((1 - fu) * h10 + fu * h11)
+
+
+def to_hfield_data(heights: np.ndarray, elevation: float = 2.0, base: float = -1.0) -> np.ndarray:
+    """Convert heights in metres to MuJoCo's normalised hfield data (for the viewer)."""
+    return np.clip((np.asarray(heights) - base) / elevation, 0.0, 1.0).ravel()

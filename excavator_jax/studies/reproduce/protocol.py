@@ -1,0 +1,437 @@
+"""The paper's protocol end to end, and more: ``excavator-jax reproduce``.
+
+Stages (each shown with a progress bar and timed):
+
+1. scenarios: the paper's 70 LHS episodes (40 train, 30 eval) and further LHS episodes;
+2. expert demonstrations on the 40 training scenarios, from several demonstrator styles;
+3. the modular-IRL posterior by NUTS, η sampled with r and γ (trace plot like the paper's
+   Figure 2);
+4. the BC grid search (the paper's 81 configurations) and the chosen model;
+5. evaluation of the IRL agent (and its target-only ablation), BC and the expert on the 30 eval
+   episodes and the further LHS episodes (the expert on a subset), under both decodings: one
+   call per agent family, every agent (and the expert's demonstrations) a member of one
+   compiled program (``policy.SharedProgram``). Stages 3 to 5 share two threads: a family's
+   evaluation runs on the first thread free once what it needs exists (the expert's needs
+   nothing more, the IRL agents' the fit, BC's its grid), so stage times add up to more than
+   the total;
+6. ``results.json`` and ``report.md`` with figures.
+
+Every stage writes its output into ``DIR/stages``; a rerun with the same arguments continues from
+the finished stages (so a killed run resumes), and its results equal an uninterrupted run's.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import json
+import os
+import time
+from typing import Any, NamedTuple
+
+import jax
+import numpy as np
+from tqdm.auto import tqdm
+
+from excavator_jax.agents import bc, expert
+from excavator_jax.agents import modular as irl
+from excavator_jax.agents.policy import DECODINGS, SharedProgram
+from excavator_jax.core import fileio
+from excavator_jax.core.cache import relieve_memory_maps
+from excavator_jax.core.keys import concat_keys, episode_keys
+from excavator_jax.core.stages import Stages, remove, timed, versions
+from excavator_jax.irl import inference
+from excavator_jax.irl.modules import default_modules, modules_by_name
+from excavator_jax.runs import artefacts, evaluation
+from excavator_jax.runs import demos as demos_lib
+from excavator_jax.runs import fitting as pipeline
+from excavator_jax.sim.env import default_env
+from excavator_jax.sim.scenarios import (
+    load_scenarios,
+    paper_split,
+    sample_scenarios,
+    save_scenarios,
+)
+from excavator_jax.studies.reproduce.report import report_markdown, write_figures
+
+
+@dataclasses.dataclass(frozen=True)
+class ReproduceConfig:
+    """Counts of the protocol. ``quick()`` keeps every stage and output at smaller sizes.
+
+    Every agent runs under both decodings, so the further LHS set is 2,000 episodes (a 95 %
+    interval of about ±2 points on a success rate); ``excavator-jax study`` is the instrument
+    for the paper's claims (seeds, masks, ablations, paired tests on 1,000 shared episodes).
+    """
+
+    lhs_episodes: int = 2_000
+    expert_lhs_episodes: int = 500
+    styles: int = 3
+    chains: int = 4
+    warmup: int = 200  # after each chain's mode search (inference.fit_nuts' default)
+    samples: int = 1_000
+    bc_grid: str = "paper"
+    chunk_size: int = 1024
+    slots: int = 256
+
+    @staticmethod
+    def quick() -> ReproduceConfig:
+        return ReproduceConfig(
+            lhs_episodes=64,
+            expert_lhs_episodes=16,
+            styles=2,
+            chains=2,
+            warmup=200,
+            samples=200,
+            bc_grid="quick",
+            chunk_size=64,
+            slots=64,
+        )
+
+
+class _Block(NamedTuple):
+    """The runs of one agent under one decoding on one episode set (``paper`` or ``lhs``)."""
+
+    agent: str
+    decoding: str
+    part: str
+    scenarios: Any
+
+    @property
+    def n(self) -> int:
+        return len(self.scenarios)
+
+    @property
+    def stage(self) -> str:
+        return f"{self.part}_{self.agent}_{self.decoding}"
+
+
+def _family_chunk(runs: int, config: ReproduceConfig) -> int:
+    """The chunk size of a family's ``runs``. Every chunk ends in a tail of slots with nothing
+    left to run: the runs in as few chunks as memory allows (up to 4 of the configured size
+    each), all of one size."""
+    chunks = -(-runs // (4 * config.chunk_size))
+    return -(-runs // chunks)
+
+
+def _shared_program(env, modules, config: ReproduceConfig) -> SharedProgram:
+    """Every agent of the protocol as a member of one compiled pool program: the expert, the
+    IRL agent (a template θ of equal weights stands for its shapes) and BC (an untrained network
+    of each shape its grid may choose: the program exists before the demonstrations). The
+    environment's reset and step, most of a pool's compilation, compile once for all."""
+    return SharedProgram(
+        [
+            expert.expert_policy(env),
+            irl.irl_template(env, modules),
+            *[bc.bc_template(w, d, placeholder=True) for w, d in bc.grid_shapes(config.bc_grid)],
+        ]
+    )
+
+
+def _bc_stage(stages, bar, recorded, bc_dir, config, seed) -> dict:
+    """BC's grid search on the demonstrations into ``bc_dir`` (once); its record."""
+    with timed(stages, "bc", bar, relieve=False):
+        grid_path = stages.path("bc_grid.json")
+        if not os.path.exists(grid_path):
+            grid = bc.train_bc_from_demos(
+                recorded, bc_dir, grid=config.bc_grid, seed=seed, progress=False
+            )
+            fileio.write_json(grid_path, grid)
+        with open(grid_path) as f:
+            return json.load(f)
+
+
+def _evaluate_family(stages, family, blocks, make_policy, seed, env, config, mask, chunk) -> dict:
+    """Every block of one agent family in one call (one compiled program), resuming.
+
+    Each block's outcomes go to ``DIR/stages/eval_<part>_<agent>_<decoding>.json`` (and its CSV),
+    the ``paper`` blocks' joint paths to ``traj_...npz`` for the figures. Episode ``i`` of a
+    block uses ``episode_keys(seed, n)[i]``, as ``excavator-jax evaluate --seed`` on that set
+    alone would. ``make_policy(todo, greedy)`` builds the family's agent for the runs of the
+    blocks ``todo`` (``greedy``: a flag per run); ``chunk`` the chunk and queue size of the
+    call (every family uses one, so that their chunks are one compiled program). Returns
+    ``{block.stage: summary}``.
+    """
+    path = lambda b: stages.path(f"eval_{b.stage}.json")
+    todo = [b for b in blocks if not os.path.exists(path(b))]
+    todo.sort(key=lambda b: b.part != "paper")  # the paper blocks first: their paths are kept
+    if todo:
+        scenarios = jax.tree.map(lambda *xs: np.concatenate(xs), *[b.scenarios for b in todo])
+        keys = concat_keys(episode_keys(seed, b.n) for b in todo)
+        greedy = np.concatenate([np.full(b.n, b.decoding == "greedy") for b in todo])
+        policy = make_policy(todo, greedy)
+        kept = sum(b.n for b in todo if b.part == "paper")
+        partial = stages.path(f"eval_{family}.partial")
+        start = time.perf_counter()
+        results, traj = evaluation.rollout_episodes(
+            policy,
+            scenarios,
+            seed,
+            env=env,
+            chunk_size=chunk,
+            slots=config.slots,
+            queue=chunk,
+            trajectories=kept,
+            checkpoint=partial,
+            keys=keys,
+            mask=mask,
+        )
+        timing = {"call_total": round(time.perf_counter() - start, 3), "call_runs": len(greedy)}
+        offset = 0
+        for b in todo:
+            cut = slice(offset, offset + b.n)
+            offset += b.n
+            part = evaluation.EpisodeResults(*(np.asarray(x)[cut] for x in results))
+            if b.part == "paper":
+                with fileio.atomic_open(stages.path(f"traj_{b.stage}.npz")) as f:
+                    np.savez(f, qpos=traj.qpos[cut], lengths=part.decisions)
+            summary = evaluation.summarize(
+                part, policy.name, timing, b.decoding, mask or env.config.mask
+            )
+            summary["success"] = part.success.astype(int).tolist()
+            summary["collided"] = part.collided.astype(int).tolist()
+            evaluation.write_evaluation(path(b), summary, part)
+        remove(partial)
+    out = {}
+    for b in blocks:
+        with open(path(b)) as f:
+            out[b.stage] = json.load(f)
+    return out
+
+
+def reproduce(
+    out_dir: str = "results",
+    *,
+    quick: bool = False,
+    seed: int = 0,
+    progress: bool = True,
+    mask: str | None = None,
+    modules=None,
+) -> dict[str, Any]:
+    """Run the protocol; write ``results.json``, ``report.md`` and figures into ``out_dir``.
+
+    Every agent (IRL, its target-only ablation, BC, the expert) is evaluated under both
+    decodings on the same episodes; ``paper`` and ``lhs`` hold each agent's own decoding (IRL
+    and the expert sample, BC takes the argmax), ``decoding`` both. The demonstrations are
+    recorded under the ``oracle`` mask (a demonstrator is competent); ``mask`` is the
+    evaluations' (``EnvConfig.mask`` by default).
+
+    Args:
+      modules: the IRL reward's modules, names of ``modules.available_modules()`` (a sequence or
+        one comma-separated string); the paper's two when None.
+
+    Returns:
+      The ``results.json`` record.
+    """
+    config = ReproduceConfig.quick() if quick else ReproduceConfig()
+    chosen = default_modules() if modules is None else modules_by_name(modules)
+    os.makedirs(out_dir, exist_ok=True)
+    fileio.check_writable(os.path.join(out_dir, "results.json"))
+    args = {"quick": quick, "seed": seed, "mask": mask, "config": dataclasses.asdict(config)}
+    if modules is not None:
+        args["modules"] = [m.name for m in chosen]
+    stages = Stages(out_dir, args)
+    env = default_env()
+    start = time.perf_counter()
+    bar = tqdm(total=6, desc="reproduce", disable=not progress, unit="stage")
+
+    # The fit's starting points (prior draws) depend on the seed alone: they are drawn, and
+    # their program compiled, on a thread of their own while the scenarios are drawn and the
+    # demonstrations' program is traced, which keeps one core busy.
+    starts = None
+    if not stages.done("fit.json"):
+        head_start = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="starts")
+        starts = head_start.submit(inference.prior_starts, seed, len(chosen), config.chains)
+        head_start.shutdown(wait=False)
+
+    with timed(stages, "scenarios", bar):
+        if not stages.done("lhs.npz"):
+            train, test = paper_split(seed)
+            save_scenarios(stages.path("train.npz"), train)
+            save_scenarios(stages.path("eval.npz"), test)
+            save_scenarios(stages.path("lhs.npz"), sample_scenarios(config.lhs_episodes, seed + 1))
+        train = load_scenarios(stages.path("train.npz"))
+        test = load_scenarios(stages.path("eval.npz"))
+        lhs = load_scenarios(stages.path("lhs.npz"))
+    # The target-only ablation exists when the reward has the targeted-placement module.
+    irl_agents = ["irl"] + ["irl_target_only"] * ("targeted_placement" in [m.name for m in chosen])
+    # Every agent's runs (its demonstrations, then both decodings on both episode sets) go
+    # through one compiled pool program, in chunks of one size: the largest family's.
+    runs = {
+        "expert_demos": len(train),
+        "expert": len(DECODINGS) * (len(test) + min(config.expert_lhs_episodes, len(lhs))),
+        "irl": len(irl_agents) * len(DECODINGS) * (len(test) + len(lhs)),
+        "bc": len(DECODINGS) * (len(test) + len(lhs)),
+    }
+    chunk = _family_chunk(max(runs.values()), config)
+    shared = _shared_program(env, chosen, config)
+
+    with timed(stages, "expert_demos", bar):
+        if not stages.done("demos.npz"):
+            # A member of the shared program: the decisions do not depend on the pool.
+            recorded = demos_lib.collect_styled_demos(
+                expert.EXPERT,
+                env,
+                train,
+                seed,
+                styles=config.styles,
+                chunk_size=config.chunk_size,
+                slots=config.slots,
+                queue=chunk,
+                join=shared.member,
+            )
+            demos_lib.save_demos(stages.path("demos.npz"), recorded)
+        recorded = demos_lib.load_demos(stages.path("demos.npz"))
+
+    # What follows the demonstrations runs on two threads. This one fits, then evaluates the IRL
+    # agents; a second trains BC's grid, then evaluates the expert (it learns nothing, so it
+    # waits for neither) and BC. When the fit and the IRL agents are done first, this thread
+    # takes over the expert's evaluation if it has not started. None of these keeps both cores
+    # busy the whole time (NUTS's chains and BC's training run on one), so each fills the other's
+    # idle core; every evaluation is a call of the shared program, whose decisions depend only
+    # on each episode's key, so the results are those of one thread.
+    bc_dir = stages.path("bc")
+    sets = {"paper": test, "lhs": lhs}
+    blocks = lambda names, limit=None: [
+        _Block(name, d, part, sets[part] if part == "paper" else sets[part][:limit])
+        for part in sets
+        for name in names
+        for d in DECODINGS
+    ]
+    family_blocks = {
+        "expert": blocks(["expert"], config.expert_lhs_episodes),
+        "irl": blocks(irl_agents),
+        "bc": blocks(["bc"]),
+    }
+
+    def fit_stage() -> dict:
+        with timed(stages, "fit", bar, relieve=False):
+            fit_path = stages.path("fit.json")
+            if not os.path.exists(fit_path):
+                result, record = pipeline.fit_demos(
+                    recorded,
+                    chosen,
+                    env=env,
+                    chains=config.chains,
+                    warmup=config.warmup,
+                    samples=config.samples,
+                    seed=seed,
+                    progress=progress,
+                    sample_eta=True,
+                    init=None if starts is None else starts.result(),
+                )
+                inference.plot_traces(result, os.path.join(out_dir, "fig_traces.png"))
+                inference.write_fit(fit_path, result, record)
+            with open(fit_path) as f:
+                return json.load(f)
+
+    def evaluate(family: str, make_policy) -> dict:
+        """One family's blocks (``_evaluate_family``); its seconds add to stage ``evaluate``."""
+        t = time.perf_counter()
+        try:
+            return _evaluate_family(
+                stages, family, family_blocks[family], make_policy, seed, env, config, mask, chunk
+            )
+        finally:
+            stages.add_time("evaluate", time.perf_counter() - t)
+
+    def expert_family(todo, greedy):
+        styles = [expert.ExpertStyle()] * greedy.size
+        return shared.member(expert.expert_policy(env, styles, episode_greedy=greedy))
+
+    def irl_evaluation(record: dict) -> dict:
+        """The IRL agent (and its ablation) with the fit's θ; θ and the decoding are data."""
+        fit = artefacts.fit_from_record(record, path=stages.path("fit.json"))
+        thetas = {"irl": fit.theta}
+        if "irl_target_only" in irl_agents:
+            thetas["irl_target_only"] = irl.single_module_theta(
+                fit.theta, fit.modules, "targeted_placement"
+            )
+
+        def irl_family(todo, greedy):
+            per_run = {
+                k: np.concatenate(
+                    [
+                        np.repeat(np.asarray(thetas[b.agent][k], np.float64)[None], b.n, 0)
+                        for b in todo
+                    ]
+                )
+                for k in ("r", "gamma", "eta")
+            }
+            return shared.member(
+                artefacts.irl_agent(fit, env, theta=per_run, episode_greedy=greedy)
+            )
+
+        return evaluate("irl", irl_family)
+
+    def bc_evaluation(bc_done) -> dict:
+        bc_done.result()  # BC's grid, trained before on the same thread (or its error)
+        return evaluate(
+            "bc", lambda todo, g: shared.member(artefacts.bc_agent(bc_dir, env, episode_greedy=g))
+        )
+
+    with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="second") as second:
+        try:
+            bc_done = second.submit(_bc_stage, stages, bar, recorded, bc_dir, config, seed)
+            expert_done = second.submit(evaluate, "expert", expert_family)
+            bc_evaluated = second.submit(bc_evaluation, bc_done)
+            fit = fit_stage()
+            done = {"irl": irl_evaluation(fit)}
+            if expert_done.cancel():  # not started: the second thread is still on BC
+                done["expert"] = evaluate("expert", expert_family)
+            else:
+                done["expert"] = expert_done.result()
+            bc_grid, done["bc"] = bc_done.result(), bc_evaluated.result()
+        except BaseException:
+            # What has not started does not start; BC's grid, if it is training, finishes (a
+            # rerun reuses it), as does an evaluation under way.
+            second.shutdown(cancel_futures=True)
+            raise
+    bar.update(1)  # the evaluate stage
+    relieve_memory_maps()
+
+    by_decoding = {d: {"paper": {}, "lhs": {}} for d in DECODINGS}
+    for family in ("irl", "bc", "expert"):
+        family_done = done[family]
+        for blk in family_blocks[family]:
+            by_decoding[blk.decoding][blk.part][blk.agent] = family_done[blk.stage]
+    # Each agent's own decoding, as the paper's table reports it.
+    own = {"irl": "sample", "irl_target_only": "sample", "bc": "greedy", "expert": "sample"}
+    own = {name: d for name, d in own.items() if name in by_decoding[d]["paper"]}
+    paper = {name: by_decoding[d]["paper"][name] for name, d in own.items()}
+    lhs_eval = {name: by_decoding[d]["lhs"][name] for name, d in own.items()}
+
+    with timed(stages, "figures", bar):
+        write_figures(out_dir, stages, env, test, lhs, paper, lhs_eval)
+
+    bar.close()
+    this_run = time.perf_counter() - start
+    stages.add_time("total", this_run)
+    timing = dict(stages.timing, this_run=round(this_run, 3))
+    strip = lambda d: {k: v for k, v in d.items() if k not in ("success", "collided")}
+    results = {
+        "protocol": {
+            "train_episodes": len(train),
+            "eval_episodes": len(test),
+            "lhs_episodes": len(lhs),
+            "expert_lhs_episodes": min(config.expert_lhs_episodes, len(lhs)),
+            "styles": config.styles,
+            "seed": seed,
+            "scenario_seeds": {"paper_split": seed, "lhs": seed + 1},
+            "quick": quick,
+        },
+        "paper": {k: strip(v) for k, v in paper.items()},
+        "lhs": {k: strip(v) for k, v in lhs_eval.items()},
+        "decoding": {
+            d: {part: {k: strip(v) for k, v in runs.items()} for part, runs in parts.items()}
+            for d, parts in by_decoding.items()
+        },
+        "fit": fit,
+        "bc_grid": bc_grid,
+        "timing_s": timing,
+        "versions": versions(),
+    }
+    fileio.write_json(os.path.join(out_dir, "results.json"), results)
+    with fileio.atomic_open(os.path.join(out_dir, "report.md"), "w") as f:
+        f.write(report_markdown(results))
+    return results

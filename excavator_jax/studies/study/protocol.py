@@ -1,0 +1,400 @@
+"""``excavator-jax study``: the paper's claims tested over pipeline seeds, decodings and masks.
+
+For each of ``K`` pipeline seeds the study runs the whole pipeline afresh — its own 70-scenario
+paper split, expert demonstrations, NUTS fit, BC grid search and ``bc_features`` network — and
+then evaluates every agent on **one common held-out LHS set** (``DIR/heldout.npz``) under every
+decoding and every mask variant, with the same random key for episode ``i`` whoever plays it
+(common random numbers, so agents compare episode by episode):
+
+* ``irl``: the fitted θ (the posterior mean, as ``irl:fit.json`` gives it);
+* ``irl_posterior``: ``posterior_draws`` posterior draws, episode ``i`` acting with draw
+  ``i mod posterior_draws``;
+* ``irl_prior``: the prior's mean ``r`` and ``γ`` with the fitted ``η``;
+* ``irl_target_only`` / ``irl_obstacle_only``: all weight on one module, fitted ``γ`` and ``η``;
+* ``bc``: the paper's baseline, its grid search on the seed's demonstrations;
+* ``bc_features``: the same network (BC's chosen configuration) trained on the IRL agent's
+  lookahead features instead of the observation: a lookahead without a learned reward;
+* ``expert``: the demonstrator; it does not learn, so it runs once (on the first
+  ``expert_episodes`` held-out episodes), not per seed.
+
+With ``human`` (the default) each seed also records the **human-like operator**
+(``human.HUMAN``: reaction delay, held joystick, a noisy rover estimate, the
+safest-and-farthest detour; behaviour the IRL model does not encode) on the same 40 scenarios,
+a second data source, and fits to it the paper's two modules and the added ones
+(``study_record.HUMAN_MODULE_SETS``): ``human_irl`` (the paper's two), ``human_irl_added``
+(with ``joint_limits``, ``body`` and ``progress``) and ``human_irl_added-<module>`` (the added
+set without one module: its ablation), beside ``human_bc`` (BC, the configuration BC's grid
+chose on the expert's demonstrations, trained on the operator's) and ``human`` (the operator
+itself, its own sampled decoding, on the first ``expert_episodes``). These play the held-out
+set under ``human_masks`` (``no_obstacles``: the rock and the rover are the agent's to avoid).
+The agents of every module set are one compiled program too: each is the full module set with
+weight 0 on the modules it lacks (``irl.embed_theta``), which is the same ``Q``.
+
+All IRL agents of all seeds are one compiled program (θ is data, each run its own θ), and so
+are the mask variants (each run its own mask); BC and ``bc_features`` are one program each,
+their weights data. And these, the expert and the operator (their demonstrations too) are
+members of one pool program (``policy.SharedProgram``: which member acts is data too; every call
+in chunks of one queue size), so the environment compiles once for every agent. The
+data-efficiency sweep refits IRL and retrains BC
+(with the configuration BC's grid chose on all 40 demonstrations) on the first 5, 10 and 20
+demonstrations of the first ``efficiency_seeds`` seeds, and evaluates them under
+``efficiency_mask``.
+
+Every stage writes its output under ``DIR/stages`` and ``DIR/seeds/<k>``; a rerun with the same
+arguments resumes, and a per-seed number of ``study.json`` is what ``excavator-jax evaluate``
+gives on ``DIR/heldout.npz`` with that seed's fit or checkpoint, the recorded decoding, mask and
+``eval_seed``. ``study_report`` turns the record into ``study.md``, verdicts and figures.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from typing import Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from excavator_jax.agents import bc, expert, human
+from excavator_jax.agents import modular as irl
+from excavator_jax.agents.policy import DECODINGS, SharedProgram
+from excavator_jax.core import fileio
+from excavator_jax.core.errors import InputError
+from excavator_jax.core.keys import episode_keys
+from excavator_jax.core.stages import Stages, timed, versions
+from excavator_jax.irl import inference
+from excavator_jax.irl.features import features_of_demos
+from excavator_jax.irl.modules import default_modules, modules_by_name
+from excavator_jax.runs import artefacts, demos
+from excavator_jax.runs import fitting as pipeline
+from excavator_jax.runs.artefacts import Fit
+from excavator_jax.sim.config import MASKS
+from excavator_jax.sim.env import Env, default_env
+from excavator_jax.sim.scenarios import (
+    load_scenarios,
+    paper_split,
+    sample_scenarios,
+    save_scenarios,
+)
+from excavator_jax.studies.study import record as study_record
+from excavator_jax.studies.study import report as study_report
+from excavator_jax.studies.study.human_source import evaluate_human, human_pipeline, recorded_demos
+from excavator_jax.studies.study.record import AGENTS, HUMAN_MODULE_SETS
+from excavator_jax.studies.study.runs import FIELDS, Runs, evaluate_runs
+
+__all__ = ["AGENTS", "IRL_AGENTS", "StudyConfig", "run_study", "study_thetas"]
+
+#: The agents that are the IRL agent with some θ: one compiled program for all of them.
+IRL_AGENTS = AGENTS[:5]
+
+
+@dataclasses.dataclass(frozen=True)
+class StudyConfig:
+    """Sizes of the study. ``quick()`` keeps every stage and output at small sizes.
+
+    Attributes:
+      seeds: independent pipeline seeds (``seed``, ``seed + 1``, ...).
+      episodes: held-out LHS episodes every agent plays.
+      expert_episodes: the first held-out episodes the expert plays (its planner costs about
+        30 times an IRL decision; it is evaluated once, not per seed).
+      train_episodes: demonstrations per seed (the first of the paper split's 40).
+      styles: expert demonstrator styles.
+      chains, warmup, samples: NUTS settings of every fit (η sampled).
+      posterior_draws: draws ``irl_posterior`` cycles over.
+      bc_grid: BC's grid search per seed: ``quick`` (4 configurations around the paper's
+        choice: width 64 or 256, learning rate 1e-3 or 1e-4, depth 3, dropout 0.1) by default,
+        for time; ``paper`` (all 81) or ``none`` (the paper's choice alone).
+      efficiency_demos: demonstration counts of the data-efficiency sweep.
+      efficiency_seeds: how many seeds (the first ones) run the sweep.
+      efficiency_mask: the mask variant the sweep is evaluated under.
+      human: also the human-like operator as a second data source (see the module doc).
+      human_masks: the mask variants its agents are evaluated under (those the study runs).
+      chunk_size, slots: evaluation chunks and parallel episodes.
+    """
+
+    seeds: int = 5
+    episodes: int = 1000
+    expert_episodes: int = 200
+    train_episodes: int = 40
+    styles: int = 3
+    chains: int = 4
+    warmup: int = 200
+    samples: int = 1000
+    posterior_draws: int = 32
+    bc_grid: str = "quick"
+    efficiency_demos: tuple[int, ...] = (5, 10, 20, 40)
+    efficiency_seeds: int = 2
+    efficiency_mask: str = "no_obstacles"
+    human: bool = True
+    human_masks: tuple[str, ...] = ("no_obstacles",)
+    chunk_size: int = 1024
+    slots: int = 256
+
+    @staticmethod
+    def quick(seeds: int = 2) -> StudyConfig:
+        return StudyConfig(
+            seeds=seeds,
+            episodes=24,
+            expert_episodes=8,
+            train_episodes=8,
+            styles=2,
+            chains=2,
+            warmup=100,
+            samples=100,
+            posterior_draws=4,
+            bc_grid="none",
+            efficiency_demos=(4, 8),
+            efficiency_seeds=1,
+            chunk_size=64,
+            slots=64,
+        )
+
+
+def study_thetas(fit: Fit, posterior: Fit) -> dict[str, dict]:
+    """θ of each IRL agent of one seed, from its fit and ``posterior`` (the same fit read as
+    evenly thinned draws).
+
+    Returns:
+      ``{agent: θ}`` for :data:`IRL_AGENTS`; ``irl_posterior``'s θ is the batch of draws, the
+      others single θ.
+    """
+    theta = {k: np.asarray(v, np.float64) for k, v in fit.theta.items()}
+    prior = inference.Prior()
+    n = len(fit.modules)
+    return {
+        "irl": theta,
+        "irl_posterior": posterior.theta,
+        "irl_prior": dict(
+            theta,
+            r=np.full(n, 1.0 / n),
+            gamma=np.full(n, prior.gamma_a / (prior.gamma_a + prior.gamma_b)),
+        ),
+        "irl_target_only": irl.single_module_theta(theta, fit.modules, "targeted_placement"),
+        "irl_obstacle_only": irl.single_module_theta(theta, fit.modules, "obstacle_avoidance"),
+    }
+
+
+def _seed_pipeline(
+    stages: Stages, out_dir: str, k: int, seed: int, config: StudyConfig, env: Env, shared
+):
+    """Seed ``k``'s pipeline: split, demonstrations, fit, BC, ``bc_features``, the sweep; the
+    demonstrations run as members of the study's ``shared`` program.
+
+    Returns:
+      ``{"folder", "fit": record, "posterior": Fit (thinned draws), "efficiency": {n: (fit, bc)},
+      "human"}``.
+    """
+    folder = os.path.join(out_dir, "seeds", str(k))
+    os.makedirs(folder, exist_ok=True)
+    path = lambda name: os.path.join(folder, name)
+    if not os.path.exists(path("eval.npz")):
+        save_scenarios(path("eval.npz"), paper_split(seed)[1])
+    # Sampled (the expert's own decoding), a member of the shared program.
+    recorded = recorded_demos(
+        path("demos.npz"), expert.EXPERT, seed, config, env, shared, episode_greedy=False
+    )
+    nuts = dict(
+        chains=config.chains,
+        warmup=config.warmup,
+        samples=config.samples,
+        seed=seed,
+        sample_eta=True,
+        progress=False,
+    )
+
+    def fit(name: str, subset: demos.Demos) -> dict:
+        if not os.path.exists(path(name)):
+            result, record = pipeline.fit_demos(subset, env=env, **nuts)
+            inference.write_fit(path(name), result, record)
+        return fileio.read_json(path(name), "study fit")
+
+    record = fit("fit.json", recorded)
+    if not os.path.exists(path("bc/grid.json")):
+        grid = bc.train_bc_from_demos(
+            recorded, path("bc"), grid=config.bc_grid, seed=seed, progress=False
+        )
+        fileio.write_json(path("bc/grid.json"), grid)
+    best = fileio.read_json(path("bc/grid.json"), "study BC grid")["best"]
+    chosen = bc.BCConfig(**{f.name: best[f.name] for f in dataclasses.fields(bc.BCConfig)})
+    if not os.path.exists(path("bc_features/config.json")):
+        dataset = features_of_demos(recorded, env)
+        bc.train_bc_features_from_demos(recorded, dataset, path("bc_features"), chosen, False)
+    sweep = {}
+    for n in config.efficiency_demos if k < config.efficiency_seeds else ():
+        if n >= len(recorded):  # all demonstrations: the seed's own fit and BC
+            sweep[n] = ("fit.json", "bc")
+            continue
+        os.makedirs(path("efficiency"), exist_ok=True)
+        subset = demos.select_demos(recorded, np.arange(n))
+        fit(f"efficiency/fit_{n}.json", subset)
+        bc_dir = f"efficiency/bc_{n}"
+        if not os.path.exists(path(f"{bc_dir}/config.json")):
+            bc.train_bc_from_demos(subset, path(bc_dir), grid="none", base=chosen, progress=False)
+        sweep[n] = (f"efficiency/fit_{n}.json", bc_dir)
+    posterior = artefacts.fit_from_record(
+        record, path=path("fit.json"), draws=config.posterior_draws
+    )
+    out = {"folder": folder, "fit": record, "posterior": posterior, "efficiency": sweep}
+    if config.human:
+        out["human"] = human_pipeline(path, seed, config, env, chosen, nuts, shared)
+    return out
+
+
+def _shared_program(env: Env, config: StudyConfig) -> SharedProgram:
+    """Every agent of the study as a member of one compiled pool program: the IRL agents (the
+    paper's modules; with ``human``, the full module set too; a template θ of equal weights
+    stands for their shapes), BC networks of each shape the grid may choose (the observation's
+    and the features'; untrained templates: the program exists before the demonstrations), the
+    expert and, with ``human``, the operator. The environment compiles once for all of them."""
+    sets = [default_modules()]
+    if config.human:
+        sets.append(modules_by_name(HUMAN_MODULE_SETS["human_irl_added"]))
+    templates = [irl.irl_template(env, m) for m in sets]
+    for width, depth in bc.grid_shapes(config.bc_grid):
+        templates.append(bc.bc_template(width, depth, placeholder=True))
+        templates.append(
+            bc.bc_template(width, depth, inputs="lookahead", env=env, placeholder=True)
+        )
+    templates.append(expert.expert_policy(env))
+    if config.human:
+        templates.append(human.human_policy(env))
+    return SharedProgram(templates)
+
+
+def run_study(
+    out_dir: str = "study",
+    *,
+    quick: bool = False,
+    seeds: int | None = None,
+    seed: int = 0,
+    episodes: int | None = None,
+    masks: tuple[str, ...] | None = None,
+    progress: bool = True,
+    human: bool = True,
+) -> dict[str, Any]:
+    """Run the study into ``out_dir``; returns the ``study.json`` record (see the module doc).
+
+    Args:
+      out_dir: the output folder (``study.json``, ``study.md``, figures, ``heldout.npz``,
+        ``seeds/<k>/``, ``stages/``).
+      quick: small sizes (``StudyConfig.quick``), every stage and output.
+      seeds: pipeline seeds (5; 2 with ``quick``).
+      seed: the first pipeline seed; seed ``k`` is ``seed + k``; the held-out set's seed
+        (``eval_seed``) is ``seed + 10_000``.
+      episodes: held-out episodes (1,000; 24 with ``quick``).
+      masks: the mask variants to evaluate (every one of ``MASKS`` by default).
+      progress: a progress bar over the stages.
+      human: the human-like operator as a second data source (``StudyConfig.human``).
+    """
+    config = StudyConfig.quick() if quick else StudyConfig()
+    if seeds is not None:
+        config = dataclasses.replace(config, seeds=int(seeds))
+    if episodes is not None:
+        config = dataclasses.replace(config, episodes=int(episodes))
+    config = dataclasses.replace(config, human=bool(human))
+    config = dataclasses.replace(
+        config, expert_episodes=min(config.expert_episodes, config.episodes)
+    )
+    masks = tuple(MASKS if masks is None else masks)
+    unknown = [m for m in masks if m not in MASKS]
+    if unknown or not masks:
+        raise InputError(f"--mask: expected names of {', '.join(MASKS)}, got {list(masks)}")
+    if config.efficiency_mask not in masks:
+        config = dataclasses.replace(config, efficiency_mask=masks[0])
+    human_masks = tuple(m for m in config.human_masks if m in masks) or masks[:1]
+    config = dataclasses.replace(config, human_masks=human_masks)
+    os.makedirs(out_dir, exist_ok=True)
+    fileio.check_writable(os.path.join(out_dir, "study.json"))
+    eval_seed = seed + 10_000
+    args = {"seed": seed, "masks": list(masks), "config": dataclasses.asdict(config)}
+    stages = Stages(out_dir, args)
+    env = default_env()
+    start = time.perf_counter()
+    bar = tqdm(total=config.seeds + 3, desc="study", disable=not progress, unit="stage")
+
+    with timed(stages, "heldout", bar):
+        heldout_path = os.path.join(out_dir, "heldout.npz")
+        if not os.path.exists(heldout_path):
+            save_scenarios(heldout_path, sample_scenarios(config.episodes, eval_seed))
+        heldout = load_scenarios(heldout_path)
+    shared = _shared_program(env, config)
+    pipelines = []
+    for k in range(config.seeds):
+        with timed(stages, f"seed_{k}", bar):
+            pipelines.append(_seed_pipeline(stages, out_dir, k, seed + k, config, env, shared))
+
+    keys = episode_keys(eval_seed, config.episodes)
+    eff_masks = (config.efficiency_mask,)
+    everyone = np.arange(config.episodes)
+    paper_fit = artefacts.fit_from_record(pipelines[0]["fit"])  # the paper's modules, lookahead
+    join = shared.join
+    outcomes: dict[tuple, dict] = {}
+    with timed(stages, "evaluate", bar):
+        # Every IRL agent of every seed, both decodings, every mask: one program, one call.
+        plan = Runs()
+        for d in DECODINGS:
+            for k, p in enumerate(pipelines):
+                thetas = study_thetas(artefacts.fit_from_record(p["fit"]), p["posterior"])
+                for agent, theta in thetas.items():
+                    plan.add((agent, d, k), everyone, masks, theta, d == "greedy")
+                for n, (fit_name, _) in p["efficiency"].items():
+                    theta = artefacts.load_fit(os.path.join(p["folder"], fit_name)).theta
+                    plan.add((f"irl@{n}", d, k), everyone, eff_masks, theta, d == "greedy")
+        policy = join(
+            artefacts.irl_agent(paper_fit, env, theta=plan.theta(), episode_greedy=plan.greedy())
+        )
+        outcomes.update(evaluate_runs(stages, "eval_irl", policy, heldout, plan, keys, config, env))
+        # Each BC network (its weights are data: one program per network shape), both decodings.
+        for k, p in enumerate(pipelines):
+            networks = {"bc": ("bc", masks), "bc_features": ("bc_features", masks)}
+            networks.update(
+                {f"bc@{n}": (folder, eff_masks) for n, (_, folder) in p["efficiency"].items()}
+            )
+            for agent, (folder, agent_masks) in networks.items():
+                plan = Runs()
+                for d in DECODINGS:
+                    plan.add((agent, d, k), everyone, agent_masks, greedy=d == "greedy")
+                policy = join(
+                    artefacts.bc_agent(
+                        os.path.join(p["folder"], folder), env, episode_greedy=plan.greedy()
+                    )
+                )
+                name = f"eval_{agent.replace('@', '_')}_seed{k}"
+                outcomes.update(
+                    evaluate_runs(stages, name, policy, heldout, plan, keys, config, env)
+                )
+        if config.human:
+            outcomes.update(
+                evaluate_human(stages, pipelines, heldout, keys, config, human_masks, env, join)
+            )
+        plan = Runs()
+        for d in DECODINGS:
+            plan.add(
+                ("expert", d, 0), np.arange(config.expert_episodes), masks, greedy=d == "greedy"
+            )
+        flags = plan.greedy()
+        policy = join(
+            expert.expert_policy(env, [expert.ExpertStyle()] * flags.size, episode_greedy=flags)
+        )
+        outcomes.update(
+            evaluate_runs(stages, "eval_expert", policy, heldout, plan, keys, config, env)
+        )
+
+    with timed(stages, "report", bar):
+        record = study_record.study_record(config, masks, seed, eval_seed, pipelines, outcomes)
+        record["timing_s"] = dict(stages.timing, this_run=round(time.perf_counter() - start, 3))
+        record["versions"] = versions()
+        with fileio.atomic_open(os.path.join(out_dir, "episodes.npz")) as f:
+            np.savez(
+                f,
+                **{
+                    "/".join(map(str, key)) + "/" + field: np.asarray(v[field])
+                    for key, v in outcomes.items()
+                    for field in FIELDS
+                },
+            )
+        record["verdicts"] = study_report.write_report(out_dir, record)
+        fileio.write_json(os.path.join(out_dir, "study.json"), record)
+    bar.close()
+    return record

@@ -1,0 +1,300 @@
+"""The numbers of a study: per-agent success over seeds, paired tests, data efficiency.
+
+``study.run_study`` plays the episodes; this module turns their outcomes into the ``study.json``
+record: for every agent, decoding and mask the success rate over seeds (mean, SD, per seed) and
+the collision, timeout and path-length figures; for every pair of agents on the same episodes
+McNemar's exact test (per seed and pooled) and the paired path lengths on the episodes both
+solve; and the data-efficiency sweep.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+import numpy as np
+
+from excavator_jax.agents.policy import DECODINGS
+from excavator_jax.core import fileio
+from excavator_jax.core.stats import bootstrap_mean_ci, mcnemar_exact, mean_sd
+
+__all__ = [
+    "ADDED_MODULES",
+    "AGENTS",
+    "BAR",
+    "HUMAN_AGENTS",
+    "HUMAN_MODULE_SETS",
+    "PAPER_MODULES",
+    "human_source_record",
+    "study_record",
+]
+
+#: The agents of the study, in report order.
+AGENTS: tuple[str, ...] = (
+    "irl",
+    "irl_posterior",
+    "irl_prior",
+    "irl_target_only",
+    "irl_obstacle_only",
+    "bc",
+    "bc_features",
+    "expert",
+)
+
+
+#: The paper's two modules, and the modules the library adds (``modules.available_modules``).
+PAPER_MODULES: tuple[str, ...] = ("obstacle_avoidance", "targeted_placement")
+ADDED_MODULES: tuple[str, ...] = ("joint_limits", "body", "progress")
+
+#: The IRL agents fitted to the human-like operator: the paper's modules, the added ones, and
+#: the added set without each added module (its ablation).
+HUMAN_MODULE_SETS: dict[str, tuple[str, ...]] = {
+    "human_irl": PAPER_MODULES,
+    "human_irl_added": PAPER_MODULES + ADDED_MODULES,
+    **{
+        f"human_irl_added-{m}": PAPER_MODULES + tuple(a for a in ADDED_MODULES if a != m)
+        for m in ADDED_MODULES
+    },
+}
+
+#: The human source's agents, in report order: its IRL agents, BC, and the operator itself.
+HUMAN_AGENTS: tuple[str, ...] = (*HUMAN_MODULE_SETS, "human_bc", "human")
+
+#: The demonstrators: they do not learn, so they play once (seed 0), the first episodes only.
+_DEMONSTRATORS = ("expert", "human")
+
+#: Issue 13's bar for the added modules: greedy, under ``no_obstacles``, from the operator's
+#: demonstrations.
+BAR = {
+    "agent": "human_irl_added",
+    "decoding": "greedy",
+    "mask": "no_obstacles",
+    "success_at_least": 0.95,
+    "collisions_at_most": 0.01,
+}
+
+
+def _runs(outcomes: dict, seeds: int, agent: str, decoding: str, mask: str) -> list[dict]:
+    """The outcomes of ``agent`` per seed (the demonstrators' one run)."""
+    ks = [0] if agent in _DEMONSTRATORS else range(seeds)
+    return [outcomes[(agent, decoding, k, mask)] for k in ks]
+
+
+def _pair_runs(outcomes, config, agent, other, decoding, mask) -> list[dict]:
+    """The runs of ``agent`` paired with ``other``'s, one per seed: a demonstrator's one run
+    stands beside every seed's, on the episodes the demonstrator played."""
+    cut = lambda r: {f: v[: config.expert_episodes] for f, v in r.items()}
+    if agent in _DEMONSTRATORS:
+        return [cut(outcomes[(agent, decoding, 0, mask)])] * config.seeds
+    own = _runs(outcomes, config.seeds, agent, decoding, mask)
+    return [cut(r) for r in own] if other in _DEMONSTRATORS else own
+
+
+def _outcome_stats(runs: list[dict]) -> dict:
+    """The record of one (agent, decoding, mask) over its seeds' runs."""
+    rates = [float(np.mean(r["success"])) for r in runs]
+    success = np.concatenate([r["success"] for r in runs]).astype(bool)
+    paths = np.concatenate([r["path_length"] for r in runs])[success]
+    return {
+        "success_rate": dict(mean_sd(rates), per_seed=rates),
+        "collision_rate": float(np.mean(np.concatenate([r["collided"] for r in runs]))),
+        "timeout_rate": float(np.mean(np.concatenate([r["timed_out"] for r in runs]))),
+        "path_length_m": mean_sd(paths),
+    }
+
+
+def _paired(a: str, b: str, decoding: str, mask: str, runs_a, runs_b, seed: int) -> dict:
+    """McNemar per seed and pooled; path lengths on the episodes both agents solve."""
+    a_only, b_only, per_seed, path_a, path_b = 0, 0, [], [], []
+    for ra, rb in zip(runs_a, runs_b, strict=True):
+        sa, sb = ra["success"].astype(bool), rb["success"].astype(bool)
+        ka, kb = int(np.sum(sa & ~sb)), int(np.sum(sb & ~sa))
+        a_only, b_only = a_only + ka, b_only + kb
+        per_seed.append(mcnemar_exact(ka, kb))
+        both = sa & sb
+        path_a.append(ra["path_length"][both])
+        path_b.append(rb["path_length"][both])
+    path_a, path_b = np.concatenate(path_a), np.concatenate(path_b)
+    return {
+        "a": a,
+        "b": b,
+        "decoding": decoding,
+        "mask": mask,
+        "mcnemar_p": mcnemar_exact(a_only, b_only),
+        "mcnemar_p_per_seed": per_seed,
+        "a_only": a_only,
+        "b_only": b_only,
+        "joint_path_length_m": {
+            "n": int(path_a.size),
+            "a": mean_sd(path_a)["mean"],
+            "b": mean_sd(path_b)["mean"],
+            "diff_ci95": bootstrap_mean_ci(path_a - path_b, seed=seed),
+        },
+    }
+
+
+def study_record(config, masks, seed, eval_seed, pipelines, outcomes) -> dict:
+    """The ``study.json`` record from the runs' outcomes.
+
+    Args:
+      config: the ``StudyConfig``.
+      masks: the mask variants evaluated.
+      seed, eval_seed: the first pipeline seed and the held-out set's.
+      pipelines: per seed, ``{"folder", "fit", "efficiency"}`` as ``study`` built them.
+      outcomes: ``{(agent, decoding, seed k, mask): {"success", "collided", "timed_out",
+        "path_length"}}`` per held-out episode (the expert's under seed 0).
+    """
+    seeds = range(config.seeds)
+    runs = lambda agent, d, m: _runs(outcomes, config.seeds, agent, d, m)
+    agents = {
+        agent: {d: {m: _outcome_stats(runs(agent, d, m)) for m in masks} for d in DECODINGS}
+        for agent in AGENTS
+    }
+    for d in DECODINGS:
+        for m in masks:
+            agents["expert"][d][m]["episodes"] = config.expert_episodes
+
+    def pair_runs(agent, other, d, m):
+        return _pair_runs(outcomes, config, agent, other, d, m)
+
+    paired = [
+        _paired(a, b, d, m, pair_runs(a, b, d, m), pair_runs(b, a, d, m), seed)
+        for d in DECODINGS
+        for m in masks
+        for i, a in enumerate(AGENTS)
+        for b in AGENTS[i + 1 :]
+    ]
+    counts = sorted({n for p in pipelines for n in p["efficiency"]})
+    swept = [k for k in seeds if pipelines[k]["efficiency"]]
+    mask = config.efficiency_mask
+    sweep = lambda agent, d: [outcomes[(agent, d, k, mask)] for k in swept]
+    efficiency = {"demos": counts, "mask": mask, "seeds": swept}
+    for family in ("irl", "bc"):
+        efficiency[family] = [
+            {
+                "n": n,
+                **{d: _outcome_stats(sweep(f"{family}@{n}", d))["success_rate"] for d in DECODINGS},
+            }
+            for n in counts
+        ]
+    efficiency["paired"] = [
+        dict(
+            _paired(
+                f"irl@{n}", f"bc@{n}", d, mask, sweep(f"irl@{n}", d), sweep(f"bc@{n}", d), seed
+            ),
+            n=n,
+        )
+        for n in counts
+        for d in DECODINGS
+    ]
+    record = {
+        "protocol": {
+            "seeds": config.seeds,
+            "first_seed": seed,
+            "eval_seed": eval_seed,
+            "heldout_episodes": config.episodes,
+            "expert_episodes": config.expert_episodes,
+            "train_episodes": config.train_episodes,
+            "demonstrator": f"expert, {config.styles} styles, oracle mask",
+            "decodings": list(DECODINGS),
+            "masks": list(masks),
+            "posterior_draws": config.posterior_draws,
+            "nuts": {
+                "chains": config.chains,
+                "warmup": config.warmup,
+                "samples": config.samples,
+                "eta": "sampled",
+            },
+            "bc_grid": config.bc_grid,
+            "config": dataclasses.asdict(config),
+        },
+        "seeds": [
+            {
+                "k": k,
+                "seed": seed + k,
+                "fit": {key: p["fit"][key] for key in ("params", "posterior", "diagnostics")},
+                "bc": fileio.read_json(
+                    os.path.join(p["folder"], "bc", "grid.json"), "study BC grid"
+                )["best"],
+            }
+            for k, p in enumerate(pipelines)
+        ],
+        "agents": agents,
+        "paired": paired,
+        "data_efficiency": efficiency,
+    }
+    if config.human:
+        record["human_source"] = human_source_record(config, seed, pipelines, outcomes)
+    return record
+
+
+def human_source_record(config, seed: int, pipelines, outcomes) -> dict:
+    """The ``human_source`` section of ``study.json``: the human-like operator's agents.
+
+    Its learners are paired with each other and with the expert source's ``irl`` and ``bc`` (the
+    same held-out episodes), under ``config.human_masks`` and both decodings; the operator
+    itself is a reference row (its own sampled decoding). ``bar`` is issue 13's target for the
+    added modules, ``met`` or not, where ``no_obstacles`` was evaluated.
+    """
+    masks = config.human_masks
+    learners = HUMAN_AGENTS[:-1]
+    agents = {
+        agent: {
+            d: {m: _outcome_stats(_runs(outcomes, config.seeds, agent, d, m)) for m in masks}
+            for d in DECODINGS
+        }
+        for agent in learners
+    }
+    agents["human"] = {
+        "sample": {
+            m: dict(
+                _outcome_stats(_runs(outcomes, config.seeds, "human", "sample", m)),
+                episodes=config.expert_episodes,
+            )
+            for m in masks
+        }
+    }
+    pairs = [(a, b) for i, a in enumerate(learners) for b in learners[i + 1 :]]
+    pairs += [("human_irl", "irl"), ("human_bc", "bc"), ("human_irl_added", "irl")]
+    paired = [
+        _paired(
+            a,
+            b,
+            d,
+            m,
+            _pair_runs(outcomes, config, a, b, d, m),
+            _pair_runs(outcomes, config, b, a, d, m),
+            seed,
+        )
+        for d in DECODINGS
+        for m in masks
+        for a, b in pairs
+    ]
+    bar = dict(BAR, met=None)
+    if BAR["mask"] in masks:
+        entry = agents[BAR["agent"]][BAR["decoding"]][BAR["mask"]]
+        bar["success"] = entry["success_rate"]["mean"]
+        bar["collisions"] = entry["collision_rate"]
+        bar["met"] = bool(
+            bar["success"] >= BAR["success_at_least"]
+            and bar["collisions"] <= BAR["collisions_at_most"]
+        )
+    return {
+        "demonstrator": f"human-like operator, {config.styles} styles, oracle mask",
+        "masks": list(masks),
+        "module_sets": {agent: list(names) for agent, names in HUMAN_MODULE_SETS.items()},
+        "seeds": [
+            {
+                "k": k,
+                "demos": p["human"]["demos"],
+                "fits": {
+                    agent: {key: fit[key] for key in ("params", "diagnostics")}
+                    for agent, fit in p["human"]["fits"].items()
+                },
+            }
+            for k, p in enumerate(pipelines)
+        ],
+        "agents": agents,
+        "paired": paired,
+        "bar": bar,
+    }
