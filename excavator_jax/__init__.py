@@ -57,7 +57,7 @@ _EXPORTS = {
         ("LookaheadConfig", "features_of_demos", "make_scene_log_likelihood"), "irl.features"
     ),
     "make_log_likelihood": "irl.likelihood",
-    **dict.fromkeys(("fit_map", "fit_nuts"), "irl.inference"),
+    **dict.fromkeys(("NUTSConfig", "fit_map", "fit_nuts"), "irl.inference"),
     **dict.fromkeys(("Policy", "random_policy"), "agents.policy"),
     "irl_policy": "agents.modular",
     **dict.fromkeys(("Demos", "collect_demos", "load_demos", "save_demos"), "runs.demos"),
@@ -99,6 +99,7 @@ __all__ = [
     "InputError",
     "LookaheadConfig",
     "Module",
+    "NUTSConfig",
     "Policy",
     "ScenarioConfig",
     "Scenarios",

@@ -1,4 +1,4 @@
-"""An agent's pool time by ``Policy.act_block`` (``human.ACT_BLOCK``, ``irl.ACT_BLOCK``).
+"""An agent's pool time by ``Policy.act_block`` (``human.ACT_BLOCK``, ``modular.ACT_BLOCK``).
 
 One device, a queue as long as the pool; the human-like operator in a pool of 64 slots (the
 quick study's) with 64 and 8 episodes (its demonstrations), the IRL agent and BC on the
@@ -26,8 +26,7 @@ SIZES = {"human": (64, (64, 8)), "irl": (256, (256, 32)), "bc_features": (256, (
 def _policy(agent: str, env):
     import numpy as np
 
-    from excavator_jax.agents import bc, human
-    from excavator_jax.agents import modular as irl
+    from excavator_jax.agents import bc, human, modular
     from excavator_jax.irl.modules import default_modules
 
     if agent == "human":
@@ -35,7 +34,7 @@ def _policy(agent: str, env):
     if agent == "bc_features":  # an untrained network of the lookahead: its decisions, not good
         return bc.bc_template(256, 3, inputs="lookahead", env=env)
     theta = {"r": np.array([0.165, 0.835]), "gamma": np.array([0.93, 0.977]), "eta": 0.012}
-    return irl.irl_policy(env, theta, default_modules())
+    return modular.irl_policy(env, theta, default_modules())
 
 
 def measure(agent: str, block: str, repeats: int) -> dict:

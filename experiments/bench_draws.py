@@ -28,7 +28,7 @@ def _fit(work: str, seed: int) -> str:
     """The reproduce protocol's fit (with its draws file), computed once into ``work``."""
     from excavator_jax.agents import expert
     from excavator_jax.irl import inference
-    from excavator_jax.runs import fitting as pipeline
+    from excavator_jax.runs import fitting
     from excavator_jax.runs.demos import collect_styled_demos
     from excavator_jax.sim.env import default_env
     from excavator_jax.sim.scenarios import paper_split
@@ -38,7 +38,7 @@ def _fit(work: str, seed: int) -> str:
         env = default_env()
         train, _ = paper_split(seed)
         demos = collect_styled_demos(expert.EXPERT, env, train, seed, styles=3)
-        result, record = pipeline.fit_demos(demos, env=env, seed=seed, sample_eta=True)
+        result, record = fitting.fit_demos(demos, env=env, seed=seed, sample_eta=True)
         inference.write_fit(path, result, record)
     return path
 

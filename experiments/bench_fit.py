@@ -2,7 +2,7 @@
 
 The demonstrations (``paper_split(seed)``'s 40 training scenarios, 3 expert styles, as
 ``excavator-jax reproduce`` records them) are recorded once and cached in ``--cache``. Then, in
-one process, for the library's fit (``pipeline.fit_demos``: features, then ``inference.fit_nuts``
+one process, for the library's fit (``fitting.fit_demos``: features, then ``inference.fit_nuts``
 with its defaults: eta sampled, contrast coordinates, Laplace warm-up of 200, dense metric) and
 for the previous sampler on the same features (logit coordinates, BlackJAX's window adaptation of
 500 iterations, diagonal metric), ``--repeats`` fits with different seeds, each timed by stage
@@ -31,7 +31,7 @@ from excavator_jax.core.cache import enable_compilation_cache
 from excavator_jax.irl import inference
 from excavator_jax.irl.features import LookaheadConfig, features_of_demos
 from excavator_jax.runs import demos as demos_lib
-from excavator_jax.runs import fitting as pipeline
+from excavator_jax.runs import fitting
 from excavator_jax.sim.env import default_env
 from excavator_jax.sim.scenarios import paper_split
 
@@ -82,7 +82,7 @@ def run(cache: str, repeats: int, seed: int = 0) -> dict:
     out = {"load_average_start": list(os.getloadavg()), "timesteps": int(recorded.valid.sum())}
     library, previous = [], []
     for r in range(repeats):
-        result, _ = pipeline.fit_demos(recorded, env=env, seed=seed + r, progress=False)
+        result, _ = fitting.fit_demos(recorded, env=env, seed=seed + r, progress=False)
         library.append(_row(result))
         print("library ", library[-1])
     t0 = time.perf_counter()

@@ -36,7 +36,7 @@ def main() -> None:
     _use_host_cores()
     import jax
 
-    from excavator_jax.agents import modular as irl
+    from excavator_jax.agents import modular
     from excavator_jax.core import cache, fileio
     from excavator_jax.irl import inference
     from excavator_jax.runs import evaluation
@@ -46,12 +46,12 @@ def main() -> None:
     cache.enable_compilation_cache()  # as the command line does
     os.makedirs(args.work, exist_ok=True)
     fit_path = _fit(args.work, args.seed)
-    theta, modules = inference.params_from_json(fileio.read_json(fit_path, "fit"))
+    theta, modules = inference.theta_from_json(fileio.read_json(fit_path, "fit"))
     env = default_env()
     scenarios = sample_scenarios(args.episodes, args.seed + 1)
 
     def run(decoding: str):
-        policy = irl.irl_policy(env, theta, modules, decoding=decoding)
+        policy = modular.irl_policy(env, theta, modules, decoding=decoding)
         return evaluation.evaluate(policy, scenarios, args.seed, env=env, progress=False)[0]
 
     folder = cache.cache_dir()

@@ -10,7 +10,7 @@ and CPU seconds of each form, their CPU ratio (shaped / flat) and whether the ou
   timesteps (``synthetic._draw_distances``; the shaped form draws with ``jax.random.uniform``);
 * ``terrain``: one terrain seed's crater and roughness parameters (``terrain._draw``);
 * ``bc_init_64x2``, ``bc_init_256x3``: BC's initialisation program of 4 configurations
-  (``bc.train``'s ``init``), Flax's default kernel initialiser against ``draws.lecun_normal``.
+  (``bc.train``'s ``init``), Flax's default kernel initialiser against ``rng.lecun_normal``.
 
     python -m experiments.compile_draws [--rounds 3] [--out J.json]
 """
@@ -29,18 +29,18 @@ def shaped_draws():
     import jax
     from flax import nnx
 
-    from excavator_jax.core import rng as draws
+    from excavator_jax.core import rng
 
-    saved = draws.uniform, draws.bernoulli, draws.lecun_normal
-    draws.uniform = lambda key, shape, minval=0.0, maxval=1.0: jax.random.uniform(
+    saved = rng.uniform, rng.bernoulli, rng.lecun_normal
+    rng.uniform = lambda key, shape, minval=0.0, maxval=1.0: jax.random.uniform(
         key, shape, minval=minval, maxval=maxval
     )
-    draws.bernoulli = lambda key, p, shape: jax.random.bernoulli(key, p, shape)
-    draws.lecun_normal = nnx.initializers.lecun_normal()
+    rng.bernoulli = lambda key, p, shape: jax.random.bernoulli(key, p, shape)
+    rng.lecun_normal = nnx.initializers.lecun_normal()
     try:
         yield
     finally:
-        draws.uniform, draws.bernoulli, draws.lecun_normal = saved
+        rng.uniform, rng.bernoulli, rng.lecun_normal = saved
 
 
 def programs() -> dict:

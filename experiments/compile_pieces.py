@@ -132,9 +132,9 @@ def _act_lowering(policy, states, keys):
 
     contexts = _contexts_of(policy, jnp.arange(keys.shape[0]))
     init = jax.vmap(policy.init_fn, in_axes=(None, 0, 0, 0))
-    carries = init(policy.params, states, keys, contexts)
+    carries = init(policy.weights, states, keys, contexts)
     act = vmap_act(policy.act_fn, policy.act_block)
-    return lambda: jax.jit(act).lower(policy.params, carries, states, keys)
+    return lambda: jax.jit(act).lower(policy.weights, carries, states, keys)
 
 
 def pieces(episodes: int) -> dict:

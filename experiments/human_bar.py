@@ -35,7 +35,7 @@ from excavator_jax.irl import likelihood
 from excavator_jax.irl.features import features_of_demos
 from excavator_jax.irl.modules import default_modules
 from excavator_jax.runs import demos as demos_lib
-from excavator_jax.runs import fitting as pipeline
+from excavator_jax.runs import fitting
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,7 +79,7 @@ def cached_demos(name: str, env, scenarios, seed: int, styles: int, cache: str |
 
 def fit(demos, modules, config: BarConfig, env=None, lookahead=None):
     """The NUTS fit of ``modules`` to ``demos`` (η sampled, as ``reproduce`` fits)."""
-    return pipeline.fit_demos(
+    return fitting.fit_demos(
         demos,
         modules,
         env=env,
@@ -101,14 +101,14 @@ def best_actions(dataset, theta, modules) -> np.ndarray:
     unit = jnp.asarray([m.unit_reward for m in modules], jnp.float32)
     r, gamma = (jnp.asarray(theta[k], jnp.float32) for k in ("r", "gamma"))
     q = likelihood.q_values(r, jnp.log(gamma), dist, likelihood.pair_owners(modules), unit)
-    return np.asarray(jnp.argmax(likelihood.masked_logits(q, jnp.asarray(dataset.mask)), -1))
+    return np.asarray(jnp.argmax(likelihood.masked_logits(q, jnp.asarray(dataset.allowed)), -1))
 
 
 def agreement(dataset, theta, modules) -> dict:
     """Share of demonstrated actions that are the model's best, and chance (mean 1 / allowed)."""
     valid = np.asarray(dataset.valid)
     same = best_actions(dataset, theta, modules) == np.asarray(dataset.actions)
-    allowed = np.asarray(dataset.mask).sum(-1)
+    allowed = np.asarray(dataset.allowed).sum(-1)
     return {
         "argmax_agreement": float(same[valid].mean()),
         "chance": float((1.0 / allowed)[valid].mean()),
@@ -172,7 +172,7 @@ def make_run(config: BarConfig, compare_expert: bool = False):
                 "rhat_max": record["diagnostics"]["rhat_max"],
             },
             "irl_argmax": agreement(
-                features_of_demos(demos_lhs, env), result.params, default_modules()
+                features_of_demos(demos_lhs, env), result.theta, default_modules()
             ),
             "run_lengths": run_lengths(demos_lhs),
             "wall_s": {"train40_with_compile": t_train, "lhs": t_lhs},

@@ -171,7 +171,7 @@ def make_run(config: ComparisonConfig, cache: str | None = None):
                 total = likelihood.make_log_likelihood(heldout, modules)
                 joint = np.asarray(jax.lax.map(jax.jit(total), draws, batch_size=256))
                 at_mean = float(
-                    total({k: jnp.asarray(v, jnp.float32) for k, v in result.params.items()})
+                    total({k: jnp.asarray(v, jnp.float32) for k, v in result.theta.items()})
                 )
                 train_design = likelihood.design_tensor(
                     features_of_demos(

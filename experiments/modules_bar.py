@@ -31,7 +31,7 @@ import jax
 import numpy as np
 
 import excavator_jax as ex
-from excavator_jax.agents import modular as irl
+from excavator_jax.agents import modular
 from excavator_jax.irl import inference
 from excavator_jax.irl.features import LookaheadConfig
 from excavator_jax.irl.modules import modules_by_name
@@ -83,7 +83,7 @@ def greedy_over_draws(env, result, modules, lookahead, scenarios, config) -> dic
     draws = inference.thin_draws(
         {k: np.asarray(v) for k, v in result.samples.items()}, config.draws
     )
-    agent = irl.irl_policy(env, draws, modules, decoding="greedy", lookahead_config=lookahead)
+    agent = modular.irl_policy(env, draws, modules, decoding="greedy", lookahead_config=lookahead)
     tiled = jax.tree.map(lambda x: np.repeat(np.asarray(x), config.draws, axis=0), scenarios)
     _, results = evaluation.evaluate(
         agent, tiled, config.seed, env=env, progress=False, mask=config.mask
@@ -130,8 +130,8 @@ def make_run(config: ModulesBarConfig, cache: str | None = None):
                     "fit_s": time.perf_counter() - t0,
                 }
                 for decoding in config.decodings:
-                    agent = irl.irl_policy(
-                        env, result.params, modules, decoding=decoding, lookahead_config=lookahead
+                    agent = modular.irl_policy(
+                        env, result.theta, modules, decoding=decoding, lookahead_config=lookahead
                     )
                     t0 = time.perf_counter()
                     summary, _ = evaluation.evaluate(

@@ -24,11 +24,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from excavator_jax.agents.modular import irl_policy
+from excavator_jax.core.keys import episode_keys
 from excavator_jax.irl import features, inference
 from excavator_jax.irl.dataset import FeatureDataset
 from excavator_jax.irl.modules import default_modules
 from excavator_jax.runs import evaluation
-from excavator_jax.runs.rollout import ChunkRunner, episode_keys
+from excavator_jax.runs.rollout import ChunkRunner
 from excavator_jax.sim.env import default_env
 from excavator_jax.sim.scenarios import sample_scenarios
 
@@ -71,7 +72,7 @@ def make_recovery(config: RecoveryConfig):
         t = jnp.broadcast_to(jnp.arange(num_t, dtype=jnp.int32), traj.action.shape)
         spatial, temporal = features_fn(traj.qpos, t, scenarios)
         data = FeatureDataset(
-            *(np.asarray(x) for x in (spatial, temporal, traj.mask, traj.action, traj.active))
+            *(np.asarray(x) for x in (spatial, temporal, traj.allowed, traj.action, traj.active))
         )
         fit = inference.fit_nuts(
             data,

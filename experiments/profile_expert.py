@@ -44,7 +44,7 @@ def batch_states(env, episodes: int, seed: int = 0):
     states = jax.jit(jax.vmap(env.reset))(scenarios)
 
     def random_step(state, key):
-        logits = jnp.where(state.mask, 0.0, -jnp.inf)
+        logits = jnp.where(state.allowed, 0.0, -jnp.inf)
         return env.step(state, jax.random.categorical(key, logits))
 
     step = jax.jit(jax.vmap(random_step))

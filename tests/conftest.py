@@ -84,7 +84,7 @@ def random_rollout_fn(env):
     def rollout(states, key):
         def body(states, k):
             keys = jax.random.split(k, states.t.shape[0])
-            logits = jnp.where(states.mask, 0.0, -jnp.inf)
+            logits = jnp.where(states.allowed, 0.0, -jnp.inf)
             actions = jax.vmap(jax.random.categorical)(keys, logits)
             nxt = jax.vmap(env.step)(states, actions)
             return nxt, (nxt.data.qpos, nxt.t, nxt.done, nxt.success, nxt.collided, actions)

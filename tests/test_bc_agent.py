@@ -73,7 +73,7 @@ def test_irl_and_bc_as_members_of_one_program_play_as_themselves(env, scenarios,
     program of ``test_bc_from_demos_acts_within_the_mask`` (the same shape)."""
     from flax import nnx
 
-    from excavator_jax.agents import modular as irl
+    from excavator_jax.agents import modular
     from excavator_jax.agents.bc.checkpoint import save_bc
     from excavator_jax.agents.bc.model import MLP
     from excavator_jax.agents.bc.train import BCConfig
@@ -87,7 +87,7 @@ def test_irl_and_bc_as_members_of_one_program_play_as_themselves(env, scenarios,
     theta = {"r": [[0.3, 0.7], [0.9, 0.1]], "gamma": [[0.9, 0.8]] * 2, "eta": [0.02, 0.05]}
     plain_bc = bc.bc_policy(str(tmp_path / "bc"), episode_greedy=[False, True], env=env)
     agents = [
-        irl.irl_policy(env, theta, episode_greedy=[True, False]),
+        modular.irl_policy(env, theta, episode_greedy=[True, False]),
         plain_bc._replace(act_block=3),  # its act over the episodes in blocks of 3
     ]
     alone = [agents[0], plain_bc]
@@ -148,11 +148,11 @@ def test_a_template_is_of_the_family_of_every_checkpoint_of_its_shape(env, tmp_p
         # compiled), every logit 0 and finite.
         held = bc.bc_template(16, 2, inputs=inputs, env=env, placeholder=True)
         assert (held.init_fn, held.act_fn) == (trained.init_fn, trained.act_fn)
-        assert jax.tree.structure(held.params) == jax.tree.structure(trained.params)
-        for mine, theirs in zip(jax.tree.leaves(held.params), jax.tree.leaves(trained.params)):
+        assert jax.tree.structure(held.weights) == jax.tree.structure(trained.weights)
+        for mine, theirs in zip(jax.tree.leaves(held.weights), jax.tree.leaves(trained.weights)):
             assert isinstance(mine, np.ndarray) and mine.dtype == theirs.dtype
             assert mine.shape == theirs.shape
-        logits = bc_logits(held.act_fn.graphdef, held.params, np.ones(size, np.float32), None)
+        logits = bc_logits(held.act_fn.graphdef, held.weights, np.ones(size, np.float32), None)
         assert np.array_equal(np.asarray(logits), np.zeros(ex.NUM_ACTIONS))
     with pytest.raises(InputError, match="inputs: expected one of obs, lookahead"):
         bc.bc_template(16, 2, inputs="pixels")

@@ -95,7 +95,7 @@ def test_scenarios_demos_fit(tmp_path, capsys):
 
 def test_fit_with_named_modules_round_trips_through_the_fit_json(tmp_path, capsys, monkeypatch):
     from excavator_jax.agents.policy import num_contexts
-    from excavator_jax.irl.inference import params_from_json
+    from excavator_jax.irl.inference import theta_from_json
     from excavator_jax.irl.modules import modules_by_name
     from excavator_jax.runs import evaluation, registry
     from excavator_jax.sim.env import default_env
@@ -110,7 +110,7 @@ def test_fit_with_named_modules_round_trips_through_the_fit_json(tmp_path, capsy
     assert [m["name"] for m in record["modules"]] == names.split(",")
     assert len(record["params"]["r"]) == len(record["params"]["gamma"]) == 4
     assert record["data"]["lookahead"] == {"horizon": 8, "spatial_step": 2, "arrival_cap": 150.0}
-    _, modules = params_from_json(record)
+    _, modules = theta_from_json(record)
     assert modules == modules_by_name(names)
     agent = registry.policy_from_spec(f"irl:{f}", default_env())
     assert agent.act_fn.modules == modules  # the agent acts with the fit's modules ...

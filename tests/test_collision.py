@@ -75,7 +75,7 @@ def boom_down_run(scenarios):
         state = jax.jit(lambda s: env.reset(s, mask=mask))(scenario)
         states = [state]
         for _ in range(24):
-            state = step(state, jnp.where(state.mask[down], down, ex.NOOP))
+            state = step(state, jnp.where(state.allowed[down], down, ex.NOOP))
             states.append(state)
         return states
 
@@ -105,4 +105,4 @@ def test_the_oracle_mask_keeps_the_arm_off_its_body(boom_down_run):
     states = runs["oracle"]
     assert not any(bool(s.collided) for s in states)
     down = ex.ACTIONS.index("boom_down")
-    assert not bool(states[-1].mask[down])  # boom down is refused above the tracks
+    assert not bool(states[-1].allowed[down])  # boom down is refused above the tracks

@@ -16,10 +16,10 @@ def test_api_shape(env, scenarios, reset_fn):
     assert env.mj_model.nu == 3
     states = reset_fn(scenarios)
     chex.assert_shape(states.obs, (len(scenarios), ex.OBS_SIZE))
-    chex.assert_shape(states.mask, (len(scenarios), 7))
+    chex.assert_shape(states.allowed, (len(scenarios), 7))
     chex.assert_type(states.t, jnp.int32)
     assert not np.any(states.done)
-    assert np.all(states.mask[:, NOOP])
+    assert np.all(states.allowed[:, NOOP])
 
 
 @settings(max_examples=4, deadline=None)
@@ -172,7 +172,7 @@ def test_vmapped_batch_equals_one_by_one(env, scenarios, reset_fn, step_fn, rese
         one = step1(step1(reset1(scenarios[i]), int(actions[i])), int(actions[i]))
         np.testing.assert_allclose(batch.data.qpos[i], one.data.qpos, atol=1e-5)
         np.testing.assert_allclose(batch.obs[i], one.obs, atol=1e-4)
-        np.testing.assert_array_equal(batch.mask[i], one.mask)
+        np.testing.assert_array_equal(batch.allowed[i], one.allowed)
         assert bool(batch.done[i]) == bool(one.done)
         np.testing.assert_allclose(batch.path_length[i], one.path_length, rtol=1e-4, atol=1e-5)
 

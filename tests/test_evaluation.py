@@ -121,7 +121,8 @@ def test_two_forced_devices_match_one(random_eval, scenarios, tmp_path):
     run = textwrap.dedent(
         """
         import excavator_jax as ex
-        from excavator_jax.runs import evaluation, registry as policies
+        from excavator_jax.agents.policy import random_policy
+        from excavator_jax.runs import evaluation
         assert len(jax.devices()) == 2
         ex.enable_compilation_cache()
         sc = ex.load_scenarios(sys.argv[1])

@@ -55,7 +55,7 @@ def rollout_fn(env):
         resets.append(reset_queue._cache_size() - before[1])
         assert sum(compiled) <= 1, "a style compiled a pool program of its own"
         assert sum(resets) <= 1, "a style compiled a reset of its own"
-        return out, traj.action.T, np.swapaxes(traj.mask, 0, 1), traj.active.T
+        return out, traj.action.T, np.swapaxes(traj.allowed, 0, 1), traj.active.T
 
     return rollout
 
@@ -118,11 +118,11 @@ def test_masked_first_actions_are_never_chosen(act_fn, reset_fn, episodes):
     keys = jax.random.split(jax.random.key(2), EPISODES)
     # Only swing-left allowed: it is chosen whatever its cost.
     only = jnp.zeros((EPISODES, 7), bool).at[:, 4].set(True)
-    actions, (_, new) = act(None, carry, states.replace(mask=only), keys)
+    actions, (_, new) = act(None, carry, states.replace(allowed=only), keys)
     np.testing.assert_array_equal(actions, 4)
     assert np.all(new.plan[:, 0] == 4) and np.all(new.last_action == 4)
     # Nothing allowed: no-op.
-    actions, _ = act(None, carry, states.replace(mask=jnp.zeros((EPISODES, 7), bool)), keys)
+    actions, _ = act(None, carry, states.replace(allowed=jnp.zeros((EPISODES, 7), bool)), keys)
     np.testing.assert_array_equal(actions, ex.NOOP)
 
 

@@ -21,7 +21,7 @@ from hypothesis import strategies as st
 
 from excavator_jax.agents import bc
 from excavator_jax.core import fileio
-from excavator_jax.irl.inference import params_from_json
+from excavator_jax.irl.inference import theta_from_json
 from excavator_jax.irl.modules import default_modules, module_to_dict
 from excavator_jax.runs import demos, registry
 from excavator_jax.sim.env import OBS_SIZE
@@ -246,13 +246,13 @@ def _json_edited(good, edits):
 @FUZZ
 @given(edits=json_edits(GOOD_FIT))
 def test_edited_fit_records(edits):
-    loads_or_one_clear_error(params_from_json, _json_edited(GOOD_FIT, edits))
+    loads_or_one_clear_error(theta_from_json, _json_edited(GOOD_FIT, edits))
 
 
 @FUZZ
 @given(record=json_values)
 def test_arbitrary_json_as_a_fit_record(record):
-    loads_or_one_clear_error(params_from_json, record)
+    loads_or_one_clear_error(theta_from_json, record)
 
 
 @FUZZ

@@ -24,13 +24,13 @@ from excavator_jax.irl.inference import (
     log_jacobian,
     log_posterior_fn,
     log_prior_fn,
-    params_from_json,
     plot_traces,
     prior_starts,
     rhat,
     run_nuts,
     run_sampler,
     summarize,
+    theta_from_json,
     to_constrained,
     to_unconstrained,
     write_fit,
@@ -251,7 +251,7 @@ def test_fit_result_shapes(fit):
     chex.assert_shape([fit.samples["r"], fit.samples["gamma"]], (2, 200, 2))
     chex.assert_shape(fit.samples["eta"], (2, 200))
     np.testing.assert_allclose(fit.samples["r"].sum(-1), 1.0, rtol=1e-5)
-    np.testing.assert_allclose(fit.params["r"].sum(), 1.0, rtol=1e-12)
+    np.testing.assert_allclose(fit.theta["r"].sum(), 1.0, rtol=1e-12)
     for key in ("rhat_max", "ess_bulk_min", "divergences", "chains", "warmup", "samples"):
         assert key in fit.diagnostics
     assert fit.diagnostics["coordinates"] == "contrast"
@@ -307,7 +307,7 @@ def test_fixed_eta_fit_recovers_theta(recovery_data):
         prior=Prior(eta=0.1),
     )
     assert set(fit.samples) == {"r", "gamma"}
-    assert float(fit.params["eta"]) == 0.1
+    assert float(fit.theta["eta"]) == 0.1
     assert fit.diagnostics["coordinates"] == "logit"
     for name in ("r", "gamma"):
         s = fit.summary[name]
@@ -506,13 +506,13 @@ def test_fit_to_json_and_back(fit, recovery_data, tmp_path):
     assert record["data"]["timesteps"] == int(np.asarray(recovery_data.valid).sum())
     path = tmp_path / "fit.json"
     path.write_text(json.dumps(record))
-    params, modules = params_from_json(json.loads(path.read_text()))
+    params, modules = theta_from_json(json.loads(path.read_text()))
     assert modules == default_modules()
-    np.testing.assert_allclose(params["r"], fit.params["r"], rtol=1e-6)
+    np.testing.assert_allclose(params["r"], fit.theta["r"], rtol=1e-6)
 
 
 def test_params_only_file_defaults_the_modules():
-    params, modules = params_from_json(
+    params, modules = theta_from_json(
         {"params": {"r": [0.4, 0.6], "gamma": [0.5, 0.9], "eta": 0.1}}
     )
     assert modules == default_modules()
@@ -530,7 +530,7 @@ def test_params_only_file_defaults_the_modules():
 )
 def test_params_from_json_rejects_bad_files(record, match):
     with pytest.raises(ValueError, match=match):
-        params_from_json(record)
+        theta_from_json(record)
 
 
 def test_plot_traces_writes_a_png(fit, tmp_path):

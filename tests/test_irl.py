@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import excavator_jax as ex
-from excavator_jax.agents import modular as irl
+from excavator_jax.agents import modular
 from excavator_jax.runs import evaluation, rollout
 from excavator_jax.runs.predictive import evaluate_draws
 
@@ -42,7 +42,7 @@ def compiles():
 
 def test_five_thetas_compile_the_rollout_once(env, episodes, compiles):
     run = lambda theta: evaluation.evaluate(
-        irl.irl_policy(env, theta), episodes, 3, env=env, progress=False
+        modular.irl_policy(env, theta), episodes, 3, env=env, progress=False
     )
     first, _ = run(THETA)
     programs = _pool_programs()
@@ -70,7 +70,7 @@ def test_a_batch_of_thetas_equals_one_theta_at_a_time(env, episodes, compiles):
     for k in range(3):
         theta = {name: value[k] for name, value in draws.items()}
         _, alone = evaluation.evaluate(
-            irl.irl_policy(env, theta), episodes, 3, env=env, progress=False
+            modular.irl_policy(env, theta), episodes, 3, env=env, progress=False
         )
         np.testing.assert_array_equal(results.success[draw == k], alone.success)
         np.testing.assert_array_equal(results.decisions[draw == k], alone.decisions)
@@ -80,30 +80,32 @@ def test_a_batch_of_thetas_equals_one_theta_at_a_time(env, episodes, compiles):
 
 def test_a_batch_cycles_over_the_episodes(env, episodes):
     """Episode ``i`` of a plain evaluation acts with ``θ[i % K]``."""
-    batch = irl.stack_thetas([THETA, dict(THETA, eta=0.5)], 2)
-    _, mixed = evaluation.evaluate(irl.irl_policy(env, batch), episodes, 3, env=env, progress=False)
+    batch = modular.stack_thetas([THETA, dict(THETA, eta=0.5)], 2)
+    _, mixed = evaluation.evaluate(
+        modular.irl_policy(env, batch), episodes, 3, env=env, progress=False
+    )
     _, cold = evaluation.evaluate(
-        irl.irl_policy(env, dict(THETA, eta=0.5)), episodes, 3, env=env, progress=False
+        modular.irl_policy(env, dict(THETA, eta=0.5)), episodes, 3, env=env, progress=False
     )
     np.testing.assert_array_equal(mixed.decisions[1::2], cold.decisions[1::2])
 
 
 def test_theta_outside_its_domain_names_which(env):
     with pytest.raises(ex.InputError, match="theta 1: .*gamma"):
-        irl.irl_policy(env, [THETA, dict(THETA, gamma=[0.5, 1.5])])
+        modular.irl_policy(env, [THETA, dict(THETA, gamma=[0.5, 1.5])])
     with pytest.raises(ex.InputError, match="leading sizes"):
-        irl.irl_policy(env, {"r": [[0.5, 0.5]], "gamma": [[0.5, 0.5]], "eta": [0.1, 0.2]})
+        modular.irl_policy(env, {"r": [[0.5, 0.5]], "gamma": [[0.5, 0.5]], "eta": [0.1, 0.2]})
     with pytest.raises(ex.InputError, match="decoding"):
-        irl.irl_policy(env, THETA, decoding="argmax")
+        modular.irl_policy(env, THETA, decoding="argmax")
 
 
 def test_decodings_are_data_too(env, episodes, compiles):
     """Greedy and sampling agents share the program; a call mixing them equals separate calls."""
     programs = _pool_programs()
     run = lambda policy: evaluation.evaluate(policy, episodes, 3, env=env, progress=False)[1]
-    greedy = run(irl.irl_policy(env, THETA, decoding="greedy"))
-    sample = run(irl.irl_policy(env, THETA))
-    mixed_policy = irl.irl_policy(env, [THETA, THETA], episode_greedy=[True, False])
+    greedy = run(modular.irl_policy(env, THETA, decoding="greedy"))
+    sample = run(modular.irl_policy(env, THETA))
+    mixed_policy = modular.irl_policy(env, [THETA, THETA], episode_greedy=[True, False])
     assert mixed_policy.decoding == "per_episode"
     mixed = run(mixed_policy)
     assert _pool_programs() == programs
@@ -119,32 +121,32 @@ def test_an_embedded_theta_acts_as_its_smaller_module_set():
     full = modules_by_name("obstacle_avoidance,targeted_placement,joint_limits,body,progress")
     sub = modules_by_name("obstacle_avoidance,targeted_placement,progress")
     theta = {"r": [0.3, 0.5, 0.2], "gamma": [0.7, 0.95, 0.9], "eta": 0.05}
-    embedded = irl.embed_theta(theta, sub, full)
+    embedded = modular.embed_theta(theta, sub, full)
     np.testing.assert_allclose(embedded["r"], [0.3, 0.5, 0.0, 0.0, 0.2])
     rng = np.random.default_rng(0)
     spatial = rng.uniform(0.0, 3.0, (64, 7, len(OBJECTS))).astype(np.float32)
     temporal = rng.uniform(0.0, 9.0, (64, 7, len(OBJECTS))).astype(np.float32)
     for s, t in zip(spatial, temporal, strict=True):
-        q_sub = irl.action_values({k: np.asarray(v) for k, v in theta.items()}, s, t, sub)
-        q_full = irl.action_values(embedded, s, t, full)
+        q_sub = modular.action_values({k: np.asarray(v) for k, v in theta.items()}, s, t, sub)
+        q_full = modular.action_values(embedded, s, t, full)
         np.testing.assert_allclose(q_full, q_sub, rtol=1e-6)
         assert int(np.argmax(q_full)) == int(np.argmax(q_sub))
     with pytest.raises(ex.InputError, match="truck_clearance"):
-        irl.embed_theta(
+        modular.embed_theta(
             {"r": [1.0], "gamma": [0.5], "eta": 0.1}, modules_by_name("truck_clearance"), full
         )
 
 
 def test_a_template_is_of_the_family_of_every_fitted_agent(env):
-    """``irl.irl_template``: the equal-weight agent has the functions and act block of the
+    """``modular.irl_template``: the equal-weight agent has the functions and act block of the
     agent of any θ of its modules (so it stands for it in a ``SharedProgram``), and not those of
     another module set."""
     from excavator_jax.irl.modules import default_modules, modules_by_name
 
-    fitted = irl.irl_policy(env, {"r": [0.3, 0.7], "gamma": [0.8, 0.95], "eta": 0.05})
-    template = irl.irl_template(env)
+    fitted = modular.irl_policy(env, {"r": [0.3, 0.7], "gamma": [0.8, 0.95], "eta": 0.05})
+    template = modular.irl_template(env)
     family = lambda p: (p.init_fn, p.act_fn, p.act_block)
     assert family(template) == family(fitted) and template.name == fitted.name
     np.testing.assert_allclose(np.asarray(template.contexts["r"]), [[0.5, 0.5]])
     three = modules_by_name([m.name for m in default_modules()] + ["joint_limits"])
-    assert irl.irl_template(env, three).act_fn != fitted.act_fn
+    assert modular.irl_template(env, three).act_fn != fitted.act_fn

@@ -17,7 +17,7 @@ from excavator_jax.irl.likelihood import (
     make_log_likelihood,
     masked_log_softmax,
     q_values,
-    validate_params,
+    validate_theta,
 )
 from excavator_jax.irl.modules import Module, default_modules
 from excavator_jax.irl.synthetic import SyntheticConfig, synthetic_dataset
@@ -26,7 +26,7 @@ TRUE = {"r": jnp.array([0.3, 0.7]), "gamma": jnp.array([0.6, 0.8]), "eta": jnp.a
 SMALL = SyntheticConfig(episodes=5, steps=8, max_pad=3)
 
 
-def _params(r, gamma, eta=0.1):
+def _theta(r, gamma, eta=0.1):
     return {"r": jnp.asarray(r), "gamma": jnp.asarray(gamma), "eta": jnp.asarray(eta)}
 
 
@@ -53,10 +53,10 @@ def test_design_shapes(dataset, design):
     assert design.owner == (0, 0, 1)
     chex.assert_shape(design.unit_reward, (2,))
     chex.assert_shape([design.bias, design.actions_onehot], (a, m))
-    chex.assert_shape(design.mask, (m, a))
+    chex.assert_shape(design.allowed, (m, a))
     np.testing.assert_array_equal(design.unit_reward, [-1.0, 1.0])
     np.testing.assert_array_equal(np.asarray(design.actions_onehot).sum(0), 1.0)
-    allowed = np.asarray(dataset.mask)[dataset.valid].T
+    allowed = np.asarray(dataset.allowed)[dataset.valid].T
     bias = np.asarray(design.bias)
     np.testing.assert_array_equal(bias[allowed], 0.0)
     np.testing.assert_allclose(bias[~allowed], MASKED_LOGIT, rtol=1e-6)
@@ -64,7 +64,7 @@ def test_design_shapes(dataset, design):
 
 def test_design_gathers_the_right_distances(dataset, design):
     valid = np.asarray(dataset.valid)
-    mask = np.asarray(dataset.mask)[valid]
+    mask = np.asarray(dataset.allowed)[valid]
     temporal = np.asarray(dataset.temporal)[valid]
     spatial = np.asarray(dataset.spatial)[valid]
     rock, rover, dump = (OBJECTS.index(o) for o in ("rock", "rover", "dump"))
@@ -96,8 +96,8 @@ def test_masked_log_softmax_normalises_over_allowed_actions():
 
 def test_log_policy_normalises_over_allowed_actions(design, jitted_log_policy):
     logp = np.asarray(jitted_log_policy(TRUE, design))
-    chex.assert_shape(logp, design.mask.shape)
-    mask = np.asarray(design.mask)
+    chex.assert_shape(logp, design.allowed.shape)
+    mask = np.asarray(design.allowed)
     assert np.all(np.isneginf(logp[~mask]))
     np.testing.assert_allclose(np.exp(np.where(mask, logp, -np.inf)).sum(-1), 1.0, rtol=1e-5)
 
@@ -113,7 +113,7 @@ def test_gradient_matches_central_differences_in_x64(dataset):
         design = design_tensor(dataset)
         assert design.dist.dtype == jnp.float64
         f = jax.jit(log_likelihood_fn(design))
-        params = _params([0.35, 0.65], [0.55, 0.85], 0.12)
+        params = _theta([0.35, 0.65], [0.55, 0.85], 0.12)
         grad = jax.grad(f)(params)
         h = 1e-6
         for name in ("r", "gamma", "eta"):
@@ -138,7 +138,7 @@ def test_log_likelihood_does_not_retrace(design):
         return jax.value_and_grad(f)(params)
 
     for r0 in (0.2, 0.4, 0.6):
-        value_and_grad(_params([r0, 1 - r0], [0.5, 0.7], 0.15))
+        value_and_grad(_theta([r0, 1 - r0], [0.5, 0.7], 0.15))
 
 
 @settings(max_examples=20, deadline=None)
@@ -148,9 +148,9 @@ def test_log_likelihood_does_not_retrace(design):
     eta=st.floats(0.02, 2.0),
 )
 def test_log_likelihood_is_a_negative_finite_number(design, jitted_log_policy, r0, gammas, eta):
-    params = _params([r0, 1 - r0], list(gammas), eta)
+    params = _theta([r0, 1 - r0], list(gammas), eta)
     logp = np.asarray(jitted_log_policy(params, design))
-    allowed = np.asarray(design.mask)
+    allowed = np.asarray(design.allowed)
     # Log-probabilities are <= 0 up to float32 rounding of Q / eta (|Q / eta| <= 100 here).
     assert np.all(np.isfinite(logp[allowed])) and np.all(logp[allowed] <= 5e-5)
 
@@ -166,7 +166,7 @@ def _edit(dataset, **changes):
 @pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
 def test_non_finite_feature_names_episode_and_timestep(dataset, value):
     arrays, build = _edit(dataset)
-    arrays["mask"][1, 2, 3] = True
+    arrays["allowed"][1, 2, 3] = True
     arrays["temporal"][1, 2, 3, OBJECTS.index("rover")] = value
     with pytest.raises(ValueError, match=r"episode 1, timestep 2, action 3"):
         design_tensor(build())
@@ -174,7 +174,7 @@ def test_non_finite_feature_names_episode_and_timestep(dataset, value):
 
 def test_negative_distance_is_rejected(dataset):
     arrays, build = _edit(dataset)
-    arrays["mask"][0, 1, 4] = True
+    arrays["allowed"][0, 1, 4] = True
     arrays["spatial"][0, 1, 4, OBJECTS.index("dump")] = -0.5
     with pytest.raises(ValueError, match=r"negative.*episode 0, timestep 1, action 4"):
         design_tensor(build())
@@ -185,9 +185,13 @@ def test_non_finite_feature_on_padding_or_masked_action_is_ignored(dataset):
     arrays["valid"][2, -1] = False
     arrays["spatial"][2, -1] = np.nan
     e, t = 0, 0
-    a = int(np.flatnonzero(~arrays["mask"][e, t])[0]) if (~arrays["mask"][e, t]).any() else None
+    a = (
+        int(np.flatnonzero(~arrays["allowed"][e, t])[0])
+        if (~arrays["allowed"][e, t]).any()
+        else None
+    )
     if a is None:
-        arrays["mask"][e, t, (arrays["actions"][e, t] + 1) % SMALL.actions] = False
+        arrays["allowed"][e, t, (arrays["actions"][e, t] + 1) % SMALL.actions] = False
         a = (arrays["actions"][e, t] + 1) % SMALL.actions
     arrays["temporal"][e, t, a] = np.inf
     design = design_tensor(build())
@@ -196,7 +200,7 @@ def test_non_finite_feature_on_padding_or_masked_action_is_ignored(dataset):
 
 def test_all_actions_masked_names_episode_and_timestep(dataset):
     arrays, build = _edit(dataset)
-    arrays["mask"][3, 4] = False
+    arrays["allowed"][3, 4] = False
     with pytest.raises(ValueError, match=r"episode 3, timestep 4 .*all of its actions are masked"):
         design_tensor(build())
 
@@ -204,8 +208,8 @@ def test_all_actions_masked_names_episode_and_timestep(dataset):
 def test_forbidden_demonstrated_action_names_episode_timestep_action(dataset):
     arrays, build = _edit(dataset)
     arrays["actions"][2, 1] = 5
-    arrays["mask"][2, 1] = True
-    arrays["mask"][2, 1, 5] = False
+    arrays["allowed"][2, 1] = True
+    arrays["allowed"][2, 1, 5] = False
     with pytest.raises(ValueError, match=r"action 5 at episode 2, timestep 1 is forbidden"):
         design_tensor(build())
 
@@ -219,35 +223,35 @@ def test_out_of_range_action_is_rejected(dataset):
 
 def test_mismatched_shapes_are_rejected(dataset):
     arrays, build = _edit(dataset)
-    arrays["mask"] = arrays["mask"][:, :, :-1]
-    with pytest.raises(ValueError, match="mask"):
+    arrays["allowed"] = arrays["allowed"][:, :, :-1]
+    with pytest.raises(ValueError, match="allowed"):
         design_tensor(build())
 
 
 @pytest.mark.parametrize(
-    ("params", "name"),
+    ("theta", "name"),
     [
-        (_params([0.6, 0.6], [0.5, 0.5]), "simplex"),
-        (_params([1.2, -0.2], [0.5, 0.5]), r"params\['r'\]"),
-        (_params([np.nan, 0.5], [0.5, 0.5]), r"params\['r'\]"),
-        (_params([0.5, 0.5], [0.0, 0.5]), r"params\['gamma'\]"),
-        (_params([0.5, 0.5], [0.5, 1.0]), r"params\['gamma'\]"),
-        (_params([0.5, 0.5], [0.5, 0.5], 0.0), r"params\['eta'\]"),
-        (_params([0.5, 0.5], [0.5, 0.5], -1.0), r"params\['eta'\]"),
-        (_params([0.5, 0.5], [0.5, 0.5], np.inf), r"params\['eta'\]"),
-        (_params([0.3, 0.3, 0.4], [0.5, 0.5]), r"params\['r'\].*shape"),
-        (_params([0.5, 0.5], [0.5]), r"params\['gamma'\].*shape"),
-        (_params([0.5, 0.5], [0.5, 0.5], [0.1]), r"params\['eta'\].*scalar"),
+        (_theta([0.6, 0.6], [0.5, 0.5]), "simplex"),
+        (_theta([1.2, -0.2], [0.5, 0.5]), r"theta\['r'\]"),
+        (_theta([np.nan, 0.5], [0.5, 0.5]), r"theta\['r'\]"),
+        (_theta([0.5, 0.5], [0.0, 0.5]), r"theta\['gamma'\]"),
+        (_theta([0.5, 0.5], [0.5, 1.0]), r"theta\['gamma'\]"),
+        (_theta([0.5, 0.5], [0.5, 0.5], 0.0), r"theta\['eta'\]"),
+        (_theta([0.5, 0.5], [0.5, 0.5], -1.0), r"theta\['eta'\]"),
+        (_theta([0.5, 0.5], [0.5, 0.5], np.inf), r"theta\['eta'\]"),
+        (_theta([0.3, 0.3, 0.4], [0.5, 0.5]), r"theta\['r'\].*shape"),
+        (_theta([0.5, 0.5], [0.5]), r"theta\['gamma'\].*shape"),
+        (_theta([0.5, 0.5], [0.5, 0.5], [0.1]), r"theta\['eta'\].*scalar"),
     ],
 )
-def test_params_outside_their_domain_raise(design, params, name):
+def test_theta_outside_its_domain_raises(design, theta, name):
     with pytest.raises(ValueError, match=name):
-        log_likelihood_fn(design)(params)
+        log_likelihood_fn(design)(theta)
 
 
 def test_missing_param_raises():
     with pytest.raises(ValueError, match="missing"):
-        validate_params({"r": jnp.array([1.0]), "gamma": jnp.array([0.5])}, 1)
+        validate_theta({"r": jnp.array([1.0]), "gamma": jnp.array([0.5])}, 1)
 
 
 # ---- numerical robustness --------------------------------------------------------------------
@@ -267,7 +271,7 @@ def value_and_grad_fn():
 
 
 def _assert_finite(value_and_grad_fn, params, design):
-    validate_params(params, 2)
+    validate_theta(params, 2)
     value, grad = value_and_grad_fn(params, design)
     assert np.isfinite(float(value))
     for leaf in jax.tree.leaves(grad):
@@ -277,12 +281,12 @@ def _assert_finite(value_and_grad_fn, params, design):
 
 @pytest.mark.parametrize("gamma", [1e-6, 1 - 1e-6])
 def test_finite_for_extreme_gamma(design, value_and_grad_fn, gamma):
-    _assert_finite(value_and_grad_fn, _params([0.4, 0.6], [gamma, gamma]), design)
+    _assert_finite(value_and_grad_fn, _theta([0.4, 0.6], [gamma, gamma]), design)
 
 
 @pytest.mark.parametrize("r", [[1.0, 0.0], [0.0, 1.0]])
 def test_finite_at_simplex_corners(design, value_and_grad_fn, r):
-    _assert_finite(value_and_grad_fn, _params(r, [0.6, 0.8]), design)
+    _assert_finite(value_and_grad_fn, _theta(r, [0.6, 0.8]), design)
 
 
 @pytest.mark.parametrize("distance", [0.0, 1e4])
@@ -291,13 +295,13 @@ def test_finite_for_extreme_distances(dataset, value_and_grad_fn, distance, gamm
     arrays, build = _edit(dataset)
     arrays["spatial"][...] = distance
     arrays["temporal"][:, ::2] = distance
-    _assert_finite(value_and_grad_fn, _params([0.5, 0.5], [gamma, gamma]), design_tensor(build()))
+    _assert_finite(value_and_grad_fn, _theta([0.5, 0.5], [gamma, gamma]), design_tensor(build()))
 
 
 def test_single_allowed_action_contributes_nothing(dataset, value_and_grad_fn):
     arrays, build = _edit(dataset)
-    arrays["mask"][...] = False
-    np.put_along_axis(arrays["mask"], arrays["actions"][..., None], True, axis=-1)
+    arrays["allowed"][...] = False
+    np.put_along_axis(arrays["allowed"], arrays["actions"][..., None], True, axis=-1)
     value, grad = _assert_finite(value_and_grad_fn, TRUE, design_tensor(build()))
     assert value == 0.0
     for leaf in jax.tree.leaves(grad):
@@ -306,8 +310,8 @@ def test_single_allowed_action_contributes_nothing(dataset, value_and_grad_fn):
 
 def test_single_allowed_action_in_one_row(dataset, value_and_grad_fn):
     arrays, build = _edit(dataset)
-    arrays["mask"][0, 0] = False
-    arrays["mask"][0, 0, arrays["actions"][0, 0]] = True
+    arrays["allowed"][0, 0] = False
+    arrays["allowed"][0, 0, arrays["actions"][0, 0]] = True
     _assert_finite(value_and_grad_fn, TRUE, design_tensor(build()))
 
 
@@ -326,8 +330,8 @@ def _edge_design(dataset, case):
     if case in ("zero", "huge"):
         arrays["spatial"][...] = arrays["temporal"][...] = 0.0 if case == "zero" else 1e30
     elif case == "single":
-        arrays["mask"][...] = False
-        np.put_along_axis(arrays["mask"], arrays["actions"][..., None], True, axis=-1)
+        arrays["allowed"][...] = False
+        np.put_along_axis(arrays["allowed"], arrays["actions"][..., None], True, axis=-1)
     return design_tensor(build())
 
 
@@ -336,7 +340,7 @@ def test_finite_at_float32_edges_of_gamma_and_simplex_corners(dataset, value_and
     design = _edge_design(dataset, case)
     for gamma in EDGE_GAMMAS:
         for r in ([1.0, 0.0], [0.0, 1.0]):
-            value, grad = _assert_finite(value_and_grad_fn, _params(r, [gamma, gamma]), design)
+            value, grad = _assert_finite(value_and_grad_fn, _theta(r, [gamma, gamma]), design)
             if case == "single":  # every timestep is certain: log L = 0, flat in every parameter
                 # (up to float32 rounding: the sum of z over rows minus the sum of their log-sum-exp)
                 np.testing.assert_allclose(value, 0.0, atol=1e-6)
@@ -388,7 +392,7 @@ def test_make_log_likelihood_takes_features_only():
 def test_user_defined_module(dataset):
     modules = (*default_modules(), Module("rover_following", ("rover",), 1.0, "spatial"))
     design = design_tensor(dataset, modules)
-    chex.assert_shape(design.dist, (4, SMALL.actions, design.mask.shape[0]))
+    chex.assert_shape(design.dist, (4, SMALL.actions, design.allowed.shape[0]))
     assert design.owner == (0, 0, 1, 2)
-    params = _params([0.2, 0.5, 0.3], [0.6, 0.8, 0.7])
+    params = _theta([0.2, 0.5, 0.3], [0.6, 0.8, 0.7])
     assert np.isfinite(float(log_likelihood_fn(design)(params)))

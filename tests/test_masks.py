@@ -8,7 +8,7 @@ from excavator_jax.agents.policy import random_policy
 from excavator_jax.runs import evaluation
 from excavator_jax.sim.collision import COLLIDERS
 from excavator_jax.sim.config import MASKS
-from excavator_jax.sim.env import MASK_COLLIDERS, mask_colliders
+from excavator_jax.sim.env import MASK_COLLIDERS, checked_colliders
 
 
 def test_variants_check_the_documented_colliders():
@@ -17,9 +17,9 @@ def test_variants_check_the_documented_colliders():
     assert set(MASK_COLLIDERS["no_rover"]) == set(COLLIDERS) - {"rover"}
     assert set(MASK_COLLIDERS["no_obstacles"]) == {"truck", "terrain", "body"}
     assert MASK_COLLIDERS["limits"] == ()
-    np.testing.assert_array_equal(mask_colliders("limits"), np.zeros(len(COLLIDERS), bool))
+    np.testing.assert_array_equal(checked_colliders("limits"), np.zeros(len(COLLIDERS), bool))
     with pytest.raises(ex.InputError, match="mask"):
-        mask_colliders("none")
+        checked_colliders("none")
     with pytest.raises(ex.InputError, match="mask"):
         ex.EnvConfig(mask="everything")
 

@@ -8,7 +8,7 @@ import time
 import pytest
 
 from excavator_jax.apps.cli import main
-from excavator_jax.runs import fitting as pipeline
+from excavator_jax.runs import fitting
 
 
 def test_reproduce_quick_writes_results_report_and_resumes(
@@ -88,7 +88,7 @@ def test_reproduce_quick_writes_results_report_and_resumes(
             time.sleep(0.05)
         raise RuntimeError("the fit fails")
 
-    monkeypatch.setattr(pipeline, "fit_demos", fit_after_the_expert)
+    monkeypatch.setattr(fitting, "fit_demos", fit_after_the_expert)
     finished = open(os.path.join(out, "results.json")).read()
     with pytest.raises(RuntimeError, match="the fit fails"):
         main(["reproduce", "--quick", "--out", out])

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from excavator_jax.agents.policy import random_policy
-from excavator_jax.runs.rollout import episode_keys, make_pool_rollout_fn, make_rollout_fn
+from excavator_jax.core.keys import episode_keys
+from excavator_jax.runs.rollout import make_pool_rollout_fn, make_rollout_fn
 
 
 @pytest.fixture(scope="module")
@@ -27,7 +28,7 @@ def test_pool_reproduces_the_plain_rollout(both, scenarios):
         np.testing.assert_array_equal(getattr(out, name), getattr(final, name), err_msg=name)
     for name in ("path_length", "min_clearance"):
         np.testing.assert_allclose(getattr(out, name), getattr(final, name), atol=1e-4)
-    for name in ("mask", "action", "active"):
+    for name in ("allowed", "action", "active"):
         np.testing.assert_array_equal(getattr(pooled, name), getattr(traj, name), err_msg=name)
     for name in ("qpos", "obs", "bucket"):
         np.testing.assert_allclose(getattr(pooled, name), getattr(traj, name), atol=1e-4)
@@ -68,7 +69,7 @@ def test_the_runner_s_reset_and_pool_programs_play_the_plain_rollout(both, env, 
     out, pooled = runner(0)
     for name in ("success", "collided", "timed_out", "collided_with", "t"):
         np.testing.assert_array_equal(getattr(out, name), getattr(final, name), err_msg=name)
-    for name in ("mask", "action", "active"):
+    for name in ("allowed", "action", "active"):
         np.testing.assert_array_equal(getattr(pooled, name), getattr(traj, name), err_msg=name)
     np.testing.assert_allclose(pooled.qpos, traj.qpos, atol=1e-4)
 

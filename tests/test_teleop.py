@@ -291,7 +291,7 @@ def test_stick_latches_changes_and_keys_win_meanwhile(env, scenario):
     rec.stick(None)  # the stick springs back to the centre: no-op
     assert rec.held == NOOP
     rec.stick(0)
-    allowed = bool(np.asarray(rec.state.mask)[0])
+    allowed = bool(np.asarray(rec.state.allowed)[0])
     assert rec.tick() == (0 if allowed else NOOP)
     with pytest.raises(ValueError, match="gamepad action"):
         rec.stick(7)

@@ -341,7 +341,7 @@ def expert_act_fn(env: Env, config: ExpertConfig = ExpertConfig()):
         plans = candidate_plans(carry, k_plans, config)
         costs = cost_fn(style, plans, carry.last_action, state)
         first = plans[:, 0]
-        allowed = state.mask[first]
+        allowed = state.allowed[first]
         costs = jnp.where(allowed, costs, jnp.inf)
         # Best plan per first action; a Boltzmann draw over the allowed first actions.
         per_action = jnp.where(first[None, :] == jnp.arange(NUM_ACTIONS)[:, None], costs, jnp.inf)

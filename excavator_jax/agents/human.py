@@ -336,7 +336,7 @@ def human_act_fn(env: Env, config: HumanConfig = HumanConfig()):
             style, plans, seen[delay], seen_s, scenario, state.heights
         )
         # The machine refuses what its mask forbids now, whatever the operator saw.
-        costs = jnp.where(state.mask[first], costs, jnp.inf)
+        costs = jnp.where(state.allowed[first], costs, jnp.inf)
         per_action = jnp.min(jnp.where(owns, costs[None, :], jnp.inf), axis=1)  # (A,)
         idle = jnp.where(carry.held == NOOP, jnp.minimum(carry.held_for, config.horizon), 0)
         per_action = per_action.at[NOOP].add(config.impatience * idle)

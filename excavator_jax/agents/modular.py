@@ -24,7 +24,7 @@ import numpy as np
 from excavator_jax.agents.policy import Policy, carry_context, decode, greedy_flags
 from excavator_jax.core.errors import InputError
 from excavator_jax.irl.features import LookaheadConfig, lookahead
-from excavator_jax.irl.likelihood import pair_distances, pair_owners, q_values, validate_params
+from excavator_jax.irl.likelihood import pair_distances, pair_owners, q_values, validate_theta
 from excavator_jax.irl.modules import Module, default_modules
 from excavator_jax.sim.env import Env, State
 
@@ -69,7 +69,7 @@ def action_values(
 
 @dataclasses.dataclass(frozen=True)
 class IRLAct:
-    """``act_fn`` of the IRL agent: ``(params, theta, state, key) -> (action, theta)``.
+    """``act_fn`` of the IRL agent: ``(weights, theta, state, key) -> (action, theta)``.
 
     A frozen dataclass, so that two agents of the same environment, modules and lookahead
     compare equal and share one compiled rollout, whatever their θ and decoding; the carry is
@@ -80,14 +80,14 @@ class IRLAct:
     modules: tuple[Module, ...]
     lookahead: LookaheadConfig
 
-    def __call__(self, params, theta: Theta, state: State, key: jax.Array):
-        del params
+    def __call__(self, weights, theta: Theta, state: State, key: jax.Array):
+        del weights
         objects = {o for m in self.modules for o in m.objects}  # only what the reward reads
         spatial, temporal = lookahead(
             self.env, state.data.qpos, state.scenario, state.t, self.lookahead, objects=objects
         )
         logits = action_values(theta, spatial, temporal, self.modules) / theta["eta"]
-        return decode(key, logits, state.mask, theta["greedy"]), theta
+        return decode(key, logits, state.allowed, theta["greedy"]), theta
 
 
 def single_module_theta(theta: Theta, modules: Sequence[Module], name: str) -> Theta:
@@ -175,7 +175,7 @@ def stack_thetas(thetas, num_modules: int) -> Theta:
         raise InputError("theta: r, gamma and eta have different leading sizes")
     for i in range(arrays["eta"].shape[0]):
         try:
-            validate_params({k: v[i] for k, v in arrays.items()}, num_modules)
+            validate_theta({k: v[i] for k, v in arrays.items()}, num_modules)
         except InputError as err:
             raise InputError(f"theta {i}: {err}") from None
     return {k: jnp.asarray(v, jnp.float32) for k, v in arrays.items()}
@@ -183,7 +183,7 @@ def stack_thetas(thetas, num_modules: int) -> Theta:
 
 def irl_policy(
     env: Env,
-    params,
+    theta,
     modules: Sequence[Module] | None = None,
     *,
     greedy: bool = False,
@@ -195,7 +195,7 @@ def irl_policy(
 
     Args:
       env: the environment (geometry for the lookahead).
-      params: θ = ``{"r", "gamma", "eta"}`` constrained (a fit's point estimate, known θ), or a
+      theta: θ = ``{"r", "gamma", "eta"}`` constrained (a fit's point estimate, known θ), or a
         batch of θ (leaves with a leading axis ``K``, or a list): episode ``i`` uses ``θ[i % K]``.
       modules: the reward's modules (the paper's two if None).
       greedy: shorthand for ``decoding="greedy"``.
@@ -207,7 +207,7 @@ def irl_policy(
     """
     modules = tuple(default_modules() if modules is None else modules)
     act = IRLAct(env, modules, lookahead_config or LookaheadConfig())
-    thetas = stack_thetas(params, len(modules))
+    thetas = stack_thetas(theta, len(modules))
     decoding = decoding or ("greedy" if greedy else "sample")
     flags, label = greedy_flags(decoding, thetas["eta"].shape[0], episode_greedy)
     return Policy(

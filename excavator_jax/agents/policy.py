@@ -3,19 +3,20 @@
 A ``Policy`` is a pair of pure functions over one episode (``vmap`` them for batches) and the
 data they run on:
 
-* ``init_fn(params, state, key, context) -> carry``: per-episode memory (``()`` for memoryless
+* ``init_fn(weights, state, key, context) -> carry``: per-episode memory (``()`` for memoryless
   policies; a warm start for a planner; the episode's θ for the IRL agent);
-* ``act_fn(params, carry, state, key) -> (action, carry)``: the action (an int32 index into
-  ``env.ACTIONS``), chosen among ``state.mask``'s allowed actions, and the updated memory;
-* ``params``: a pytree every episode shares (a network's weights), or ``None``;
+* ``act_fn(weights, carry, state, key) -> (action, carry)``: the action (an int32 index into
+  ``env.ACTIONS``), chosen among the state's allowed actions (``state.allowed``), and the updated
+  memory;
+* ``weights``: a pytree every episode shares (a network's weights), or ``None``;
 * ``contexts``: a pytree whose leaves have a leading axis ``K`` (θ of several agents, posterior
   draws, demonstrator styles), or ``None``; episode ``i`` of a run receives ``contexts[i % K]``
   as its ``context``.
 
-``params`` and ``contexts`` are *traced* arguments of the compiled rollout; only the two
+``weights`` and ``contexts`` are *traced* arguments of the compiled rollout; only the two
 functions (and the environment) are static. So an agent compiles once per program, whatever its
 weights, its θ or how many θ it carries, provided its functions compare equal: the library's
-agents build them as frozen dataclasses with ``__call__`` (``irl.IRLAct``), so two agents of the
+agents build them as frozen dataclasses with ``__call__`` (``modular.IRLAct``), so two agents of the
 same settings share one compiled rollout.
 
 Every policy sees the same action mask, the environment's (``env.action_mask(state)``).
@@ -69,9 +70,9 @@ class Policy(NamedTuple):
 
     Attributes:
       name: what the outputs call the agent (``"irl"``, ``"bc"``, ``"expert"``, ...).
-      init_fn: ``(params, state, key, context) -> carry``.
-      act_fn: ``(params, carry, state, key) -> (action, carry)``.
-      params: pytree shared by every episode, or None.
+      init_fn: ``(weights, state, key, context) -> carry``.
+      act_fn: ``(weights, carry, state, key) -> (action, carry)``.
+      weights: pytree shared by every episode, or None.
       contexts: pytree with leading axis ``K``, episode ``i`` gets ``contexts[i % K]``; or None.
       decoding: ``"greedy"``, ``"sample"``, or another word for a policy with its own rule
         (the expert's ``"boltzmann"``); reported with every evaluation.
@@ -84,7 +85,7 @@ class Policy(NamedTuple):
     name: str
     init_fn: Callable[..., Any]
     act_fn: Callable[..., tuple[jax.Array, Any]]
-    params: Any = None
+    weights: Any = None
     contexts: Any = None
     decoding: str = "sample"
     act_block: int | None = None
@@ -106,7 +107,7 @@ def vmap_act(act_fn, block: int | None = None):
     if block is None:
         return act
 
-    def blocked(params, carries, states, keys):
+    def blocked(weights, carries, states, keys):
         n = keys.shape[0]
         size = min(int(block), n)
         count = -(-n // size)
@@ -116,7 +117,7 @@ def vmap_act(act_fn, block: int | None = None):
 
         def one(x):
             c, s, k = x
-            run = lambda _: act(params, c, s, k)
+            run = lambda _: act(weights, c, s, k)
             shapes = jax.eval_shape(run, None)
             kept = jax.tree.map(lambda a, like: a.astype(like.dtype), c, shapes[1])
             skip = lambda _: (jnp.full(size, NOOP, shapes[0].dtype), kept)
@@ -162,39 +163,39 @@ def greedy_flags(decoding: str, count: int, episode_greedy=None) -> tuple[jax.Ar
     return jnp.asarray(flags), label
 
 
-def masked_sample(key: jax.Array, logits: jax.Array, mask: jax.Array) -> jax.Array:
-    """Sample an action from ``softmax(logits)`` restricted to ``mask``; int32 scalar."""
-    return jax.random.categorical(key, masked_logits(logits, mask)).astype(jnp.int32)
+def masked_sample(key: jax.Array, logits: jax.Array, allowed: jax.Array) -> jax.Array:
+    """Sample an action from ``softmax(logits)`` restricted to the ``allowed`` ones; int32."""
+    return jax.random.categorical(key, masked_logits(logits, allowed)).astype(jnp.int32)
 
 
-def masked_argmax(logits: jax.Array, mask: jax.Array) -> jax.Array:
+def masked_argmax(logits: jax.Array, allowed: jax.Array) -> jax.Array:
     """The allowed action with the largest logit; int32 scalar."""
-    return jnp.argmax(masked_logits(logits, mask)).astype(jnp.int32)
+    return jnp.argmax(masked_logits(logits, allowed)).astype(jnp.int32)
 
 
-def decode(key: jax.Array, logits: jax.Array, mask: jax.Array, greedy) -> jax.Array:
+def decode(key: jax.Array, logits: jax.Array, allowed: jax.Array, greedy) -> jax.Array:
     """The allowed action with the largest logit where ``greedy`` (a traced bool) holds, else a
     draw from the softmax over the allowed actions; int32 scalar. The draw uses ``key`` either
     way, so a greedy and a sampling episode of one call see the same random numbers."""
-    best = masked_argmax(logits, mask)
-    return jnp.where(greedy, best, masked_sample(key, logits, mask)).astype(jnp.int32)
+    best = masked_argmax(logits, allowed)
+    return jnp.where(greedy, best, masked_sample(key, logits, allowed)).astype(jnp.int32)
 
 
-def no_memory(params, state: State, key: jax.Array, context) -> tuple:
+def no_memory(weights, state: State, key: jax.Array, context) -> tuple:
     """``init_fn`` of a memoryless policy: the empty carry."""
-    del params, state, key, context
+    del weights, state, key, context
     return ()
 
 
-def carry_context(params, state: State, key: jax.Array, context):
+def carry_context(weights, state: State, key: jax.Array, context):
     """``init_fn`` of an agent whose carry is its episode's context (θ, a decoding flag)."""
-    del params, state, key
+    del weights, state, key
     return context
 
 
-def _uniform_act(params, carry, state: State, key: jax.Array):
-    del params
-    return masked_sample(key, jnp.zeros((NUM_ACTIONS,)), state.mask), carry
+def _uniform_act(weights, carry, state: State, key: jax.Array):
+    del weights
+    return masked_sample(key, jnp.zeros((NUM_ACTIONS,)), state.allowed), carry
 
 
 def random_policy() -> Policy:
@@ -208,15 +209,15 @@ class _MembersInit:
 
     members: tuple
 
-    def __call__(self, params, state: State, key: jax.Array, context):
-        _, parts = params
+    def __call__(self, weights, state: State, key: jax.Array, context):
+        _, parts = weights
         context = (None,) * len(self.members) if context is None else context
         return tuple(f(p, state, key, c) for f, p, c in zip(self.members, parts, context))
 
 
 @dataclasses.dataclass(frozen=True)
 class _MembersAct:
-    """``act_fn`` of a :class:`SharedProgram`: the member ``params[0]`` acts (``lax.switch``:
+    """``act_fn`` of a :class:`SharedProgram`: the member ``weights[0]`` acts (``lax.switch``:
     the index is the same for every episode of a call, so only that member's act runs).
 
     Over a batch (``batched``, what the rollouts call through :func:`vmap_act`) the switch is
@@ -226,8 +227,8 @@ class _MembersAct:
     members: tuple
     blocks: tuple
 
-    def _switch(self, params, carry, act_of):
-        index, parts = params
+    def _switch(self, weights, carry, act_of):
+        index, parts = weights
 
         def branch(i):
             def run(carry):
@@ -238,16 +239,16 @@ class _MembersAct:
 
         return jax.lax.switch(index, [branch(i) for i in range(len(self.members))], carry)
 
-    def __call__(self, params, carry, state: State, key: jax.Array):
+    def __call__(self, weights, carry, state: State, key: jax.Array):
         act_of = lambda i: lambda p, c: self.members[i](p, c, state, key)
-        return self._switch(params, carry, act_of)
+        return self._switch(weights, carry, act_of)
 
-    def batched(self, params, carries, states: State, keys: jax.Array):
+    def batched(self, weights, carries, states: State, keys: jax.Array):
         def act_of(i):
             act = vmap_act(self.members[i], self.blocks[i])
             return lambda p, c: act(p, c, states, keys)
 
-        return self._switch(params, carries, act_of)
+        return self._switch(weights, carries, act_of)
 
 
 def _first_rows(contexts, k: int):
@@ -261,14 +262,14 @@ class SharedProgram:
     Every pool program holds the environment's reset and step, most of its compilation; agents
     whose ``act_fn`` differ (the IRL agent, BC) would compile it once each. ``member(policy)``
     returns ``policy`` as a member of the program: it plays exactly as ``policy`` (its own
-    ``params``, ``contexts``, name and decoding, its act over the episodes in its own
+    ``weights``, ``contexts``, name and decoding, its act over the episodes in its own
     ``act_block``; the others' carried along, unused), and every member shares one ``init_fn``
     and one ``act_fn``, so ``rollout.run_pool`` compiles them once for a given queue and slots.
-    Which member acts is data (``params[0]``, the same for every episode of a call).
+    Which member acts is data (``weights[0]``, the same for every episode of a call).
 
     Args:
       templates: one policy of each member family (their functions and ``act_block``; their
-        ``params`` and first context stand in for the absent members of a call).
+        ``weights`` and first context stand in for the absent members of a call).
     """
 
     def __init__(self, templates: Sequence[Policy]):
@@ -301,7 +302,7 @@ class SharedProgram:
             raise InputError(f"SharedProgram: {policy.name!r} is not of a member family")
         k = num_contexts(policy) or 1
         parts = tuple(
-            policy.params if i == index else t.params for i, t in enumerate(self.templates)
+            policy.weights if i == index else t.weights for i, t in enumerate(self.templates)
         )
         contexts = tuple(
             policy.contexts if i == index else _first_rows(t.contexts, k)
@@ -310,7 +311,7 @@ class SharedProgram:
         return policy._replace(
             init_fn=self.init_fn,
             act_fn=self.act_fn,
-            params=(jnp.asarray(index, jnp.int32), parts),
+            weights=(jnp.asarray(index, jnp.int32), parts),
             contexts=contexts,
             act_block=None,  # each member's own, inside the shared act
         )

@@ -52,8 +52,7 @@ def cmd_fit(args) -> None:
     fileio.check_writable(args.out)
     from excavator_jax.irl import features, inference
     from excavator_jax.irl import modules as module_lib
-    from excavator_jax.runs import demos
-    from excavator_jax.runs import fitting as pipeline
+    from excavator_jax.runs import demos, fitting
 
     fileio.check_writable(inference.draws_path(args.out))
     fileio.check_writable(inference.netcdf_path(args.out))
@@ -62,7 +61,7 @@ def cmd_fit(args) -> None:
     lookahead = features.lookahead_from_dict(dict(default, spatial_step=args.spatial_step))
     recorded = demos.load_demos(args.demos)
     fixed = args.fix_eta is not None
-    result, record = pipeline.fit_demos(
+    result, record = fitting.fit_demos(
         recorded,
         modules,
         lookahead=lookahead,

@@ -37,13 +37,13 @@ class FeatureDataset(NamedTuple):
         lookahead. For the dump area: the estimated time until arrival, extrapolated beyond the
         lookahead from the bucket's closing speed (``LookaheadConfig.arrival_cap`` when it is
         not closing in).
-      mask: ``(E, T, A)`` bool. Actions the environment allowed at that timestep.
+      allowed: ``(E, T, A)`` bool. Actions the environment allowed at that timestep.
       actions: ``(E, T)`` int32. The demonstrated action.
       valid: ``(E, T)`` bool. False on padding after the episode ended.
     """
 
     spatial: jax.Array
     temporal: jax.Array
-    mask: jax.Array
+    allowed: jax.Array
     actions: jax.Array
     valid: jax.Array

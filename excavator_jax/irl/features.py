@@ -325,7 +325,7 @@ def features_of_demos(
     return FeatureDataset(
         spatial=spatial,
         temporal=temporal,
-        mask=np.asarray(demos.masks),
+        allowed=np.asarray(demos.masks),
         actions=np.asarray(demos.actions),
         valid=valid,
     )
@@ -345,7 +345,7 @@ SCENE_PARAMETERS: tuple[str, ...] = (
 
 def make_scene_log_likelihood(
     demos,
-    params,
+    theta,
     modules=None,
     env: Env | None = None,
     config: LookaheadConfig = LookaheadConfig(kinematics="mjx"),
@@ -358,7 +358,7 @@ def make_scene_log_likelihood(
 
     Args:
       demos: a demonstration set.
-      params: θ, ``{"r", "gamma", "eta"}`` constrained.
+      theta: θ, ``{"r", "gamma", "eta"}`` constrained.
       modules: the reward's modules (the paper's two if None).
       env: the environment (the default one if None).
       config: lookahead settings (MJX kinematics by default).
@@ -376,7 +376,7 @@ def make_scene_log_likelihood(
     mask = jnp.asarray(demos.masks)
     onehot = jax.nn.one_hot(jnp.asarray(demos.actions), NUM_ACTIONS)
     valid = jnp.asarray(demos.valid)
-    theta = {k: jnp.asarray(v, jnp.float32) for k, v in params.items()}
+    theta = {k: jnp.asarray(v, jnp.float32) for k, v in theta.items()}
     unit = jnp.asarray([m.unit_reward for m in modules], jnp.float32)
     owner = pair_owners(modules)
     features = make_features_fn(env, config)

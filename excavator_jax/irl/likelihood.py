@@ -54,10 +54,10 @@ __all__ = [
     "pair_distances",
     "pair_owners",
     "q_values",
-    "validate_params",
+    "validate_theta",
 ]
 
-Params = dict[str, jax.Array]
+Theta = dict[str, jax.Array]
 
 #: The logit of an action the mask forbids, everywhere in the library (likelihood, agents, BC):
 #: far below any allowed logit yet finite, so that ``exp(MASKED_LOGIT - max)`` is exactly 0 in
@@ -121,9 +121,9 @@ def q_values(
     return q
 
 
-def masked_logits(logits: jax.Array, mask: jax.Array) -> jax.Array:
-    """``logits`` with :data:`MASKED_LOGIT` where ``mask`` is False."""
-    return jnp.where(mask, logits, jnp.asarray(MASKED_LOGIT, logits.dtype))
+def masked_logits(logits: jax.Array, allowed: jax.Array) -> jax.Array:
+    """``logits`` with :data:`MASKED_LOGIT` where ``allowed`` is False."""
+    return jnp.where(allowed, logits, jnp.asarray(MASKED_LOGIT, logits.dtype))
 
 
 def _log_sum_exp_allowed(z: jax.Array, bias: jax.Array, axis: int) -> jax.Array:
@@ -171,7 +171,7 @@ class Design:
     actions_onehot: jax.Array
 
     @property
-    def mask(self) -> jax.Array:
+    def allowed(self) -> jax.Array:
         """``(M, A)`` bool, the allowed actions."""
         return (self.bias == 0).T
 
@@ -184,7 +184,7 @@ def _check_dataset(dataset: FeatureDataset) -> tuple[np.ndarray, ...]:
     """Concrete numpy views of the dataset after shape and content checks."""
     spatial = np.asarray(dataset.spatial)
     temporal = np.asarray(dataset.temporal)
-    mask = np.asarray(dataset.mask)
+    mask = np.asarray(dataset.allowed)
     actions = np.asarray(dataset.actions)
     valid = np.asarray(dataset.valid)
     if spatial.ndim != 4:
@@ -194,7 +194,7 @@ def _check_dataset(dataset: FeatureDataset) -> tuple[np.ndarray, ...]:
         raise InputError(f"spatial has K={k} objects, expected {len(OBJECTS)} ({OBJECTS})")
     expected = {
         "temporal": (temporal, (e, t, a, k)),
-        "mask": (mask, (e, t, a)),
+        "allowed": (mask, (e, t, a)),
         "actions": (actions, (e, t)),
         "valid": (valid, (e, t)),
     }
@@ -298,22 +298,20 @@ def design_tensor(dataset: FeatureDataset, modules: Sequence[Module] | None = No
     )
 
 
-def log_policy(params: Params, design: Design) -> jax.Array:
+def log_policy(theta: Theta, design: Design) -> jax.Array:
     """Log-probabilities of the modular softmax policy.
 
     Args:
-      params: ``{"r": (N,), "gamma": (N,), "eta": ()}`` in constrained space.
+      theta: ``{"r": (N,), "gamma": (N,), "eta": ()}`` in constrained space.
       design: From :func:`design_tensor`.
 
     Returns:
       ``(M, A)`` ``log pi(a | s_m)``: log-softmax of ``Q / eta`` over the allowed actions, ``-inf``
       on masked actions (rows sum to 1 in probability over the allowed ones).
     """
-    q = q_values(
-        params["r"], jnp.log(params["gamma"]), design.dist, design.owner, design.unit_reward
-    )
-    z = (q / params["eta"]).T  # (M, A)
-    mask = design.mask
+    q = q_values(theta["r"], jnp.log(theta["gamma"]), design.dist, design.owner, design.unit_reward)
+    z = (q / theta["eta"]).T  # (M, A)
+    mask = design.allowed
     return jnp.where(mask, masked_log_softmax(z, mask), -jnp.inf)
 
 
@@ -406,67 +404,68 @@ def _is_concrete(tree) -> bool:
     return not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(tree))
 
 
-def validate_params(params: Params, num_modules: int) -> None:
+def validate_theta(theta: Theta, num_modules: int, name: str = "theta") -> None:
     """Checks constrained parameters against their domain.
 
     ``r`` may sit on the closed simplex (corners included: the likelihood is defined there);
     ``gamma`` must lie in the open interval ``(0, 1)``; ``eta`` must be positive and finite.
 
     Args:
-      params: ``{"r": (N,), "gamma": (N,), "eta": ()}``, concrete arrays.
+      theta: ``{"r": (N,), "gamma": (N,), "eta": ()}``, concrete arrays.
       num_modules: ``N``.
+      name: what the messages call θ (``"params"`` for a fit file's key).
 
     Raises:
       InputError: Naming the offending parameter.
     """
-    if not isinstance(params, dict):
-        raise TypeError(f"params must be a dict with keys r, gamma, eta, got {type(params)}")
-    missing = [k for k in ("r", "gamma", "eta") if k not in params]
+    if not isinstance(theta, dict):
+        raise TypeError(f"{name} must be a dict with keys r, gamma, eta, got {type(theta)}")
+    missing = [k for k in ("r", "gamma", "eta") if k not in theta]
     if missing:
-        raise InputError(f"params is missing {missing}; expected keys r, gamma, eta")
-    r = np.asarray(params["r"], dtype=np.float64)
-    gamma = np.asarray(params["gamma"], dtype=np.float64)
-    eta = np.asarray(params["eta"], dtype=np.float64)
+        raise InputError(f"{name} is missing {missing}; expected keys r, gamma, eta")
+    r = np.asarray(theta["r"], dtype=np.float64)
+    gamma = np.asarray(theta["gamma"], dtype=np.float64)
+    eta = np.asarray(theta["eta"], dtype=np.float64)
     if r.shape != (num_modules,):
         raise InputError(
-            f"params['r'] must have shape ({num_modules},) (one per module), got {r.shape}"
+            f"{name}['r'] must have shape ({num_modules},) (one per module), got {r.shape}"
         )
     if gamma.shape != (num_modules,):
         raise InputError(
-            f"params['gamma'] must have shape ({num_modules},) (one per module), got {gamma.shape}"
+            f"{name}['gamma'] must have shape ({num_modules},) (one per module), got {gamma.shape}"
         )
     if eta.shape != ():
-        raise InputError(f"params['eta'] must be a scalar, got shape {eta.shape}")
+        raise InputError(f"{name}['eta'] must be a scalar, got shape {eta.shape}")
     if not np.all(np.isfinite(r)) or np.any(r < 0) or np.any(r > 1):
-        raise InputError(f"params['r'] must lie in [0, 1], got {r}")
+        raise InputError(f"{name}['r'] must lie in [0, 1], got {r}")
     if abs(r.sum() - 1.0) > _SIMPLEX_ATOL:
-        raise InputError(f"params['r'] must lie on the simplex (sum to 1), got sum {r.sum()}")
+        raise InputError(f"{name}['r'] must lie on the simplex (sum to 1), got sum {r.sum()}")
     if not np.all(np.isfinite(gamma)) or np.any(gamma <= 0) or np.any(gamma >= 1):
-        raise InputError(f"params['gamma'] must lie in the open interval (0, 1), got {gamma}")
+        raise InputError(f"{name}['gamma'] must lie in the open interval (0, 1), got {gamma}")
     if not np.isfinite(eta) or eta <= 0:
-        raise InputError(f"params['eta'] must be positive and finite, got {eta}")
+        raise InputError(f"{name}['eta'] must be positive and finite, got {eta}")
 
 
-def log_likelihood_fn(design: Design) -> Callable[[Params], jax.Array]:
-    """Builds ``f(params) -> log L``.
+def log_likelihood_fn(design: Design) -> Callable[[Theta], jax.Array]:
+    """Builds ``f(theta) -> log L``.
 
     The returned function is pure and not jitted; wrap it in ``jax.jit`` / ``jax.grad`` as needed.
-    Called with concrete parameters it validates them first (:func:`validate_params`); under a
+    Called with concrete parameters it validates them first (:func:`validate_theta`); under a
     transformation (tracers) the check is skipped, since values are unknown at trace time.
 
     Args:
       design: From :func:`design_tensor`.
 
     Returns:
-      ``f(params)`` with ``params = {"r": (N,), "gamma": (N,), "eta": ()}`` in constrained space,
+      ``f(theta)`` with ``theta = {"r": (N,), "gamma": (N,), "eta": ()}`` in constrained space,
       returning ``()`` ``sum_t log pi(a_t | s_t)`` over the valid timesteps.
     """
 
-    def log_likelihood(params: Params) -> jax.Array:
-        if _is_concrete(params):
-            validate_params(params, design.num_modules)
+    def log_likelihood(theta: Theta) -> jax.Array:
+        if _is_concrete(theta):
+            validate_theta(theta, design.num_modules)
         return log_likelihood_from_log_gamma(
-            params["r"], jnp.log(params["gamma"]), params["eta"], design
+            theta["r"], jnp.log(theta["gamma"]), theta["eta"], design
         )
 
     return log_likelihood
@@ -474,7 +473,7 @@ def log_likelihood_fn(design: Design) -> Callable[[Params], jax.Array]:
 
 def make_log_likelihood(
     dataset: FeatureDataset, modules: Sequence[Module] | None = None
-) -> Callable[[Params], jax.Array]:
+) -> Callable[[Theta], jax.Array]:
     """The log-likelihood of a feature dataset (``features.features_of_demos`` makes one from
     demonstrations; ``pipeline`` chains the two).
 
@@ -483,7 +482,7 @@ def make_log_likelihood(
       modules: The modules of the reward; the paper's two if None.
 
     Returns:
-      ``f(params) -> ()`` as from :func:`log_likelihood_fn`.
+      ``f(theta) -> ()`` as from :func:`log_likelihood_fn`.
     """
     if not isinstance(dataset, FeatureDataset):
         raise TypeError(

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from excavator_jax.core import rng as draws
+from excavator_jax.core import rng
 from excavator_jax.irl.dataset import OBJECTS, FeatureDataset
 from excavator_jax.irl.likelihood import design_tensor, log_policy
 from excavator_jax.irl.modules import Module
@@ -52,15 +52,15 @@ class SyntheticConfig:
 
 def synthetic_dataset(
     key: jax.Array,
-    params: dict[str, jax.Array],
+    theta: dict[str, jax.Array],
     modules: Sequence[Module],
     config: SyntheticConfig = SyntheticConfig(),
 ) -> FeatureDataset:
-    """Random distances and masks, actions drawn from the modular policy with ``params``.
+    """Random distances and masks, actions drawn from the modular policy with ``theta``.
 
     Args:
       key: PRNG key.
-      params: ``{"r": (N,), "gamma": (N,), "eta": ()}``, the true ``theta``.
+      theta: ``{"r": (N,), "gamma": (N,), "eta": ()}``, the true ``theta``.
       modules: The ``N`` modules.
       config: Sizes and ranges.
 
@@ -80,9 +80,9 @@ def synthetic_dataset(
     # Draw actions on the full grid (every row valid), then mark padding.
     placeholder = np.argmax(mask, axis=-1).astype(np.int32)  # an allowed action
     full = FeatureDataset(spatial, temporal, mask, placeholder, np.ones((e, t), bool))
-    actions = _draw_actions(k_act, params, design_tensor(full, modules)).reshape(e, t)
+    actions = _draw_actions(k_act, theta, design_tensor(full, modules)).reshape(e, t)
     return FeatureDataset(
-        spatial=spatial, temporal=temporal, mask=mask, actions=np.asarray(actions), valid=valid
+        spatial=spatial, temporal=temporal, allowed=mask, actions=np.asarray(actions), valid=valid
     )
 
 
@@ -91,9 +91,9 @@ def _draw_distances(key, config):
     """The key of the actions and the distances, masks and padding of ``config``'s sizes."""
     e, t, a, k = config.episodes, config.steps, config.actions, len(OBJECTS)
     k_sp, k_tm, k_mask, k_act, k_pad = jax.random.split(key, 5)
-    spatial = draws.uniform(k_sp, (e, t, a, k), maxval=config.max_spatial)
-    temporal = draws.uniform(k_tm, (e, t, a, k), maxval=config.max_temporal)
-    mask = draws.uniform(k_mask, (e, t, a)) >= config.mask_prob
+    spatial = rng.uniform(k_sp, (e, t, a, k), maxval=config.max_spatial)
+    temporal = rng.uniform(k_tm, (e, t, a, k), maxval=config.max_temporal)
+    mask = rng.uniform(k_mask, (e, t, a)) >= config.mask_prob
     mask = mask.at[..., 0].set(mask[..., 0] | ~mask.any(-1))  # never an empty row
     pad = jax.random.randint(k_pad, (e,), 0, config.max_pad + 1)
     valid = jnp.arange(t)[None, :] < (t - pad)[:, None]
@@ -101,6 +101,6 @@ def _draw_distances(key, config):
 
 
 @jax.jit
-def _draw_actions(key, params, design):
-    """One action per row of ``design`` from the modular policy with ``params``."""
-    return jax.random.categorical(key, log_policy(params, design)).astype(jnp.int32)
+def _draw_actions(key, theta, design):
+    """One action per row of ``design`` from the modular policy with ``theta``."""
+    return jax.random.categorical(key, log_policy(theta, design)).astype(jnp.int32)

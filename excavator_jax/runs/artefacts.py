@@ -69,7 +69,7 @@ def fit_from_record(
     """
     where = "fit" if path is None else f"fit {path!r}"
     try:
-        theta, modules = inference.params_from_json(record)
+        theta, modules = inference.theta_from_json(record)
         stored = record.get("data", {}).get("lookahead") if isinstance(record, dict) else None
         lookahead = LookaheadConfig() if stored is None else lookahead_from_dict(stored)
     except (InputError, AttributeError) as err:

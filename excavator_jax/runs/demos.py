@@ -23,7 +23,8 @@ from excavator_jax.agents.demonstrator import Demonstrator, styled_policy, style
 from excavator_jax.agents.policy import Policy, num_contexts
 from excavator_jax.core import fileio
 from excavator_jax.core.errors import InputError
-from excavator_jax.runs.rollout import SLOTS, run_chunks
+from excavator_jax.runs.pool import SLOTS
+from excavator_jax.runs.rollout import run_chunks
 from excavator_jax.sim.env import NOOP, NUM_ACTIONS, OBS_SIZE, Env, default_env
 from excavator_jax.sim.scenarios import FIELDS, Scenarios, validate_scenarios
 
@@ -138,7 +139,7 @@ def collect_demos(
         qpos=cat([t.qpos for t in trajs]).astype(np.float32),
         obs=cat([t.obs for t in trajs]).astype(np.float32),
         actions=np.where(valid, actions, NOOP).astype(np.int32),
-        masks=cat([t.mask for t in trajs]).astype(bool),
+        masks=cat([t.allowed for t in trajs]).astype(bool),
         lengths=lengths,
         success=cat([f.success for f in finals]).astype(bool),
         collided=cat([f.collided for f in finals]).astype(bool),

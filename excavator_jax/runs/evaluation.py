@@ -32,7 +32,8 @@ from tqdm.auto import tqdm
 from excavator_jax.agents.policy import Policy, num_contexts
 from excavator_jax.core import fileio
 from excavator_jax.core.keys import episode_keys, take_keys
-from excavator_jax.runs.rollout import SLOTS, ChunkRunner, Trajectory
+from excavator_jax.runs.pool import SLOTS, Trajectory
+from excavator_jax.runs.rollout import ChunkRunner
 from excavator_jax.sim import collision
 from excavator_jax.sim.env import Env, default_env
 from excavator_jax.sim.scenarios import Scenarios, validate_scenarios
@@ -219,7 +220,7 @@ def rollout_episodes(
         run = {
             "policy": policy.name,
             "decoding": policy.decoding,
-            "policy_data": _tree_digest(policy.params, policy.contexts),
+            "policy_data": _tree_digest(policy.weights, policy.contexts),
             "mask": _mask_stamp(env, mask),
             "seed": int(seed),
             "episodes": runner.n,

@@ -65,5 +65,5 @@ def fit_demos(
 def log_likelihood_of_demos(
     demos: Demos, modules: Sequence[Module] | None = None, *, env: Env | None = None
 ):
-    """``f(params) -> log L`` of a demonstration set (its features computed once)."""
+    """``f(theta) -> log L`` of a demonstration set (its features computed once)."""
     return make_log_likelihood(features_of_demos(demos, env), modules)

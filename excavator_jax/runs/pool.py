@@ -31,7 +31,7 @@ class Trajectory(NamedTuple):
     Attributes:
       qpos: ``(E, T, 3)`` joint angles before the decision, radians.
       obs: ``(E, T, OBS_SIZE)`` observation before the decision.
-      mask: ``(E, T, NUM_ACTIONS)`` allowed actions before the decision.
+      allowed: ``(E, T, NUM_ACTIONS)`` allowed actions before the decision.
       action: ``(E, T)`` int32 action taken.
       active: ``(E, T)`` bool, the episode was not yet over when the decision was taken.
       bucket: ``(E, T, 3)`` bucket centre before the decision, metres.
@@ -39,7 +39,7 @@ class Trajectory(NamedTuple):
 
     qpos: jax.Array
     obs: jax.Array
-    mask: jax.Array
+    allowed: jax.Array
     action: jax.Array
     active: jax.Array
     bucket: jax.Array
@@ -96,10 +96,10 @@ def make_pool_from_starts_fn(
 ):
     """Episodes from a queue through a fixed pool of ``slots`` parallel slots, in one call.
 
-    ``f(params, starts (C,), keys (C,), contexts (C, ...) | None, count) -> (Outcome (C,),
+    ``f(weights, starts (C,), keys (C,), contexts (C, ...) | None, count) -> (Outcome (C,),
     Trajectory)`` runs the first ``count`` queued episodes (``count`` is traced, so one compiled
     function serves any number up to ``C``) from their start states (``vmap(env.reset)`` of the
-    queue's scenarios and masks) with the policy ``(init_fn, act_fn)`` and its shared ``params``.
+    queue's scenarios and masks) with the policy ``(init_fn, act_fn)`` and its shared ``weights``.
     Each decision steps every slot at once (``vmap``); a slot whose episode has ended takes the
     next queued episode (at most ``refill`` slots are restarted per decision, a quarter of the
     pool by default; a restart is a gather of its start state and memory), so no slot idles
@@ -117,7 +117,7 @@ def make_pool_from_starts_fn(
     init = jax.vmap(init_fn, in_axes=(None, 0, 0, 0))
     act = vmap_act(act_fn, act_block)
 
-    def rollout(params, starts, keys, contexts, count):
+    def rollout(weights, starts, keys, contexts, count):
         queue = keys.shape[0]
         pool = min(slots, queue)
         batch = max(1, min(pool, refill or max(1, pool // 4)))
@@ -129,7 +129,7 @@ def make_pool_from_starts_fn(
         # inside the loop is then a gather. (Resetting inside the loop costs a whole batch of
         # resets, terrain generation included, at every decision that refills a slot, however
         # few slots are idle.)
-        start_carries = init(params, starts, k_init, contexts)
+        start_carries = init(weights, starts, k_init, contexts)
 
         def start(episodes):
             return _take(starts, episodes), _take(start_carries, episodes)
@@ -144,7 +144,7 @@ def make_pool_from_starts_fn(
         traj = Trajectory(
             qpos=row(states.data.qpos),
             obs=row(states.obs),
-            mask=row(states.mask),
+            allowed=row(states.allowed),
             action=jnp.full((queue, horizon), NOOP, jnp.int32),
             active=jnp.zeros((queue, horizon), bool),
             bucket=row(states.data.qpos),
@@ -170,7 +170,7 @@ def make_pool_from_starts_fn(
             return traj._replace(
                 qpos=put(traj.qpos, states.data.qpos),
                 obs=put(traj.obs, states.obs),
-                mask=put(traj.mask, states.mask),
+                allowed=put(traj.allowed, states.allowed),
                 active=put(traj.active, active),
                 bucket=put(traj.bucket, arm_points(states.data.qpos, env.arm)[..., 3, :]),
             )
@@ -182,7 +182,7 @@ def make_pool_from_starts_fn(
             rows = jnp.where(live, c.slot_episode, queue)
             t = jnp.minimum(c.states.t, horizon - 1)
             ks = step_keys[jnp.maximum(c.slot_episode, 0), t]
-            actions, carries = act(params, c.carries, c.states, ks)
+            actions, carries = act(weights, c.carries, c.states, ks)
             actions = jnp.where(live, actions, NOOP).astype(jnp.int32)
             traj = record(c.traj, rows, t, c.states, live)
             traj = traj._replace(action=traj.action.at[rows, t].set(actions, mode="drop"))
@@ -226,7 +226,10 @@ def make_pool_from_starts_fn(
             return jnp.where(after.reshape(after.shape + (1,) * (x.ndim - 2)), final, x)
 
         traj = traj._replace(
-            qpos=fill(traj.qpos), obs=fill(traj.obs), mask=fill(traj.mask), bucket=fill(traj.bucket)
+            qpos=fill(traj.qpos),
+            obs=fill(traj.obs),
+            allowed=fill(traj.allowed),
+            bucket=fill(traj.bucket),
         )
         return out, traj
 

@@ -7,7 +7,7 @@
 * :func:`run_pool`: that rollout as two compiled programs, the queue's reset
   (:func:`reset_queue`, once per environment and queue shape, shared by every policy) and the pool
   from its start states (:func:`run_pool_from_starts`, once per environment, policy functions,
-  slots and mesh) — the policy's ``params`` and ``contexts`` are traced arguments, so new
+  slots and mesh) — the policy's ``weights`` and ``contexts`` are traced arguments, so new
   weights, new θ or a batch of θ reuse the compiled program. With a mesh, one independent pool
   per device.
 * :class:`ChunkRunner`: a set of episodes run chunk by chunk through :func:`run_pool`;
@@ -32,22 +32,15 @@ from tqdm.auto import tqdm
 
 from excavator_jax.agents.policy import Policy, num_contexts, vmap_act
 from excavator_jax.core.keys import episode_keys, take_keys
-from excavator_jax.runs.pool import SLOTS, Outcome, Trajectory, _take, make_pool_from_starts_fn
-from excavator_jax.sim.env import NOOP, Env, State, episode_masks
+from excavator_jax.runs.pool import SLOTS, Trajectory, _take, make_pool_from_starts_fn
+from excavator_jax.sim.env import NOOP, Env, episode_checked
 from excavator_jax.sim.scenarios import Scenarios
 from excavator_jax.sim.scene import arm_points
 
 __all__ = [
     "MIN_SLOTS",
-    "SLOTS",
     "ChunkRunner",
-    "Outcome",
-    "State",
-    "Trajectory",
     "default_mesh",
-    "episode_keys",
-    "episode_masks",
-    "make_pool_from_starts_fn",
     "make_pool_rollout_fn",
     "make_rollout_fn",
     "pool_slots",
@@ -78,7 +71,7 @@ def make_rollout_fn(env: Env, policy: Policy):
     are skipped (``lax.cond``), so a chunk costs what its longest episode needs.
     """
     horizon = env.config.max_decisions
-    params = policy.params
+    weights = policy.weights
 
     def rollout(scenarios, keys, index):
         states = jax.vmap(env.reset)(scenarios)
@@ -86,13 +79,13 @@ def make_rollout_fn(env: Env, policy: Policy):
         k_init, k_steps = split[:, 0], split[:, 1]
         contexts = _contexts_of(policy, index)
         init = jax.vmap(policy.init_fn, in_axes=(None, 0, 0, 0))
-        carries = init(params, states, k_init, contexts)
+        carries = init(weights, states, k_init, contexts)
         step_keys = jnp.swapaxes(jax.vmap(lambda k: jax.random.split(k, horizon))(k_steps), 0, 1)
         act = vmap_act(policy.act_fn, policy.act_block)
 
         def decide(c, ks):
             states, carries = c
-            actions, carries = act(params, carries, states, ks)
+            actions, carries = act(weights, carries, states, ks)
             actions = jnp.where(states.done, NOOP, actions).astype(jnp.int32)
             return (jax.vmap(env.step)(states, actions), carries), actions
 
@@ -105,7 +98,7 @@ def make_rollout_fn(env: Env, policy: Policy):
             traj = Trajectory(
                 qpos=states.data.qpos,
                 obs=states.obs,
-                mask=states.mask,
+                allowed=states.allowed,
                 action=actions,
                 active=~states.done,
                 bucket=arm_points(states.data.qpos, env.arm)[..., 3, :],
@@ -128,32 +121,33 @@ def make_pool_rollout_fn(
 ):
     """The pool of ``pool.make_pool_from_starts_fn`` from the queue's scenarios, in one call.
 
-    ``f(params, scenarios (C,), keys (C,), contexts (C, ...) | None, count, masks=None) ->
-    (Outcome (C,), Trajectory)``: every queued episode is reset first (``vmap(env.reset)``,
-    with ``masks``, its per-episode mask variants ``(C, len(COLLIDERS))`` bool; ``None``: the
-    environment's ``EnvConfig.mask``), then the first ``count`` run through the pool.
+    ``f(weights, scenarios (C,), keys (C,), contexts (C, ...) | None, count, checked=None) ->
+    (Outcome (C,), Trajectory)``: every queued episode is reset first (``vmap(env.reset)``, with
+    ``checked``, the colliders each episode's mask variant checks, ``(C, len(COLLIDERS))`` bool;
+    ``None``: the environment's ``EnvConfig.mask``), then the first ``count`` run through the
+    pool.
     """
     from_starts = make_pool_from_starts_fn(env, init_fn, act_fn, slots, refill, act_block)
 
-    def rollout(params, scenarios, keys, contexts, count, masks=None):
-        return from_starts(params, _reset_all(env, scenarios, masks), keys, contexts, count)
+    def rollout(weights, scenarios, keys, contexts, count, checked=None):
+        return from_starts(weights, _reset_all(env, scenarios, checked), keys, contexts, count)
 
     return rollout
 
 
-def _reset_all(env: Env, scenarios, masks):
+def _reset_all(env: Env, scenarios, checked):
     reset = jax.vmap(env.reset)
-    return reset(scenarios) if masks is None else reset(scenarios, masks)
+    return reset(scenarios) if checked is None else reset(scenarios, checked)
 
 
 @functools.partial(jax.jit, static_argnames=("env", "mesh"))
-def reset_queue(scenarios, masks, *, env, mesh=None):
+def reset_queue(scenarios, checked, *, env, mesh=None):
     """Every queued episode's start state (``vmap(env.reset)``), compiled once per ``(env, mesh)``
     and queue shape: the pools of every policy on one queue share this program, each compiled
     from start states (:func:`run_pool_from_starts`). With a ``mesh``, each device resets its
     own contiguous part of the queue."""
     if mesh is None:
-        return _reset_all(env, scenarios, masks)
+        return _reset_all(env, scenarios, checked)
     split = PartitionSpec("episodes")
     return jax.shard_map(
         lambda s, m: _reset_all(env, s, m),
@@ -161,27 +155,38 @@ def reset_queue(scenarios, masks, *, env, mesh=None):
         in_specs=(split, split),
         out_specs=split,
         check_vma=False,
-    )(scenarios, masks)
+    )(scenarios, checked)
 
 
 @functools.partial(
     jax.jit, static_argnames=("env", "init_fn", "act_fn", "slots", "mesh", "act_block")
 )
 def run_pool_from_starts(
-    params, starts, keys, contexts, count, *, env, init_fn, act_fn, slots, mesh=None, act_block=None
+    weights,
+    starts,
+    keys,
+    contexts,
+    count,
+    *,
+    env,
+    init_fn,
+    act_fn,
+    slots,
+    mesh=None,
+    act_block=None,
 ):
     """The pool from start states, compiled once per ``(env, init_fn, act_fn, slots, mesh,
     act_block)`` and argument shapes.
 
-    ``params``, ``starts``, ``keys``, ``contexts`` and ``count`` are traced: new weights, new θ,
+    ``weights``, ``starts``, ``keys``, ``contexts`` and ``count`` are traced: new weights, new θ,
     other scenarios or other mask variants run the same program. With a ``mesh`` (one axis,
     ``"episodes"``) the queue is split into one contiguous part per device, each run by its own
     pool of ``slots / devices`` slots and its own loop, so no device waits for another between
-    decisions; ``count`` then holds one count per device, and ``params`` are replicated.
+    decisions; ``count`` then holds one count per device, and ``weights`` are replicated.
     """
     if mesh is None:
         pool = make_pool_from_starts_fn(env, init_fn, act_fn, slots, act_block=act_block)
-        return pool(params, starts, keys, contexts, count)
+        return pool(weights, starts, keys, contexts, count)
     local = make_pool_from_starts_fn(env, init_fn, act_fn, slots // mesh.size, act_block=act_block)
     split = PartitionSpec("episodes")
     return jax.shard_map(
@@ -190,15 +195,15 @@ def run_pool_from_starts(
         in_specs=(PartitionSpec(), split, split, split, split),
         out_specs=split,
         check_vma=False,
-    )(params, starts, keys, contexts, count)
+    )(weights, starts, keys, contexts, count)
 
 
 def run_pool(
-    params,
+    weights,
     scenarios,
     keys,
     contexts,
-    masks,
+    checked,
     count,
     *,
     env,
@@ -209,8 +214,9 @@ def run_pool(
     act_block=None,
 ):
     """The pool rollout of a queue of scenarios: :func:`reset_queue`, then
-    :func:`run_pool_from_starts` (the arguments as there; ``masks`` the episodes' mask variants,
-    ``(C, len(COLLIDERS))`` bool, or ``None`` for the environment's). Two programs, so that a
+    :func:`run_pool_from_starts` (the arguments as there; ``checked`` the colliders of the
+    episodes' mask variants, ``(C, len(COLLIDERS))`` bool, or ``None`` for the environment's).
+    Two programs, so that a
     second policy on a queue of the same shape compiles only its pool.
 
     The pool's program is traced, lowered and compiled from the start states' shapes while a
@@ -220,16 +226,16 @@ def run_pool(
     static = dict(
         env=env, init_fn=init_fn, act_fn=act_fn, slots=slots, mesh=mesh, act_block=act_block
     )
-    reset = reset_queue.lower(scenarios, masks, env=env, mesh=mesh)
+    reset = reset_queue.lower(scenarios, checked, env=env, mesh=mesh)
     with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="reset") as background:
-        starts = background.submit(reset_queue, scenarios, masks, env=env, mesh=mesh)
+        starts = background.submit(reset_queue, scenarios, checked, env=env, mesh=mesh)
         # The reset's outputs as they will come: committed to the device, or split over the mesh.
         sharding = None if mesh is None else NamedSharding(mesh, PartitionSpec("episodes"))
         shapes = jax.tree.map(
             lambda o: jax.ShapeDtypeStruct(o.shape, o.dtype, sharding=sharding), reset.out_info
         )
-        run_pool_from_starts.lower(params, shapes, keys, contexts, count, **static).compile()
-        return run_pool_from_starts(params, starts.result(), keys, contexts, count, **static)
+        run_pool_from_starts.lower(weights, shapes, keys, contexts, count, **static).compile()
+        return run_pool_from_starts(weights, starts.result(), keys, contexts, count, **static)
 
 
 def default_mesh():
@@ -309,7 +315,7 @@ class ChunkRunner:
         self._host_policy = policy._replace(contexts=jax.tree.map(np.asarray, policy.contexts))
         # Always explicit (the environment's own variant by default): one compiled program
         # whether or not a run mixes variants.
-        self._masks = episode_masks(env.config.mask if masks is None else masks, self.n)
+        self._checked = episode_checked(env.config.mask if masks is None else masks, self.n)
 
     def __call__(self, start: int):
         """``(Outcome, Trajectory)`` of episodes ``start .. start + chunk_size`` (numpy)."""
@@ -324,11 +330,11 @@ class ChunkRunner:
         rows = np.concatenate([k * part + np.arange(c) for k, c in enumerate(counts)])
         count = np.asarray(counts if d > 1 else counts[0], np.int32)
         out, traj = run_pool(
-            self.policy.params,
+            self.policy.weights,
             self._scenarios[idx],
             take_keys(self._keys, idx),
             _contexts_of(self._host_policy, idx),
-            self._masks[idx],
+            self._checked[idx],
             count,
             env=self.env,
             init_fn=self.policy.init_fn,

@@ -62,7 +62,7 @@ MASK_COLLIDERS: dict[str, tuple[str, ...]] = {
 assert set(MASK_COLLIDERS) == set(MASKS)
 
 
-def mask_colliders(mask) -> np.ndarray:
+def checked_colliders(mask) -> np.ndarray:
     """``(len(COLLIDERS),)`` bool: the colliders mask variant ``mask`` (a name of ``MASKS``) checks.
 
     Raises:
@@ -73,15 +73,17 @@ def mask_colliders(mask) -> np.ndarray:
     return np.array([c in MASK_COLLIDERS[mask] for c in collision.COLLIDERS])
 
 
-def episode_masks(masks, n: int) -> np.ndarray | None:
-    """``(n, len(COLLIDERS))`` bool mask variants of ``n`` episodes (see ``rollout.ChunkRunner``)."""
+def episode_checked(masks, n: int) -> np.ndarray | None:
+    """``(n, len(COLLIDERS))`` bool: the colliders the mask variants of ``n`` episodes check (a
+    name of ``MASKS`` for all, one name per episode, or the flags themselves; see
+    ``rollout.ChunkRunner``)."""
     if masks is None:
         return None
     if isinstance(masks, str):
-        return np.tile(mask_colliders(masks), (n, 1))
+        return np.tile(checked_colliders(masks), (n, 1))
     masks = np.asarray(masks)
     if masks.dtype.kind in "US":
-        masks = np.stack([mask_colliders(str(m)) for m in masks.reshape(-1)])
+        masks = np.stack([checked_colliders(str(m)) for m in masks.reshape(-1)])
     if masks.shape != (n, len(collision.COLLIDERS)) or masks.dtype.kind not in "bu":
         raise InputError(
             f"masks: expected {n} mask names or a ({n}, {len(collision.COLLIDERS)}) bool array, got "
@@ -123,13 +125,13 @@ class State:
       data: the arm's :class:`ArmState` (joint angles ``qpos``, rates ``qvel``, servo targets
         ``ctrl``).
       obs: ``(OBS_SIZE,)`` observation, see ``OBS_FIELDS``.
-      mask: ``(NUM_ACTIONS,)`` bool, actions allowed in this state.
+      allowed: ``(NUM_ACTIONS,)`` bool, the actions allowed in this state (the action mask).
       done: episode over (success, collision or timeout).
       success: the bucket reached the dump area without a collision.
       collided: an arm part penetrated a collider.
       collided_with: ``(len(COLLIDERS),)`` bool over ``collision.COLLIDERS``.
       timed_out: reached ``max_decisions`` without success or collision.
-      masked: ``(len(COLLIDERS),)`` bool, the colliders this episode's action mask checks
+      checked: ``(len(COLLIDERS),)`` bool, the colliders this episode's action mask checks
         (``MASK_COLLIDERS`` of its mask variant).
       t: decisions taken, int32.
       path_length: metres the bucket's centre has travelled.
@@ -140,13 +142,13 @@ class State:
 
     data: ArmState
     obs: jax.Array
-    mask: jax.Array
+    allowed: jax.Array
     done: jax.Array
     success: jax.Array
     collided: jax.Array
     collided_with: jax.Array
     timed_out: jax.Array
-    masked: jax.Array
+    checked: jax.Array
     t: jax.Array
     path_length: jax.Array
     min_clearance: jax.Array
@@ -300,13 +302,13 @@ class Env:
             ]
         ).astype(jnp.float32)
 
-    def _mask(self, qpos, scenario, heights, t, masked) -> jax.Array:
-        """Actions that stay within the joint ranges and keep ``mask_margin`` from the ``masked``
+    def _allowed(self, qpos, scenario, heights, t, checked) -> jax.Array:
+        """Actions that stay within the joint ranges and keep ``mask_margin`` from the ``checked``
         colliders at the end of the next decision."""
         q_next, within = hold_action(self, qpos, jnp.arange(NUM_ACTIONS), 1)  # (A, 3), (A,)
         time_next = (t + 1).astype(jnp.float32) * self.config.decision_dt
         clear = self.clearances(q_next, scenario, heights, time_next)  # (A, len(COLLIDERS))
-        safe = jnp.all((clear > self.config.mask_margin) | ~masked, axis=-1)
+        safe = jnp.all((clear > self.config.mask_margin) | ~checked, axis=-1)
         return (within & safe).at[NOOP].set(True)
 
     # -- the environment API ----------------------------------------------------------------
@@ -322,11 +324,12 @@ class Env:
         """
         if not isinstance(scenario.rock_radius, jax.core.Tracer):
             validate_scenarios(jax.tree.map(lambda x: np.asarray(x)[None], scenario), "scenario")
+        checked = mask
         if mask is None or isinstance(mask, str):
-            mask = mask_colliders(self.config.mask if mask is None else mask)
-        return self._reset_traced(jax.tree.map(jnp.asarray, scenario), jnp.asarray(mask, bool))
+            checked = checked_colliders(self.config.mask if mask is None else mask)
+        return self._reset_traced(jax.tree.map(jnp.asarray, scenario), jnp.asarray(checked, bool))
 
-    def _reset(self, scenario: Scenarios, masked: jax.Array) -> State:
+    def _reset(self, scenario: Scenarios, checked: jax.Array) -> State:
         heights = self.terrain_heights(scenario)
         model = self.scene.physics_mjx_model  # at rest, the servos' targets zero
         still = lambda size: jnp.zeros((size,), jnp.float32)
@@ -337,13 +340,13 @@ class Env:
         return State(
             data=data,
             obs=self._observe(data, scenario, 0.0),
-            mask=self._mask(data.qpos, scenario, heights, t, masked),
+            allowed=self._allowed(data.qpos, scenario, heights, t, checked),
             done=false,
             success=false,
             collided=false,
             collided_with=jnp.zeros((len(collision.COLLIDERS),), bool),
             timed_out=false,
-            masked=masked,
+            checked=checked,
             t=t,
             path_length=jnp.zeros((), jnp.float32),
             min_clearance=jnp.min(clear[:2]),
@@ -375,7 +378,7 @@ class Env:
 
     def action_mask(self, state: State) -> jax.Array:
         """``(NUM_ACTIONS,)`` bool: actions allowed in ``state`` (no-op always)."""
-        return state.mask
+        return state.allowed
 
     def step(self, state: State, action: jax.Array) -> State:
         """Hold ``action`` (an index into ``ACTIONS``) for one decision; a finished episode stays
@@ -443,13 +446,13 @@ class Env:
         new = State(
             data=arm,
             obs=self._observe(arm, scenario, time_s),
-            mask=self._mask(arm.qpos, scenario, heights, t, state.masked),
+            allowed=self._allowed(arm.qpos, scenario, heights, t, state.checked),
             done=success | collided | timed_out,
             success=success,
             collided=collided,
             collided_with=collided_with,
             timed_out=timed_out,
-            masked=state.masked,
+            checked=state.checked,
             t=t,
             path_length=length,
             min_clearance=min_clear,

@@ -11,12 +11,13 @@ bilinear interpolation, differentiable in the query point and in the grid.
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from excavator_jax.core import rng as draws
+from excavator_jax.core import rng
 from excavator_jax.core.errors import InputError
 
 
@@ -72,7 +73,25 @@ def _crater_profile(r: jax.Array, diameter: jax.Array, config: TerrainConfig) ->
     return jnp.where(x < 1.0, inside, outside)
 
 
-def _draw(seed: jax.Array | int, config: TerrainConfig):
+class _Craters(NamedTuple):
+    """The random parameters of one generated terrain.
+
+    Attributes:
+      diameters: ``(num_craters,)`` metres.
+      centres: ``(num_craters, 2)`` metres, ``(x, y)``.
+      freqs, phases: ``(2, roughness_modes)`` the roughness modes' spatial frequencies (rad/m)
+        and phases (rad) along x and y.
+      amps: ``(roughness_modes,)`` their standard-normal amplitudes.
+    """
+
+    diameters: jax.Array
+    centres: jax.Array
+    freqs: jax.Array
+    phases: jax.Array
+    amps: jax.Array
+
+
+def _draw(seed: jax.Array | int, config: TerrainConfig) -> _Craters:
     """Crater and roughness parameters of one terrain seed."""
     key = jax.random.key(jnp.asarray(seed, jnp.uint32))
     k_pos, k_size, k_freq, k_phase, k_amp = jax.random.split(key, 5)
@@ -80,14 +99,14 @@ def _draw(seed: jax.Array | int, config: TerrainConfig):
     # Inverse CDF of a power law truncated to [lo, hi]: P(D > d) ∝ d^-b.
     u = jax.random.uniform(k_size, (config.num_craters,))
     diameters = (lo**-b - u * (lo**-b - hi**-b)) ** (-1.0 / b)
-    # The multi-axis draws flat (``draws``: the same bits, less for XLA to compile).
-    centres = draws.uniform(
+    # The multi-axis draws flat (``rng``: the same bits, less for XLA to compile).
+    centres = rng.uniform(
         k_pos, (config.num_craters, 2), minval=-config.half_extent, maxval=config.half_extent
     )
-    freqs = draws.uniform(k_freq, (2, config.roughness_modes), minval=0.3, maxval=2.0)
-    phases = draws.uniform(k_phase, (2, config.roughness_modes), maxval=2 * jnp.pi)
+    freqs = rng.uniform(k_freq, (2, config.roughness_modes), minval=0.3, maxval=2.0)
+    phases = rng.uniform(k_phase, (2, config.roughness_modes), maxval=2 * jnp.pi)
     amps = jax.random.normal(k_amp, (config.roughness_modes,))
-    return diameters, centres, freqs, phases, amps
+    return _Craters(diameters, centres, freqs, phases, amps)
 
 
 def terrain_height(
@@ -98,14 +117,15 @@ def terrain_height(
     ``generate_heightfield`` evaluates this on the grid; the environment then queries the grid by
     bilinear interpolation (``height_at``), which differs from this by the interpolation error.
     """
-    diameters, centres, freqs, phases, amps = _draw(seed, config)
+    craters = _draw(seed, config)
+    freqs, phases = craters.freqs, craters.phases
     x, y = jnp.asarray(x)[..., None], jnp.asarray(y)[..., None]
-    dist = jnp.sqrt(jnp.square(x - centres[:, 0]) + jnp.square(y - centres[:, 1]))
-    heights = jnp.sum(_crater_profile(dist, diameters, config), axis=-1)
+    dist = jnp.sqrt(jnp.square(x - craters.centres[:, 0]) + jnp.square(y - craters.centres[:, 1]))
+    heights = jnp.sum(_crater_profile(dist, craters.diameters, config), axis=-1)
     # Separable modes: sin(kx·x + φx)·sin(ky·y + φy), cheap on a grid (outer products).
     waves = jnp.sin(x * freqs[0] + phases[0]) * jnp.sin(y * freqs[1] + phases[1])
     heights = heights + config.roughness * 2.0 / jnp.sqrt(config.roughness_modes) * jnp.sum(
-        waves * amps, -1
+        waves * craters.amps, -1
     )
     r = jnp.sqrt(jnp.square(x[..., 0]) + jnp.square(y[..., 0]))
     pad = jnp.clip((r - config.pad_radius) / 2.0, 0.0, 1.0)

@@ -93,7 +93,7 @@ class BCAct:
     """``act_fn`` of the BC agent: ``(weights, carry, state, key) -> (action, carry)``.
 
     The network's graph definition and what it reads are static; its weights (the policy's
-    ``params``) and each episode's ``greedy`` flag (its context) are traced, so every checkpoint
+    ``weights``) and each episode's ``greedy`` flag (its context) are traced, so every checkpoint
     of one shape shares one compiled rollout under either decoding. With ``lookahead`` set the network reads the lookahead features of the state (the
     IRL agent's inputs) instead of the observation.
     """
@@ -110,8 +110,8 @@ class BCAct:
                 self.env, state.data.qpos, state.scenario, state.t, self.lookahead
             )
             inputs = lookahead_inputs(spatial, temporal)
-        logits = bc_logits(self.graphdef, weights, inputs, state.mask)
-        return decode(key, logits, state.mask, carry["greedy"]), carry
+        logits = bc_logits(self.graphdef, weights, inputs, state.allowed)
+        return decode(key, logits, state.allowed, carry["greedy"]), carry
 
 
 class _Reads(NamedTuple):
@@ -138,7 +138,9 @@ def _bc_agent(model: MLP, reads: _Reads, flags, label: str) -> Policy:
     graphdef, weights = nnx.split(model)
     act = BCAct(graphdef, reads.env, reads.lookahead_config)
     contexts = {"greedy": flags}
-    return Policy(reads.name, carry_context, act, params=weights, contexts=contexts, decoding=label)
+    return Policy(
+        reads.name, carry_context, act, weights=weights, contexts=contexts, decoding=label
+    )
 
 
 def bc_template(

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
-from excavator_jax.core import rng as draws
+from excavator_jax.core import rng
 from excavator_jax.irl.likelihood import masked_logits as _masked_logits
 from excavator_jax.sim.env import NUM_ACTIONS
 
@@ -39,7 +39,7 @@ def dropout(x: jax.Array, rate: jax.Array | float, key: jax.Array | None) -> jax
     if key is None:
         return x
     keep_prob = 1.0 - rate
-    keep = draws.bernoulli(key, keep_prob, x.shape)  # JAX's bits, less to compile
+    keep = rng.bernoulli(key, keep_prob, x.shape)  # JAX's bits, less to compile
     return jnp.where(keep, x / keep_prob, 0.0)
 
 
@@ -82,7 +82,7 @@ class MLP(nnx.Module):
         self.obs_std = ObsStat(std.astype(jnp.float32))
         sizes = [in_features] + [width] * depth
         # Flax's default kernels (LeCun normal), drawn flat: the same weights, less to compile.
-        linear = lambda a, b: nnx.Linear(a, b, kernel_init=draws.lecun_normal, rngs=rngs)
+        linear = lambda a, b: nnx.Linear(a, b, kernel_init=rng.lecun_normal, rngs=rngs)
         self.hidden = nnx.List([linear(a, b) for a, b in itertools.pairwise(sizes)])
         self.head = linear(width, num_actions)
 

@@ -11,7 +11,7 @@ The operator first sees the scene from overhead for ``OVERHEAD_SECONDS`` (the pa
 seconds of overview), then controls the arm with the keys in ``KEYMAP`` or a gamepad's sticks
 (``gamepad_action``), one decision of ``decision_dt`` seconds of wall time at a time, until the
 episode ends (success, collision or timeout). The episode is recorded exactly as
-``rollout.Trajectory`` records a policy's: joint angles, observation and action mask *before*
+``pool.Trajectory`` records a policy's: joint angles, observation and action mask *before*
 each decision, then the action taken, so a human demonstration is interchangeable with a
 policy's in ``demos``.
 
@@ -185,7 +185,7 @@ class TeleopRecorder:
         if self.finished:
             return None
         state = self.state
-        mask = np.asarray(state.mask)
+        mask = np.asarray(state.allowed)
         action = NOOP if self.held is None else self.held
         if not mask[action]:
             self.fallbacks.append(self.decisions)
@@ -230,7 +230,7 @@ class TeleopRecorder:
             qpos=padded(self._qpos, np.asarray(final.data.qpos, np.float32)),
             obs=padded(self._obs, np.asarray(final.obs, np.float32)),
             actions=np.asarray([self._actions + [NOOP] * pad], np.int32),
-            masks=padded(self._mask, np.asarray(final.mask, bool)),
+            masks=padded(self._mask, np.asarray(final.allowed, bool)),
             lengths=np.asarray([n], np.int32),
             success=np.asarray([bool(final.success)]),
             collided=np.asarray([bool(final.collided)]),

@@ -4,7 +4,8 @@
   posterior;
 * ``diagnostics``: rank-normalised split R-hat and bulk ESS;
 * ``warmup``: per-chain warm-ups (mode search and Laplace metric, or Stan's windows);
-* ``nuts``: compiled samplers over chains (``build_sampler``, ``run_sampler``, ``run_nuts``);
+* ``nuts``: compiled samplers over chains (``NUTSConfig``, ``build_sampler``, ``run_sampler``,
+  ``run_nuts``);
 * ``fit``: ``fit_nuts`` (the posterior of a feature dataset) and ``fit_map``;
 * ``netcdf``: a fit as an ArviZ ``InferenceData`` file (``FIT.nc``);
 * ``records``: the fit JSON, its draws, and trace plots.
@@ -16,6 +17,7 @@ Inference takes features (``features.features_of_demos``), never demonstrations;
 
 from excavator_jax.irl.inference.diagnostics import ess_bulk, rhat, summarize
 from excavator_jax.irl.inference.fit import (
+    FIT_NUTS,
     FitResult,
     fit_map,
     fit_nuts,
@@ -27,6 +29,7 @@ from excavator_jax.irl.inference.nuts import (
     ADAPTATIONS,
     CHAIN_METHODS,
     INTEGRATORS,
+    NUTSConfig,
     NUTSTrace,
     Sampler,
     build_sampler,
@@ -53,8 +56,8 @@ from excavator_jax.irl.inference.records import (
     fit_to_json,
     load_draws,
     netcdf_path,
-    params_from_json,
     plot_traces,
+    theta_from_json,
     thin_draws,
     write_fit,
 )
@@ -67,6 +70,7 @@ __all__ = [
     "DEFAULT_ETA",
     "FitResult",
     "INTEGRATORS",
+    "NUTSConfig",
     "NUTSTrace",
     "Prior",
     "Sampler",
@@ -78,6 +82,7 @@ __all__ = [
     "fit_draws",
     "ess_bulk",
     "fit_map",
+    "FIT_NUTS",
     "fit_nuts",
     "fit_result",
     "fit_to_json",
@@ -86,7 +91,7 @@ __all__ = [
     "log_jacobian",
     "log_posterior_fn",
     "log_prior_fn",
-    "params_from_json",
+    "theta_from_json",
     "plot_traces",
     "prior_starts",
     "rhat",

@@ -15,7 +15,7 @@ import optax
 from excavator_jax.core.errors import InputError
 from excavator_jax.irl.dataset import FeatureDataset
 from excavator_jax.irl.inference.diagnostics import summarize
-from excavator_jax.irl.inference.nuts import NUTSTrace, build_sampler, run_sampler
+from excavator_jax.irl.inference.nuts import NUTSConfig, NUTSTrace, build_sampler, run_sampler
 from excavator_jax.irl.inference.posterior import (
     CONTRAST_DISTANCE,
     COORDINATES,
@@ -29,7 +29,15 @@ from excavator_jax.irl.inference.posterior import (
 from excavator_jax.irl.likelihood import DESIGN_BUCKET, Design, design_tensor, pad_to_bucket
 from excavator_jax.irl.modules import Module
 
-__all__ = ["CHAIN_BUCKET", "FitResult", "fit_map", "fit_nuts", "fit_result", "initial_positions"]
+__all__ = [
+    "CHAIN_BUCKET",
+    "FIT_NUTS",
+    "FitResult",
+    "fit_map",
+    "fit_nuts",
+    "fit_result",
+    "initial_positions",
+]
 
 
 class FitResult(NamedTuple):
@@ -38,7 +46,7 @@ class FitResult(NamedTuple):
     Attributes:
       samples: Posterior draws in constrained space, ``{"r": (C, S, N), "gamma": (C, S, N)}`` and
         ``"eta": (C, S)`` when ``eta`` was sampled (a fixed ``eta`` is not a draw).
-      params: Point estimate, the posterior mean: ``{"r": (N,), "gamma": (N,), "eta": ()}`` with
+      theta: Point estimate, the posterior mean: ``{"r": (N,), "gamma": (N,), "eta": ()}`` with
         ``r`` renormalised onto the simplex.
       summary: ``{name: {"mean", "q05", "q95", "rhat", "ess_bulk"}}`` per sampled parameter.
       diagnostics: ``rhat_max``, ``ess_bulk_min``, ``divergences`` (post-warmup), ``chains``,
@@ -52,7 +60,7 @@ class FitResult(NamedTuple):
     """
 
     samples: dict[str, np.ndarray]
-    params: dict[str, np.ndarray]
+    theta: dict[str, np.ndarray]
     summary: dict[str, dict[str, np.ndarray]]
     diagnostics: dict[str, Any]
     timing: dict[str, float]
@@ -175,7 +183,7 @@ def fit_result(
     rhats = np.concatenate([np.ravel(s["rhat"]) for s in summary.values()])
     esses = np.concatenate([np.ravel(s["ess_bulk"]) for s in summary.values()])
     r_mean = summary["r"]["mean"]
-    params = {
+    theta = {
         "r": r_mean / r_mean.sum(),
         "gamma": summary["gamma"]["mean"],
         "eta": summary["eta"]["mean"] if sample_eta else np.asarray(prior.eta),
@@ -199,7 +207,11 @@ def fit_result(
         "coordinates": "contrast" if "log_contrast" in trace.position else "logit",
         "adaptation": adaptation,
     }
-    return FitResult(samples_out, params, summary, diagnostics, dict(trace.timing), trace)
+    return FitResult(samples_out, theta, summary, diagnostics, dict(trace.timing), trace)
+
+
+#: NUTS as :func:`fit_nuts` runs it by default: ``NUTSConfig()`` in four sampling blocks.
+FIT_NUTS = NUTSConfig(blocks=4)
 
 
 def fit_nuts(
@@ -207,20 +219,15 @@ def fit_nuts(
     modules: Sequence[Module] | None = None,
     *,
     chains: int = 4,
-    warmup: int = 200,
-    samples: int = 1000,
     seed: int = 0,
     prior: Prior = Prior(),
     sample_eta: bool = True,
     progress: bool = True,
-    blocks: int = 4,
-    chain_method: str = "map",
-    adaptation: str = "laplace",
-    mode_steps: int = 50,
-    dense_mass: bool = True,
     coordinates: str | None = None,
     init: Position | None = None,
     bucket: int | None = DESIGN_BUCKET,
+    nuts: NUTSConfig = FIT_NUTS,
+    **settings: Any,
 ) -> FitResult:
     """Posterior of ``theta`` by NUTS, every chain started from its own draw of the prior.
 
@@ -228,31 +235,28 @@ def fit_nuts(
       dataset: A :class:`FeatureDataset` (``features.features_of_demos`` of demonstrations).
       modules: The modules; the paper's two if None.
       chains: Number of independent chains.
-      warmup: Warm-up NUTS iterations per chain (after the mode search of ``"laplace"``).
-      samples: Draws kept per chain.
       seed: PRNG seed (of the starts and of the chains).
       prior: The prior; ``prior.eta`` is the fixed temperature when ``sample_eta`` is False.
       sample_eta: Sample ``eta`` under its LogNormal prior (default). With ``eta`` fixed (at
         ``prior.eta``) a fit to human-like demonstrations is too flat a policy to finish episodes.
       progress: Show a progress bar over the stages.
-      blocks: Number of sampling blocks the progress bar advances over (part of the compiled
-        program's shape, so kept with or without the bar).
-      chain_method: ``"map"``, ``"vmap"`` or ``"devices"``; see :func:`build_sampler`.
-      adaptation: ``"laplace"`` (default) or ``"window"``; see :mod:`~excavator_jax.irl.inference.nuts`.
-      mode_steps: L-BFGS iterations of the ``"laplace"`` warm-up's mode search.
-      dense_mass: Dense inverse mass matrix (default) or diagonal.
       coordinates: ``"contrast"`` or ``"logit"``; default: contrast when ``eta`` is sampled.
       init: Starting positions ``(chains, ...)`` in those coordinates; default: prior draws.
       bucket: the design is padded to a multiple of this many timesteps
         (``likelihood.pad_to_bucket``: the same posterior; fits of one bucket share one compiled
         sampler); None: as it is.
+      nuts: the sampler's settings (:class:`~excavator_jax.irl.inference.nuts.NUTSConfig`:
+        warm-up and draws per chain, blocks, adaptation, metric, ...).
+      **settings: fields of ``nuts`` to change (``warmup=100, samples=500``, ...).
 
     Returns:
       A :class:`FitResult`.
     """
-    if chains < 1 or warmup < 1 or samples < 4:
+    nuts = nuts.replace(**settings)
+    if chains < 1 or nuts.samples < 4:
         raise InputError(
-            f"need chains >= 1, warmup >= 1 and samples >= 4; got {chains}, {warmup}, {samples}"
+            f"need chains >= 1, warmup >= 1 and samples >= 4; got {chains}, {nuts.warmup}, "
+            f"{nuts.samples}"
         )
     coordinates = _coordinates(sample_eta, coordinates)
     t_start = time.perf_counter()
@@ -272,21 +276,10 @@ def fit_nuts(
             sample_eta=sample_eta,
             coordinates=coordinates,
         )
-    sampler = build_sampler(
-        log_posterior_fn(None, prior),
-        init,
-        design,
-        warmup=warmup,
-        samples=samples,
-        blocks=blocks,
-        chain_method=chain_method,
-        adaptation=adaptation,
-        mode_steps=mode_steps,
-        dense_mass=dense_mass,
-    )
+    sampler = build_sampler(log_posterior_fn(None, prior), init, design, nuts)
     trace = run_sampler(sampler, key_run, init, design, progress=progress)
-    result = fit_result(trace, prior, sample_eta, adaptation)
-    result.diagnostics["warmup"] = warmup
+    result = fit_result(trace, prior, sample_eta, nuts.adaptation)
+    result.diagnostics["warmup"] = nuts.warmup
     result.diagnostics["design_timesteps"] = int(design.dist.shape[-1])
     timing = dict(result.timing, features=t_features, total=time.perf_counter() - t_start)
     return result._replace(timing=timing)
@@ -349,5 +342,5 @@ def fit_map(
         )
         return position
 
-    params = to_constrained(optimise(init), prior.eta)
-    return {k: np.asarray(v) for k, v in params.items()}
+    theta = to_constrained(optimise(init), prior.eta)
+    return {k: np.asarray(v) for k, v in theta.items()}

@@ -73,7 +73,7 @@ def inference_data_groups(result: FitResult, module_names: Sequence[str]) -> dic
     if "eta" in result.samples:
         variables["eta"] = (("chain", "draw"), np.asarray(result.samples["eta"], np.float64))
     else:
-        attrs["fixed_eta"] = float(np.asarray(result.params["eta"]))
+        attrs["fixed_eta"] = float(np.asarray(result.theta["eta"]))
     for name, value in trace.position.items():
         value = np.asarray(value)
         dims = {"r_logits": "r_logit"}.get(name, "module")

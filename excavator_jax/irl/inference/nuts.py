@@ -54,6 +54,7 @@ __all__ = [
     "ADAPTATIONS",
     "CHAIN_METHODS",
     "INTEGRATORS",
+    "NUTSConfig",
     "NUTSTrace",
     "Sampler",
     "build_sampler",
@@ -103,6 +104,19 @@ class NUTSTrace(NamedTuple):
     warmup_steps: np.ndarray
     timing: dict[str, float]
     gradients_per_step: int = 1
+
+
+class _Draw(NamedTuple):
+    """One NUTS draw of one chain, as the sampling loop records it (the first fields of
+    :class:`NUTSTrace`, without the chain and draw axes)."""
+
+    position: Position
+    logdensity: jax.Array
+    is_divergent: jax.Array
+    acceptance_rate: jax.Array
+    num_integration_steps: jax.Array
+    tree_depth: jax.Array
+    energy: jax.Array
 
 
 class Sampler(NamedTuple):
@@ -164,6 +178,68 @@ INTEGRATORS = {
     "mclachlan": (integrators.mclachlan, 2),
     "yoshida": (integrators.yoshida, 3),
 }
+
+
+@dataclasses.dataclass(frozen=True)
+class NUTSConfig:
+    """How NUTS runs: its lengths, its warm-up, its metric, its integrator and its chains.
+
+    Attributes:
+      warmup: warm-up NUTS iterations per chain (discarded; after the mode search of
+        ``"laplace"``).
+      samples: draws kept per chain (rounded up to a multiple of ``blocks`` for the run).
+      blocks: sampling blocks, one compiled call each (a progress bar advances between them).
+      chain_method: one of :data:`CHAIN_METHODS`. ``"map"`` is the default on CPU: a vmapped
+        NUTS step turns every data-dependent ``while`` into masked work for all chains and waits
+        for the slowest one.
+      adaptation: one of :data:`ADAPTATIONS`.
+      mode_steps: L-BFGS iterations before a ``"laplace"`` warm-up (0: start where the chain
+        is, with an identity metric).
+      dense_mass: adapt a dense inverse mass matrix (else diagonal).
+      target_acceptance: target of the step-size adaptation, in (0, 1).
+      integrator: one of :data:`INTEGRATORS`.
+
+    Raises:
+      InputError: a setting out of its range or not among its choices.
+    """
+
+    warmup: int = 200
+    samples: int = 1000
+    blocks: int = 1
+    chain_method: str = "map"
+    adaptation: str = "laplace"
+    mode_steps: int = 50
+    dense_mass: bool = True
+    target_acceptance: float = 0.8
+    integrator: str = "velocity_verlet"
+
+    def __post_init__(self) -> None:
+        choices = {
+            "chain_method": CHAIN_METHODS,
+            "adaptation": ADAPTATIONS,
+            "integrator": tuple(INTEGRATORS),
+        }
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise InputError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
+        if self.warmup < 1 or self.samples < 1 or self.mode_steps < 0:
+            raise InputError(
+                f"need warmup >= 1, samples >= 1 and mode_steps >= 0; got {self.warmup}, "
+                f"{self.samples}, {self.mode_steps}"
+            )
+        if not 0 < self.target_acceptance < 1:
+            raise InputError(f"need 0 < target_acceptance < 1, got {self.target_acceptance}")
+
+    def replace(self, **settings) -> NUTSConfig:
+        """This configuration with ``settings`` (its fields by name) changed.
+
+        Raises:
+          InputError: a name that is not a setting of NUTS, or a value out of range.
+        """
+        unknown = sorted(set(settings) - {f.name for f in dataclasses.fields(self)})
+        if unknown:
+            raise InputError(f"NUTS has no setting {', '.join(unknown)}")
+        return dataclasses.replace(self, **settings)
 
 
 #: The smallest loop capacity: warm-ups and sampling blocks up to this length share a program.
@@ -243,15 +319,15 @@ def _sample_program(
 
         def draw(state, key):
             state, info = kernel.step(key, state)
-            stats = (
-                state.logdensity,
-                info.is_divergent,
-                info.acceptance_rate,
-                info.num_integration_steps,
-                info.num_trajectory_expansions,
-                info.energy,
+            return state, _Draw(
+                position=state.position,
+                logdensity=state.logdensity,
+                is_divergent=info.is_divergent,
+                acceptance_rate=info.acceptance_rate,
+                num_integration_steps=info.num_integration_steps,
+                tree_depth=info.num_trajectory_expansions,
+                energy=info.energy,
             )
-            return state, (state.position, *stats)
 
         step_keys = jax.random.split(key, capacity)
         rows = jax.eval_shape(draw, state, step_keys[0])[1]
@@ -272,16 +348,8 @@ def build_sampler(
     logdensity_fn: Callable,
     initial_positions: Position,
     data: Any = (),
-    *,
-    warmup: int = 200,
-    samples: int = 1000,
-    blocks: int = 1,
-    chain_method: str = "map",
-    adaptation: str = "laplace",
-    mode_steps: int = 50,
-    dense_mass: bool = True,
-    target_acceptance: float = 0.8,
-    integrator: str = "velocity_verlet",
+    config: NUTSConfig | None = None,
+    **settings,
 ) -> Sampler:
     """Compiles the warm-up and one sampling block for positions and data of these shapes.
 
@@ -295,41 +363,22 @@ def build_sampler(
       logdensity_fn: ``f(position, data) -> ()``, pure and hashable.
       initial_positions: Pytree with a leading chains axis ``(C, ...)`` (shapes are what counts).
       data: Pytree passed to ``logdensity_fn`` as a traced argument (``()`` for none).
-      warmup: Warm-up NUTS iterations per chain (discarded).
-      samples: Draws kept per chain (rounded up to a multiple of ``blocks`` for the run).
-      blocks: Number of sampling blocks (for progress reporting).
-      chain_method: One of :data:`CHAIN_METHODS`. ``"map"`` is the default on CPU: a vmapped NUTS
-        step turns every data-dependent ``while`` into masked work for all chains and waits for
-        the slowest one.
-      adaptation: One of :data:`ADAPTATIONS`.
-      mode_steps: L-BFGS iterations before a ``"laplace"`` warm-up (0: start where the chain is,
-        with an identity metric).
-      dense_mass: Adapt a dense inverse mass matrix (else diagonal).
-      target_acceptance: Target of the step-size adaptation.
-      integrator: One of :data:`INTEGRATORS`.
+      config: the sampler's settings (``NUTSConfig()`` if None).
+      **settings: fields of :class:`NUTSConfig` to change in ``config`` (``warmup=100``, ...).
 
     Returns:
       A :class:`Sampler`.
     """
-    if chain_method not in CHAIN_METHODS:
-        raise InputError(f"chain_method must be one of {CHAIN_METHODS}, got {chain_method!r}")
-    if adaptation not in ADAPTATIONS:
-        raise InputError(f"adaptation must be one of {ADAPTATIONS}, got {adaptation!r}")
-    if integrator not in INTEGRATORS:
-        raise InputError(f"integrator must be one of {tuple(INTEGRATORS)}, got {integrator!r}")
-    if warmup < 1 or samples < 1 or mode_steps < 0 or not 0 < target_acceptance < 1:
-        raise InputError(
-            f"need warmup >= 1, samples >= 1, mode_steps >= 0 and 0 < target_acceptance < 1; "
-            f"got {warmup}, {samples}, {mode_steps}, {target_acceptance}"
-        )
+    config = (config or NUTSConfig()).replace(**settings)
+    warmup, samples, blocks = config.warmup, config.samples, config.blocks
     options = _Options(
-        length_capacity(warmup) if adaptation == "laplace" else int(warmup),
-        chain_method,
-        adaptation,
-        int(mode_steps),
-        bool(dense_mass),
-        float(target_acceptance),
-        integrator,
+        length_capacity(warmup) if config.adaptation == "laplace" else int(warmup),
+        config.chain_method,
+        config.adaptation,
+        int(config.mode_steps),
+        bool(config.dense_mass),
+        float(config.target_acceptance),
+        config.integrator,
     )
     chains = jax.tree.leaves(initial_positions)[0].shape[0]
     blocks = max(1, min(blocks, samples))
@@ -348,8 +397,8 @@ def build_sampler(
         data,
         block_count,
         logdensity_fn=logdensity_fn,
-        integrator=integrator,
-        chain_method=chain_method,
+        integrator=config.integrator,
+        chain_method=config.chain_method,
         capacity=length_capacity(block_size),
     ).compile()
 
@@ -367,7 +416,7 @@ def build_sampler(
         blocks,
         block_size,
         time.perf_counter() - t0,
-        INTEGRATORS[integrator][1],
+        INTEGRATORS[config.integrator][1],
     )
 
 
@@ -408,15 +457,9 @@ def run_sampler(
     def cat(*xs):
         return np.concatenate([np.asarray(x) for x in xs], axis=1)[:, : sampler.samples]
 
-    position, logdensity, divergent, acceptance, steps, depth, energy = jax.tree.map(cat, *draws)
+    drawn = jax.tree.map(cat, *draws)  # a _Draw of (chains, samples, ...) leaves
     return NUTSTrace(
-        position=position,
-        logdensity=logdensity,
-        is_divergent=divergent,
-        acceptance_rate=acceptance,
-        num_integration_steps=steps,
-        tree_depth=depth,
-        energy=energy,
+        **drawn._asdict(),
         step_size=np.asarray(parameters["step_size"]),
         inverse_mass_matrix=np.asarray(parameters["inverse_mass_matrix"]),
         warmup_steps=np.asarray(warmup_steps),
@@ -434,40 +477,21 @@ def run_nuts(
     logdensity_fn: Callable[[Position], jax.Array],
     key: jax.Array,
     initial_positions: Position,
+    config: NUTSConfig | None = None,
     *,
-    warmup: int = 200,
-    samples: int = 1000,
-    blocks: int = 1,
     progress: bool = False,
-    chain_method: str = "map",
-    adaptation: str = "laplace",
-    mode_steps: int = 50,
-    dense_mass: bool = True,
-    target_acceptance: float = 0.8,
-    integrator: str = "velocity_verlet",
+    **settings,
 ) -> NUTSTrace:
     """Warm-up and NUTS sampling of any log-density of one position, over chains.
 
     This is the sampler behind :func:`fit_nuts`, usable on its own (e.g. on the prior alone):
-    :func:`build_sampler` then :func:`run_sampler`. The arguments are :func:`build_sampler`'s;
+    :func:`build_sampler` then :func:`run_sampler`, ``config`` and ``settings`` as there;
     ``logdensity_fn`` takes the position only.
 
     Returns:
       A :class:`NUTSTrace`.
     """
-    sampler = build_sampler(
-        _WithoutData(logdensity_fn),
-        initial_positions,
-        warmup=warmup,
-        samples=samples,
-        blocks=blocks,
-        chain_method=chain_method,
-        adaptation=adaptation,
-        mode_steps=mode_steps,
-        dense_mass=dense_mass,
-        target_acceptance=target_acceptance,
-        integrator=integrator,
-    )
+    sampler = build_sampler(_WithoutData(logdensity_fn), initial_positions, (), config, **settings)
     return run_sampler(sampler, key, initial_positions, progress=progress)
 
 

@@ -58,7 +58,7 @@ __all__ = [
     "COORDINATES",
     "DEFAULT_ETA",
     "LogPosterior",
-    "Params",
+    "Theta",
     "Position",
     "Prior",
     "coordinates_of",
@@ -70,7 +70,7 @@ __all__ = [
     "to_unconstrained",
 ]
 
-Params = dict[str, jax.Array]
+Theta = dict[str, jax.Array]
 Position = dict[str, jax.Array]
 
 #: Coordinate systems of a position: ``"contrast"`` (``log_contrast``, ``gamma_logit``; ``eta``
@@ -124,7 +124,7 @@ class Prior:
             raise InputError(f"Prior.eta_log_mean must be finite, got {self.eta_log_mean}")
 
 
-def sample_prior(key: jax.Array, prior: Prior, num_modules: int, num: int, dtype=None) -> Params:
+def sample_prior(key: jax.Array, prior: Prior, num_modules: int, num: int, dtype=None) -> Theta:
     """``num`` draws of ``theta`` from the prior: ``r (num, N)``, ``gamma (num, N)``, ``eta (num,)``.
 
     ``eta`` is drawn from its LogNormal; a caller that fixes ``eta`` ignores it.
@@ -206,7 +206,7 @@ def _samples_eta(position: Position) -> bool:
     return "log_contrast" in position or "log_eta" in position
 
 
-def to_constrained(position: Position, eta: float = DEFAULT_ETA) -> Params:
+def to_constrained(position: Position, eta: float = DEFAULT_ETA) -> Theta:
     """Maps an unconstrained position (either coordinate system) to ``{"r", "gamma", "eta"}``.
 
     Args:
@@ -227,12 +227,12 @@ def to_constrained(position: Position, eta: float = DEFAULT_ETA) -> Params:
 
 
 def to_unconstrained(
-    params: Params, sample_eta: bool = False, *, coordinates: str = "logit"
+    theta: Theta, sample_eta: bool = False, *, coordinates: str = "logit"
 ) -> Position:
     """Inverse of :func:`to_constrained` (``r`` must be in the open simplex).
 
     Args:
-      params: ``{"r": (N,), "gamma": (N,), "eta": ()}``.
+      theta: ``{"r": (N,), "gamma": (N,), "eta": ()}``.
       sample_eta: Whether ``eta`` is part of the position (the contrast coordinates always hold
         it).
       coordinates: ``"logit"`` (default) or ``"contrast"`` (:data:`COORDINATES`).
@@ -242,12 +242,12 @@ def to_unconstrained(
     """
     if coordinates not in COORDINATES:
         raise InputError(f"coordinates must be one of {COORDINATES}, got {coordinates!r}")
-    log_r = jnp.log(params["r"])
-    gamma = params["gamma"]
+    log_r = jnp.log(theta["r"])
+    gamma = theta["gamma"]
     gamma_logit = jnp.log(gamma) - jnp.log1p(-gamma)
     if coordinates == "contrast":
         decay = -jnp.log(gamma)
-        log_eta = jnp.asarray(jnp.log(params["eta"]))[..., None]
+        log_eta = jnp.asarray(jnp.log(theta["eta"]))[..., None]
         return {
             "log_contrast": log_r + _log_one_minus_exp(decay * CONTRAST_DISTANCE) - log_eta,
             "gamma_logit": gamma_logit,
@@ -257,7 +257,7 @@ def to_unconstrained(
         "gamma_logit": gamma_logit,
     }
     if sample_eta:
-        position["log_eta"] = jnp.log(params["eta"])
+        position["log_eta"] = jnp.log(theta["eta"])
     return position
 
 

@@ -15,8 +15,8 @@ from excavator_jax.core.errors import InputError
 from excavator_jax.irl.dataset import FeatureDataset
 from excavator_jax.irl.inference.diagnostics import _scalar_components
 from excavator_jax.irl.inference.fit import FitResult
-from excavator_jax.irl.inference.posterior import Params
-from excavator_jax.irl.likelihood import validate_params
+from excavator_jax.irl.inference.posterior import Theta
+from excavator_jax.irl.likelihood import validate_theta
 from excavator_jax.irl.modules import Module, default_modules, module_from_dict, module_to_dict
 
 __all__ = [
@@ -29,7 +29,7 @@ __all__ = [
     "fit_draws",
     "fit_to_json",
     "load_draws",
-    "params_from_json",
+    "theta_from_json",
     "plot_traces",
     "thin_draws",
     "write_fit",
@@ -99,7 +99,7 @@ def fit_to_json(
     """
     out = {
         "modules": [module_to_dict(m) for m in modules],
-        "params": {k: _tolist(result.params[k]) for k in ("r", "gamma", "eta")},
+        "params": {k: _tolist(result.theta[k]) for k in ("r", "gamma", "eta")},
         "posterior": {
             name: {stat: _tolist(s[stat]) for stat in ("mean", "q05", "q95", "rhat", "ess_bulk")}
             for name, s in result.summary.items()
@@ -116,15 +116,15 @@ def fit_to_json(
     return out
 
 
-def params_from_json(d: dict[str, Any]) -> tuple[Params, tuple[Module, ...]]:
-    """Parameters and modules from a :func:`fit_to_json` record or a file holding only ``params``.
+def theta_from_json(d: dict[str, Any]) -> tuple[Theta, tuple[Module, ...]]:
+    """θ and the modules of a :func:`fit_to_json` record or of a file holding only ``params``.
 
     Args:
       d: A dict with ``params`` (``{"r", "gamma", "eta"}``) and optionally ``modules``
         (defaults to :func:`excavator_jax.irl.modules.default_modules`).
 
     Returns:
-      ``(params, modules)`` with ``params`` as float arrays.
+      ``(theta, modules)`` with θ's leaves as float arrays.
 
     Raises:
       InputError: When ``params`` is missing, not numbers or outside its domain, or ``modules``
@@ -154,16 +154,16 @@ def params_from_json(d: dict[str, Any]) -> tuple[Params, tuple[Module, ...]]:
     raw = d["params"]
     if not isinstance(raw, dict):
         raise InputError(f"'params': expected an object with r, gamma, eta, got {raw!r}")
-    params = {}
+    theta = {}
     for k in ("r", "gamma", "eta"):
         if k not in raw:
             continue
         try:
-            params[k] = np.asarray(raw[k], np.float64)
+            theta[k] = np.asarray(raw[k], np.float64)
         except (TypeError, ValueError, OverflowError):
             raise InputError(f"params['{k}']: expected numbers, got {raw[k]!r}") from None
-    validate_params(params, len(modules))
-    return {k: jnp.asarray(v) for k, v in params.items()}, modules
+    validate_theta(theta, len(modules), name="params")  # the file's key
+    return {k: jnp.asarray(v) for k, v in theta.items()}, modules
 
 
 def plot_traces(result: FitResult, path: str) -> None:
@@ -217,7 +217,7 @@ def fit_draws(result: FitResult) -> dict[str, np.ndarray]:
     r = np.asarray(result.samples["r"], np.float64)
     eta = result.samples.get("eta")
     if eta is None:
-        eta = np.full(r.shape[:2], float(np.asarray(result.params["eta"])))
+        eta = np.full(r.shape[:2], float(np.asarray(result.theta["eta"])))
     return {
         "r": r,
         "gamma": np.asarray(result.samples["gamma"], np.float64),

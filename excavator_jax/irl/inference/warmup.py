@@ -16,6 +16,7 @@ give (JAX's partitionable threefry: the first rows of a split do not depend on h
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import blackjax
 import jax
@@ -67,6 +68,24 @@ def laplace_metric(loss: Callable, x: jax.Array, dense: bool) -> jax.Array:
     return covariance if dense else jnp.diag(covariance)
 
 
+class _LaplaceCarry(NamedTuple):
+    """The Laplace warm-up's loop state.
+
+    Attributes:
+      state: the chain's NUTS state.
+      dual_averaging: the step size's dual-averaging state.
+      welford: the Welford state of the middle window's draws (their covariance).
+      imm: the inverse mass matrix the chain moves with now.
+      steps: integrator steps so far, int32.
+    """
+
+    state: Any
+    dual_averaging: Any
+    welford: Any
+    imm: jax.Array
+    steps: jax.Array
+
+
 def laplace_warmup(
     logdensity, capacity, mode_steps, dense, target_acceptance, integrator=velocity_verlet
 ):
@@ -98,7 +117,7 @@ def laplace_warmup(
             imm = jnp.eye(flat.size, dtype=flat.dtype) if dense else jnp.ones_like(flat)
         mm = mm_init(flat.size)._replace(inverse_mass_matrix=imm)
 
-        def body(i, carry):
+        def body(i, carry: _LaplaceCarry) -> _LaplaceCarry:
             state, da, mm, imm, steps = carry
             state, info = kernel(keys[i], state, logdensity, jnp.exp(da.log_step_size), imm)
             da = da_update(da, info.acceptance_rate)
@@ -114,12 +133,13 @@ def laplace_warmup(
             da = jax.tree.map(
                 lambda new, old: jnp.where(switch, new, old), da_init(da_final(da)), da
             )
-            return state, da, mm, imm, steps + info.num_integration_steps
+            return _LaplaceCarry(state, da, mm, imm, steps + info.num_integration_steps)
 
         state = blackjax.nuts.init(position, logdensity)
-        carry = (state, da_init(1.0), mm, imm, jnp.zeros((), jnp.int32))
-        state, da, _, imm, count = jax.lax.fori_loop(0, num_steps, body, carry)
-        return state, {"step_size": da_final(da), "inverse_mass_matrix": imm}, count
+        carry = _LaplaceCarry(state, da_init(1.0), mm, imm, jnp.zeros((), jnp.int32))
+        out = jax.lax.fori_loop(0, num_steps, body, carry)
+        parameters = {"step_size": da_final(out.dual_averaging), "inverse_mass_matrix": out.imm}
+        return out.state, parameters, out.steps
 
     return warmup
 

@@ -33,8 +33,7 @@ import jax
 import numpy as np
 from tqdm.auto import tqdm
 
-from excavator_jax.agents import bc, expert
-from excavator_jax.agents import modular as irl
+from excavator_jax.agents import bc, expert, modular
 from excavator_jax.agents.policy import DECODINGS, SharedProgram
 from excavator_jax.core import fileio
 from excavator_jax.core.cache import relieve_memory_maps
@@ -42,9 +41,8 @@ from excavator_jax.core.keys import concat_keys, episode_keys
 from excavator_jax.core.stages import Stages, remove, timed, versions
 from excavator_jax.irl import inference
 from excavator_jax.irl.modules import default_modules, modules_by_name
-from excavator_jax.runs import artefacts, evaluation
+from excavator_jax.runs import artefacts, evaluation, fitting
 from excavator_jax.runs import demos as demos_lib
-from excavator_jax.runs import fitting as pipeline
 from excavator_jax.sim.env import default_env
 from excavator_jax.sim.scenarios import (
     load_scenarios,
@@ -122,7 +120,7 @@ def _shared_program(env, modules, config: ReproduceConfig) -> SharedProgram:
     return SharedProgram(
         [
             expert.expert_policy(env),
-            irl.irl_template(env, modules),
+            modular.irl_template(env, modules),
             *[bc.bc_template(w, d, placeholder=True) for w, d in bc.grid_shapes(config.bc_grid)],
         ]
     )
@@ -308,7 +306,7 @@ def reproduce(
         with timed(stages, "fit", bar, relieve=False):
             fit_path = stages.path("fit.json")
             if not os.path.exists(fit_path):
-                result, record = pipeline.fit_demos(
+                result, record = fitting.fit_demos(
                     recorded,
                     chosen,
                     env=env,
@@ -344,7 +342,7 @@ def reproduce(
         fit = artefacts.fit_from_record(record, path=stages.path("fit.json"))
         thetas = {"irl": fit.theta}
         if "irl_target_only" in irl_agents:
-            thetas["irl_target_only"] = irl.single_module_theta(
+            thetas["irl_target_only"] = modular.single_module_theta(
                 fit.theta, fit.modules, "targeted_placement"
             )
 

@@ -13,16 +13,14 @@ import os
 
 import numpy as np
 
-from excavator_jax.agents import bc, human
-from excavator_jax.agents import modular as irl
+from excavator_jax.agents import bc, human, modular
 from excavator_jax.agents.policy import DECODINGS
 from excavator_jax.core import fileio
 from excavator_jax.core.cache import relieve_memory_maps
 from excavator_jax.irl import inference
 from excavator_jax.irl.features import LookaheadConfig, features_of_demos
 from excavator_jax.irl.modules import modules_by_name
-from excavator_jax.runs import artefacts, demos
-from excavator_jax.runs import fitting as pipeline
+from excavator_jax.runs import artefacts, demos, fitting
 from excavator_jax.sim.scenarios import paper_split
 from excavator_jax.studies.study.record import HUMAN_MODULE_SETS
 from excavator_jax.studies.study.runs import Runs, evaluate_runs
@@ -44,9 +42,9 @@ def evaluate_human(stages, pipelines, heldout, keys, config, masks, env, join=No
         for k, p in enumerate(pipelines):
             for agent, fit in p["human"]["fits"].items():
                 read = artefacts.fit_from_record(fit)
-                embedded = irl.embed_theta(read.theta, read.modules, full)
+                embedded = modular.embed_theta(read.theta, read.modules, full)
                 plan.add((agent, d, k), everyone, masks, embedded, d == "greedy")
-    policy = join(irl.irl_policy(env, plan.theta(), full, episode_greedy=plan.greedy()))
+    policy = join(modular.irl_policy(env, plan.theta(), full, episode_greedy=plan.greedy()))
     outcomes.update(
         evaluate_runs(stages, "eval_human_irl", policy, heldout, plan, keys, config, env)
     )
@@ -104,7 +102,7 @@ def human_pipeline(path, seed: int, config, env, chosen, nuts: dict, shared) -> 
             relieve_memory_maps()  # every module set compiles its own sampler
             if dataset is None:
                 dataset = features_of_demos(recorded, env, lookahead)
-            result, record = pipeline.fit_demos(
+            result, record = fitting.fit_demos(
                 recorded, modules_by_name(names), env=env, dataset=dataset, **nuts
             )
             inference.write_fit(path(name), result, record)

@@ -28,7 +28,7 @@ chose on the expert's demonstrations, trained on the operator's) and ``human`` (
 itself, its own sampled decoding, on the first ``expert_episodes``). These play the held-out
 set under ``human_masks`` (``no_obstacles``: the rock and the rover are the agent's to avoid).
 The agents of every module set are one compiled program too: each is the full module set with
-weight 0 on the modules it lacks (``irl.embed_theta``), which is the same ``Q``.
+weight 0 on the modules it lacks (``modular.embed_theta``), which is the same ``Q``.
 
 All IRL agents of all seeds are one compiled program (θ is data, each run its own θ), and so
 are the mask variants (each run its own mask); BC and ``bc_features`` are one program each,
@@ -56,8 +56,7 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from excavator_jax.agents import bc, expert, human
-from excavator_jax.agents import modular as irl
+from excavator_jax.agents import bc, expert, human, modular
 from excavator_jax.agents.policy import DECODINGS, SharedProgram
 from excavator_jax.core import fileio
 from excavator_jax.core.errors import InputError
@@ -66,8 +65,7 @@ from excavator_jax.core.stages import Stages, timed, versions
 from excavator_jax.irl import inference
 from excavator_jax.irl.features import features_of_demos
 from excavator_jax.irl.modules import default_modules, modules_by_name
-from excavator_jax.runs import artefacts, demos
-from excavator_jax.runs import fitting as pipeline
+from excavator_jax.runs import artefacts, demos, fitting
 from excavator_jax.runs.artefacts import Fit
 from excavator_jax.sim.config import MASKS
 from excavator_jax.sim.env import Env, default_env
@@ -170,8 +168,8 @@ def study_thetas(fit: Fit, posterior: Fit) -> dict[str, dict]:
             r=np.full(n, 1.0 / n),
             gamma=np.full(n, prior.gamma_a / (prior.gamma_a + prior.gamma_b)),
         ),
-        "irl_target_only": irl.single_module_theta(theta, fit.modules, "targeted_placement"),
-        "irl_obstacle_only": irl.single_module_theta(theta, fit.modules, "obstacle_avoidance"),
+        "irl_target_only": modular.single_module_theta(theta, fit.modules, "targeted_placement"),
+        "irl_obstacle_only": modular.single_module_theta(theta, fit.modules, "obstacle_avoidance"),
     }
 
 
@@ -205,7 +203,7 @@ def _seed_pipeline(
 
     def fit(name: str, subset: demos.Demos) -> dict:
         if not os.path.exists(path(name)):
-            result, record = pipeline.fit_demos(subset, env=env, **nuts)
+            result, record = fitting.fit_demos(subset, env=env, **nuts)
             inference.write_fit(path(name), result, record)
         return fileio.read_json(path(name), "study fit")
 
@@ -250,7 +248,7 @@ def _shared_program(env: Env, config: StudyConfig) -> SharedProgram:
     sets = [default_modules()]
     if config.human:
         sets.append(modules_by_name(HUMAN_MODULE_SETS["human_irl_added"]))
-    templates = [irl.irl_template(env, m) for m in sets]
+    templates = [modular.irl_template(env, m) for m in sets]
     for width, depth in bc.grid_shapes(config.bc_grid):
         templates.append(bc.bc_template(width, depth, placeholder=True))
         templates.append(
