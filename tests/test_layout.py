@@ -149,6 +149,29 @@ def test_the_registry_is_imported_only_by_the_studies_and_the_applications():
     assert importers and all(layer_of(n) >= LAYERS.index("studies") for n in importers), importers
 
 
+def _reaches_experiments(path: pathlib.Path) -> bool:
+    """An import of ``experiments``, or a call given its name (``import_module``, a path)."""
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom):
+            names = [node.module or ""]
+        elif isinstance(node, ast.Import):
+            names = [alias.name for alias in node.names]
+        elif isinstance(node, ast.Call):
+            names = [a.value for a in node.args if isinstance(a, ast.Constant)]
+        else:
+            continue
+        if any(
+            isinstance(n, str) and n.split(".")[0].split("/")[0] == "experiments" for n in names
+        ):
+            return True
+    return False
+
+
+def test_nothing_in_the_package_imports_the_experiments():
+    found = [name for name, path in _modules().items() if _reaches_experiments(path)]
+    assert not found, found
+
+
 def test_no_module_is_longer_than_the_limit():
     long = {
         name: n
