@@ -7,8 +7,8 @@ ratio beside the ratio of the medians:
 
 * ``eval_irl``: the IRL agent (greedy ``argmax Q``, lookahead horizon 8, θ of the README's
   reproduce fit) on the same LHS episodes, by ``excavator_jax.runs.evaluation.evaluate`` and by the
-  NumPy + ``mujoco.batch`` peer of ``experiments/native_peer.py`` on all cores; seconds and
-  success rates of both; ``ratio`` = native seconds / JAX seconds (the library's speed-up);
+  NumPy + ``mujoco.batch`` peer of ``excavator_jax.studies.bench.native`` on all cores; seconds
+  and success rates of both; ``ratio`` = native seconds / JAX seconds (the library's speed-up);
 * ``nuts``: BlackJAX NUTS (the library's sampler: ``inference.build_sampler`` / ``run_sampler``)
   against NumPyro's NUTS kernel on the synthetic log density of ``experiments/bench_nuts``
   (``eta`` fixed), and ``nuts_fit`` the same on the real fit's log density (the reproduce
@@ -37,7 +37,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import datetime
-import functools
 import importlib.metadata
 import importlib.util
 import os
@@ -48,7 +47,6 @@ from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from excavator_jax.agents.modular import irl_policy
@@ -57,10 +55,10 @@ from excavator_jax.irl.features import LookaheadConfig
 from excavator_jax.irl.likelihood import DESIGN_BUCKET
 from excavator_jax.runs import evaluation
 from excavator_jax.runs.rollout import MIN_SLOTS, SLOTS, ChunkRunner
-from excavator_jax.sim import terrain
 from excavator_jax.sim.env import Env, default_env
 from excavator_jax.sim.scenarios import sample_scenarios
-from experiments import bench_env, bench_nuts, native_peer
+from excavator_jax.studies.bench import native
+from experiments import bench_env, bench_nuts
 
 #: θ of the README's ``excavator-jax reproduce`` fit (posterior means, η sampled).
 THETA = {"r": [0.20, 0.80], "gamma": [0.79, 0.964], "eta": 0.017}
@@ -159,27 +157,9 @@ def _timed(fn):
     return run
 
 
-#: Terrains are generated in blocks of this many scenarios: one compiled generator for every
-#: set size.
-HEIGHTFIELD_BLOCK = 256
-
 #: Episodes of each side's untimed first run: the JAX side's for each new chunk program (in that
 #: program's queue), the native side's for each new horizon.
 WARMUP_EPISODES = 64
-
-
-def heightfields(env: Env, scenarios) -> np.ndarray:
-    """``(E, rows, cols)`` terrains of the scenarios (the peer's scenario data)."""
-    seeds = np.asarray(scenarios.terrain_seed)
-    blocks = -(-len(seeds) // HEIGHTFIELD_BLOCK)
-    padded = np.resize(seeds, blocks * HEIGHTFIELD_BLOCK).reshape(blocks, HEIGHTFIELD_BLOCK)
-    out = [np.asarray(_heightfield_block(jnp.asarray(b), env.config.terrain)) for b in padded]
-    return np.concatenate(out)[: len(seeds)]
-
-
-@functools.partial(jax.jit, static_argnums=1)
-def _heightfield_block(seeds, config):
-    return jax.vmap(lambda s: terrain.generate_heightfield(s, config))(seeds)
 
 
 class EvalPair(NamedTuple):
@@ -214,8 +194,8 @@ def _make_eval_pair(env: Env, config: BenchConfig, horizon: int) -> EvalPair:
         return summary["success_rate"]
 
     def prepare_native(scenarios):
-        peer = native_peer.make_native(
-            env, scenarios, heightfields(env, scenarios), lookahead=lookahead
+        peer = native.make_native(
+            env, scenarios, native.heightfields(env, scenarios), lookahead=lookahead
         )
         return lambda: float(peer.evaluate(THETA).success.mean())
 
@@ -285,7 +265,7 @@ def bench_env_pair(env: Env, config: BenchConfig) -> dict:
     scenarios = sample_scenarios(n, config.seed + 1)
     states = jax.jit(jax.vmap(env.reset))(scenarios)
     run_jax, _ = bench_env.prepare_batched(bench_env.make_random_step(env), states, n)
-    peer = native_peer.make_native(env, scenarios, heightfields(env, scenarios))
+    peer = native.make_native(env, scenarios, native.heightfields(env, scenarios))
     start = peer.reset()
     rng = np.random.default_rng(config.seed)
 
@@ -366,12 +346,12 @@ def machine_info(config: BenchConfig, quick: bool) -> dict:
         theta=THETA,
         decision_rule="greedy argmax Q over the allowed actions",
         eval_horizon=8,
-        native_threads=native_peer.cores(),
+        native_threads=native.cores(),
         numpyro=bench_nuts.NUMPYRO_SETTINGS,
     )
     return {
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "cores": native_peer.cores(),
+        "cores": native.cores(),
         "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(),
         "python": platform.python_version(),

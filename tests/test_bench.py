@@ -12,7 +12,8 @@ import pytest
 from excavator_jax.agents.modular import irl_policy
 from excavator_jax.apps import commands
 from excavator_jax.apps.cli import main
-from experiments import bench, native_peer
+from excavator_jax.studies.bench import geometry, native
+from experiments import bench
 
 NUTS = {
     "blackjax_ess_per_s",
@@ -36,8 +37,8 @@ CONTRACT = {
 @pytest.fixture(scope="module")
 def peer(env, scenarios):
     # Two threads while at least 4 of the 8 episodes run: the threaded path is tested too.
-    heights = bench.heightfields(env, scenarios)
-    return native_peer.make_native(env, scenarios, heights, nthread=2, per_thread=2)
+    heights = native.heightfields(env, scenarios)
+    return native.make_native(env, scenarios, heights, nthread=2, per_thread=2)
 
 
 def test_peer_steps_like_the_env(env, scenarios, reset_fn, step_fn, peer):
@@ -67,8 +68,8 @@ def test_peer_steps_like_the_env(env, scenarios, reset_fn, step_fn, peer):
 
 def test_the_peer_s_threads_change_nothing(env, scenarios, peer):
     """Slices on two threads (``peer``) and one call on one thread: the same episodes, bitwise."""
-    alone = native_peer.make_native(
-        env, scenarios, bench.heightfields(env, scenarios), nthread=2, per_thread=len(scenarios)
+    alone = native.make_native(
+        env, scenarios, native.heightfields(env, scenarios), nthread=2, per_thread=len(scenarios)
     )
     threaded, single = peer.evaluate(bench.THETA), alone.evaluate(bench.THETA)
     for name in threaded._fields:
@@ -78,22 +79,22 @@ def test_the_peer_s_threads_change_nothing(env, scenarios, peer):
 
 def test_peer_clearances_match_collision(env, scenarios):
     """Signed distances at random (often penetrating) poses: the peer's vs ``collision``'s."""
-    g = native_peer.geometry_of(env)
+    g = geometry.geometry_of(env)
     rng = np.random.default_rng(1)
     n = len(scenarios)
     q = rng.uniform(g.lower, g.upper, size=(n, 64, 3)).astype(np.float32)
     times = np.full((n, 1), 3.0, np.float32)
-    heights = bench.heightfields(env, scenarios)
+    heights = native.heightfields(env, scenarios)
     sc = {k: np.asarray(getattr(scenarios, k)) for k in ("rock_xy", "rock_radius", "rover_xy")}
     sc.update({k: np.asarray(getattr(scenarios, k)) for k in ("rover_heading", "rover_speed")})
     sc.update(truck_xy=np.asarray(scenarios.truck_xy), truck_yaw=np.asarray(scenarios.truck_yaw))
-    points = native_peer.arm_points(q, g)
-    p = native_peer.poses(sc, times, g)
+    points = geometry.arm_points(q, g)
+    p = geometry.poses(sc, times, g)
     mine = np.stack(
         [
-            *native_peer.object_clearances(points, p, g),
-            native_peer.terrain_clearance(points, heights, np.arange(n), g),
-            native_peer.body_clearance(points, g),
+            *geometry.object_clearances(points, p, g),
+            geometry.terrain_clearance(points, heights, np.arange(n), g),
+            geometry.body_clearance(points, g),
         ],
         -1,
     )
@@ -229,9 +230,9 @@ def test_heightfields_in_blocks_are_each_scenarios_terrain(env, scenarios, monke
     its scenario's own."""
     from excavator_jax.sim import terrain
 
-    monkeypatch.setattr(bench, "HEIGHTFIELD_BLOCK", 3)
+    monkeypatch.setattr(native, "HEIGHTFIELD_BLOCK", 3)
     subset = scenarios[:5]
-    heights = bench.heightfields(env, subset)
+    heights = native.heightfields(env, subset)
     assert heights.shape[0] == 5
     for i in range(5):
         expected = terrain.generate_heightfield(int(subset.terrain_seed[i]), env.config.terrain)
