@@ -16,7 +16,7 @@ ratio beside the ratio of the medians:
   warm-up and draws, both compiled ahead of time and their chains run by ``lax.map``; effective
   samples per second = the smallest bulk ESS over the coordinates / seconds of warm-up +
   sampling, beside each side's largest R-hat; ``ratio`` = BlackJAX / NumPyro. NumPyro runs with
-  its defaults plus a dense mass matrix and the same coordinates (``bench_nuts.NUMPYRO_SETTINGS``);
+  its defaults plus a dense mass matrix and the same coordinates (``nuts.NUMPYRO_SETTINGS``);
 * ``env``: batched decisions per second of a uniformly random allowed action, one decision from
   the reset states of the same episodes, ``jit(vmap(env.step))`` vs the peer's ``step``;
   ``ratio`` = JAX / native;
@@ -57,8 +57,7 @@ from excavator_jax.runs import evaluation
 from excavator_jax.runs.rollout import MIN_SLOTS, SLOTS, ChunkRunner
 from excavator_jax.sim.env import Env, default_env
 from excavator_jax.sim.scenarios import sample_scenarios
-from excavator_jax.studies.bench import native
-from experiments import bench_env, bench_nuts
+from excavator_jax.studies.bench import env_steps, native, nuts
 
 #: θ of the README's ``excavator-jax reproduce`` fit (posterior means, η sampled).
 THETA = {"r": [0.20, 0.80], "gamma": [0.79, 0.964], "eta": 0.017}
@@ -93,7 +92,7 @@ class BenchConfig:
     chunk_size: int = evaluation.CHUNK_SIZE
     slots: int = SLOTS
     env_episodes: int = 1024
-    nuts: bench_nuts.BenchConfig = bench_nuts.BenchConfig()
+    nuts: nuts.NutsConfig = nuts.NutsConfig()
     scaling_episodes: tuple[int, ...] = (100, 300, 1000, 3000, 10000)
     scaling_horizons: tuple[int, ...] = (2, 4, 8, 16)
     horizon_episodes: int = 300
@@ -111,7 +110,7 @@ def quick_config(seed: int = 0) -> BenchConfig:
         chunk_size=MIN_SLOTS,
         slots=MIN_SLOTS,
         env_episodes=8,
-        nuts=bench_nuts.BenchConfig(
+        nuts=nuts.NutsConfig(
             episodes=4,
             steps=10,
             chains=2,
@@ -264,7 +263,7 @@ def bench_env_pair(env: Env, config: BenchConfig) -> dict:
     n = config.env_episodes
     scenarios = sample_scenarios(n, config.seed + 1)
     states = jax.jit(jax.vmap(env.reset))(scenarios)
-    run_jax, _ = bench_env.prepare_batched(bench_env.make_random_step(env), states, n)
+    run_jax, _ = env_steps.prepare_batched(env_steps.make_random_step(env), states, n)
     peer = native.make_native(env, scenarios, native.heightfields(env, scenarios))
     start = peer.reset()
     rng = np.random.default_rng(config.seed)
@@ -347,7 +346,7 @@ def machine_info(config: BenchConfig, quick: bool) -> dict:
         decision_rule="greedy argmax Q over the allowed actions",
         eval_horizon=8,
         native_threads=native.cores(),
-        numpyro=bench_nuts.NUMPYRO_SETTINGS,
+        numpyro=nuts.NUMPYRO_SETTINGS,
     )
     return {
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
@@ -386,7 +385,7 @@ def run_bench(
     say = progress
     progress = lambda text: say(f"[{time.perf_counter() - start:6.0f} s] {text}")
     if "nuts" in only and importlib.util.find_spec("numpyro") is None:
-        raise ValueError("bench: the NumPyro comparison needs numpyro (pip install -e '.[bench]')")
+        nuts.require_numpyro()
     machine = machine_info(config, quick)
     machine["settings"]["only"] = list(only)
     env = default_env()
@@ -398,9 +397,9 @@ def run_bench(
         progress(f"  {record['eval_irl']}")
     if "nuts" in only:
         progress("nuts: the synthetic log density")
-        record["nuts"] = bench_nuts.synthetic_pair(config.nuts, progress)
+        record["nuts"] = nuts.synthetic_pair(config.nuts, progress)
         progress(f"nuts_fit: {config.nuts.expert_episodes} expert demonstrations, eta sampled")
-        record["nuts_fit"] = bench_nuts.fit_pair(config.nuts, env, progress)
+        record["nuts_fit"] = nuts.fit_pair(config.nuts, env, progress)
     if "env" in only:
         progress(f"env: {config.env_episodes} episodes")
         record["env"] = bench_env_pair(env, config)
