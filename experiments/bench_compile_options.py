@@ -6,8 +6,8 @@ loop fusions instead of its MLIR fusion emitters), then times the two executable
 ``--rounds`` rounds, and reports each one's compile seconds, median runtime and the per-round
 runtime ratios (options / default), and whether their outputs agree:
 
-* ``pool``: one chunk of the greedy IRL agent (θ of ``experiments/bench.py``, horizon 8) on
-  ``--episodes`` LHS episodes, the pool program ``evaluation.evaluate`` runs
+* ``pool``: one chunk of the greedy IRL agent (the bench's θ, horizon 8) on ``--episodes`` LHS
+  episodes, the pool program ``evaluation.evaluate`` runs
   (``rollout.run_pool_from_starts``, from the queue's start states);
 * ``env``: one decision of a uniformly random allowed action on ``--episodes`` episodes,
   ``jit(vmap(env.step))`` as ``bench``'s ``env`` comparison runs it.
@@ -68,7 +68,8 @@ def main() -> None:
     from excavator_jax.runs.rollout import ChunkRunner
     from excavator_jax.sim.env import default_env
     from excavator_jax.sim.scenarios import sample_scenarios
-    from experiments import bench, bench_env
+    from excavator_jax.studies.bench.config import THETA
+    from excavator_jax.studies.bench.env_steps import make_random_step
     from experiments.compile_pieces import pool_from_starts_call
 
     options = _parse_options(args.options)
@@ -77,7 +78,7 @@ def main() -> None:
     report = {"options": options, "episodes": args.episodes, "devices": jax.device_count()}
 
     # The pool: the arguments ChunkRunner passes the policy's pool program for its first chunk.
-    policy = irl_policy(env, bench.THETA, greedy=True)
+    policy = irl_policy(env, THETA, greedy=True)
     captured, static = pool_from_starts_call(ChunkRunner(env, policy, scenarios, 0, args.episodes))
     # The chunk above compiled the default program; cleared, it is compiled again below.
     jax.clear_caches()
@@ -104,7 +105,7 @@ def main() -> None:
 
     # The environment's decision.
     states = jax.jit(jax.vmap(env.reset))(sample_scenarios(args.episodes, 1))
-    step = jax.jit(jax.vmap(bench_env.make_random_step(env)))
+    step = jax.jit(jax.vmap(make_random_step(env)))
     keys = jax.random.split(jax.random.key(0), args.episodes)
     default, chosen, compile_s = compile_both(step.lower(states, keys))
     run = lambda exe: jax.block_until_ready(exe(states, keys))

@@ -148,7 +148,7 @@ def pieces(episodes: int) -> dict:
     from excavator_jax.sim.env import default_env
     from excavator_jax.sim.scenarios import sample_scenarios
     from excavator_jax.sim.scene import mjx
-    from experiments.bench import THETA
+    from excavator_jax.studies.bench.config import THETA
 
     env = default_env()
     scenarios = sample_scenarios(episodes, 0)

@@ -55,7 +55,7 @@ def _agent(name: str, env):
     from excavator_jax.agents import expert
     from excavator_jax.agents.modular import irl_policy
     from excavator_jax.agents.policy import random_policy
-    from experiments.bench import THETA
+    from excavator_jax.studies.bench.config import THETA
 
     if name == "irl":
         return irl_policy(env, THETA, greedy=True)

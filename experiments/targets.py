@@ -143,7 +143,7 @@ def measure_reproduce(work: str, name: str, cli: str) -> dict:
 
 
 def measure_bench(work: str, cli: str, repo: str) -> dict:
-    """The whole ``bench`` (run in the source checkout it needs): the process's wall time."""
+    """The whole ``bench``: the process's wall time."""
     out = os.path.join(work, "bench.json")
     argv = [cli, "bench", "--out", out]
     run = run_process(argv, repo, empty_cache_env(work, "bench"), os.path.join(work, "bench.log"))

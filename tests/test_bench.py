@@ -3,6 +3,7 @@
 import json
 import math
 import os
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -10,10 +11,8 @@ import numpy as np
 import pytest
 
 from excavator_jax.agents.modular import irl_policy
-from excavator_jax.apps import commands
 from excavator_jax.apps.cli import main
-from excavator_jax.studies.bench import geometry, native
-from experiments import bench
+from excavator_jax.studies.bench import config, eval_irl, geometry, native
 
 NUTS = {
     "blackjax_ess_per_s",
@@ -43,7 +42,7 @@ def peer(env, scenarios):
 
 def test_peer_steps_like_the_env(env, scenarios, reset_fn, step_fn, peer):
     """The same actions in give the same joint angles, masks, events and greedy choices out."""
-    policy = irl_policy(env, bench.THETA, greedy=True)
+    policy = irl_policy(env, config.THETA, greedy=True)
     theta = jax.tree.map(lambda c: c[0], policy.contexts)
     act = jax.jit(jax.vmap(lambda s: policy.act_fn(None, theta, s, jax.random.key(0))[0]))
     rng = np.random.default_rng(0)
@@ -51,7 +50,7 @@ def test_peer_steps_like_the_env(env, scenarios, reset_fn, step_fn, peer):
     np.testing.assert_array_equal(np.asarray(js.mask), ns.mask)
     np.testing.assert_allclose(np.asarray(js.obs), ns.obs, atol=1e-4)
     for t in range(env.config.max_decisions):
-        greedy = peer.greedy_actions(ns, bench.THETA)
+        greedy = peer.greedy_actions(ns, config.THETA)
         active = ~ns.done
         np.testing.assert_array_equal(np.asarray(act(js))[active], greedy[active])
         # Every third decision a random allowed action, so the arm also goes where IRL would not.
@@ -71,7 +70,7 @@ def test_the_peer_s_threads_change_nothing(env, scenarios, peer):
     alone = native.make_native(
         env, scenarios, native.heightfields(env, scenarios), nthread=2, per_thread=len(scenarios)
     )
-    threaded, single = peer.evaluate(bench.THETA), alone.evaluate(bench.THETA)
+    threaded, single = peer.evaluate(config.THETA), alone.evaluate(config.THETA)
     for name in threaded._fields:
         np.testing.assert_array_equal(getattr(threaded, name), getattr(single, name), name)
     assert threaded.done.all() and threaded.t.min() > 1  # every episode ran to its end
@@ -171,15 +170,15 @@ def test_measure_warms_each_program_and_horizon_once_and_measures_each_point_onc
         def runner(scenarios, queue=None):
             return FakeRunner(len(scenarios), horizon, queue)
 
-        return bench.EvalPair(run_jax, prepare_native, runner)
+        return eval_irl.EvalPair(run_jax, prepare_native, runner)
 
-    monkeypatch.setattr(bench, "_make_eval_pair", fake_pair)
-    monkeypatch.setattr(bench, "sample_scenarios", lambda n, seed: range(n))
-    measure = bench.make_measure(None, bench.BenchConfig(repeats=2))
+    monkeypatch.setattr(eval_irl, "_make_eval_pair", fake_pair)
+    monkeypatch.setattr(eval_irl, "sample_scenarios", lambda n, seed: range(n))
+    measure = eval_irl.make_measure(None, config.BenchConfig(repeats=2))
     for n, h in ((8, 8), (16, 8), (8, 8), (100, 8), (8, 4), (100, 4)):
         measure(n, h)
     timed = {(n, h): [("jax", n, h), ("native", n, h)] * 2 for n in (8, 16, 100) for h in (4, 8)}
-    k = bench.WARMUP_EPISODES
+    k = eval_irl.WARMUP_EPISODES
     assert k < 100
     assert calls == [
         ("warm", 8, 8, 64),
@@ -195,11 +194,13 @@ def test_measure_warms_each_program_and_horizon_once_and_measures_each_point_onc
         *timed[100, 4],
     ]
     calls.clear()
-    bench.make_measure(None, bench.BenchConfig(repeats=1))(100, 2)
+    eval_irl.make_measure(None, config.BenchConfig(repeats=1))(100, 2)
     assert calls[:2] == [("warm", k, 2, 128), ("native", k, 2)]  # not the whole set
 
 
-def test_bench_only_runs_the_comparisons_named(tmp_path, capsys):
+def test_bench_only_runs_the_comparisons_named(tmp_path, capsys, monkeypatch):
+    """``--only env`` runs that comparison alone, and needs no NumPyro."""
+    monkeypatch.setitem(sys.modules, "numpyro", None)  # ``import numpyro`` now fails
     out = str(tmp_path / "B.json")
     assert main(["bench", "--quick", "--only", "env", "--out", out]) == 0
     record = json.loads(open(out).read())
@@ -217,12 +218,16 @@ def test_bench_bad_output_path_is_one_line(tmp_path, capsys):
     assert not os.path.exists(out)
 
 
-def test_bench_needs_the_source_checkout(tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(commands, "__file__", str(tmp_path / "excavator_jax" / "commands.py"))
-    assert main(["bench", "--quick", "--out", str(tmp_path / "B.json")]) == 2
+def test_bench_nuts_without_numpyro_is_one_line(tmp_path, capsys, monkeypatch):
+    """NumPyro is optional: asking for ``nuts`` without it says so in one line, runs nothing and
+    writes nothing."""
+    monkeypatch.setitem(sys.modules, "numpyro", None)  # ``import numpyro`` now fails
+    out = tmp_path / "B.json"
+    assert main(["bench", "--quick", "--only", "env,nuts", "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "experiments/bench.py" in err
-    assert not (tmp_path / "B.json").exists()
+    assert err.startswith("error:") and err.count("\n") == 1
+    assert "NumPyro" in err and "excavator_jax[bench]" in err
+    assert not out.exists()
 
 
 def test_heightfields_in_blocks_are_each_scenarios_terrain(env, scenarios, monkeypatch):

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import sys
 
 from excavator_jax.core import fileio
 from excavator_jax.core.errors import InputError, UsageError
@@ -222,27 +221,13 @@ def cmd_study(args) -> None:
     )
 
 
-def _load_bench():
-    """``experiments/bench.py`` of the repository this package was installed from (editable)."""
-    import importlib
-
-    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    if not os.path.isfile(os.path.join(root, "experiments", "bench.py")):
-        raise InputError(
-            f"bench: no experiments/bench.py beside the package in {root!r} "
-            "(the benchmarks need a source checkout: pip install -e .)"
-        )
-    if root not in sys.path:
-        sys.path.insert(0, root)
-    return importlib.import_module("experiments.bench")
-
-
 def cmd_bench(args) -> None:
     fileio.check_writable(args.out)
-    bench = _load_bench()
-    config = bench.config_for(args.quick, args.seed, args.episodes)
-    record = bench.run_bench(args.out, config, quick=args.quick, only=args.only)
-    print(f"{bench.headline(record)}; wrote {args.out}")
+    from excavator_jax.studies.bench import config, suite
+
+    sizes = config.config_for(args.quick, args.seed, args.episodes)
+    record = suite.run_bench(args.out, sizes, quick=args.quick, only=args.only)
+    print(f"{suite.headline(record)}; wrote {args.out}")
 
 
 def cmd_teleop(args) -> None:

@@ -2,8 +2,8 @@
 action, ``jit(vmap(env.step))`` against the native peer's ``step``.
 
 Both sides take one decision from the reset states of the same episodes; the JAX side is
-compiled ahead of time and run once before it is timed (:func:`prepare_batched`, which
-``experiments/bench_env.py`` also uses for the pieces of a decision), the peer called once.
+compiled ahead of time and run once before it is timed (:func:`prepare_batched`, which also
+times the pieces of a decision), the peer called once.
 """
 
 from __future__ import annotations
@@ -13,9 +13,14 @@ import time
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec
 
 from excavator_jax.runs.rollout import default_mesh
+from excavator_jax.sim.env import Env
+from excavator_jax.sim.scenarios import sample_scenarios
+from excavator_jax.studies.bench import native, timing
+from excavator_jax.studies.bench.config import BenchConfig
 
 
 def make_random_step(env):
@@ -55,3 +60,30 @@ def prepare_batched(fn, states, episodes: int):
         return time.perf_counter() - t0
 
     return run, compile_s
+
+
+def env_pair(env: Env, config: BenchConfig) -> dict:
+    """Decisions per second of both sides on ``config.env_episodes`` episodes (one decision from
+    their reset states), and ``ratio`` = JAX / native."""
+    n = config.env_episodes
+    scenarios = sample_scenarios(n, config.seed + 1)
+    states = jax.jit(jax.vmap(env.reset))(scenarios)
+    run_jax, _ = prepare_batched(make_random_step(env), states, n)
+    peer = native.make_native(env, scenarios, native.heightfields(env, scenarios))
+    start = peer.reset()
+    rng = np.random.default_rng(config.seed)
+
+    def native_decision():
+        return peer.step(start, peer.random_actions(start, rng))
+
+    native_decision()  # warm-up
+    t = timing.paired_times(
+        lambda: (run_jax(), None), timing.timed(native_decision), config.repeats
+    )
+    jax_rate, native_rate = n / t["jax_s"], n / t["native_s"]
+    return {
+        "jax_steps_per_s": jax_rate,
+        "native_steps_per_s": native_rate,
+        "ratio": jax_rate / native_rate,
+        "pair_ratios": t["pair_ratios"],
+    }

@@ -74,7 +74,7 @@ def cores() -> int:
 
 
 class NativeState(NamedTuple):
-    """State of a batch of episodes, leading axis ``E`` (NumPy; see ``excavator_jax.sim.env.State``).
+    """State of a batch of episodes, leading axis ``E`` (NumPy; ``excavator_jax.sim.env.State``).
 
     Attributes:
       qpos, qvel: ``(E, 3)`` float64 joint angles (radians) and rates (rad/s).
