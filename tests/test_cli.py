@@ -351,10 +351,12 @@ def test_the_parser_s_names_are_the_library_s():
     from excavator_jax.core import names
     from excavator_jax.runs import registry
     from excavator_jax.sim import config, env
+    from excavator_jax.studies.bench import suite
 
     assert config.MASKS is names.MASKS and policy.DECODINGS is names.DECODINGS
     assert env.ACTIONS is names.ACTIONS and teleop.KEYMAP is teleop_keys.KEYMAP
     assert registry.SPEC_HELP is names.SPEC_HELP  # and modules: test_modules.py
+    assert suite.COMPARISONS is names.BENCH_COMPARISONS
     assert (teleop.OVERHEAD_SECONDS, teleop.GAMEPAD_DEAD_ZONE) == (
         names.OVERHEAD_SECONDS,
         names.GAMEPAD_DEAD_ZONE,

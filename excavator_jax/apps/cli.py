@@ -23,6 +23,7 @@ from excavator_jax.apps.teleop import keys as teleop_keys
 from excavator_jax.core.devices import use_host_cores as _use_host_cores
 from excavator_jax.core.errors import InputError, UsageError
 from excavator_jax.core.names import (
+    BENCH_COMPARISONS,
     DECODINGS,
     GAMEPAD_DEAD_ZONE,
     MASKS,
@@ -255,7 +256,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--only",
-        type=names_from(("eval_irl", "nuts", "env", "scaling"), "comparison"),
+        type=names_from(BENCH_COMPARISONS, "comparison"),
         default=None,
         metavar="NAME[,NAME]",
         help="run only these comparisons: eval_irl, nuts (both log densities), env, scaling "

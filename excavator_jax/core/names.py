@@ -10,6 +10,7 @@ from __future__ import annotations
 
 __all__ = [
     "ACTIONS",
+    "BENCH_COMPARISONS",
     "DECODINGS",
     "GAMEPAD_DEAD_ZONE",
     "MASKS",
@@ -57,6 +58,10 @@ MODULE_NAMES: tuple[str, ...] = (
     "progress",
     "truck_clearance",
 )
+
+#: The comparisons of ``excavator-jax bench``, in the order they run (``suite.COMPARISONS``;
+#: ``--only`` takes them).
+BENCH_COMPARISONS: tuple[str, ...] = ("eval_irl", "nuts", "env", "scaling")
 
 #: Seconds of overhead view before the teleoperator takes control (the paper's five seconds).
 OVERHEAD_SECONDS = 5.0

@@ -45,7 +45,7 @@ import time
 
 import jax
 
-from excavator_jax.core import fileio
+from excavator_jax.core import fileio, names
 from excavator_jax.core.errors import InputError
 from excavator_jax.sim.env import default_env
 from excavator_jax.studies.bench import env_steps, eval_irl, native, nuts
@@ -53,7 +53,7 @@ from excavator_jax.studies.bench.config import EVAL_HORIZON, THETA, BenchConfig
 from excavator_jax.studies.bench.scaling import plot_scaling, scaling_curves, scaling_png
 
 #: The comparisons, in the order they run (``--only`` names them).
-COMPARISONS = ("eval_irl", "nuts", "env", "scaling")
+COMPARISONS = names.BENCH_COMPARISONS
 
 #: Packages whose versions ``machine`` records.
 PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "blackjax", "numpyro", "numpy")
