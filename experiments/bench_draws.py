@@ -5,8 +5,8 @@
 This script times it against 64,000 episodes of a single θ (the fit's point estimate: the same
 1,000 scenarios, each run 64 times with its own key), both in this process, with one JAX CPU
 device per core as the command line sets up, after a warm-up call of each that compiles the
-rollout. The ratio (draws / single θ) is the overhead of θ as per-episode data; the issue's
-target is at most 1.3.
+rollout. The ratio (draws / single θ) is the overhead of θ as per-episode data; the target
+is at most 1.3.
 
 The fit comes from the reproduce protocol (the paper split's 40 training scenarios, expert
 demonstrations from 3 styles, NUTS with η sampled), computed once and kept in ``--work``.

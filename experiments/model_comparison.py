@@ -43,7 +43,7 @@ from experiments.human_bar import BarConfig, cached_demos, fit, load
 PAPER = "obstacle_avoidance,targeted_placement"
 
 #: The module sets compared, by name: the paper's two, each added module alone, two pairs, and
-#: the issue's three added modules together.
+#: the three added modules (joint_limits, body, progress) together.
 MODULE_SETS: dict[str, str] = {
     "paper": PAPER,
     "+joint_limits": PAPER + ",joint_limits",

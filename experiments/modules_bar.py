@@ -1,6 +1,6 @@
 """The added modules' bar: greedy agents under the ``no_obstacles`` mask, fitted to the operator.
 
-A first, smaller version of issue 13's "done when": from the human-like operator's
+A first, smaller version of the added modules' target: from the human-like operator's
 demonstrations of the paper's 40 training scenarios (``paper_split(0)``, 3 styles, seed 0), fit
 (NUTS, η sampled) the paper's 2 modules and the reward with the added modules (joint_limits,
 body, progress), and evaluate the fitted agents (θ = the posterior mean) under the

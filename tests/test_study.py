@@ -274,3 +274,46 @@ def test_the_human_source_verdicts_follow_its_paired_tests():
         "module:body": "inconclusive",
         "module:progress": "does not hold",
     }
+
+
+def test_the_human_source_bar_names_its_target_in_words():
+    """``bar.target`` says the target in words, from the same constants ``met`` is judged by."""
+    from types import SimpleNamespace
+
+    from excavator_jax.studies.study.record import BAR, bar_target, human_source_record
+
+    config = SimpleNamespace(seeds=2, expert_episodes=3, styles=3, human_masks=("no_obstacles",))
+    rng = np.random.default_rng(0)
+
+    def run(n=6):
+        success = rng.random(n) < 0.5
+        return {
+            "success": success,
+            "collided": ~success & (rng.random(n) < 0.5),
+            "timed_out": np.zeros(n, bool),
+            "path_length": rng.uniform(10.0, 20.0, n),
+        }
+
+    agents = (*HUMAN_AGENTS[:-1], "irl", "bc")
+    outcomes = {
+        (agent, d, k, "no_obstacles"): run()
+        for agent in agents
+        for d in ("greedy", "sample")
+        for k in range(config.seeds)
+    }
+    outcomes[("human", "sample", 0, "no_obstacles")] = run()
+    fit = {"params": {}, "diagnostics": {}}
+    pipelines = [
+        {"human": {"demos": {}, "fits": dict.fromkeys(HUMAN_MODULE_SETS, fit)}}
+        for _ in range(config.seeds)
+    ]
+    bar = human_source_record(config, 0, pipelines, outcomes)["bar"]
+    assert set(bar) == {*BAR, "target", "met", "success", "collisions"}
+    assert bar["target"] == bar_target(BAR)
+    for words in ("human_irl_added", "greedy under no_obstacles", "at least 95%", "at most 1%"):
+        assert words in bar["target"]
+    greedy = [outcomes[("human_irl_added", "greedy", k, "no_obstacles")] for k in range(2)]
+    assert bar["success"] == pytest.approx(np.mean([np.mean(r["success"]) for r in greedy]))
+    assert bar["met"] is (bar["success"] >= 0.95 and bar["collisions"] <= 0.01)
+    shifted = dict(BAR, success_at_least=0.5, collisions_at_most=0.2)
+    assert "at least 50%" in bar_target(shifted) and "at most 20%" in bar_target(shifted)

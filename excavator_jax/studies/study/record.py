@@ -22,6 +22,7 @@ __all__ = [
     "ADDED_MODULES",
     "AGENTS",
     "BAR",
+    "bar_target",
     "HUMAN_AGENTS",
     "HUMAN_MODULE_SETS",
     "PAPER_MODULES",
@@ -63,8 +64,8 @@ HUMAN_AGENTS: tuple[str, ...] = (*HUMAN_MODULE_SETS, "human_bc", "human")
 #: The demonstrators: they do not learn, so they play once (seed 0), the first episodes only.
 _DEMONSTRATORS = ("expert", "human")
 
-#: Issue 13's bar for the added modules: greedy, under ``no_obstacles``, from the operator's
-#: demonstrations.
+#: The target for the added modules: the IRL agent fitted to the human-like operator's
+#: demonstrations with them, greedy, under ``no_obstacles``.
 BAR = {
     "agent": "human_irl_added",
     "decoding": "greedy",
@@ -72,6 +73,15 @@ BAR = {
     "success_at_least": 0.95,
     "collisions_at_most": 0.01,
 }
+
+
+def bar_target(bar: dict = BAR) -> str:
+    """The target of ``bar`` in words, from its own fields."""
+    return (
+        f"{bar['agent']}, the human-like operator's fit with the added modules, "
+        f"{bar['decoding']} under {bar['mask']}: success at least {bar['success_at_least']:.0%}, "
+        f"collisions at most {bar['collisions_at_most']:.0%}"
+    )
 
 
 def _runs(outcomes: dict, seeds: int, agent: str, decoding: str, mask: str) -> list[dict]:
@@ -233,8 +243,8 @@ def human_source_record(config, seed: int, pipelines, outcomes) -> dict:
 
     Its learners are paired with each other and with the expert source's ``irl`` and ``bc`` (the
     same held-out episodes), under ``config.human_masks`` and both decodings; the operator
-    itself is a reference row (its own sampled decoding). ``bar`` is issue 13's target for the
-    added modules, ``met`` or not, where ``no_obstacles`` was evaluated.
+    itself is a reference row (its own sampled decoding). ``bar`` is the target for the added
+    modules (its ``target`` in words), ``met`` or not, where ``no_obstacles`` was evaluated.
     """
     masks = config.human_masks
     learners = HUMAN_AGENTS[:-1]
@@ -270,7 +280,7 @@ def human_source_record(config, seed: int, pipelines, outcomes) -> dict:
         for m in masks
         for a, b in pairs
     ]
-    bar = dict(BAR, met=None)
+    bar = dict(BAR, target=bar_target(), met=None)
     if BAR["mask"] in masks:
         entry = agents[BAR["agent"]][BAR["decoding"]][BAR["mask"]]
         bar["success"] = entry["success_rate"]["mean"]

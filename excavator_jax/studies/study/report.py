@@ -155,7 +155,7 @@ def _human_verdicts(record: dict) -> list[dict]:
         note = ""
         if bar["met"] is not None and bar["mask"] == mask:
             note = (
-                f"; bar ({bar['decoding']}: success ≥ {bar['success_at_least']:.0%}, "
+                f"; target ({bar['decoding']}: success ≥ {bar['success_at_least']:.0%}, "
                 f"collisions ≤ {bar['collisions_at_most']:.0%}): "
                 f"{'met' if bar['met'] else 'missed'}, {bar['success']:.1%} success, "
                 f"{bar['collisions']:.1%} collisions"
