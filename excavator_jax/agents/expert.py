@@ -47,8 +47,8 @@ from excavator_jax.sim.scene import arm_points
 
 #: Episodes whose plans are costed together (``Policy.act_block``). One episode's 1,632 checked
 #: poses x 15 spheres give intermediates of about 100 kB per collider: 8 episodes at a time keep
-#: them in the CPU's caches (1.36x faster than 128 at once, experiments/profile_expert.py), and
-#: blocks of finished episodes are skipped while a pool fills and empties.
+#: them in the CPU's caches (``experiments/profile_expert.py`` measures it), and blocks of
+#: finished episodes are skipped while a pool fills and empties.
 ACT_BLOCK = 8
 
 
@@ -78,7 +78,7 @@ class ExpertConfig:
 
     The default sizes (82 plans of 12 decisions) were chosen by measurement: they succeeded on all
     40 training and 100 LHS scenarios (median 41 and 36.5 decisions), as 196 plans of 16 decisions
-    did on the 40 and 200 LHS scenarios, in about 0.4 of the time per LHS episode.
+    did on the 40 and 200 LHS scenarios, with a third of their plan steps per decision.
 
     Attributes:
       horizon: decisions per candidate plan.

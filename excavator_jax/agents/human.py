@@ -51,8 +51,7 @@ from excavator_jax.sim.scene import arm_points
 
 #: Episodes whose plans are scored together (``Policy.act_block``), as the expert's: blocks of 8
 #: keep the candidates' intermediates in the CPU's caches, and blocks of finished episodes are
-#: skipped (``experiments/bench_act_block.py``, a pool of 64 slots on one device: 64 episodes
-#: 14.0 s at once, 6.4 s in blocks of 8, 7.6 s of 4, 8.0 s of 16; 8 episodes 7.8 s and 1.0 s).
+#: skipped (``experiments/bench_act_block.py --agent human`` measures the block size).
 ACT_BLOCK = 8
 
 __all__ = [

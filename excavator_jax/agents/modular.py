@@ -29,10 +29,8 @@ from excavator_jax.irl.modules import Module, default_modules
 from excavator_jax.sim.env import Env, State
 
 #: Episodes whose lookaheads are computed together (``Policy.act_block``): blocks keep a
-#: lookahead's intermediates in the CPU's caches and skip blocks of finished episodes (one
-#: device, a pool of 256 slots, ``experiments/bench_act_block.py``, medians of 3: 256 episodes
-#: 1.01 s at once, 0.81-0.90 s in blocks of 4 to 16; 32 episodes 0.89 s and 0.52-0.58 s; the
-#: same decisions).
+#: lookahead's intermediates in the CPU's caches and skip blocks of finished episodes, with the
+#: same decisions (``experiments/bench_act_block.py --agent irl`` measures the block size).
 ACT_BLOCK = 8
 
 __all__ = [

@@ -39,8 +39,8 @@ def enable_compilation_cache() -> str | None:
     except OSError:
         return None
     # Every program, however quick to compile: a job's many small eager operations (scenario
-    # sampling, the evaluation's setup, the figures) cost seconds to compile again and
-    # milliseconds to read back.
+    # sampling, the evaluation's setup, the figures) cost far more to compile again than to read
+    # back.
     settings = {
         "jax_compilation_cache_dir": folder,
         "jax_persistent_cache_min_compile_time_secs": 0.0,

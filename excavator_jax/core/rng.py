@@ -2,9 +2,8 @@
 
 JAX's counter-based generator numbers an array's elements in row-major order, so a draw of
 ``math.prod(shape)`` elements reshaped to ``shape`` is, bit for bit, the draw of ``shape``. XLA's
-CPU backend compiles the flat draw several times faster than the shaped one (its counters are one
-index instead of one per axis): a uniform draw of 64 × 50 × 7 × 3 floats compiles in about 0.25 s
-against 1.3 s, and BC's initialisation program in about 1.5 s against 3.9 s. The library draws its
+CPU backend compiles the flat draw faster than the shaped one: its counters are one index instead
+of one per axis (``experiments/compile_draws.py`` measures both). The library draws its
 multi-axis arrays through these.
 """
 

@@ -394,9 +394,7 @@ def pad_to_bucket(design: Design, bucket: int = DESIGN_BUCKET) -> Design:
 
     Designs of one bucket run on one compiled sampler: the fits of a study (seeds, module sets,
     demonstration counts) compile a sampler per bucket, not per data set. A small fit's
-    compilation is almost all of its time (the quick study's fits of 200 to 560 timesteps, in the
-    test suite: 13-15 s of compilation each against 0.1-0.4 s of warm-up and sampling), and a
-    padding timestep costs what a real one does.
+    compilation is almost all of its time, and a padding timestep costs what a real one does.
     """
     m = design.dist.shape[-1]
     return pad_design(design, max(bucket, -(-m // bucket) * bucket))

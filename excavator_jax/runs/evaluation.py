@@ -77,9 +77,8 @@ def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tup
 
 
 #: Episodes per jitted call of ``evaluate`` (and per resumable chunk of the CLI). Every call ends
-#: in a tail of slots with nothing left to run, so a large set runs in few calls: on 10,000 LHS
-#: episodes, 3 calls took 19.2 s (sampling) and 24.5 s (greedy) where 10 calls of 1,024 took 22.1 s
-#: and 27.4 s, with the same results (``experiments/bench_irl_lhs.py``, medians of 3).
+#: in a tail of slots with nothing left to run, so a large set runs in few calls, with the same
+#: results whatever the chunk size (``experiments/bench_irl_lhs.py`` measures large sets).
 CHUNK_SIZE = 4096
 
 

@@ -202,8 +202,7 @@ def _sphere_offsets(arm: ArmGeometry) -> tuple[jax.Array, jax.Array]:
 
 # The box, terrain and body checks keep the x, y and z of points and spheres as separate arrays
 # (``(..., K)`` each) rather than one ``(..., K, 3)``: a last axis of 3 defeats the CPU compiler's
-# vectorisation; on the planner's poses the split layout measured 3x faster for the rover, 2x for
-# the truck and the body, 1.2x for the terrain (experiments/profile_expert.py).
+# vectorisation (experiments/profile_expert.py measures both layouts on the planner's poses).
 
 
 def _in_frame(points: jax.Array, centre: jax.Array, cos: jax.Array, sin: jax.Array):

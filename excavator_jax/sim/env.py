@@ -235,8 +235,8 @@ class Env:
         self.velocities = jnp.asarray(ACTION_DIRECTIONS) * self.arm.speed  # (NUM_ACTIONS, 3) rad/s
         # ``reset`` and ``step`` trace their bodies once per environment and argument shapes:
         # every program that steps this environment (each policy's pool, the tests' many
-        # programs) then reuses the traced physics (about 2 s of tracing per program saved;
-        # the compiler inlines the call, so the compiled code is the same).
+        # programs) then reuses the traced physics instead of tracing it again (the compiler
+        # inlines the call, so the compiled code is the same).
         self._reset_traced = jax.jit(self._reset)
         self._step_traced = jax.jit(self._step)
 

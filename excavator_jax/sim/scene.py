@@ -60,9 +60,7 @@ def load_physics_model(
     bucket). Stepping this model moves the arm as the whole scene does (the same floats to
     rounding: XLA compiles the smaller model differently; tests check an episode's joint angles
     to 1e-5 rad) at a fraction of the cost, because ``mjx.kinematics`` has nothing else to place
-    and a shorter chain to walk (two substeps of 1,024 episodes, each pair in one process:
-    9.1 → 5.9 ms for what does not act on the arm removed, 6.3 → 5.2 ms for the static bodies
-    fused).
+    and a shorter chain to walk (``experiments/bench_env.py`` measures a step).
 
     Args:
       path: the MJCF file (the packaged scene by default).

@@ -147,12 +147,9 @@ def grid_search(
     grid: BCGrid | Literal["none"] = PAPER_GRID,
     base: BCConfig = BCConfig(),
     *,
-    # Loop, not vmap, by measurement (experiments/bench_bc_grid.py, 2-core CPU shared with other
-    # jobs, paper grid on 2,000 timesteps, batch 128): the whole grid took 162 s looped vs 256 s
-    # vmapped in one process; the width-256 depth-4 group took 26.7 s looped vs 55.8 s vmapped
-    # (loop/vmap 0.48; one of three runs gave 1.76 under changing load). A vmapped while_loop runs
-    # every member until the slowest stops (lr 1e-5 never stops early), and batched matmuls gain
-    # nothing on a saturated CPU; vmap only won on the smallest shapes. It is kept for
+    # Loop, not vmap, on a CPU (experiments/bench_bc_grid.py measures both): a vmapped while_loop
+    # runs every member until the slowest stops (lr 1e-5 never stops early), and batched matmuls
+    # gain nothing on a saturated CPU; vmap only won on the smallest shapes. It is kept for
     # accelerators, where it should win, but that has not been measured.
     vectorized: bool = False,
     progress: bool = True,

@@ -96,8 +96,8 @@ class StudyConfig:
     Attributes:
       seeds: independent pipeline seeds (``seed``, ``seed + 1``, ...).
       episodes: held-out LHS episodes every agent plays.
-      expert_episodes: the first held-out episodes the expert plays (its planner costs about
-        30 times an IRL decision; it is evaluated once, not per seed).
+      expert_episodes: the first held-out episodes the expert plays (its planner costs far
+        more per decision than the IRL agent; it is evaluated once, not per seed).
       train_episodes: demonstrations per seed (the first of the paper split's 40).
       styles: expert demonstrator styles.
       chains, warmup, samples: NUTS settings of every fit (η sampled).
