@@ -220,16 +220,6 @@ def test_an_unknown_module_exits_2_naming_the_known_ones(tmp_path, capsys):
         ["fit", "--demos", "{tmp}/ok.npz", "--out", "{tmp}/x.json", "--fix-eta", "-0.1"],
         ["fit", "--demos", "{tmp}/ok.npz", "--out", "{tmp}/x.json", "--fix-eta", "nan"],
         ["fit", "--demos", "{tmp}/ok.npz", "--out", "{tmp}/x.json", "--fix-eta", "warm"],
-        [
-            "fit",
-            "--demos",
-            "{tmp}/ok.npz",
-            "--out",
-            "{tmp}/x.json",
-            "--fix-eta",
-            "0.1",
-            "--sample-eta",
-        ],
         ["calibrate", "--n", "0", "--out", "{tmp}/x.json"],
         ["calibrate", "--episodes", "ten", "--out", "{tmp}/x.json"],
         ["calibrate", "--seed", "-1", "--out", "{tmp}/x.json"],
@@ -362,8 +352,7 @@ def test_the_parser_s_names_are_the_library_s():
 
 
 def test_fit_fixes_eta_only_when_asked(tmp_path, capsys, still_demos):
-    """``fit`` samples eta by default (``--sample-eta`` is still accepted); ``--fix-eta VALUE``
-    fixes it, as the old default did."""
+    """``fit`` samples eta by default; ``--fix-eta VALUE`` fixes it, as the old default did."""
     from excavator_jax.runs import demos
 
     d = str(tmp_path / "d.npz")
@@ -372,7 +361,7 @@ def test_fit_fixes_eta_only_when_asked(tmp_path, capsys, still_demos):
     # fit runs their compiled programs.
     small = ["--chains", "2", "--warmup", "100", "--samples", "100", "--seed", "2"]
     records = {}
-    for name, extra in (("sampled", ["--sample-eta"]), ("fixed", ["--fix-eta", "0.25"])):
+    for name, extra in (("sampled", []), ("fixed", ["--fix-eta", "0.25"])):
         out = str(tmp_path / f"{name}.json")
         assert main(["fit", "--demos", d, "--out", out, *small, *extra]) == 0
         records[name] = json.loads(open(out).read())
@@ -387,6 +376,8 @@ def test_fit_fixes_eta_only_when_asked(tmp_path, capsys, still_demos):
 
 
 def test_every_help_line_shows_its_default():
+    """An option's help line says its default, or that it is required; one whose default is
+    ``None`` (chosen at run time, or absent) says nothing rather than "default: none"."""
     from excavator_jax.apps.arguments import DefaultsHelpFormatter
     from excavator_jax.apps.cli import build_parser
 
@@ -400,10 +391,36 @@ def test_every_help_line_shows_its_default():
                 continue
             text = formatter._get_help_string(action)
             assert action.help, (name, action.dest)  # no help: argparse shows no line at all
-            assert "default" in text or "(required)" in text, (name, action.dest, text)
+            assert "default: none" not in text, (name, action.dest, text)
+            if action.default is not None:
+                assert "default" in text or "(required)" in text, (name, action.dest, text)
+        assert "default: none" not in sub.format_help(), name
     fit_help = commands["fit"].format_help()
     assert "(default: 200)" in fit_help and "--fix-eta VALUE" in fit_help
+    assert "--sample-eta" not in fit_help
     from excavator_jax.runs.evaluation import CHUNK_SIZE
 
     evaluate = {a.dest: a.default for a in commands["evaluate"]._actions}
     assert evaluate["chunk_size"] == CHUNK_SIZE  # the command line runs evaluate's default
+
+
+def test_the_top_level_help_lists_the_commands_and_runnable_workflows():
+    import shlex
+
+    from excavator_jax.apps.cli import DESCRIPTION, EPILOG, build_parser
+
+    parser = build_parser()
+    text = parser.format_help()
+    commands = parser._subparsers._group_actions[0].choices
+    lines = text.splitlines()
+    assert "default" not in text.split("workflows:")[0]
+    for name in commands:  # one line each, the name first
+        assert any(line.split()[:1] == [name] for line in lines), name
+    assert DESCRIPTION in text and "workflows:" in text
+    examples = [
+        line.strip() for line in EPILOG.splitlines() if line.strip().startswith("excavator-jax ")
+    ]
+    assert {shlex.split(e)[1] for e in examples} >= {"reproduce", "scenarios", "fit", "study"}
+    for example in examples:  # every workflow shown parses as it is written
+        args = parser.parse_args(shlex.split(example)[1:])
+        assert args.command == shlex.split(example)[1]

@@ -13,7 +13,8 @@ from excavator_jax.core.errors import UsageError
 
 class DefaultsHelpFormatter(argparse.RawDescriptionHelpFormatter):
     """Every option's help line ends with its default (``off`` for a flag), unless it already
-    says what it defaults to, or that it is required."""
+    says what it defaults to, that it is required, or it has none; subcommands are listed one
+    line each."""
 
     def _get_help_string(self, action):
         text = action.help or ""
@@ -24,8 +25,14 @@ class DefaultsHelpFormatter(argparse.RawDescriptionHelpFormatter):
         if isinstance(action, argparse._StoreTrueAction):
             return f"{text} (default: off)"
         if action.default is None:
-            return f"{text} (default: none)"
+            return text
         return f"{text} (default: %(default)s)"
+
+    def _format_action(self, action):
+        # The subcommands under their group's title, without argparse's line for their metavar.
+        if isinstance(action, argparse._SubParsersAction):
+            return "".join(self._format_action(choice) for choice in action._get_subactions())
+        return super()._format_action(action)
 
 
 class Parser(argparse.ArgumentParser):

@@ -78,16 +78,37 @@ def _teleop_description() -> str:
     )
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="excavator-jax", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+#: The top-level help's first line: what the library does.
+DESCRIPTION = (
+    "Simulate a lunar excavator, fit modular inverse RL to demonstrations, evaluate agents."
+)
 
+#: The top-level help's last lines: the workflows people run.
+EPILOG = """\
+workflows:
+  reproduce the paper (results.json, report.md, figures):
+    excavator-jax reproduce --out results
+  your own pipeline, step by step:
+    excavator-jax scenarios --n 40 --seed 0 --out train.npz
+    excavator-jax scenarios --n 1000 --seed 1 --out test.npz
+    excavator-jax demos --scenarios train.npz --policy expert --styles 3 --out demos.npz
+    excavator-jax fit --demos demos.npz --out fit.json
+    excavator-jax evaluate --policy irl:fit.json --scenarios test.npz --out eval.json
+  test the paper's claims over seeds, decodings and masks (study.json, study.md):
+    excavator-jax study --out study
+
+'excavator-jax COMMAND --help' lists a command's options and their defaults."""
+
+
+def _scenarios(sub) -> None:
     p = sub.add_parser("scenarios", help="draw LHS scenarios and save them as .npz")
     p.add_argument("--n", type=_positive_int, required=True, help="number of scenarios")
     p.add_argument("--seed", type=_seed, default=0, help="LHS seed")
     p.add_argument("--out", required=True, help="output .npz file")
     p.set_defaults(func=commands.cmd_scenarios)
 
+
+def _demos(sub) -> None:
     p = sub.add_parser("demos", help="record a policy's episodes as a demonstration set")
     p.add_argument("--scenarios", required=True, help="scenario .npz (excavator-jax scenarios)")
     p.add_argument("--policy", required=True, help=f"policy spec: {SPEC_HELP}")
@@ -108,6 +129,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output demonstration .npz")
     p.set_defaults(func=commands.cmd_demos)
 
+
+def _fit(sub) -> None:
     p = sub.add_parser("fit", help="fit the modular-IRL posterior to demonstrations with NUTS")
     p.add_argument("--demos", required=True, help="demonstration .npz (excavator-jax demos)")
     p.add_argument(
@@ -122,20 +145,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--samples", type=_positive_int, default=1000, help="draws kept per chain")
     p.add_argument("--seed", type=_seed, default=0, help="seed of the starts and the chains")
-    eta = p.add_mutually_exclusive_group()
-    eta.add_argument(
-        "--sample-eta",
-        action="store_true",
-        help="sample the softmax temperature eta with r and gamma (the default, kept for old "
-        "scripts)",
-    )
-    eta.add_argument(
+    p.add_argument(
         "--fix-eta",
         type=positive_float("temperature"),
         default=None,
         metavar="VALUE",
-        help="fix eta at VALUE instead of sampling it (0.1 was the old default; default: none, "
-        "eta is sampled)",
+        help="fix eta at VALUE instead of sampling it (eta is sampled with r and gamma by "
+        "default; 0.1 was the old default)",
     )
     _add_modules(p)
     p.add_argument(
@@ -147,27 +163,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=commands.cmd_fit)
 
-    p = sub.add_parser(
-        "calibrate",
-        help="simulation-based calibration: draw θ, demonstrate with the IRL agent, fit back",
-    )
-    p.add_argument(
-        "--n", type=_positive_int, default=100, help="parameter sets drawn (one fit each)"
-    )
-    p.add_argument(
-        "--episodes",
-        type=_positive_int,
-        default=10,
-        help="demonstration episodes per parameter set",
-    )
-    p.add_argument("--seed", type=_seed, default=0, help="seed of θ, episodes and fits")
-    p.add_argument(
-        "--out",
-        default="calibrate.json",
-        help="output .json (rank histograms _ranks.png beside it)",
-    )
-    p.set_defaults(func=commands.cmd_calibrate)
 
+def _evaluate(sub) -> None:
     p = sub.add_parser("evaluate", help="evaluate a policy on scenarios (vmapped, chunked)")
     p.add_argument("--policy", required=True, help=f"policy spec: {SPEC_HELP}")
     p.add_argument("--scenarios", required=True, help="scenario .npz")
@@ -198,6 +195,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=commands.cmd_evaluate)
 
+
+def _train_bc(sub) -> None:
     p = sub.add_parser("train-bc", help="train the behaviour-cloning baseline (grid search)")
     p.add_argument("--demos", required=True, help="demonstration .npz")
     p.add_argument("--out", required=True, help="checkpoint folder (policy spec bc:DIR)")
@@ -210,6 +209,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_seed, default=0, help="seed of the training")
     p.set_defaults(func=commands.cmd_train_bc)
 
+
+def _reproduce(sub) -> None:
     p = sub.add_parser("reproduce", help="the paper's protocol end to end, with a report")
     p.add_argument("--out", default="results", help="output folder")
     p.add_argument("--quick", action="store_true", help="smaller counts, same stages and outputs")
@@ -218,8 +219,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_modules(p)
     p.set_defaults(func=commands.cmd_reproduce)
 
+
+def _study(sub) -> None:
     p = sub.add_parser(
-        "study", help="test the paper's claims over seeds, decodings and masks, with verdicts"
+        "study", help="test the paper's claims over seeds, decodings, masks: verdicts"
     )
     p.add_argument("--out", default="study", help="output folder")
     p.add_argument("--quick", action="store_true", help="small sizes, same stages and outputs")
@@ -246,6 +249,31 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=commands.cmd_study)
 
+
+def _calibrate(sub) -> None:
+    p = sub.add_parser(
+        "calibrate",
+        help="calibrate the fit by simulation: draw θ, demonstrate, fit back",
+    )
+    p.add_argument(
+        "--n", type=_positive_int, default=100, help="parameter sets drawn (one fit each)"
+    )
+    p.add_argument(
+        "--episodes",
+        type=_positive_int,
+        default=10,
+        help="demonstration episodes per parameter set",
+    )
+    p.add_argument("--seed", type=_seed, default=0, help="seed of θ, episodes and fits")
+    p.add_argument(
+        "--out",
+        default="calibrate.json",
+        help="output .json (rank histograms _ranks.png beside it)",
+    )
+    p.set_defaults(func=commands.cmd_calibrate)
+
+
+def _bench(sub) -> None:
     p = sub.add_parser("bench", help="time the library against native MuJoCo and NumPyro peers")
     p.add_argument("--out", default="bench.json", help="output .json (scaling plot beside it)")
     p.add_argument("--quick", action="store_true", help="tiny sizes, same stages and outputs")
@@ -263,9 +291,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=commands.cmd_bench)
 
+
+def _teleop(sub) -> None:
     p = sub.add_parser(
         "teleop",
-        help="drive one scenario from the keyboard or a gamepad and record it as demos",
+        help="drive one scenario by keyboard or gamepad and record it as demos",
         description=_teleop_description(),
     )
     p.add_argument("--scenarios", required=True, help="scenario .npz (excavator-jax scenarios)")
@@ -290,6 +320,31 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"gamepad stick deflection ignored, in [0, 1) (default {GAMEPAD_DEAD_ZONE:g})",
     )
     p.set_defaults(func=commands.cmd_teleop)
+
+
+#: The subcommands, in the order of a pipeline and of ``--help``.
+SUBCOMMANDS = (
+    _scenarios,
+    _demos,
+    _fit,
+    _evaluate,
+    _train_bc,
+    _reproduce,
+    _study,
+    _calibrate,
+    _bench,
+    _teleop,
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``excavator-jax`` parser: one sub-parser per command (it imports no JAX)."""
+    parser = _Parser(prog="excavator-jax", description=DESCRIPTION, epilog=EPILOG)
+    sub = parser.add_subparsers(
+        dest="command", required=True, parser_class=_Parser, title="commands", metavar="COMMAND"
+    )
+    for add in SUBCOMMANDS:
+        add(sub)
     return parser
 
 
