@@ -47,7 +47,7 @@ def test_peer_steps_like_the_env(env, scenarios, reset_fn, step_fn, peer):
     act = jax.jit(jax.vmap(lambda s: policy.act_fn(None, theta, s, jax.random.key(0))[0]))
     rng = np.random.default_rng(0)
     js, ns = reset_fn(scenarios), peer.reset()
-    np.testing.assert_array_equal(np.asarray(js.mask), ns.mask)
+    np.testing.assert_array_equal(np.asarray(js.allowed), ns.allowed)
     np.testing.assert_allclose(np.asarray(js.obs), ns.obs, atol=1e-4)
     for t in range(env.config.max_decisions):
         greedy = peer.greedy_actions(ns, config.THETA)
@@ -57,7 +57,7 @@ def test_peer_steps_like_the_env(env, scenarios, reset_fn, step_fn, peer):
         actions = peer.random_actions(ns, rng) if t % 3 == 2 else greedy
         js, ns = step_fn(js, jnp.asarray(actions)), peer.step(ns, actions)
         np.testing.assert_allclose(np.asarray(js.qpos), ns.qpos, atol=1e-4)
-        np.testing.assert_array_equal(np.asarray(js.mask), ns.mask)
+        np.testing.assert_array_equal(np.asarray(js.allowed), ns.allowed)
         np.testing.assert_array_equal(np.asarray(js.done), ns.done)
     for field in ("success", "collided", "timed_out", "collided_with", "t"):
         np.testing.assert_array_equal(np.asarray(getattr(js, field)), getattr(ns, field))

@@ -11,7 +11,8 @@ import dataclasses
 
 from excavator_jax.irl.likelihood import DESIGN_BUCKET
 from excavator_jax.runs import evaluation
-from excavator_jax.runs.rollout import MIN_SLOTS, SLOTS
+from excavator_jax.runs.pool import SLOTS
+from excavator_jax.runs.rollout import MIN_SLOTS
 from excavator_jax.studies.bench.nuts import NutsConfig
 
 #: θ of the README's ``excavator-jax reproduce`` fit (posterior means, η sampled).

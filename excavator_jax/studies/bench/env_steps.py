@@ -27,7 +27,7 @@ def make_random_step(env):
     """``f(state, key) -> state``: one decision of a uniformly random allowed action."""
 
     def policy_step(state, key):
-        logits = jnp.where(state.mask, 0.0, -jnp.inf)
+        logits = jnp.where(state.allowed, 0.0, -jnp.inf)
         return env.step(state, jax.random.categorical(key, logits))
 
     return policy_step

@@ -79,7 +79,7 @@ class NativeState(NamedTuple):
     Attributes:
       qpos, qvel: ``(E, 3)`` float64 joint angles (radians) and rates (rad/s).
       obs: ``(E, OBS_SIZE)`` float32 observation.
-      mask: ``(E, 7)`` bool allowed actions.
+      allowed: ``(E, 7)`` bool allowed actions.
       done, success, collided, timed_out: ``(E,)`` bool.
       collided_with: ``(E, 5)`` bool over ``collision.COLLIDERS``.
       t: ``(E,)`` int32 decisions taken.
@@ -89,7 +89,7 @@ class NativeState(NamedTuple):
     qpos: np.ndarray
     qvel: np.ndarray
     obs: np.ndarray
-    mask: np.ndarray
+    allowed: np.ndarray
     done: np.ndarray
     success: np.ndarray
     collided: np.ndarray
@@ -193,7 +193,7 @@ def make_native(
         ground = terrain_clearance(points, heights, idx, g)
         return np.stack([*objs, ground, body_clearance(points, g)], -1), p
 
-    def mask_of(idx, qpos, t):
+    def allowed_of(idx, qpos, t):
         q_next = (qpos[:, None, :] + g.velocities * F32(dt)).astype(F32)  # (A, 7, 3)
         within = np.all((q_next >= g.lower) & (q_next <= g.upper), -1)
         times = ((t + 1).astype(F32) * F32(dt))[:, None]
@@ -234,7 +234,7 @@ def make_native(
             qpos=qpos,
             qvel=qvel,
             obs=observe(idx, qpos, qvel, t),
-            mask=parallel(mask_of, idx, qpos.astype(F32), t),
+            allowed=parallel(allowed_of, idx, qpos.astype(F32), t),
             done=false,
             success=false.copy(),
             collided=false.copy(),
@@ -284,7 +284,7 @@ def make_native(
             "qpos": qpos,
             "qvel": qvel,
             "obs": observe(idx, qpos, qvel, t),
-            "mask": parallel(mask_of, idx, qpos.astype(F32), t),
+            "allowed": parallel(allowed_of, idx, qpos.astype(F32), t),
             "done": success | collided | timed_out,
             "success": success,
             "collided": collided,
@@ -350,14 +350,14 @@ def make_native(
                 state.qpos[idx].astype(F32),
                 state.t[idx],
             )
-            logits = np.where(state.mask[idx], q / eta, -np.inf)
+            logits = np.where(state.allowed[idx], q / eta, -np.inf)
             actions[idx] = np.argmax(logits, -1)
         return actions
 
     def random_actions(state: NativeState, rng: np.random.Generator) -> np.ndarray:
         """A uniformly random allowed action per episode."""
-        noise = rng.random(state.mask.shape)
-        return np.argmax(np.where(state.mask, noise, -1.0), -1).astype(np.int32)
+        noise = rng.random(state.allowed.shape)
+        return np.argmax(np.where(state.allowed, noise, -1.0), -1).astype(np.int32)
 
     def evaluate(params: dict) -> NativeState:
         state = reset()
