@@ -32,6 +32,7 @@ SLOW_FIRST = (
     "test_rollout.py",
     "test_bc_agent.py",
     "test_reproduce.py",
+    "test_wheel.py",
     "test_scene.py",
     "test_features.py",
     "test_human.py",

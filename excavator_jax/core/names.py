@@ -46,7 +46,7 @@ MASKS: tuple[str, ...] = ("oracle", "no_rover", "no_obstacles", "limits")
 #: How a policy turns scores into an action: the best allowed one, or a draw from their softmax.
 DECODINGS: tuple[str, ...] = ("greedy", "sample")
 
-#: Policy specs understood by ``policies.policy_from_spec`` (and the command line's ``--policy``).
+#: Policy specs understood by ``runs.registry.policy_from_spec`` (and the command line's ``--policy``).
 SPEC_HELP = "random | expert | human | irl:FIT.json | bc:DIR"
 
 #: The names of ``modules.available_modules()``, in its order (``fit --modules`` takes them).

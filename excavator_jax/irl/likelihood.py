@@ -473,7 +473,7 @@ def make_log_likelihood(
     dataset: FeatureDataset, modules: Sequence[Module] | None = None
 ) -> Callable[[Theta], jax.Array]:
     """The log-likelihood of a feature dataset (``features.features_of_demos`` makes one from
-    demonstrations; ``pipeline`` chains the two).
+    demonstrations; ``runs.fitting`` chains the two).
 
     Args:
       dataset: A :class:`FeatureDataset`.

@@ -9,8 +9,9 @@ are kept, so a killed evaluation resumes.
 
 With more than one JAX device each chunk is split over a one-axis ``jax.sharding.Mesh``
 (``"episodes"``), one independent pool per device; the same code runs on GPUs, TPUs and, after
-``jax.distributed.initialize()``, on many hosts. On a CPU, several host devices
-(``XLA_FLAGS=--xla_force_host_platform_device_count=N``) put N cores to work.
+``jax.distributed.initialize()``, on many hosts. On a CPU, several host devices put N cores to work
+(``jax.config.update("jax_num_cpu_devices", N)`` right after ``import jax``; the command line sets
+one per core).
 """
 
 from __future__ import annotations
