@@ -143,6 +143,20 @@ def test_no_agent_family_imports_another():
     assert not crossing, crossing
 
 
+def test_the_generic_runs_know_the_policy_interface_and_no_agent():
+    """Evaluation, demonstration sets and the pool run any ``Policy``: they import the interface
+    (and the demonstrators' scaffolding), never an agent family."""
+    graph = import_graph()
+    generic = ("evaluation", "demos", "pool", "rollout")
+    agents = {
+        f"excavator_jax.runs.{name}": {
+            d for d in graph[f"excavator_jax.runs.{name}"] if d.startswith("excavator_jax.agents.")
+        }
+        for name in generic
+    }
+    assert all(deps <= AGENT_SHARED for deps in agents.values()), agents
+
+
 def test_the_registry_is_imported_only_by_the_studies_and_the_applications():
     graph = import_graph()
     importers = {name for name, deps in graph.items() if "excavator_jax.runs.registry" in deps}

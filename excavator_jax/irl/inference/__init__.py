@@ -4,8 +4,8 @@
   posterior;
 * ``diagnostics``: rank-normalised split R-hat and bulk ESS;
 * ``warmup``: per-chain warm-ups (mode search and Laplace metric, or Stan's windows);
-* ``nuts``: compiled samplers over chains (``NUTSConfig``, ``build_sampler``, ``run_sampler``,
-  ``run_nuts``);
+* ``settings``: ``NUTSConfig``, the sampler's settings, and the choices they take;
+* ``nuts``: compiled samplers over chains (``build_sampler``, ``run_sampler``, ``run_nuts``);
 * ``fit``: ``fit_nuts`` (the posterior of a feature dataset) and ``fit_map``;
 * ``netcdf``: a fit as an ArviZ ``InferenceData`` file (``FIT.nc``);
 * ``records``: the fit JSON, its draws, and trace plots.
@@ -26,10 +26,6 @@ from excavator_jax.irl.inference.fit import (
     prior_starts,
 )
 from excavator_jax.irl.inference.nuts import (
-    ADAPTATIONS,
-    CHAIN_METHODS,
-    INTEGRATORS,
-    NUTSConfig,
     NUTSTrace,
     Sampler,
     build_sampler,
@@ -60,6 +56,12 @@ from excavator_jax.irl.inference.records import (
     theta_from_json,
     thin_draws,
     write_fit,
+)
+from excavator_jax.irl.inference.settings import (
+    ADAPTATIONS,
+    CHAIN_METHODS,
+    INTEGRATORS,
+    NUTSConfig,
 )
 
 __all__ = [

@@ -15,7 +15,7 @@ import optax
 from excavator_jax.core.errors import InputError
 from excavator_jax.irl.dataset import FeatureDataset
 from excavator_jax.irl.inference.diagnostics import summarize
-from excavator_jax.irl.inference.nuts import NUTSConfig, NUTSTrace, build_sampler, run_sampler
+from excavator_jax.irl.inference.nuts import NUTSTrace, build_sampler, run_sampler
 from excavator_jax.irl.inference.posterior import (
     CONTRAST_DISTANCE,
     COORDINATES,
@@ -26,6 +26,7 @@ from excavator_jax.irl.inference.posterior import (
     to_constrained,
     to_unconstrained,
 )
+from excavator_jax.irl.inference.settings import NUTSConfig
 from excavator_jax.irl.likelihood import DESIGN_BUCKET, Design, design_tensor, pad_to_bucket
 from excavator_jax.irl.modules import Module
 
@@ -245,7 +246,7 @@ def fit_nuts(
       bucket: the design is padded to a multiple of this many timesteps
         (``likelihood.pad_to_bucket``: the same posterior; fits of one bucket share one compiled
         sampler); None: as it is.
-      nuts: the sampler's settings (:class:`~excavator_jax.irl.inference.nuts.NUTSConfig`:
+      nuts: the sampler's settings (:class:`~excavator_jax.irl.inference.settings.NUTSConfig`:
         warm-up and draws per chain, blocks, adaptation, metric, ...).
       **settings: fields of ``nuts`` to change (``warmup=100, samples=500``, ...).
 
