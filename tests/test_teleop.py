@@ -9,8 +9,9 @@ import pytest
 
 import excavator_jax as ex
 from excavator_jax.apps import cli
-from excavator_jax.apps.teleop import session as teleop
+from excavator_jax.apps.teleop import keys, recorder, session
 from excavator_jax.apps.teleop import window as teleop_window
+from excavator_jax.core import names
 from excavator_jax.runs import demos
 from excavator_jax.sim import collision, terrain
 from excavator_jax.sim.env import ACTIONS, NOOP
@@ -28,8 +29,8 @@ DOCUMENTED = {
     ord("D"): 5,
     262: 5,
     32: NOOP,
-    256: teleop.ABORT,
-    259: teleop.ABORT,
+    256: keys.ABORT,
+    259: keys.ABORT,
 }
 
 
@@ -39,16 +40,16 @@ def scenario():
 
 
 def test_key_to_action_documented_and_unknown():
-    assert set(teleop.KEYMAP) == set(DOCUMENTED)
+    assert set(keys.KEYMAP) == set(DOCUMENTED)
     for key, action in DOCUMENTED.items():
-        assert teleop.key_to_action(key) == action
-    assert teleop.key_to_action(ord("Z")) is None
-    assert teleop.key_to_action(ord("w")) is None  # GLFW sends uppercase codes only
-    assert teleop.key_to_action(None) is None
+        assert keys.key_to_action(key) == action
+    assert keys.key_to_action(ord("Z")) is None
+    assert keys.key_to_action(ord("w")) is None  # GLFW sends uppercase codes only
+    assert keys.key_to_action(None) is None
     # Every action has a key, and --help lists them all.
-    assert {a for _, a in teleop.KEYMAP.values()} == set(range(len(ACTIONS))) | {teleop.ABORT}
-    text = teleop.keys_help()
-    for label, _ in teleop.KEYMAP.values():
+    assert {a for _, a in keys.KEYMAP.values()} == set(range(len(ACTIONS))) | {keys.ABORT}
+    text = keys.keys_help()
+    for label, _ in keys.KEYMAP.values():
         assert label in text
     for name in ACTIONS:
         assert name in text
@@ -59,7 +60,7 @@ def test_scripted_episode(env, scenario, tmp_path):
     # A key is latched: None carries the held action on, Space releases it.
     keys = [left, None, None, up, None, space, None]
     held = [4, 4, 4, 0, 0, NOOP, NOOP]
-    d = teleop.run_scripted(env, scenario, keys, seed=3, operator="tester")
+    d = recorder.run_scripted(env, scenario, keys, seed=3, operator="tester")
     assert len(d) == 1 and int(d.lengths[0]) == len(keys)
     masks = d.masks[0, : len(keys)]
     expected = [a if masks[t, a] else NOOP for t, a in enumerate(held)]
@@ -83,7 +84,7 @@ def test_scripted_episode(env, scenario, tmp_path):
 
 
 def test_masked_action_falls_back_to_noop(env, scenario):
-    rec = teleop.TeleopRecorder(env, scenario)
+    rec = recorder.TeleopRecorder(env, scenario)
     rec.press(ord("S"))  # boom down until the mask forbids it
     for _ in range(40):
         if rec.finished:
@@ -100,20 +101,20 @@ def test_masked_action_falls_back_to_noop(env, scenario):
 
 def test_abort_and_empty_log(env, scenario):
     with pytest.raises(ValueError, match="aborts"):
-        teleop.run_scripted(env, scenario, [ord("A"), 256])
+        recorder.run_scripted(env, scenario, [ord("A"), 256])
     with pytest.raises(ValueError, match="no decision"):
-        teleop.run_scripted(env, scenario, [])
+        recorder.run_scripted(env, scenario, [])
 
 
 def test_append_gives_two_episodes(env, scenario, tmp_path):
     path = str(tmp_path / "d.npz")
-    first = teleop.run_scripted(env, scenario, [ord("A")] * 3)
-    second = teleop.run_scripted(env, scenario, [ord("D")] * 2)
-    teleop.save_episode(path, first)
+    first = recorder.run_scripted(env, scenario, [ord("A")] * 3)
+    second = recorder.run_scripted(env, scenario, [ord("D")] * 2)
+    recorder.save_episode(path, first)
     with pytest.raises(ValueError, match="exists"):
-        teleop.save_episode(path, second)
+        recorder.save_episode(path, second)
     assert len(demos.load_demos(path)) == 1  # the refused write left the file as it was
-    teleop.save_episode(path, second, append=True)
+    recorder.save_episode(path, second, append=True)
     both = demos.load_demos(path)
     assert len(both) == 2
     np.testing.assert_array_equal(both.lengths, [3, 2])
@@ -154,12 +155,12 @@ def test_cli_without_display(monkeypatch, capsys, tmp_path, scenario_file):
     ],
 )
 def test_cli_checks_before_opening(monkeypatch, capsys, tmp_path, scenario_file, argv, message):
-    monkeypatch.setattr(teleop, "has_display", lambda: True)
+    monkeypatch.setattr(recorder, "has_display", lambda: True)
 
     def no_viewer(*args, **kwargs):
         raise AssertionError("the viewer must not open")
 
-    monkeypatch.setattr(teleop, "run_viewer", no_viewer)
+    monkeypatch.setattr(session, "run_viewer", no_viewer)
     (tmp_path / "existing.npz").write_bytes(b"keep me")
     argv = ["teleop", "--scenarios", scenario_file] + [
         a.replace("{tmp}", str(tmp_path)) for a in argv
@@ -172,20 +173,20 @@ def test_cli_checks_before_opening(monkeypatch, capsys, tmp_path, scenario_file,
 
 def test_cli_append_with_a_stand_in_viewer(env, monkeypatch, capsys, tmp_path, scenario_file):
     """The CLI's whole path with the window replaced by a key log (the viewer needs a screen)."""
-    monkeypatch.setattr(teleop, "has_display", lambda: True)
+    monkeypatch.setattr(recorder, "has_display", lambda: True)
     logs = iter([[ord("A")] * 2, [ord("Q")] * 3])
 
     passed = []
 
     def scripted_viewer(env_, scenario, seed=0, *, meta=None, operator=None, **options):
         passed.append(options)
-        return teleop.run_scripted(env, scenario, next(logs), seed, meta, operator)
+        return recorder.run_scripted(env, scenario, next(logs), seed, meta, operator)
 
-    monkeypatch.setattr(teleop, "run_viewer", scripted_viewer)
+    monkeypatch.setattr(session, "run_viewer", scripted_viewer)
     out = str(tmp_path / "d.npz")
     base = ["teleop", "--scenarios", scenario_file, "--out", out]
     assert cli.main(base + ["--index", "0", "--seed", "4", "--overview", "0.5"]) == 0
-    assert passed[0] == {"overhead_s": 0.5, "dead_zone": teleop.GAMEPAD_DEAD_ZONE}
+    assert passed[0] == {"overhead_s": 0.5, "dead_zone": names.GAMEPAD_DEAD_ZONE}
     assert cli.main(base + ["--index", "1"]) == 2  # exists, no --append
     capsys.readouterr()
     assert cli.main(base + ["--index", "1", "--append", "--operator", "ana"]) == 0
@@ -197,7 +198,7 @@ def test_cli_append_with_a_stand_in_viewer(env, monkeypatch, capsys, tmp_path, s
 
 
 def test_viewer_scene_is_set_from_the_scenario(env, scenario):
-    model, data = teleop.viewer_model_data(env, scenario)
+    model, data = recorder.viewer_model_data(env, scenario)
     assert model.geom_size[model.geom("rock").id, 0] == pytest.approx(float(scenario.rock_radius))
     np.testing.assert_allclose(data.qpos, scenario.start_qpos, atol=1e-6)
     rock_body = model.body("rock").mocapid[0]
@@ -211,8 +212,8 @@ def test_viewer_scene_is_set_from_the_scenario(env, scenario):
 
 
 def test_cli_abort_exits_0_and_writes_nothing(monkeypatch, capsys, tmp_path, scenario_file):
-    monkeypatch.setattr(teleop, "has_display", lambda: True)
-    monkeypatch.setattr(teleop, "run_viewer", lambda *args, **kwargs: None)  # aborted
+    monkeypatch.setattr(recorder, "has_display", lambda: True)
+    monkeypatch.setattr(session, "run_viewer", lambda *args, **kwargs: None)  # aborted
     out = str(tmp_path / "d.npz")
     argv = ["teleop", "--scenarios", scenario_file, "--index", "0", "--out", out]
     assert cli.main(argv + ["--dead-zone", "0.1"]) == 0
@@ -235,8 +236,8 @@ def test_cli_abort_exits_0_and_writes_nothing(monkeypatch, capsys, tmp_path, sce
     ],
 )
 def test_cli_rejects_bad_options(monkeypatch, capsys, tmp_path, scenario_file, flags, message):
-    monkeypatch.setattr(teleop, "has_display", lambda: True)
-    monkeypatch.setattr(teleop, "run_viewer", lambda *a, **k: pytest.fail("must not open"))
+    monkeypatch.setattr(recorder, "has_display", lambda: True)
+    monkeypatch.setattr(session, "run_viewer", lambda *a, **k: pytest.fail("must not open"))
     out = str(tmp_path / "d.npz")
     argv = ["teleop", "--scenarios", scenario_file, "--index", "0", "--out", out]
     assert cli.main(argv + flags) == 2
@@ -256,31 +257,31 @@ def test_cli_display_without_a_server(monkeypatch, capsys, tmp_path, scenario_fi
 
 
 def test_gamepad_action():
-    dz = teleop.GAMEPAD_DEAD_ZONE
-    assert teleop.gamepad_action(0.0, 0.0, 0.0) is None
-    assert teleop.gamepad_action(dz, -dz, dz) is None  # at the dead zone: still centred
-    assert teleop.gamepad_action(-0.9, 0.0, 0.0) == 4  # left stick left: swing left
-    assert teleop.gamepad_action(0.9, 0.0, 0.0) == 5
-    assert teleop.gamepad_action(0.0, -0.9, 0.0) == 0  # left stick forward (GLFW y < 0): boom up
-    assert teleop.gamepad_action(0.0, 0.9, 0.0) == 1
-    assert teleop.gamepad_action(0.0, 0.0, -0.9) == 3  # right stick forward: stick out
-    assert teleop.gamepad_action(0.0, 0.0, 0.9) == 2
+    dz = names.GAMEPAD_DEAD_ZONE
+    assert keys.gamepad_action(0.0, 0.0, 0.0) is None
+    assert keys.gamepad_action(dz, -dz, dz) is None  # at the dead zone: still centred
+    assert keys.gamepad_action(-0.9, 0.0, 0.0) == 4  # left stick left: swing left
+    assert keys.gamepad_action(0.9, 0.0, 0.0) == 5
+    assert keys.gamepad_action(0.0, -0.9, 0.0) == 0  # left stick forward (GLFW y < 0): boom up
+    assert keys.gamepad_action(0.0, 0.9, 0.0) == 1
+    assert keys.gamepad_action(0.0, 0.0, -0.9) == 3  # right stick forward: stick out
+    assert keys.gamepad_action(0.0, 0.0, 0.9) == 2
     # The strongest deflection wins, one action per decision.
-    assert teleop.gamepad_action(0.5, -0.7, 0.6) == 0
-    assert teleop.gamepad_action(-0.8, 0.7, -0.79) == 4
-    assert teleop.gamepad_action(0.3, 0.1, 0.35, dead_zone=0.32) == 2
-    assert teleop.gamepad_action(0.3, 0.0, 0.0, dead_zone=0.32) is None
-    assert teleop.gamepad_action(float("nan"), 0.0, 0.6) == 2  # a broken axis counts as centred
+    assert keys.gamepad_action(0.5, -0.7, 0.6) == 0
+    assert keys.gamepad_action(-0.8, 0.7, -0.79) == 4
+    assert keys.gamepad_action(0.3, 0.1, 0.35, dead_zone=0.32) == 2
+    assert keys.gamepad_action(0.3, 0.0, 0.0, dead_zone=0.32) is None
+    assert keys.gamepad_action(float("nan"), 0.0, 0.6) == 2  # a broken axis counts as centred
     for bad in (-0.1, 1.0, float("nan")):
         with pytest.raises(ValueError, match="dead zone"):
-            teleop.gamepad_action(0.0, 0.0, 0.0, dead_zone=bad)
-    text = teleop.gamepad_help()
+            keys.gamepad_action(0.0, 0.0, 0.0, dead_zone=bad)
+    text = keys.gamepad_help()
     for name in ACTIONS[:-1]:
         assert name in text
 
 
 def test_stick_latches_changes_and_keys_win_meanwhile(env, scenario):
-    rec = teleop.TeleopRecorder(env, scenario)
+    rec = recorder.TeleopRecorder(env, scenario)
     rec.stick(None)  # no pad, or a centred one: nothing changes
     assert rec.held is None
     rec.stick(5)
@@ -298,7 +299,7 @@ def test_stick_latches_changes_and_keys_win_meanwhile(env, scenario):
 
 
 def test_overlay_shows_action_decisions_time_clearance_and_outcome(env, scenario):
-    rec = teleop.TeleopRecorder(env, scenario)
+    rec = recorder.TeleopRecorder(env, scenario)
     left, right = teleop_window.overlay_text(rec, countdown_s=3.24)
     rows = dict(zip(left.splitlines(), right.splitlines(), strict=True))
     assert rows["Control starts in"].startswith("3.2 s")
@@ -338,12 +339,12 @@ def test_overlay_shows_action_decisions_time_clearance_and_outcome(env, scenario
 
 def test_window_help_lists_every_binding():
     keys, meanings = teleop_window.help_text()
-    for label, _ in teleop.KEYMAP.values():
+    for label, _ in keys.KEYMAP.values():
         assert label in keys
     assert "gamepad" in keys and "mouse" in keys
     assert len(keys.splitlines()) == len(meanings.splitlines())
     # The one-row version shown during control names every key too.
     title, row = teleop_window.help_text(compact=True)
     assert title == "Keys" and "\n" not in row
-    for label, _ in teleop.KEYMAP.values():
+    for label, _ in keys.KEYMAP.values():
         assert label in row

@@ -239,7 +239,7 @@ def cmd_teleop(args) -> None:
     if not (math.isfinite(args.dead_zone) and 0 <= args.dead_zone < 1):
         raise InputError(f"--dead-zone: expected a value in [0, 1), got {args.dead_zone}")
     fileio.check_writable(args.out)
-    from excavator_jax.apps.teleop import session as teleop
+    from excavator_jax.apps.teleop import recorder, session
     from excavator_jax.runs import demos
     from excavator_jax.sim import scenarios
     from excavator_jax.sim.env import default_env
@@ -251,7 +251,7 @@ def cmd_teleop(args) -> None:
     if args.index >= len(batch):
         raise InputError(f"--index: {args.index} is out of range for {len(batch)} scenarios")
     old = demos.load_demos(args.out) if exists else None
-    if not teleop.has_display():
+    if not recorder.has_display():
         raise InputError(
             "teleop: no display found (set DISPLAY, or run on a machine with a screen)"
         )
@@ -262,7 +262,7 @@ def cmd_teleop(args) -> None:
             f"expected {env.config.max_decisions}"
         )
     meta = {"scenarios": os.path.basename(args.scenarios), "index": args.index}
-    recorded = teleop.run_viewer(
+    recorded = session.run_viewer(
         env,
         batch[args.index],
         args.seed,
@@ -274,7 +274,7 @@ def cmd_teleop(args) -> None:
     if recorded is None:  # not an error: the operator chose to stop (exit status 0)
         print(f"teleop: aborted before the episode ended; nothing written to {args.out}")
         return
-    total = teleop.save_episode(args.out, recorded, append=args.append)
+    total = recorder.save_episode(args.out, recorded, append=args.append)
     outcome = (
         "success" if recorded.success[0] else "collision" if recorded.collided[0] else "timeout"
     )

@@ -52,29 +52,6 @@ def _check_folder(path: str, folder: str) -> None:
 
 
 @contextlib.contextmanager
-def atomic_open(path: str, mode: str = "wb") -> Iterator[IO[Any]]:
-    """Open a temporary file beside ``path``; on success rename it to ``path``."""
-    check_writable(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.basename(path), dir=folder)
-    except OSError as err:  # read-only file system, permissions, quota: name the output, not tmp
-        raise InputError(f"{path}: cannot write in {folder!r} ({err.strerror or err})") from None
-    try:
-        with os.fdopen(fd, mode) as f:
-            yield f
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException as err:
-        with contextlib.suppress(FileNotFoundError):
-            os.remove(tmp)
-        if isinstance(err, OSError):  # a full disk, a vanished folder: the output's problem
-            raise InputError(f"{path}: cannot write ({err.strerror or err})") from None
-        raise
-
-
-@contextlib.contextmanager
 def atomic_path(path: str) -> Iterator[str]:
     """A temporary file name beside ``path``, for writers that open the file themselves (netCDF);
     on success the file is renamed to ``path``, on failure removed."""
@@ -82,7 +59,7 @@ def atomic_path(path: str) -> Iterator[str]:
     folder = os.path.dirname(os.path.abspath(path))
     try:
         fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.basename(path), dir=folder)
-    except OSError as err:
+    except OSError as err:  # read-only file system, permissions, quota: name the output, not tmp
         raise InputError(f"{path}: cannot write in {folder!r} ({err.strerror or err})") from None
     os.close(fd)
     try:
@@ -94,6 +71,16 @@ def atomic_path(path: str) -> Iterator[str]:
         if isinstance(err, OSError):  # a full disk, a vanished folder: the output's problem
             raise InputError(f"{path}: cannot write ({err.strerror or err})") from None
         raise
+
+
+@contextlib.contextmanager
+def atomic_open(path: str, mode: str = "wb") -> Iterator[IO[Any]]:
+    """Open a temporary file beside ``path``; on success (its contents on disk) rename it to
+    ``path``."""
+    with atomic_path(path) as tmp, open(tmp, mode) as f:
+        yield f
+        f.flush()
+        os.fsync(f.fileno())
 
 
 def write_json(path: str, obj: Any) -> None:

@@ -1,9 +1,8 @@
 """Teleoperation without a window: the recorder, replays and files.
 
-``excavator_jax.apps.teleop.session`` is the public face (it adds the window, ``teleop_window``); this module
-holds everything that runs headless, so that the window builds on it and tests drive it. The key
-and gamepad bindings live in ``teleop_keys`` (importable without JAX, for ``--help``) and are
-importable from here too.
+This module holds everything that runs headless, so that the window (``window``, driven by
+``session.run_viewer``) builds on it and tests drive it. The key and gamepad bindings live in
+``keys`` (importable without JAX, for ``--help``).
 
 Human teleoperation: drive the excavator from the keyboard or a gamepad and record the episode.
 
@@ -40,15 +39,9 @@ import numpy as np
 
 from excavator_jax.apps.teleop.keys import (
     ABORT,
-    KEYMAP,
-    gamepad_action,
-    gamepad_help,
-    key_labels,
     key_to_action,
-    keys_help,
 )
 from excavator_jax.core.errors import InputError
-from excavator_jax.core.names import GAMEPAD_DEAD_ZONE, OVERHEAD_SECONDS
 from excavator_jax.runs import demos as demos_lib
 from excavator_jax.sim import collision, terrain
 from excavator_jax.sim.env import ACTIONS, NOOP, Env, State
@@ -319,17 +312,8 @@ def viewer_model_data(env: Env, scenario: Scenarios):
 
 
 __all__ = [
-    "ABORT",
-    "GAMEPAD_DEAD_ZONE",
-    "KEYMAP",
-    "OVERHEAD_SECONDS",
     "TeleopRecorder",
-    "gamepad_action",
-    "gamepad_help",
     "has_display",
-    "key_labels",
-    "key_to_action",
-    "keys_help",
     "run_scripted",
     "save_episode",
     "viewer_model_data",

@@ -6,11 +6,11 @@ seconds of overview), then controls the arm with the keys in ``KEYMAP`` or a gam
 episode ends (success, collision or timeout). The episode is recorded exactly as a policy's, so a
 human demonstration is interchangeable with a policy's in ``demos``.
 
-Three modules underneath: ``teleop_keys`` (the key and gamepad bindings, without JAX),
-``teleop_recorder`` (everything headless: ``TeleopRecorder``, ``run_scripted``, ``save_episode``)
-and ``teleop_window`` (the library's own GLFW window on the main thread, so no viewer shortcut can
-fire on an action key and nothing is left running when it closes). Every name is importable from
-here.
+:func:`run_viewer` is the whole session; three modules beside it do the work: ``keys`` (the key
+and gamepad bindings, without JAX), ``recorder`` (everything headless: ``TeleopRecorder``,
+``run_scripted``, ``save_episode``) and ``window`` (the library's own GLFW window on the main
+thread, so no viewer shortcut can fire on an action key and nothing is left running when it
+closes).
 """
 
 from __future__ import annotations
@@ -18,44 +18,15 @@ from __future__ import annotations
 import math
 
 from excavator_jax.apps.teleop import window as teleop_window
-from excavator_jax.apps.teleop.recorder import (
-    ABORT,
-    GAMEPAD_DEAD_ZONE,
-    KEYMAP,
-    OVERHEAD_SECONDS,
-    TeleopRecorder,
-    gamepad_action,
-    gamepad_help,
-    has_display,
-    key_labels,
-    key_to_action,
-    keys_help,
-    run_scripted,
-    save_episode,
-    viewer_model_data,
-)
+from excavator_jax.apps.teleop.keys import gamepad_action
+from excavator_jax.apps.teleop.recorder import has_display
 from excavator_jax.core.errors import InputError
+from excavator_jax.core.names import GAMEPAD_DEAD_ZONE, OVERHEAD_SECONDS
 from excavator_jax.runs import demos as demos_lib
 from excavator_jax.sim.env import Env
 from excavator_jax.sim.scenarios import Scenarios
 
-__all__ = [
-    "ABORT",
-    "GAMEPAD_DEAD_ZONE",
-    "KEYMAP",
-    "OVERHEAD_SECONDS",
-    "TeleopRecorder",
-    "gamepad_action",
-    "gamepad_help",
-    "has_display",
-    "key_labels",
-    "key_to_action",
-    "keys_help",
-    "run_scripted",
-    "run_viewer",
-    "save_episode",
-    "viewer_model_data",
-]
+__all__ = ["run_viewer"]
 
 
 def run_viewer(

@@ -25,6 +25,7 @@ import numpy as np
 from excavator_jax.apps.teleop import keys as teleop_keys
 from excavator_jax.apps.teleop import recorder as teleop_recorder
 from excavator_jax.core.errors import InputError
+from excavator_jax.core.names import GAMEPAD_DEAD_ZONE, OVERHEAD_SECONDS
 from excavator_jax.sim import collision
 from excavator_jax.sim.env import ACTIONS, Env
 from excavator_jax.sim.scenarios import Scenarios, validate_scenarios
@@ -350,8 +351,8 @@ def run_window(
     scenario: Scenarios,
     seed: int = 0,
     *,
-    overhead_s: float = teleop_recorder.OVERHEAD_SECONDS,
-    dead_zone: float = teleop_recorder.GAMEPAD_DEAD_ZONE,
+    overhead_s: float = OVERHEAD_SECONDS,
+    dead_zone: float = GAMEPAD_DEAD_ZONE,
     title: str = WINDOW_TITLE,
 ) -> teleop_recorder.TeleopRecorder | None:
     """Open the window and drive one episode; return its recorder, or None if aborted.
