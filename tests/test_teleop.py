@@ -58,19 +58,19 @@ def test_key_to_action_documented_and_unknown():
 def test_scripted_episode(env, scenario, tmp_path):
     left, up, space = ord("A"), 265, 32
     # A key is latched: None carries the held action on, Space releases it.
-    keys = [left, None, None, up, None, space, None]
+    pressed = [left, None, None, up, None, space, None]
     held = [4, 4, 4, 0, 0, NOOP, NOOP]
-    d = recorder.run_scripted(env, scenario, keys, seed=3, operator="tester")
-    assert len(d) == 1 and int(d.lengths[0]) == len(keys)
-    masks = d.masks[0, : len(keys)]
+    d = recorder.run_scripted(env, scenario, pressed, seed=3, operator="tester")
+    assert len(d) == 1 and int(d.lengths[0]) == len(pressed)
+    masks = d.masks[0, : len(pressed)]
     expected = [a if masks[t, a] else NOOP for t, a in enumerate(held)]
-    np.testing.assert_array_equal(d.actions[0, : len(keys)], expected)
-    assert np.all(d.actions[0, len(keys) :] == NOOP)
+    np.testing.assert_array_equal(d.actions[0, : len(pressed)], expected)
+    assert np.all(d.actions[0, len(pressed) :] == NOOP)
     assert d.actions.shape == (1, env.config.max_decisions)
     # Recorded before each decision: the first row is the scenario's start pose.
     np.testing.assert_allclose(d.qpos[0, 0], scenario.start_qpos, atol=1e-6)
     assert not np.allclose(d.qpos[0, 1], d.qpos[0, 0])  # the arm moved
-    np.testing.assert_array_equal(d.qpos[0, -1], d.qpos[0, len(keys)])  # frozen padding
+    np.testing.assert_array_equal(d.qpos[0, -1], d.qpos[0, len(pressed)])  # frozen padding
     assert d.meta["demonstrator"] == "human" and d.meta["operator"] == "tester"
     assert d.meta["seed"] == 3 and d.meta["format_version"] == demos.FORMAT_VERSION
     assert d.styles[0] == -1 and float(d.path_length[0]) > 0
@@ -338,11 +338,11 @@ def test_overlay_shows_action_decisions_time_clearance_and_outcome(env, scenario
 
 
 def test_window_help_lists_every_binding():
-    keys, meanings = teleop_window.help_text()
+    shown, meanings = teleop_window.help_text()
     for label, _ in keys.KEYMAP.values():
-        assert label in keys
-    assert "gamepad" in keys and "mouse" in keys
-    assert len(keys.splitlines()) == len(meanings.splitlines())
+        assert label in shown
+    assert "gamepad" in shown and "mouse" in shown
+    assert len(shown.splitlines()) == len(meanings.splitlines())
     # The one-row version shown during control names every key too.
     title, row = teleop_window.help_text(compact=True)
     assert title == "Keys" and "\n" not in row
