@@ -86,6 +86,119 @@ class _Pool(NamedTuple):
     out: Outcome  # (C,) every queued episode's outcome
 
 
+def _empty_pool(starts: State, start_carries, slots: int, horizon: int) -> _Pool:
+    """``slots`` empty slots (a placeholder state, done) and blank records for the queue
+    ``starts`` (``C`` episodes of at most ``horizon`` decisions): the loop fills the slots."""
+    queue = jax.tree.leaves(starts)[0].shape[0]
+    states, carries = jax.tree.map(
+        lambda x: jnp.zeros((slots,) + x.shape[1:], x.dtype), (starts, start_carries)
+    )
+    states = states.replace(done=jnp.ones((slots,), bool))
+    row = lambda x: jnp.zeros((queue, horizon) + x.shape[1:], x.dtype)
+    traj = Trajectory(
+        qpos=row(states.data.qpos),
+        obs=row(states.obs),
+        allowed=row(states.allowed),
+        action=jnp.full((queue, horizon), NOOP, jnp.int32),
+        active=jnp.zeros((queue, horizon), bool),
+        bucket=row(states.data.qpos),
+    )
+    out = jax.tree.map(lambda x: jnp.zeros((queue,) + x.shape[1:], x.dtype), _outcome(states))
+    return _Pool(
+        states=states,
+        carries=carries,
+        slot_episode=jnp.full((slots,), -1),
+        queued=jnp.zeros((), jnp.int32),
+        traj=traj,
+        out=out,
+    )
+
+
+def _refill(c: _Pool, starts: State, start_carries, count, batch: int) -> _Pool:
+    """Up to ``batch`` idle slots take the next of the first ``count`` queued episodes: a
+    gather of their start states and memory (``start_carries``, computed before the loop)."""
+    slots, queue = c.slot_episode.shape[0], c.traj.action.shape[0]
+    idle = jnp.nonzero(c.slot_episode < 0, size=batch, fill_value=slots)[0]
+    episodes = c.queued + jnp.arange(batch)
+    ok = (idle < slots) & (episodes < count)
+    where = jnp.where(ok, idle, slots)  # out of range: dropped
+    taken = jnp.minimum(episodes, queue - 1)
+    new_states, new_carries = _take(starts, taken), _take(start_carries, taken)
+    put = lambda old, new: old.at[where].set(new, mode="drop")
+    return c._replace(
+        states=jax.tree.map(put, c.states, new_states),
+        carries=jax.tree.map(put, c.carries, new_carries),
+        slot_episode=c.slot_episode.at[where].set(episodes, mode="drop"),
+        queued=c.queued + jnp.sum(ok),
+    )
+
+
+def _record(traj: Trajectory, episodes, t, states: State, active, arm) -> Trajectory:
+    """Each slot's state into row ``(episodes, t)`` of ``traj`` (an episode index past the
+    queue is dropped); the action is recorded apart."""
+    put = lambda buf, x: buf.at[episodes, t].set(x, mode="drop")
+    return traj._replace(
+        qpos=put(traj.qpos, states.data.qpos),
+        obs=put(traj.obs, states.obs),
+        allowed=put(traj.allowed, states.allowed),
+        active=put(traj.active, active),
+        bucket=put(traj.bucket, arm_points(states.data.qpos, arm)[..., 3, :]),
+    )
+
+
+def _decide(c: _Pool, weights, act, env: Env, step_keys) -> _Pool:
+    """One decision of every slot: act (an empty slot takes ``NOOP``), record, step; a slot
+    whose episode ends records its outcome and final state, and is empty after.
+
+    ``step_keys``: ``(C, T)`` the key of each queued episode's every decision.
+    """
+    queue, horizon = step_keys.shape[:2]
+    live = c.slot_episode >= 0
+    rows = jnp.where(live, c.slot_episode, queue)
+    t = jnp.minimum(c.states.t, horizon - 1)
+    ks = step_keys[jnp.maximum(c.slot_episode, 0), t]
+    actions, carries = act(weights, c.carries, c.states, ks)
+    actions = jnp.where(live, actions, NOOP).astype(jnp.int32)
+    traj = _record(c.traj, rows, t, c.states, live, env.arm)
+    traj = traj._replace(action=traj.action.at[rows, t].set(actions, mode="drop"))
+    states = jax.vmap(env.step)(c.states, actions)
+    ended = live & states.done
+    ended_rows = jnp.where(ended, c.slot_episode, queue)
+    out = jax.tree.map(
+        lambda buf, x: buf.at[ended_rows].set(x, mode="drop"), c.out, _outcome(states)
+    )
+    # The final state's row; the rows after it are filled once the loop is over.
+    final_rows = jnp.where(ended & (states.t < horizon), c.slot_episode, queue)
+    traj = _record(traj, final_rows, jnp.minimum(states.t, horizon - 1), states, ~ended, env.arm)
+    return _Pool(
+        states=states,
+        carries=carries,
+        slot_episode=jnp.where(ended, -1, c.slot_episode),
+        queued=c.queued,
+        traj=traj,
+        out=out,
+    )
+
+
+def _repeat_final_rows(traj: Trajectory, decisions) -> Trajectory:
+    """After its end an episode's rows repeat its final state (recorded at row ``t``, its
+    ``decisions``), as ``rollout.make_rollout_fn`` records them."""
+    horizon = traj.action.shape[1]
+    last = jnp.minimum(decisions, horizon - 1)
+    after = jnp.arange(horizon)[None, :] > decisions[:, None]
+
+    def fill(x):
+        final = jnp.take_along_axis(x, last.reshape((-1, 1) + (1,) * (x.ndim - 2)), axis=1)
+        return jnp.where(after.reshape(after.shape + (1,) * (x.ndim - 2)), final, x)
+
+    return traj._replace(
+        qpos=fill(traj.qpos),
+        obs=fill(traj.obs),
+        allowed=fill(traj.allowed),
+        bucket=fill(traj.bucket),
+    )
+
+
 def make_pool_from_starts_fn(
     env: Env,
     init_fn,
@@ -118,8 +231,7 @@ def make_pool_from_starts_fn(
     act = vmap_act(act_fn, act_block)
 
     def rollout(weights, starts, keys, contexts, count):
-        queue = keys.shape[0]
-        pool = min(slots, queue)
+        pool = min(slots, keys.shape[0])
         batch = max(1, min(pool, refill or max(1, pool // 4)))
         split = jax.vmap(jax.random.split)(keys)
         k_init, k_steps = split[:, 0], split[:, 1]
@@ -131,106 +243,16 @@ def make_pool_from_starts_fn(
         # few slots are idle.)
         start_carries = init(weights, starts, k_init, contexts)
 
-        def start(episodes):
-            return _take(starts, episodes), _take(start_carries, episodes)
-
-        # The slots start empty (a placeholder state, done) and fill from the queue ``batch`` at
-        # a time inside the loop.
-        states, carries = jax.tree.map(
-            lambda x: jnp.zeros((pool,) + x.shape[1:], x.dtype), (starts, start_carries)
-        )
-        states = states.replace(done=jnp.ones((pool,), bool))
-        row = lambda x: jnp.zeros((queue, horizon) + x.shape[1:], x.dtype)
-        traj = Trajectory(
-            qpos=row(states.data.qpos),
-            obs=row(states.obs),
-            allowed=row(states.allowed),
-            action=jnp.full((queue, horizon), NOOP, jnp.int32),
-            active=jnp.zeros((queue, horizon), bool),
-            bucket=row(states.data.qpos),
-        )
-        out = jax.tree.map(lambda x: jnp.zeros((queue,) + x.shape[1:], x.dtype), _outcome(states))
-
-        def restart(c: _Pool) -> _Pool:
-            idle = jnp.nonzero(c.slot_episode < 0, size=batch, fill_value=pool)[0]
-            episodes = c.queued + jnp.arange(batch)
-            ok = (idle < pool) & (episodes < count)
-            where = jnp.where(ok, idle, pool)  # out of range: dropped
-            new_states, new_carries = start(jnp.minimum(episodes, queue - 1))
-            put = lambda old, new: old.at[where].set(new, mode="drop")
-            return c._replace(
-                states=jax.tree.map(put, c.states, new_states),
-                carries=jax.tree.map(put, c.carries, new_carries),
-                slot_episode=c.slot_episode.at[where].set(episodes, mode="drop"),
-                queued=c.queued + jnp.sum(ok),
-            )
-
-        def record(traj, episodes, t, states, active):
-            put = lambda buf, x: buf.at[episodes, t].set(x, mode="drop")
-            return traj._replace(
-                qpos=put(traj.qpos, states.data.qpos),
-                obs=put(traj.obs, states.obs),
-                allowed=put(traj.allowed, states.allowed),
-                active=put(traj.active, active),
-                bucket=put(traj.bucket, arm_points(states.data.qpos, env.arm)[..., 3, :]),
-            )
-
         def body(c: _Pool) -> _Pool:
             waiting = jnp.any(c.slot_episode < 0) & (c.queued < count)
-            c = jax.lax.cond(waiting, restart, lambda c: c, c)
-            live = c.slot_episode >= 0
-            rows = jnp.where(live, c.slot_episode, queue)
-            t = jnp.minimum(c.states.t, horizon - 1)
-            ks = step_keys[jnp.maximum(c.slot_episode, 0), t]
-            actions, carries = act(weights, c.carries, c.states, ks)
-            actions = jnp.where(live, actions, NOOP).astype(jnp.int32)
-            traj = record(c.traj, rows, t, c.states, live)
-            traj = traj._replace(action=traj.action.at[rows, t].set(actions, mode="drop"))
-            states = jax.vmap(env.step)(c.states, actions)
-            ended = live & states.done
-            ended_rows = jnp.where(ended, c.slot_episode, queue)
-            out = jax.tree.map(
-                lambda buf, x: buf.at[ended_rows].set(x, mode="drop"), c.out, _outcome(states)
-            )
-            # The final state's row; the rows after it are filled once the loop is over.
-            final_rows = jnp.where(ended & (states.t < horizon), c.slot_episode, queue)
-            traj = record(traj, final_rows, jnp.minimum(states.t, horizon - 1), states, ~ended)
-            return _Pool(
-                states=states,
-                carries=carries,
-                slot_episode=jnp.where(ended, -1, c.slot_episode),
-                queued=c.queued,
-                traj=traj,
-                out=out,
-            )
+            refill_fn = lambda c: _refill(c, starts, start_carries, count, batch)
+            c = jax.lax.cond(waiting, refill_fn, lambda c: c, c)
+            return _decide(c, weights, act, env, step_keys)
 
         def more(c: _Pool):
             return jnp.any(c.slot_episode >= 0) | (c.queued < count)
 
-        init_pool = _Pool(
-            states=states,
-            carries=carries,
-            slot_episode=jnp.full((pool,), -1),
-            queued=jnp.zeros((), jnp.int32),
-            traj=traj,
-            out=out,
-        )
-        end = jax.lax.while_loop(more, body, init_pool)
-        out, traj = end.out, end.traj
-        # After its end an episode's rows repeat its final state (recorded at row ``t``).
-        last = jnp.minimum(out.t, horizon - 1)
-        after = jnp.arange(horizon)[None, :] > out.t[:, None]
-
-        def fill(x):
-            final = jnp.take_along_axis(x, last.reshape((-1, 1) + (1,) * (x.ndim - 2)), axis=1)
-            return jnp.where(after.reshape(after.shape + (1,) * (x.ndim - 2)), final, x)
-
-        traj = traj._replace(
-            qpos=fill(traj.qpos),
-            obs=fill(traj.obs),
-            allowed=fill(traj.allowed),
-            bucket=fill(traj.bucket),
-        )
-        return out, traj
+        end = jax.lax.while_loop(more, body, _empty_pool(starts, start_carries, pool, horizon))
+        return end.out, _repeat_final_rows(end.traj, end.out.t)
 
     return rollout
