@@ -51,7 +51,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import time
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -70,6 +70,7 @@ from excavator_jax.runs.artefacts import Fit
 from excavator_jax.sim.config import MASKS
 from excavator_jax.sim.env import Env, default_env
 from excavator_jax.sim.scenarios import (
+    Scenarios,
     load_scenarios,
     paper_split,
     sample_scenarios,
@@ -260,6 +261,192 @@ def _shared_program(env: Env, config: StudyConfig) -> SharedProgram:
     return SharedProgram(templates)
 
 
+class _Study(NamedTuple):
+    """What every stage of one study reads: its settings, its stages and its environment."""
+
+    out_dir: str
+    config: StudyConfig
+    masks: tuple[str, ...]  # the mask variants evaluated
+    seed: int  # the first pipeline seed
+    eval_seed: int  # the held-out set's
+    stages: Stages
+    env: Env
+    start: float  # ``time.perf_counter()`` when the study began
+    bar: tqdm  # one step per stage
+
+
+def _resolved_config(quick, seeds, episodes, masks, human) -> tuple[StudyConfig, tuple[str, ...]]:
+    """``run_study``'s arguments over the default (or quick) configuration, and the masks
+    checked; the sweep's and the human source's masks among those evaluated."""
+    config = StudyConfig.quick() if quick else StudyConfig()
+    if seeds is not None:
+        config = dataclasses.replace(config, seeds=int(seeds))
+    if episodes is not None:
+        config = dataclasses.replace(config, episodes=int(episodes))
+    config = dataclasses.replace(config, human=bool(human))
+    config = dataclasses.replace(
+        config, expert_episodes=min(config.expert_episodes, config.episodes)
+    )
+    masks = tuple(MASKS if masks is None else masks)
+    unknown = [m for m in masks if m not in MASKS]
+    if unknown or not masks:
+        raise InputError(f"--mask: expected names of {', '.join(MASKS)}, got {list(masks)}")
+    if config.efficiency_mask not in masks:
+        config = dataclasses.replace(config, efficiency_mask=masks[0])
+    human_masks = tuple(m for m in config.human_masks if m in masks) or masks[:1]
+    return dataclasses.replace(config, human_masks=human_masks), masks
+
+
+def _start_study(out_dir: str, config: StudyConfig, masks, seed: int, progress: bool) -> _Study:
+    """The study's folder and stages (its arguments stamped, so that a rerun with others starts
+    afresh)."""
+    os.makedirs(out_dir, exist_ok=True)
+    fileio.check_writable(os.path.join(out_dir, "study.json"))
+    eval_seed = seed + 10_000
+    args = {"seed": seed, "masks": list(masks), "config": dataclasses.asdict(config)}
+    stages = Stages(out_dir, args)
+    env = default_env()
+    start = time.perf_counter()
+    bar = tqdm(total=config.seeds + 3, desc="study", disable=not progress, unit="stage")
+    return _Study(out_dir, config, masks, seed, eval_seed, stages, env, start, bar)
+
+
+def _heldout_stage(study: _Study) -> Scenarios:
+    """The held-out LHS set every agent plays (``DIR/heldout.npz``, seed ``eval_seed``)."""
+    with timed(study.stages, "heldout", study.bar):
+        heldout_path = os.path.join(study.out_dir, "heldout.npz")
+        if not os.path.exists(heldout_path):
+            save_scenarios(heldout_path, sample_scenarios(study.config.episodes, study.eval_seed))
+        return load_scenarios(heldout_path)
+
+
+def _seed_stages(study: _Study, shared: SharedProgram) -> list[dict]:
+    """Every seed's pipeline (``_seed_pipeline``), one stage each."""
+    s, pipelines = study, []
+    for k in range(s.config.seeds):
+        with timed(s.stages, f"seed_{k}", s.bar):
+            pipelines.append(
+                _seed_pipeline(s.stages, s.out_dir, k, s.seed + k, s.config, s.env, shared)
+            )
+    return pipelines
+
+
+def _evaluate_irl(study: _Study, pipelines, heldout, keys, join) -> dict[tuple, dict]:
+    """Every IRL agent of every seed (the sweep's too), both decodings, every mask: one
+    program, one call."""
+    config, env = study.config, study.env
+    everyone = np.arange(config.episodes)
+    eff_masks = (config.efficiency_mask,)
+    paper_fit = artefacts.fit_from_record(pipelines[0]["fit"])  # the paper's modules, lookahead
+    plan = Runs()
+    for d in DECODINGS:
+        for k, p in enumerate(pipelines):
+            thetas = study_thetas(artefacts.fit_from_record(p["fit"]), p["posterior"])
+            for agent, theta in thetas.items():
+                plan.add((agent, d, k), everyone, study.masks, theta, d == "greedy")
+            for n, (fit_name, _) in p["efficiency"].items():
+                theta = artefacts.load_fit(os.path.join(p["folder"], fit_name)).theta
+                plan.add((f"irl@{n}", d, k), everyone, eff_masks, theta, d == "greedy")
+    policy = join(
+        artefacts.irl_agent(paper_fit, env, theta=plan.theta(), episode_greedy=plan.greedy())
+    )
+    return evaluate_runs(study.stages, "eval_irl", policy, heldout, plan, keys, config, env)
+
+
+def _evaluate_bc(study: _Study, pipelines, heldout, keys, join) -> dict[tuple, dict]:
+    """Each seed's BC networks (``bc``, ``bc_features``, the sweep's), both decodings: one call
+    each (their weights are data: one program per network shape)."""
+    config, env = study.config, study.env
+    everyone = np.arange(config.episodes)
+    eff_masks = (config.efficiency_mask,)
+    outcomes = {}
+    for k, p in enumerate(pipelines):
+        networks = {"bc": ("bc", study.masks), "bc_features": ("bc_features", study.masks)}
+        networks.update(
+            {f"bc@{n}": (folder, eff_masks) for n, (_, folder) in p["efficiency"].items()}
+        )
+        for agent, (folder, agent_masks) in networks.items():
+            plan = Runs()
+            for d in DECODINGS:
+                plan.add((agent, d, k), everyone, agent_masks, greedy=d == "greedy")
+            policy = join(
+                artefacts.bc_agent(
+                    os.path.join(p["folder"], folder), env, episode_greedy=plan.greedy()
+                )
+            )
+            name = f"eval_{agent.replace('@', '_')}_seed{k}"
+            outcomes.update(
+                evaluate_runs(study.stages, name, policy, heldout, plan, keys, config, env)
+            )
+    return outcomes
+
+
+def _evaluate_expert(study: _Study, heldout, keys, join) -> dict[tuple, dict]:
+    """The expert, once (under seed 0), on the first ``expert_episodes``, both decodings."""
+    config, env = study.config, study.env
+    plan = Runs()
+    for d in DECODINGS:
+        plan.add(
+            ("expert", d, 0), np.arange(config.expert_episodes), study.masks, greedy=d == "greedy"
+        )
+    flags = plan.greedy()
+    policy = join(
+        expert.expert_policy(env, [expert.ExpertStyle()] * flags.size, episode_greedy=flags)
+    )
+    return evaluate_runs(study.stages, "eval_expert", policy, heldout, plan, keys, config, env)
+
+
+def _evaluate_stage(study: _Study, pipelines, heldout, join) -> dict[tuple, dict]:
+    """Every agent on the held-out set, episode ``i`` with key ``i`` of ``eval_seed`` whoever
+    plays it; ``{(agent, decoding, seed k, mask): outcomes}``."""
+    config = study.config
+    keys = episode_keys(study.eval_seed, config.episodes)
+    outcomes: dict[tuple, dict] = {}
+    with timed(study.stages, "evaluate", study.bar):
+        outcomes.update(_evaluate_irl(study, pipelines, heldout, keys, join))
+        outcomes.update(_evaluate_bc(study, pipelines, heldout, keys, join))
+        if config.human:
+            outcomes.update(
+                evaluate_human(
+                    study.stages,
+                    pipelines,
+                    heldout,
+                    keys,
+                    config,
+                    config.human_masks,
+                    study.env,
+                    join,
+                )
+            )
+        outcomes.update(_evaluate_expert(study, heldout, keys, join))
+    return outcomes
+
+
+def _report_stage(study: _Study, pipelines, outcomes) -> dict[str, Any]:
+    """``study.json`` (the record, its timings and verdicts), ``episodes.npz`` (every run's
+    outcomes by ``agent/decoding/k/mask/field``) and the report."""
+    out_dir = study.out_dir
+    with timed(study.stages, "report", study.bar):
+        record = study_record.study_record(
+            study.config, study.masks, study.seed, study.eval_seed, pipelines, outcomes
+        )
+        this_run = round(time.perf_counter() - study.start, 3)
+        record["timing_s"] = dict(study.stages.timing, this_run=this_run)
+        record["versions"] = versions()
+        with fileio.atomic_open(os.path.join(out_dir, "episodes.npz")) as f:
+            np.savez(
+                f,
+                **{
+                    "/".join(map(str, key)) + "/" + field: np.asarray(v[field])
+                    for key, v in outcomes.items()
+                    for field in FIELDS
+                },
+            )
+        record["verdicts"] = study_report.write_report(out_dir, record)
+        fileio.write_json(os.path.join(out_dir, "study.json"), record)
+    return record
+
+
 def run_study(
     out_dir: str = "study",
     *,
@@ -285,114 +472,12 @@ def run_study(
       progress: a progress bar over the stages.
       human: the human-like operator as a second data source (``StudyConfig.human``).
     """
-    config = StudyConfig.quick() if quick else StudyConfig()
-    if seeds is not None:
-        config = dataclasses.replace(config, seeds=int(seeds))
-    if episodes is not None:
-        config = dataclasses.replace(config, episodes=int(episodes))
-    config = dataclasses.replace(config, human=bool(human))
-    config = dataclasses.replace(
-        config, expert_episodes=min(config.expert_episodes, config.episodes)
-    )
-    masks = tuple(MASKS if masks is None else masks)
-    unknown = [m for m in masks if m not in MASKS]
-    if unknown or not masks:
-        raise InputError(f"--mask: expected names of {', '.join(MASKS)}, got {list(masks)}")
-    if config.efficiency_mask not in masks:
-        config = dataclasses.replace(config, efficiency_mask=masks[0])
-    human_masks = tuple(m for m in config.human_masks if m in masks) or masks[:1]
-    config = dataclasses.replace(config, human_masks=human_masks)
-    os.makedirs(out_dir, exist_ok=True)
-    fileio.check_writable(os.path.join(out_dir, "study.json"))
-    eval_seed = seed + 10_000
-    args = {"seed": seed, "masks": list(masks), "config": dataclasses.asdict(config)}
-    stages = Stages(out_dir, args)
-    env = default_env()
-    start = time.perf_counter()
-    bar = tqdm(total=config.seeds + 3, desc="study", disable=not progress, unit="stage")
-
-    with timed(stages, "heldout", bar):
-        heldout_path = os.path.join(out_dir, "heldout.npz")
-        if not os.path.exists(heldout_path):
-            save_scenarios(heldout_path, sample_scenarios(config.episodes, eval_seed))
-        heldout = load_scenarios(heldout_path)
-    shared = _shared_program(env, config)
-    pipelines = []
-    for k in range(config.seeds):
-        with timed(stages, f"seed_{k}", bar):
-            pipelines.append(_seed_pipeline(stages, out_dir, k, seed + k, config, env, shared))
-
-    keys = episode_keys(eval_seed, config.episodes)
-    eff_masks = (config.efficiency_mask,)
-    everyone = np.arange(config.episodes)
-    paper_fit = artefacts.fit_from_record(pipelines[0]["fit"])  # the paper's modules, lookahead
-    join = shared.join
-    outcomes: dict[tuple, dict] = {}
-    with timed(stages, "evaluate", bar):
-        # Every IRL agent of every seed, both decodings, every mask: one program, one call.
-        plan = Runs()
-        for d in DECODINGS:
-            for k, p in enumerate(pipelines):
-                thetas = study_thetas(artefacts.fit_from_record(p["fit"]), p["posterior"])
-                for agent, theta in thetas.items():
-                    plan.add((agent, d, k), everyone, masks, theta, d == "greedy")
-                for n, (fit_name, _) in p["efficiency"].items():
-                    theta = artefacts.load_fit(os.path.join(p["folder"], fit_name)).theta
-                    plan.add((f"irl@{n}", d, k), everyone, eff_masks, theta, d == "greedy")
-        policy = join(
-            artefacts.irl_agent(paper_fit, env, theta=plan.theta(), episode_greedy=plan.greedy())
-        )
-        outcomes.update(evaluate_runs(stages, "eval_irl", policy, heldout, plan, keys, config, env))
-        # Each BC network (its weights are data: one program per network shape), both decodings.
-        for k, p in enumerate(pipelines):
-            networks = {"bc": ("bc", masks), "bc_features": ("bc_features", masks)}
-            networks.update(
-                {f"bc@{n}": (folder, eff_masks) for n, (_, folder) in p["efficiency"].items()}
-            )
-            for agent, (folder, agent_masks) in networks.items():
-                plan = Runs()
-                for d in DECODINGS:
-                    plan.add((agent, d, k), everyone, agent_masks, greedy=d == "greedy")
-                policy = join(
-                    artefacts.bc_agent(
-                        os.path.join(p["folder"], folder), env, episode_greedy=plan.greedy()
-                    )
-                )
-                name = f"eval_{agent.replace('@', '_')}_seed{k}"
-                outcomes.update(
-                    evaluate_runs(stages, name, policy, heldout, plan, keys, config, env)
-                )
-        if config.human:
-            outcomes.update(
-                evaluate_human(stages, pipelines, heldout, keys, config, human_masks, env, join)
-            )
-        plan = Runs()
-        for d in DECODINGS:
-            plan.add(
-                ("expert", d, 0), np.arange(config.expert_episodes), masks, greedy=d == "greedy"
-            )
-        flags = plan.greedy()
-        policy = join(
-            expert.expert_policy(env, [expert.ExpertStyle()] * flags.size, episode_greedy=flags)
-        )
-        outcomes.update(
-            evaluate_runs(stages, "eval_expert", policy, heldout, plan, keys, config, env)
-        )
-
-    with timed(stages, "report", bar):
-        record = study_record.study_record(config, masks, seed, eval_seed, pipelines, outcomes)
-        record["timing_s"] = dict(stages.timing, this_run=round(time.perf_counter() - start, 3))
-        record["versions"] = versions()
-        with fileio.atomic_open(os.path.join(out_dir, "episodes.npz")) as f:
-            np.savez(
-                f,
-                **{
-                    "/".join(map(str, key)) + "/" + field: np.asarray(v[field])
-                    for key, v in outcomes.items()
-                    for field in FIELDS
-                },
-            )
-        record["verdicts"] = study_report.write_report(out_dir, record)
-        fileio.write_json(os.path.join(out_dir, "study.json"), record)
-    bar.close()
+    config, masks = _resolved_config(quick, seeds, episodes, masks, human)
+    study = _start_study(out_dir, config, masks, seed, progress)
+    heldout = _heldout_stage(study)
+    shared = _shared_program(study.env, config)
+    pipelines = _seed_stages(study, shared)
+    outcomes = _evaluate_stage(study, pipelines, heldout, shared.join)
+    record = _report_stage(study, pipelines, outcomes)
+    study.bar.close()
     return record
