@@ -78,11 +78,10 @@ def _path(s: dict) -> str:
     return "–" if p["mean"] is None else f"{p['mean']:.2f} ({p['sd']:.2f})"
 
 
-def report_markdown(results: dict) -> str:
-    """The report: every number in it comes from ``results``."""
-    paper, lhs, fit, grid = results["paper"], results["lhs"], results["fit"], results["bc_grid"]
-    proto = results["protocol"]
-    lines = [
+def _paper_table(results: dict) -> list[str]:
+    """The protocol in a sentence, and the paper's table beside this run's numbers."""
+    paper, proto = results["paper"], results["protocol"]
+    return [
         "# excavator_jax reproduction report",
         "",
         f"Protocol: {proto['train_episodes']} training and {proto['eval_episodes']} evaluation LHS "
@@ -99,8 +98,15 @@ def report_markdown(results: dict) -> str:
         f"| expert | – | {_rate(paper['expert'])} | – | {_path(paper['expert'])} |",
         "",
         "Path length: mean (SD) over successful episodes.",
+    ]
+
+
+def _lhs_table(results: dict) -> list[str]:
+    """Every agent on the further LHS episodes, under its own decoding."""
+    lhs = results["lhs"]
+    lines = [
         "",
-        f"## {proto['lhs_episodes']} further LHS episodes",
+        f"## {results['protocol']['lhs_episodes']} further LHS episodes",
         "",
         "| agent | episodes | success [95 % CI] | collisions | timeouts | path length m | median decisions |",
         "| --- | --- | --- | --- | --- | --- | --- |",
@@ -111,7 +117,13 @@ def report_markdown(results: dict) -> str:
             f"| {name} | {s['n_episodes']} | {_rate(s)} | {s['collision_rate']:.1%} | "
             f"{s['timeout_rate']:.1%} | {_path(s)} | {s['decisions']['median']:.0f} |"
         )
-    lines += [
+    return lines
+
+
+def _decodings_table(results: dict) -> list[str]:
+    """Every agent under both decodings on the same episodes, and the evaluations' mask."""
+    lhs = results["lhs"]
+    lines = [
         "",
         "Each agent above decodes as it is usually deployed (IRL and the expert sample, BC takes",
         "its argmax), as the paper compared them. The same agents under one decoding each:",
@@ -128,15 +140,19 @@ def report_markdown(results: dict) -> str:
                 f"| {name} | {d} | {_rate(s)} | {_rate(t)} | {t['collision_rate']:.1%} | "
                 f"{t['timeout_rate']:.1%} |"
             )
-    lines += [
+    return lines + [
         "",
         f"Action mask of the evaluations: `{lhs['irl']['mask']}` (the demonstrations: `oracle`).",
         "`excavator-jax study` tests the paper's claims over seeds, masks and ablations, with",
         "paired tests on shared episodes.",
     ]
+
+
+def _posterior_section(fit: dict) -> list[str]:
+    """Each module's posterior ``r`` and ``γ``, ``η`` and the sampler's diagnostics."""
     post = fit["posterior"]
     diag = fit["diagnostics"]
-    lines += [
+    lines = [
         "",
         "## Posterior (NUTS)",
         "",
@@ -150,7 +166,7 @@ def report_markdown(results: dict) -> str:
             f"{r['mean'][i]:.3f} [{r['q05'][i]:.3f}, {r['q95'][i]:.3f}] | "
             f"{g['mean'][i]:.3f} [{g['q05'][i]:.3f}, {g['q95'][i]:.3f}] |"
         )
-    lines += [
+    return lines + [
         "",
         f"η = {fit['params']['eta']:.4g}; R̂ max {diag['rhat_max']:.4f}, bulk ESS min "
         f"{diag['ess_bulk_min']:.0f}, {diag['divergences']} divergences, {diag['chains']} chains × "
@@ -158,6 +174,12 @@ def report_markdown(results: dict) -> str:
         f"timesteps of {fit['data']['episodes']} episodes.",
         "",
         "![chains](fig_traces.png)",
+    ]
+
+
+def _bc_grid_section(grid: dict) -> list[str]:
+    """BC's chosen configuration and every configuration's validation loss and accuracy."""
+    lines = [
         "",
         "## BC grid search",
         "",
@@ -171,21 +193,31 @@ def report_markdown(results: dict) -> str:
             f"| {row['dropout']} | {row['learning_rate']:g} | {row['width']} | {row['depth']} | "
             f"{row['val_loss']:.4f} | {row['val_accuracy']:.3f} |"
         )
-    lines += [
-        "",
-        "## Figures",
-        "",
-        "Expert and IRL agent in one evaluation episode (the paper's Figure 3):",
-        "",
-        "![trajectories](fig_trajectories.png)",
-        "",
-        "IRL failures (the paper's Figure 4):",
-        "",
-        "![failures](fig_failures.png)",
-        "",
-        "Success rate against scene difficulty on the further LHS episodes:",
-        "",
-        "![difficulty](fig_difficulty.png)",
+    return lines
+
+
+#: The figures ``write_figures`` draws, with their captions.
+_FIGURES = [
+    "",
+    "## Figures",
+    "",
+    "Expert and IRL agent in one evaluation episode (the paper's Figure 3):",
+    "",
+    "![trajectories](fig_trajectories.png)",
+    "",
+    "IRL failures (the paper's Figure 4):",
+    "",
+    "![failures](fig_failures.png)",
+    "",
+    "Success rate against scene difficulty on the further LHS episodes:",
+    "",
+    "![difficulty](fig_difficulty.png)",
+]
+
+
+def _timing_section(results: dict) -> list[str]:
+    """Each stage's seconds, and the machine and library versions."""
+    lines = [
         "",
         "## Timing (s)",
         "",
@@ -197,10 +229,22 @@ def report_markdown(results: dict) -> str:
     ]
     lines += [f"| {k} | {v} |" for k, v in results["timing_s"].items()]
     v = results["versions"]
-    lines += [
+    return lines + [
         "",
         f"Machine: {v['machine']}; "
         + ", ".join(f"{k} {val}" for k, val in v.items() if k != "machine"),
         "",
     ]
-    return "\n".join(lines)
+
+
+def report_markdown(results: dict) -> str:
+    """The report: every number in it comes from ``results``."""
+    return "\n".join(
+        _paper_table(results)
+        + _lhs_table(results)
+        + _decodings_table(results)
+        + _posterior_section(results["fit"])
+        + _bc_grid_section(results["bc_grid"])
+        + _FIGURES
+        + _timing_section(results)
+    )
