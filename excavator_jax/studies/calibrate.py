@@ -21,7 +21,7 @@ import dataclasses
 import math
 import os
 import time
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import numpy as np
@@ -150,31 +150,23 @@ def _designs(config: CalibrateConfig, dataset: FeatureDataset, modules):
     return [pad_design(d, size) for d in designs], timesteps
 
 
-def run_calibration(
-    config: CalibrateConfig = CalibrateConfig(),
-    *,
-    env: Env | None = None,
-    modules: tuple[Module, ...] | None = None,
-    progress: bool = True,
-) -> dict[str, Any]:
-    """Runs SBC and returns the ``C.json`` record (see :func:`calibrate`)."""
-    env = env or default_env()
-    modules = tuple(default_modules() if modules is None else modules)
+class _Fits(NamedTuple):
+    """What the fits of every θ recorded, in θ's order."""
+
+    ranks: dict[str, list[int]]  # ``{PARAM: [rank of each truth among the thinned draws]}``
+    covered: dict[str, list[bool]]  # ``{PARAM: [each truth inside its 90 % interval]}``
+    diagnostics: dict[str, list[float]]  # ``{rhat_max | ess_bulk_min | ...: [each fit's]}``
+    compile_s: float  # the sampler's compilation, seconds
+    seconds: float  # the fits, seconds
+
+
+def _fit_each(config: CalibrateConfig, modules, designs, timesteps, truth, key_fits, progress):
+    """NUTS on each θ's design with one compiled sampler; each truth's rank and coverage.
+
+    ``truth``: ``{PARAM: (n,)}`` the true parameters; ``timesteps`` each design's own (for the
+    progress line). Returns a :class:`_Fits`.
+    """
     names = parameter_names(len(modules))
-    start = time.perf_counter()
-    key_theta, key_fits = jax.random.split(jax.random.key(config.seed))
-    thetas = jax.tree.map(
-        np.asarray, inference.sample_prior(key_theta, config.prior, len(modules), config.n)
-    )
-
-    demos = _simulate(config, env, modules, thetas, progress)
-    t_simulate = time.perf_counter() - start
-    t0 = time.perf_counter()
-    # The agent's own lookahead (closed-form kinematics): the likelihood sees what it acted on.
-    dataset = features_of_demos(demos, env, LookaheadConfig())
-    designs, timesteps = _designs(config, dataset, modules)
-    t_features = time.perf_counter() - t0
-
     log_posterior = inference.log_posterior_fn(None, config.prior)
     keys = jax.random.split(key_fits, config.n)
 
@@ -184,7 +176,6 @@ def run_calibration(
     sampler = inference.build_sampler(
         log_posterior, starts(0), designs[0], warmup=config.warmup, samples=config.samples
     )
-    truth = _scalars(thetas)
     ranks = {name: [] for name in names}
     covered = {name: [] for name in names}
     fits = {"rhat_max": [], "ess_bulk_min": [], "divergences": [], "steps_per_draw": []}
@@ -213,23 +204,24 @@ def run_calibration(
     t_fits = time.perf_counter() - t1
     if progress:
         print()
+    return _Fits(ranks, covered, fits, sampler.compile_s, t_fits)
+
+
+def _record(config: CalibrateConfig, thetas, demos, timesteps, fits: _Fits, timing) -> dict:
+    """The ``C.json`` record (see :func:`calibrate`): the ranks' uniformity tests, the
+    coverage, the settings and the fits' diagnostics."""
     counts = {
         name: np.bincount(np.asarray(r) * config.bins // (config.draws + 1), minlength=config.bins)
-        for name, r in ranks.items()
+        for name, r in fits.ranks.items()
     }
+    each = fits.diagnostics
     return {
         "n": config.n,
         "draws": config.draws,
-        "ranks": ranks,
+        "ranks": fits.ranks,
         "uniformity_p": {name: float(stats.chisquare(c).pvalue) for name, c in counts.items()},
-        "coverage90": {name: float(np.mean(c)) for name, c in covered.items()},
-        "timing_s": {
-            "simulate": t_simulate,
-            "features": t_features,
-            "compile": sampler.compile_s,
-            "fits": t_fits,
-            "total": time.perf_counter() - start,
-        },
+        "coverage90": {name: float(np.mean(c)) for name, c in fits.covered.items()},
+        "timing_s": timing,
         "episodes": config.episodes,
         "seed": config.seed,
         "bins": config.bins,
@@ -237,17 +229,53 @@ def run_calibration(
         "prior": dataclasses.asdict(config.prior),
         "fit": {"chains": config.chains, "warmup": config.warmup, "samples": config.samples},
         "fits": {
-            "rhat_max": max(fits["rhat_max"]),
-            "ess_bulk_min": min(fits["ess_bulk_min"]),
-            "divergences": int(sum(fits["divergences"])),
-            "steps_per_draw": float(np.mean(fits["steps_per_draw"])),
+            "rhat_max": max(each["rhat_max"]),
+            "ess_bulk_min": min(each["ess_bulk_min"]),
+            "divergences": int(sum(each["divergences"])),
+            "steps_per_draw": float(np.mean(each["steps_per_draw"])),
             "timesteps_mean": float(np.mean(timesteps)),
             "demo_success": float(np.mean(demos.success)),
-            "each": {**fits, "timesteps": timesteps},
+            "each": {**each, "timesteps": timesteps},
         },
         "thetas": {k: np.asarray(v).tolist() for k, v in thetas.items()},
         "load_average": list(os.getloadavg()),
     }
+
+
+def run_calibration(
+    config: CalibrateConfig = CalibrateConfig(),
+    *,
+    env: Env | None = None,
+    modules: tuple[Module, ...] | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Runs SBC and returns the ``C.json`` record (see :func:`calibrate`)."""
+    env = env or default_env()
+    modules = tuple(default_modules() if modules is None else modules)
+    start = time.perf_counter()
+    key_theta, key_fits = jax.random.split(jax.random.key(config.seed))
+    thetas = jax.tree.map(
+        np.asarray, inference.sample_prior(key_theta, config.prior, len(modules), config.n)
+    )
+
+    demos = _simulate(config, env, modules, thetas, progress)
+    t_simulate = time.perf_counter() - start
+    t0 = time.perf_counter()
+    # The agent's own lookahead (closed-form kinematics): the likelihood sees what it acted on.
+    dataset = features_of_demos(demos, env, LookaheadConfig())
+    designs, timesteps = _designs(config, dataset, modules)
+    t_features = time.perf_counter() - t0
+
+    truth = _scalars(thetas)
+    fits = _fit_each(config, modules, designs, timesteps, truth, key_fits, progress)
+    timing = {
+        "simulate": t_simulate,
+        "features": t_features,
+        "compile": fits.compile_s,
+        "fits": fits.seconds,
+        "total": time.perf_counter() - start,
+    }
+    return _record(config, thetas, demos, timesteps, fits, timing)
 
 
 def ranks_png(out: str) -> str:
