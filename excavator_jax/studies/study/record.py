@@ -143,18 +143,8 @@ def _paired(a: str, b: str, decoding: str, mask: str, runs_a, runs_b, seed: int)
     }
 
 
-def study_record(config, masks, seed, eval_seed, pipelines, outcomes) -> dict:
-    """The ``study.json`` record from the runs' outcomes.
-
-    Args:
-      config: the ``StudyConfig``.
-      masks: the mask variants evaluated.
-      seed, eval_seed: the first pipeline seed and the held-out set's.
-      pipelines: per seed, ``{"folder", "fit", "efficiency"}`` as ``study`` built them.
-      outcomes: ``{(agent, decoding, seed k, mask): {"success", "collided", "timed_out",
-        "path_length"}}`` per held-out episode (the expert's under seed 0).
-    """
-    seeds = range(config.seeds)
+def _agents_section(config, masks, outcomes) -> dict:
+    """``{agent: {decoding: {mask: stats}}}`` for :data:`AGENTS`, over their seeds."""
     runs = lambda agent, d, m: _runs(outcomes, config.seeds, agent, d, m)
     agents = {
         agent: {d: {m: _outcome_stats(runs(agent, d, m)) for m in masks} for d in DECODINGS}
@@ -163,19 +153,29 @@ def study_record(config, masks, seed, eval_seed, pipelines, outcomes) -> dict:
     for d in DECODINGS:
         for m in masks:
             agents["expert"][d][m]["episodes"] = config.expert_episodes
+    return agents
+
+
+def _paired_section(config, masks, seed, outcomes) -> list[dict]:
+    """Every pair of :data:`AGENTS` on the same episodes, under every decoding and mask."""
 
     def pair_runs(agent, other, d, m):
         return _pair_runs(outcomes, config, agent, other, d, m)
 
-    paired = [
+    return [
         _paired(a, b, d, m, pair_runs(a, b, d, m), pair_runs(b, a, d, m), seed)
         for d in DECODINGS
         for m in masks
         for i, a in enumerate(AGENTS)
         for b in AGENTS[i + 1 :]
     ]
+
+
+def _efficiency_section(config, seed, pipelines, outcomes) -> dict:
+    """The data-efficiency sweep: IRL's and BC's success per number of demonstrations over the
+    seeds that ran it, and the two paired at each number."""
     counts = sorted({n for p in pipelines for n in p["efficiency"]})
-    swept = [k for k in seeds if pipelines[k]["efficiency"]]
+    swept = [k for k in range(config.seeds) if pipelines[k]["efficiency"]]
     mask = config.efficiency_mask
     sweep = lambda agent, d: [outcomes[(agent, d, k, mask)] for k in swept]
     efficiency = {"demos": counts, "mask": mask, "seeds": swept}
@@ -197,38 +197,64 @@ def study_record(config, masks, seed, eval_seed, pipelines, outcomes) -> dict:
         for n in counts
         for d in DECODINGS
     ]
-    record = {
-        "protocol": {
-            "seeds": config.seeds,
-            "first_seed": seed,
-            "eval_seed": eval_seed,
-            "heldout_episodes": config.episodes,
-            "expert_episodes": config.expert_episodes,
-            "train_episodes": config.train_episodes,
-            "demonstrator": f"expert, {config.styles} styles, oracle mask",
-            "decodings": list(DECODINGS),
-            "masks": list(masks),
-            "posterior_draws": config.posterior_draws,
-            "nuts": {
-                "chains": config.chains,
-                "warmup": config.warmup,
-                "samples": config.samples,
-                "eta": "sampled",
-            },
-            "bc_grid": config.bc_grid,
-            "config": dataclasses.asdict(config),
+    return efficiency
+
+
+def _protocol_section(config, masks, seed, eval_seed) -> dict:
+    """The study's settings."""
+    return {
+        "seeds": config.seeds,
+        "first_seed": seed,
+        "eval_seed": eval_seed,
+        "heldout_episodes": config.episodes,
+        "expert_episodes": config.expert_episodes,
+        "train_episodes": config.train_episodes,
+        "demonstrator": f"expert, {config.styles} styles, oracle mask",
+        "decodings": list(DECODINGS),
+        "masks": list(masks),
+        "posterior_draws": config.posterior_draws,
+        "nuts": {
+            "chains": config.chains,
+            "warmup": config.warmup,
+            "samples": config.samples,
+            "eta": "sampled",
         },
-        "seeds": [
-            {
-                "k": k,
-                "seed": seed + k,
-                "fit": {key: p["fit"][key] for key in ("params", "posterior", "diagnostics")},
-                "bc": fileio.read_json(
-                    os.path.join(p["folder"], "bc", "grid.json"), "study BC grid"
-                )["best"],
-            }
-            for k, p in enumerate(pipelines)
-        ],
+        "bc_grid": config.bc_grid,
+        "config": dataclasses.asdict(config),
+    }
+
+
+def _seeds_section(seed, pipelines) -> list[dict]:
+    """Each seed's fit (parameters, posterior, diagnostics) and BC's chosen configuration."""
+    grid = lambda p: fileio.read_json(os.path.join(p["folder"], "bc", "grid.json"), "study BC grid")
+    return [
+        {
+            "k": k,
+            "seed": seed + k,
+            "fit": {key: p["fit"][key] for key in ("params", "posterior", "diagnostics")},
+            "bc": grid(p)["best"],
+        }
+        for k, p in enumerate(pipelines)
+    ]
+
+
+def study_record(config, masks, seed, eval_seed, pipelines, outcomes) -> dict:
+    """The ``study.json`` record from the runs' outcomes.
+
+    Args:
+      config: the ``StudyConfig``.
+      masks: the mask variants evaluated.
+      seed, eval_seed: the first pipeline seed and the held-out set's.
+      pipelines: per seed, ``{"folder", "fit", "efficiency"}`` as ``study`` built them.
+      outcomes: ``{(agent, decoding, seed k, mask): {"success", "collided", "timed_out",
+        "path_length"}}`` per held-out episode (the expert's under seed 0).
+    """
+    agents = _agents_section(config, masks, outcomes)
+    paired = _paired_section(config, masks, seed, outcomes)
+    efficiency = _efficiency_section(config, seed, pipelines, outcomes)
+    record = {
+        "protocol": _protocol_section(config, masks, seed, eval_seed),
+        "seeds": _seeds_section(seed, pipelines),
         "agents": agents,
         "paired": paired,
         "data_efficiency": efficiency,
