@@ -202,7 +202,8 @@ def _table(record: dict, decoding: str, section: str = "") -> list[str]:
     return lines
 
 
-def _markdown(record: dict, found: list[dict]) -> str:
+def _verdicts_section(record: dict, found: list[dict]) -> list[str]:
+    """The study in a sentence, each claim's verdict, and the claims."""
     proto = record["protocol"]
     lines = [
         "# excavator_jax study: the paper's claims, tested",
@@ -222,52 +223,73 @@ def _markdown(record: dict, found: list[dict]) -> str:
         lines.append(f"| {v['claim']} | {v['mask']} | **{v['verdict']}** | {v['evidence']} |")
     lines += ["", "Claims:", ""]
     lines += [f"- `{name}`: {text}" for name, text in CLAIMS.items()]
+    return lines
+
+
+def _human_source_section(record: dict) -> list[str]:
+    """The human-like operator's demonstrations and its agents' tables (none without it)."""
+    proto = record["protocol"]
+    source = record.get("human_source")
+    if source is None:
+        return []
+    demos = [s["demos"] for s in source["seeds"]]
+    lines = [
+        "",
+        "## The human-like operator as the data source",
+        "",
+        f"Demonstrations: {source['demonstrator']}, {demos[0]['episodes']} per seed; the "
+        "operator succeeded in "
+        + ", ".join(f"{d['success_rate']:.0%}" for d in demos)
+        + " of them (per seed). Module sets: "
+        + "; ".join(f"`{a}` = {', '.join(m)}" for a, m in source["module_sets"].items())
+        + ". `human_bc` is BC (the configuration BC's grid chose on the expert's "
+        "demonstrations) trained on the operator's; `human` is the operator itself "
+        f"(sampled, the first {proto['expert_episodes']} episodes).",
+    ]
     for decoding in proto["decodings"]:
+        lines += [
+            "",
+            f"### Success rate, {decoding} decoding (mean ± SD over seeds)",
+            "",
+            *_table(record, decoding, "human_source"),
+        ]
+    return lines
+
+
+def _efficiency_section(record: dict) -> list[str]:
+    """IRL's and BC's success per number of demonstrations (none without a sweep)."""
+    decodings = record["protocol"]["decodings"]
+    eff = record["data_efficiency"]
+    if not eff["demos"]:
+        return []
+    lines = [
+        "",
+        f"## Data efficiency ({eff['mask']} mask, seeds {eff['seeds']})",
+        "",
+        "| demonstrations | " + " | ".join(f"IRL {d} | BC {d}" for d in decodings) + " |",
+        "| --- | " + " | ".join("--- | ---" for _ in decodings) + " |",
+    ]
+    for irl, bc in zip(eff["irl"], eff["bc"], strict=True):
+        cells = []
+        for d in decodings:
+            cells += [f"{irl[d]['mean']:.0%}", f"{bc[d]['mean']:.0%}"]
+        lines.append(f"| {irl['n']} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _markdown(record: dict, found: list[dict]) -> str:
+    """``study.md``: the verdicts, the success tables, the human source, the sweep, the figures
+    and the timings."""
+    lines = _verdicts_section(record, found)
+    for decoding in record["protocol"]["decodings"]:
         lines += [
             "",
             f"## Success rate, {decoding} decoding (mean ± SD over seeds)",
             "",
             *_table(record, decoding),
         ]
-    source = record.get("human_source")
-    if source is not None:
-        demos = [s["demos"] for s in source["seeds"]]
-        lines += [
-            "",
-            "## The human-like operator as the data source",
-            "",
-            f"Demonstrations: {source['demonstrator']}, {demos[0]['episodes']} per seed; the "
-            "operator succeeded in "
-            + ", ".join(f"{d['success_rate']:.0%}" for d in demos)
-            + " of them (per seed). Module sets: "
-            + "; ".join(f"`{a}` = {', '.join(m)}" for a, m in source["module_sets"].items())
-            + ". `human_bc` is BC (the configuration BC's grid chose on the expert's "
-            "demonstrations) trained on the operator's; `human` is the operator itself "
-            f"(sampled, the first {proto['expert_episodes']} episodes).",
-        ]
-        for decoding in proto["decodings"]:
-            lines += [
-                "",
-                f"### Success rate, {decoding} decoding (mean ± SD over seeds)",
-                "",
-                *_table(record, decoding, "human_source"),
-            ]
-    eff = record["data_efficiency"]
-    if eff["demos"]:
-        lines += [
-            "",
-            f"## Data efficiency ({eff['mask']} mask, seeds {eff['seeds']})",
-            "",
-            "| demonstrations | "
-            + " | ".join(f"IRL {d} | BC {d}" for d in proto["decodings"])
-            + " |",
-            "| --- | " + " | ".join("--- | ---" for _ in proto["decodings"]) + " |",
-        ]
-        for irl, bc in zip(eff["irl"], eff["bc"], strict=True):
-            cells = []
-            for d in proto["decodings"]:
-                cells += [f"{irl[d]['mean']:.0%}", f"{bc[d]['mean']:.0%}"]
-            lines.append(f"| {irl['n']} | " + " | ".join(cells) + " |")
+    lines += _human_source_section(record)
+    lines += _efficiency_section(record)
     lines += [
         "",
         "## Figures",
