@@ -31,6 +31,7 @@ deterministic given the keys passed in.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import jax
@@ -227,6 +228,75 @@ def _shared_poses(config: ExpertConfig) -> tuple[np.ndarray, np.ndarray, np.ndar
     return np.asarray(plan, np.int32), np.asarray(pose, np.int32), source
 
 
+def _plan_cost(
+    config: ExpertConfig,
+    style: ExpertStyle,
+    plan,
+    last_action,
+    clear,
+    bucket,
+    dump,
+    rock,
+    rock_radius,
+):
+    """The cost of one plan from what its rollout met (``plan_cost_fn``'s terms): progress to
+    the dump zone (less the arrival bonus), clearance shortfalls, a collision, the wrong side of
+    the rock, and action changes.
+
+    Args:
+      plan: ``(H,)`` int32 actions; ``last_action`` the one taken before it.
+      clear: ``(2H, len(COLLIDERS))`` clearances at each checked pose, metres.
+      bucket: ``(2H, 3)`` bucket centre, metres; ``dump`` ``(2H,)`` its signed distance to the
+        dump zone, metres.
+      rock: ``(2H, 2)`` rock centre, horizontally, metres; ``rock_radius`` metres.
+    """
+    horizon = config.horizon
+    arrived = dump < 0.0
+    first = jnp.where(jnp.any(arrived), jnp.argmax(arrived), 2 * horizon)
+    live = jnp.arange(2 * horizon) <= first  # the episode ends at arrival
+
+    gap = jnp.maximum(dump, 0.0)
+    ends = gap[1::2]
+    progress = (
+        config.min_weight * jnp.min(gap)
+        + config.mean_weight * jnp.mean(ends)
+        + config.final_weight * jnp.where(first < 2 * horizon, 0.0, ends[-1])
+    )
+    progress = style.aggressiveness * progress
+    bonus = jnp.where(
+        first < 2 * horizon,
+        config.arrival_bonus + config.early_bonus * (2 * horizon - first) / 2.0,
+        0.0,
+    )
+
+    margins = jnp.stack(
+        [
+            style.safety_margin if c in ("rock", "rover") else config.contact_margin
+            for c in collision.COLLIDERS
+        ]
+    )
+    shortfall = jnp.maximum(margins - clear, 0.0)
+    clearance = (
+        config.clearance_weight
+        * jnp.sum(jnp.where(live[:, None], jnp.square(shortfall), 0.0))
+        / 2.0
+    )
+    hit = jnp.any(live[:, None] & (clear < 0.0))
+
+    # Side of the rock: signed radial offset of the bucket from the rock, horizontally.
+    radial_bucket = jnp.linalg.norm(bucket[:, :2], axis=-1)
+    radial_rock = jnp.linalg.norm(rock, axis=-1)
+    near = jnp.linalg.norm(bucket[:, :2] - rock, axis=-1) - rock_radius
+    wrong = jnp.maximum(-style.detour_side * (radial_bucket - radial_rock), 0.0)
+    side = config.side_weight * jnp.mean(jnp.where(live & (near < config.side_range), wrong, 0.0))
+
+    previous = jnp.concatenate([last_action[None], plan[:-1]])
+    changes = config.change_cost * jnp.sum(plan != previous)
+    return (
+        progress - bonus + clearance + jnp.where(hit, config.collision_cost, 0.0) + side + changes
+    )
+
+
 def plan_cost_fn(env: Env, config: ExpertConfig = ExpertConfig()):
     """Build ``cost(style, plans, last_action, state) -> (K,)``, the cost of each plan.
 
@@ -263,62 +333,10 @@ def plan_cost_fn(env: Env, config: ExpertConfig = ExpertConfig()):
         rock = poses.rock_centre[:, :2]
         return clear[source], bucket[source], dump[source], rock[source], poses.rock_radius
 
-    def one(style: ExpertStyle, plan, last_action, clear, bucket, dump, rock, rock_radius):
-        arrived = dump < 0.0
-        first = jnp.where(jnp.any(arrived), jnp.argmax(arrived), 2 * horizon)
-        live = jnp.arange(2 * horizon) <= first  # the episode ends at arrival
-
-        gap = jnp.maximum(dump, 0.0)
-        ends = gap[1::2]
-        progress = (
-            config.min_weight * jnp.min(gap)
-            + config.mean_weight * jnp.mean(ends)
-            + config.final_weight * jnp.where(first < 2 * horizon, 0.0, ends[-1])
-        )
-        progress = style.aggressiveness * progress
-        bonus = jnp.where(
-            first < 2 * horizon,
-            config.arrival_bonus + config.early_bonus * (2 * horizon - first) / 2.0,
-            0.0,
-        )
-
-        margins = jnp.stack(
-            [
-                style.safety_margin if c in ("rock", "rover") else config.contact_margin
-                for c in collision.COLLIDERS
-            ]
-        )
-        shortfall = jnp.maximum(margins - clear, 0.0)
-        clearance = (
-            config.clearance_weight
-            * jnp.sum(jnp.where(live[:, None], jnp.square(shortfall), 0.0))
-            / 2.0
-        )
-        hit = jnp.any(live[:, None] & (clear < 0.0))
-
-        # Side of the rock: signed radial offset of the bucket from the rock, horizontally.
-        radial_bucket = jnp.linalg.norm(bucket[:, :2], axis=-1)
-        radial_rock = jnp.linalg.norm(rock, axis=-1)
-        near = jnp.linalg.norm(bucket[:, :2] - rock, axis=-1) - rock_radius
-        wrong = jnp.maximum(-style.detour_side * (radial_bucket - radial_rock), 0.0)
-        side = config.side_weight * jnp.mean(
-            jnp.where(live & (near < config.side_range), wrong, 0.0)
-        )
-
-        previous = jnp.concatenate([last_action[None], plan[:-1]])
-        changes = config.change_cost * jnp.sum(plan != previous)
-        return (
-            progress
-            - bonus
-            + clearance
-            + jnp.where(hit, config.collision_cost, 0.0)
-            + side
-            + changes
-        )
-
     def cost(style: ExpertStyle, plans, last_action, state: State):
         found = events(plans, state.qpos, state.scenario, state.heights, env.time_s(state))
         rock_radius = found[-1][0]
+        one = functools.partial(_plan_cost, config)
         return jax.vmap(one, in_axes=(None, 0, None, 0, 0, 0, 0, None))(
             style, plans, last_action, *found[:-1], rock_radius
         )
