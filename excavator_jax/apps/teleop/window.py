@@ -345,6 +345,104 @@ class _Session:
         return self.aborted or (self.recorder is not None and self.recorder.aborted)
 
 
+def _status(recorder: teleop_recorder.TeleopRecorder, countdown_s=None, gamepad=None) -> tuple:
+    """The top-left overlay: ``overlay_text`` as a ``(font, gridpos, left, right)`` overlay."""
+    import mujoco
+
+    return (
+        mujoco.mjtFont.mjFONT_NORMAL,
+        mujoco.mjtGridPos.mjGRID_TOPLEFT,
+        *overlay_text(recorder, countdown_s=countdown_s, gamepad=gamepad),
+    )
+
+
+def _preparing(window: _Window, session: _Session, worker: threading.Thread, result, overlay):
+    """Show the overhead view while ``worker`` compiles the episode's functions into ``result``
+    (``"recorder"``, or the ``"error"`` raised here); then replay the keys pressed meanwhile.
+    Returns the recorder."""
+    window.overhead()
+    worker.start()
+    while worker.is_alive():
+        if window.should_close():
+            session.aborted = True
+        if window.dirty or time.perf_counter() - window.last_frame > 0.5:
+            window.render([overlay], "Preparing the simulation...")
+        window.wait(0.05)
+    worker.join()
+    if "error" in result:
+        raise result["error"]
+    recorder = session.recorder = result["recorder"]
+    for key in session.pending:
+        recorder.press(key)
+    return recorder
+
+
+def _overview(window: _Window, session: _Session, recorder, overhead_s: float, overlay) -> None:
+    """``overhead_s`` seconds of the overhead camera with a countdown (until an abort), then
+    the free camera."""
+    window.phase("overview")
+    control_at = time.perf_counter() + overhead_s
+    while not session.stop():
+        now = time.perf_counter()
+        if window.should_close():
+            session.aborted = True
+            break
+        if now >= control_at:
+            break
+        if window.dirty or now - window.last_frame >= _COUNTDOWN_S:
+            window.render([_status(recorder, control_at - now), overlay])
+        window.wait(min(_COUNTDOWN_S, control_at - now))
+    window.free()
+
+
+def _control(window: _Window, session: _Session, recorder, env: Env, mocap_pos, dead_zone, overlay):
+    """A decision every ``decision_dt`` seconds of wall time with the held action (the gamepad
+    read before each) until the episode ends or is aborted; the scene follows the state (the
+    objects' poses from ``mocap_pos``, compiled while preparing). Returns the gamepad's name at
+    the last decision (None: none read)."""
+    import mujoco
+
+    model, data = window.model, window.data
+    window.phase("control")
+    dt = env.config.decision_dt
+    next_tick = time.perf_counter()
+    gamepad = None
+    while not (session.stop() or recorder.done):
+        if window.should_close():
+            session.aborted = True
+            break
+        now = time.perf_counter()
+        if now >= next_tick:
+            action, gamepad = read_gamepad(window.glfw, dead_zone)
+            recorder.stick(action)
+            recorder.tick()
+            state = recorder.state
+            data.qpos[:] = np.asarray(state.data.qpos)
+            data.mocap_pos[:] = np.asarray(mocap_pos(recorder.scenario, env.time_s(state)))
+            mujoco.mj_forward(model, data)
+            next_tick = max(next_tick + dt, now)
+            window.render([_status(recorder, gamepad=gamepad), overlay])
+        elif window.dirty and now - window.last_frame >= _FRAME_S:
+            window.render([_status(recorder, gamepad=gamepad), overlay])
+        window.wait(next_tick - time.perf_counter())
+    return gamepad
+
+
+def _outcome(window: _Window, session: _Session, recorder, gamepad, overlay) -> None:
+    """The outcome for ``OUTCOME_SECONDS``, or until Esc or the window is closed."""
+    session.outcome_shown = True
+    window.phase(recorder.outcome)
+    close_at = time.perf_counter() + OUTCOME_SECONDS
+    window.dirty = True
+    while not (session.leave or window.should_close()):
+        now = time.perf_counter()
+        if now >= close_at:
+            break
+        if window.dirty:
+            window.render([_status(recorder, gamepad=gamepad), overlay], outcome_text(recorder))
+        window.wait(close_at - now)
+
+
 def run_window(
     env: Env,
     scenario: Scenarios,
@@ -389,76 +487,12 @@ def run_window(
     window = _Window(model, data, title, session.on_key)
     worker = threading.Thread(target=prepare, name="teleop-prepare")
     try:
-        window.overhead()
-        worker.start()
-        while worker.is_alive():
-            if window.should_close():
-                session.aborted = True
-            if window.dirty or time.perf_counter() - window.last_frame > 0.5:
-                window.render([help_overlay], "Preparing the simulation...")
-            window.wait(0.05)
-        worker.join()
-        if "error" in result:
-            raise result["error"]
-        recorder = session.recorder = result["recorder"]
-        for key in session.pending:
-            recorder.press(key)
-
-        def status(countdown_s=None, gamepad=None):
-            return (
-                font.mjFONT_NORMAL,
-                grid.mjGRID_TOPLEFT,
-                *overlay_text(recorder, countdown_s=countdown_s, gamepad=gamepad),
-            )
-
-        window.phase("overview")
-        control_at = time.perf_counter() + overhead_s
-        while not session.stop():
-            now = time.perf_counter()
-            if window.should_close():
-                session.aborted = True
-                break
-            if now >= control_at:
-                break
-            if window.dirty or now - window.last_frame >= _COUNTDOWN_S:
-                window.render([status(control_at - now), help_overlay])
-            window.wait(min(_COUNTDOWN_S, control_at - now))
-        window.free()
-        window.phase("control")
-        dt = env.config.decision_dt
-        next_tick = time.perf_counter()
-        gamepad = None
-        while not (session.stop() or recorder.done):
-            if window.should_close():
-                session.aborted = True
-                break
-            now = time.perf_counter()
-            if now >= next_tick:
-                action, gamepad = read_gamepad(window.glfw, dead_zone)
-                recorder.stick(action)
-                recorder.tick()
-                state = recorder.state
-                data.qpos[:] = np.asarray(state.data.qpos)
-                data.mocap_pos[:] = np.asarray(mocap_pos(recorder.scenario, env.time_s(state)))
-                mujoco.mj_forward(model, data)
-                next_tick = max(next_tick + dt, now)
-                window.render([status(gamepad=gamepad), keys_overlay])
-            elif window.dirty and now - window.last_frame >= _FRAME_S:
-                window.render([status(gamepad=gamepad), keys_overlay])
-            window.wait(next_tick - time.perf_counter())
+        recorder = _preparing(window, session, worker, result, help_overlay)
+        _overview(window, session, recorder, overhead_s, help_overlay)
+        gamepad = _control(window, session, recorder, env, mocap_pos, dead_zone, keys_overlay)
         if session.stop():
             return None
-        session.outcome_shown = True
-        window.phase(recorder.outcome)
-        close_at = time.perf_counter() + OUTCOME_SECONDS
-        window.dirty = True
-        while not (session.leave or window.should_close()):
-            now = time.perf_counter()
-            if now >= close_at:
-                break
-            if window.dirty:
-                window.render([status(gamepad=gamepad), keys_overlay], outcome_text(recorder))
-            window.wait(close_at - now)
+        _outcome(window, session, recorder, gamepad, keys_overlay)
         return recorder
     finally:
         if worker.ident is not None:
