@@ -161,6 +161,44 @@ def _make_init_fn(shape: _Shape):
     return init
 
 
+def _first_loop(model_state, opt_state, key, capacity: int) -> _Loop:
+    """The epoch loop's carry before the first epoch: no best yet, empty histories."""
+    nan = jnp.full(capacity, jnp.nan, jnp.float32)
+    return _Loop(
+        epoch=jnp.int32(0),
+        model=model_state,
+        opt=opt_state,
+        best=model_state,
+        best_loss=jnp.float32(jnp.inf),
+        best_epoch=jnp.int32(-1),
+        bad_epochs=jnp.int32(0),
+        key=key,
+        train_loss=nan,
+        val_loss=nan,
+        val_accuracy=nan,
+    )
+
+
+def _after_epoch(c: _Loop, model_state, opt_state, key, losses, val_loss, val_acc) -> _Loop:
+    """The carry after epoch ``c.epoch``: its states, its minibatch ``losses`` and validation
+    metrics in the histories, and the best model so far (kept on a lower validation loss)."""
+    improved = val_loss < c.best_loss
+    best = jax.tree.map(lambda new, old: jnp.where(improved, new, old), model_state, c.best)
+    return _Loop(
+        epoch=c.epoch + 1,
+        model=model_state,
+        opt=opt_state,
+        best=best,
+        best_loss=jnp.where(improved, val_loss, c.best_loss),
+        best_epoch=jnp.where(improved, c.epoch, c.best_epoch),
+        bad_epochs=jnp.where(improved, 0, c.bad_epochs + 1),
+        key=key,
+        train_loss=c.train_loss.at[c.epoch].set(losses.mean()),
+        val_loss=c.val_loss.at[c.epoch].set(val_loss),
+        val_accuracy=c.val_accuracy.at[c.epoch].set(val_acc),
+    )
+
+
 def _make_run_fn(shape: _Shape):
     """``run(model_state, opt_state, dropout_rate, key, split, max_epochs, patience) -> _RunOut``,
     pure and vmappable (``max_epochs`` at most ``shape.epoch_capacity``).
@@ -201,39 +239,12 @@ def _make_run_fn(shape: _Shape):
             val_loss, val_acc = _metrics(
                 nnx.merge(model_def, model_state), data.val_obs, data.val_actions, data.val_mask
             )
-            improved = val_loss < c.best_loss
-            best = jax.tree.map(lambda new, old: jnp.where(improved, new, old), model_state, c.best)
-            return _Loop(
-                epoch=c.epoch + 1,
-                model=model_state,
-                opt=opt_state,
-                best=best,
-                best_loss=jnp.where(improved, val_loss, c.best_loss),
-                best_epoch=jnp.where(improved, c.epoch, c.best_epoch),
-                bad_epochs=jnp.where(improved, 0, c.bad_epochs + 1),
-                key=key,
-                train_loss=c.train_loss.at[c.epoch].set(losses.mean()),
-                val_loss=c.val_loss.at[c.epoch].set(val_loss),
-                val_accuracy=c.val_accuracy.at[c.epoch].set(val_acc),
-            )
+            return _after_epoch(c, model_state, opt_state, key, losses, val_loss, val_acc)
 
         def keep_going(c: _Loop):
             return (c.epoch < max_epochs) & (c.bad_epochs < patience)
 
-        nan = jnp.full(shape.epoch_capacity, jnp.nan, jnp.float32)
-        init = _Loop(
-            epoch=jnp.int32(0),
-            model=model_state,
-            opt=opt_state,
-            best=model_state,
-            best_loss=jnp.float32(jnp.inf),
-            best_epoch=jnp.int32(-1),
-            bad_epochs=jnp.int32(0),
-            key=key,
-            train_loss=nan,
-            val_loss=nan,
-            val_accuracy=nan,
-        )
+        init = _first_loop(model_state, opt_state, key, shape.epoch_capacity)
         c = jax.lax.while_loop(keep_going, epoch, init)
         final_train_loss, _ = _metrics(
             nnx.merge(model_def, c.best), data.train_obs, data.train_actions, data.train_mask
