@@ -65,18 +65,8 @@ def save_bc(
         json.dump(meta, f, indent=2, sort_keys=True)
 
 
-def load_bc(directory: str | os.PathLike) -> tuple[MLP, BCConfig]:
-    """Read a checkpoint written by ``save_bc``.
-
-    Returns:
-      ``(model, config)``; the model gives identical logits to the one saved.
-
-    Raises:
-      InputError: A file is missing or unreadable, has another version, or holds a field or a
-        variable of the wrong type, shape or value (NaN, inf); the message names the file.
-    """
-    directory = os.fspath(directory)
-    where = os.path.join(directory, "config.json")
+def _read_config(where: str) -> tuple[dict, BCConfig]:
+    """``config.json`` at ``where``: its fields (the sizes checked) and its ``BCConfig``."""
     meta = fileio.read_json(where, "BC checkpoint")
     if not isinstance(meta, dict):
         raise InputError(f"{where}: expected a JSON object, got {type(meta).__name__}")
@@ -102,9 +92,46 @@ def load_bc(directory: str | os.PathLike) -> tuple[MLP, BCConfig]:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise InputError(f"{where}: config: {key}: expected a number, got {value!r}")
     try:
-        config = BCConfig(**fields)
+        return meta, BCConfig(**fields)
     except (TypeError, ValueError) as err:
         raise InputError(f"{where}: config: {err}") from None
+
+
+def _read_variables(where: str, arrays: dict, flat) -> nnx.State:
+    """The model's state from ``arrays`` (read from ``where``), each variable of ``flat`` (the
+    abstract model's flat state) checked: present, of its shape, finite floats."""
+    expected = {"/".join(map(str, p)) for p, _ in flat}
+    if expected != set(arrays):
+        raise InputError(
+            f"{where}: variables {sorted(set(arrays) ^ expected)} missing or unexpected"
+        )
+    leaves = []
+    for path, var in flat:
+        name = "/".join(map(str, path))
+        value = arrays[name]
+        if value.shape != var.shape:
+            raise InputError(f"{where}: {name} has shape {value.shape}, expected {var.shape}")
+        if not np.issubdtype(value.dtype, np.floating):
+            raise InputError(f"{where}: {name} has dtype {value.dtype}, expected floats")
+        if not np.all(np.isfinite(value)):
+            raise InputError(f"{where}: {name} holds NaN or inf")
+        leaves.append(var.replace(jnp.asarray(value, var.dtype)))
+    return nnx.from_flat_state([(p, v) for (p, _), v in zip(flat, leaves)])
+
+
+def load_bc(directory: str | os.PathLike) -> tuple[MLP, BCConfig]:
+    """Read a checkpoint written by ``save_bc``.
+
+    Returns:
+      ``(model, config)``; the model gives identical logits to the one saved.
+
+    Raises:
+      InputError: A file is missing or unreadable, has another version, or holds a field or a
+        variable of the wrong type, shape or value (NaN, inf); the message names the file.
+    """
+    directory = os.fspath(directory)
+    where = os.path.join(directory, "config.json")
+    meta, config = _read_config(where)
     arrays_path = os.path.join(directory, "params.npz")
     arrays = fileio.read_npz(arrays_path, "BC checkpoint")
     # Sizes come from config.json; check them against the arrays before building anything.
@@ -126,25 +153,7 @@ def load_bc(directory: str | os.PathLike) -> tuple[MLP, BCConfig]:
     except (TypeError, ValueError, OverflowError) as err:  # sizes no array can have
         raise InputError(f"{where}: sizes that give no model ({err})") from None
     graphdef, state = nnx.split(abstract)
-    where = arrays_path
-    flat = nnx.to_flat_state(state)
-    expected = {"/".join(map(str, p)) for p, _ in flat}
-    if expected != set(arrays):
-        raise InputError(
-            f"{where}: variables {sorted(set(arrays) ^ expected)} missing or unexpected"
-        )
-    leaves = []
-    for path, var in flat:
-        name = "/".join(map(str, path))
-        value = arrays[name]
-        if value.shape != var.shape:
-            raise InputError(f"{where}: {name} has shape {value.shape}, expected {var.shape}")
-        if not np.issubdtype(value.dtype, np.floating):
-            raise InputError(f"{where}: {name} has dtype {value.dtype}, expected floats")
-        if not np.all(np.isfinite(value)):
-            raise InputError(f"{where}: {name} holds NaN or inf")
-        leaves.append(var.replace(jnp.asarray(value, var.dtype)))
-    state = nnx.from_flat_state([(p, v) for (p, _), v in zip(flat, leaves)])
+    state = _read_variables(arrays_path, arrays, nnx.to_flat_state(state))
     return nnx.merge(graphdef, state), config
 
 
