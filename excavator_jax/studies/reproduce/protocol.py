@@ -29,7 +29,6 @@ import os
 import time
 from typing import Any, NamedTuple
 
-import jax
 import numpy as np
 from tqdm.auto import tqdm
 
@@ -37,11 +36,10 @@ from excavator_jax.agents import bc, expert, modular
 from excavator_jax.agents.policy import DECODINGS, SharedProgram
 from excavator_jax.core import fileio
 from excavator_jax.core.cache import relieve_memory_maps
-from excavator_jax.core.keys import concat_keys, episode_keys
-from excavator_jax.core.stages import Stages, remove, timed, versions
+from excavator_jax.core.stages import Stages, timed, versions
 from excavator_jax.irl import inference
 from excavator_jax.irl.modules import default_modules, modules_by_name
-from excavator_jax.runs import artefacts, evaluation, fitting
+from excavator_jax.runs import artefacts, fitting
 from excavator_jax.runs import demos as demos_lib
 from excavator_jax.sim.env import Env, default_env
 from excavator_jax.sim.scenarios import (
@@ -51,6 +49,7 @@ from excavator_jax.sim.scenarios import (
     sample_scenarios,
     save_scenarios,
 )
+from excavator_jax.studies.reproduce.blocks import Block, evaluate_family, family_chunk
 from excavator_jax.studies.reproduce.report import report_markdown, write_figures
 
 
@@ -86,31 +85,6 @@ class ReproduceConfig:
             chunk_size=64,
             slots=64,
         )
-
-
-class _Block(NamedTuple):
-    """The runs of one agent under one decoding on one episode set (``paper`` or ``lhs``)."""
-
-    agent: str
-    decoding: str
-    part: str
-    scenarios: Any
-
-    @property
-    def n(self) -> int:
-        return len(self.scenarios)
-
-    @property
-    def stage(self) -> str:
-        return f"{self.part}_{self.agent}_{self.decoding}"
-
-
-def _family_chunk(runs: int, config: ReproduceConfig) -> int:
-    """The chunk size of a family's ``runs``. Every chunk ends in a tail of slots with nothing
-    left to run: the runs in as few chunks as memory allows (up to 4 of the configured size
-    each), all of one size."""
-    chunks = -(-runs // (4 * config.chunk_size))
-    return -(-runs // chunks)
 
 
 def _shared_program(env, modules, config: ReproduceConfig) -> SharedProgram:
@@ -156,7 +130,7 @@ class _Plan(NamedTuple):
     """How the agents run: the blocks of each family, one compiled program and one chunk."""
 
     irl_agents: list[str]  # ``irl``, and ``irl_target_only`` when the reward can ablate to it
-    family_blocks: dict[str, list[_Block]]  # ``{"expert" | "irl" | "bc": its blocks}``
+    family_blocks: dict[str, list[Block]]  # ``{"expert" | "irl" | "bc": its blocks}``
     chunk: int  # the chunk and queue size of every call
     shared: SharedProgram
 
@@ -241,11 +215,11 @@ def _plan(run: _Run, sets: _EpisodeSets) -> _Plan:
         "irl": len(irl_agents) * len(DECODINGS) * (len(test) + len(lhs)),
         "bc": len(DECODINGS) * (len(test) + len(lhs)),
     }
-    chunk = _family_chunk(max(runs.values()), config)
+    chunk = family_chunk(max(runs.values()), config.chunk_size)
     shared = _shared_program(run.env, run.modules, config)
     parts = {"paper": test, "lhs": lhs}
     blocks = lambda names, limit=None: [
-        _Block(name, d, part, parts[part] if part == "paper" else parts[part][:limit])
+        Block(name, d, part, parts[part] if part == "paper" else parts[part][:limit])
         for part in parts
         for name in names
         for d in DECODINGS
@@ -320,70 +294,21 @@ def _bc_stage(run: _Run, recorded) -> dict:
             return json.load(f)
 
 
-def _evaluate_family(run: _Run, family: str, blocks, make_policy, chunk: int) -> dict:
-    """Every block of one agent family in one call (one compiled program), resuming.
-
-    Each block's outcomes go to ``DIR/stages/eval_<part>_<agent>_<decoding>.json`` (and its CSV),
-    the ``paper`` blocks' joint paths to ``traj_...npz`` for the figures. Episode ``i`` of a
-    block uses ``episode_keys(seed, n)[i]``, as ``excavator-jax evaluate --seed`` on that set
-    alone would. ``make_policy(todo, greedy)`` builds the family's agent for the runs of the
-    blocks ``todo`` (``greedy``: a flag per run); ``chunk`` the chunk and queue size of the
-    call (every family uses one, so that their chunks are one compiled program). Returns
-    ``{block.stage: summary}``.
-    """
-    stages, seed, env, mask = run.stages, run.seed, run.env, run.mask
-    path = lambda b: stages.path(f"eval_{b.stage}.json")
-    todo = [b for b in blocks if not os.path.exists(path(b))]
-    todo.sort(key=lambda b: b.part != "paper")  # the paper blocks first: their paths are kept
-    if todo:
-        scenarios = jax.tree.map(lambda *xs: np.concatenate(xs), *[b.scenarios for b in todo])
-        keys = concat_keys(episode_keys(seed, b.n) for b in todo)
-        greedy = np.concatenate([np.full(b.n, b.decoding == "greedy") for b in todo])
-        policy = make_policy(todo, greedy)
-        kept = sum(b.n for b in todo if b.part == "paper")
-        partial = stages.path(f"eval_{family}.partial")
-        start = time.perf_counter()
-        results, traj = evaluation.rollout_episodes(
-            policy,
-            scenarios,
-            seed,
-            env=env,
-            chunk_size=chunk,
-            slots=run.config.slots,
-            queue=chunk,
-            trajectories=kept,
-            checkpoint=partial,
-            keys=keys,
-            mask=mask,
-        )
-        timing = {"call_total": round(time.perf_counter() - start, 3), "call_runs": len(greedy)}
-        offset = 0
-        for b in todo:
-            cut = slice(offset, offset + b.n)
-            offset += b.n
-            part = evaluation.EpisodeResults(*(np.asarray(x)[cut] for x in results))
-            if b.part == "paper":
-                with fileio.atomic_open(stages.path(f"traj_{b.stage}.npz")) as f:
-                    np.savez(f, qpos=traj.qpos[cut], lengths=part.decisions)
-            summary = evaluation.summarize(
-                part, policy.name, timing, b.decoding, mask or env.config.mask
-            )
-            summary["success"] = part.success.astype(int).tolist()
-            summary["collided"] = part.collided.astype(int).tolist()
-            evaluation.write_evaluation(path(b), summary, part)
-        remove(partial)
-    out = {}
-    for b in blocks:
-        with open(path(b)) as f:
-            out[b.stage] = json.load(f)
-    return out
-
-
 def _evaluate(run: _Run, plan: _Plan, family: str, make_policy) -> dict:
-    """One family's blocks (``_evaluate_family``); its seconds add to stage ``evaluate``."""
+    """One family's blocks (``blocks.evaluate_family``); its seconds add to stage ``evaluate``."""
     t = time.perf_counter()
     try:
-        return _evaluate_family(run, family, plan.family_blocks[family], make_policy, plan.chunk)
+        return evaluate_family(
+            run.stages,
+            family,
+            plan.family_blocks[family],
+            make_policy,
+            seed=run.seed,
+            env=run.env,
+            slots=run.config.slots,
+            mask=run.mask,
+            chunk=plan.chunk,
+        )
     finally:
         run.stages.add_time("evaluate", time.perf_counter() - t)
 
