@@ -10,7 +10,7 @@ import pytest
 import excavator_jax as ex
 from excavator_jax.apps import cli
 from excavator_jax.apps.teleop import keys, recorder, session
-from excavator_jax.apps.teleop import window as teleop_window
+from excavator_jax.apps.teleop import text as teleop_text
 from excavator_jax.core import names
 from excavator_jax.runs import demos
 from excavator_jax.sim import collision, terrain
@@ -300,7 +300,7 @@ def test_stick_latches_changes_and_keys_win_meanwhile(env, scenario):
 
 def test_overlay_shows_action_decisions_time_clearance_and_outcome(env, scenario):
     rec = recorder.TeleopRecorder(env, scenario)
-    left, right = teleop_window.overlay_text(rec, countdown_s=3.24)
+    left, right = teleop_text.overlay_text(rec, countdown_s=3.24)
     rows = dict(zip(left.splitlines(), right.splitlines(), strict=True))
     assert rows["Control starts in"].startswith("3.2 s")
     assert rows["Held action"] == "none (no-op)"
@@ -314,18 +314,18 @@ def test_overlay_shows_action_decisions_time_clearance_and_outcome(env, scenario
     rec.press(ord("D"))
     for _ in range(3):
         rec.tick()
-    left, right = teleop_window.overlay_text(rec, gamepad="Pad 1")
+    left, right = teleop_text.overlay_text(rec, gamepad="Pad 1")
     rows = dict(zip(left.splitlines(), right.splitlines(), strict=True))
     assert "Control starts in" not in rows
     assert rows["Held action"] == "swing right  [D / Right]"
     assert rows["Decision"] == f"3 / {env.config.max_decisions}"
     assert rows["Time left"] == f"{(env.config.max_decisions - 3) * env.config.decision_dt:.1f} s"
     assert rows["Gamepad"] == "Pad 1"
-    assert teleop_window.outcome_text(rec) == "" and rec.outcome is None
+    assert teleop_text.outcome_text(rec) == "" and rec.outcome is None
     while not rec.done:
         rec.tick()
     assert rec.outcome in ("success", "collision", "timeout")
-    banner = teleop_window.outcome_text(rec)
+    banner = teleop_text.outcome_text(rec)
     assert banner.lower().startswith(rec.outcome)
     hit = rec.state.replace(
         done=np.bool_(True),
@@ -334,17 +334,17 @@ def test_overlay_shows_action_decisions_time_clearance_and_outcome(env, scenario
         collided_with=np.array([c == "rover" for c in collision.COLLIDERS]),
     )
     rec.state = hit
-    assert teleop_window.outcome_text(rec) == "COLLISION with rover"
+    assert teleop_text.outcome_text(rec) == "COLLISION with rover"
 
 
 def test_window_help_lists_every_binding():
-    shown, meanings = teleop_window.help_text()
+    shown, meanings = teleop_text.help_text()
     for label, _ in keys.KEYMAP.values():
         assert label in shown
     assert "gamepad" in shown and "mouse" in shown
     assert len(shown.splitlines()) == len(meanings.splitlines())
     # The one-row version shown during control names every key too.
-    title, row = teleop_window.help_text(compact=True)
+    title, row = teleop_text.help_text(compact=True)
     assert title == "Keys" and "\n" not in row
     for label, _ in keys.KEYMAP.values():
         assert label in row

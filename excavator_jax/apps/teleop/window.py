@@ -6,7 +6,7 @@ the episode), and its shortcuts fire on the action keys (D hid the terrain; W, S
 wireframe, lighting, camera and equality display). Here the calling thread creates the window,
 renders into it with ``mujoco.mjr_render`` and destroys it before terminating GLFW; the only
 other thread compiles the episode's functions while the window says so, and it is joined before
-the window closes. The window binds the keys of ``teleop_keys.KEYMAP`` and nothing else; the mouse
+the window closes. The window binds the keys of ``keys.KEYMAP`` and nothing else; the mouse
 moves the camera after the overview (left drag: rotate, right drag: pan, wheel: zoom).
 
 Gamepads are read through GLFW's joystick API before every decision (``read_gamepad``): the
@@ -24,10 +24,10 @@ import numpy as np
 
 from excavator_jax.apps.teleop import keys as teleop_keys
 from excavator_jax.apps.teleop import recorder as teleop_recorder
+from excavator_jax.apps.teleop.text import help_text, outcome_text, overlay_text
 from excavator_jax.core.errors import InputError
 from excavator_jax.core.names import GAMEPAD_DEAD_ZONE, OVERHEAD_SECONDS
-from excavator_jax.sim import collision
-from excavator_jax.sim.env import ACTIONS, Env
+from excavator_jax.sim.env import Env
 from excavator_jax.sim.scenarios import Scenarios, validate_scenarios
 
 #: Seconds the outcome stays on screen after the episode ends.
@@ -42,93 +42,6 @@ WINDOW_SIZE = (1200, 800)
 
 _FRAME_S = 1 / 30  # at most this often a re-render for mouse input between decisions
 _COUNTDOWN_S = 0.1  # re-render period while a countdown is shown
-
-
-def _action_name(action: int) -> str:
-    return "no-op" if ACTIONS[action] == "no_op" else ACTIONS[action].replace("_", " ")
-
-
-def overlay_text(
-    recorder: teleop_recorder.TeleopRecorder,
-    *,
-    countdown_s: float | None = None,
-    gamepad: str | None = None,
-) -> tuple[str, str]:
-    """What the window shows over the scene, as ``(labels, values)`` of a two-column table.
-
-    Rows: the seconds until control starts (``countdown_s``, during the overview), the held
-    action and what set it, the decision count, the time left, the nearest obstacle (rock or
-    rover) and the arm's clearance from every collider, a note when the last decision's held
-    action was masked, and the gamepad in use (``gamepad``, its name).
-    """
-    env = recorder.env
-    horizon = env.config.max_decisions
-    rows = []
-    if countdown_s is not None:
-        rows.append(
-            ("Control starts in", f"{max(0.0, countdown_s):.1f} s (keys pressed now are held)")
-        )
-    held = recorder.held
-    if held is None:
-        rows.append(("Held action", "none (no-op)"))
-    else:
-        source = (
-            teleop_keys.key_labels(held) if recorder.held_by == "keyboard" else recorder.held_by
-        )
-        rows.append(("Held action", f"{_action_name(held)}  [{source}]"))
-    n = recorder.decisions
-    rows.append(("Decision", f"{n} / {horizon}"))
-    rows.append(("Time left", f"{(horizon - n) * env.config.decision_dt:.1f} s"))
-    clear = recorder.clearances()
-    nearest = int(np.argmin(clear[:2]))  # the obstacles: rock, rover
-    rows.append(("Nearest obstacle", f"{collision.COLLIDERS[nearest]} {clear[nearest]:.2f} m"))
-    listed = "  ".join(f"{c} {v:.2f}" for c, v in zip(collision.COLLIDERS, clear, strict=True))
-    rows.append(("Clearances", listed + " m"))
-    if recorder.fallbacks and recorder.fallbacks[-1] == n - 1 and held is not None:
-        rows.append(("Masked", f"{_action_name(held)} is not allowed here: no-op taken"))
-    if gamepad:
-        rows.append(("Gamepad", gamepad))
-    return "\n".join(r[0] for r in rows), "\n".join(r[1] for r in rows)
-
-
-def outcome_text(recorder: teleop_recorder.TeleopRecorder) -> str:
-    """The end-of-episode banner: success, collision (with what) or timeout; "" while running."""
-    outcome = recorder.outcome
-    if outcome is None:
-        return ""
-    if outcome == "collision":
-        return "COLLISION with " + " and ".join(recorder.collided_with or ["an object"])
-    if outcome == "success":
-        return "SUCCESS: the bucket reached the dump area"
-    return f"TIMEOUT after {recorder.decisions} decisions"
-
-
-def help_text(compact: bool = False) -> tuple[str, str]:
-    """The key, gamepad and mouse bindings as ``(inputs, meanings)`` columns (from ``KEYMAP``);
-    ``compact``: the keys in one row (shown during control, to keep the scene in view)."""
-    label = teleop_keys.key_labels
-    noop = ACTIONS.index("no_op")
-    if compact:
-
-        def pair(a: int, b: int) -> str:  # "W/S Up/Down" from "W / Up" and "S / Down"
-            both = zip(label(a).split(" / "), label(b).split(" / "), strict=False)
-            return " ".join(f"{x}/{y}" for x, y in both)
-
-        keys = (
-            f"{pair(0, 1)}: boom   {pair(2, 3)}: stick   {pair(4, 5)}: swing   "
-            f"{label(noop)}: no-op   {label(teleop_keys.ABORT).replace(' ', '')}: abort"
-        )
-        return "Keys", keys
-    rows = [
-        (f"{label(0)}, {label(1)}", "boom up, down"),
-        (f"{label(2)}, {label(3)}", "stick in, out"),
-        (f"{label(4)}, {label(5)}", "swing left, right"),
-        (label(noop), "no-op"),
-        (label(teleop_keys.ABORT), "abort (nothing is written)"),
-        ("gamepad", "left stick: swing, boom; right stick: stick"),
-        ("mouse", "after the overview: drag to rotate, right drag to pan, wheel to zoom"),
-    ]
-    return "\n".join(r[0] for r in rows), "\n".join(r[1] for r in rows)
 
 
 def read_gamepad(glfw, dead_zone: float) -> tuple[int | None, str | None]:
