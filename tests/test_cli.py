@@ -335,22 +335,26 @@ def test_help_and_usage_errors_answer_without_importing_jax(tmp_path):
 
 
 def test_the_parser_s_names_are_the_library_s():
+    import inspect
+
     from excavator_jax.agents import policy
-    from excavator_jax.apps.teleop import keys as teleop_keys
-    from excavator_jax.apps.teleop import session as teleop
+    from excavator_jax.apps.teleop import session, window
     from excavator_jax.core import names
     from excavator_jax.runs import registry
     from excavator_jax.sim import config, env
     from excavator_jax.studies.bench import suite
 
     assert config.MASKS is names.MASKS and policy.DECODINGS is names.DECODINGS
-    assert env.ACTIONS is names.ACTIONS and teleop.KEYMAP is teleop_keys.KEYMAP
+    assert env.ACTIONS is names.ACTIONS
     assert registry.SPEC_HELP is names.SPEC_HELP  # and modules: test_modules.py
     assert suite.COMPARISONS is names.BENCH_COMPARISONS
-    assert (teleop.OVERHEAD_SECONDS, teleop.GAMEPAD_DEAD_ZONE) == (
-        names.OVERHEAD_SECONDS,
-        names.GAMEPAD_DEAD_ZONE,
-    )
+    # The teleop defaults the parser shows are the session's and the window's.
+    for run in (session.run_viewer, window.run_window):
+        defaults = inspect.signature(run).parameters
+        assert (defaults["overhead_s"].default, defaults["dead_zone"].default) == (
+            names.OVERHEAD_SECONDS,
+            names.GAMEPAD_DEAD_ZONE,
+        )
 
 
 def test_fit_fixes_eta_only_when_asked(tmp_path, capsys, still_demos):
