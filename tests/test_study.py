@@ -10,6 +10,7 @@ import pytest
 from excavator_jax.apps.cli import main
 from excavator_jax.core import stats
 from excavator_jax.sim.config import MASKS
+from excavator_jax.studies.study import record as study_record
 from excavator_jax.studies.study import report as study_report
 from excavator_jax.studies.study.record import (
     ADDED_MODULES,
@@ -68,10 +69,25 @@ def test_quick_study_writes_the_whole_contract(quick_study):
                 assert len(entry["success_rate"]["per_seed"]) == (1 if agent == "expert" else 2)
     pairs = len(AGENTS) * (len(AGENTS) - 1) // 2
     assert len(record["paired"]) == pairs * 2 * len(MASKS)
+    inference = record["protocol"]["inference"]
+    assert set(inference) >= {"resampling", "resamples", "multiplicity"}
+    assert inference["multiplicity"] == "holm"
+    adjusted = 0
     for p in record["paired"]:
         assert set(p) >= {"a", "b", "decoding", "mask", "mcnemar_p", "a_only", "b_only"}
         assert set(p["joint_path_length_m"]) >= {"a", "b", "diff_ci95"}
         assert 0.0 <= p["mcnemar_p"] <= 1.0
+        assert set(p["success_diff"]) >= {"mean", "ci95", "p", "p_adjusted"}
+        assert set(p["path_diff_m"]) >= {"mean", "ci95"}
+        if "expert" not in (p["a"], p["b"]):  # the expert played fewer episodes
+            by = record["agents"]
+            rates = [by[p[x]][p["decoding"]][p["mask"]]["success_rate"] for x in "ab"]
+            expected = 100 * (rates[0]["mean"] - rates[1]["mean"])
+            assert p["success_diff"]["mean"] == pytest.approx(expected)
+        if p["success_diff"]["p_adjusted"] is not None:
+            adjusted += 1
+            assert p["success_diff"]["p_adjusted"] >= p["success_diff"]["p"]
+    assert adjusted > 0  # the verdicts' tests (irl against BC and its ablations) are adjusted
     eff = record["data_efficiency"]
     assert eff["demos"] == [4, 8] and len(eff["irl"]) == len(eff["bc"]) == 2
     for name in ("study.md", "heldout.npz", "fig_study_success.png", "fig_study_efficiency.png"):
@@ -198,73 +214,83 @@ def test_mcnemar_and_bootstrap():
     assert stats.bootstrap_mean_ci(np.array([])) is None
 
 
-def _record(a_only, b_only, p, diff_ci):
-    pair = lambda a, b, d: {
-        "a": a,
-        "b": b,
-        "decoding": d,
-        "mask": "oracle",
-        "mcnemar_p": p[d],
-        "a_only": a_only[d],
-        "b_only": b_only[d],
-        "joint_path_length_m": {"n": 10, "a": 14.0, "b": 15.0, "diff_ci95": diff_ci},
-    }
+def _runs(rng, success: float, seeds: int = 5, episodes: int = 200, path: float = 15.0):
+    """``seeds`` runs of one agent on the same episodes, each episode solved with probability
+    ``success`` in ``path`` metres (give or take a metre)."""
+    return [
+        {
+            "success": rng.random(episodes) < success,
+            "path_length": path + rng.normal(0.0, 1.0, episodes),
+        }
+        for _ in range(seeds)
+    ]
+
+
+def _pairs(rng, a, b, rates: dict, paths=(15.0, 15.0), mask="oracle") -> list[dict]:
+    """``a`` against ``b`` under both decodings, recorded as ``study_record`` records them, with
+    success rates ``rates[decoding] = (rate_a, rate_b)``."""
+    return [
+        study_record._paired(
+            a,
+            b,
+            d,
+            mask,
+            _runs(rng, rates[d][0], path=paths[0]),
+            _runs(rng, rates[d][1], path=paths[1]),
+            seed=0,
+        )
+        for d in ("greedy", "sample")
+    ]
+
+
+def _record(rates: dict, paths=(15.0, 15.0), seed: int = 0) -> dict:
+    rng = np.random.default_rng(seed)
     others = ("bc", "irl_prior", "irl_target_only", "irl_obstacle_only", "bc_features")
     return {
         "protocol": {"decodings": ["greedy", "sample"], "masks": ["oracle"]},
-        "paired": [pair("irl", b, d) for b in others for d in ("greedy", "sample")],
+        "paired": [p for b in others for p in _pairs(rng, "irl", b, rates, paths)],
         "data_efficiency": {"demos": []},
     }
 
 
 def test_verdicts_follow_the_paired_tests():
-    both = {"greedy": 0.001, "sample": 0.001}
-    win = _record({"greedy": 30, "sample": 20}, {"greedy": 5, "sample": 2}, both, [-2.0, -0.5])
+    win = _record({"greedy": (0.9, 0.4), "sample": (0.8, 0.5)}, paths=(13.0, 15.0))
     found = {v["claim"]: v["verdict"] for v in study_report.verdicts(win)}
     assert found == {"success": "holds", "path_length": "holds", "learned_reward": "holds"}
-    lose = _record({"greedy": 2, "sample": 3}, {"greedy": 30, "sample": 9}, both, [0.5, 2.0])
+    lose = _record({"greedy": (0.3, 0.9), "sample": (0.4, 0.7)}, paths=(17.0, 15.0))
     found = {v["claim"]: v["verdict"] for v in study_report.verdicts(lose)}
     assert found["success"] == "does not hold" and found["path_length"] == "does not hold"
-    mixed = _record({"greedy": 30, "sample": 2}, {"greedy": 5, "sample": 30}, both, [-1.0, 1.0])
+    mixed = _record({"greedy": (0.9, 0.4), "sample": (0.4, 0.9)})
     found = {v["claim"]: v["verdict"] for v in study_report.verdicts(mixed)}
     assert found["success"] == "inconclusive" and found["path_length"] == "inconclusive"
-    weak = _record(
-        {"greedy": 30, "sample": 20},
-        {"greedy": 5, "sample": 2},
-        {"greedy": 0.2, "sample": 0.001},
-        None,
-    )
+    weak = _record({"greedy": (0.52, 0.5), "sample": (0.9, 0.4)})
     found = {v["claim"]: v["verdict"] for v in study_report.verdicts(weak)}
     assert found["success"] == "inconclusive"
+    # Every test a verdict rests on is adjusted (Holm: at least its raw p), the rest are not.
+    tests = [p["success_diff"] for p in weak["paired"]]
+    assert all(t["p_adjusted"] >= t["p"] for t in tests)
 
 
 def test_the_human_source_verdicts_follow_its_paired_tests():
-    pair = lambda a, b, d, a_only, b_only: {
-        "a": a,
-        "b": b,
-        "decoding": d,
-        "mask": "no_obstacles",
-        "mcnemar_p": 0.001 if abs(a_only - b_only) > 10 else 0.5,
-        "a_only": a_only,
-        "b_only": b_only,
-        "joint_path_length_m": {"n": 0, "a": None, "b": None, "diff_ci95": None},
-    }
-    paired = []
-    for d in ("greedy", "sample"):
-        paired.append(pair("human_irl", "human_bc", d, 40, 5))
+    rng = np.random.default_rng(1)
+    rates = lambda a, b: {"greedy": (a, b), "sample": (a, b)}
+    mask = "no_obstacles"
+    paired = [
+        *_pairs(rng, "human_irl", "human_bc", rates(0.8, 0.3), mask=mask),
         # Recorded the other way round: the verdict must flip it.
-        paired.append(pair("human_irl", "human_irl_added", d, 3, 30))
-        paired.append(pair("human_irl_added", "human_irl_added-body", d, 12, 11))
-        paired.append(pair("human_irl_added", "human_irl_added-progress", d, 2, 30))
+        *_pairs(rng, "human_irl", "human_irl_added", rates(0.3, 0.8), mask=mask),
+        *_pairs(rng, "human_irl_added", "human_irl_added-body", rates(0.6, 0.6), mask=mask),
+        *_pairs(rng, "human_irl_added", "human_irl_added-progress", rates(0.3, 0.8), mask=mask),
+    ]
     record = {
         "protocol": {"decodings": ["greedy", "sample"], "masks": []},
         "paired": [],
         "data_efficiency": {"demos": []},
         "human_source": {
-            "masks": ["no_obstacles"],
+            "masks": [mask],
             "module_sets": {a: [] for a in HUMAN_MODULE_SETS if "body" in a or "progress" in a},
             "paired": paired,
-            "bar": {"met": None, "mask": "no_obstacles"},
+            "bar": {"met": None, "mask": mask},
         },
     }
     found = {v["claim"]: v["verdict"] for v in study_report.verdicts(record)}
@@ -274,6 +300,66 @@ def test_the_human_source_verdicts_follow_its_paired_tests():
         "module:body": "inconclusive",
         "module:progress": "does not hold",
     }
+
+
+def _study(rng, shift: float, seeds: int = 5, episodes: int = 200):
+    """Two agents' successes ``(seeds, episodes)`` on shared episodes: each episode's difficulty
+    is shared by both agents and every seed, each agent's seed adds its own effect (the
+    pipeline's), and agent ``a`` is ``shift`` better on the logit scale."""
+    difficulty = rng.normal(0.0, 1.5, episodes)
+    out = []
+    for mu in (0.5 + shift, 0.5):
+        pipeline = rng.normal(0.0, 0.5, seeds)
+        p = 1.0 / (1.0 + np.exp(-(mu + difficulty[None, :] + pipeline[:, None])))
+        out.append(rng.random((seeds, episodes)) < p)
+    return out
+
+
+def test_equal_agents_hold_the_nominal_error_rate_where_pooled_mcnemar_does_not():
+    """Over simulated studies of two equally good agents, the new test calls a difference in
+    at most the nominal 5 %; McNemar's test pooled over seeds, which counts each episode once
+    per seed, in far more."""
+    rng = np.random.default_rng(0)
+    new = pooled = 0
+    studies = 300
+    for _ in range(studies):
+        a, b = _study(rng, 0.0)
+        new += stats.seed_episode_difference(a.astype(float) - b).p < study_report.ALPHA
+        pooled += stats.mcnemar_exact(int((a & ~b).sum()), int((b & ~a).sum())) < 0.05
+    assert new / studies <= 0.05
+    assert pooled / studies >= 0.3
+
+
+def test_a_true_difference_is_still_found():
+    rng = np.random.default_rng(1)
+    found = [
+        stats.seed_episode_difference(a.astype(float) - b).p < study_report.ALPHA
+        for a, b in (_study(rng, 2.0) for _ in range(100))
+    ]
+    assert np.mean(found) >= 0.9
+
+
+def test_the_seed_and_episode_difference_counts_both_sources():
+    rng = np.random.default_rng(2)
+    diff = rng.normal(0.0, 1.0, (5, 50))
+    found = stats.seed_episode_difference(diff)
+    expected = diff.mean(1).var(ddof=1) / 5 + diff.mean(0).var(ddof=1) / 50
+    assert found.se == pytest.approx(np.sqrt(expected)) and found.df == 4
+    assert found.ci95[0] < found.mean < found.ci95[1]
+    one_seed = stats.seed_episode_difference(diff[:1])
+    assert one_seed.df == 49 and one_seed.se == pytest.approx(diff[0].std(ddof=1) / np.sqrt(50))
+    # Cells that do not count (runs one agent failed) drop out of every mean.
+    valid = rng.random((5, 50)) < 0.5
+    masked = stats.seed_episode_difference(np.where(valid, diff, 1e9), valid)
+    assert masked.mean == pytest.approx(diff[valid].mean())
+    assert stats.seed_episode_difference(diff[:, :1]) is None
+
+
+def test_holm_adjusts_as_the_textbook_does():
+    # Holm (1979): sorted p-values times (n, n-1, ...), made monotone, capped at 1.
+    np.testing.assert_allclose(stats.holm([0.01, 0.04, 0.03, 0.005]), [0.03, 0.06, 0.06, 0.02])
+    np.testing.assert_allclose(stats.holm([0.5, 0.9]), [1.0, 1.0])
+    assert stats.holm([]).size == 0
 
 
 def test_the_human_source_bar_names_its_target_in_words():

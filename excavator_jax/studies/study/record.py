@@ -16,7 +16,12 @@ import numpy as np
 
 from excavator_jax.agents.policy import DECODINGS
 from excavator_jax.core import fileio
-from excavator_jax.core.stats import bootstrap_mean_ci, mcnemar_exact, mean_sd
+from excavator_jax.core.stats import (
+    bootstrap_mean_ci,
+    mcnemar_exact,
+    mean_sd,
+    seed_episode_difference,
+)
 
 __all__ = [
     "ADDED_MODULES",
@@ -25,6 +30,7 @@ __all__ = [
     "bar_target",
     "HUMAN_AGENTS",
     "HUMAN_MODULE_SETS",
+    "INFERENCE",
     "PAPER_MODULES",
     "human_source_record",
     "study_record",
@@ -60,6 +66,17 @@ HUMAN_MODULE_SETS: dict[str, tuple[str, ...]] = {
 
 #: The human source's agents, in report order: its IRL agents, BC, and the operator itself.
 HUMAN_AGENTS: tuple[str, ...] = (*HUMAN_MODULE_SETS, "human_bc", "human")
+
+#: How the paired differences are tested (``study.json``'s ``protocol.inference``): the seeds'
+#: and the episodes' variance components, a t test on seeds - 1 degrees of freedom, and Holm's
+#: adjustment over the verdicts' tests. Nothing is resampled.
+INFERENCE = {
+    "method": "seed and episode variance components, t test on seeds - 1 degrees of freedom",
+    "resampling": "none",
+    "resamples": 0,
+    "multiplicity": "holm",
+    "alpha": 0.05,
+}
 
 #: The demonstrators: they do not learn, so they play once (seed 0), the first episodes only.
 _DEMONSTRATORS = ("expert", "human")
@@ -113,32 +130,52 @@ def _outcome_stats(runs: list[dict]) -> dict:
     }
 
 
+def _difference(diff, valid=None, scale: float = 1.0) -> dict:
+    """``{"mean", "ci95", "p"}`` of :func:`seed_episode_difference` (times ``scale``), or nulls
+    when there is too little to test."""
+    found = seed_episode_difference(diff, valid)
+    if found is None:
+        return {"mean": None, "ci95": None, "p": None}
+    return {
+        "mean": scale * found.mean,
+        "ci95": [scale * found.ci95[0], scale * found.ci95[1]],
+        "p": found.p,
+    }
+
+
 def _paired(a: str, b: str, decoding: str, mask: str, runs_a, runs_b, seed: int) -> dict:
-    """McNemar per seed and pooled; path lengths on the episodes both agents solve."""
-    a_only, b_only, per_seed, path_a, path_b = 0, 0, [], [], []
-    for ra, rb in zip(runs_a, runs_b, strict=True):
-        sa, sb = ra["success"].astype(bool), rb["success"].astype(bool)
-        ka, kb = int(np.sum(sa & ~sb)), int(np.sum(sb & ~sa))
-        a_only, b_only = a_only + ka, b_only + kb
-        per_seed.append(mcnemar_exact(ka, kb))
-        both = sa & sb
-        path_a.append(ra["path_length"][both])
-        path_b.append(rb["path_length"][both])
-    path_a, path_b = np.concatenate(path_a), np.concatenate(path_b)
+    """One pair of agents on the same episodes: McNemar per seed and pooled, the success
+    difference over seeds and episodes (points), and the path lengths on the episodes both
+    agents solve (pooled, and their difference over seeds and episodes).
+
+    ``p_adjusted`` stays None here: the verdicts adjust their tests together
+    (``report.verdicts``).
+    """
+    success_a = np.stack([r["success"] for r in runs_a]).astype(bool)  # (S, E)
+    success_b = np.stack([r["success"] for r in runs_b]).astype(bool)
+    a_only = np.sum(success_a & ~success_b, axis=1)
+    b_only = np.sum(success_b & ~success_a, axis=1)
+    both = success_a & success_b
+    path_a = np.stack([r["path_length"] for r in runs_a]).astype(np.float64)
+    path_b = np.stack([r["path_length"] for r in runs_b]).astype(np.float64)
+    success_diff = _difference(success_a.astype(float) - success_b, scale=100.0)
+    path_diff = _difference(path_a - path_b, both)
     return {
         "a": a,
         "b": b,
         "decoding": decoding,
         "mask": mask,
-        "mcnemar_p": mcnemar_exact(a_only, b_only),
-        "mcnemar_p_per_seed": per_seed,
-        "a_only": a_only,
-        "b_only": b_only,
+        "mcnemar_p": mcnemar_exact(int(a_only.sum()), int(b_only.sum())),
+        "mcnemar_p_per_seed": [mcnemar_exact(int(x), int(y)) for x, y in zip(a_only, b_only)],
+        "a_only": int(a_only.sum()),
+        "b_only": int(b_only.sum()),
+        "success_diff": dict(success_diff, p_adjusted=None),
+        "path_diff_m": dict(path_diff, p_adjusted=None),
         "joint_path_length_m": {
-            "n": int(path_a.size),
-            "a": mean_sd(path_a)["mean"],
-            "b": mean_sd(path_b)["mean"],
-            "diff_ci95": bootstrap_mean_ci(path_a - path_b, seed=seed),
+            "n": int(both.sum()),
+            "a": mean_sd(path_a[both])["mean"],
+            "b": mean_sd(path_b[both])["mean"],
+            "diff_ci95": bootstrap_mean_ci(path_a[both] - path_b[both], seed=seed),
         },
     }
 
@@ -220,6 +257,7 @@ def _protocol_section(config, masks, seed, eval_seed) -> dict:
             "eta": "sampled",
         },
         "bc_grid": config.bc_grid,
+        "inference": INFERENCE,
         "config": dataclasses.asdict(config),
     }
 

@@ -1,22 +1,26 @@
 """The words and figures of a study: ``study.md``, a verdict per claim of the paper, three plots.
 
 Every number in the report comes from the ``study.json`` record (``study_record``). A claim
-*holds* when the paired test on shared episodes favours it under every decoding, *does not hold*
-when it goes against it under some decoding and for it under none, and is *inconclusive*
-otherwise (no significant difference, or the decodings disagree). The significance level is
-:data:`ALPHA` on McNemar's exact test pooled over seeds; path lengths compare by the bootstrap
-95 % interval of the paired difference on the episodes both agents solve.
+*holds* when its paired tests favour it under every decoding, *does not hold* when they go
+against it under some decoding and for it under none, and is *inconclusive* otherwise (no
+significant difference, or the decodings disagree). Each test compares the mean difference
+between the two agents (success in points, or path length on the runs both solve) with its
+spread over seeds and over episodes (``stats.seed_episode_difference``), and all the tests the
+verdicts rest on are adjusted together by Holm's method at :data:`ALPHA`, so that the study as a
+whole, not each of its dozens of tests, keeps that error rate.
 """
 
 from __future__ import annotations
 
 import os
+from typing import NamedTuple
 
 import numpy as np
 
 from excavator_jax.core import fileio
+from excavator_jax.core.stats import holm
 
-__all__ = ["ALPHA", "CLAIMS", "verdicts", "write_report"]
+__all__ = ["ALPHA", "CLAIMS", "adjust", "verdicts", "write_report"]
 
 #: Significance level of the paired tests behind the verdicts.
 ALPHA = 0.05
@@ -39,28 +43,82 @@ CLAIMS: dict[str, str] = {
 
 _ABLATIONS = ("irl_prior", "irl_target_only", "irl_obstacle_only", "bc_features")
 
-
-def _pair(record: dict, a: str, b: str, decoding: str, mask: str, section: str = "") -> dict:
-    """The paired comparison of ``a`` with ``b`` (flipped if recorded as ``b`` with ``a``), from
-    ``record["paired"]`` or ``record[section]["paired"]``."""
-    for p in (record[section] if section else record)["paired"]:
-        if (p["a"], p["b"], p["decoding"], p["mask"]) == (a, b, decoding, mask):
-            return p
-        if (p["b"], p["a"], p["decoding"], p["mask"]) == (a, b, decoding, mask):
-            flipped = dict(p, a=a, b=b, a_only=p["b_only"], b_only=p["a_only"])
-            path = dict(p["joint_path_length_m"], a=p["joint_path_length_m"]["b"])
-            path["b"] = p["joint_path_length_m"]["a"]
-            ci = p["joint_path_length_m"]["diff_ci95"]
-            path["diff_ci95"] = None if ci is None else [-ci[1], -ci[0]]
-            return dict(flipped, joint_path_length_m=path)
-    raise KeyError((a, b, decoding, mask))
+#: Where each kind of verdict test keeps its numbers in a ``paired`` entry.
+_FIELDS = {"success": "success_diff", "path": "path_diff_m"}
 
 
-def _direction(p: dict) -> int:
-    """+1: ``a`` succeeds significantly more often; -1: ``b`` does; 0: no significant split."""
-    if p["mcnemar_p"] >= ALPHA:
+class _Claim(NamedTuple):
+    """One verdict: a claim under one mask, decided by the paired tests of ``pairs`` (``(a, b)``
+    under each decoding; ``a`` is the side the claim favours), of one ``kind``."""
+
+    claim: str
+    mask: str
+    pairs: tuple[tuple[str, str], ...]
+    kind: str = "success"
+    section: str = ""
+    note: str = ""
+
+
+def _entries(record: dict, section: str) -> list[dict]:
+    if section == "data_efficiency":
+        return record["data_efficiency"]["paired"]
+    return (record[section] if section else record)["paired"]
+
+
+def _find(record: dict, claim: _Claim, a: str, b: str, decoding: str) -> tuple[dict, bool]:
+    """The recorded entry of ``a`` against ``b`` (or ``b`` against ``a``: then ``True``)."""
+    for p in _entries(record, claim.section):
+        if (p["decoding"], p["mask"]) != (decoding, claim.mask):
+            continue
+        if (p["a"], p["b"]) == (a, b):
+            return p, False
+        if (p["b"], p["a"]) == (a, b):
+            return p, True
+    raise KeyError((claim.section, a, b, decoding, claim.mask))
+
+
+def _flipped(p: dict) -> dict:
+    """``p`` seen from its ``b`` side: the counts swapped, the differences negated."""
+
+    def negate(d):
+        if d.get("mean") is None:
+            return d
+        return dict(d, mean=-d["mean"], ci95=[-d["ci95"][1], -d["ci95"][0]])
+
+    path = dict(p["joint_path_length_m"], a=p["joint_path_length_m"]["b"])
+    path["b"] = p["joint_path_length_m"]["a"]
+    ci = p["joint_path_length_m"]["diff_ci95"]
+    path["diff_ci95"] = None if ci is None else [-ci[1], -ci[0]]
+    return dict(
+        p,
+        a=p["b"],
+        b=p["a"],
+        a_only=p["b_only"],
+        b_only=p["a_only"],
+        success_diff=negate(p["success_diff"]),
+        path_diff_m=negate(p["path_diff_m"]),
+        joint_path_length_m=path,
+    )
+
+
+def _pairs_of(record: dict, claim: _Claim) -> list[dict]:
+    """Every test of ``claim``, each seen from the side the claim favours."""
+    out = []
+    for a, b in claim.pairs:
+        for d in record["protocol"]["decodings"]:
+            entry, flip = _find(record, claim, a, b, d)
+            out.append(_flipped(entry) if flip else entry)
+    return out
+
+
+def _direction(p: dict, kind: str = "success") -> int:
+    """+1: the claim's side is significantly better (more successes, shorter paths), -1: the
+    other side is, 0: no significant difference, by the Holm-adjusted p."""
+    test = p[_FIELDS[kind]]
+    if test["mean"] is None or test["p_adjusted"] is None or test["p_adjusted"] >= ALPHA:
         return 0
-    return 1 if p["a_only"] > p["b_only"] else -1
+    better = test["mean"] > 0 if kind == "success" else test["mean"] < 0
+    return 1 if better else -1
 
 
 def _combine(directions: list[int]) -> str:
@@ -71,88 +129,51 @@ def _combine(directions: list[int]) -> str:
     return "inconclusive"
 
 
-def _success_evidence(p: dict) -> str:
-    return (
-        f"{p['decoding']}: {p['a']} alone {p['a_only']}, {p['b']} alone {p['b_only']}, "
-        f"McNemar p = {p['mcnemar_p']:.2g}"
-    )
+def _evidence(p: dict, kind: str = "success") -> str:
+    test = p[_FIELDS[kind]]
+    unit = "points" if kind == "success" else "m"
+    if test["mean"] is None:
+        return f"{p['decoding']}: too few episodes to compare"
+    lo, hi = test["ci95"]
+    head = f"{p['decoding']}: {p['a']} − {p['b']} {test['mean']:+.1f} {unit} [{lo:+.1f}, {hi:+.1f}]"
+    if kind == "path":
+        head = (
+            f"{p['decoding']}: {p['joint_path_length_m']['n']} runs both solve, {p['a']} − "
+            f"{p['b']} {test['mean']:+.2f} m [{lo:+.2f}, {hi:+.2f}]"
+        )
+    return f"{head}, adjusted p = {test['p_adjusted']:.2g}"
 
 
-def verdicts(record: dict) -> list[dict]:
-    """One verdict per claim and mask variant: ``{"claim", "mask", "verdict", "evidence"}``."""
-    out = []
-    decodings = record["protocol"]["decodings"]
+def _claims(record: dict) -> list[_Claim]:
+    """Every verdict a study record supports, in report order."""
+    claims = []
     for mask in record["protocol"]["masks"]:
-        pairs = [_pair(record, "irl", "bc", d, mask) for d in decodings]
-        out.append(
-            {
-                "claim": "success",
-                "mask": mask,
-                "verdict": _combine([_direction(p) for p in pairs]),
-                "evidence": "; ".join(_success_evidence(p) for p in pairs),
-            }
-        )
-        signs, evidence = [], []
-        for p in pairs:
-            path = p["joint_path_length_m"]
-            ci = path["diff_ci95"]
-            if ci is None:
-                signs.append(0)
-                evidence.append(f"{p['decoding']}: no episode both solve")
-                continue
-            signs.append(1 if ci[1] < 0 else -1 if ci[0] > 0 else 0)
-            evidence.append(
-                f"{p['decoding']}: {path['n']} episodes both solve, IRL {path['a']:.2f} m, BC "
-                f"{path['b']:.2f} m, difference 95 % CI [{ci[0]:.2f}, {ci[1]:.2f}] m"
-            )
-        out.append(
-            {
-                "claim": "path_length",
-                "mask": mask,
-                "verdict": _combine(signs),
-                "evidence": "; ".join(evidence),
-            }
-        )
-        ablations = [_pair(record, "irl", b, d, mask) for b in _ABLATIONS for d in decodings]
-        out.append(
-            {
-                "claim": "learned_reward",
-                "mask": mask,
-                "verdict": _combine([_direction(p) for p in ablations]),
-                "evidence": "; ".join(f"vs {p['b']} ({_success_evidence(p)})" for p in ablations),
-            }
-        )
-    out += _human_verdicts(record)
+        claims.append(_Claim("success", mask, (("irl", "bc"),)))
+        claims.append(_Claim("path_length", mask, (("irl", "bc"),), kind="path"))
+        claims.append(_Claim("learned_reward", mask, tuple(("irl", b) for b in _ABLATIONS)))
+    claims += _human_claims(record)
     eff = record["data_efficiency"]
     if eff["demos"]:
-        smallest = [p for p in eff["paired"] if p["n"] == eff["demos"][0]]
-        out.append(
-            {
-                "claim": "data_efficiency",
-                "mask": eff["mask"],
-                "verdict": _combine([_direction(p) for p in smallest]),
-                "evidence": f"{eff['demos'][0]} demonstrations, seeds {eff['seeds']}: "
-                + "; ".join(_success_evidence(p) for p in smallest),
-            }
+        n = eff["demos"][0]
+        note = f"{n} demonstrations, seeds {eff['seeds']}: "
+        pair = ((f"irl@{n}", f"bc@{n}"),)
+        claims.append(
+            _Claim("data_efficiency", eff["mask"], pair, section="data_efficiency", note=note)
         )
-    return out
+    return claims
 
 
-def _human_verdicts(record: dict) -> list[dict]:
+def _human_claims(record: dict) -> list[_Claim]:
     """The human source's claims, per mask it was evaluated under (none without it)."""
     source = record.get("human_source")
     if source is None:
         return []
-    decodings = record["protocol"]["decodings"]
-    out = []
+    claims = []
     for mask in source["masks"]:
-
-        def pair(a, b, mask=mask):
-            return [_pair(record, a, b, d, mask, "human_source") for d in decodings]
-
-        claims = [("human_success", pair("human_irl", "human_bc"), "")]
-        bar = source["bar"]
-        note = ""
+        claims.append(
+            _Claim("human_success", mask, (("human_irl", "human_bc"),), section="human_source")
+        )
+        bar, note = source["bar"], ""
         if bar["met"] is not None and bar["mask"] == mask:
             note = (
                 f"; target ({bar['decoding']}: success ≥ {bar['success_at_least']:.0%}, "
@@ -160,20 +181,54 @@ def _human_verdicts(record: dict) -> list[dict]:
                 f"{'met' if bar['met'] else 'missed'}, {bar['success']:.1%} success, "
                 f"{bar['collisions']:.1%} collisions"
             )
-        claims.append(("added_modules", pair("human_irl_added", "human_irl"), note))
+        added = (("human_irl_added", "human_irl"),)
+        claims.append(_Claim("added_modules", mask, added, section="human_source", note=note))
         for agent in source["module_sets"]:
             if agent.startswith("human_irl_added-"):
                 module = agent.removeprefix("human_irl_added-")
-                claims.append((f"module:{module}", pair("human_irl_added", agent), ""))
-        for claim, pairs, note in claims:
-            out.append(
-                {
-                    "claim": claim,
-                    "mask": mask,
-                    "verdict": _combine([_direction(p) for p in pairs]),
-                    "evidence": "; ".join(_success_evidence(p) for p in pairs) + note,
-                }
-            )
+                pair = (("human_irl_added", agent),)
+                claims.append(_Claim(f"module:{module}", mask, pair, section="human_source"))
+    return claims
+
+
+def adjust(record: dict) -> list[_Claim]:
+    """Holm's adjustment over every test the verdicts rest on, written into the record's
+    ``paired`` entries (``p_adjusted``; None where an entry is no verdict's test); the claims."""
+    claims = _claims(record)
+    tests = {}
+    for claim in claims:
+        for a, b in claim.pairs:
+            for d in record["protocol"]["decodings"]:
+                entry, _ = _find(record, claim, a, b, d)
+                tests[(id(entry), claim.kind)] = entry[_FIELDS[claim.kind]]
+    raw = [1.0 if t["p"] is None else t["p"] for t in tests.values()]
+    for test, adjusted in zip(tests.values(), holm(raw), strict=True):
+        test["p_adjusted"] = float(adjusted)
+    return claims
+
+
+def verdicts(record: dict) -> list[dict]:
+    """One verdict per claim and mask variant: ``{"claim", "mask", "verdict", "evidence"}``.
+
+    The record's tests are adjusted first (:func:`adjust`)."""
+    out = []
+    for claim in adjust(record):
+        pairs = _pairs_of(record, claim)
+        several = len(claim.pairs) > 1
+        evidence = "; ".join(
+            (f"vs {p['b']} ({_evidence(p, claim.kind)})" if several else _evidence(p, claim.kind))
+            for p in pairs
+        )
+        out.append(
+            {
+                "claim": claim.claim,
+                "mask": claim.mask,
+                "verdict": _combine([_direction(p, claim.kind) for p in pairs]),
+                "evidence": claim.note + evidence
+                if claim.claim == "data_efficiency"
+                else evidence + claim.note,
+            }
+        )
     return out
 
 
@@ -215,6 +270,12 @@ def _verdicts_section(record: dict, found: list[dict]) -> list[str]:
         f"{proto['expert_episodes']}), under every decoding and mask variant.",
         "",
         "## Verdicts",
+        "",
+        "A claim holds when, under both decodings, the agent it favours does better than the "
+        "other by more than the seeds' and the episodes' own scatter explains (each difference "
+        "is shown with its 95 % interval). Because the study tests dozens of claims at once, "
+        "the chances are corrected for their number (Holm's method), so that the study as a "
+        f"whole calls a difference by chance at most {ALPHA:.0%} of the time.",
         "",
         "| claim | mask | verdict | evidence |",
         "| --- | --- | --- | --- |",
@@ -353,17 +414,17 @@ def _figures(out_dir: str, record: dict) -> None:
     fig = Figure(figsize=(3.2 * len(masks), 3.0))
     axes = fig.subplots(1, len(masks), sharey=True, squeeze=False)[0]
     for ax, m in zip(axes, masks, strict=True):
-        for j, d in enumerate(decodings):
-            path = _pair(record, "irl", "bc", d, m)["joint_path_length_m"]
-            if path["diff_ci95"] is None:
+        claim = _Claim("path_length", m, (("irl", "bc"),), kind="path")
+        for j, p in enumerate(_pairs_of(record, claim)):
+            test = p["path_diff_m"]
+            if test["mean"] is None:
                 continue
-            diff = path["a"] - path["b"]
-            lo, hi = path["diff_ci95"]
+            diff, (lo, hi) = test["mean"], test["ci95"]
             ax.errorbar([j], [diff], yerr=[[diff - lo], [hi - diff]], fmt="o", color=f"C{j}")
         ax.axhline(0.0, color="grey", lw=0.8)
         ax.set_xticks(range(len(decodings)), decodings)
         ax.set_title(f"mask: {m}", fontsize=9)
-    axes[0].set_ylabel("IRL − BC path length, m\n(episodes both solve, 95 % CI)")
+    axes[0].set_ylabel("IRL − BC path length, m\n(runs both solve, 95 % CI)")
     fig.tight_layout()
     fileio.save_figure(fig, os.path.join(out_dir, "fig_study_paths.png"), dpi=110)
 
