@@ -130,17 +130,17 @@ def _outcome_stats(runs: list[dict]) -> dict:
     }
 
 
-def _difference(diff, valid=None, scale: float = 1.0) -> dict:
-    """``{"mean", "ci95", "p"}`` of :func:`seed_episode_difference` (times ``scale``), or nulls
-    when there is too little to test."""
+def _difference(diff, valid=None, scale: float = 1.0, bound: float | None = None) -> dict:
+    """``{"mean", "ci95", "p"}`` of :func:`seed_episode_difference` (times ``scale``; the
+    interval kept within ``±bound``, where the difference itself must lie), or nulls when there
+    is too little to test."""
     found = seed_episode_difference(diff, valid)
     if found is None:
         return {"mean": None, "ci95": None, "p": None}
-    return {
-        "mean": scale * found.mean,
-        "ci95": [scale * found.ci95[0], scale * found.ci95[1]],
-        "p": found.p,
-    }
+    low, high = scale * found.ci95[0], scale * found.ci95[1]
+    if bound is not None:
+        low, high = max(low, -bound), min(high, bound)
+    return {"mean": scale * found.mean, "ci95": [low, high], "p": found.p}
 
 
 def _paired(a: str, b: str, decoding: str, mask: str, runs_a, runs_b, seed: int) -> dict:
@@ -158,7 +158,7 @@ def _paired(a: str, b: str, decoding: str, mask: str, runs_a, runs_b, seed: int)
     both = success_a & success_b
     path_a = np.stack([r["path_length"] for r in runs_a]).astype(np.float64)
     path_b = np.stack([r["path_length"] for r in runs_b]).astype(np.float64)
-    success_diff = _difference(success_a.astype(float) - success_b, scale=100.0)
+    success_diff = _difference(success_a.astype(float) - success_b, scale=100.0, bound=100.0)
     path_diff = _difference(path_a - path_b, both)
     return {
         "a": a,
