@@ -4,8 +4,16 @@ A terrain is a ``(rows, cols)`` float32 grid of heights in metres over the squar
 ``[-half_extent, half_extent]²`` centred on the excavator (row index along y, column index along
 x, as MuJoCo's heightfields). Generated terrains are a sum of craters whose diameters follow a
 power-law size–frequency distribution (cumulative ``N(>D) ∝ D^-slope``, the form of lunar crater
-counts) plus fine roughness, and a graded pad where the excavator stands. Heights are queried by
-bilinear interpolation, differentiable in the query point and in the grid.
+counts) plus fine roughness, and a graded pad where the excavator stands.
+
+The surface between the grid nodes is MuJoCo's: each cell is split into two triangles along the
+diagonal from its node ``(row, col)`` to ``(row + 1, col + 1)``, and MuJoCo collides the scene's
+heightfield geom with the prisms under those triangles (``mjc_ConvexHField``). Heights are
+queried on those triangles (:func:`height_at`), so the collision checks see the ground MuJoCo
+sees, not a smoother one (bilinear interpolation differs from it by up to about 5 cm between the
+nodes of the generated terrains). The surface is piecewise planar, so the slope of each triangle
+is exact and :func:`flatness` can bound the distance to the ground from the vertical gap under a
+point. Every query is differentiable in the point and in the grid.
 """
 
 from __future__ import annotations
@@ -114,8 +122,8 @@ def terrain_height(
 ) -> jax.Array:
     """Exact height of a generated terrain at points ``(x, y)`` (broadcast together), metres.
 
-    ``generate_heightfield`` evaluates this on the grid; the environment then queries the grid by
-    bilinear interpolation (``height_at``), which differs from this by the interpolation error.
+    ``generate_heightfield`` evaluates this on the grid; the environment then queries the grid's
+    triangles (``height_at``), which differ from this by the interpolation error.
     """
     craters = _draw(seed, config)
     freqs, phases = craters.freqs, craters.phases
@@ -185,7 +193,7 @@ def load_dem(path: str, config: TerrainConfig = TerrainConfig()) -> np.ndarray:
 def height_at(
     heights: jax.Array, xy: jax.Array, config: TerrainConfig = TerrainConfig()
 ) -> jax.Array:
-    """Terrain height under points, by bilinear interpolation (clamped at the grid's edge).
+    """Terrain height under points, on the grid's triangles (clamped at the grid's edge).
 
     Args:
       heights: ``(rows, cols)`` heights, metres.
@@ -198,26 +206,127 @@ def height_at(
     return height_at_xy(heights, xy[..., 0], xy[..., 1], config)
 
 
+class _Cell(NamedTuple):
+    """Where points fall on the grid: the flat index ``k`` of each one's cell (its node
+    ``(row, col)`` in ``heights.reshape(-1)``) and the fractions ``fu`` (along x, the columns) and
+    ``fv`` (along y, the rows) of the way across it, each ``(...)``."""
+
+    k: jax.Array
+    fu: jax.Array
+    fv: jax.Array
+
+
+def _cell(x: jax.Array, y: jax.Array, config: TerrainConfig) -> _Cell:
+    e = config.half_extent
+    u = jnp.clip((x + e) / (2 * e) * (config.cols - 1), 0.0, config.cols - 1.0)
+    v = jnp.clip((y + e) / (2 * e) * (config.rows - 1), 0.0, config.rows - 1.0)
+    i0 = jnp.clip(jnp.floor(v), 0, config.rows - 2).astype(jnp.int32)
+    j0 = jnp.clip(jnp.floor(u), 0, config.cols - 2).astype(jnp.int32)
+    return _Cell(i0 * config.cols + j0, u - j0, v - i0)
+
+
+def _on_triangles(flat: jax.Array, cell: _Cell, cols: int) -> jax.Array:
+    """Heights of the cell's triangle under each point, from the flattened grid ``flat``.
+
+    The triangle with ``fu >= fv`` has the nodes ``(0, 0)``, ``(0, 1)``, ``(1, 1)`` (row,
+    col offsets), the other ``(0, 0)``, ``(1, 0)``, ``(1, 1)``: on either, the height is
+    ``h00 + big * (h_corner - h00) + small * (h11 - h_corner)`` with ``big, small`` the larger
+    and the smaller fraction and ``h_corner`` the node off the diagonal (three gathers a point).
+    """
+    k, fu, fv = cell
+    upper = fv > fu
+    h00 = flat[k]
+    corner = flat[jnp.where(upper, k + cols, k + 1)]
+    h11 = flat[k + cols + 1]
+    big, small = jnp.maximum(fu, fv), jnp.minimum(fu, fv)
+    return h00 + big * (corner - h00) + small * (h11 - corner)
+
+
 def height_at_xy(
     heights: jax.Array, x: jax.Array, y: jax.Array, config: TerrainConfig = TerrainConfig()
 ) -> jax.Array:
-    """:func:`height_at` with the coordinates apart: ``x``, ``y`` of the same shape ``(...)``.
+    """:func:`height_at` with the coordinates apart: ``x``, ``y`` of the same shape ``(...)``."""
+    return _on_triangles(heights.reshape(-1), _cell(x, y, config), config.cols)
 
-    The four corners are gathered from the flattened grid (one index per point and corner).
+
+#: Cells on each side of a cell over which :func:`flatness` takes the steepest slope.
+FLATNESS_CELLS = 2
+
+
+def flatness_reach(config: TerrainConfig = TerrainConfig()) -> float:
+    """Metres: every point within this horizontal distance of a point of a cell lies in the
+    block of cells :func:`flatness` looks at (``FLATNESS_CELLS`` cell widths)."""
+    return FLATNESS_CELLS * 2 * config.half_extent / (max(config.rows, config.cols) - 1)
+
+
+#: :func:`flatness` stores cosines as multiples of ``1 / FLATNESS_STEPS`` (rounded down).
+FLATNESS_STEPS = 255
+
+
+def flatness(heights: jax.Array, config: TerrainConfig = TerrainConfig()) -> jax.Array:
+    """Per cell, the cosine of the steepest slope of the surface near it, in 255ths.
+
+    Entry ``[row, col]`` is ``1 / sqrt(1 + L²)`` rounded down to a multiple of
+    ``1 / FLATNESS_STEPS`` and stored as that multiple, ``L`` the steepest gradient (rise over
+    run) of the triangles of the cells within ``FLATNESS_CELLS`` of cell ``(row, col)`` (a
+    ``2 FLATNESS_CELLS + 1`` square block, cut at the grid's edge; the surface the height query
+    extends beyond the edge is no steeper than the edge's triangles). The last row and column
+    (no cell starts there) are ``FLATNESS_STEPS``. A point at vertical gap ``g`` above the
+    surface in that cell is then at least ``min(g · flatness / FLATNESS_STEPS, reach)`` from it
+    (``flatness_reach``; exact over a plane, to the rounding). The environment computes this once
+    per terrain and copies it with its state at every decision: one byte a cell, a quarter of
+    the heights' four (the rounding costs at most 0.4 % of the gap).
+
+    Args:
+      heights: ``(rows, cols)`` heights, metres.
+      config: the grid's layout.
+
+    Returns:
+      ``(rows, cols)`` uint8.
     """
-    e = config.half_extent
-    u = (x + e) / (2 * e) * (config.cols - 1)
-    v = (y + e) / (2 * e) * (config.rows - 1)
-    u = jnp.clip(u, 0.0, config.cols - 1.0)
-    v = jnp.clip(v, 0.0, config.rows - 1.0)
-    i0 = jnp.clip(jnp.floor(v), 0, config.rows - 2).astype(jnp.int32)
-    j0 = jnp.clip(jnp.floor(u), 0, config.cols - 2).astype(jnp.int32)
-    fv, fu = v - i0, u - j0
-    flat = heights.reshape(-1)
-    k = i0 * config.cols + j0
-    h00, h01 = flat[k], flat[k + 1]
-    h10, h11 = flat[k + config.cols], flat[k + config.cols + 1]
-    return (1 - fv) * ((1 - fu) * h00 + fu * h01) + fv * ((1 - fu) * h10 + fu * h11)
+    dx = 2 * config.half_extent / (config.cols - 1)
+    dy = 2 * config.half_extent / (config.rows - 1)
+    h00, h01 = heights[:-1, :-1], heights[:-1, 1:]
+    h10, h11 = heights[1:, :-1], heights[1:, 1:]
+    # The triangles' gradients: (h01 - h00, h11 - h01) with fu >= fv, (h11 - h10, h10 - h00).
+    lower = jnp.square((h01 - h00) / dx) + jnp.square((h11 - h01) / dy)
+    upper = jnp.square((h11 - h10) / dx) + jnp.square((h10 - h00) / dy)
+    steepest = jnp.maximum(lower, upper)  # squared
+    n = 2 * FLATNESS_CELLS + 1
+    steepest = jax.lax.reduce_window(
+        steepest, -jnp.inf, jax.lax.max, (n, n), (1, 1), [(FLATNESS_CELLS, FLATNESS_CELLS)] * 2
+    )
+    steps = jnp.floor(FLATNESS_STEPS / jnp.sqrt(1.0 + steepest))
+    return jnp.pad(steps, ((0, 1), (0, 1)), constant_values=FLATNESS_STEPS).astype(jnp.uint8)
+
+
+def ground_distance(
+    heights: jax.Array,
+    flatness: jax.Array,
+    x: jax.Array,
+    y: jax.Array,
+    z: jax.Array,
+    config: TerrainConfig = TerrainConfig(),
+) -> jax.Array:
+    """A lower bound on the distance from points to the surface, exact over planes, ``(...)``.
+
+    The vertical gap ``g`` under each point times the :func:`flatness` of its cell bounds the
+    distance to the surface within ``flatness_reach`` of it; beyond, the surface is at least
+    ``flatness_reach`` away horizontally and ``z - max_abs_height`` vertically (no height
+    exceeds ``config.max_abs_height``). So the distance is at least
+    ``min(g · flatness, max(reach, z - max_abs_height))``: negative below the surface.
+
+    Args:
+      heights: ``(rows, cols)`` heights, metres (within ``±config.max_abs_height``).
+      flatness: ``flatness(heights, config)``, uint8.
+      x, y, z: ``(...)`` the points, metres.
+      config: the grid's layout.
+    """
+    cell = _cell(x, y, config)
+    gap = z - _on_triangles(heights.reshape(-1), cell, config.cols)
+    beyond = jnp.maximum(flatness_reach(config), z - config.max_abs_height)
+    cosine = flatness.reshape(-1)[cell.k].astype(jnp.float32) * (1.0 / FLATNESS_STEPS)
+    return jnp.minimum(gap * cosine, beyond)
 
 
 def to_hfield_data(heights: np.ndarray, elevation: float = 2.0, base: float = -1.0) -> np.ndarray:
