@@ -43,7 +43,9 @@ def make_bench(episodes: int, repeats: int):
         return data
 
     def mask(state, key):
-        return env._allowed(state.data.qpos, state.scenario, state.heights, state.t, state.checked)
+        return env._allowed(
+            state.data.qpos, state.scenario, state.heights, state.flatness, state.t, state.checked
+        )
 
     def timed(fn, states, label):
         return {label: time_batched(fn, states, episodes, repeats)}

@@ -3,8 +3,7 @@
 import mujoco
 import numpy as np
 
-from excavator_jax.sim import collision
-from excavator_jax.sim.collision import BODY_CAB_FROM, BODY_TRACKS_FROM, BOOM_SPHERES
+from excavator_jax.sim.collision import ARM_PARTS, BODY_CAB_FROM, BODY_TRACKS_FROM
 from excavator_jax.sim.scene import ARM_SITES
 
 
@@ -26,39 +25,58 @@ def kinematics(env, q):
     return model, data
 
 
-def arm_spheres(env, q):
-    """Centres ``(S, 3)`` and radii ``(S,)`` of the arm's spheres, from MuJoCo's site positions."""
+def arm_parts(env, q):
+    """The arm's parts as ``{name: (a, b, radius)}``: each capsule's axis ends (the bucket's
+    sphere: ``a == b``), world frame, from MuJoCo's site positions."""
     model, data = kinematics(env, q)
-    site = {n: data.site_xpos[model.site(n).id] for n in ARM_SITES}
-    boom = np.linspace(site["boom_base"], site["stick_base"], BOOM_SPHERES)
-    stick = np.linspace(site["stick_base"], site["stick_tip"], collision.STICK_SPHERES)
-    centres = np.concatenate([boom, stick, site["bucket"][None]])
-    radii = np.concatenate(
-        [
-            np.full(BOOM_SPHERES, model.geom("boom").size[0]),
-            np.full(collision.STICK_SPHERES, model.geom("stick").size[0]),
-            [model.geom("bucket").size[0]],
-        ]
-    )
-    return centres, radii
+    site = {n: data.site_xpos[model.site(n).id].copy() for n in ARM_SITES}
+    size = lambda name: float(model.geom(name).size[0])
+    return {
+        "boom": (site["boom_base"], site["stick_base"], size("boom")),
+        "stick": (site["stick_base"], site["stick_tip"], size("stick")),
+        "bucket": (site["bucket"], site["bucket"], size("bucket")),
+    }
+
+
+def segment_box_distance(a, b, centre, rotation, half, samples=65, steps=40):
+    """The smallest signed distance to a box along the segment ``a``–``b``: the best of evenly
+    spaced samples, refined by ternary search between its neighbours (the box's signed distance
+    is convex along a segment)."""
+    f = lambda t: box_distance(a + np.outer(t, b - a), centre, rotation, half)
+    ts = np.linspace(0.0, 1.0, samples)
+    i = int(np.argmin(f(ts)))
+    lo, hi = ts[max(i - 1, 0)], ts[min(i + 1, samples - 1)]
+    for _ in range(steps):
+        m = np.array([lo + (hi - lo) / 3, hi - (hi - lo) / 3])
+        f1, f2 = f(m)
+        lo, hi = (m[0], hi) if f1 > f2 else (lo, m[1])
+    return float(min(f(ts).min(), f(np.array([(lo + hi) / 2]))[0]))
+
+
+def parts_box_clearance(parts, box, names=ARM_PARTS, boom_from=0.0):
+    """Smallest clearance of the named parts from a box ``(centre, rotation, half)``."""
+    out = []
+    for name in names:
+        a, b, radius = parts[name]
+        if name == "boom":
+            a = a + boom_from * (b - a)
+        out.append(segment_box_distance(a, b, *box) - radius)
+    return min(out)
 
 
 def brute_body_clearance(env, q):
     """The arm's clearance from the tracks and the cab through MuJoCo's own kinematics."""
     model, data = kinematics(env, q)
-    centres, radii = arm_spheres(env, q)
+    parts = arm_parts(env, q)
 
-    def geom_distance(name, first):
+    def box(name):
         g = model.geom(name).id
-        d = box_distance(
-            centres[first:],
-            data.geom_xpos[g],
-            data.geom_xmat[g].reshape(3, 3),
-            model.geom(name).size,
-        )
-        return np.min(d - radii[first:])
+        return data.geom_xpos[g], data.geom_xmat[g].reshape(3, 3), model.geom(name).size
 
-    return min(geom_distance("tracks", BODY_TRACKS_FROM), geom_distance("cab_body", BODY_CAB_FROM))
+    return min(
+        parts_box_clearance(parts, box("tracks"), boom_from=BODY_TRACKS_FROM),
+        parts_box_clearance(parts, box("cab_body"), ARM_PARTS[BODY_CAB_FROM:]),
+    )
 
 
 def _yaw(yaw):
@@ -74,13 +92,14 @@ def _truck_frame_box(env, scenario, centre, half):
 
 def brute_truck_clearance(env, q, scenario):
     """The arm's clearance from the truck's bed and cab (the truck's geoms, yawed and placed)."""
-    centres, radii = arm_spheres(env, q)
+    parts = arm_parts(env, q)
     model = env.mj_model
-    out = []
-    for name in ("truck_bed", "truck_cab"):
-        box = _truck_frame_box(env, scenario, model.geom(name).pos, model.geom(name).size)
-        out.append(np.min(box_distance(centres, *box) - radii))
-    return min(out)
+    return min(
+        parts_box_clearance(
+            parts, _truck_frame_box(env, scenario, model.geom(name).pos, model.geom(name).size)
+        )
+        for name in ("truck_bed", "truck_cab")
+    )
 
 
 def brute_dump_distance(env, q, scenario):

@@ -92,7 +92,9 @@ def test_peer_clearances_match_collision(env, scenarios):
     mine = np.stack(
         [
             *geometry.object_clearances(points, p, g),
-            geometry.terrain_clearance(points, heights, np.arange(n), g),
+            geometry.terrain_clearance(
+                points, heights, native.flatness_maps(env, heights), np.arange(n), g
+            ),
             geometry.body_clearance(points, g),
         ],
         -1,

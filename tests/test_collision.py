@@ -7,8 +7,8 @@ import pytest
 from brute_force import brute_body_clearance
 
 import excavator_jax as ex
-from excavator_jax.sim import collision
-from excavator_jax.sim.collision import BODY_CAB_FROM, BOOM_SPHERES, COLLIDERS
+from excavator_jax.sim import collision, distance
+from excavator_jax.sim.collision import ARM_PARTS, BODY_CAB_FROM, BODY_TRACKS_FROM, COLLIDERS
 
 BODY = COLLIDERS.index("body")
 
@@ -35,21 +35,40 @@ def test_what_the_body_collider_skips_and_what_it_can_reach(env):
     """The boom's foot pin sits in the cab at every pose, and the boom is hinged to the cab, so
     they are not checked against it; within the ranges the tracks can be hit, the cab cannot."""
     q = jnp.asarray(joint_grid(env))
+    a, cab_half = env.arm, env.objects.cab_box[1]
 
     @jax.jit
     def clearances(q):
-        points = ex.arm_points(q, env.arm)
-        centres, radii = collision.arm_spheres(points, env.arm)
+        points = ex.arm_points(q, a)
         swing = q[:, 0]
-        cab_centre, cab_half = (jnp.asarray(x) for x in env.objects.cab_box)
-        world = jnp.asarray(env.arm.cab_origin) + collision.rotate_z(cab_centre, swing)
-        to_cab = collision.box_sdf(centres, world[:, None], swing[:, None], cab_half) - radii
-        return to_cab, collision.body_clearance(points, env.arm, env.objects)
+        centre = jnp.asarray(a.cab_origin) + collision.rotate_z(
+            jnp.asarray(env.objects.cab_box[0]), swing
+        )
+        local = collision._in_frame(points, centre, jnp.cos(swing), jnp.sin(swing))
+        base, elbow, tip, bucket = collision._points_of(local)
+
+        def boom_from(fraction):  # the boom's capsule beyond a fraction of its length
+            foot = tuple(p + fraction * (e - p) for p, e in zip(base, elbow))
+            return distance.segment_box_sdf(foot, elbow, cab_half) - a.boom_radius
+
+        stick = distance.segment_box_sdf(elbow, tip, cab_half) - a.stick_radius
+        to_cab = {
+            "foot": distance.point_box_sdf(*base, cab_half),
+            "boom": boom_from(BODY_TRACKS_FROM),
+            "boom_beyond_a_quarter": boom_from(0.25),
+            "stick_and_bucket": jnp.minimum(
+                stick, distance.point_box_sdf(*bucket, cab_half) - a.bucket_radius
+            ),
+        }
+        return to_cab, collision.body_clearance(points, a, env.objects)
 
     to_cab, body = clearances(q)
-    assert float(jnp.max(to_cab[:, 0])) < 0  # the foot pin: inside the cab
-    assert float(jnp.max(to_cab[:, 1])) < 0.2 and float(jnp.min(to_cab[:, 2:BOOM_SPHERES])) > 0.6
-    assert float(jnp.min(to_cab[:, BODY_CAB_FROM:])) > 1.0  # stick, bucket: cab out of reach
+    assert float(jnp.max(to_cab["foot"])) < 0  # the foot pin: inside the cab
+    # Beyond its foot the boom clears the cab, but by less than the mask's margin.
+    assert 0 < float(jnp.min(to_cab["boom"])) < float(jnp.max(to_cab["boom"])) < 0.2
+    assert float(jnp.min(to_cab["boom_beyond_a_quarter"])) > 0.6
+    assert float(jnp.min(to_cab["stick_and_bucket"])) > 1.0  # the cab is out of their reach
+    assert ARM_PARTS[BODY_CAB_FROM:] == ("stick", "bucket")
     assert float(jnp.mean(body < 0)) > 0.05  # the boom low over the tracks, the bucket folded in
     assert float(jnp.max(jnp.where(body < 0, q[:, 1], -9.0))) < 0.05  # only with the boom low
 
@@ -106,3 +125,30 @@ def test_the_oracle_mask_keeps_the_arm_off_its_body(boom_down_run):
     assert not any(bool(s.collided) for s in states)
     down = ex.ACTIONS.index("boom_down")
     assert not bool(states[-1].allowed[down])  # boom down is refused above the tracks
+
+
+def test_segment_box_sdf_is_the_smallest_signed_distance_along_the_segment():
+    """The closed form against a search along the segment, for segments outside, crossing and
+    inside a box, some parallel to its faces; and its gradient against finite differences."""
+    from brute_force import segment_box_distance
+
+    rng = np.random.default_rng(3)
+    half = np.array([1.0, 0.75, 0.5])
+    a = rng.normal(size=(160, 3)) * 1.2
+    b = a + rng.normal(size=(160, 3)) * rng.choice([0.05, 1.0, 3.0], size=(160, 1))
+    b[:20, 1:] = a[:20, 1:]  # along x
+    b[20:40, 2] = a[20:40, 2]  # in a horizontal plane
+    a[40:60] *= 0.2  # inside
+    b[40:60] = a[40:60] + rng.normal(size=(20, 3)) * 0.2
+    f = jax.jit(lambda a, b: distance.segment_box_sdf(tuple(a.T), tuple(b.T), half))
+    mine = np.asarray(f(jnp.asarray(a, jnp.float32), jnp.asarray(b, jnp.float32)))
+    want = [segment_box_distance(p, q, np.zeros(3), np.eye(3), half) for p, q in zip(a, b)]
+    np.testing.assert_allclose(mine, want, atol=1e-5)
+    assert (mine < 0).sum() >= 20 and (mine > 0).sum() >= 60
+    total = lambda ab: jnp.sum(f(ab[0], ab[1]))
+    ab = jnp.asarray(np.stack([a[60:80], b[60:80]]), jnp.float32)
+    grad = np.asarray(jax.grad(total)(ab))
+    eps = 1e-3
+    for idx in [(0, 3, 0), (1, 5, 2), (0, 11, 1), (1, 17, 0)]:
+        fd = (total(ab.at[idx].add(eps)) - total(ab.at[idx].add(-eps))) / (2 * eps)
+        assert grad[idx] == pytest.approx(float(fd), abs=2e-2), idx

@@ -46,9 +46,10 @@ from excavator_jax.sim.env import NOOP, NUM_ACTIONS, Env, State, hold_action
 from excavator_jax.sim.scene import arm_points
 
 #: Episodes whose plans are costed together (``Policy.act_block``). One episode's 1,632 checked
-#: poses x 15 spheres give intermediates of about 100 kB per collider: 8 episodes at a time keep
-#: them in the CPU's caches (``experiments/profile_expert.py`` measures it), and blocks of
-#: finished episodes are skipped while a pool fills and empties.
+#: poses give intermediates of some hundred kB per collider (the terrain check's 34 covering
+#: spheres a pose): 8 episodes at a time keep them in the CPU's caches
+#: (``experiments/profile_expert.py`` measures it), and blocks of finished episodes are skipped
+#: while a pool fills and empties.
 ACT_BLOCK = 8
 
 
@@ -249,14 +250,14 @@ def plan_cost_fn(env: Env, config: ExpertConfig = ExpertConfig()):
         q_start = jnp.concatenate([qpos[None], q_end[:-1]])
         return jnp.stack([(q_start + q_end) / 2, q_end], axis=1).reshape(2 * horizon, 3)
 
-    def events(plans, qpos, scenario, heights, t0):
+    def events(plans, qpos, scenario, heights, flatness, t0):
         """Clearances ``(K, 2H, len(COLLIDERS))``, bucket ``(K, 2H, 3)``, dump distance."""
         qs = jax.vmap(checked_angles, in_axes=(0, None))(plans, qpos)[distinct_plan, distinct_pose]
         times = t0 + dt * (jnp.arange(2 * horizon, dtype=jnp.float32) + 1.0) / 2.0
         poses = jax.tree.map(lambda x: x[distinct_pose], env.poses(scenario, times))
         points = arm_points(qs, env.arm)  # (U, 4, 3)
         clear = collision.arm_clearances(
-            points, poses, heights, env.arm, env.objects, env.config.terrain
+            points, poses, heights, env.arm, env.objects, env.config.terrain, flatness
         )  # (U, len(COLLIDERS))
         bucket = points[:, 3]
         dump = collision.dump_sdf(bucket, poses, env.objects)
@@ -317,7 +318,9 @@ def plan_cost_fn(env: Env, config: ExpertConfig = ExpertConfig()):
         )
 
     def cost(style: ExpertStyle, plans, last_action, state: State):
-        found = events(plans, state.qpos, state.scenario, state.heights, env.time_s(state))
+        found = events(
+            plans, state.qpos, state.scenario, state.heights, state.flatness, env.time_s(state)
+        )
         rock_radius = found[-1][0]
         return jax.vmap(one, in_axes=(None, 0, None, 0, 0, 0, 0, None))(
             style, plans, last_action, *found[:-1], rock_radius

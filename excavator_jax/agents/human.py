@@ -245,7 +245,7 @@ def route_to_go(env: Env, config: HumanConfig, style: HumanStyle, qpos, bucket, 
 
 
 def plan_cost_fn(env: Env, config: HumanConfig = HumanConfig()):
-    """``cost(style, plan, qpos, time_s, scenario, heights) -> ()``: one plan's cost.
+    """``cost(style, plan, qpos, time_s, scenario, heights, flatness) -> ()``: one plan's cost.
 
     The plan ``(horizon,)`` is rolled out from ``qpos`` at ``time_s`` seconds in ``scenario``
     (the believed one); each decision's midpoint and end are checked.
@@ -259,7 +259,7 @@ def plan_cost_fn(env: Env, config: HumanConfig = HumanConfig()):
         ]
     )
 
-    def cost(style: HumanStyle, plan, qpos, time_s, scenario, heights):
+    def cost(style: HumanStyle, plan, qpos, time_s, scenario, heights, flatness):
         def integrate(q, a):
             q_next, _ = hold_action(env, q, a, 1)
             return q_next, q_next
@@ -271,7 +271,7 @@ def plan_cost_fn(env: Env, config: HumanConfig = HumanConfig()):
         points = arm_points(qs, env.arm)  # (2H, 4, 3)
         poses = env.poses(scenario, times)
         clear = collision.arm_clearances(
-            points, poses, heights, env.arm, env.objects, env.config.terrain
+            points, poses, heights, env.arm, env.objects, env.config.terrain, flatness
         )  # (2H, len(COLLIDERS))
         bucket = points[:, 3]
         dump = collision.dump_sdf(bucket, poses, env.objects)
@@ -331,8 +331,8 @@ def human_act_fn(env: Env, config: HumanConfig = HumanConfig()):
         delay = jnp.minimum(delay, state.t)
         seen_s = (state.t - delay).astype(jnp.float32) * env.config.decision_dt
         scenario = believed_scenario(state.scenario, carry, seen_s)
-        costs = jax.vmap(cost_fn, in_axes=(None, 0, None, None, None, None))(
-            style, plans, seen[delay], seen_s, scenario, state.heights
+        costs = jax.vmap(cost_fn, in_axes=(None, 0, None, None, None, None, None))(
+            style, plans, seen[delay], seen_s, scenario, state.heights, state.flatness
         )
         # The machine refuses what its mask forbids now, whatever the operator saw.
         costs = jnp.where(state.allowed[first], costs, jnp.inf)

@@ -1,12 +1,32 @@
-"""Collisions as events: analytic signed distances between the arm and the scene.
+"""Collisions as events: signed distances between the arm the MJCF draws and the scene.
 
 On a CPU, MJX's contact solver is far too slow for lookahead (BRIEF §5), so the solver runs
-contact-free and this module decides what touches what. The arm is a chain of spheres swept along
-the boom and the stick plus the bucket sphere; the rock is a sphere, the rover and the truck's bed
-and cab are yawed boxes, the dump area is a box above the truck's bed, the terrain is the
-heightfield under each arm sphere, and the machine's own body (self-collision) is two boxes: the
-tracks (fixed) and the cab's upper structure (it swings with the arm). Every function is pure,
-batched by broadcasting over leading axes, and differentiable almost everywhere. Positive clearance means apart, negative penetration.
+contact-free and this module decides what touches what, on the MJCF's own shapes: the boom and
+the stick are capsules and the bucket a sphere (:data:`ARM_PARTS`); the rock is a sphere, the
+rover and the truck's bed and cab are yawed boxes, the dump area is a box above the truck's bed,
+the machine's own body (self-collision) is two boxes, the tracks (fixed) and the cab's upper
+structure (it swings with the arm), and the terrain is MuJoCo's heightfield: the grid's triangles
+(``terrain``).
+
+What is exact and what is a bound (``tests/test_geometry_vs_mujoco.py`` checks both against
+``mujoco.mj_geomDistance``):
+
+* the rock, the rover, the truck and the body: exact, to float32 rounding. A capsule's clearance
+  from a sphere is its axis's distance to the centre less both radii; from a box it is the
+  smallest signed distance along its axis less its radius, in closed form
+  (:func:`segment_box_sdf`). Where the axis itself enters a box the value is the axis's deepest
+  point's (MuJoCo's penetration depth is at least that; events and masks only read signs and
+  positive clearances).
+* the terrain: a lower bound, never above the true clearance, and near the ground within
+  :data:`TERRAIN_TOLERANCE` of it on the generated terrains (within a few millimetres over
+  planar ground). The capsules are covered by spheres along their axes
+  (:func:`covering_spheres`, at most :func:`covering_slack` below), and each sphere's distance to
+  the surface is bounded from the vertical gap under its centre and the steepest slope near it
+  (``terrain.ground_distance``: exact over a plane, below the true distance where the ground
+  curves).
+
+Every function is pure, batched by broadcasting over leading axes, and differentiable almost
+everywhere. Positive clearance means apart, negative penetration.
 """
 
 from __future__ import annotations
@@ -21,6 +41,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from excavator_jax.sim import distance
 from excavator_jax.sim import terrain as terrain_lib
 from excavator_jax.sim.scene import ArmGeometry
 
@@ -28,18 +49,34 @@ from excavator_jax.sim.scene import ArmGeometry
 #: machine itself: its tracks and its cab (a bucket or boom driven into them is a collision).
 COLLIDERS: tuple[str, ...] = ("rock", "rover", "truck", "terrain", "body")
 
-#: Spheres swept along each arm link (the boom, the stick); the bucket is one more sphere.
-BOOM_SPHERES = 9
-STICK_SPHERES = 5
+#: The arm's collision shapes, the MJCF's geoms: the boom's and the stick's capsules (axes from
+#: the boom pivot to the stick pivot and on to the stick tip) and the bucket's sphere.
+ARM_PARTS: tuple[str, ...] = ("boom", "stick", "bucket")
 
-#: The body collider checks the tracks against the arm's spheres from the second on (the first
-#: is the boom's foot pin, which sits in the cab), and the cab against the stick's and the
-#: bucket's spheres (the boom is hinged to the cab: its second sphere stays within 0.16 m of the
-#: cab's box at every pose, its third and later keep at least 0.66 m). Within the joint ranges
-#: the tracks can be reached by the boom and the bucket (the boom below about 0.03 rad over
-#: them), the cab by nothing: ``tests/test_collision.py`` checks both on a grid of the ranges.
-BODY_TRACKS_FROM = 1
-BODY_CAB_FROM = BOOM_SPHERES
+#: Intervals of the boom's and the stick's axes between the terrain check's covering spheres
+#: (:func:`covering_spheres`).
+BOOM_SAMPLES = 20
+STICK_SAMPLES = 12
+
+#: Metres by which the terrain clearance may understate the shape's clearance from MuJoCo's
+#: heightfield where that is below the mask's margin, on the generated terrains: the covering's
+#: slack (under 3 cm) plus the flatness bound's, which is nothing over a plane and grows where a
+#: steep triangle lies near a point over gentler ground (a small crater's wall within a metre). In
+#: poses just above the ground the understatement is 3 mm at the median, 4 cm at the 90th
+#: percentile and under 10 cm in all of 1,300 sampled (``tests/test_geometry_vs_mujoco.py``
+#: checks a sample against this).
+TERRAIN_TOLERANCE = 0.10
+
+#: The body collider checks the tracks against the boom's capsule beyond this fraction of its
+#: length (its first stretch holds the foot pin, which sits in the cab), the stick and the bucket,
+#: and the cab against the parts from ``ARM_PARTS[BODY_CAB_FROM]`` on, the stick and the bucket:
+#: the boom is hinged to the cab, and from an eighth of its length on its capsule stays 6 to 16 cm
+#: from the cab's box at every pose (within the mask's margin: checked, it would mask every
+#: action), from a quarter on more than 0.66 m. Within the joint ranges the tracks can be reached
+#: by the boom and the bucket (the boom below about 0.02 rad over them), the cab by nothing:
+#: ``tests/test_collision.py`` checks both on a grid of the ranges.
+BODY_TRACKS_FROM = 0.125
+BODY_CAB_FROM = 1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -130,40 +167,6 @@ def box_sdf(p: jax.Array, centre: jax.Array, yaw: jax.Array, half: jax.Array) ->
     return outside + inside
 
 
-def segment_point_distance(a: jax.Array, b: jax.Array, p: jax.Array) -> jax.Array:
-    """Distance from ``p`` to the segment ``a``–``b`` (all ``(..., 3)``), metres."""
-    ab = b - a
-    t = jnp.clip(jnp.sum((p - a) * ab, -1) / (jnp.sum(ab * ab, -1) + 1e-9), 0.0, 1.0)
-    closest = a + t[..., None] * ab
-    return jnp.sqrt(jnp.sum(jnp.square(p - closest), -1) + 1e-12)
-
-
-def arm_spheres(points: jax.Array, arm: ArmGeometry) -> tuple[jax.Array, jax.Array]:
-    """Spheres covering the arm: along the boom, along the stick, and the bucket.
-
-    Args:
-      points: ``(..., 4, 3)`` arm reference points from ``scene.arm_points``.
-      arm: the arm's geometry (radii).
-
-    Returns:
-      centres ``(..., S, 3)`` and radii ``(S,)``, metres, with ``S = 9 + 5 + 1``.
-    """
-    boom_base, stick_base, stick_tip, bucket = (points[..., i, :] for i in range(4))
-    tb = jnp.linspace(0.0, 1.0, BOOM_SPHERES)[:, None]
-    ts = jnp.linspace(0.0, 1.0, STICK_SPHERES)[:, None]
-    boom = boom_base[..., None, :] + tb * (stick_base - boom_base)[..., None, :]
-    stick = stick_base[..., None, :] + ts * (stick_tip - stick_base)[..., None, :]
-    centres = jnp.concatenate([boom, stick, bucket[..., None, :]], axis=-2)
-    radii = jnp.concatenate(
-        [
-            jnp.full((BOOM_SPHERES,), arm.boom_radius),
-            jnp.full((STICK_SPHERES,), arm.stick_radius),
-            jnp.full((1,), arm.bucket_radius),
-        ]
-    )
-    return centres, radii
-
-
 def truck_box_poses(
     poses: ScenePoses, objects: ObjectGeometry
 ) -> list[tuple[jax.Array, jax.Array]]:
@@ -181,28 +184,10 @@ def dump_sdf(p: jax.Array, poses: ScenePoses, objects: ObjectGeometry) -> jax.Ar
     return box_sdf(p, centre, poses.truck_yaw, jnp.asarray(objects.dump_half))
 
 
-def _sphere_offsets(arm: ArmGeometry) -> tuple[jax.Array, jax.Array]:
-    """Interpolation weights ``(S, 4)`` of the arm's sphere centres over its 4 reference points,
-    and the spheres' radii ``(S,)``: ``centres = weights @ points`` (see :func:`arm_spheres`)."""
-    tb = np.linspace(0.0, 1.0, BOOM_SPHERES)
-    ts = np.linspace(0.0, 1.0, STICK_SPHERES)
-    w = np.zeros((BOOM_SPHERES + STICK_SPHERES + 1, 4), np.float32)
-    w[:BOOM_SPHERES, 0], w[:BOOM_SPHERES, 1] = 1.0 - tb, tb
-    w[BOOM_SPHERES:-1, 1], w[BOOM_SPHERES:-1, 2] = 1.0 - ts, ts
-    w[-1, 3] = 1.0
-    radii = np.concatenate(
-        [
-            np.full(BOOM_SPHERES, arm.boom_radius),
-            np.full(STICK_SPHERES, arm.stick_radius),
-            [arm.bucket_radius],
-        ]
-    )
-    return jnp.asarray(w), jnp.asarray(radii, jnp.float32)
-
-
-# The box, terrain and body checks keep the x, y and z of points and spheres as separate arrays
-# (``(..., K)`` each) rather than one ``(..., K, 3)``: a last axis of 3 defeats the CPU compiler's
-# vectorisation (experiments/profile_expert.py measures both layouts on the planner's poses).
+# The checks keep the x, y and z of points as separate arrays (``(...)`` or ``(..., K)`` each)
+# rather than one ``(..., K, 3)``, and their minima as chains of elementwise minima rather than
+# reductions over a short last axis: either defeats the CPU compiler's vectorisation
+# (``distance``'s docstring; experiments/profile_expert.py measures the layouts).
 
 
 def _in_frame(points: jax.Array, centre: jax.Array, cos: jax.Array, sin: jax.Array):
@@ -217,55 +202,67 @@ def _turn(x, y, c, s):
     return c * x + s * y, c * y - s * x
 
 
-def _sphere_coordinates(weights: jax.Array, *coordinates: jax.Array) -> list[jax.Array]:
-    """Each coordinate ``(..., 4)`` of the arm's reference points at its spheres, ``(..., S)``."""
-    return [jnp.einsum("sk,...k->...s", weights, v) for v in coordinates]
+def _points_of(local) -> list[tuple[jax.Array, jax.Array, jax.Array]]:
+    """The 4 reference points ``(x, y, z)`` from their coordinates ``(..., 4)`` each."""
+    x, y, z = local
+    return [(x[..., i], y[..., i], z[..., i]) for i in range(4)]
 
 
-def _spheres_box_clearance(x, y, z, radii, half) -> jax.Array:
-    """Smallest signed clearance, ``(...)``, of spheres at ``x, y, z`` (``(..., S)`` each, in the
-    frame of an axis-aligned box centred at the origin) with ``radii`` ``(S,)`` from the box of
-    half sizes ``half``."""
-    qx, qy, qz = (jnp.abs(v) - float(h) for v, h in zip((x, y, z), half))
-    outside = jnp.sqrt(
-        jnp.square(jnp.maximum(qx, 0.0))
-        + jnp.square(jnp.maximum(qy, 0.0))
-        + jnp.square(jnp.maximum(qz, 0.0))
-        + 1e-12
-    )
-    inside = jnp.minimum(jnp.maximum(jnp.maximum(qx, qy), qz), 0.0)
-    return jnp.min(outside + inside - radii, axis=-1)
+def _parts_box_clearance(local, arm: ArmGeometry, half, parts: tuple[str, ...], boom_from=0.0):
+    """Smallest clearance, ``(...)``, of the arm's ``parts`` (of :data:`ARM_PARTS`) from a box.
+
+    Args:
+      local: the x, y, z (``(..., 4)`` each) of the 4 reference points in the box's frame.
+      arm: the arm's geometry (radii).
+      half: the box's half sizes.
+      parts: the parts checked.
+      boom_from: the boom's capsule is checked from this fraction of its length on.
+    """
+    base, elbow, tip, bucket = _points_of(local)
+    out = []
+    if "boom" in parts:
+        foot = (
+            base
+            if boom_from == 0.0
+            else tuple(p + boom_from * (q - p) for p, q in zip(base, elbow))
+        )
+        out.append(distance.segment_box_sdf(foot, elbow, half) - arm.boom_radius)
+    if "stick" in parts:
+        out.append(distance.segment_box_sdf(elbow, tip, half) - arm.stick_radius)
+    if "bucket" in parts:
+        out.append(distance.point_box_sdf(*bucket, half) - arm.bucket_radius)
+    return functools.reduce(jnp.minimum, out)
 
 
-def box_clearance(
+def arm_box_clearance(
     points: jax.Array, arm: ArmGeometry, centre: jax.Array, yaw: jax.Array, half
 ) -> jax.Array:
-    """Smallest signed clearance of the arm's spheres from a box yawed about z, ``(...)`` metres.
-
-    The 4 reference points are moved into the box's frame first and the sphere centres
-    interpolated there (a rigid motion commutes with the interpolation).
+    """Clearance of the arm (boom and stick capsules, bucket sphere) from a box yawed about z.
 
     Args:
       points: ``(..., 4, 3)`` arm reference points (``scene.arm_points``).
       arm: the arm's geometry (radii).
       centre: ``(..., 3)`` box centre; ``yaw``: ``(...)`` radians; ``half``: ``(3,)`` half sizes.
+
+    Returns:
+      ``(...)`` metres, exact; negative means penetration.
     """
-    weights, radii = _sphere_offsets(arm)
     local = _in_frame(points, centre, jnp.cos(yaw), jnp.sin(yaw))
-    return _spheres_box_clearance(*_sphere_coordinates(weights, *local), radii, half)
+    return _parts_box_clearance(local, arm, half, ARM_PARTS)
 
 
 def rock_clearance(points: jax.Array, poses: ScenePoses, arm: ArmGeometry) -> jax.Array:
     """Signed clearance of the arm (boom and stick capsules, bucket sphere) from the rock."""
-    boom_base, stick_base, stick_tip, bucket = (points[..., i, :] for i in range(4))
-    rc = poses.rock_centre
+    base, elbow, tip, bucket = _points_of(tuple(points[..., i] for i in range(3)))
+    rock = tuple(poses.rock_centre[..., i] for i in range(3))
+    to_bucket = jnp.sqrt(sum(jnp.square(p - q) for p, q in zip(bucket, rock)) + 1e-12)
     return (
         jnp.minimum(
             jnp.minimum(
-                segment_point_distance(boom_base, stick_base, rc) - arm.boom_radius,
-                segment_point_distance(stick_base, stick_tip, rc) - arm.stick_radius,
+                distance.segment_point_distance(base, elbow, rock) - arm.boom_radius,
+                distance.segment_point_distance(elbow, tip, rock) - arm.stick_radius,
             ),
-            jnp.sqrt(jnp.sum(jnp.square(bucket - rc), -1) + 1e-12) - arm.bucket_radius,
+            to_bucket - arm.bucket_radius,
         )
         - poses.rock_radius
     )
@@ -274,33 +271,28 @@ def rock_clearance(points: jax.Array, poses: ScenePoses, arm: ArmGeometry) -> ja
 def rover_clearance(
     points: jax.Array, poses: ScenePoses, arm: ArmGeometry, objects: ObjectGeometry
 ) -> jax.Array:
-    """Signed clearance of the arm's spheres from the rover's box."""
-    return box_clearance(points, arm, poses.rover_centre, poses.rover_yaw, objects.rover_half)
+    """Signed clearance of the arm from the rover's box."""
+    return arm_box_clearance(points, arm, poses.rover_centre, poses.rover_yaw, objects.rover_half)
 
 
 def truck_clearance(
     points: jax.Array, poses: ScenePoses, arm: ArmGeometry, objects: ObjectGeometry
 ) -> jax.Array:
-    """Signed clearance of the arm's spheres from the truck's bed and cab.
+    """Signed clearance of the arm from the truck's bed and cab.
 
     Both boxes are checked in the truck's frame (one rotation of the 4 reference points).
     """
-    weights, radii = _sphere_offsets(arm)
     yaw = poses.truck_yaw
     x, y, z = _in_frame(points, poses.truck_centre, jnp.cos(yaw), jnp.sin(yaw))
-    clearances = []
-    for (cx, cy, cz), half in objects.truck_boxes:
-        spheres = _sphere_coordinates(weights, x - cx, y - cy, z - cz)
-        clearances.append(_spheres_box_clearance(*spheres, radii, half))
+    clearances = [
+        _parts_box_clearance((x - cx, y - cy, z - cz), arm, half, ARM_PARTS)
+        for (cx, cy, cz), half in objects.truck_boxes
+    ]
     return functools.reduce(jnp.minimum, clearances)
 
 
 def object_clearances(
-    points: jax.Array,
-    poses: ScenePoses,
-    arm: ArmGeometry,
-    objects: ObjectGeometry,
-    spheres: tuple[jax.Array, jax.Array] | None = None,
+    points: jax.Array, poses: ScenePoses, arm: ArmGeometry, objects: ObjectGeometry
 ) -> jax.Array:
     """Signed clearance of the whole arm from the rock, the rover and the truck.
 
@@ -308,13 +300,10 @@ def object_clearances(
       points: ``(..., 4, 3)`` arm reference points (``scene.arm_points``).
       poses: object poses, leading axes broadcastable with ``points``' leading axes.
       arm, objects: geometry.
-      spheres: unused (the boxes interpolate the spheres in their own frames); kept so that
-        callers that computed ``arm_spheres`` keep working.
 
     Returns:
       ``(..., 3)`` clearance in metres (rock, rover, truck); negative means penetration.
     """
-    del spheres
     return jnp.stack(
         [
             rock_clearance(points, poses, arm),
@@ -325,14 +314,57 @@ def object_clearances(
     )
 
 
-def _spheres_of(points, arm, spheres) -> tuple[list[jax.Array], jax.Array]:
-    """The spheres' x, y, z (``(..., S)`` each) and radii, from ``spheres`` (``arm_spheres``'
-    output) where the caller has them, else from the 4 reference points."""
-    if spheres is not None:
-        centres, radii = spheres
-        return [centres[..., i] for i in range(3)], radii
-    weights, radii = _sphere_offsets(arm)
-    return _sphere_coordinates(weights, *(points[..., i] for i in range(3))), radii
+def covering_layout(arm: ArmGeometry) -> tuple[np.ndarray, np.ndarray]:
+    """Float32 weights ``(S, 4)`` of :func:`covering_spheres`' centres over the 4 reference
+    points (``centres = weights @ points``), and their radii ``(S,)``: the boom's, the stick's
+    from its second on, the bucket."""
+    tb = np.linspace(0.0, 1.0, BOOM_SAMPLES + 1)
+    # The stick's first centre is the boom's last, whose sphere is the larger.
+    ts = np.linspace(0.0, 1.0, STICK_SAMPLES + 1)[1:]
+    w = np.zeros((tb.size + ts.size + 1, 4), np.float32)
+    w[: tb.size, 0], w[: tb.size, 1] = 1.0 - tb, tb
+    w[tb.size : -1, 1], w[tb.size : -1, 2] = 1.0 - ts, ts
+    w[-1, 3] = 1.0
+    radii = np.concatenate(
+        [
+            np.full(tb.size, math.hypot(arm.boom_radius, arm.boom_length / BOOM_SAMPLES / 2)),
+            np.full(ts.size, math.hypot(arm.stick_radius, arm.stick_length / STICK_SAMPLES / 2)),
+            [arm.bucket_radius],
+        ]
+    ).astype(np.float32)
+    return w, radii
+
+
+def covering_spheres(points: jax.Array, arm: ArmGeometry) -> tuple[list[jax.Array], np.ndarray]:
+    """Spheres whose union covers the arm's shape, for the terrain check.
+
+    Each capsule (axis length ``ℓ``, radius ``R``) is covered by the spheres of radius
+    ``sqrt(R² + (ℓ / 2n)²)`` centred at ``n + 1`` evenly spaced points of its axis (``n`` is
+    :data:`BOOM_SAMPLES` or :data:`STICK_SAMPLES`): a point of the capsule lies within ``R`` of
+    its projection on the axis and that within ``ℓ / 2n`` of a centre, at a right angle (the
+    stick's first centre, the elbow, is the boom's last, whose sphere holds the stick's). The
+    bucket is its own sphere. A clearance from these spheres is at most
+    ``sqrt(R² + (ℓ / 2n)²) - R`` below the capsules' (:func:`covering_slack`).
+
+    Args:
+      points: ``(..., 4, 3)`` arm reference points (``scene.arm_points``).
+      arm: the arm's geometry.
+
+    Returns:
+      the centres' x, y, z (``(..., S)`` each) and their radii ``(S,)``, metres.
+    """
+    weights, radii = covering_layout(arm)
+    w = jnp.asarray(weights)
+    return [jnp.einsum("sk,...k->...s", w, points[..., i]) for i in range(3)], radii
+
+
+def covering_slack(arm: ArmGeometry) -> dict[str, float]:
+    """Metres by which :func:`covering_spheres` can understate each capsule's clearance."""
+    _, radii = covering_layout(arm)
+    return {
+        "boom": float(radii[0]) - arm.boom_radius,
+        "stick": float(radii[-2]) - arm.stick_radius,
+    }
 
 
 def terrain_clearance(
@@ -340,48 +372,52 @@ def terrain_clearance(
     heights: jax.Array,
     arm: ArmGeometry,
     terrain_config: terrain_lib.TerrainConfig = terrain_lib.TerrainConfig(),
-    spheres: tuple[jax.Array, jax.Array] | None = None,
+    flatness: jax.Array | None = None,
 ) -> jax.Array:
-    """Lowest gap between the arm's spheres and the heightfield under them, ``(...)`` metres."""
-    (x, y, z), radii = _spheres_of(points, arm, spheres)
-    return _terrain_gap(x, y, z, radii, heights, terrain_config)
+    """A lower bound on the arm's clearance from the terrain, ``(...)`` metres.
+
+    The smallest over :func:`covering_spheres` of ``terrain.ground_distance`` less the sphere's
+    radius: never more than the clearance of the MJCF's shape from MuJoCo's heightfield (the
+    grid's triangles), and at most the covering's slack plus the flatness bound's below it.
+
+    Args:
+      points: ``(..., 4, 3)`` arm reference points (``scene.arm_points``).
+      heights: ``(rows, cols)`` terrain heights, metres.
+      arm, terrain_config: geometry.
+      flatness: ``terrain.flatness(heights, terrain_config)``, computed here when None (a
+        caller that checks many poses on one terrain passes it: the environment keeps it).
+    """
+    (x, y, z), radii = covering_spheres(points, arm)
+    return _terrain_gap(x, y, z, radii, heights, flatness, terrain_config)
 
 
-def _terrain_gap(x, y, z, radii, heights, terrain_config) -> jax.Array:
-    ground = terrain_lib.height_at_xy(heights, x, y, terrain_config)
-    return jnp.min(z - radii - ground, -1)
+def _terrain_gap(x, y, z, radii, heights, flatness, terrain_config) -> jax.Array:
+    if flatness is None:
+        flatness = terrain_lib.flatness(heights, terrain_config)
+    clearance = terrain_lib.ground_distance(heights, flatness, x, y, z, terrain_config) - radii
+    # The smallest over the spheres as a chain of elementwise minima: a reduction over a short
+    # last axis runs a scalar loop per pose on a CPU (several times slower).
+    return functools.reduce(jnp.minimum, [clearance[..., i] for i in range(len(radii))])
 
 
-def body_clearance(
-    points: jax.Array,
-    arm: ArmGeometry,
-    objects: ObjectGeometry,
-    spheres: tuple[jax.Array, jax.Array] | None = None,
-) -> jax.Array:
+def body_clearance(points: jax.Array, arm: ArmGeometry, objects: ObjectGeometry) -> jax.Array:
     """Signed clearance of the arm from the machine's own tracks and cab (self-collision).
 
-    The arm's spheres from :data:`BODY_TRACKS_FROM` on are checked against the tracks' box (fixed
-    in the world), those from :data:`BODY_CAB_FROM` on (stick and bucket) against the cab's box
-    (turned by the swing angle, read off the boom pivot's position).
+    The tracks' box (fixed in the world) is checked against the boom's capsule beyond
+    :data:`BODY_TRACKS_FROM` of its length, the stick and the bucket; the cab's box (turned by the
+    swing angle, read off the boom pivot's position) against the parts from
+    ``ARM_PARTS[BODY_CAB_FROM]`` on, the stick and the bucket. Exact, as the other boxes.
 
     Args:
       points: ``(..., 4, 3)`` arm reference points (``scene.arm_points``).
       arm, objects: geometry.
-      spheres: ``arm_spheres(points, arm)`` when the caller already has them.
 
     Returns:
       ``(...)`` clearance in metres; negative means penetration.
     """
-    (x, y, z), radii = _spheres_of(points, arm, spheres)
-    return _body_gap(points, x, y, z, radii, arm, objects)
-
-
-def _body_gap(points, x, y, z, radii, arm: ArmGeometry, objects: ObjectGeometry) -> jax.Array:
     (tx, ty, tz), half = objects.tracks_box
-    n = BODY_TRACKS_FROM
-    tracks = _spheres_box_clearance(
-        x[..., n:] - tx, y[..., n:] - ty, z[..., n:] - tz, radii[n:], half
-    )
+    x, y, z = (points[..., i] for i in range(3))
+    tracks = _parts_box_clearance((x - tx, y - ty, z - tz), arm, half, ARM_PARTS, BODY_TRACKS_FROM)
     # The swing angle from the boom pivot's bearing about the swing axis (the pivot sits at the
     # fixed bearing ``atan2(boom_offset)`` in the cab's frame): its cosine and sine directly.
     ox, oy, oz = arm.cab_origin
@@ -391,10 +427,11 @@ def _body_gap(points, x, y, z, radii, arm: ArmGeometry, objects: ObjectGeometry)
     cb, sb = math.cos(bearing), math.sin(bearing)
     c = (fx * cb + fy * sb) / norm
     s = (fy * cb - fx * sb) / norm
-    n = BODY_CAB_FROM
-    lx, ly = _turn(x[..., n:] - ox, y[..., n:] - oy, c[..., None], s[..., None])
+    lx, ly = _turn(x - ox, y - oy, c[..., None], s[..., None])
     (cx, cy, cz), half = objects.cab_box
-    cab = _spheres_box_clearance(lx - cx, ly - cy, z[..., n:] - oz - cz, radii[n:], half)
+    cab = _parts_box_clearance(
+        (lx - cx, ly - cy, z - oz - cz), arm, half, ARM_PARTS[BODY_CAB_FROM:]
+    )
     return jnp.minimum(tracks, cab)
 
 
@@ -405,6 +442,7 @@ def arm_clearances(
     arm: ArmGeometry,
     objects: ObjectGeometry,
     terrain_config: terrain_lib.TerrainConfig = terrain_lib.TerrainConfig(),
+    flatness: jax.Array | None = None,
 ) -> jax.Array:
     """Signed clearance of the whole arm from each of ``COLLIDERS``, ``(..., 5)`` metres.
 
@@ -413,9 +451,9 @@ def arm_clearances(
       poses: object poses, leading axes broadcastable with ``points``' leading axes.
       heights: ``(rows, cols)`` terrain heights, metres.
       arm, objects, terrain_config: geometry.
+      flatness: ``terrain.flatness(heights, terrain_config)`` (see :func:`terrain_clearance`).
     """
-    (x, y, z), radii = _spheres_of(points, arm, None)
     objs = object_clearances(points, poses, arm, objects)
-    ground = _terrain_gap(x, y, z, radii, heights, terrain_config)
-    body = _body_gap(points, x, y, z, radii, arm, objects)
+    ground = terrain_clearance(points, heights, arm, terrain_config, flatness)
+    body = body_clearance(points, arm, objects)
     return jnp.concatenate([objs, ground[..., None], body[..., None]], axis=-1)

@@ -138,6 +138,8 @@ class State:
       min_clearance: smallest clearance so far from the rock and the rover, metres.
       scenario: the episode's scene parameters.
       heights: ``(rows, cols)`` terrain heights, metres.
+      flatness: ``(rows, cols)`` the terrain's ``terrain.flatness`` (the collision check's bound
+        on the distance to the ground), computed once at reset.
     """
 
     data: ArmState
@@ -154,6 +156,7 @@ class State:
     min_clearance: jax.Array
     scenario: Scenarios
     heights: jax.Array
+    flatness: jax.Array
 
     @property
     def qpos(self) -> jax.Array:
@@ -274,12 +277,13 @@ class Env:
             return jnp.asarray(self.dem)
         return terrain.generate_heightfield(scenario.terrain_seed, self.config.terrain)
 
-    def clearances(self, qpos, scenario, heights, time_s) -> jax.Array:
-        """``(..., len(COLLIDERS))`` arm clearances over ``collision.COLLIDERS`` at ``qpos``."""
+    def clearances(self, qpos, scenario, heights, time_s, flatness=None) -> jax.Array:
+        """``(..., len(COLLIDERS))`` arm clearances over ``collision.COLLIDERS`` at ``qpos``
+        (``flatness``: the state's, else computed from ``heights``)."""
         points = arm_points(qpos, self.arm)
         poses = self.poses(scenario, time_s)
         return collision.arm_clearances(
-            points, poses, heights, self.arm, self.objects, self.config.terrain
+            points, poses, heights, self.arm, self.objects, self.config.terrain, flatness
         )
 
     def _observe(self, data: ArmState, scenario: Scenarios, time_s) -> jax.Array:
@@ -302,12 +306,12 @@ class Env:
             ]
         ).astype(jnp.float32)
 
-    def _allowed(self, qpos, scenario, heights, t, checked) -> jax.Array:
+    def _allowed(self, qpos, scenario, heights, flatness, t, checked) -> jax.Array:
         """Actions that stay within the joint ranges and keep ``mask_margin`` from the ``checked``
         colliders at the end of the next decision."""
         q_next, within = hold_action(self, qpos, jnp.arange(NUM_ACTIONS), 1)  # (A, 3), (A,)
         time_next = (t + 1).astype(jnp.float32) * self.config.decision_dt
-        clear = self.clearances(q_next, scenario, heights, time_next)  # (A, len(COLLIDERS))
+        clear = self.clearances(q_next, scenario, heights, time_next, flatness)  # (A, COLLIDERS)
         safe = jnp.all((clear > self.config.mask_margin) | ~checked, axis=-1)
         return (within & safe).at[NOOP].set(True)
 
@@ -331,16 +335,17 @@ class Env:
 
     def _reset(self, scenario: Scenarios, checked: jax.Array) -> State:
         heights = self.terrain_heights(scenario)
+        flatness = terrain.flatness(heights, self.config.terrain)
         model = self.scene.physics_mjx_model  # at rest, the servos' targets zero
         still = lambda size: jnp.zeros((size,), jnp.float32)
         data = ArmState(scenario.start_qpos.astype(jnp.float32), still(model.nv), still(model.nu))
         t = jnp.zeros((), jnp.int32)
-        clear = self.clearances(data.qpos, scenario, heights, 0.0)
+        clear = self.clearances(data.qpos, scenario, heights, 0.0, flatness)
         false = jnp.zeros((), bool)
         return State(
             data=data,
             obs=self._observe(data, scenario, 0.0),
-            allowed=self._allowed(data.qpos, scenario, heights, t, checked),
+            allowed=self._allowed(data.qpos, scenario, heights, flatness, t, checked),
             done=false,
             success=false,
             collided=false,
@@ -352,6 +357,7 @@ class Env:
             min_clearance=jnp.min(clear[:2]),
             scenario=scenario,
             heights=heights,
+            flatness=flatness,
         )
 
     def _mocap_pos(self, scenario: Scenarios, time_s) -> jax.Array:
@@ -392,7 +398,7 @@ class Env:
         return self._step_traced(state, jnp.asarray(action, jnp.int32))
 
     def _step(self, state: State, action: jax.Array) -> State:
-        scenario, heights = state.scenario, state.heights
+        scenario, heights, flatness = state.scenario, state.heights, state.flatness
         model = self.scene.physics_mjx_model
         sub_dt = self.config.decision_dt / self.substeps
         t0 = state.t.astype(jnp.float32) * self.config.decision_dt
@@ -408,7 +414,7 @@ class Env:
             points = arm_points(qpos, self.arm)
             poses = self.poses(scenario, time_k)
             clear = collision.arm_clearances(
-                points, poses, heights, self.arm, self.objects, self.config.terrain
+                points, poses, heights, self.arm, self.objects, self.config.terrain, flatness
             )
             in_dump = collision.dump_sdf(points[3], poses, self.objects) < 0.0
             collided_with = c.collided_with | (clear < 0.0)
@@ -446,7 +452,7 @@ class Env:
         new = State(
             data=arm,
             obs=self._observe(arm, scenario, time_s),
-            allowed=self._allowed(arm.qpos, scenario, heights, t, state.checked),
+            allowed=self._allowed(arm.qpos, scenario, heights, flatness, t, state.checked),
             done=success | collided | timed_out,
             success=success,
             collided=collided,
@@ -458,13 +464,15 @@ class Env:
             min_clearance=min_clear,
             scenario=scenario,
             heights=heights,
+            flatness=flatness,
         )
+        constant = dict(scenario=None, heights=None, flatness=None)
         frozen = jax.tree.map(
             lambda old, nw: jnp.where(state.done, old, nw),
-            state.replace(scenario=None, heights=None),
-            new.replace(scenario=None, heights=None),
+            state.replace(**constant),
+            new.replace(**constant),
         )
-        return frozen.replace(scenario=scenario, heights=heights)
+        return frozen.replace(scenario=scenario, heights=heights, flatness=flatness)
 
 
 def make_env(

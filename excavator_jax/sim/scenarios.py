@@ -299,17 +299,13 @@ def _make_start_check(arm, objects, terrain_config):
         def one(s):
             poses = scene_poses(s, 0.0, objects)
             pts = arm_points(s.start_qpos, arm)
-            # Terrain evaluated exactly at the arm's spheres (no grid): the margin covers the
-            # grid's interpolation error.
-            centres, radii = collision.arm_spheres(pts, arm)
-            objs = collision.object_clearances(pts, poses, arm, objects, (centres, radii))
-            ground = terrain.terrain_height(
-                s.terrain_seed, centres[:, 0], centres[:, 1], terrain_config
-            )
-            body = collision.body_clearance(pts, arm, objects, (centres, radii))
-            clear = jnp.concatenate(
-                [objs, jnp.min(centres[:, 2] - radii - ground)[None], body[None]]
-            )
+            # The terrain's height evaluated exactly under the spheres covering the arm (no
+            # grid): the margin covers the grid's interpolation and the slope under them.
+            (x, y, z), radii = collision.covering_spheres(pts, arm)
+            objs = collision.object_clearances(pts, poses, arm, objects)
+            ground = terrain.terrain_height(s.terrain_seed, x, y, terrain_config)
+            body = collision.body_clearance(pts, arm, objects)
+            clear = jnp.concatenate([objs, jnp.min(z - radii - ground)[None], body[None]])
             return clear, collision.dump_sdf(pts[3], poses, objects)
 
         return jax.lax.map(one, sc, batch_size=CHECK_BLOCK)

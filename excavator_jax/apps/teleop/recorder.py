@@ -163,7 +163,11 @@ class TeleopRecorder:
         if self._clear is None or self._clear[0] != self.decisions:
             state = self.state
             values = self._clearances(
-                state.data.qpos, state.scenario, state.heights, self.env.time_s(state)
+                state.data.qpos,
+                state.scenario,
+                state.heights,
+                self.env.time_s(state),
+                state.flatness,
             )
             self._clear = (self.decisions, np.asarray(values, np.float64))
         return self._clear[1]

@@ -1,12 +1,13 @@
 """The native peer's geometry: the scene's signed distances in NumPy, over leading axes.
 
-The same clearances as ``excavator_jax.sim.collision`` (the arm as capsules against the rock and
-as spheres against the boxes of the rover, the truck, the tracks and the cab; the spheres against
-the bilinear terrain), the same object poses as the scenarios give, the bucket's distance to the
-dump area and the lookahead's first crossing (``excavator_jax.irl.features``), written as one
-would without JAX: every function broadcasts over leading axes ``(...)`` of episodes, actions
-and steps, in float32 as the library computes them. ``native`` builds the peer's environment and
-agent on these.
+The same clearances as ``excavator_jax.sim.collision`` (the MJCF's shape: the boom's and the
+stick's capsules and the bucket's sphere, exact against the rock's sphere and the boxes of the
+rover, the truck, the tracks and the cab; spheres covering the arm against the grid's triangles,
+bounded by the terrain's flatness), the same object poses as the scenarios give, the bucket's
+distance to the dump area and the lookahead's first crossing (``excavator_jax.irl.features``),
+written as one would without JAX: every function broadcasts over leading axes ``(...)`` of
+episodes, actions and steps, in float32 as the library computes them. ``native`` builds the
+peer's environment and agent on these.
 """
 
 from __future__ import annotations
@@ -16,8 +17,14 @@ from typing import NamedTuple
 
 import numpy as np
 
-from excavator_jax.sim.collision import BODY_CAB_FROM, BODY_TRACKS_FROM, BOOM_SPHERES, STICK_SPHERES
+from excavator_jax.sim.collision import (
+    ARM_PARTS,
+    BODY_CAB_FROM,
+    BODY_TRACKS_FROM,
+    covering_layout,
+)
 from excavator_jax.sim.env import ACTION_DIRECTIONS, Env
+from excavator_jax.sim.terrain import FLATNESS_STEPS, flatness_reach
 
 F32 = np.float32
 
@@ -31,7 +38,8 @@ class Geometry:
     boom_length: float
     stick_length: float
     bucket_offset: tuple[float, float]
-    radii: np.ndarray  # (S,) sphere radii: boom, stick, bucket
+    cover_weights: np.ndarray  # (4, S) the terrain check's covering spheres over the arm points
+    cover_radii: np.ndarray  # (S,) their radii
     boom_radius: float
     stick_radius: float
     bucket_radius: float
@@ -48,24 +56,21 @@ class Geometry:
     half_extent: float  # terrain grid
     rows: int
     cols: int
+    max_abs_height: float
+    flatness_reach: float
 
 
 def geometry_of(env: Env) -> Geometry:
     arm, objects, terrain = env.arm, env.objects, env.config.terrain
-    radii = np.concatenate(
-        [
-            np.full(BOOM_SPHERES, arm.boom_radius),
-            np.full(STICK_SPHERES, arm.stick_radius),
-            [arm.bucket_radius],
-        ]
-    ).astype(F32)
+    weights, radii = covering_layout(arm)
     return Geometry(
         cab=np.asarray(arm.cab_origin, F32),
         boom_offset=np.asarray(arm.boom_offset, F32),
         boom_length=arm.boom_length,
         stick_length=arm.stick_length,
         bucket_offset=arm.bucket_offset,
-        radii=radii,
+        cover_weights=np.ascontiguousarray(weights.T, F32),
+        cover_radii=radii.astype(F32),
         boom_radius=arm.boom_radius,
         stick_radius=arm.stick_radius,
         bucket_radius=arm.bucket_radius,
@@ -82,6 +87,8 @@ def geometry_of(env: Env) -> Geometry:
         half_extent=terrain.half_extent,
         rows=terrain.rows,
         cols=terrain.cols,
+        max_abs_height=terrain.max_abs_height,
+        flatness_reach=flatness_reach(terrain),
     )
 
 
@@ -108,35 +115,21 @@ def arm_points(q: np.ndarray, g: Geometry) -> np.ndarray:
     return np.stack([x, y, g.cab[2] + height], -1).astype(F32)
 
 
-def _sphere_weights() -> np.ndarray:
-    """``(4, S)``: each sphere centre as a weighted sum of the four arm points."""
-    tb = np.linspace(0.0, 1.0, BOOM_SPHERES)
-    ts = np.linspace(0.0, 1.0, STICK_SPHERES)
-    w = np.zeros((4, BOOM_SPHERES + STICK_SPHERES + 1))
-    w[0, :BOOM_SPHERES], w[1, :BOOM_SPHERES] = 1 - tb, tb
-    w[1, BOOM_SPHERES:-1], w[2, BOOM_SPHERES:-1] = 1 - ts, ts
-    w[3, -1] = 1.0
-    return w.astype(F32)
-
-
-_SPHERE_WEIGHTS = _sphere_weights()
-
-
 def dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Dot product over a last axis of 3 (written out: NumPy reductions over 3 are slow)."""
     return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
 
 
-def sphere_centres(points: np.ndarray) -> np.ndarray:
-    """``(..., 4, 3)`` arm points -> ``(..., 3, S)`` centres of the arm's spheres, by coordinate.
+def covering_centres(points: np.ndarray, g: Geometry) -> np.ndarray:
+    """``(..., 4, 3)`` arm points -> ``(..., 3, S)`` centres of the covering spheres, by
+    coordinate (``collision.covering_spheres``).
 
     Coordinates come first and spheres last, so every later operation runs over contiguous
-    rows of ``S``. The centres are affine in the points, so this may be applied to points
-    already moved into an object's frame (cheaper than moving every sphere).
+    rows of ``S``.
     """
     # einsum's own loop, not BLAS: a BLAS thread pool would fight the peer's threads.
     p = np.ascontiguousarray(np.swapaxes(points, -1, -2))  # (..., 3, 4)
-    return np.einsum("...k,ks->...s", p, _SPHERE_WEIGHTS)
+    return np.einsum("...k,ks->...s", p, g.cover_weights)
 
 
 def rotate_z(v: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -163,9 +156,66 @@ def box_sdf_local(p: np.ndarray, half: np.ndarray) -> np.ndarray:
     return _box_sdf(*(np.abs(p[..., i]) - half[i] for i in range(3)))
 
 
-def spheres_box_sdf(centres: np.ndarray, half: np.ndarray) -> np.ndarray:
-    """Signed distance of sphere centres ``(..., 3, S)`` (box frame) to the box, ``(..., S)``."""
-    return _box_sdf(*(np.abs(centres[..., i, :]) - half[i] for i in range(3)))
+def _excess(p, h):
+    return p - np.clip(p, -h, h)
+
+
+def segment_box_sdf(a, b, half) -> np.ndarray:
+    """``min_t sdf(a + t (b - a))`` to the box of half sizes ``half`` at the origin, for segments
+    with ends ``a``, ``b`` (``(x, y, z)`` tuples of ``(...)`` arrays, box frame): the closed form
+    of ``collision.segment_box_sdf`` (the outside minimiser between the candidates where the
+    squared distance's slope changes sign, the inside minimum from the pairs of lines)."""
+    half = [F32(h) for h in half]
+    v = [bi - ai for ai, bi in zip(a, b)]
+    zero = np.zeros(np.broadcast_shapes(*(vi.shape for vi in v)), F32)
+    candidates = [zero, zero + F32(1.0)]
+    for ai, vi, h in zip(a, v, half):
+        inverse = vi / (vi * vi + F32(1e-12))
+        candidates += [np.clip((h - ai) * inverse, 0, 1), np.clip((-h - ai) * inverse, 0, 1)]
+    big = F32(1e9)
+    lo, hi, slope_lo, slope_hi = zero, zero + F32(1.0), zero - big, zero + big
+    for t in candidates:
+        slope = sum(vi * _excess(ai + t * vi, h) for ai, vi, h in zip(a, v, half))
+        falling, rising = slope <= 0, slope >= 0
+        lo = np.where(falling, np.maximum(lo, t), lo)
+        slope_lo = np.where(falling, np.maximum(slope_lo, slope), slope_lo)
+        hi = np.where(rising, np.minimum(hi, t), hi)
+        slope_hi = np.where(rising, np.minimum(slope_hi, slope), slope_hi)
+    span = slope_hi - slope_lo
+    t = np.where(span > 0, lo - slope_lo * (hi - lo) / np.where(span > 0, span, F32(1.0)), lo)
+    t = np.clip(t, 0, 1)
+    outside = np.sqrt(
+        sum(np.square(_excess(ai + t * vi, h)) for ai, vi, h in zip(a, v, half)) + F32(1e-12)
+    )
+    sign = [np.where(vi >= 0, F32(1.0), F32(-1.0)) for vi in v]
+    speed = [np.abs(vi) for vi in v]
+    rise = [si * ai - h for si, ai, h in zip(sign, a, half)]
+    fall = [-si * ai - h for si, ai, h in zip(sign, a, half)]
+    depth = np.maximum.reduce(rise + [f - sf for f, sf in zip(fall, speed)] + [zero - min(half)])
+    for i, j in ((0, 1), (0, 2), (1, 2)):
+        inverse = F32(1.0) / (speed[i] + speed[j] + F32(1e-12))
+        depth = np.maximum(depth, rise[i] + speed[i] * inverse * (fall[j] - rise[i]))
+        depth = np.maximum(depth, rise[j] + speed[j] * inverse * (fall[i] - rise[j]))
+    return (outside + np.minimum(depth, 0)).astype(F32)
+
+
+def parts_box_clearance(local: np.ndarray, g: Geometry, half, parts=ARM_PARTS, boom_from=0.0):
+    """Smallest clearance of the arm's ``parts`` from a box, ``(...)``: ``local`` the 4 arm points
+    ``(..., 4, 3)`` in the box's frame (the boom checked beyond ``boom_from`` of its length)."""
+    p = [tuple(local[..., i, k] for k in range(3)) for i in range(4)]
+    out = []
+    if "boom" in parts:
+        foot = (
+            p[0]
+            if boom_from == 0.0
+            else tuple(a + F32(boom_from) * (b - a) for a, b in zip(*p[:2]))
+        )
+        out.append(segment_box_sdf(foot, p[1], half) - F32(g.boom_radius))
+    if "stick" in parts:
+        out.append(segment_box_sdf(p[1], p[2], half) - F32(g.stick_radius))
+    if "bucket" in parts:
+        out.append(box_sdf_local(local[..., 3, :], half) - F32(g.bucket_radius))
+    return np.minimum.reduce(out)
 
 
 def segment_distance(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -229,33 +279,27 @@ def object_clearances(
         )
         - p.rock_radius
     )
-    rover_local = sphere_centres(_local(points, p.rover, p.rover_cs))
-    rover = np.min(spheres_box_sdf(rover_local, g.rover_half) - g.radii, -1)
+    rover = parts_box_clearance(_local(points, p.rover, p.rover_cs), g, g.rover_half)
     out = [rock, rover]
     if truck:
         local = _local(points, p.truck, p.truck_cs)
         out.append(
-            np.minimum.reduce(
-                [
-                    np.min(spheres_box_sdf(sphere_centres(local - c), h) - g.radii, -1)
-                    for c, h in g.truck_boxes
-                ]
-            )
+            np.minimum.reduce([parts_box_clearance(local - c, g, h) for c, h in g.truck_boxes])
         )
     return out
 
 
 def body_clearance(points: np.ndarray, g: Geometry) -> np.ndarray:
-    """Clearance of the arm from the tracks and (stick and bucket) the cab, ``(...)`` metres."""
+    """Clearance of the arm from the tracks (the boom beyond ``BODY_TRACKS_FROM``, the stick, the
+    bucket) and the cab (the stick and the bucket), ``(...)`` metres."""
     centre, half = g.tracks_box
-    tracks_local = sphere_centres(points - centre)[..., BODY_TRACKS_FROM:]
-    tracks = np.min(spheres_box_sdf(tracks_local, half) - g.radii[BODY_TRACKS_FROM:], -1)
+    tracks = parts_box_clearance(points - centre, g, half, boom_from=BODY_TRACKS_FROM)
     foot = points[..., 0, :] - g.cab
     swing = np.arctan2(foot[..., 1], foot[..., 0]) - np.arctan2(g.boom_offset[1], g.boom_offset[0])
     c, s = np.cos(swing)[..., None], np.sin(swing)[..., None]
     centre, half = g.cab_box
-    cab_local = sphere_centres(rotate_z(points - g.cab, c, -s) - centre)[..., BODY_CAB_FROM:]
-    cab = np.min(spheres_box_sdf(cab_local, half) - g.radii[BODY_CAB_FROM:], -1)
+    cab_local = rotate_z(points - g.cab, c, -s) - centre
+    cab = parts_box_clearance(cab_local, g, half, ARM_PARTS[BODY_CAB_FROM:])
     return np.minimum(tracks, cab).astype(F32)
 
 
@@ -267,20 +311,38 @@ def dump_sdf(bucket: np.ndarray, p: Poses, g: Geometry) -> np.ndarray:
 
 
 def terrain_clearance(
-    points: np.ndarray, heights: np.ndarray, episodes: np.ndarray, g: Geometry
+    points: np.ndarray,
+    heights: np.ndarray,
+    flatness: np.ndarray,
+    episodes: np.ndarray,
+    g: Geometry,
 ) -> np.ndarray:
-    """Lowest gap between the arm's spheres and the terrain under them (bilinear), ``(...)``."""
-    centres = sphere_centres(points)  # (..., 3, S)
+    """A lower bound on the arm's clearance from the terrain (``collision.terrain_clearance``):
+    over the covering spheres, the vertical gap to the grid's triangles under each centre times
+    the flatness of its cell (``terrain.ground_distance``) less its radius, ``(...)``.
+
+    Args:
+      points: ``(..., 4, 3)`` arm points of episodes ``episodes`` ``(...)``.
+      heights, flatness: ``(E, rows, cols)`` terrains (metres) and their ``terrain.flatness``.
+    """
+    centres = covering_centres(points, g)  # (..., 3, S)
+    x, y, z = centres[..., 0, :], centres[..., 1, :], centres[..., 2, :]
     e = g.half_extent
-    u = np.clip((centres[..., 0, :] + e) / (2 * e) * (g.cols - 1), 0.0, g.cols - 1.0)
-    v = np.clip((centres[..., 1, :] + e) / (2 * e) * (g.rows - 1), 0.0, g.rows - 1.0)
+    u = np.clip((x + e) / (2 * e) * (g.cols - 1), 0.0, g.cols - 1.0)
+    v = np.clip((y + e) / (2 * e) * (g.rows - 1), 0.0, g.rows - 1.0)
     i0 = np.clip(np.floor(v), 0, g.rows - 2).astype(np.int32)
     j0 = np.clip(np.floor(u), 0, g.cols - 2).astype(np.int32)
-    fv, fu = v - i0, u - j0
+    fu, fv = (u - j0).astype(F32), (v - i0).astype(F32)
     k = episodes.reshape(episodes.shape + (1,) * (u.ndim - 1))
-    h = heights[k, i0, j0] * (1 - fu) + heights[k, i0, j0 + 1] * fu
-    h = (1 - fv) * h + fv * (heights[k, i0 + 1, j0] * (1 - fu) + heights[k, i0 + 1, j0 + 1] * fu)
-    return np.min(centres[..., 2, :] - g.radii - h, -1)
+    # MuJoCo's triangles: the diagonal from node (i0, j0) to (i0 + 1, j0 + 1).
+    upper = fv > fu
+    h00, h11 = heights[k, i0, j0], heights[k, i0 + 1, j0 + 1]
+    corner = heights[k, np.where(upper, i0 + 1, i0), np.where(upper, j0, j0 + 1)]
+    big, small = np.maximum(fu, fv), np.minimum(fu, fv)
+    gap = z - (h00 + big * (corner - h00) + small * (h11 - corner))
+    cosine = flatness[k, i0, j0].astype(F32) * F32(1.0 / FLATNESS_STEPS)
+    beyond = np.maximum(F32(g.flatness_reach), z - F32(g.max_abs_height))
+    return np.min(np.minimum(gap * cosine, beyond) - g.cover_radii, -1)
 
 
 def first_crossing(s: np.ndarray, cap: float) -> np.ndarray:

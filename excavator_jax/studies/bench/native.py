@@ -24,8 +24,9 @@ Semantics, matched to ``excavator_jax.sim.env`` and ``excavator_jax.irl.features
 
 Geometry is computed in float32, as in the library; MuJoCo integrates in float64 (MJX in float32).
 Finished episodes are not stepped. Terrains are scenario data here: the heightfields come from the
-library's generator once (:func:`heightfields`), outside the timed loop (the JAX side generates
-them inside its timed ``reset``).
+library's generator once (:func:`heightfields`), and their flatness from the library's function
+(:func:`flatness_maps`), outside the timed loop (the JAX side computes both inside its timed
+``reset``).
 """
 
 from __future__ import annotations
@@ -122,6 +123,17 @@ def _heightfield_block(seeds, config):
     return jax.vmap(lambda s: terrain.generate_heightfield(s, config))(seeds)
 
 
+def flatness_maps(env: Env, heights: np.ndarray) -> np.ndarray:
+    """``(E, rows, cols)`` uint8 ``terrain.flatness`` of the terrains, by the library's function
+    (terrain data, as the heights are: computed once, outside the timed loop)."""
+    return np.asarray(_flatness(jnp.asarray(heights, jnp.float32), env.config.terrain))
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _flatness(heights, config):
+    return jax.vmap(lambda h: terrain.flatness(h, config))(heights)
+
+
 #: The fewest unfinished episodes a thread is given a slice of. With fewer, each NumPy call is
 #: so short that handing slices to threads, which take turns for the GIL between calls, costs
 #: more than it saves.
@@ -163,6 +175,7 @@ def make_native(
         raise InputError(f"per_thread must be at least 1, got {per_thread}")
     sc = {k: np.asarray(v) for k, v in dataclasses.asdict(scenarios).items()}
     heights = np.ascontiguousarray(heights, F32)
+    flatness = flatness_maps(env, heights)
     # The arm's dynamics alone, as the library steps it (``scene.load_physics_model``).
     batch = mujoco.batch.Batch(env.scene.physics_mj_model, nsim=n, nthread=nthread)
     b_qpos, b_qvel, b_ctrl = batch.bind("qpos"), batch.bind("qvel"), batch.bind("ctrl")
@@ -190,7 +203,7 @@ def make_native(
         """``(A, ..., 5)`` clearances of episodes ``idx`` at ``times`` ``(A, ...)``."""
         p = poses(sub(idx), times, g)
         objs = object_clearances(points, p, g)
-        ground = terrain_clearance(points, heights, idx, g)
+        ground = terrain_clearance(points, heights, flatness, idx, g)
         return np.stack([*objs, ground, body_clearance(points, g)], -1), p
 
     def allowed_of(idx, qpos, t):
