@@ -6,6 +6,7 @@ import os
 
 import numpy as np
 import pytest
+import scipy.stats
 
 from excavator_jax.apps.cli import main
 from excavator_jax.core import stats
@@ -348,6 +349,10 @@ def test_the_seed_and_episode_difference_counts_both_sources():
     assert found.ci95[0] < found.mean < found.ci95[1]
     one_seed = stats.seed_episode_difference(diff[:1])
     assert one_seed.df == 49 and one_seed.se == pytest.approx(diff[0].std(ddof=1) / np.sqrt(50))
+    # With one seed it is SciPy's one-sample t-test over the episodes.
+    scipy_test = scipy.stats.ttest_1samp(diff[0], 0.0)
+    assert one_seed.p == pytest.approx(scipy_test.pvalue)
+    np.testing.assert_allclose(one_seed.ci95, tuple(scipy_test.confidence_interval(0.95)))
     # Cells that do not count (runs one agent failed) drop out of every mean.
     valid = rng.random((5, 50)) < 0.5
     masked = stats.seed_episode_difference(np.where(valid, diff, 1e9), valid)
