@@ -1,0 +1,176 @@
+"""The path distance: free space as the environment sees it, the field as Dijkstra finds it, no
+pocket on the grid, a greedy descent that arrives."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+import excavator_jax as ex
+from excavator_jax.irl import free_space, path
+from excavator_jax.sim import collision
+from excavator_jax.sim.env import NUM_ACTIONS, hold_action
+from excavator_jax.sim.scene import arm_points
+
+CONFIG = path.PathConfig()
+
+
+@pytest.fixture(scope="module")
+def layouts(env):
+    """Three LHS layouts where the rock lengthens the paths of 2,000 or more nodes (it often
+    does not: the shortest way lifts the bucket over it), and the first again without its rock
+    (moved to a corner of the worksite); their terrains."""
+    scenarios = ex.sample_scenarios(40, seed=7)[np.array([23, 34, 35, 23])]
+    rock_xy = np.asarray(scenarios.rock_xy).copy()
+    rock_xy[-1] = (-13.0, -13.0)
+    scenarios = scenarios.replace(rock_xy=rock_xy)
+    return scenarios, jax.vmap(env.terrain_heights)(scenarios)
+
+
+@pytest.fixture(scope="module")
+def masks(env, layouts):
+    """``(free, goal)``, ``(4, S, B, K)`` bool each."""
+    free_space_of = lambda x: free_space.free_space(env, x[0], x[1], CONFIG)
+    return jax.jit(lambda s, h: jax.lax.map(free_space_of, (s, h)))(*layouts)
+
+
+@pytest.fixture(scope="module")
+def fields(env, layouts):
+    """``(4, S, B, K)`` uint8, the layouts' fields."""
+    return np.asarray(jax.jit(lambda s, h: path.path_fields(env, s, h, CONFIG))(*layouts))
+
+
+@pytest.fixture(scope="module")
+def read(env):
+    return jax.jit(lambda field, q: path.path_distance(env, field, q, CONFIG))
+
+
+def _nodes(env):
+    lower, spacing, shape = free_space.grid_axes(env, CONFIG)
+    index = np.stack(np.meshgrid(*map(np.arange, shape), indexing="ij"), -1)
+    return (lower + spacing * index).astype(np.float32)  # (S, B, K, 3)
+
+
+def _dijkstra(free: np.ndarray, goal: np.ndarray, weight: float) -> np.ndarray:
+    """SciPy's Dijkstra over the free nodes, 6-connected, from the goal nodes; inf unreached."""
+    index = np.arange(free.size).reshape(free.shape)
+    rows, cols = [], []
+    for axis in range(3):
+        a = np.delete(index, -1, axis).ravel()
+        b = np.delete(index, 0, axis).ravel()
+        both = free.ravel()[a] & free.ravel()[b]
+        rows += [a[both], b[both]]
+        cols += [b[both], a[both]]
+    rows, cols = np.concatenate(rows), np.concatenate(cols)
+    graph = csr_matrix((np.full(rows.size, weight), (rows, cols)), shape=(free.size,) * 2)
+    sources = np.nonzero(goal.ravel())[0]
+    return dijkstra(graph, indices=sources, min_only=True).reshape(free.shape)
+
+
+def _decisions(field: np.ndarray) -> np.ndarray:
+    return np.where(field == path.UNREACHED, np.inf, field * CONFIG.cell_decisions)
+
+
+def test_free_space_is_the_environments_clearance_at_every_node(env, layouts, masks):
+    scenarios, heights = layouts
+    kept = [collision.COLLIDERS.index(c) for c in ("rock", "truck", "terrain", "body")]
+
+    @jax.jit
+    def reference(s, h):
+        nodes = jnp.asarray(_nodes(env))
+        bucket = arm_points(nodes, env.arm)[..., 3, :]
+        in_dump = collision.dump_sdf(bucket, env.poses(s, 0.0), env.objects) < 0.0
+        return env.clearances(nodes, s, h, 0.0)[..., jnp.asarray(kept)], in_dump
+
+    for e in range(3):
+        clear, in_dump = map(np.asarray, reference(scenarios[e], heights[e]))
+        expected = np.all(clear > CONFIG.margin, -1)
+        # Float rounding may only decide nodes within a hair of the margin.
+        differ = expected != np.asarray(masks[0][e])
+        assert np.all(np.min(np.abs(clear - CONFIG.margin), -1)[differ] < 1e-4)
+        assert differ.sum() <= 2 and 0.2 < expected.mean() < 0.8
+        goal = in_dump & np.asarray(masks[0][e])
+        assert goal.any() and np.array_equal(goal, np.asarray(masks[1][e]))
+
+
+def test_the_field_is_scipys_dijkstra(masks, fields):
+    for e in range(fields.shape[0]):
+        free, goal = np.asarray(masks[0][e]), np.asarray(masks[1][e])
+        expected = _dijkstra(free, goal, CONFIG.cell_decisions)
+        np.testing.assert_array_equal(_decisions(fields[e]), expected)
+        assert np.isfinite(expected).sum() > 0.5 * free.sum()  # most free space reaches it
+
+
+def test_the_search_is_dijkstra_on_small_random_grids():
+    rng = np.random.default_rng(3)
+    shape = (9, 7, 6)
+    for density in (0.55, 0.7, 0.9):
+        free = rng.random(shape) < density
+        goal = free & (rng.random(shape) < 0.02)
+        goal[0, 0, 0] = free[0, 0, 0] = True
+        # The search packs poses stick-major (free_space.PathGrid's order).
+        packed = [
+            path._pack(jnp.asarray(np.swapaxes(m, 1, 2).reshape(9, -1)), shape)
+            for m in (free, goal)
+        ]
+        field = np.asarray(path._decode(path._search(*packed, shape[1]), shape))
+        np.testing.assert_array_equal(_decisions(field), _dijkstra(free, goal, 2.0))
+
+
+def test_every_reachable_node_has_a_closer_neighbour(fields):
+    # No pocket: from every node that reaches the dump area, one action's neighbour is a cell
+    # closer (the field is a breadth-first distance: exactly one).
+    for field in fields.astype(int):
+        padded = np.pad(field, 1, constant_values=path.UNREACHED)
+        around = [
+            np.roll(padded, shift, axis)[1:-1, 1:-1, 1:-1] for axis in range(3) for shift in (1, -1)
+        ]
+        best = np.min(around, axis=0)
+        away = (field != path.UNREACHED) & (field > 0)
+        assert away.sum() > 1000
+        np.testing.assert_array_equal(best[away], field[away] - 1)
+
+
+def test_a_greedy_descent_arrives_with_the_rock_in_the_way(env, layouts, fields, read):
+    scenario = layouts[0][0]
+    # Without its rock (the last layout), many nodes of the first are nearer the dump area.
+    longer = (fields[0] != path.UNREACHED) & (fields[0] > fields[3])
+    assert longer.sum() > 1500
+    lower, spacing, _ = free_space.grid_axes(env, CONFIG)
+    poses = env.poses(scenario, 0.0)
+
+    @jax.jit
+    def step(q):
+        bucket = arm_points(q, env.arm)[3]
+        return hold_action(env, q, jnp.arange(NUM_ACTIONS), 1)[0], collision.dump_sdf(
+            bucket, poses, env.objects
+        )
+
+    rng = np.random.default_rng(0)
+    starts = np.argwhere(longer)[rng.choice(longer.sum(), 8, replace=False)]
+    for start in starts:
+        q = jnp.asarray(lower + spacing * start, jnp.float32)
+        value = float(read(fields[0], q))
+        for _ in range(env.config.max_decisions):
+            nxt, gap = step(q)
+            if float(gap) < 0:
+                break
+            values = np.asarray(read(fields[0], nxt))
+            assert values.min() < value, f"stalled at {np.asarray(q)} ({value} decisions)"
+            q, value = nxt[int(np.argmin(values))], float(values.min())
+        else:
+            pytest.fail(f"no arrival from node {start}")
+
+
+def test_off_field_poses_read_a_finite_documented_value(env, fields, read):
+    lower, spacing, shape = free_space.grid_axes(env, CONFIG)
+    blocked = np.argwhere(fields[0] == path.UNREACHED)[:50]
+    values = np.asarray(read(fields[0], jnp.asarray(lower + spacing * blocked, jnp.float32)))
+    np.testing.assert_array_equal(values, CONFIG.unreachable)
+    assert path.off_field(values, CONFIG).all()
+    q = np.random.default_rng(1).uniform(env.arm.joint_lower, env.arm.joint_upper, (500, 3))
+    values = np.asarray(read(fields[0], jnp.asarray(q, jnp.float32)))
+    assert np.all(np.isfinite(values)) and values.min() >= 0.0
+    assert values.max() <= CONFIG.unreachable
