@@ -159,7 +159,7 @@ def test_log_likelihood_is_a_negative_finite_number(design, jitted_log_policy, r
 
 
 def _edit(dataset, **changes):
-    arrays = {k: np.array(v) for k, v in dataset._asdict().items()}
+    arrays = {k: None if v is None else np.array(v) for k, v in dataset._asdict().items()}
     return arrays, lambda: FeatureDataset(**arrays)
 
 

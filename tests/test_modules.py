@@ -8,7 +8,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from excavator_jax.core.errors import InputError
-from excavator_jax.irl.dataset import DISTANCES, OBJECTS
+from excavator_jax.irl.dataset import DISTANCE_OBJECTS, DISTANCES, OBJECTS
 from excavator_jax.irl.modules import Module, default_modules, module_from_dict, module_to_dict
 
 
@@ -57,6 +57,8 @@ def test_objects_from_a_list_become_a_tuple():
     name=st.text(min_size=1, max_size=12),
 )
 def test_json_round_trip(objects, reward, distance, name):
+    # A distance defined for some objects only (the path distance: the dump area) keeps those.
+    objects = [o for o in objects if o in DISTANCE_OBJECTS.get(distance, OBJECTS)] or ["dump"]
     m = Module(name, tuple(objects), reward, distance)
     assert module_from_dict(json.loads(json.dumps(module_to_dict(m)))) == m
 
@@ -81,12 +83,13 @@ def test_available_modules_name_every_module_and_keep_the_papers_two():
 
     known = available_modules()
     assert tuple(known) == MODULE_NAMES  # the names the command line's parser lists
-    assert len(MODULE_NAMES) == 6
+    assert len(MODULE_NAMES) == 7
     assert all(name == m.name for name, m in known.items())
     assert tuple(known.values())[:2] == default_modules()
     # Every object has a module; progress is the dump area's temporal distance, a target.
     assert {o for m in known.values() for o in m.objects} == set(OBJECTS)
     assert known["progress"] == Module("progress", ("dump",), 1.0, "temporal")
+    assert known["path_placement"] == Module("path_placement", ("dump",), 1.0, "path")
 
 
 def test_modules_by_name_keeps_the_order_and_names_the_known_ones():

@@ -1,5 +1,5 @@
 """The path distance: free space as the environment sees it, the field as Dijkstra finds it, no
-pocket on the grid, a greedy descent that arrives."""
+pocket on the grid, a greedy descent that arrives, and the module and the features that read it."""
 
 import jax
 import jax.numpy as jnp
@@ -10,6 +10,9 @@ from scipy.sparse.csgraph import dijkstra
 
 import excavator_jax as ex
 from excavator_jax.irl import free_space, path
+from excavator_jax.irl.features import LookaheadConfig, features_of_demos
+from excavator_jax.irl.likelihood import design_tensor
+from excavator_jax.irl.modules import Module, available_modules, default_modules, modules_by_name
 from excavator_jax.sim import collision
 from excavator_jax.sim.env import NUM_ACTIONS, hold_action
 from excavator_jax.sim.scene import arm_points
@@ -174,3 +177,29 @@ def test_off_field_poses_read_a_finite_documented_value(env, fields, read):
     values = np.asarray(read(fields[0], jnp.asarray(q, jnp.float32)))
     assert np.all(np.isfinite(values)) and values.min() >= 0.0
     assert values.max() <= CONFIG.unreachable
+
+
+def test_the_path_distance_is_the_dump_areas_only():
+    with pytest.raises(ex.InputError, match="path distance is defined for"):
+        Module("rock_path", ("rock",), 1.0, "path")
+    module = available_modules()["path_placement"]
+    assert module == Module("path_placement", ("dump",), 1.0, "path")
+    assert modules_by_name("obstacle_avoidance,path_placement")[1] == module
+
+
+def test_features_of_demos_compute_the_path_only_when_asked(env, still_demos):
+    lookahead = LookaheadConfig()
+    plain = features_of_demos(still_demos, env, lookahead)
+    with_path = features_of_demos(still_demos, env, lookahead, CONFIG)
+    assert plain.path is None
+    for name in ("spatial", "temporal", "allowed", "actions", "valid"):
+        np.testing.assert_array_equal(getattr(plain, name), getattr(with_path, name))
+    valid = np.asarray(with_path.valid)
+    assert with_path.path.shape == valid.shape + (NUM_ACTIONS,)
+    assert np.all(np.isfinite(with_path.path)) and not np.any(with_path.path[~valid])
+    # The arm holds still: every timestep of an episode reads the same distances.
+    np.testing.assert_array_equal(with_path.path[0, 0], with_path.path[0, 4])
+    modules = (*default_modules(), available_modules()["path_placement"])
+    assert design_tensor(with_path, modules).dist.shape[0] == 4
+    with pytest.raises(ex.InputError, match="path distance"):
+        design_tensor(plain, modules)

@@ -57,6 +57,7 @@ MODULE_NAMES: tuple[str, ...] = (
     "body",
     "progress",
     "truck_clearance",
+    "path_placement",
 )
 
 #: The comparisons of ``excavator-jax bench``, in the order they run (``suite.COMPARISONS``;

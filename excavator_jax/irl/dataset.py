@@ -17,8 +17,12 @@ import jax
 #: (``joint_limits``), the machine's own cab and tracks (``body``) and the truck's bed and cab.
 OBJECTS: tuple[str, ...] = ("rock", "rover", "dump", "joint_limits", "body", "truck")
 
-#: The kinds of psychological distance a module may use.
-DISTANCES: tuple[str, ...] = ("spatial", "temporal")
+#: The kinds of psychological distance a module may use. ``"path"`` is the dump area's alone:
+#: the time to bring the bucket there along the shortest collision-free way (``irl.path``).
+DISTANCES: tuple[str, ...] = ("spatial", "temporal", "path")
+
+#: The objects each distance is defined for (every object where a distance is not named).
+DISTANCE_OBJECTS: dict[str, tuple[str, ...]] = {"path": ("dump",)}
 
 
 class FeatureDataset(NamedTuple):
@@ -40,6 +44,10 @@ class FeatureDataset(NamedTuple):
       allowed: ``(E, T, A)`` bool. Actions the environment allowed at that timestep.
       actions: ``(E, T)`` int32. The demonstrated action.
       valid: ``(E, T)`` bool. False on padding after the episode ended.
+      path: ``(E, T, A)`` float32, decisions, or None (computed only for modules that read
+        it). The dump area's path distance where action ``a`` leads (``path.PathConfig.step``
+        decisions): the time to bring the bucket into it along the shortest collision-free
+        way (``irl.path``); ``PathConfig.unreachable`` where the pose is off the field.
     """
 
     spatial: jax.Array
@@ -47,3 +55,4 @@ class FeatureDataset(NamedTuple):
     allowed: jax.Array
     actions: jax.Array
     valid: jax.Array
+    path: jax.Array | None = None

@@ -22,6 +22,10 @@ truck):
   is not closing in (a potential that a motionless arm never improves: the ``progress``
   module's distance).
 
+With ``path`` settings, :func:`features_of_demos` adds the dump area's **path** distance
+(decisions): the time to bring the bucket there along the shortest collision-free way, read from
+a field over the arm's joint space where each action leads (``irl.path``; one field per episode).
+
 The rollout runs either through ``mjx.kinematics`` on the MJX model (``kinematics="mjx"``, used
 for demonstration datasets and for gradients with respect to the model) or through the same
 kinematic chain in closed form (``"closed_form"``, used by agents acting thousands of episodes at
@@ -42,6 +46,7 @@ from excavator_jax.core.errors import InputError
 from excavator_jax.irl.dataset import OBJECTS, FeatureDataset
 from excavator_jax.irl.likelihood import masked_log_softmax, pair_distances, pair_owners, q_values
 from excavator_jax.irl.modules import default_modules
+from excavator_jax.irl.path import PathConfig, action_path_distances, path_fields
 from excavator_jax.sim import collision
 from excavator_jax.sim.env import NUM_ACTIONS, Env, default_env, hold_action, hold_target
 from excavator_jax.sim.scene import arm_points, mjx, mjx_arm_points
@@ -292,10 +297,29 @@ def _rows_features(qpos, t, scenarios, *, env: Env, config: LookaheadConfig):
     return make_rows_features_fn(env, config)(qpos, t, scenarios)
 
 
+@functools.partial(jax.jit, static_argnames=("env", "config"))
+def _rows_path(qpos, episode, scenarios, *, env: Env, config: PathConfig):
+    heights = jax.vmap(env.terrain_heights)(scenarios)
+    fields = path_fields(env, scenarios, heights, config)  # (E, S, B, K)
+    return jax.vmap(lambda e, q: action_path_distances(env, fields[e], q, config))(episode, qpos)
+
+
+def _path_of_rows(scenarios, qpos, episode, env: Env, config: PathConfig) -> np.ndarray:
+    """``(M, A)`` the path distances of rows ``qpos`` ``(M, 3)`` of episodes ``episode``: one
+    field per episode. Episodes are padded to a multiple of 16 (with copies of the first), so
+    sets of similar size share one compiled pass, as the rows do."""
+    count = int(np.ceil(np.shape(scenarios.rock_radius)[0] / 16) * 16)
+    resize = lambda x: jnp.asarray(np.resize(np.asarray(x), (count,) + np.shape(x)[1:]))
+    padded = jax.tree.map(resize, scenarios)
+    index = jnp.asarray(episode, jnp.int32)
+    return np.asarray(_rows_path(qpos, index, padded, env=env, config=config))
+
+
 def features_of_demos(
     demos,
     env: Env | None = None,
     config: LookaheadConfig = LookaheadConfig(kinematics="mjx"),
+    path: PathConfig | None = None,
 ) -> FeatureDataset:
     """The ``FeatureDataset`` of a demonstration set, in one jitted call.
 
@@ -303,6 +327,8 @@ def features_of_demos(
     ``qpos`` ``(E, T, 3)``, ``masks`` ``(E, T, A)``, ``actions`` and ``valid`` ``(E, T)``. Only
     recorded timesteps are computed; padding timesteps hold zeros (and ``valid`` False). One
     compiled function serves every set of similar size (rows padded to a multiple of 512).
+    With ``path`` settings, the dump area's path distances too (``FeatureDataset.path``: one
+    field per episode, ``irl.path``); without, ``path`` is None.
     """
     env = env or default_env()
     valid = np.asarray(demos.valid)
@@ -310,8 +336,9 @@ def features_of_demos(
     rows = int(np.ceil(max(episode.size, 1) / _ROW_BLOCK) * _ROW_BLOCK)
     episode_p, step_p = np.resize(episode, rows), np.resize(step, rows)
     scenarios = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[episode_p]), demos.scenarios)
+    qpos_rows = jnp.asarray(demos.qpos[episode_p, step_p])
     spatial_rows, temporal_rows = _rows_features(
-        jnp.asarray(demos.qpos[episode_p, step_p]),
+        qpos_rows,
         jnp.asarray(step_p, jnp.int32),
         scenarios,
         env=env,
@@ -322,12 +349,18 @@ def features_of_demos(
     temporal = np.zeros(shape, np.float32)
     spatial[episode, step] = np.asarray(spatial_rows)[: episode.size]
     temporal[episode, step] = np.asarray(temporal_rows)[: episode.size]
+    distances = None
+    if path is not None:
+        rows_path = _path_of_rows(demos.scenarios, qpos_rows, episode_p, env, path)
+        distances = np.zeros(valid.shape + (NUM_ACTIONS,), np.float32)
+        distances[episode, step] = rows_path[: episode.size]
     return FeatureDataset(
         spatial=spatial,
         temporal=temporal,
         allowed=np.asarray(demos.masks),
         actions=np.asarray(demos.actions),
         valid=valid,
+        path=distances,
     )
 
 

@@ -73,7 +73,7 @@ def pair_owners(modules: Sequence[Module]) -> tuple[int, ...]:
     return tuple(n for n, m in enumerate(modules) for _ in m.objects)
 
 
-def pair_distances(modules: Sequence[Module], spatial, temporal):
+def pair_distances(modules: Sequence[Module], spatial, temporal, path=None):
     """Each module's distance to each of its objects, stacked over (module, object) pairs.
 
     Works on numpy and JAX arrays alike (it only indexes and stacks).
@@ -82,15 +82,26 @@ def pair_distances(modules: Sequence[Module], spatial, temporal):
       modules: the ``N`` modules.
       spatial, temporal: ``(..., A, K)`` lookahead features (``K = len(OBJECTS)``), metres and
         decisions.
+      path: ``(..., A)`` the dump area's path distance, decisions (``irl.path``); needed only by
+        a module of the ``"path"`` distance.
 
     Returns:
       ``(P, ..., A)`` with ``P`` the total number of objects over the modules, in module order.
     """
-    features = {"spatial": spatial, "temporal": temporal}
     xp = jnp if isinstance(spatial, jax.Array) else np
     return xp.stack(
-        [features[m.distance][..., k] for m in modules for k in m.object_indices], axis=0
+        [_distance(m, k, spatial, temporal, path) for m in modules for k in m.object_indices],
+        axis=0,
     )
+
+
+def _distance(module: Module, k: int, spatial, temporal, path):
+    """``module``'s distance to object ``k``, ``(..., A)``, from the features."""
+    if module.distance != "path":
+        return (spatial if module.distance == "spatial" else temporal)[..., k]
+    if path is None:  # the dump area's only (dataset.DISTANCE_OBJECTS)
+        raise InputError(f"module {module.name!r} reads the path distance; the features lack it")
+    return path
 
 
 def q_values(
@@ -187,6 +198,7 @@ def _check_dataset(dataset: FeatureDataset) -> tuple[np.ndarray, ...]:
     mask = np.asarray(dataset.allowed)
     actions = np.asarray(dataset.actions)
     valid = np.asarray(dataset.valid)
+    path = None if dataset.path is None else np.asarray(dataset.path)
     if spatial.ndim != 4:
         raise InputError(f"spatial must have shape (E, T, A, K), got {spatial.shape}")
     e, t, a, k = spatial.shape
@@ -197,6 +209,7 @@ def _check_dataset(dataset: FeatureDataset) -> tuple[np.ndarray, ...]:
         "allowed": (mask, (e, t, a)),
         "actions": (actions, (e, t)),
         "valid": (valid, (e, t)),
+        **({} if path is None else {"path": (path, (e, t, a))}),
     }
     for name, (arr, shape) in expected.items():
         if arr.shape != shape:
@@ -207,7 +220,7 @@ def _check_dataset(dataset: FeatureDataset) -> tuple[np.ndarray, ...]:
     valid = valid.astype(bool)
     if not valid.any():
         raise InputError("valid is False everywhere: the dataset has no timesteps")
-    return spatial, temporal, mask, actions, valid
+    return spatial, temporal, path, mask, actions, valid
 
 
 def _first(where: np.ndarray) -> tuple[int, ...]:
@@ -239,12 +252,11 @@ def _check_actions(actions: np.ndarray, mask: np.ndarray, valid: np.ndarray) -> 
     return safe
 
 
-def _check_distances(modules, spatial, temporal, checked) -> None:
+def _check_distances(modules, spatial, temporal, path, checked) -> None:
     """Every distance a module reads, at allowed actions of valid timesteps, finite and >= 0."""
-    features = {"spatial": spatial, "temporal": temporal}
     for module in modules:
         for obj, k in zip(module.objects, module.object_indices, strict=True):
-            d = features[module.distance][..., k]
+            d = _distance(module, k, spatial, temporal, path)
             for bad, what in ((~np.isfinite(d), "is {}"), (d < 0, "is negative ({})")):
                 bad = checked & bad
                 if bad.any():
@@ -281,11 +293,11 @@ def design_tensor(dataset: FeatureDataset, modules: Sequence[Module] | None = No
     for m in modules:
         if not isinstance(m, Module):
             raise TypeError(f"modules must hold Module instances, got {m!r}")
-    spatial, temporal, mask, actions, valid = _check_dataset(dataset)
+    spatial, temporal, path, mask, actions, valid = _check_dataset(dataset)
     safe_actions = _check_actions(actions, mask, valid)
     checked = valid[..., None] & mask  # (E, T, A): where distances enter the likelihood
-    _check_distances(modules, spatial, temporal, checked)
-    dist = pair_distances(modules, spatial, temporal).astype(np.float64)  # (P, E, T, A)
+    _check_distances(modules, spatial, temporal, path, checked)
+    dist = pair_distances(modules, spatial, temporal, path).astype(np.float64)  # (P, E, T, A)
     dist = np.where(checked, dist, 0.0)[:, valid]  # (P, M, A)
     dtype = jnp.asarray(np.zeros((), np.float64)).dtype  # float32, or float64 under x64
     onehot = np.eye(mask.shape[-1])[safe_actions[valid]]  # (M, A)
@@ -424,14 +436,11 @@ def validate_theta(theta: Theta, num_modules: int, name: str = "theta") -> None:
     r = np.asarray(theta["r"], dtype=np.float64)
     gamma = np.asarray(theta["gamma"], dtype=np.float64)
     eta = np.asarray(theta["eta"], dtype=np.float64)
-    if r.shape != (num_modules,):
-        raise InputError(
-            f"{name}['r'] must have shape ({num_modules},) (one per module), got {r.shape}"
-        )
-    if gamma.shape != (num_modules,):
-        raise InputError(
-            f"{name}['gamma'] must have shape ({num_modules},) (one per module), got {gamma.shape}"
-        )
+    for key, x in (("r", r), ("gamma", gamma)):
+        if x.shape != (num_modules,):
+            raise InputError(
+                f"{name}[{key!r}] must have shape ({num_modules},) (one per module), got {x.shape}"
+            )
     if eta.shape != ():
         raise InputError(f"{name}['eta'] must be a scalar, got shape {eta.shape}")
     if not np.all(np.isfinite(r)) or np.any(r < 0) or np.any(r > 1):

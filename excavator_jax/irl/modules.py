@@ -15,7 +15,7 @@ from typing import Any
 
 from excavator_jax.core.errors import InputError
 from excavator_jax.core.names import MODULE_NAMES
-from excavator_jax.irl.dataset import DISTANCES, OBJECTS
+from excavator_jax.irl.dataset import DISTANCE_OBJECTS, DISTANCES, OBJECTS
 
 __all__ = [
     "Module",
@@ -38,7 +38,8 @@ class Module:
         obstacle. Any finite value is accepted.
       distance: Which psychological distance the module discounts, one of
         :data:`excavator_jax.irl.dataset.DISTANCES` (``"spatial"``, metres, or radians for
-        ``joint_limits``; ``"temporal"``, decisions).
+        ``joint_limits``; ``"temporal"``, decisions; ``"path"``, decisions, the dump area's
+        only: :data:`~excavator_jax.irl.dataset.DISTANCE_OBJECTS`).
     """
 
     name: str
@@ -70,6 +71,12 @@ class Module:
             raise InputError(
                 f"Module.distance of {self.name!r}: unknown distance {self.distance!r}; "
                 f"known distances are {DISTANCES}"
+            )
+        defined = DISTANCE_OBJECTS.get(self.distance, OBJECTS)
+        if any(obj not in defined for obj in self.objects):
+            raise InputError(
+                f"Module.objects of {self.name!r}: the {self.distance} distance is defined for "
+                f"{defined} only, got {self.objects}"
             )
         try:
             unit_reward = float(self.unit_reward)
@@ -115,7 +122,10 @@ def available_modules() -> dict[str, Module]:
       (decisions, extrapolated beyond the lookahead; ``features``): larger when it is nearer;
     * ``truck_clearance``: keep the arm off the truck, by its clearance from the truck's bed and
       cab at the end of the lookahead (metres). The mask keeps the arm off the truck in every
-      variant but ``limits``; this module lets the reward see what the mask does.
+      variant but ``limits``; this module lets the reward see what the mask does;
+    * ``path_placement``: approach the dump area along the free path, by the time to bring the
+      bucket there along the shortest collision-free way (decisions, ``irl.path``): a potential
+      without a pocket beside the rock or the truck.
     """
     modules = (
         *default_modules(),
@@ -123,6 +133,7 @@ def available_modules() -> dict[str, Module]:
         Module("body", ("body",), -1.0, "temporal"),
         Module("progress", ("dump",), +1.0, "temporal"),
         Module("truck_clearance", ("truck",), -1.0, "spatial"),
+        Module("path_placement", ("dump",), +1.0, "path"),
     )
     return {m.name: m for m in modules}
 

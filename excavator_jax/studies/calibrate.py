@@ -143,7 +143,7 @@ def _designs(config: CalibrateConfig, dataset: FeatureDataset, modules):
     designs, timesteps = [], []
     for k in range(config.n):
         rows = np.arange(k, config.n * config.episodes, config.n)
-        part = FeatureDataset(*(np.asarray(x)[rows] for x in dataset))
+        part = FeatureDataset(*(None if x is None else np.asarray(x)[rows] for x in dataset))
         designs.append(design_tensor(part, modules))
         timesteps.append(int(np.asarray(part.valid).sum()))
     size = -(-max(timesteps) // config.pad_to) * config.pad_to
