@@ -1,5 +1,6 @@
 """The path distance: free space as the environment sees it, the field as Dijkstra finds it, no
-pocket on the grid, a greedy descent that arrives, and the module and the features that read it."""
+pocket on the grid, a greedy descent that arrives; the module, the features and the agent that
+read it."""
 
 import jax
 import jax.numpy as jnp
@@ -9,6 +10,8 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 import excavator_jax as ex
+from excavator_jax.agents import modular
+from excavator_jax.agents.policy import carry_context, vmap_act, vmap_init
 from excavator_jax.irl import free_space, path
 from excavator_jax.irl.features import LookaheadConfig, features_of_demos
 from excavator_jax.irl.likelihood import design_tensor
@@ -18,6 +21,11 @@ from excavator_jax.sim.env import NUM_ACTIONS, hold_action
 from excavator_jax.sim.scene import arm_points
 
 CONFIG = path.PathConfig()
+
+
+#: The bare field's agent: all the weight on ``path_placement``; greedy, it takes the allowed
+#: action of the smallest path distance (``gamma ** d`` falls with ``d``).
+BARE = {"r": [1.0], "gamma": [0.99], "eta": 1.0}
 
 
 @pytest.fixture(scope="module")
@@ -40,9 +48,28 @@ def masks(env, layouts):
 
 
 @pytest.fixture(scope="module")
-def fields(env, layouts):
-    """``(4, S, B, K)`` uint8, the layouts' fields."""
-    return np.asarray(jax.jit(lambda s, h: path.path_fields(env, s, h, CONFIG))(*layouts))
+def bare():
+    """The bare field's agent, the policy."""
+    from excavator_jax.sim.env import default_env
+
+    return modular.irl_policy(default_env(), BARE, modules_by_name("path_placement"), greedy=True)
+
+
+@pytest.fixture(scope="module")
+def started(layouts, reset_fn, bare):
+    """The layouts' start states, keys and the bare agent's carries (θ, field) from its init."""
+    scenarios, _ = layouts
+    states = reset_fn(scenarios)
+    keys = jax.random.split(jax.random.key(0), len(scenarios))
+    contexts = jax.tree.map(lambda x: jnp.repeat(x, len(scenarios), 0), bare.contexts)
+    init = jax.jit(lambda s, k, c: vmap_init(bare.init_fn)(None, s, k, c))
+    return states, keys, init(states, keys, contexts)
+
+
+@pytest.fixture(scope="module")
+def fields(started):
+    """``(4, S, B, K)`` uint8, the layouts' fields (through the agent's init)."""
+    return np.asarray(started[2][1])
 
 
 @pytest.fixture(scope="module")
@@ -96,6 +123,12 @@ def test_free_space_is_the_environments_clearance_at_every_node(env, layouts, ma
         assert differ.sum() <= 2 and 0.2 < expected.mean() < 0.8
         goal = in_dump & np.asarray(masks[0][e])
         assert goal.any() and np.array_equal(goal, np.asarray(masks[1][e]))
+
+
+def test_the_agents_init_computes_the_fields(env, layouts, fields):
+    # ``path_field`` one scenario at a time is what the agent's init computes over a batch.
+    one = jax.jit(lambda s, h: path.path_field(env, s, h, CONFIG))
+    np.testing.assert_array_equal(one(layouts[0][1], layouts[1][1]), fields[1])
 
 
 def test_the_field_is_scipys_dijkstra(masks, fields):
@@ -203,3 +236,24 @@ def test_features_of_demos_compute_the_path_only_when_asked(env, still_demos):
     assert design_tensor(with_path, modules).dist.shape[0] == 4
     with pytest.raises(ex.InputError, match="path distance"):
         design_tensor(plain, modules)
+
+
+def test_the_path_agent_takes_the_allowed_action_nearest_along_the_path(env, started, bare):
+    states, keys, carries = started
+    batched = jax.jit(lambda c, s, k: vmap_act(bare.act_fn, bare.act_block)(None, c, s, k))
+    one_by_one = jax.jit(jax.vmap(bare.act_fn, in_axes=(None, 0, 0, 0)))
+    actions, kept = batched(carries, states, keys)
+    np.testing.assert_array_equal(kept[1], carries[1])  # the fields are handed back
+    np.testing.assert_array_equal(actions, one_by_one(None, carries, states, keys)[0])
+    distances = jax.vmap(lambda f, q: path.action_path_distances(env, f, q, CONFIG))(
+        carries[1], states.data.qpos
+    )
+    best = np.argmin(np.where(np.asarray(states.allowed), np.asarray(distances), np.inf), -1)
+    np.testing.assert_array_equal(actions, best)
+
+
+def test_agents_without_the_path_module_are_as_before(env):
+    theta = {"r": np.array([0.4, 0.6]), "gamma": np.array([0.6, 0.8]), "eta": 0.1}
+    policy = modular.irl_policy(env, theta)
+    assert policy.init_fn is carry_context
+    assert policy.act_fn == modular.IRLAct(env, default_modules(), LookaheadConfig())

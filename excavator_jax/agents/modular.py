@@ -21,12 +21,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from excavator_jax.agents.policy import Policy, carry_context, decode, greedy_flags
+from excavator_jax.agents.policy import Policy, carry_context, decode, greedy_flags, vmap_act
 from excavator_jax.core.errors import InputError
+from excavator_jax.irl.dataset import OBJECTS
 from excavator_jax.irl.features import LookaheadConfig, lookahead
 from excavator_jax.irl.likelihood import pair_distances, pair_owners, q_values, validate_theta
 from excavator_jax.irl.modules import Module, default_modules
-from excavator_jax.sim.env import Env, State
+from excavator_jax.irl.path import PathConfig, action_path_distances, path_field, path_fields
+from excavator_jax.sim.env import NUM_ACTIONS, Env, State
 
 #: Episodes whose lookaheads are computed together (``Policy.act_block``): blocks keep a
 #: lookahead's intermediates in the CPU's caches and skip blocks of finished episodes, with the
@@ -35,6 +37,8 @@ ACT_BLOCK = 8
 
 __all__ = [
     "IRLAct",
+    "PathIRLAct",
+    "PathInit",
     "action_values",
     "carry_context",
     "embed_theta",
@@ -48,7 +52,11 @@ Theta = dict[str, jax.Array]
 
 
 def action_values(
-    theta: Theta, spatial: jax.Array, temporal: jax.Array, modules: Sequence[Module]
+    theta: Theta,
+    spatial: jax.Array,
+    temporal: jax.Array,
+    modules: Sequence[Module],
+    path: jax.Array | None = None,
 ) -> jax.Array:
     """``Q(s, a)`` of the modular reward for one state's lookahead features.
 
@@ -56,12 +64,14 @@ def action_values(
       theta: ``{"r": (N,), "gamma": (N,), ...}`` constrained.
       spatial, temporal: ``(A, K)`` from ``features.lookahead``.
       modules: the ``N`` modules.
+      path: ``(A,)`` the dump area's path distances (``path.action_path_distances``), for a
+        module of the ``"path"`` distance.
 
     Returns:
       ``(A,)`` action values.
     """
     unit = jnp.asarray([m.unit_reward for m in modules], spatial.dtype)
-    dist = pair_distances(modules, spatial, temporal)  # (P, A)
+    dist = pair_distances(modules, spatial, temporal, path)  # (P, A)
     return q_values(theta["r"], jnp.log(theta["gamma"]), dist, pair_owners(modules), unit)
 
 
@@ -86,6 +96,72 @@ class IRLAct:
         )
         logits = action_values(theta, spatial, temporal, self.modules) / theta["eta"]
         return decode(key, logits, state.allowed, theta["greedy"]), theta
+
+
+@dataclasses.dataclass(frozen=True)
+class PathInit:
+    """``init_fn`` of an IRL agent whose reward reads the path distance: the carry is the
+    episode's θ and its scenario's field (``path.path_field``), computed once at its start.
+
+    Over a batch (``batched``, what the rollouts call through ``policy.vmap_init``) the fields
+    are computed one scenario after the other (``path.path_fields``), as they run fastest.
+    """
+
+    env: Env
+    path: PathConfig
+
+    def __call__(self, weights, state: State, key: jax.Array, context):
+        del weights, key
+        return context, path_field(self.env, state.scenario, state.heights, self.path)
+
+    def batched(self, weights, states: State, keys: jax.Array, contexts):
+        del weights, keys
+        return contexts, path_fields(self.env, states.scenario, states.heights, self.path)
+
+
+@dataclasses.dataclass(frozen=True)
+class PathIRLAct:
+    """``act_fn`` of an IRL agent whose reward reads the path distance (:class:`IRLAct`
+    otherwise): ``(weights, (theta, field), state, key) -> (action, (theta, field))``.
+
+    Each action's path distance is read from the episode's field where the action leads
+    (``path.action_path_distances``). Over a batch (``batched``) they are read for every
+    episode first and the lookahead runs in blocks as :class:`IRLAct`'s does; the fields are
+    handed back untouched, so the rollout never copies them.
+    """
+
+    env: Env
+    modules: tuple[Module, ...]
+    lookahead: LookaheadConfig
+    path: PathConfig
+
+    def _decide(self, weights, carry, state: State, key: jax.Array):
+        """The action of one episode, from its θ and its actions' path distances."""
+        del weights
+        theta, distances = carry
+        objects = {o for m in self.modules if m.distance != "path" for o in m.objects}
+        if objects:
+            spatial, temporal = lookahead(
+                self.env, state.data.qpos, state.scenario, state.t, self.lookahead, objects=objects
+            )
+        else:  # the path distance alone: no lookahead to run
+            spatial = temporal = jnp.full((NUM_ACTIONS, len(OBJECTS)), jnp.nan, jnp.float32)
+        logits = action_values(theta, spatial, temporal, self.modules, distances) / theta["eta"]
+        return decode(key, logits, state.allowed, theta["greedy"]), carry
+
+    def _distances(self, field, qpos):
+        return action_path_distances(self.env, field, qpos, self.path)
+
+    def __call__(self, weights, carry, state: State, key: jax.Array):
+        theta, field = carry
+        inner = (theta, self._distances(field, state.data.qpos))
+        return self._decide(weights, inner, state, key)[0], carry
+
+    def batched(self, weights, carries, states: State, keys: jax.Array):
+        thetas, fields = carries
+        distances = jax.vmap(self._distances)(fields, states.data.qpos)
+        actions, _ = vmap_act(self._decide, ACT_BLOCK)(weights, (thetas, distances), states, keys)
+        return actions, carries
 
 
 def single_module_theta(theta: Theta, modules: Sequence[Module], name: str) -> Theta:
@@ -188,6 +264,7 @@ def irl_policy(
     decoding: str | None = None,
     lookahead_config: LookaheadConfig | None = None,
     episode_greedy=None,
+    path_config: PathConfig | None = None,
 ) -> Policy:
     """The modular-IRL agent: lookahead features of the state, then ``Q / eta`` decoded.
 
@@ -202,15 +279,23 @@ def irl_policy(
       lookahead_config: ``features.LookaheadConfig`` (closed-form kinematics by default).
       episode_greedy: instead of ``decoding``, ``(K,)`` bool, one per θ of the batch: which θ
         decode greedily (a study of both decodings in one call).
+      path_config: ``path.PathConfig`` of a reward that reads the path distance (the default
+        settings if None): its agent computes each episode's field at the start
+        (:class:`PathInit`) and reads it at every decision (:class:`PathIRLAct`); an agent
+        whose modules do not read it is exactly :class:`IRLAct`'s.
     """
     modules = tuple(default_modules() if modules is None else modules)
-    act = IRLAct(env, modules, lookahead_config or LookaheadConfig())
+    config = lookahead_config or LookaheadConfig()
+    init, act = carry_context, IRLAct(env, modules, config)
+    if any(m.distance == "path" for m in modules):
+        path = path_config or PathConfig()
+        init, act = PathInit(env, path), PathIRLAct(env, modules, config, path)
     thetas = stack_thetas(theta, len(modules))
     decoding = decoding or ("greedy" if greedy else "sample")
     flags, label = greedy_flags(decoding, thetas["eta"].shape[0], episode_greedy)
     return Policy(
         "irl",
-        carry_context,
+        init,
         act,
         contexts=dict(thetas, greedy=flags),
         decoding=label,

@@ -91,6 +91,14 @@ class Policy(NamedTuple):
     act_block: int | None = None
 
 
+def vmap_init(init_fn):
+    """``init_fn`` over a batch of episodes: its own ``batched`` where it has one (an init
+    that batches itself: the IRL agent's path fields, one scenario after the other), else
+    vmapped."""
+    batched = getattr(init_fn, "batched", None)
+    return batched if batched is not None else jax.vmap(init_fn, in_axes=(None, 0, 0, 0))
+
+
 def vmap_act(act_fn, block: int | None = None):
     """``act_fn`` over a batch of episodes: vmapped at once (``block`` None), or ``block``
     episodes at a time (``Policy.act_block``).
@@ -213,6 +221,21 @@ class _MembersInit:
         _, parts = weights
         context = (None,) * len(self.members) if context is None else context
         return tuple(f(p, state, key, c) for f, p, c in zip(self.members, parts, context))
+
+    @property
+    def batched(self):
+        """Each member's init over a batch, its own way (:func:`vmap_init`); None (vmapped
+        whole) when no member batches itself."""
+        if all(getattr(f, "batched", None) is None for f in self.members):
+            return None
+
+        def batched(weights, states: State, keys: jax.Array, contexts):
+            _, parts = weights
+            contexts = (None,) * len(self.members) if contexts is None else contexts
+            members = zip(self.members, parts, contexts)
+            return tuple(vmap_init(f)(p, states, keys, c) for f, p, c in members)
+
+        return batched
 
 
 @dataclasses.dataclass(frozen=True)

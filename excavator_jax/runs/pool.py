@@ -15,7 +15,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from excavator_jax.agents.policy import vmap_act
+from excavator_jax.agents.policy import vmap_act, vmap_init
 from excavator_jax.sim.env import NOOP, Env, State
 from excavator_jax.sim.scene import arm_points
 
@@ -227,7 +227,7 @@ def make_pool_from_starts_fn(
     row repeats its final state with the no-op action.
     """
     horizon = env.config.max_decisions
-    init = jax.vmap(init_fn, in_axes=(None, 0, 0, 0))
+    init = vmap_init(init_fn)
     act = vmap_act(act_fn, act_block)
 
     def rollout(weights, starts, keys, contexts, count):

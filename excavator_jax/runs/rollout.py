@@ -30,7 +30,7 @@ import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec
 from tqdm.auto import tqdm
 
-from excavator_jax.agents.policy import Policy, num_contexts, vmap_act
+from excavator_jax.agents.policy import Policy, num_contexts, vmap_act, vmap_init
 from excavator_jax.core.keys import episode_keys, take_keys
 from excavator_jax.runs.pool import SLOTS, Trajectory, _take, make_pool_from_starts_fn
 from excavator_jax.sim.env import NOOP, Env, episode_checked
@@ -78,7 +78,7 @@ def make_rollout_fn(env: Env, policy: Policy):
         split = jax.vmap(jax.random.split)(keys)
         k_init, k_steps = split[:, 0], split[:, 1]
         contexts = _contexts_of(policy, index)
-        init = jax.vmap(policy.init_fn, in_axes=(None, 0, 0, 0))
+        init = vmap_init(policy.init_fn)
         carries = init(weights, states, k_init, contexts)
         step_keys = jnp.swapaxes(jax.vmap(lambda k: jax.random.split(k, horizon))(k_steps), 0, 1)
         act = vmap_act(policy.act_fn, policy.act_block)
