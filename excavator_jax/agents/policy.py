@@ -13,6 +13,9 @@ data they run on:
   draws, demonstrator styles), or ``None``; episode ``i`` of a run receives ``contexts[i % K]``
   as its ``context``.
 
+An ``init_fn`` or ``act_fn`` with a ``batched`` attribute batches itself (:func:`vmap_init`,
+:func:`vmap_act`): the rollouts call that over the episodes instead of vmapping it.
+
 ``weights`` and ``contexts`` are *traced* arguments of the compiled rollout; only the two
 functions (and the environment) are static. So an agent compiles once per program, whatever its
 weights, its θ or how many θ it carries, provided its functions compare equal: the library's
