@@ -16,7 +16,7 @@ from excavator_jax.irl import free_space, path
 from excavator_jax.irl.features import LookaheadConfig, features_of_demos
 from excavator_jax.irl.likelihood import design_tensor
 from excavator_jax.irl.modules import Module, available_modules, default_modules, modules_by_name
-from excavator_jax.sim import collision
+from excavator_jax.sim import collision, terrain
 from excavator_jax.sim.env import NUM_ACTIONS, hold_action
 from excavator_jax.sim.scene import arm_points
 
@@ -103,26 +103,67 @@ def _decisions(field: np.ndarray) -> np.ndarray:
     return np.where(field == path.UNREACHED, np.inf, field * CONFIG.cell_decisions)
 
 
-def test_free_space_is_the_environments_clearance_at_every_node(env, layouts, masks):
-    scenarios, heights = layouts
-    kept = [collision.COLLIDERS.index(c) for c in ("rock", "truck", "terrain", "body")]
+@pytest.fixture(scope="module")
+def reference(env):
+    """The environment's own clearances at every node (rock, truck, terrain, body) and whether
+    the bucket is in the dump area there."""
+    kept = jnp.asarray([collision.COLLIDERS.index(c) for c in ("rock", "truck", "terrain", "body")])
 
     @jax.jit
-    def reference(s, h):
+    def clearances(s, h):
         nodes = jnp.asarray(_nodes(env))
         bucket = arm_points(nodes, env.arm)[..., 3, :]
         in_dump = collision.dump_sdf(bucket, env.poses(s, 0.0), env.objects) < 0.0
-        return env.clearances(nodes, s, h, 0.0)[..., jnp.asarray(kept)], in_dump
+        return env.clearances(nodes, s, h, 0.0)[..., kept], in_dump
 
+    return lambda s, h: tuple(map(np.asarray, clearances(s, h)))
+
+
+def _assert_free_space_is(reference, free, goal):
+    clear, in_dump = reference
+    expected = np.all(clear > CONFIG.margin, -1)
+    # Float rounding may only decide nodes within a hair of the margin.
+    differ = expected != np.asarray(free)
+    assert np.all(np.min(np.abs(clear - CONFIG.margin), -1)[differ] < 1e-4)
+    assert differ.sum() <= 2 and 0.2 < expected.mean() < 0.8
+    assert np.array_equal(in_dump & np.asarray(free), np.asarray(goal))
+    return expected
+
+
+def test_free_space_is_the_environments_clearance_at_every_node(layouts, masks, reference):
+    scenarios, heights = layouts
     for e in range(3):
-        clear, in_dump = map(np.asarray, reference(scenarios[e], heights[e]))
-        expected = np.all(clear > CONFIG.margin, -1)
-        # Float rounding may only decide nodes within a hair of the margin.
-        differ = expected != np.asarray(masks[0][e])
-        assert np.all(np.min(np.abs(clear - CONFIG.margin), -1)[differ] < 1e-4)
-        assert differ.sum() <= 2 and 0.2 < expected.mean() < 0.8
-        goal = in_dump & np.asarray(masks[0][e])
-        assert goal.any() and np.array_equal(goal, np.asarray(masks[1][e]))
+        _assert_free_space_is(reference(scenarios[e], heights[e]), masks[0][e], masks[1][e])
+        assert np.asarray(masks[1][e]).any()
+
+
+def test_free_space_on_a_steep_terrain_checks_every_sphere(env, layouts, reference):
+    # A wall a metre and a half high within one cell, under the arm's reach: steeper than
+    # STEEPEST_COSINE, so the terrain check may not skip the spheres standing high above it.
+    scenarios, heights = layouts
+    x, y = map(np.asarray, terrain.grid_xy(env.config.terrain))
+    wall = np.where((x > 4.0) & (x < 9.0) & (np.abs(y) < 6.0), 0.9, -0.6).astype(np.float32)
+    steep = np.maximum(np.asarray(heights[0]), wall)
+    flatness = np.asarray(terrain.flatness(jnp.asarray(steep), env.config.terrain))
+    assert flatness.min() < free_space.STEEPEST_COSINE * terrain.FLATNESS_STEPS
+    one = jax.jit(lambda s, h: free_space.free_space(env, s, h, CONFIG))
+    free, goal = one(scenarios[0], jnp.asarray(steep))
+    expected = _assert_free_space_is(reference(scenarios[0], steep), free, goal)
+    flat = _assert_free_space_is(
+        reference(scenarios[0], heights[0]), *one(scenarios[0], heights[0])
+    )
+    assert (flat & ~expected).sum() > 100  # the wall blocks nodes that the terrain left free
+
+
+def test_the_generated_terrains_are_gentler_than_the_terrain_checks_bound(env):
+    heights = jax.vmap(lambda k: terrain.generate_heightfield(k, env.config.terrain))(
+        jnp.arange(200)
+    )
+    flatness = jax.vmap(lambda h: terrain.flatness(h, env.config.terrain))(heights)
+    # Their steepest cells are crater walls of about 54° (cosine 0.59); a steeper terrain is
+    # still right, only slower (every covering sphere checked).
+    steepest = float(np.min(np.asarray(flatness))) / terrain.FLATNESS_STEPS
+    assert steepest > free_space.STEEPEST_COSINE + 0.05
 
 
 def test_the_agents_init_computes_the_fields(env, layouts, fields):

@@ -8,25 +8,29 @@ which are goals.
 decisions of motion apart (0.12, 0.06 and 0.08 rad at the default two decisions), centred in the
 joint's range: 51 × 27 × 26 nodes.
 
-**Free nodes and goals.** A node is free where the arm's clearance (``sim.collision``'s spheres
-and capsules) from the rock, the truck, the terrain and the machine's own body exceeds
-``PathConfig.margin``; the rover moves, so it stays the obstacle module's job (and the mask's).
-A node is a goal where it is free and the bucket's centre is inside the dump area
-(``collision.dump_sdf < 0``). What does not depend on the scenario is computed once, on the host
-(:func:`path_grid`): the arm's reference points and spheres at every (boom, stick) pose in the
-vertical plane the swing turns, the body's clearance at every node, the spheres that no terrain
-within ``TerrainConfig.max_abs_height`` can reach or miss. Per scenario, only the clearances of
-those points from the rock, the truck and the terrain are left:
+**Free nodes and goals.** A node is free where the arm's clearance (``sim.collision``: the
+boom's and the stick's capsules and the bucket's sphere) from the rock, the truck, the terrain and
+the machine's own body exceeds ``PathConfig.margin``; the rover moves, so it stays the obstacle
+module's job (and the mask's). A node is a goal where it is free and the bucket's centre is inside
+the dump area (``collision.dump_sdf < 0``). What does not depend on the scenario is computed once,
+on the host (:func:`path_grid`): the arm's reference points and the terrain check's covering
+spheres at every (boom, stick) pose in the vertical plane the swing turns, the body's clearance at
+every node, the spheres that no terrain can reach or miss. Per scenario, only the clearances of
+those from the rock, the truck and the terrain are left:
 
 * the rock, at every node: three distances in the arm's plane;
 * the truck, on the :data:`TRUCK_ROWS` swing rows that can see it (its boxes, widened by the
-  largest sphere and the margin, seen from the swing axis; every row when they do not fit); the
-  dump area lies over the truck's bed, so the goals are looked for on those rows only;
-* the terrain, for the (boom, stick) poses whose spheres come within ``max_abs_height`` of the
-  ground level: the environment's bilinear heights (``terrain.height_at_xy``) under them.
+  arm's reach and the margin, seen from the swing axis; every row when they do not fit), with
+  ``collision.truck_clearance`` itself; the dump area lies over the truck's bed, so the goals are
+  looked for on those rows only;
+* the terrain, for the covering spheres that some terrain could bring within the margin: the
+  environment's bound (``terrain.ground_distance``, with the scenario's ``terrain.flatness``).
+  Which spheres those are is decided on the host for terrains no steeper than
+  :data:`STEEPEST_COSINE` (every generated terrain); a terrain with a steeper cell anywhere
+  checks every sphere.
 
-These mirror ``collision.arm_clearances`` (its spheres come from ``collision.arm_spheres``);
-``tests/test_path.py`` checks that both agree at every node.
+These are ``collision.arm_clearances`` at the nodes; ``tests/test_path.py`` checks that both agree
+at every node.
 """
 
 from __future__ import annotations
@@ -45,6 +49,7 @@ from excavator_jax.sim.env import Env
 from excavator_jax.sim.scene import arm_points
 
 __all__ = [
+    "STEEPEST_COSINE",
     "TRUCK_ROWS",
     "PathConfig",
     "PathGrid",
@@ -57,6 +62,11 @@ __all__ = [
 #: Swing rows on which the truck's clearance is computed when its boxes fit in them (it spans
 #: 6 to 13 of the 51 rows in the library's LHS layouts); every row otherwise.
 TRUCK_ROWS = 16
+
+#: The terrain check looks at the covering spheres that a terrain whose steepest cell has at
+#: least this cosine (``terrain.flatness``, 60°) could bring within the margin; the generated
+#: terrains' steepest cells, crater walls, have about 54° (``tests/test_path.py``).
+STEEPEST_COSINE = 0.5
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,8 +105,9 @@ class PathGrid(NamedTuple):
       swing: ``(S,)`` radians, the rows' swing angles.
       radial, height: ``(P, 4)`` metres, the arm's reference points (``scene.ARM_SITES``) from
         the swing axis and above the cab's origin.
-      sphere_radial, sphere_height: ``(P, Q)`` the same of the arm's ``Q`` collision spheres.
-      radii: ``(Q,)`` the spheres' radii, metres.
+      sphere_radial, sphere_height: ``(P, Q)`` the same of the centres of the terrain check's
+        ``Q`` covering spheres (``collision.covering_spheres``).
+      radii: ``(Q,)`` the covering spheres' radii, metres.
       body_free: ``(S, P)`` bool, clear of the machine's body by more than the margin.
     """
 
@@ -139,9 +150,9 @@ def _arm_geometry(planar: jax.Array, nodes: jax.Array, *, env: Env):
     """The arm's reference points and spheres at ``planar`` poses, and its body's clearance at
     ``nodes``: one program (op by op, the first grid of a process would compile each op)."""
     points = arm_points(planar, env.arm)
-    centres, radii = collision.arm_spheres(points, env.arm)
+    centres, _ = collision.covering_spheres(points, env.arm)
     body = collision.body_clearance(arm_points(nodes, env.arm), env.arm, env.objects)
-    return points, centres, radii, body
+    return points, jnp.stack(centres, -1), body
 
 
 def path_grid(env: Env, config: PathConfig) -> PathGrid:
@@ -154,7 +165,8 @@ def path_grid(env: Env, config: PathConfig) -> PathGrid:
     planar = nodes[0].reshape(-1, 3) * np.array([0.0, 1.0, 1.0])
     with jax.ensure_compile_time_eval():
         geometry = _arm_geometry(planar.astype(np.float32), nodes.astype(np.float32), env=env)
-    points, centres, radii, body = (np.asarray(a, np.float64) for a in geometry)
+    points, centres, body = (np.asarray(a, np.float64) for a in geometry)
+    _, radii = collision.covering_layout(env.arm)
     origin = np.asarray(env.arm.cab_origin)
     if not np.allclose(centres[..., 1], origin[1], atol=1e-5):
         raise InputError("path: the arm must swing in a vertical plane through the swing axis")
@@ -167,7 +179,7 @@ def path_grid(env: Env, config: PathConfig) -> PathGrid:
         height=points[..., 2] - origin[2],
         sphere_radial=centres[..., 0] - origin[0],
         sphere_height=centres[..., 2] - origin[2],
-        radii=radii,
+        radii=radii.astype(np.float64),
         body_free=(body > config.margin).reshape(shape[0], -1),
     )
 
@@ -200,40 +212,36 @@ def _rock_blocked(grid: PathGrid, poses, env: Env, margin: float) -> jax.Array:
     return blocked | (gap2 < jnp.square(poses.rock_radius + arm.bucket_radius + margin))
 
 
-def _truck_rows_blocked(grid: PathGrid, poses, env: Env, swing, margin: float) -> jax.Array:
-    """``(R, P)`` bool on the rows of swing angles ``swing`` ``(R,)``: some sphere within
-    ``margin`` of the truck's bed or cab (``collision.truck_clearance``).
+def _row_points(grid: PathGrid, env: Env, swing: jax.Array) -> jax.Array:
+    """``(R, P, 4, 3)`` the arm's reference points at every pose of the rows of swing angles
+    ``swing`` ``(R,)``: the arm's plane turned about the swing axis."""
+    c, s = jnp.cos(swing)[:, None, None], jnp.sin(swing)[:, None, None]
+    ox, oy, oz = env.arm.cab_origin
+    radial, height = _f32(grid.radial), _f32(grid.height)
+    return jnp.stack(
+        [
+            ox + c * radial,
+            oy + s * radial,
+            jnp.broadcast_to(oz + height, c.shape[:1] + height.shape),
+        ],
+        -1,
+    )
 
-    In a box's frame a row's spheres lie on a line, ``a + radial * b``; the vertical part of
-    their distance does not depend on the scenario (the truck stands at height 0).
-    """
-    yaw = poses.truck_yaw
-    c, s = jnp.cos(yaw), jnp.sin(yaw)
-    direction = swing - yaw
-    bx, by = jnp.cos(direction)[:, None], jnp.sin(direction)[:, None]
-    blocked = None
-    for (cx, cy, cz), half in env.objects.truck_boxes:
-        ox = env.arm.cab_origin[0] - poses.truck_centre[0] - (c * cx - s * cy)
-        oy = env.arm.cab_origin[1] - poses.truck_centre[1] - (s * cx + c * cy)
-        ax, ay = c * ox + s * oy, c * oy - s * ox  # the swing axis in the box's frame
-        qz = np.maximum(np.abs(grid.sphere_height + env.arm.cab_origin[2] - cz) - half[2], 0.0)
-        reach2 = np.square(grid.radii + margin) - np.square(qz)  # (P, Q)
-        # One sphere at a time over (rows, poses): XLA vectorises this form best on a CPU.
-        for q in range(reach2.shape[1]):
-            radial = _f32(grid.sphere_radial[:, q])
-            qx = jnp.maximum(jnp.abs(ax + radial * bx) - half[0], 0.0)
-            qy = jnp.maximum(jnp.abs(ay + radial * by) - half[1], 0.0)
-            near = qx * qx + qy * qy < _f32(reach2[:, q])
-            blocked = near if blocked is None else blocked | near
-    return blocked
+
+def _truck_rows_blocked(grid: PathGrid, poses, env: Env, swing, margin: float) -> jax.Array:
+    """``(R, P)`` bool on the rows of swing angles ``swing`` ``(R,)``: the arm within ``margin``
+    of the truck's bed or cab (``collision.truck_clearance``)."""
+    points = _row_points(grid, env, swing)
+    return collision.truck_clearance(points, poses, env.arm, env.objects) <= margin
 
 
 def _truck_window(grid: PathGrid, poses, env: Env, margin: float):
     """``(rows (TRUCK_ROWS,) int32, fits)``: the swing rows nearest the truck's bearing, and
     whether every row that can see the truck is among them.
 
-    A sphere within ``margin`` of the truck lies, seen from above, in the rectangle around its
-    boxes widened by the largest sphere and the margin; a row's plane passes through that
+    A part of the arm within ``margin`` of the truck lies, seen from above, in the rectangle
+    around its boxes widened by the largest covering sphere and the margin (the covering
+    spheres hold the arm's shape); a row's plane passes through that
     rectangle only within the angles its corners span from the swing axis (when the axis is
     outside it).
     """
@@ -300,59 +308,86 @@ def _truck_and_goal(grid: PathGrid, poses, env: Env, margin: float):
 
 class _TerrainTable(NamedTuple):
     """The (boom, stick) poses whose clearance depends on the terrain, grouped by how many of
-    their spheres can touch it (each group padded to its largest), host arrays.
+    their covering spheres it can bring within the margin (each group padded to its largest),
+    host arrays.
 
     Attributes:
-      radial: per group ``(L, U)`` metres, those spheres' distances from the swing axis.
-      floor: per group ``(L, U)`` metres, their lowest points less the margin.
+      radial, height: per group ``(L, U)`` metres, those spheres' centres: from the swing axis,
+        and above the ground level.
+      radius: per group ``(L, U)`` metres, their radii.
       place: ``(P,)`` int32, each pose's column in the groups' results, then one that is never
         blocked and one that always is.
     """
 
     radial: tuple[np.ndarray, ...]
-    floor: tuple[np.ndarray, ...]
+    height: tuple[np.ndarray, ...]
+    radius: tuple[np.ndarray, ...]
     place: np.ndarray
 
 
-def _terrain_table(grid: PathGrid, env: Env, margin: float) -> _TerrainTable:
-    """Which spheres of which poses the terrain can reach: heights lie within
-    ``±max_abs_height`` (``terrain.validate_dem``, ``generate_heightfield``), so a sphere whose
-    lowest point is that far above (below) the ground level is always clear (blocked)."""
+def _terrain_table(grid: PathGrid, env: Env, margin: float, cosine: float) -> _TerrainTable:
+    """Which spheres of which poses a terrain can bring within the margin.
+
+    Heights lie within ``±max_abs_height`` (``terrain.validate_dem``, ``generate_heightfield``).
+    A sphere whose lowest point is more than the margin below that is always within it; one
+    whose centre stands more than ``(radius + margin) / cosine`` above it is never, on a terrain
+    whose cells' ``terrain.flatness`` is at least ``cosine`` (``terrain.ground_distance`` is
+    then at least the gap times ``cosine``, and its reach term no smaller than the gap).
+    """
     limit = env.config.terrain.max_abs_height
-    floor = grid.sphere_height + env.arm.cab_origin[2] - grid.radii - margin  # (P, Q)
-    always = np.any(floor < -limit, axis=1)
-    band = (floor < limit) & ~always[:, None]
+    height = grid.sphere_height + env.arm.cab_origin[2]  # (P, Q)
+    reach = grid.radii + margin
+    always = np.any(height - reach < -limit, axis=1)
+    band = ((height - limit) * cosine < reach) & ~always[:, None]
     count = band.sum(1)
-    radial, floors, order = [], [], []
-    for low, high in ((1, 2), (3, 4), (5, 8), (9, floor.shape[1])):
+    groups, order = [], []
+    for low, high in ((1, 2), (3, 4), (5, 8), (9, 16), (17, band.shape[1])):
         poses = np.nonzero((count >= low) & (count <= high))[0]
         if poses.size == 0:
             continue
         width = int(count[poses].max())
         spheres = np.stack([np.resize(np.nonzero(band[p])[0], width) for p in poses]).T
-        radial.append(grid.sphere_radial[poses[None], spheres].astype(np.float32))
-        floors.append(floor[poses[None], spheres].astype(np.float32))
+        groups.append(
+            tuple(
+                x[poses[None], spheres].astype(np.float32)
+                for x in (grid.sphere_radial, height, np.broadcast_to(grid.radii, height.shape))
+            )
+        )
         order.append(poses)
     order = np.concatenate(order) if order else np.zeros(0, int)
     place = np.where(always, order.size + 1, order.size).astype(np.int32)
     place[order] = np.arange(order.size)
-    return _TerrainTable(tuple(radial), tuple(floors), place)
+    radial, heights, radius = zip(*groups) if groups else ((), (), ())
+    return _TerrainTable(radial, heights, radius, place)
 
 
-def _terrain_blocked(grid: PathGrid, env: Env, heights: jax.Array, margin: float) -> jax.Array:
-    """``(S, P)`` bool: some sphere within ``margin`` of the terrain under it
-    (``terrain.height_at_xy``, as ``collision.terrain_clearance``)."""
-    table = _terrain_table(grid, env, margin)
+def _table_blocked(grid, env, table: _TerrainTable, heights, flatness, margin) -> jax.Array:
+    """``(S, P)`` bool: some sphere of ``table`` within ``margin`` of the terrain."""
     c, s = jnp.cos(_f32(grid.swing))[None, :, None], jnp.sin(_f32(grid.swing))[None, :, None]
     parts = []
-    for radial, floor in zip(table.radial, table.floor):
+    for radial, height, radius in zip(table.radial, table.height, table.radius):
         x = env.arm.cab_origin[0] + c * radial[:, None]  # (L, S, U)
         y = env.arm.cab_origin[1] + s * radial[:, None]
-        ground = terrain.height_at_xy(heights, x, y, env.config.terrain)
-        parts.append(jnp.any(ground > floor[:, None], axis=0))
+        z = jnp.broadcast_to(height[:, None], x.shape)
+        ground = terrain.ground_distance(heights, flatness, x, y, z, env.config.terrain)
+        parts.append(jnp.any(ground - radius[:, None] <= margin, axis=0))
     rows = grid.shape[0]
     ends = jnp.stack([jnp.zeros(rows, bool), jnp.ones(rows, bool)], -1)
     return jnp.concatenate([*parts, ends], -1)[:, table.place]
+
+
+def _terrain_blocked(grid: PathGrid, env: Env, heights: jax.Array, margin: float) -> jax.Array:
+    """``(S, P)`` bool: the arm within ``margin`` of the terrain (``collision.terrain_clearance``:
+    its covering spheres' bound), checking the spheres that a terrain no steeper than
+    :data:`STEEPEST_COSINE` can reach, or every sphere on a steeper one."""
+    flatness = terrain.flatness(heights, env.config.terrain)
+    gentle = jnp.min(flatness).astype(jnp.float32) >= STEEPEST_COSINE * terrain.FLATNESS_STEPS
+
+    def check(cosine):
+        table = _terrain_table(grid, env, margin, cosine)
+        return lambda: _table_blocked(grid, env, table, heights, flatness, margin)
+
+    return jax.lax.cond(gentle, check(STEEPEST_COSINE), check(0.0))
 
 
 def free_and_goal(grid: PathGrid, env: Env, scenario, heights, margin: float):
