@@ -1,6 +1,7 @@
 """Why the greedy IRL agent collides: what its lookahead saw at the decision before each contact.
 
     python -m experiments.collision_audit [--n 500] [--seed 1] [--mask no_obstacles]
+        [--contact-margin 0.05]
 
 Runs the greedy IRL agent (θ of the bench, the paper's two modules) on ``n`` LHS episodes and,
 for every episode that ends in a collision, looks at its last decision: the action taken, the
@@ -8,7 +9,10 @@ lookahead's time to contact for that action and that collider (``features.lookah
 the decisions' ends, first crossing interpolated between them), and the clearance along the
 decision itself sampled finely (20 points of the held action). A contact the lookahead cannot
 see is one that begins and ends between two of its poses, or falls inside the first decision
-while both of its ends are clear. Prints a JSON summary; writes nothing.
+while both of its ends are clear. ``--contact-margin M`` runs the agent with the lookahead's
+``contact_margin`` (a collider's time to contact is the time until the arm comes within ``M``
+of it), to see whether it keeps the agent off those grazes. Prints a JSON summary; writes
+nothing.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--n", type=int, default=500)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--mask", default="no_obstacles")
+    parser.add_argument("--contact-margin", type=float, default=0.0, help="metres")
     args = parser.parse_args(argv)
 
     from excavator_jax.agents.modular import irl_policy
@@ -41,11 +46,11 @@ def main(argv: list[str] | None = None) -> None:
 
     env = default_env()
     scenarios = sample_scenarios(args.n, args.seed)
-    policy = irl_policy(env, THETA, decoding="greedy")
+    config = LookaheadConfig(contact_margin=args.contact_margin)
+    policy = irl_policy(env, THETA, decoding="greedy", lookahead_config=config)
     results, traj = evaluation.rollout_episodes(
         policy, scenarios, 0, env=env, progress=False, trajectories=True, mask=args.mask
     )
-    config = LookaheadConfig()
     fractions = jnp.linspace(0.0, 1.0, 21)
 
     @jax.jit
@@ -98,6 +103,7 @@ def main(argv: list[str] | None = None) -> None:
             {
                 "episodes": args.n,
                 "mask": args.mask,
+                "contact_margin": args.contact_margin,
                 "success": float(results.success.mean()),
                 "collisions": float(results.collided.mean()),
                 "by_collider_and_kind": {f"{n}: {k}": v for (n, k), v in kinds.items()},

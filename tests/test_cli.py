@@ -109,7 +109,12 @@ def test_fit_with_named_modules_round_trips_through_the_fit_json(tmp_path, capsy
     record = json.loads(open(f).read())
     assert [m["name"] for m in record["modules"]] == names.split(",")
     assert len(record["params"]["r"]) == len(record["params"]["gamma"]) == 4
-    assert record["data"]["lookahead"] == {"horizon": 8, "spatial_step": 2, "arrival_cap": 150.0}
+    assert record["data"]["lookahead"] == {
+        "horizon": 8,
+        "spatial_step": 2,
+        "arrival_cap": 150.0,
+        "contact_margin": 0.0,
+    }
     _, modules = theta_from_json(record)
     assert modules == modules_by_name(names)
     agent = registry.policy_from_spec(f"irl:{f}", default_env())

@@ -10,7 +10,8 @@ from excavator_jax.irl import features
 from excavator_jax.irl.dataset import OBJECTS
 from excavator_jax.irl.features import LookaheadConfig, _first_crossing
 from excavator_jax.runs import demos as demos_lib
-from excavator_jax.sim.env import ACTION_DIRECTIONS
+from excavator_jax.sim.collision import COLLIDERS
+from excavator_jax.sim.env import ACTION_DIRECTIONS, hold_action
 
 THETA = {"r": np.array([0.4, 0.6]), "gamma": np.array([0.6, 0.8]), "eta": 0.1}
 
@@ -256,3 +257,52 @@ def test_truck_and_arrival_distances_equal_a_brute_force_computation(env, scenar
             assert temporal[act, dump] == pytest.approx(want, rel=1e-3, abs=1e-3), (i, act)
             arrivals.append(want)
     assert any(cfg.cap < x < cfg.arrival_cap for x in arrivals)  # extrapolations were checked
+
+
+def test_a_contact_margin_brings_each_colliders_crossing_forward(env, scenarios):
+    # With a margin, a collider's temporal distance is the first crossing of its clearance less
+    # the margin along the lookahead's poses (the environment's own clearances); the dump area's
+    # and the joint limits' are the plain lookahead's.
+    margin, horizon = 0.3, LookaheadConfig().horizon
+    rng = np.random.default_rng(11)
+    a = env.arm
+    q = rng.uniform(a.joint_lower, a.joint_upper, size=(12, 3)).astype(np.float32)
+    t = rng.integers(0, 100, 12)
+    batch = scenarios[np.arange(12) % len(scenarios)]
+
+    def both(qq, s, tt):
+        config = LookaheadConfig(contact_margin=margin)
+        return features.lookahead(env, qq, s, tt)[1], features.lookahead(env, qq, s, tt, config)[1]
+
+    plain, near = map(np.asarray, jax.jit(jax.vmap(both))(jnp.asarray(q), batch, jnp.asarray(t)))
+
+    @jax.jit
+    def clearances(qq, s, tt):
+        steps = jnp.arange(horizon + 1, dtype=jnp.float32)
+        poses = hold_action(env, qq, jnp.arange(7)[:, None], steps[None, :])[0]  # (A, H+1, 3)
+        times = (tt + steps) * env.config.decision_dt
+        return env.clearances(poses, s, env.terrain_heights(s), times)  # (A, H+1, COLLIDERS)
+
+    changed = 0
+    for i in range(len(q)):
+        clear = np.asarray(clearances(jnp.asarray(q[i]), batch[i], t[i]))
+        for name in ("rock", "rover", "truck", "body"):
+            k, c = OBJECTS.index(name), clear[..., COLLIDERS.index(name)]
+            for action in range(7):
+                expected = _first_crossing_loop(c[action] - margin, horizon + 1.0)
+                assert near[i, action, k] == pytest.approx(expected, abs=1e-3)
+            changed += int(np.sum(near[i, :, k] < plain[i, :, k] - 1e-6))
+        for name in ("dump", "joint_limits"):
+            k = OBJECTS.index(name)
+            np.testing.assert_array_equal(near[i, :, k], plain[i, :, k])
+    assert changed >= 5  # the margin moved some crossings forward
+
+
+def test_a_lookahead_without_a_contact_margin_reads_as_none():
+    stored = features.lookahead_to_dict(LookaheadConfig(contact_margin=0.05))
+    assert features.lookahead_from_dict(stored).contact_margin == 0.05
+    del stored["contact_margin"]  # a fit written before the margin existed
+    assert features.lookahead_from_dict(stored) == LookaheadConfig()
+    for bad in (-0.1, 1.0, True, "0.1"):
+        with pytest.raises(ex.InputError, match="contact_margin"):
+            features.lookahead_from_dict(dict(stored, contact_margin=bad))

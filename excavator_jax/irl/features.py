@@ -12,8 +12,8 @@ truck):
   is heading. For ``body`` it is the whole arm's clearance from the cab and the tracks
   (``collision.body_clearance``), for ``truck`` from the truck's bed and cab, for
   ``joint_limits`` the smallest margin of any joint to either end of its range, in **radians**;
-* **temporal** (decisions): time until the first contact of the arm with the object (for
-  ``joint_limits``: a joint reaching a range end, from the commanded angles ``env.hold_target``
+* **temporal** (decisions): time until the first contact of the arm with the object, or until
+  it comes within ``LookaheadConfig.contact_margin`` of a collider (for ``joint_limits``: a joint reaching a range end, from the commanded angles ``env.hold_target``
   before the stops clip them) along the lookahead, linearly interpolated between lookahead
   steps, so that it is differentiable almost everywhere; ``horizon + 1`` (the cap) when it does
   not happen within the lookahead, 0 when it already holds now. For the dump area it is the
@@ -64,12 +64,19 @@ class LookaheadConfig:
       arrival_cap: decisions, the dump area's temporal distance when the bucket neither arrives
         within the horizon nor still approaches the dump area at its end (the estimate's
         ceiling; the episode's length by default).
+      contact_margin: metres; the temporal distance of a collider (the rock, the rover, the
+        truck, the body) is the time until the arm comes within this of it. The lookahead sees
+        the poses at the decisions' ends only, and between two clear ones the arm can graze a
+        collider (``experiments/collision_audit.py``: every greedy collision of the paper's
+        agent under ``no_obstacles``, up to 1.3 cm deep, inside one decision); 0 is the paper's
+        contact itself.
     """
 
     horizon: int = 8
     kinematics: str = "closed_form"
     spatial_step: int | None = None
     arrival_cap: float = 150.0
+    contact_margin: float = 0.0
 
     @property
     def cap(self) -> float:
@@ -83,6 +90,7 @@ def lookahead_to_dict(config: LookaheadConfig) -> dict:
         "horizon": int(config.horizon),
         "spatial_step": None if config.spatial_step is None else int(config.spatial_step),
         "arrival_cap": float(config.arrival_cap),
+        "contact_margin": float(config.contact_margin),
     }
 
 
@@ -93,16 +101,21 @@ def lookahead_from_dict(d: dict, kinematics: str = "closed_form") -> LookaheadCo
       InputError: a key missing or unknown, or a value out of range.
     """
     keys = set(lookahead_to_dict(LookaheadConfig()))
+    # Fits written before the contact margin existed have none: theirs is 0.
+    d = dict({"contact_margin": 0.0}, **d) if isinstance(d, dict) else d
     if not isinstance(d, dict) or set(d) != keys:
         raise InputError(f"lookahead: expected an object with keys {sorted(keys)}, got {d!r}")
     horizon, step, cap = d["horizon"], d["spatial_step"], d["arrival_cap"]
+    margin = d["contact_margin"]
     if not isinstance(horizon, int) or isinstance(horizon, bool) or horizon < 1:
         raise InputError(f"lookahead.horizon: expected a positive integer, got {horizon!r}")
     if step is not None and (not isinstance(step, int) or not 0 <= step <= horizon):
         raise InputError(f"lookahead.spatial_step: expected null or 0..{horizon}, got {step!r}")
     if not isinstance(cap, (int, float)) or not cap > horizon:
         raise InputError(f"lookahead.arrival_cap: expected a number above {horizon}, got {cap!r}")
-    return LookaheadConfig(horizon, kinematics, step, float(cap))
+    if isinstance(margin, bool) or not isinstance(margin, (int, float)) or not 0 <= margin < 1:
+        raise InputError(f"lookahead.contact_margin: expected metres in [0, 1), got {margin!r}")
+    return LookaheadConfig(horizon, kinematics, step, float(cap), float(margin))
 
 
 def _first_crossing(s: jax.Array, cap: float) -> jax.Array:
@@ -232,7 +245,9 @@ def lookahead(
     events = _signed_events(points, poses, env, objects)  # each (A, H+1)
     if "joint_limits" in objects:
         events["joint_limits"] = joint_margin(env, target)  # radians
-    crossing = _first_crossing(jnp.stack([events[o] for o in names], -2), config.cap)  # (A, K')
+    margin = {o: config.contact_margin for o in collision.COLLIDERS}
+    near = [events[o] - margin.get(o, 0.0) for o in names]
+    crossing = _first_crossing(jnp.stack(near, -2), config.cap)  # (A, K')
     temporal = {o: crossing[:, i] for i, o in enumerate(names)}
     if "dump" in temporal:
         temporal["dump"] = _arrival_estimate(events["dump"], temporal["dump"], config)
