@@ -13,6 +13,9 @@ data they run on:
   draws, demonstrator styles), or ``None``; episode ``i`` of a run receives ``contexts[i % K]``
   as its ``context``.
 
+An ``init_fn`` or ``act_fn`` with a ``batched`` attribute batches itself (:func:`vmap_init`,
+:func:`vmap_act`): the rollouts call that over the episodes instead of vmapping it.
+
 ``weights`` and ``contexts`` are *traced* arguments of the compiled rollout; only the two
 functions (and the environment) are static. So an agent compiles once per program, whatever its
 weights, its θ or how many θ it carries, provided its functions compare equal: the library's
@@ -89,6 +92,14 @@ class Policy(NamedTuple):
     contexts: Any = None
     decoding: str = "sample"
     act_block: int | None = None
+
+
+def vmap_init(init_fn):
+    """``init_fn`` over a batch of episodes: its own ``batched`` where it has one (an init
+    that batches itself: the IRL agent's path fields, one scenario after the other), else
+    vmapped."""
+    batched = getattr(init_fn, "batched", None)
+    return batched if batched is not None else jax.vmap(init_fn, in_axes=(None, 0, 0, 0))
 
 
 def vmap_act(act_fn, block: int | None = None):
@@ -213,6 +224,21 @@ class _MembersInit:
         _, parts = weights
         context = (None,) * len(self.members) if context is None else context
         return tuple(f(p, state, key, c) for f, p, c in zip(self.members, parts, context))
+
+    @property
+    def batched(self):
+        """Each member's init over a batch, its own way (:func:`vmap_init`); None (vmapped
+        whole) when no member batches itself."""
+        if all(getattr(f, "batched", None) is None for f in self.members):
+            return None
+
+        def batched(weights, states: State, keys: jax.Array, contexts):
+            _, parts = weights
+            contexts = (None,) * len(self.members) if contexts is None else contexts
+            members = zip(self.members, parts, contexts)
+            return tuple(vmap_init(f)(p, states, keys, c) for f, p, c in members)
+
+        return batched
 
 
 @dataclasses.dataclass(frozen=True)

@@ -12,8 +12,8 @@ truck):
   is heading. For ``body`` it is the whole arm's clearance from the cab and the tracks
   (``collision.body_clearance``), for ``truck`` from the truck's bed and cab, for
   ``joint_limits`` the smallest margin of any joint to either end of its range, in **radians**;
-* **temporal** (decisions): time until the first contact of the arm with the object (for
-  ``joint_limits``: a joint reaching a range end, from the commanded angles ``env.hold_target``
+* **temporal** (decisions): time until the first contact of the arm with the object, or until
+  it comes within ``LookaheadConfig.contact_margin`` of a collider (for ``joint_limits``: a joint reaching a range end, from the commanded angles ``env.hold_target``
   before the stops clip them) along the lookahead, linearly interpolated between lookahead
   steps, so that it is differentiable almost everywhere; ``horizon + 1`` (the cap) when it does
   not happen within the lookahead, 0 when it already holds now. For the dump area it is the
@@ -21,6 +21,10 @@ truck):
   extrapolated from the closing speed at the lookahead's end, ``arrival_cap`` when the bucket
   is not closing in (a potential that a motionless arm never improves: the ``progress``
   module's distance).
+
+With ``path`` settings, :func:`features_of_demos` adds the dump area's **path** distance
+(decisions): the time to bring the bucket there along the shortest collision-free way, read from
+a field over the arm's joint space where each action leads (``irl.path``; one field per episode).
 
 The rollout runs either through ``mjx.kinematics`` on the MJX model (``kinematics="mjx"``, used
 for demonstration datasets and for gradients with respect to the model) or through the same
@@ -42,6 +46,7 @@ from excavator_jax.core.errors import InputError
 from excavator_jax.irl.dataset import OBJECTS, FeatureDataset
 from excavator_jax.irl.likelihood import masked_log_softmax, pair_distances, pair_owners, q_values
 from excavator_jax.irl.modules import default_modules
+from excavator_jax.irl.path import PathConfig, action_path_distances, path_fields
 from excavator_jax.sim import collision
 from excavator_jax.sim.env import NUM_ACTIONS, Env, default_env, hold_action, hold_target
 from excavator_jax.sim.scene import arm_points, mjx, mjx_arm_points
@@ -59,12 +64,19 @@ class LookaheadConfig:
       arrival_cap: decisions, the dump area's temporal distance when the bucket neither arrives
         within the horizon nor still approaches the dump area at its end (the estimate's
         ceiling; the episode's length by default).
+      contact_margin: metres; the temporal distance of a collider (the rock, the rover, the
+        truck, the body) is the time until the arm comes within this of it. The lookahead sees
+        the poses at the decisions' ends only, and between two clear ones the arm can graze a
+        collider (``experiments/collision_audit.py``: every greedy collision of the paper's
+        agent under ``no_obstacles``, up to 1.3 cm deep, inside one decision); 0 is the paper's
+        contact itself.
     """
 
     horizon: int = 8
     kinematics: str = "closed_form"
     spatial_step: int | None = None
     arrival_cap: float = 150.0
+    contact_margin: float = 0.0
 
     @property
     def cap(self) -> float:
@@ -78,6 +90,7 @@ def lookahead_to_dict(config: LookaheadConfig) -> dict:
         "horizon": int(config.horizon),
         "spatial_step": None if config.spatial_step is None else int(config.spatial_step),
         "arrival_cap": float(config.arrival_cap),
+        "contact_margin": float(config.contact_margin),
     }
 
 
@@ -88,16 +101,21 @@ def lookahead_from_dict(d: dict, kinematics: str = "closed_form") -> LookaheadCo
       InputError: a key missing or unknown, or a value out of range.
     """
     keys = set(lookahead_to_dict(LookaheadConfig()))
+    # Fits written before the contact margin existed have none: theirs is 0.
+    d = dict({"contact_margin": 0.0}, **d) if isinstance(d, dict) else d
     if not isinstance(d, dict) or set(d) != keys:
         raise InputError(f"lookahead: expected an object with keys {sorted(keys)}, got {d!r}")
     horizon, step, cap = d["horizon"], d["spatial_step"], d["arrival_cap"]
+    margin = d["contact_margin"]
     if not isinstance(horizon, int) or isinstance(horizon, bool) or horizon < 1:
         raise InputError(f"lookahead.horizon: expected a positive integer, got {horizon!r}")
     if step is not None and (not isinstance(step, int) or not 0 <= step <= horizon):
         raise InputError(f"lookahead.spatial_step: expected null or 0..{horizon}, got {step!r}")
     if not isinstance(cap, (int, float)) or not cap > horizon:
         raise InputError(f"lookahead.arrival_cap: expected a number above {horizon}, got {cap!r}")
-    return LookaheadConfig(horizon, kinematics, step, float(cap))
+    if isinstance(margin, bool) or not isinstance(margin, (int, float)) or not 0 <= margin < 1:
+        raise InputError(f"lookahead.contact_margin: expected metres in [0, 1), got {margin!r}")
+    return LookaheadConfig(horizon, kinematics, step, float(cap), float(margin))
 
 
 def _first_crossing(s: jax.Array, cap: float) -> jax.Array:
@@ -227,7 +245,9 @@ def lookahead(
     events = _signed_events(points, poses, env, objects)  # each (A, H+1)
     if "joint_limits" in objects:
         events["joint_limits"] = joint_margin(env, target)  # radians
-    crossing = _first_crossing(jnp.stack([events[o] for o in names], -2), config.cap)  # (A, K')
+    margin = {o: config.contact_margin for o in collision.COLLIDERS}
+    near = [events[o] - margin.get(o, 0.0) for o in names]
+    crossing = _first_crossing(jnp.stack(near, -2), config.cap)  # (A, K')
     temporal = {o: crossing[:, i] for i, o in enumerate(names)}
     if "dump" in temporal:
         temporal["dump"] = _arrival_estimate(events["dump"], temporal["dump"], config)
@@ -292,10 +312,29 @@ def _rows_features(qpos, t, scenarios, *, env: Env, config: LookaheadConfig):
     return make_rows_features_fn(env, config)(qpos, t, scenarios)
 
 
+@functools.partial(jax.jit, static_argnames=("env", "config"))
+def _rows_path(qpos, episode, scenarios, *, env: Env, config: PathConfig):
+    heights = jax.vmap(env.terrain_heights)(scenarios)
+    fields = path_fields(env, scenarios, heights, config)  # (E, S, B, K)
+    return jax.vmap(lambda e, q: action_path_distances(env, fields[e], q, config))(episode, qpos)
+
+
+def _path_of_rows(scenarios, qpos, episode, env: Env, config: PathConfig) -> np.ndarray:
+    """``(M, A)`` the path distances of rows ``qpos`` ``(M, 3)`` of episodes ``episode``: one
+    field per episode. Episodes are padded to a multiple of 16 (with copies of the first), so
+    sets of similar size share one compiled pass, as the rows do."""
+    count = int(np.ceil(np.shape(scenarios.rock_radius)[0] / 16) * 16)
+    resize = lambda x: jnp.asarray(np.resize(np.asarray(x), (count,) + np.shape(x)[1:]))
+    padded = jax.tree.map(resize, scenarios)
+    index = jnp.asarray(episode, jnp.int32)
+    return np.asarray(_rows_path(qpos, index, padded, env=env, config=config))
+
+
 def features_of_demos(
     demos,
     env: Env | None = None,
     config: LookaheadConfig = LookaheadConfig(kinematics="mjx"),
+    path: PathConfig | None = None,
 ) -> FeatureDataset:
     """The ``FeatureDataset`` of a demonstration set, in one jitted call.
 
@@ -303,6 +342,8 @@ def features_of_demos(
     ``qpos`` ``(E, T, 3)``, ``masks`` ``(E, T, A)``, ``actions`` and ``valid`` ``(E, T)``. Only
     recorded timesteps are computed; padding timesteps hold zeros (and ``valid`` False). One
     compiled function serves every set of similar size (rows padded to a multiple of 512).
+    With ``path`` settings, the dump area's path distances too (``FeatureDataset.path``: one
+    field per episode, ``irl.path``); without, ``path`` is None.
     """
     env = env or default_env()
     valid = np.asarray(demos.valid)
@@ -310,8 +351,9 @@ def features_of_demos(
     rows = int(np.ceil(max(episode.size, 1) / _ROW_BLOCK) * _ROW_BLOCK)
     episode_p, step_p = np.resize(episode, rows), np.resize(step, rows)
     scenarios = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[episode_p]), demos.scenarios)
+    qpos_rows = jnp.asarray(demos.qpos[episode_p, step_p])
     spatial_rows, temporal_rows = _rows_features(
-        jnp.asarray(demos.qpos[episode_p, step_p]),
+        qpos_rows,
         jnp.asarray(step_p, jnp.int32),
         scenarios,
         env=env,
@@ -322,12 +364,18 @@ def features_of_demos(
     temporal = np.zeros(shape, np.float32)
     spatial[episode, step] = np.asarray(spatial_rows)[: episode.size]
     temporal[episode, step] = np.asarray(temporal_rows)[: episode.size]
+    distances = None
+    if path is not None:
+        rows_path = _path_of_rows(demos.scenarios, qpos_rows, episode_p, env, path)
+        distances = np.zeros(valid.shape + (NUM_ACTIONS,), np.float32)
+        distances[episode, step] = rows_path[: episode.size]
     return FeatureDataset(
         spatial=spatial,
         temporal=temporal,
         allowed=np.asarray(demos.masks),
         actions=np.asarray(demos.actions),
         valid=valid,
+        path=distances,
     )
 
 
