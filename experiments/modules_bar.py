@@ -12,7 +12,9 @@ body, progress), and evaluate the fitted agents (θ = the posterior mean) under 
   further LHS set), for the figures reported; nothing is chosen on it.
 
 Each agent is a module set and a lookahead step of the spatial distances (``8``: the end of the
-lookahead, the library's default). The target: >= 95 % success with <= 1 % collisions, greedy.
+lookahead, the library's default); ``path`` and ``path_target`` read the dump area's path
+distance (``irl.path``), and ``--contact-margin`` sets the lookahead's margin for every agent.
+The target: >= 95 % success with <= 1 % collisions, greedy.
 
 Run from the repository root::
 
@@ -45,6 +47,12 @@ AGENTS: dict[str, str] = {
     (agent.removeprefix("human_irl").removeprefix("_") or "paper"): ",".join(names)
     for agent, names in HUMAN_MODULE_SETS.items()
 }
+#: The dump area's path distance (``irl.path``) in place of the straight one: the obstacle
+#: module and ``path_placement``, and the same with the paper's target module beside it.
+AGENTS.update(
+    path="obstacle_avoidance,path_placement",
+    path_target="obstacle_avoidance,targeted_placement,path_placement",
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,6 +72,7 @@ class ModulesBarConfig:
     seed: int = 0
     draws: int = 0
     draw_episodes: int = 200
+    contact_margin: float = 0.0
 
 
 def _brief(summary: dict) -> dict:
@@ -117,7 +126,9 @@ def make_run(config: ModulesBarConfig, cache: str | None = None):
         out = {"config": dataclasses.asdict(config), "load_start": load(), "agents": {}}
         out["demos"] = {"episodes": len(demos), "success": float(demos.success.mean())}
         for step in config.steps:
-            lookahead = LookaheadConfig(spatial_step=None if step == 8 else step)
+            lookahead = LookaheadConfig(
+                spatial_step=None if step == 8 else step, contact_margin=config.contact_margin
+            )
             for label in config.agents:
                 modules = modules_by_name(AGENTS[label])
                 t0 = time.perf_counter()
@@ -169,6 +180,7 @@ def main() -> None:
     parser.add_argument(
         "--draws", type=int, default=0, help="also the greedy success of S posterior draws"
     )
+    parser.add_argument("--contact-margin", type=float, default=0.0, help="the lookahead's, metres")
     parser.add_argument("--cache", default=None, help="folder to keep the demonstrations in")
     parser.add_argument("--json", default=None, help="write the figures to this file")
     args = parser.parse_args()
@@ -179,6 +191,7 @@ def main() -> None:
         agents=args.agents,
         decodings=args.decodings,
         draws=args.draws,
+        contact_margin=args.contact_margin,
     )
     out = make_run(config, args.cache)()
     text = json.dumps(out, indent=2)
