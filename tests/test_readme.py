@@ -123,3 +123,12 @@ def test_every_page_a_page_links_exists(page):
         assert any(link.startswith("docs/") for link in links)
     missing = [link for link in links if not (page.parent / link).is_file()]
     assert missing == []
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: p.relative_to(ROOT).as_posix())
+def test_every_module_set_a_page_names_exists(page):
+    from excavator_jax.irl.modules import modules_by_name
+
+    for names in re.findall(r"--modules ([\w,]+)", page.read_text()):
+        if not names.startswith("NAME"):  # the usage lines: --modules NAME,...
+            modules_by_name(names)  # raises InputError naming an unknown module
