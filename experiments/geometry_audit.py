@@ -19,37 +19,19 @@ from __future__ import annotations
 import argparse
 import json
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 import excavator_jax as ex
-from excavator_jax.sim import collision, terrain
+from excavator_jax.sim import collision
 from excavator_jax.sim.collision import COLLIDERS
 from excavator_jax.sim.env import default_env
-from tests.test_geometry_vs_mujoco import MujocoScene, _mujoco_model, _poses
+from tests.test_geometry_vs_mujoco import clearances_against_mujoco
 
 
 def compare(n: int, seed: int):
     """``(mine, theirs)``, ``(N, len(COLLIDERS))`` each: the library's and MuJoCo's clearances."""
-    env = default_env()
     scenarios = ex.sample_scenarios(n, seed=seed)
-    model = _mujoco_model(env)
-    clearances = jax.jit(jax.vmap(env.clearances, in_axes=(0, None, None, None, None)))
-    heights = jax.jit(jax.vmap(env.terrain_heights))(scenarios)
-    flatness = jax.jit(jax.vmap(lambda h: terrain.flatness(h, env.config.terrain)))(heights)
-    rng = np.random.default_rng(seed)
-    mine, theirs = [], []
-    for i in range(n):
-        s = scenarios[i]
-        direction = np.array([np.cos(s.rover_heading), np.sin(s.rover_heading)])
-        time_s = float(-np.dot(np.asarray(s.rover_xy), direction) / float(s.rover_speed))
-        rover_xy = np.asarray(s.rover_xy) + float(s.rover_speed) * time_s * direction
-        scene = MujocoScene(env, model, s, heights[i], time_s)
-        q = _poses(env, scene, s, rover_xy, rng).astype(np.float32)
-        theirs.append(np.array([scene.distances(qq) for qq in q]))
-        mine.append(np.asarray(clearances(jnp.asarray(q), s, heights[i], time_s, flatness[i])))
-    return np.concatenate(mine).astype(float), np.concatenate(theirs)
+    return clearances_against_mujoco(default_env(), scenarios, np.random.default_rng(seed))
 
 
 def summary(mine: np.ndarray, theirs: np.ndarray, margin: float = 0.15) -> dict:

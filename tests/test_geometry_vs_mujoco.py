@@ -139,15 +139,13 @@ def _poses(env, scene, scenario, rover_xy, rng):
     return np.concatenate([q, np.reshape(extra, (-1, 3)), np.array(ground)])
 
 
-@pytest.fixture(scope="module")
-def compared(env):
-    """Library and MuJoCo clearances, each ``(N, len(COLLIDERS))``, over sampled scenarios."""
-    scenarios = ex.sample_scenarios(4, seed=31)
+def clearances_against_mujoco(env, scenarios, rng):
+    """Library and MuJoCo clearances, each ``(N, len(COLLIDERS))``, at :func:`_poses` of each
+    scenario (also ``experiments/geometry_audit.py``'s, on more scenarios)."""
     model = _mujoco_model(env)
     clearances = jax.jit(jax.vmap(env.clearances, in_axes=(0, None, None, None, None)))
     heights = jax.jit(jax.vmap(env.terrain_heights))(scenarios)
     flatness = jax.jit(jax.vmap(lambda h: terrain.flatness(h, env.config.terrain)))(heights)
-    rng = np.random.default_rng(5)
     mine, theirs = [], []
     for i in range(len(scenarios)):
         s = scenarios[i]
@@ -161,6 +159,13 @@ def compared(env):
         lib = clearances(jnp.asarray(q), s, heights[i], time_s, flatness[i])
         mine.append(np.asarray(lib, float))
     return np.concatenate(mine), np.concatenate(theirs)
+
+
+@pytest.fixture(scope="module")
+def compared(env):
+    """Library and MuJoCo clearances, each ``(N, len(COLLIDERS))``, over sampled scenarios."""
+    scenarios = ex.sample_scenarios(4, seed=31)
+    return clearances_against_mujoco(env, scenarios, np.random.default_rng(5))
 
 
 @pytest.mark.parametrize("name", ["rock", "rover", "truck", "body"])
