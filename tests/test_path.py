@@ -253,6 +253,31 @@ def test_off_field_poses_read_a_finite_documented_value(env, fields, read):
     assert values.max() <= CONFIG.unreachable
 
 
+def test_a_pose_beside_an_obstacle_reads_its_free_neighbours_time(env, fields, read):
+    # Halfway from a node that reaches the dump area to a neighbour that does not (an obstacle's
+    # node, within the margin), the pose reads the free node's time and half a cell more: the
+    # blocked node counts one cell beyond the nearest node around the pose (BLOCKED_STEP), not
+    # as far as ``unreachable``, which would raise a wall where demonstrators walk.
+    lower, spacing, shape = free_space.grid_axes(env, CONFIG)
+    field = fields[0].astype(int)
+    reached = field != path.UNREACHED
+    found = 0
+    for axis in range(3):
+        a = [slice(None)] * 3
+        b = [slice(None)] * 3
+        a[axis], b[axis] = slice(0, -1), slice(1, None)
+        pairs = np.argwhere(reached[tuple(a)] & ~reached[tuple(b)])[:20]
+        for node in pairs:
+            step = np.eye(3, dtype=int)[axis]
+            q = lower + spacing * (node + 0.5 * step)
+            value = float(read(fields[0], jnp.asarray(q, jnp.float32)))
+            own = field[tuple(node)] * CONFIG.cell_decisions
+            assert value <= own + 0.5 * path.BLOCKED_STEP * CONFIG.cell_decisions + 1e-4
+            assert value < CONFIG.unreachable / 2
+            found += 1
+    assert found >= 40
+
+
 def test_the_path_distance_is_the_dump_areas_only():
     with pytest.raises(ex.InputError, match="path distance is defined for"):
         Module("rock_path", ("rock",), 1.0, "path")

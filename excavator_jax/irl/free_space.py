@@ -78,9 +78,9 @@ class PathConfig:
         grid's resolution); the joint with the fewest nodes must have at most 32.
       margin: metres; a node is free where the arm's clearance from the rock, the truck, the
         terrain and the machine's body exceeds it.
-      unreachable: decisions; what a node of no distance counts in the interpolation, and what
-        a pose off the field reads (twice the episode's 150 decisions: farther than anything
-        that can be reached).
+      unreachable: decisions; what a pose off the field (none of the nodes around it has a
+        distance) reads: twice the episode's 150 decisions, farther than anything that can be
+        reached.
       step: decisions; an action's path distance is read where holding it this long leads
         (``env.hold_action``; 1: the next decision's pose, where the field's descent holds).
     """

@@ -18,14 +18,15 @@ kept in bit planes. It runs until no node is added.
 
 **The field** is ``(S, B, K)`` ``uint8``: the distance in cells, :data:`UNREACHED` (255) where a
 node is not free or cannot reach the dump area. :func:`path_distance` reads it at any pose, in
-decisions: trilinear between the 8 nodes around the pose, a node of no distance counting
-``PathConfig.unreachable`` (finite, so that ``gamma ** d`` stays a number); a pose whose
-nearest node has no distance is *off the field* and reads exactly ``unreachable``
-(:func:`off_field`). ``experiments/path_bar.py`` measures its cost and a greedy agent on it.
+decisions: trilinear between the 8 nodes around the pose, a node of no distance counting one cell
+more than the nearest of them that has one; a pose none of whose nodes has a distance is *off
+the field* and reads exactly ``PathConfig.unreachable`` (finite, so that ``gamma ** d`` stays a number; :func:`off_field`).
+``experiments/path_bar.py`` measures its cost and a greedy agent on it.
 """
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -47,6 +48,13 @@ __all__ = [
 
 #: The field's code of a node that is not free or cannot reach the dump area.
 UNREACHED = 255
+
+#: Cells a node of no distance counts beyond the nearest node around the same pose that has one.
+BLOCKED_STEP = 1.0
+
+#: The share of a pose's trilinear weight below which its corners that reach the dump area do
+#: not count (float rounding at a node of no distance): the pose is off the field.
+_NEGLIGIBLE = 1e-3
 
 #: Bit planes of a node's distance in cells: distances up to ``UNREACHED - 1``.
 _PLANES = 8
@@ -151,9 +159,14 @@ def path_fields(env: Env, scenarios, heights: jax.Array, config: PathConfig = Pa
 def path_distance(env: Env, field: jax.Array, qpos: jax.Array, config: PathConfig = PathConfig()):
     """The path distance of poses, decisions: the field read by trilinear interpolation.
 
-    A node of no distance counts ``config.unreachable``; a pose whose nearest node has none is
-    off the field and reads ``config.unreachable`` exactly. Poses beyond the outer nodes (within
-    a decision of a joint's end) read the outer nodes.
+    Of the 8 nodes around a pose, one of no distance counts :data:`BLOCKED_STEP` cell more than
+    the nearest of those that have one: beside an obstacle's nodes a pose reads the time along
+    the way its free neighbours offer, rising gently towards the obstacle. (Counting the blocked
+    nodes as far would raise a wall of hundreds of decisions a cell wide around every obstacle,
+    along which the demonstrators, who keep the mask's smaller margin, walk.) A pose whose nodes
+    with a distance carry less than a thousandth of its weight is off the field and reads
+    ``config.unreachable`` exactly. Poses beyond the outer nodes (within a decision of a joint's
+    end) read the outer nodes.
 
     Args:
       field: ``(S, B, K)`` ``uint8`` (:func:`path_field`).
@@ -169,19 +182,26 @@ def path_distance(env: Env, field: jax.Array, qpos: jax.Array, config: PathConfi
     frac = u - base
     base = base.astype(jnp.int32)
     flat = field.reshape(-1)
+    cell = jnp.float32(config.cell_decisions)
     stride = jnp.asarray([shape[1] * shape[2], shape[2], 1], jnp.int32)
 
-    def value(index):
-        code = flat[jnp.sum(index * stride, -1)].astype(jnp.float32)
-        return jnp.where(code == UNREACHED, config.unreachable, code * config.cell_decisions)
-
-    total = 0.0
-    for corner in np.ndindex(2, 2, 2):
-        weight = jnp.prod(jnp.where(np.asarray(corner, bool), frac, 1.0 - frac), -1)
-        total = total + weight * value(base + np.asarray(corner, np.int32))
-    nearest = jnp.round(u).astype(jnp.int32)
-    off = flat[jnp.sum(nearest * stride, -1)] == UNREACHED
-    return jnp.where(off, jnp.float32(config.unreachable), total)
+    codes = [
+        flat[jnp.sum((base + np.asarray(corner, np.int32)) * stride, -1)]
+        for corner in np.ndindex(2, 2, 2)
+    ]
+    weights = [
+        jnp.prod(jnp.where(np.asarray(corner, bool), frac, 1.0 - frac), -1)
+        for corner in np.ndindex(2, 2, 2)
+    ]
+    nearest = functools.reduce(jnp.minimum, codes).astype(jnp.float32)  # UNREACHED: none
+    total, reached = 0.0, 0.0
+    for code, weight in zip(codes, weights):
+        blocked = code == UNREACHED
+        value = jnp.where(blocked, nearest + BLOCKED_STEP, code.astype(jnp.float32))
+        total = total + weight * value
+        reached = reached + jnp.where(blocked, 0.0, weight)
+    off = reached < _NEGLIGIBLE
+    return jnp.where(off, jnp.float32(config.unreachable), total * cell)
 
 
 def action_path_distances(
