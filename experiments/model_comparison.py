@@ -19,7 +19,8 @@ lookahead).
 
 Run from the repository root::
 
-    python -m experiments.model_comparison [--spatial-steps 8,2] [--json out.json] [--cache DIR]
+    python -m experiments.model_comparison [--spatial-steps 8,2] [--sets paper,path] \
+        [--json out.json] [--cache DIR]
 """
 
 from __future__ import annotations
@@ -38,12 +39,15 @@ import excavator_jax as ex
 from excavator_jax.irl import likelihood
 from excavator_jax.irl.features import LookaheadConfig, features_of_demos
 from excavator_jax.irl.modules import modules_by_name
+from excavator_jax.irl.path import PathConfig
 from experiments.human_bar import BarConfig, cached_demos, fit, load
 
 PAPER = "obstacle_avoidance,targeted_placement"
 
-#: The module sets compared, by name: the paper's two, each added module alone, two pairs, and
-#: the three added modules (joint_limits, body, progress) together.
+#: The module sets compared, by name: the paper's two, each added module alone, two pairs, the
+#: three added modules (joint_limits, body, progress) together; the path agent's two
+#: (``path_placement`` in place of the straight-line target), the paper's two with
+#: ``path_placement``, and every module.
 MODULE_SETS: dict[str, str] = {
     "paper": PAPER,
     "+joint_limits": PAPER + ",joint_limits",
@@ -53,6 +57,10 @@ MODULE_SETS: dict[str, str] = {
     "+joint_limits+progress": PAPER + ",joint_limits,progress",
     "+body+progress": PAPER + ",body,progress",
     "+joint_limits+body+progress": PAPER + ",joint_limits,body,progress",
+    "path": "obstacle_avoidance,path_placement",
+    "+path_placement": PAPER + ",path_placement",
+    "+joint_limits+body+progress+path_placement": PAPER
+    + ",joint_limits,body,progress,path_placement",
 }
 
 
@@ -63,6 +71,7 @@ class ComparisonConfig:
     styles: int = 3
     seed: int = 0
     spatial_steps: tuple[int, ...] = (8,)
+    sets: tuple[str, ...] = tuple(MODULE_SETS)
     chains: int = 4
     warmup: int = 500
     samples: int = 1000
@@ -157,10 +166,12 @@ def make_run(config: ComparisonConfig, cache: str | None = None):
         }
         for step in config.spatial_steps:
             lookahead = LookaheadConfig(spatial_step=None if step == 8 else step)
-            heldout = features_of_demos(
-                demos_test, env, dataclasses.replace(lookahead, kinematics="mjx")
-            )
-            for label, names in MODULE_SETS.items():
+            mjx = dataclasses.replace(lookahead, kinematics="mjx")
+            # The path distances too (irl.path): some sets read them.
+            heldout = features_of_demos(demos_test, env, mjx, PathConfig())
+            train_features = features_of_demos(demos_train, env, mjx, PathConfig())
+            for label in config.sets:
+                names = MODULE_SETS[label]
                 modules = modules_by_name(names)
                 t0 = time.perf_counter()
                 result, record = fit(demos_train, modules, bar, env, lookahead)
@@ -173,12 +184,7 @@ def make_run(config: ComparisonConfig, cache: str | None = None):
                 at_mean = float(
                     total({k: jnp.asarray(v, jnp.float32) for k, v in result.theta.items()})
                 )
-                train_design = likelihood.design_tensor(
-                    features_of_demos(
-                        demos_train, env, dataclasses.replace(lookahead, kinematics="mjx")
-                    ),
-                    modules,
-                )
+                train_design = likelihood.design_tensor(train_features, modules)
                 lppd = float(np.sum(log_mean_exp(pointwise)))
                 row = {
                     "modules": names.split(","),
@@ -218,10 +224,20 @@ def main() -> None:
         default=ComparisonConfig.spatial_steps,
         help="lookahead steps of the spatial distances, e.g. 8,2 (8: the end of the lookahead)",
     )
+    parser.add_argument(
+        "--sets",
+        type=lambda text: tuple(text.split(",")),
+        default=ComparisonConfig.sets,
+        help=f"labels of the module sets to fit, comma-separated, of: {', '.join(MODULE_SETS)}",
+    )
     parser.add_argument("--cache", default=None, help="folder to keep the demonstrations in")
     parser.add_argument("--json", default=None, help="write the figures to this file")
     args = parser.parse_args()
-    out = make_run(ComparisonConfig(spatial_steps=args.spatial_steps), args.cache)()
+    unknown = [label for label in args.sets if label not in MODULE_SETS]
+    if unknown:
+        parser.error(f"--sets: unknown label {unknown[0]!r}; known: {', '.join(MODULE_SETS)}")
+    config = ComparisonConfig(spatial_steps=args.spatial_steps, sets=args.sets)
+    out = make_run(config, args.cache)()
     text = json.dumps(out, indent=2)
     if args.json:
         with open(args.json, "w") as f:

@@ -18,6 +18,7 @@ from excavator_jax.studies.study.record import (
     AGENTS,
     HUMAN_AGENTS,
     HUMAN_MODULE_SETS,
+    PATH_MODULES,
 )
 
 TOP_KEYS = {
@@ -32,9 +33,9 @@ TOP_KEYS = {
     "human_source",
 }
 
-#: The verdicts' claims: one ``module:<name>`` per added module.
+#: The verdicts' claims: one ``module:<name>`` per added module and the path module.
 CLAIM_NAMES = {c for c in study_report.CLAIMS if c != "module:<name>"} | {
-    f"module:{m}" for m in ADDED_MODULES
+    f"module:{m}" for m in (*ADDED_MODULES, "path_placement")
 }
 
 
@@ -95,6 +96,9 @@ def test_quick_study_writes_the_whole_contract(quick_study):
         assert os.path.exists(os.path.join(out, name)), name
     for k in (0, 1):
         assert os.path.exists(os.path.join(out, "seeds", str(k), "fit.json"))
+        path_fit = json.load(open(os.path.join(out, "seeds", str(k), "fit_path.json")))
+        assert [m["name"] for m in path_fit["modules"]] == list(PATH_MODULES)
+        assert record["seeds"][k]["path_fit"]["params"] == path_fit["params"]
         assert os.path.exists(os.path.join(out, "seeds", str(k), "bc", "config.json"))
     claims = {v["claim"] for v in record["verdicts"]}
     assert claims == CLAIM_NAMES
@@ -129,10 +133,19 @@ def test_the_human_source_is_in_the_study(quick_study):
         bar["success"]
         == (source["agents"]["human_irl_added"]["greedy"]["no_obstacles"]["success_rate"]["mean"])
     )
+    path_bar = source["path_bar"]
+    assert path_bar["agent"] == "human_irl_path" and isinstance(path_bar["met"], bool)
+    assert path_bar["success_at_least"] == 0.97 and path_bar["collisions_at_most"] == 0.01
+    entry = source["agents"]["human_irl_path"]["greedy"]["no_obstacles"]
+    assert path_bar["success"] == entry["success_rate"]["mean"]
     pairs = {(p["a"], p["b"], p["decoding"]) for p in source["paired"]}
     for m in ADDED_MODULES:
         assert ("human_irl_added", f"human_irl_added-{m}", "greedy") in pairs
     assert ("human_irl", "irl", "sample") in pairs
+    assert ("human_irl_path", "irl_path", "greedy") in pairs
+    assert ("human_irl_added", "human_irl_path", "greedy") in pairs
+    found = {(v["claim"], v["mask"]): v for v in record["verdicts"]}
+    assert "target (greedy: success ≥ 97%" in found[("path_agent", "no_obstacles")]["evidence"]
     text = open(os.path.join(out, "study.md")).read()
     assert "## The human-like operator as the data source" in text
     assert "human_irl_added-body" in text
@@ -158,6 +171,16 @@ def test_an_ablated_module_set_is_what_evaluate_gives(quick_study, tmp_path):
     fit = f"{out}/seeds/0/human/fit_irl_added-body.json"
     summary = _evaluate_greedy_no_obstacles(fit, out, record, tmp_path)
     entry = record["human_source"]["agents"]["human_irl_added-body"]["greedy"]["no_obstacles"]
+    assert summary["success_rate"] == entry["success_rate"]["per_seed"][0]
+
+
+def test_the_path_agent_is_what_evaluate_gives(quick_study, tmp_path):
+    """The study runs ``irl_path`` in the expert source's program of three modules
+    (``EXPERT_FULL_SET``, ``targeted_placement`` at weight 0); ``evaluate`` runs the fit's own
+    two: the same episodes' outcomes."""
+    out, record = quick_study
+    summary = _evaluate_greedy_no_obstacles(f"{out}/seeds/0/fit_path.json", out, record, tmp_path)
+    entry = record["agents"]["irl_path"]["greedy"]["no_obstacles"]
     assert summary["success_rate"] == entry["success_rate"]["per_seed"][0]
 
 
@@ -249,7 +272,8 @@ def _record(rates: dict, paths=(15.0, 15.0), seed: int = 0) -> dict:
     others = ("bc", "irl_prior", "irl_target_only", "irl_obstacle_only", "bc_features")
     return {
         "protocol": {"decodings": ["greedy", "sample"], "masks": ["oracle"]},
-        "paired": [p for b in others for p in _pairs(rng, "irl", b, rates, paths)],
+        "paired": [p for b in others for p in _pairs(rng, "irl", b, rates, paths)]
+        + _pairs(rng, "irl_path", "irl", rates, paths),
         "data_efficiency": {"demos": []},
     }
 
@@ -257,7 +281,12 @@ def _record(rates: dict, paths=(15.0, 15.0), seed: int = 0) -> dict:
 def test_verdicts_follow_the_paired_tests():
     win = _record({"greedy": (0.9, 0.4), "sample": (0.8, 0.5)}, paths=(13.0, 15.0))
     found = {v["claim"]: v["verdict"] for v in study_report.verdicts(win)}
-    assert found == {"success": "holds", "path_length": "holds", "learned_reward": "holds"}
+    assert found == {
+        "success": "holds",
+        "path_length": "holds",
+        "learned_reward": "holds",
+        "expert_path_agent": "holds",
+    }
     lose = _record({"greedy": (0.3, 0.9), "sample": (0.4, 0.7)}, paths=(17.0, 15.0))
     found = {v["claim"]: v["verdict"] for v in study_report.verdicts(lose)}
     assert found["success"] == "does not hold" and found["path_length"] == "does not hold"
@@ -282,6 +311,10 @@ def test_the_human_source_verdicts_follow_its_paired_tests():
         *_pairs(rng, "human_irl", "human_irl_added", rates(0.3, 0.8), mask=mask),
         *_pairs(rng, "human_irl_added", "human_irl_added-body", rates(0.6, 0.6), mask=mask),
         *_pairs(rng, "human_irl_added", "human_irl_added-progress", rates(0.3, 0.8), mask=mask),
+        *_pairs(rng, "human_irl_added", "human_irl_path", rates(0.5, 0.95), mask=mask),
+        *_pairs(
+            rng, "human_irl_added", "human_irl_added+path_placement", rates(0.5, 0.9), mask=mask
+        ),
     ]
     record = {
         "protocol": {"decodings": ["greedy", "sample"], "masks": []},
@@ -289,7 +322,11 @@ def test_the_human_source_verdicts_follow_its_paired_tests():
         "data_efficiency": {"demos": []},
         "human_source": {
             "masks": [mask],
-            "module_sets": {a: [] for a in HUMAN_MODULE_SETS if "body" in a or "progress" in a},
+            "module_sets": {
+                a: []
+                for a in HUMAN_MODULE_SETS
+                if any(m in a for m in ("body", "progress", "path"))
+            },
             "paired": paired,
             "bar": {"met": None, "mask": mask},
         },
@@ -300,6 +337,8 @@ def test_the_human_source_verdicts_follow_its_paired_tests():
         "added_modules": "holds",
         "module:body": "inconclusive",
         "module:progress": "does not hold",
+        "module:path_placement": "holds",
+        "path_agent": "holds",
     }
 
 
@@ -371,7 +410,12 @@ def test_the_human_source_bar_names_its_target_in_words():
     """``bar.target`` says the target in words, from the same constants ``met`` is judged by."""
     from types import SimpleNamespace
 
-    from excavator_jax.studies.study.record import BAR, bar_target, human_source_record
+    from excavator_jax.studies.study.record import (
+        BAR,
+        PATH_BAR,
+        bar_target,
+        human_source_record,
+    )
 
     config = SimpleNamespace(seeds=2, expert_episodes=3, styles=3, human_masks=("no_obstacles",))
     rng = np.random.default_rng(0)
@@ -385,7 +429,7 @@ def test_the_human_source_bar_names_its_target_in_words():
             "path_length": rng.uniform(10.0, 20.0, n),
         }
 
-    agents = (*HUMAN_AGENTS[:-1], "irl", "bc")
+    agents = (*HUMAN_AGENTS[:-1], "irl", "irl_path", "bc")
     outcomes = {
         (agent, d, k, "no_obstacles"): run()
         for agent in agents
@@ -398,7 +442,8 @@ def test_the_human_source_bar_names_its_target_in_words():
         {"human": {"demos": {}, "fits": dict.fromkeys(HUMAN_MODULE_SETS, fit)}}
         for _ in range(config.seeds)
     ]
-    bar = human_source_record(config, 0, pipelines, outcomes)["bar"]
+    source = human_source_record(config, 0, pipelines, outcomes)
+    bar = source["bar"]
     assert set(bar) == {*BAR, "target", "met", "success", "collisions"}
     assert bar["target"] == bar_target(BAR)
     for words in ("human_irl_added", "greedy under no_obstacles", "at least 95%", "at most 1%"):
@@ -406,5 +451,11 @@ def test_the_human_source_bar_names_its_target_in_words():
     greedy = [outcomes[("human_irl_added", "greedy", k, "no_obstacles")] for k in range(2)]
     assert bar["success"] == pytest.approx(np.mean([np.mean(r["success"]) for r in greedy]))
     assert bar["met"] is (bar["success"] >= 0.95 and bar["collisions"] <= 0.01)
+    path_bar = source["path_bar"]
+    assert path_bar["target"] == bar_target(PATH_BAR)
+    for words in ("human_irl_path", "obstacle_avoidance, path_placement", "at least 97%"):
+        assert words in path_bar["target"]
+    greedy = [outcomes[("human_irl_path", "greedy", k, "no_obstacles")] for k in range(2)]
+    assert path_bar["success"] == pytest.approx(np.mean([np.mean(r["success"]) for r in greedy]))
     shifted = dict(BAR, success_at_least=0.5, collisions_at_most=0.2)
     assert "at least 50%" in bar_target(shifted) and "at most 20%" in bar_target(shifted)

@@ -3,7 +3,8 @@
 Per seed, :func:`human_pipeline` records the operator's demonstrations of the seed's training
 scenarios, fits every module set of ``study_record.HUMAN_MODULE_SETS`` to them (one feature
 pass) and trains BC; :func:`evaluate_human` plays the held-out set with every module set's
-agent (one compiled program: the full set, weight 0 on what a set lacks), each seed's BC and
+agent (one compiled program: the full set, ``study_record.HUMAN_FULL_SET``, weight 0 on what a
+set lacks), each seed's BC and
 the operator itself.
 """
 
@@ -20,9 +21,10 @@ from excavator_jax.core.cache import relieve_memory_maps
 from excavator_jax.irl import inference
 from excavator_jax.irl.features import LookaheadConfig, features_of_demos
 from excavator_jax.irl.modules import modules_by_name
+from excavator_jax.irl.path import PathConfig
 from excavator_jax.runs import artefacts, demos, fitting
 from excavator_jax.sim.scenarios import paper_split
-from excavator_jax.studies.study.record import HUMAN_MODULE_SETS
+from excavator_jax.studies.study.record import HUMAN_FULL_SET, HUMAN_MODULE_SETS
 from excavator_jax.studies.study.runs import Runs, evaluate_runs
 
 __all__ = ["evaluate_human", "human_pipeline", "recorded_demos"]
@@ -34,7 +36,7 @@ def evaluate_human(stages, pipelines, heldout, keys, config, masks, env, join=No
     operator itself (sampled, on the first ``expert_episodes``). ``join(policy)`` makes them
     members of the study's shared program (``policy.SharedProgram.join``)."""
     join = join or (lambda policy: policy)
-    full = modules_by_name(HUMAN_MODULE_SETS["human_irl_added"])
+    full = modules_by_name(HUMAN_FULL_SET)
     everyone = np.arange(config.episodes)
     outcomes = {}
     plan = Runs()
@@ -100,8 +102,8 @@ def human_pipeline(path, seed: int, config, env, chosen, nuts: dict, shared) -> 
         name = f"human/fit_{agent.removeprefix('human_')}.json"
         if not os.path.exists(path(name)):
             relieve_memory_maps()  # every module set compiles its own sampler
-            if dataset is None:
-                dataset = features_of_demos(recorded, env, lookahead)
+            if dataset is None:  # the path distances too: some sets read them
+                dataset = features_of_demos(recorded, env, lookahead, PathConfig())
             result, record = fitting.fit_demos(
                 recorded, modules_by_name(names), env=env, dataset=dataset, **nuts
             )

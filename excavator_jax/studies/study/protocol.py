@@ -11,6 +11,8 @@ decoding and every mask variant, with the same random key for episode ``i`` whoe
   ``i mod posterior_draws``;
 * ``irl_prior``: the prior's mean ``r`` and ``γ`` with the fitted ``η``;
 * ``irl_target_only`` / ``irl_obstacle_only``: all weight on one module, fitted ``γ`` and ``η``;
+* ``irl_path``: ``obstacle_avoidance`` and ``path_placement`` (the dump area's distance along
+  the free path, ``irl.path``) fitted to the same demonstrations: the path agent;
 * ``bc``: the paper's baseline, its grid search on the seed's demonstrations;
 * ``bc_features``: the same network (BC's chosen configuration) trained on the IRL agent's
   lookahead features instead of the observation: a lookahead without a learned reward;
@@ -22,8 +24,9 @@ With ``human`` (the default) each seed also records the **human-like operator**
 safest-and-farthest detour; behaviour the IRL model does not encode) on the same 40 scenarios,
 a second data source, and fits to it the paper's two modules and the added ones
 (``study_record.HUMAN_MODULE_SETS``): ``human_irl`` (the paper's two), ``human_irl_added``
-(with ``joint_limits``, ``body`` and ``progress``) and ``human_irl_added-<module>`` (the added
-set without one module: its ablation), beside ``human_bc`` (BC, the configuration BC's grid
+(with ``joint_limits``, ``body`` and ``progress``), ``human_irl_added-<module>`` (the added
+set without one module: its ablation), ``human_irl_path`` (the path agent) and
+``human_irl_added+path_placement`` (the added set with the path module), beside ``human_bc`` (BC, the configuration BC's grid
 chose on the expert's demonstrations, trained on the operator's) and ``human`` (the operator
 itself, its own sampled decoding, on the first ``expert_episodes``). These play the held-out
 set under ``human_masks`` (``no_obstacles``: the rock and the rover are the agent's to avoid).
@@ -64,7 +67,7 @@ from excavator_jax.core.keys import episode_keys
 from excavator_jax.core.stages import Stages, timed, versions
 from excavator_jax.irl import inference
 from excavator_jax.irl.features import features_of_demos
-from excavator_jax.irl.modules import default_modules, modules_by_name
+from excavator_jax.irl.modules import modules_by_name
 from excavator_jax.runs import artefacts, demos, fitting
 from excavator_jax.runs.artefacts import Fit
 from excavator_jax.sim.config import MASKS
@@ -79,13 +82,23 @@ from excavator_jax.sim.scenarios import (
 from excavator_jax.studies.study import record as study_record
 from excavator_jax.studies.study import report as study_report
 from excavator_jax.studies.study.human_source import evaluate_human, human_pipeline, recorded_demos
-from excavator_jax.studies.study.record import AGENTS, HUMAN_MODULE_SETS
+from excavator_jax.studies.study.record import (
+    AGENTS,
+    HUMAN_FULL_SET,
+    PAPER_MODULES,
+    PATH_MODULES,
+)
 from excavator_jax.studies.study.runs import FIELDS, Runs, evaluate_runs
 
-__all__ = ["AGENTS", "IRL_AGENTS", "StudyConfig", "run_study", "study_thetas"]
+__all__ = ["AGENTS", "EXPERT_FULL_SET", "IRL_AGENTS", "StudyConfig", "run_study", "study_thetas"]
 
-#: The agents that are the IRL agent with some θ: one compiled program for all of them.
-IRL_AGENTS = AGENTS[:5]
+#: The agents that are the IRL agent with some θ: one compiled program for all of them, of
+#: :data:`EXPERT_FULL_SET` (the paper's agents with weight 0 on ``path_placement``,
+#: ``irl_path`` with weight 0 on ``targeted_placement``: ``modular.embed_theta``).
+IRL_AGENTS = AGENTS[:6]
+
+#: The modules of the expert source's IRL program: the paper's two and ``path_placement``.
+EXPERT_FULL_SET: tuple[str, ...] = (*PAPER_MODULES, "path_placement")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -150,14 +163,24 @@ class StudyConfig:
         )
 
 
-def study_thetas(fit: Fit, posterior: Fit) -> dict[str, dict]:
-    """θ of each IRL agent of one seed, from its fit and ``posterior`` (the same fit read as
-    evenly thinned draws).
+def study_thetas(fit: Fit, posterior: Fit, path_fit: Fit) -> dict[str, dict]:
+    """θ of each IRL agent of one seed, from its fit, ``posterior`` (the same fit read as
+    evenly thinned draws) and ``path_fit`` (``PATH_MODULES`` fitted to the same
+    demonstrations), each of :data:`EXPERT_FULL_SET` (``modular.embed_theta``).
 
     Returns:
       ``{agent: θ}`` for :data:`IRL_AGENTS`; ``irl_posterior``'s θ is the batch of draws, the
       others single θ.
     """
+    full = modules_by_name(EXPERT_FULL_SET)
+    paper = _paper_thetas(fit, posterior)
+    thetas = {a: modular.embed_theta(t, fit.modules, full) for a, t in paper.items()}
+    thetas["irl_path"] = modular.embed_theta(path_fit.theta, path_fit.modules, full)
+    return thetas
+
+
+def _paper_thetas(fit: Fit, posterior: Fit) -> dict[str, dict]:
+    """θ of the paper's modules of each IRL agent but ``irl_path``."""
     theta = {k: np.asarray(v, np.float64) for k, v in fit.theta.items()}
     prior = inference.Prior()
     n = len(fit.modules)
@@ -181,8 +204,8 @@ def _seed_pipeline(
     demonstrations run as members of the study's ``shared`` program.
 
     Returns:
-      ``{"folder", "fit": record, "posterior": Fit (thinned draws), "efficiency": {n: (fit, bc)},
-      "human"}``.
+      ``{"folder", "fit": record, "posterior": Fit (thinned draws), "path_fit": record (the path
+      agent's), "efficiency": {n: (fit, bc)}, "human"}``.
     """
     folder = os.path.join(out_dir, "seeds", str(k))
     os.makedirs(folder, exist_ok=True)
@@ -202,13 +225,14 @@ def _seed_pipeline(
         progress=False,
     )
 
-    def fit(name: str, subset: demos.Demos) -> dict:
+    def fit(name: str, subset: demos.Demos, modules=None) -> dict:
         if not os.path.exists(path(name)):
-            result, record = fitting.fit_demos(subset, env=env, **nuts)
+            result, record = fitting.fit_demos(subset, modules, env=env, **nuts)
             inference.write_fit(path(name), result, record)
         return fileio.read_json(path(name), "study fit")
 
     record = fit("fit.json", recorded)
+    path_record = fit("fit_path.json", recorded, modules_by_name(PATH_MODULES))
     if not os.path.exists(path("bc/grid.json")):
         grid = bc.train_bc_from_demos(
             recorded, path("bc"), grid=config.bc_grid, seed=seed, progress=False
@@ -235,6 +259,7 @@ def _seed_pipeline(
         record, path=path("fit.json"), draws=config.posterior_draws
     )
     out = {"folder": folder, "fit": record, "posterior": posterior, "efficiency": sweep}
+    out["path_fit"] = path_record
     if config.human:
         out["human"] = human_pipeline(path, seed, config, env, chosen, nuts, shared)
     return out
@@ -246,9 +271,9 @@ def _shared_program(env: Env, config: StudyConfig) -> SharedProgram:
     stands for their shapes), BC networks of each shape the grid may choose (the observation's
     and the features'; untrained templates: the program exists before the demonstrations), the
     expert and, with ``human``, the operator. The environment compiles once for all of them."""
-    sets = [default_modules()]
+    sets = [modules_by_name(EXPERT_FULL_SET)]
     if config.human:
-        sets.append(modules_by_name(HUMAN_MODULE_SETS["human_irl_added"]))
+        sets.append(modules_by_name(HUMAN_FULL_SET))
     templates = [modular.irl_template(env, m) for m in sets]
     for width, depth in bc.grid_shapes(config.bc_grid):
         templates.append(bc.bc_template(width, depth, placeholder=True))
@@ -337,18 +362,27 @@ def _evaluate_irl(study: _Study, pipelines, heldout, keys, join) -> dict[tuple, 
     config, env = study.config, study.env
     everyone = np.arange(config.episodes)
     eff_masks = (config.efficiency_mask,)
-    paper_fit = artefacts.fit_from_record(pipelines[0]["fit"])  # the paper's modules, lookahead
+    lookahead = artefacts.fit_from_record(pipelines[0]["fit"]).lookahead  # the study's fits'
+    full = modules_by_name(EXPERT_FULL_SET)
     plan = Runs()
     for d in DECODINGS:
         for k, p in enumerate(pipelines):
-            thetas = study_thetas(artefacts.fit_from_record(p["fit"]), p["posterior"])
-            for agent, theta in thetas.items():
+            fit = artefacts.fit_from_record(p["fit"])
+            path_fit = artefacts.fit_from_record(p["path_fit"])
+            for agent, theta in study_thetas(fit, p["posterior"], path_fit).items():
                 plan.add((agent, d, k), everyone, study.masks, theta, d == "greedy")
             for n, (fit_name, _) in p["efficiency"].items():
-                theta = artefacts.load_fit(os.path.join(p["folder"], fit_name)).theta
+                swept = artefacts.load_fit(os.path.join(p["folder"], fit_name))
+                theta = modular.embed_theta(swept.theta, swept.modules, full)
                 plan.add((f"irl@{n}", d, k), everyone, eff_masks, theta, d == "greedy")
     policy = join(
-        artefacts.irl_agent(paper_fit, env, theta=plan.theta(), episode_greedy=plan.greedy())
+        modular.irl_policy(
+            env,
+            plan.theta(),
+            full,
+            lookahead_config=lookahead,
+            episode_greedy=plan.greedy(),
+        )
     )
     return evaluate_runs(study.stages, "eval_irl", policy, heldout, plan, keys, config, env)
 

@@ -29,7 +29,10 @@ __all__ = [
     "BAR",
     "bar_target",
     "HUMAN_AGENTS",
+    "HUMAN_FULL_SET",
     "HUMAN_MODULE_SETS",
+    "PATH_BAR",
+    "PATH_MODULES",
     "INFERENCE",
     "PAPER_MODULES",
     "human_source_record",
@@ -43,6 +46,7 @@ AGENTS: tuple[str, ...] = (
     "irl_prior",
     "irl_target_only",
     "irl_obstacle_only",
+    "irl_path",
     "bc",
     "bc_features",
     "expert",
@@ -53,8 +57,13 @@ AGENTS: tuple[str, ...] = (
 PAPER_MODULES: tuple[str, ...] = ("obstacle_avoidance", "targeted_placement")
 ADDED_MODULES: tuple[str, ...] = ("joint_limits", "body", "progress")
 
-#: The IRL agents fitted to the human-like operator: the paper's modules, the added ones, and
-#: the added set without each added module (its ablation).
+#: The path agent's modules (``irl_path``, ``human_irl_path``): the dump area approached along
+#: the free path (``irl.path``) in place of the paper's straight-line target module.
+PATH_MODULES: tuple[str, ...] = ("obstacle_avoidance", "path_placement")
+
+#: The IRL agents fitted to the human-like operator: the paper's modules, the added ones, the
+#: added set without each added module (its ablation), the path agent, and the added set with
+#: ``path_placement`` too (the path module's contribution to it).
 HUMAN_MODULE_SETS: dict[str, tuple[str, ...]] = {
     "human_irl": PAPER_MODULES,
     "human_irl_added": PAPER_MODULES + ADDED_MODULES,
@@ -62,7 +71,13 @@ HUMAN_MODULE_SETS: dict[str, tuple[str, ...]] = {
         f"human_irl_added-{m}": PAPER_MODULES + tuple(a for a in ADDED_MODULES if a != m)
         for m in ADDED_MODULES
     },
+    "human_irl_path": PATH_MODULES,
+    "human_irl_added+path_placement": PAPER_MODULES + ADDED_MODULES + ("path_placement",),
 }
+
+#: Every module of :data:`HUMAN_MODULE_SETS`, in the order their agents' program holds them:
+#: each set is this one with weight 0 on what it lacks (``modular.embed_theta``).
+HUMAN_FULL_SET: tuple[str, ...] = HUMAN_MODULE_SETS["human_irl_added+path_placement"]
 
 #: The human source's agents, in report order: its IRL agents, BC, and the operator itself.
 HUMAN_AGENTS: tuple[str, ...] = (*HUMAN_MODULE_SETS, "human_bc", "human")
@@ -92,10 +107,23 @@ BAR = {
 }
 
 
+#: The target for the path agent (issue: an agent that finishes on its own): fitted to the
+#: human-like operator with ``obstacle_avoidance`` and ``path_placement``, greedy, under
+#: ``no_obstacles``.
+PATH_BAR = {
+    "agent": "human_irl_path",
+    "decoding": "greedy",
+    "mask": "no_obstacles",
+    "success_at_least": 0.97,
+    "collisions_at_most": 0.01,
+}
+
+
 def bar_target(bar: dict = BAR) -> str:
     """The target of ``bar`` in words, from its own fields."""
+    modules = ", ".join(HUMAN_MODULE_SETS[bar["agent"]])
     return (
-        f"{bar['agent']}, the human-like operator's fit with the added modules, "
+        f"{bar['agent']}, the human-like operator's fit with {modules}, "
         f"{bar['decoding']} under {bar['mask']}: success at least {bar['success_at_least']:.0%}, "
         f"collisions at most {bar['collisions_at_most']:.0%}"
     )
@@ -263,13 +291,15 @@ def _protocol_section(config, masks, seed, eval_seed) -> dict:
 
 
 def _seeds_section(seed, pipelines) -> list[dict]:
-    """Each seed's fit (parameters, posterior, diagnostics) and BC's chosen configuration."""
+    """Each seed's fit (parameters, posterior, diagnostics), its path agent's fit (parameters,
+    diagnostics) and BC's chosen configuration."""
     grid = lambda p: fileio.read_json(os.path.join(p["folder"], "bc", "grid.json"), "study BC grid")
     return [
         {
             "k": k,
             "seed": seed + k,
             "fit": {key: p["fit"][key] for key in ("params", "posterior", "diagnostics")},
+            "path_fit": {key: p["path_fit"][key] for key in ("params", "diagnostics")},
             "bc": grid(p)["best"],
         }
         for k, p in enumerate(pipelines)
@@ -305,10 +335,11 @@ def study_record(config, masks, seed, eval_seed, pipelines, outcomes) -> dict:
 def human_source_record(config, seed: int, pipelines, outcomes) -> dict:
     """The ``human_source`` section of ``study.json``: the human-like operator's agents.
 
-    Its learners are paired with each other and with the expert source's ``irl`` and ``bc`` (the
-    same held-out episodes), under ``config.human_masks`` and both decodings; the operator
-    itself is a reference row (its own sampled decoding). ``bar`` is the target for the added
-    modules (its ``target`` in words), ``met`` or not, where ``no_obstacles`` was evaluated.
+    Its learners are paired with each other and with the expert source's ``irl``, ``irl_path``
+    and ``bc`` (the same held-out episodes), under ``config.human_masks`` and both decodings;
+    the operator itself is a reference row (its own sampled decoding). ``bar`` is the target for
+    the added modules, ``path_bar`` the path agent's (each with its ``target`` in words), ``met``
+    or not, where ``no_obstacles`` was evaluated.
     """
     masks = config.human_masks
     learners = HUMAN_AGENTS[:-1]
@@ -330,6 +361,7 @@ def human_source_record(config, seed: int, pipelines, outcomes) -> dict:
     }
     pairs = [(a, b) for i, a in enumerate(learners) for b in learners[i + 1 :]]
     pairs += [("human_irl", "irl"), ("human_bc", "bc"), ("human_irl_added", "irl")]
+    pairs += [("human_irl_path", "irl_path")]
     paired = [
         _paired(
             a,
@@ -344,15 +376,6 @@ def human_source_record(config, seed: int, pipelines, outcomes) -> dict:
         for m in masks
         for a, b in pairs
     ]
-    bar = dict(BAR, target=bar_target(), met=None)
-    if BAR["mask"] in masks:
-        entry = agents[BAR["agent"]][BAR["decoding"]][BAR["mask"]]
-        bar["success"] = entry["success_rate"]["mean"]
-        bar["collisions"] = entry["collision_rate"]
-        bar["met"] = bool(
-            bar["success"] >= BAR["success_at_least"]
-            and bar["collisions"] <= BAR["collisions_at_most"]
-        )
     return {
         "demonstrator": f"human-like operator, {config.styles} styles, oracle mask",
         "masks": list(masks),
@@ -370,5 +393,21 @@ def human_source_record(config, seed: int, pipelines, outcomes) -> dict:
         ],
         "agents": agents,
         "paired": paired,
-        "bar": bar,
+        "bar": _bar(BAR, agents, masks),
+        "path_bar": _bar(PATH_BAR, agents, masks),
     }
+
+
+def _bar(spec: dict, agents: dict, masks) -> dict:
+    """A target's record: ``spec``, its ``target`` in words, whether it was ``met`` (None where
+    its mask was not evaluated) and the figures it was judged on."""
+    bar = dict(spec, target=bar_target(spec), met=None)
+    if spec["mask"] in masks:
+        entry = agents[spec["agent"]][spec["decoding"]][spec["mask"]]
+        bar["success"] = entry["success_rate"]["mean"]
+        bar["collisions"] = entry["collision_rate"]
+        bar["met"] = bool(
+            bar["success"] >= spec["success_at_least"]
+            and bar["collisions"] <= spec["collisions_at_most"]
+        )
+    return bar

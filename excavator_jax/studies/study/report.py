@@ -38,7 +38,12 @@ CLAIMS: dict[str, str] = {
     "added_modules": "The added modules (joint_limits, body, progress) make the agent fitted to "
     "the human-like operator succeed more often than the paper's two modules.",
     "module:<name>": "Each added module contributes: the added set succeeds more often than the "
-    "added set without that module (its ablation).",
+    "added set without that module (its ablation); for path_placement, the added set with it "
+    "more often than without.",
+    "path_agent": "Fitted to the human-like operator, the path agent (obstacle_avoidance and "
+    "path_placement) succeeds more often than the added modules' agent.",
+    "expert_path_agent": "Fitted to the expert, the path agent succeeds more often than the "
+    "paper's two modules.",
 }
 
 _ABLATIONS = ("irl_prior", "irl_target_only", "irl_obstacle_only", "bc_features")
@@ -147,10 +152,14 @@ def _evidence(p: dict, kind: str = "success") -> str:
 def _claims(record: dict) -> list[_Claim]:
     """Every verdict a study record supports, in report order."""
     claims = []
+    # Records of studies before the path agent have no irl_path.
+    path_agent = any("irl_path" in (p["a"], p["b"]) for p in record["paired"])
     for mask in record["protocol"]["masks"]:
         claims.append(_Claim("success", mask, (("irl", "bc"),)))
         claims.append(_Claim("path_length", mask, (("irl", "bc"),), kind="path"))
         claims.append(_Claim("learned_reward", mask, tuple(("irl", b) for b in _ABLATIONS)))
+        if path_agent:
+            claims.append(_Claim("expert_path_agent", mask, (("irl_path", "irl"),)))
     claims += _human_claims(record)
     eff = record["data_efficiency"]
     if eff["demos"]:
@@ -173,14 +182,7 @@ def _human_claims(record: dict) -> list[_Claim]:
         claims.append(
             _Claim("human_success", mask, (("human_irl", "human_bc"),), section="human_source")
         )
-        bar, note = source["bar"], ""
-        if bar["met"] is not None and bar["mask"] == mask:
-            note = (
-                f"; target ({bar['decoding']}: success ≥ {bar['success_at_least']:.0%}, "
-                f"collisions ≤ {bar['collisions_at_most']:.0%}): "
-                f"{'met' if bar['met'] else 'missed'}, {bar['success']:.1%} success, "
-                f"{bar['collisions']:.1%} collisions"
-            )
+        note = _bar_note(source["bar"], mask)
         added = (("human_irl_added", "human_irl"),)
         claims.append(_Claim("added_modules", mask, added, section="human_source", note=note))
         for agent in source["module_sets"]:
@@ -188,7 +190,28 @@ def _human_claims(record: dict) -> list[_Claim]:
                 module = agent.removeprefix("human_irl_added-")
                 pair = (("human_irl_added", agent),)
                 claims.append(_Claim(f"module:{module}", mask, pair, section="human_source"))
+            elif agent.startswith("human_irl_added+"):
+                module = agent.removeprefix("human_irl_added+")
+                pair = ((agent, "human_irl_added"),)
+                claims.append(_Claim(f"module:{module}", mask, pair, section="human_source"))
+        if "human_irl_path" in source["module_sets"]:
+            path_bar = source.get("path_bar", {"met": None})
+            note = _bar_note(path_bar, mask)
+            pair = (("human_irl_path", "human_irl_added"),)
+            claims.append(_Claim("path_agent", mask, pair, section="human_source", note=note))
     return claims
+
+
+def _bar_note(bar: dict, mask: str) -> str:
+    """A verdict's note on a target judged under ``mask``; empty where it was not."""
+    if bar["met"] is None or bar["mask"] != mask:
+        return ""
+    return (
+        f"; target ({bar['decoding']}: success ≥ {bar['success_at_least']:.0%}, "
+        f"collisions ≤ {bar['collisions_at_most']:.0%}): "
+        f"{'met' if bar['met'] else 'missed'}, {bar['success']:.1%} success, "
+        f"{bar['collisions']:.1%} collisions"
+    )
 
 
 def adjust(record: dict) -> list[_Claim]:
