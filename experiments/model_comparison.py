@@ -128,13 +128,17 @@ def posterior_table(draws: dict, modules) -> dict:
     return {"modules": table, "names": names, "correlation": np.round(corr, 3).tolist()}
 
 
-def psis_loo(pointwise: np.ndarray, chains: int):
-    """ArviZ's PSIS-LOO of ``(S, M)`` pointwise log-likelihoods, or None without ArviZ."""
+def psis_loo(pointwise: np.ndarray, chains: int, eta: np.ndarray):
+    """ArviZ's PSIS-LOO of ``(S, M)`` pointwise log-likelihoods (the draws' ``eta`` ``(S,)``
+    stands for the posterior group ArviZ asks for), or None without ArviZ."""
     if importlib.util.find_spec("arviz") is None:
         return None
     import arviz
 
-    data = arviz.from_dict(log_likelihood={"a": pointwise.reshape(chains, -1, pointwise.shape[1])})
+    data = arviz.from_dict(
+        posterior={"eta": np.asarray(eta).reshape(chains, -1)},
+        log_likelihood={"a": pointwise.reshape(chains, -1, pointwise.shape[1])},
+    )
     loo = arviz.loo(data)
     return {"elpd_loo": float(loo.elpd_loo), "se": float(loo.se), "p_loo": float(loo.p_loo)}
 
@@ -194,7 +198,7 @@ def make_run(config: ComparisonConfig, cache: str | None = None):
                     "heldout_joint": float(log_mean_exp(joint)),
                     "heldout_loglik_at_mean": at_mean,
                     "psis_loo_train": psis_loo(
-                        pointwise_log_prob(train_design, draws), config.chains
+                        pointwise_log_prob(train_design, draws), config.chains, draws["eta"]
                     ),
                     "diagnostics": {
                         k: record["diagnostics"][k]
