@@ -155,6 +155,29 @@ def test_free_space_on_a_steep_terrain_checks_every_sphere(env, layouts, referen
     assert (flat & ~expected).sum() > 100  # the wall blocks nodes that the terrain left free
 
 
+def test_free_space_on_a_slope_between_the_levels_checks_the_steeper_levels_spheres(
+    env, layouts, reference
+):
+    # A ramp rising 1.2 m per metre (50°, cosine 0.64) under the arm's reach: steeper than the
+    # first level of TERRAIN_COSINES (0.7), so the check takes the next level's table, whose
+    # spheres stand higher above the ground.
+    scenarios, heights = layouts
+    x, y = map(np.asarray, terrain.grid_xy(env.config.terrain))
+    ramp = np.clip(np.minimum(1.2 * (x - 4.0), 1.2 * (6.0 - np.abs(y))) - 0.6, -0.6, 0.9)
+    sloped = np.maximum(np.asarray(heights[0]), ramp.astype(np.float32))
+    flatness = np.asarray(terrain.flatness(jnp.asarray(sloped), env.config.terrain))
+    steepest = flatness.min() / terrain.FLATNESS_STEPS
+    assert free_space.TERRAIN_COSINES[1] <= steepest < free_space.TERRAIN_COSINES[0]
+    one = jax.jit(lambda s, h: free_space.free_space(env, s, h, CONFIG))
+    expected = _assert_free_space_is(
+        reference(scenarios[0], sloped), *one(scenarios[0], jnp.asarray(sloped))
+    )
+    flat = _assert_free_space_is(
+        reference(scenarios[0], heights[0]), *one(scenarios[0], heights[0])
+    )
+    assert (flat & ~expected).sum() > 100  # the ramp blocks nodes that the terrain left free
+
+
 def test_the_generated_terrains_are_gentler_than_the_terrain_checks_bound(env):
     heights = jax.vmap(lambda k: terrain.generate_heightfield(k, env.config.terrain))(
         jnp.arange(200)

@@ -25,9 +25,10 @@ those from the rock, the truck and the terrain are left:
   looked for on those rows only;
 * the terrain, for the covering spheres that some terrain could bring within the margin: the
   environment's bound (``terrain.ground_distance``, with the scenario's ``terrain.flatness``).
-  Which spheres those are is decided on the host for terrains no steeper than
-  :data:`STEEPEST_COSINE` (every generated terrain); a terrain with a steeper cell anywhere
-  checks every sphere.
+  Which spheres those are is decided on the host for each level of :data:`TERRAIN_COSINES`; a
+  scenario's terrain is checked on the table of the steepest level it keeps to (its steepest
+  cell's cosine at least the level's), down to :data:`STEEPEST_COSINE` (every generated
+  terrain); a terrain with a steeper cell anywhere checks every sphere.
 
 These are ``collision.arm_clearances`` at the nodes; ``tests/test_path.py`` checks that both agree
 at every node.
@@ -50,6 +51,7 @@ from excavator_jax.sim.scene import arm_points
 
 __all__ = [
     "STEEPEST_COSINE",
+    "TERRAIN_COSINES",
     "TRUCK_ROWS",
     "PathConfig",
     "PathGrid",
@@ -64,9 +66,15 @@ __all__ = [
 TRUCK_ROWS = 16
 
 #: The terrain check looks at the covering spheres that a terrain whose steepest cell has at
-#: least this cosine (``terrain.flatness``, 60°) could bring within the margin; the generated
-#: terrains' steepest cells, crater walls, have about 54° (``tests/test_path.py``).
-STEEPEST_COSINE = 0.5
+#: least one of these cosines (``terrain.flatness``: 45.6° and 60°) could bring within the
+#: margin, on the table of the largest cosine the scenario's terrain keeps to: the gentler the
+#: terrain, the fewer spheres stand within its reach (about 54,600 sphere checks per scenario at
+#: 0.7, 133,700 at 0.5). The generated terrains' steepest cells, crater walls, have 34–54°
+#: (cosines 0.58–0.93, 0.71 or more for 99 % of them; ``tests/test_path.py``).
+TERRAIN_COSINES = (0.7, 0.5)
+
+#: The smallest of :data:`TERRAIN_COSINES`: a steeper terrain checks every sphere.
+STEEPEST_COSINE = TERRAIN_COSINES[-1]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -378,16 +386,20 @@ def _table_blocked(grid, env, table: _TerrainTable, heights, flatness, margin) -
 
 def _terrain_blocked(grid: PathGrid, env: Env, heights: jax.Array, margin: float) -> jax.Array:
     """``(S, P)`` bool: the arm within ``margin`` of the terrain (``collision.terrain_clearance``:
-    its covering spheres' bound), checking the spheres that a terrain no steeper than
-    :data:`STEEPEST_COSINE` can reach, or every sphere on a steeper one."""
+    its covering spheres' bound), checking the spheres that a terrain of its steepest cell's
+    cosine can reach: those of the largest of :data:`TERRAIN_COSINES` it keeps to, or every
+    sphere on a terrain steeper than all of them."""
     flatness = terrain.flatness(heights, env.config.terrain)
-    gentle = jnp.min(flatness).astype(jnp.float32) >= STEEPEST_COSINE * terrain.FLATNESS_STEPS
+    steepest = jnp.min(flatness).astype(jnp.float32)
+    levels = (*TERRAIN_COSINES, 0.0)
+    # The first level the terrain keeps to (the levels fall; every terrain keeps to 0).
+    level = sum((steepest < c * terrain.FLATNESS_STEPS).astype(jnp.int32) for c in TERRAIN_COSINES)
 
     def check(cosine):
         table = _terrain_table(grid, env, margin, cosine)
         return lambda: _table_blocked(grid, env, table, heights, flatness, margin)
 
-    return jax.lax.cond(gentle, check(STEEPEST_COSINE), check(0.0))
+    return jax.lax.switch(level, [check(c) for c in levels])
 
 
 def free_and_goal(grid: PathGrid, env: Env, scenario, heights, margin: float):
