@@ -18,8 +18,8 @@ kept in bit planes. It runs until no node is added.
 
 **The field** is ``(S, B, K)`` ``uint8``: the distance in cells, :data:`UNREACHED` (255) where a
 node is not free or cannot reach the dump area. :func:`path_distance` reads it at any pose, in
-decisions: trilinear between the 8 nodes around the pose, a node of no distance counting one cell
-more than the nearest of them that has one; a pose none of whose nodes has a distance is *off
+decisions: trilinear between the 8 nodes around the pose, a node of no distance counting
+:data:`BLOCKED_STEP` cells more than the nearest of them that has one; a pose none of whose nodes has a distance is *off
 the field* and reads exactly ``PathConfig.unreachable`` (finite, so that ``gamma ** d`` stays a number; :func:`off_field`).
 ``experiments/path_bar.py`` measures its cost and a greedy agent on it.
 """
@@ -49,8 +49,12 @@ __all__ = [
 #: The field's code of a node that is not free or cannot reach the dump area.
 UNREACHED = 255
 
-#: Cells a node of no distance counts beyond the nearest node around the same pose that has one.
-BLOCKED_STEP = 1.0
+#: Cells a node of no distance counts beyond the nearest node around the same pose that has one:
+#: chosen between 1 and 3 on 2,000 LHS episodes of seed 7 (``docs/path.md``), where the greedy
+#: agents fitted with 3 time out in 0.15 % of episodes against 2 % with 1 (with 1, an arm near
+#: the ground reads little rise in the field's margin and skims along it until the mask stops
+#: every way down).
+BLOCKED_STEP = 3.0
 
 #: The share of a pose's trilinear weight below which its corners that reach the dump area do
 #: not count (float rounding at a node of no distance): the pose is off the field.
@@ -159,7 +163,7 @@ def path_fields(env: Env, scenarios, heights: jax.Array, config: PathConfig = Pa
 def path_distance(env: Env, field: jax.Array, qpos: jax.Array, config: PathConfig = PathConfig()):
     """The path distance of poses, decisions: the field read by trilinear interpolation.
 
-    Of the 8 nodes around a pose, one of no distance counts :data:`BLOCKED_STEP` cell more than
+    Of the 8 nodes around a pose, one of no distance counts :data:`BLOCKED_STEP` cells more than
     the nearest of those that have one: beside an obstacle's nodes a pose reads the time along
     the way its free neighbours offer, rising gently towards the obstacle. (Counting the blocked
     nodes as far would raise a wall of hundreds of decisions a cell wide around every obstacle,
