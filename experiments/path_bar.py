@@ -9,7 +9,8 @@ them):
   core), the evaluation of the greedy IRL agent of the paper's two modules (θ of ``--fit``, or a
   fixed θ) and of the same agent with ``path_placement`` added at weight 0: the same decisions
   on the same episodes, plus computing and reading the fields; the added fraction is the
-  difference over the first;
+  median over ``--repeats`` interleaved pairs of runs of the second's time over the first's,
+  minus one;
 * **the bare field's agent**: all the weight on ``path_placement``, greedy: the allowed action
   whose pose after one decision has the smallest path distance. Under ``no_obstacles`` (the rock
   and the rover are the agent's to avoid) and ``oracle``: success, collisions by collider,
@@ -101,11 +102,25 @@ def make_run(config: PathBarConfig):
                 env, modular.embed_theta(theta, modules, with_path), with_path, decoding="greedy"
             ),
         }
-        out = {}
-        for name, policy in agents.items():
-            run = lambda p=policy: evaluation.evaluate(p, scenarios, config.seed, progress=False)
-            out[name] = {"s": timed(run), "success_rate": run()[0]["success_rate"]}
-        out["added_fraction"] = out["irl_path_weight_0"]["s"] / out["irl"]["s"] - 1.0
+        runs = {
+            name: (lambda p=policy: evaluation.evaluate(p, scenarios, config.seed, progress=False))
+            for name, policy in agents.items()
+        }
+        out = {name: {"success_rate": run()[0]["success_rate"]} for name, run in runs.items()}
+        # Interleaved pairs (one of each, in turn), so that a change of the machine's load
+        # moves both sides of a pair alike: the added fraction is the median of the pairs'.
+        times = {name: [] for name in runs}
+        for _ in range(config.repeats):
+            for name, run in runs.items():
+                t0 = time.perf_counter()
+                run()
+                times[name].append(time.perf_counter() - t0)
+        for name in runs:
+            out[name]["s"] = statistics.median(times[name])
+            out[name]["runs_s"] = times[name]
+        ratios = [b / a for a, b in zip(times["irl"], times["irl_path_weight_0"])]
+        out["added_fraction"] = statistics.median(ratios) - 1.0
+        out["pairs_added_fraction"] = [r - 1.0 for r in ratios]
         return out
 
     def bare_agent(fields, mask):
