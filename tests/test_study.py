@@ -1,6 +1,7 @@
 """``excavator-jax study --quick`` end to end: the contract, resume, a number reproduced by
 ``evaluate``, and the statistics and verdicts behind the report."""
 
+import dataclasses
 import json
 import os
 
@@ -202,6 +203,26 @@ def test_a_rerun_resumes_from_the_finished_stages(quick_study):
         again = json.load(f)
     assert [os.path.getmtime(os.path.join(out, name)) for name in kept] == before
     assert again["agents"] == record["agents"] and again["paired"] == record["paired"]
+
+
+def test_a_study_folder_of_other_agents_starts_afresh(tmp_path):
+    """A folder whose stages were stamped without this library's agents (a study from before
+    the path agents) keeps none of its finished stages: their outcomes lack the new agents."""
+    from excavator_jax.studies.study import protocol as study
+
+    config, masks = study._resolved_config(True, None, None, None, True)
+    out = str(tmp_path / "s")
+    os.makedirs(os.path.join(out, "stages"))
+    old = {"seed": 0, "masks": list(masks), "config": dataclasses.asdict(config)}
+    with open(os.path.join(out, "stages", "args.json"), "w") as f:
+        json.dump(old, f)
+    with open(os.path.join(out, "stages", "eval_irl.npz"), "w") as f:
+        f.write("an earlier study's outcomes")
+    started = study._start_study(out, config, masks, 0, progress=False)
+    started.bar.close()
+    assert not os.path.exists(os.path.join(out, "stages", "eval_irl.npz"))
+    stamp = json.load(open(os.path.join(out, "stages", "args.json")))
+    assert "irl_path" in stamp["agents"]["expert_source"]
 
 
 def test_no_human_leaves_the_human_source_out(tmp_path, monkeypatch):

@@ -84,6 +84,7 @@ from excavator_jax.studies.study.human_source import evaluate_human, human_pipel
 from excavator_jax.studies.study.record import (
     AGENTS,
     HUMAN_FULL_SET,
+    HUMAN_MODULE_SETS,
     PATH_MODULES,
 )
 from excavator_jax.studies.study.runs import FIELDS, Runs, evaluate_runs
@@ -286,6 +287,8 @@ def _start_study(out_dir: str, config: StudyConfig, masks, seed: int, progress: 
     fileio.check_writable(os.path.join(out_dir, "study.json"))
     eval_seed = seed + 10_000
     args = {"seed": seed, "masks": list(masks), "config": dataclasses.asdict(config)}
+    # Who plays: a folder of a study with other agents (an earlier library's) starts afresh.
+    args["agents"] = {"expert_source": list(AGENTS), "human_source": HUMAN_MODULE_SETS}
     stages = Stages(out_dir, args)
     env = default_env()
     start = time.perf_counter()
