@@ -278,9 +278,9 @@ def test_off_field_poses_read_a_finite_documented_value(env, fields, read):
 
 def test_a_pose_beside_an_obstacle_reads_its_free_neighbours_time(env, fields, read):
     # Halfway from a node that reaches the dump area to a neighbour that does not (an obstacle's
-    # node, within the margin), the pose reads the free node's time and half a cell more: the
-    # blocked node counts one cell beyond the nearest node around the pose (BLOCKED_STEP), not
-    # as far as ``unreachable``, which would raise a wall where demonstrators walk.
+    # node, within the margin), the pose reads the mean of the free node's time and the blocked
+    # node's count: BLOCKED_STEP cells beyond the nearest of the 8 nodes around the pose, not
+    # ``unreachable``, which would raise a wall where demonstrators walk.
     lower, spacing, shape = free_space.grid_axes(env, CONFIG)
     field = fields[0].astype(int)
     reached = field != path.UNREACHED
@@ -289,7 +289,9 @@ def test_a_pose_beside_an_obstacle_reads_its_free_neighbours_time(env, fields, r
         a = [slice(None)] * 3
         b = [slice(None)] * 3
         a[axis], b[axis] = slice(0, -1), slice(1, None)
-        pairs = np.argwhere(reached[tuple(a)] & ~reached[tuple(b)])[:20]
+        pairs = np.argwhere(reached[tuple(a)] & ~reached[tuple(b)])
+        # Inside the grid along the other axes, so that the 8 nodes around are node + {0, 1}^3.
+        pairs = pairs[np.all(pairs < np.asarray(shape) - 1, axis=1)][:20]
         for node in pairs:
             step = np.eye(3, dtype=int)[axis]
             q = lower + spacing * (node + 0.5 * step)
@@ -297,6 +299,14 @@ def test_a_pose_beside_an_obstacle_reads_its_free_neighbours_time(env, fields, r
             own = field[tuple(node)] * CONFIG.cell_decisions
             assert value <= own + 0.5 * path.BLOCKED_STEP * CONFIG.cell_decisions + 1e-4
             assert value < CONFIG.unreachable / 2
+            # A thousandth of a cell off the node along the other axes, the nodes around the
+            # pose are node + {0, 1}^3 whatever the rounding of its grid coordinates: the value
+            # is the mean of the free node's time and the blocked node's count.
+            q = lower + spacing * (node + 0.5 * step + 1e-3 * (1 - step))
+            value = float(read(fields[0], jnp.asarray(q, jnp.float32)))
+            corners = [field[tuple(node + np.asarray(c))] for c in np.ndindex(2, 2, 2)]
+            blocked = (min(corners) + path.BLOCKED_STEP) * CONFIG.cell_decisions
+            assert value == pytest.approx(0.5 * own + 0.5 * blocked, abs=0.05)
             found += 1
     assert found >= 40
 
