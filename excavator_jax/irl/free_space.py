@@ -26,8 +26,8 @@ those from the rock, the truck and the terrain are left:
 * the terrain, for the covering spheres that some terrain could bring within the margin: the
   environment's bound (``terrain.ground_distance``, with the scenario's ``terrain.flatness``).
   Which spheres those are is decided on the host for each level of :data:`TERRAIN_COSINES`; a
-  scenario's terrain is checked on the table of the steepest level it keeps to (its steepest
-  cell's cosine at least the level's), down to :data:`STEEPEST_COSINE` (every generated
+  scenario's terrain is checked on the table of the gentlest level it keeps to (the largest
+  cosine its steepest cell reaches), down to :data:`STEEPEST_COSINE` (every generated
   terrain); a terrain with a steeper cell anywhere checks every sphere.
 
 These are ``collision.arm_clearances`` at the nodes; ``tests/test_path.py`` checks that both agree

@@ -19,8 +19,9 @@ kept in bit planes. It runs until no node is added.
 **The field** is ``(S, B, K)`` ``uint8``: the distance in cells, :data:`UNREACHED` (255) where a
 node is not free or cannot reach the dump area. :func:`path_distance` reads it at any pose, in
 decisions: trilinear between the 8 nodes around the pose, a node of no distance counting
-:data:`BLOCKED_STEP` cells more than the nearest of them that has one; a pose none of whose nodes has a distance is *off
-the field* and reads exactly ``PathConfig.unreachable`` (finite, so that ``gamma ** d`` stays a number; :func:`off_field`).
+:data:`BLOCKED_STEP` cells more than the nearest of them that has one; a pose none of whose
+nodes has a distance is *off the field* and reads exactly ``PathConfig.unreachable`` (finite, so
+that ``gamma ** d`` stays a number; :func:`off_field`).
 ``experiments/path_bar.py`` measures its cost and a greedy agent on it.
 """
 
@@ -165,7 +166,7 @@ def path_distance(env: Env, field: jax.Array, qpos: jax.Array, config: PathConfi
 
     Of the 8 nodes around a pose, one of no distance counts :data:`BLOCKED_STEP` cells more than
     the nearest of those that have one: beside an obstacle's nodes a pose reads the time along
-    the way its free neighbours offer, rising gently towards the obstacle. (Counting the blocked
+    the way its free neighbours offer, rising towards the obstacle. (Counting the blocked
     nodes as far would raise a wall of hundreds of decisions a cell wide around every obstacle,
     along which the demonstrators, who keep the mask's smaller margin, walk.) A pose whose nodes
     with a distance carry less than a thousandth of its weight is off the field and reads

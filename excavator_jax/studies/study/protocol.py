@@ -26,8 +26,9 @@ a second data source, and fits to it the paper's two modules and the added ones
 (``study_record.HUMAN_MODULE_SETS``): ``human_irl`` (the paper's two), ``human_irl_added``
 (with ``joint_limits``, ``body`` and ``progress``), ``human_irl_added-<module>`` (the added
 set without one module: its ablation), ``human_irl_path`` (the path agent) and
-``human_irl_added+path_placement`` (the added set with the path module), beside ``human_bc`` (BC, the configuration BC's grid
-chose on the expert's demonstrations, trained on the operator's) and ``human`` (the operator
+``human_irl_added+path_placement`` (the added set with the path module), beside ``human_bc``
+(BC, the configuration BC's grid chose on the expert's demonstrations, trained on the
+operator's) and ``human`` (the operator
 itself, its own sampled decoding, on the first ``expert_episodes``). These play the held-out
 set under ``human_masks`` (``no_obstacles``: the rock and the rover are the agent's to avoid).
 The agents of every module set are one compiled program too: each is the full module set with
@@ -224,8 +225,8 @@ def _seed_pipeline(
 
 
 def _shared_program(env: Env, config: StudyConfig) -> SharedProgram:
-    """Every agent of the study as a member of one compiled pool program: the IRL agents (the
-    paper's modules; with ``human``, the full module set too; a template θ of equal weights
+    """Every agent of the study as a member of one compiled pool program: the IRL agents
+    (``EXPERT_FULL_SET``; with ``human``, ``HUMAN_FULL_SET`` too; a template θ of equal weights
     stands for their shapes), BC networks of each shape the grid may choose (the observation's
     and the features'; untrained templates: the program exists before the demonstrations), the
     expert and, with ``human``, the operator. The environment compiles once for all of them."""
