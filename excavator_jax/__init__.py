@@ -53,9 +53,8 @@ _EXPORTS = {
     **dict.fromkeys(("Scene", "arm_points", "make_scene"), "sim.scene"),
     "FeatureDataset": "irl.dataset",
     **dict.fromkeys(("Module", "available_modules", "default_modules"), "irl.modules"),
-    **dict.fromkeys(
-        ("LookaheadConfig", "features_of_demos", "make_scene_log_likelihood"), "irl.features"
-    ),
+    **dict.fromkeys(("LookaheadConfig", "features_of_demos"), "irl.features"),
+    "make_scene_log_likelihood": "irl.scene_likelihood",
     "make_log_likelihood": "irl.likelihood",
     **dict.fromkeys(("NUTSConfig", "fit_map", "fit_nuts"), "irl.inference"),
     **dict.fromkeys(("Policy", "random_policy"), "agents.policy"),

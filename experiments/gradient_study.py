@@ -23,7 +23,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from excavator_jax.agents.modular import irl_policy
-from excavator_jax.irl import features, likelihood
+from excavator_jax.irl import features, likelihood, scene_likelihood
 from excavator_jax.runs import demos as demos_lib
 from excavator_jax.sim.env import default_env
 from excavator_jax.sim.scenarios import sample_scenarios
@@ -92,14 +92,14 @@ def make_study(config: StudyConfig, demos_path: str | None = None):
                 name: {"grad": np.asarray(grad[name]).tolist(), "finite_difference": fd[name]}
                 for name in fd
             }
-            scene_ll = features.make_scene_log_likelihood(recorded, {**theta}, env=env)
+            scene_ll = scene_likelihood.make_scene_log_likelihood(recorded, {**theta}, env=env)
             base = {
                 k: jnp.asarray(getattr(recorded.scenarios, k), jnp.float64)
-                for k in features.SCENE_PARAMETERS
+                for k in scene_likelihood.SCENE_PARAMETERS
             }
             scene_grad = jax.grad(scene_ll)(base)
             sensitivity = {}
-            for name in features.SCENE_PARAMETERS:
+            for name in scene_likelihood.SCENE_PARAMETERS:
                 g = np.asarray(scene_grad[name])
                 direction = g / (np.linalg.norm(g) + 1e-30)
                 # The temporal distance jumps where a lookahead path grazes an object (the first

@@ -42,6 +42,7 @@ def test_scenarios_demos_fit(tmp_path, capsys):
         "diagnostics",
         "timing_s",
         "data",
+        "dynamics",
         "draws_file",
         "netcdf_file",
     ]
@@ -114,7 +115,9 @@ def test_fit_with_named_modules_round_trips_through_the_fit_json(tmp_path, capsy
         "spatial_step": 2,
         "arrival_cap": 150.0,
         "contact_margin": 0.0,
+        "rollout": "kinematic",
     }
+    assert record["dynamics"] == "servo"
     _, modules = theta_from_json(record)
     assert modules == modules_by_name(names)
     agent = registry.policy_from_spec(f"irl:{f}", default_env())
@@ -222,6 +225,18 @@ def test_an_unknown_module_exits_2_naming_the_known_ones(tmp_path, capsys):
             "sample",
         ],
         ["nonexistent-command"],
+        [
+            "evaluate",
+            "--policy",
+            "random",
+            "--scenarios",
+            "{tmp}/ok.npz",
+            "--out",
+            "{tmp}/x.json",
+            "--dynamics",
+            "pneumatic",
+        ],
+        ["fit", "--demos", "{tmp}/ok.npz", "--out", "{tmp}/x.json", "--lookahead", "exact"],
         ["fit", "--demos", "{tmp}/ok.npz", "--out", "{tmp}/x.json", "--fix-eta", "-0.1"],
         ["fit", "--demos", "{tmp}/ok.npz", "--out", "{tmp}/x.json", "--fix-eta", "nan"],
         ["fit", "--demos", "{tmp}/ok.npz", "--out", "{tmp}/x.json", "--fix-eta", "warm"],

@@ -223,6 +223,20 @@ def test_bad_actions_and_scenarios_are_rejected(env, scenarios, reset1):
         env.reset(scenarios[0].replace(rock_radius=np.float32(np.nan)))
 
 
+def test_the_machine_is_named_and_must_match_its_scene(env):
+    """``EnvConfig.dynamics`` names one of the machines, and a scene of the other machine's MJCF
+    is refused; the servo environment has no valves to carry."""
+    from excavator_jax.sim.config import EnvConfig
+    from excavator_jax.sim.env import make_env
+
+    with pytest.raises(ValueError, match="dynamics: expected one of servo, hydraulic"):
+        EnvConfig(dynamics="pneumatic")
+    with pytest.raises(ValueError, match="the scene's MJCF is a 'servo' machine"):
+        make_env(EnvConfig(dynamics="hydraulic"), scene=env.scene)
+    assert env.config.dynamics == "servo" and env.scene.dynamics == "servo"
+    assert env.hydraulics is None and not env.hydraulic
+
+
 def test_every_program_that_steps_an_environment_shares_one_trace(monkeypatch, scenarios):
     """``reset`` and ``step`` trace their bodies once per environment and shapes: a second and a
     third program that step the same environment (another policy's pool, a longer rollout)

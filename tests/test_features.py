@@ -6,7 +6,7 @@ from brute_force import brute_body_clearance
 
 import excavator_jax as ex
 from excavator_jax.agents.policy import random_policy
-from excavator_jax.irl import features
+from excavator_jax.irl import features, scene_likelihood
 from excavator_jax.irl.dataset import OBJECTS
 from excavator_jax.irl.features import LookaheadConfig, _first_crossing
 from excavator_jax.runs import demos as demos_lib
@@ -124,7 +124,7 @@ def test_scene_gradient_matches_finite_differences(env, small_demos):
         Module("targeted_placement", ("dump",), 1.0, "spatial"),
     )
     with jax.enable_x64(True):
-        f = features.make_scene_log_likelihood(small_demos, THETA, modules, env=env)
+        f = scene_likelihood.make_scene_log_likelihood(small_demos, THETA, modules, env=env)
         rock = jnp.asarray(small_demos.scenarios.rock_xy, jnp.float64)
         speed = jnp.asarray(small_demos.scenarios.rover_speed, jnp.float64)
 
@@ -296,6 +296,18 @@ def test_a_contact_margin_brings_each_colliders_crossing_forward(env, scenarios)
             k = OBJECTS.index(name)
             np.testing.assert_array_equal(near[i, :, k], plain[i, :, k])
     assert changed >= 5  # the margin moved some crossings forward
+
+
+def test_the_lookahead_records_its_rollout_and_older_fits_read_kinematic():
+    stored = features.lookahead_to_dict(LookaheadConfig(rollout="dynamic"))
+    assert stored["rollout"] == "dynamic"
+    assert features.lookahead_from_dict(stored).rollout == "dynamic"
+    del stored["rollout"]  # a fit written before the dynamic rollout existed
+    assert features.lookahead_from_dict(stored).rollout == "kinematic"
+    with pytest.raises(ex.InputError, match="lookahead.rollout: expected one of kinematic"):
+        features.lookahead_from_dict(dict(stored, rollout="hydraulic"))
+    with pytest.raises(ex.InputError, match="lookahead: expected one of kinematic, dynamic"):
+        LookaheadConfig(rollout="exact")
 
 
 def test_a_lookahead_without_a_contact_margin_reads_as_none():

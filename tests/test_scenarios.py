@@ -126,6 +126,31 @@ def test_bad_values_name_the_field(scenarios, field, value, message):
         ex.validate_scenarios(arrays)
 
 
+def test_payloads_come_from_their_own_stream_and_old_files_read_the_default(tmp_path, scenarios):
+    """``payload_kg`` lies in the documented range, is the same for the same seed, and is the
+    only thing its stream draws: the other fields are those of the LHS alone (the draws of the
+    layout never see it), and a file without it reads ``DEFAULT_PAYLOAD_KG``."""
+    from excavator_jax.sim import hydraulics
+    from excavator_jax.sim.scenarios import PAYLOAD_STREAM
+
+    drawn = ex.sample_scenarios(len(scenarios), seed=0)
+    lo, hi = hydraulics.PAYLOAD_RANGE_KG
+    assert np.all((drawn.payload_kg >= lo) & (drawn.payload_kg <= hi))
+    assert np.ptp(drawn.payload_kg) > 100.0
+    expected = np.random.default_rng([0, PAYLOAD_STREAM]).uniform(lo, hi, len(drawn))
+    np.testing.assert_array_equal(drawn.payload_kg, expected.astype(np.float32))
+    arrays = {k: np.array(v) for k, v in dataclasses.asdict(drawn).items()}
+    del arrays["payload_kg"]  # a file written before the field existed
+    path = tmp_path / "old_layout.npz"
+    np.savez(path, format_version=np.int32(1), **arrays)
+    old = ex.load_scenarios(str(path))
+    np.testing.assert_array_equal(old.payload_kg, np.full(len(drawn), 1250.0, np.float32))
+    for field in arrays:
+        np.testing.assert_array_equal(getattr(old, field), getattr(drawn, field))
+    with pytest.raises(ValueError, match="payload_kg: value"):
+        ex.validate_scenarios({**arrays, "payload_kg": np.full(len(drawn), -5.0)})
+
+
 def test_bad_shapes_and_files(tmp_path, scenarios):
     arrays = {k: np.array(v) for k, v in dataclasses.asdict(scenarios).items()}
     with pytest.raises(ValueError, match="truck_xy: expected shape"):

@@ -348,3 +348,27 @@ def test_window_help_lists_every_binding():
     assert title == "Keys" and "\n" not in row
     for label, _ in keys.KEYMAP.values():
         assert label in row
+
+
+def test_overlay_shows_the_hydraulic_machines_payload_and_lag(scenario):
+    """On the hydraulic machine the overlay names it with the episode's payload, and the joint
+    speeds it shows let the operator feel the swing's inertia: torque-limited, the swing gains
+    speed decision after decision and is still far from its 0.6 rad/s after four."""
+    from excavator_jax.sim.config import EnvConfig
+    from excavator_jax.sim.env import make_env
+
+    hydraulic = make_env(EnvConfig(dynamics="hydraulic"))
+    rec = recorder.TeleopRecorder(hydraulic, scenario)
+    rows = dict(zip(*(s.splitlines() for s in teleop_text.overlay_text(rec)), strict=True))
+    assert rows["Machine"] == f"hydraulic, payload {float(scenario.payload_kg):.0f} kg"
+    assert rows["Joint speeds"] == "swing +0.00  boom +0.00  stick +0.00 rad/s"
+    right = bool(np.asarray(rec.state.allowed)[ACTIONS.index("swing_right")])
+    rec.press(ord("D") if right else ord("A"))
+    sign = -1.0 if right else 1.0  # swing right turns clockwise: negative speeds
+    speeds = []
+    for _ in range(4):
+        rec.tick()
+        speeds.append(sign * float(np.asarray(rec.state.data.qvel)[0]))
+    rows = dict(zip(*(s.splitlines() for s in teleop_text.overlay_text(rec)), strict=True))
+    assert rows["Joint speeds"].startswith(f"swing {sign * speeds[-1]:+.2f}")
+    assert 0.0 < speeds[0] < speeds[1] < speeds[2] < speeds[3] < 0.3  # rad/s: accelerating

@@ -75,6 +75,14 @@ def action_values(
     return q_values(theta["r"], jnp.log(theta["gamma"]), dist, pair_owners(modules), unit)
 
 
+def state_lookahead(env: Env, config: LookaheadConfig, state: State, objects):
+    """The lookahead's distances of ``objects`` from an episode's state (its joint angles, and
+    for the dynamic rollout its whole arm state)."""
+    return lookahead(
+        env, state.data.qpos, state.scenario, state.t, config, objects=objects, arm=state.data
+    )
+
+
 @dataclasses.dataclass(frozen=True)
 class IRLAct:
     """``act_fn`` of the IRL agent: ``(weights, theta, state, key) -> (action, theta)``.
@@ -91,9 +99,7 @@ class IRLAct:
     def __call__(self, weights, theta: Theta, state: State, key: jax.Array):
         del weights
         objects = {o for m in self.modules for o in m.objects}  # only what the reward reads
-        spatial, temporal = lookahead(
-            self.env, state.data.qpos, state.scenario, state.t, self.lookahead, objects=objects
-        )
+        spatial, temporal = state_lookahead(self.env, self.lookahead, state, objects)
         logits = action_values(theta, spatial, temporal, self.modules) / theta["eta"]
         return decode(key, logits, state.allowed, theta["greedy"]), theta
 
@@ -141,9 +147,7 @@ class PathIRLAct:
         theta, distances = carry
         objects = {o for m in self.modules if m.distance != "path" for o in m.objects}
         if objects:
-            spatial, temporal = lookahead(
-                self.env, state.data.qpos, state.scenario, state.t, self.lookahead, objects=objects
-            )
+            spatial, temporal = state_lookahead(self.env, self.lookahead, state, objects)
         else:  # the path distance alone: no lookahead to run
             spatial = temporal = jnp.full((NUM_ACTIONS, len(OBJECTS)), jnp.nan, jnp.float32)
         logits = action_values(theta, spatial, temporal, self.modules, distances) / theta["eta"]

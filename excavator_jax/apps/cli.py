@@ -25,7 +25,9 @@ from excavator_jax.core.errors import InputError, UsageError
 from excavator_jax.core.names import (
     BENCH_COMPARISONS,
     DECODINGS,
+    DYNAMICS,
     GAMEPAD_DEAD_ZONE,
+    LOOKAHEADS,
     MASKS,
     MODULE_NAMES,
     OVERHEAD_SECONDS,
@@ -43,6 +45,17 @@ def _add_mask(parser, default: str) -> None:
         help="action-mask variant: oracle (joint limits and every collider), no_rover, "
         "no_obstacles (rock and rover left to the agent), limits (joint ranges only); "
         f"default {default}",
+    )
+
+
+def _add_dynamics(parser, default: str | None = "servo", note: str = "") -> None:
+    parser.add_argument(
+        "--dynamics",
+        choices=DYNAMICS,
+        default=default,
+        help="the machine: servo (the paper's: the arm moves at the commanded speed) or "
+        "hydraulic (gravity, valve lag, flow and pressure limits, the scenario's payload); "
+        f"default {default or note}",
     )
 
 
@@ -127,6 +140,7 @@ def _demos(sub) -> None:
         help="greedy (best action) or sample; default: the policy's own (see evaluate --help)",
     )
     _add_mask(p, "oracle (a demonstrator is competent)")
+    _add_dynamics(p)
     p.add_argument("--out", required=True, help="output demonstration .npz")
     p.set_defaults(func=commands.cmd_demos)
 
@@ -162,6 +176,15 @@ def _fit(sub) -> None:
         help="lookahead step of the spatial distances (default: the end of the lookahead, 8); "
         "recorded in the fit, and its agent acts with it",
     )
+    p.add_argument(
+        "--lookahead",
+        choices=LOOKAHEADS,
+        default="kinematic",
+        help="how each action's future is rolled: kinematic (at the commanded speed) or "
+        "dynamic (mjx.step through the machine's dynamics); recorded in the fit, and its agent "
+        "acts with it (default kinematic)",
+    )
+    _add_dynamics(p, None, "the machine the demonstrations were recorded on")
     p.set_defaults(func=commands.cmd_fit)
 
 
@@ -194,6 +217,7 @@ def _evaluate(sub) -> None:
         help="with --policy irl:FIT.json: evaluate S posterior draws (evenly thinned over chains "
         "and iterations) each on every scenario, in one compiled program",
     )
+    _add_dynamics(p)
     p.set_defaults(func=commands.cmd_evaluate)
 
 
@@ -218,6 +242,7 @@ def _reproduce(sub) -> None:
     p.add_argument("--seed", type=_seed, default=0, help="seed of every stage")
     _add_mask(p, "oracle (the demonstrations are always recorded under oracle)")
     _add_modules(p)
+    _add_dynamics(p)
     p.set_defaults(func=commands.cmd_reproduce)
 
 
@@ -248,6 +273,7 @@ def _study(sub) -> None:
         action="store_true",
         help="leave out the human-like operator as a second data source (its fits and agents)",
     )
+    _add_dynamics(p)
     p.set_defaults(func=commands.cmd_study)
 
 
@@ -320,6 +346,7 @@ def _teleop(sub) -> None:
         default=GAMEPAD_DEAD_ZONE,
         help=f"gamepad stick deflection ignored, in [0, 1) (default {GAMEPAD_DEAD_ZONE:g})",
     )
+    _add_dynamics(p)
     p.set_defaults(func=commands.cmd_teleop)
 
 

@@ -16,6 +16,16 @@ from excavator_jax.core import fileio
 from excavator_jax.core.errors import InputError, UsageError
 
 
+def _env(dynamics: str | None):
+    """The environment of the ``--dynamics`` machine (the shared default one for servo)."""
+    from excavator_jax.sim.config import EnvConfig
+    from excavator_jax.sim.env import default_env, make_env
+
+    if dynamics in (None, "servo"):
+        return default_env()
+    return make_env(EnvConfig(dynamics=dynamics))
+
+
 def cmd_scenarios(args) -> None:
     fileio.check_writable(args.out)
     from excavator_jax.sim import scenarios
@@ -29,10 +39,9 @@ def cmd_demos(args) -> None:
     fileio.check_writable(args.out)
     from excavator_jax.runs import demos, registry
     from excavator_jax.sim import scenarios
-    from excavator_jax.sim.env import default_env
 
     batch = scenarios.load_scenarios(args.scenarios)
-    env = default_env()
+    env = _env(args.dynamics)
     if args.styles is not None:
         recorded = registry.styled_demos_from_spec(
             args.policy, env, batch, args.seed, args.styles, decoding=args.decoding, mask=args.mask
@@ -57,12 +66,16 @@ def cmd_fit(args) -> None:
     fileio.check_writable(inference.netcdf_path(args.out))
     modules = None if args.modules is None else module_lib.modules_by_name(args.modules)
     default = features.lookahead_to_dict(features.LookaheadConfig())
-    lookahead = features.lookahead_from_dict(dict(default, spatial_step=args.spatial_step))
+    lookahead = features.lookahead_from_dict(
+        dict(default, spatial_step=args.spatial_step, rollout=args.lookahead)
+    )
     recorded = demos.load_demos(args.demos)
+    dynamics = args.dynamics or recorded.meta.get("dynamics", "servo")
     fixed = args.fix_eta is not None
     result, record = fitting.fit_demos(
         recorded,
         modules,
+        env=_env(dynamics),
         lookahead=lookahead,
         chains=args.chains,
         warmup=args.warmup,
@@ -126,14 +139,15 @@ def cmd_evaluate(args) -> None:
     fileio.check_writable(args.out)
     from excavator_jax.runs import artefacts, evaluation, registry
     from excavator_jax.sim import scenarios
-    from excavator_jax.sim.env import default_env
 
     decoding = _decoding(args)
     batch = scenarios.load_scenarios(args.scenarios)
-    env = default_env()
+    env = _env(args.dynamics)
     # Finished chunks wait here, so that a killed run resumes; removed once the outputs exist.
     partial = args.out + ".partial"
     stamp = {"spec": args.policy, "files": _spec_digest(args.policy)}
+    if env.hydraulic:  # a servo run's stamp is what it was before the machines were two
+        stamp["dynamics"] = env.config.dynamics
     options = dict(
         env=env,
         chunk_size=args.chunk_size,
@@ -156,6 +170,7 @@ def cmd_evaluate(args) -> None:
         policy = registry.policy_from_spec(args.policy, env, decoding=decoding)
         summary, results = evaluation.evaluate(policy, batch, args.seed, **options)
     summary["policy"] = args.policy
+    summary["dynamics"] = env.config.dynamics
     csv_path = evaluation.write_evaluation(args.out, summary, results, draw)
     shutil.rmtree(partial, ignore_errors=True)
     lo, hi = summary["success_ci95"]
@@ -187,7 +202,12 @@ def cmd_reproduce(args) -> None:
     from excavator_jax.studies.reproduce import protocol as reproduce
 
     results = reproduce.reproduce(
-        args.out, quick=args.quick, seed=args.seed, mask=args.mask, modules=args.modules
+        args.out,
+        quick=args.quick,
+        seed=args.seed,
+        mask=args.mask,
+        modules=args.modules,
+        dynamics=args.dynamics,
     )
     paper = results["paper"]
     print(
@@ -211,6 +231,7 @@ def cmd_study(args) -> None:
         episodes=args.episodes,
         masks=masks,
         human=not args.no_human,
+        dynamics=args.dynamics,
     )
     held = sum(v["verdict"] == "holds" for v in record["verdicts"])
     print(
@@ -242,7 +263,6 @@ def cmd_teleop(args) -> None:
     from excavator_jax.apps.teleop import recorder, session
     from excavator_jax.runs import demos
     from excavator_jax.sim import scenarios
-    from excavator_jax.sim.env import default_env
 
     exists = os.path.exists(args.out)
     if exists and not args.append:
@@ -255,13 +275,17 @@ def cmd_teleop(args) -> None:
         raise InputError(
             "teleop: no display found (set DISPLAY, or run on a machine with a screen)"
         )
-    env = default_env()
+    env = _env(args.dynamics)
     if old is not None and old.actions.shape[1] != env.config.max_decisions:
         raise InputError(
             f"--append: {args.out} has {old.actions.shape[1]} decisions per episode, "
             f"expected {env.config.max_decisions}"
         )
-    meta = {"scenarios": os.path.basename(args.scenarios), "index": args.index}
+    meta = {
+        "scenarios": os.path.basename(args.scenarios),
+        "index": args.index,
+        "dynamics": env.config.dynamics,
+    }
     recorded = session.run_viewer(
         env,
         batch[args.index],

@@ -12,7 +12,9 @@ __all__ = [
     "ACTIONS",
     "BENCH_COMPARISONS",
     "DECODINGS",
+    "DYNAMICS",
     "GAMEPAD_DEAD_ZONE",
+    "LOOKAHEADS",
     "MASKS",
     "MODULE_NAMES",
     "NOOP",
@@ -42,6 +44,17 @@ NOOP: int = ACTIONS.index("no_op")
 #:   modules are left to the agent); joint ranges, truck and terrain still are;
 #: * ``"limits"``: joint ranges only.
 MASKS: tuple[str, ...] = ("oracle", "no_rover", "no_obstacles", "limits")
+
+#: The machines (``EnvConfig.dynamics``): ``"servo"``, the paper's kinematic machine (gravity
+#: compensated, stiff velocity servos: the arm moves at the commanded speed), and
+#: ``"hydraulic"``, gravity acting on the arm, valve lag and the drives' flow and pressure limits
+#: (``sim.hydraulics``).
+DYNAMICS: tuple[str, ...] = ("servo", "hydraulic")
+
+#: How the lookahead rolls each action's future (``LookaheadConfig.rollout``): at the commanded
+#: speed (``"kinematic"``, exact on the servo machine) or through the machine's dynamics,
+#: ``mjx.step`` from the current joint angles, rates and valve states (``"dynamic"``).
+LOOKAHEADS: tuple[str, ...] = ("kinematic", "dynamic")
 
 #: How a policy turns scores into an action: the best allowed one, or a draw from their softmax.
 DECODINGS: tuple[str, ...] = ("greedy", "sample")

@@ -22,11 +22,20 @@ truck):
   is not closing in (a potential that a motionless arm never improves: the ``progress``
   module's distance).
 
+The demonstrations' likelihood as a function of the scene's and the machine's parameters, through
+these features, is ``irl.scene_likelihood``.
+
 With ``path`` settings, :func:`features_of_demos` adds the dump area's **path** distance
 (decisions): the time to bring the bucket there along the shortest collision-free way, read from
 a field over the arm's joint space where each action leads (``irl.path``; one field per episode).
 
-The rollout runs either through ``mjx.kinematics`` on the MJX model (``kinematics="mjx"``, used
+Each action's future is rolled one of two ways (``LookaheadConfig.rollout``): ``"kinematic"``,
+the joints at the commanded speed (``env.hold_action``: exact on the servo machine, whose arm
+moves at the commanded speed), or ``"dynamic"``, ``mjx.step`` through the machine's dynamics
+from the current joint angles, rates and valve states (``Env.hold_rollout``: on the hydraulic
+machine, the lag, the limits and the payload; every action of every timestep in one jitted call).
+
+The kinematic rollout's poses are placed either through ``mjx.kinematics`` on the MJX model (``kinematics="mjx"``, used
 for demonstration datasets and for gradients with respect to the model) or through the same
 kinematic chain in closed form (``"closed_form"``, used by agents acting thousands of episodes at
 once). Both give the same numbers (tests check it).
@@ -43,12 +52,18 @@ import jax.numpy as jnp
 import numpy as np
 
 from excavator_jax.core.errors import InputError
+from excavator_jax.core.names import LOOKAHEADS
 from excavator_jax.irl.dataset import OBJECTS, FeatureDataset
-from excavator_jax.irl.likelihood import masked_log_softmax, pair_distances, pair_owners, q_values
-from excavator_jax.irl.modules import default_modules
 from excavator_jax.irl.path import PathConfig, action_path_distances, path_fields
 from excavator_jax.sim import collision
-from excavator_jax.sim.env import NUM_ACTIONS, Env, default_env, hold_action, hold_target
+from excavator_jax.sim.env import (
+    NUM_ACTIONS,
+    ArmState,
+    Env,
+    default_env,
+    hold_action,
+    hold_target,
+)
 from excavator_jax.sim.scene import arm_points, mjx, mjx_arm_points
 
 
@@ -70,6 +85,7 @@ class LookaheadConfig:
         collider (``experiments/collision_audit.py``: every greedy collision of the paper's
         agent under ``no_obstacles``, up to 1.3 cm deep, inside one decision); 0 is the paper's
         contact itself.
+      rollout: ``"kinematic"`` or ``"dynamic"`` (``names.LOOKAHEADS``, the module docstring).
     """
 
     horizon: int = 8
@@ -77,6 +93,13 @@ class LookaheadConfig:
     spatial_step: int | None = None
     arrival_cap: float = 150.0
     contact_margin: float = 0.0
+    rollout: str = "kinematic"
+
+    def __post_init__(self) -> None:
+        if self.rollout not in LOOKAHEADS:
+            raise InputError(
+                f"lookahead: expected one of {', '.join(LOOKAHEADS)}, got {self.rollout!r}"
+            )
 
     @property
     def cap(self) -> float:
@@ -91,6 +114,7 @@ def lookahead_to_dict(config: LookaheadConfig) -> dict:
         "spatial_step": None if config.spatial_step is None else int(config.spatial_step),
         "arrival_cap": float(config.arrival_cap),
         "contact_margin": float(config.contact_margin),
+        "rollout": config.rollout,
     }
 
 
@@ -101,8 +125,9 @@ def lookahead_from_dict(d: dict, kinematics: str = "closed_form") -> LookaheadCo
       InputError: a key missing or unknown, or a value out of range.
     """
     keys = set(lookahead_to_dict(LookaheadConfig()))
-    # Fits written before the contact margin existed have none: theirs is 0.
-    d = dict({"contact_margin": 0.0}, **d) if isinstance(d, dict) else d
+    # Fits written before the contact margin (the dynamic rollout) existed have none: theirs is
+    # 0 (kinematic).
+    d = dict({"contact_margin": 0.0, "rollout": "kinematic"}, **d) if isinstance(d, dict) else d
     if not isinstance(d, dict) or set(d) != keys:
         raise InputError(f"lookahead: expected an object with keys {sorted(keys)}, got {d!r}")
     horizon, step, cap = d["horizon"], d["spatial_step"], d["arrival_cap"]
@@ -115,7 +140,11 @@ def lookahead_from_dict(d: dict, kinematics: str = "closed_form") -> LookaheadCo
         raise InputError(f"lookahead.arrival_cap: expected a number above {horizon}, got {cap!r}")
     if isinstance(margin, bool) or not isinstance(margin, (int, float)) or not 0 <= margin < 1:
         raise InputError(f"lookahead.contact_margin: expected metres in [0, 1), got {margin!r}")
-    return LookaheadConfig(horizon, kinematics, step, float(cap), float(margin))
+    if d["rollout"] not in LOOKAHEADS:
+        raise InputError(
+            f"lookahead.rollout: expected one of {', '.join(LOOKAHEADS)}, got {d['rollout']!r}"
+        )
+    return LookaheadConfig(horizon, kinematics, step, float(cap), float(margin), d["rollout"])
 
 
 def _first_crossing(s: jax.Array, cap: float) -> jax.Array:
@@ -204,6 +233,7 @@ def lookahead(
     config: LookaheadConfig = LookaheadConfig(),
     mjx_model: mjx.Model | None = None,
     objects: Collection[str] = OBJECTS,
+    arm: ArmState | None = None,
 ) -> tuple[jax.Array, jax.Array]:
     """Spatial and temporal distances of all actions from one state.
 
@@ -216,6 +246,11 @@ def lookahead(
       mjx_model: with ``kinematics="mjx"``, optionally a modified MJX model (gradients).
       objects: the objects whose distances are computed (an agent asks only for its modules'
         objects); the others' columns are NaN.
+      arm: with ``rollout="dynamic"``, the arm's state (``qpos`` its joint angles, ``qvel``,
+        and on the hydraulic machine the valves' speeds ``act``); with ``mjx_model``, the
+        dynamic rollout steps that model of the arm's dynamics instead of
+        ``scene.physics_mjx_model`` (gradients with respect to its fields: the valve's time
+        constant, the pressure limits; the payload is the scenario's ``payload_kg``).
 
     Returns:
       ``(spatial, temporal)``, each ``(NUM_ACTIONS, K)`` with ``K = len(OBJECTS)``: metres and
@@ -226,12 +261,19 @@ def lookahead(
     h = config.horizon
     steps = jnp.arange(h + 1, dtype=jnp.float32)  # 0 = now
     actions = jnp.arange(NUM_ACTIONS)[:, None]
-    q, _ = hold_action(env, qpos, actions, steps[None, :])  # (A, H+1, 3)
-    target = hold_target(env, qpos, actions, steps[None, :])  # unclipped
-    if config.kinematics == "mjx":
+    if config.rollout == "dynamic":
+        if arm is None:
+            raise InputError("lookahead: the dynamic rollout needs the arm's state (arm=...)")
+        model = env.physics_model(scenario, mjx_model)
+        q, _ = env.hold_rollout(model, arm, jnp.arange(NUM_ACTIONS), h)  # (A, H+1, 3)
+        target = q  # where the dynamics leave the joints (stopped at the ranges' ends)
+    else:
+        q, _ = hold_action(env, qpos, actions, steps[None, :])  # (A, H+1, 3)
+        target = hold_target(env, qpos, actions, steps[None, :])  # unclipped
+    if config.kinematics == "mjx" and config.rollout == "kinematic":
         fk = jax.vmap(jax.vmap(lambda qq: mjx_arm_points(env.scene, qq, mjx_model)))
         points = fk(q)
-    elif config.kinematics == "closed_form":
+    elif config.kinematics in ("closed_form", "mjx"):
         points = arm_points(q, env.arm)
     else:
         raise InputError(f"kinematics: expected 'closed_form' or 'mjx', got {config.kinematics!r}")
@@ -264,43 +306,86 @@ def features_of_states(
     t: jax.Array,
     scenario,
     config: LookaheadConfig = LookaheadConfig(),
+    arms: ArmState | None = None,
+    mjx_model: mjx.Model | None = None,
+    objects: Collection[str] = OBJECTS,
 ) -> tuple[jax.Array, jax.Array]:
     """Lookahead features of a batch of states of one episode.
 
     Args:
       qpos: ``(T, 3)``; t: ``(T,)`` decisions; scenario: single ``Scenarios``.
+      arms: for the dynamic rollout, the states' ``ArmState`` (``(T, 3)`` leaves).
+      mjx_model, objects: passed to :func:`lookahead`.
 
     Returns:
       spatial, temporal: ``(T, NUM_ACTIONS, K)``.
     """
-    return jax.vmap(lambda q, tt: lookahead(env, q, scenario, tt, config))(qpos, t)
+    one = functools.partial(lookahead, env, config=config, mjx_model=mjx_model, objects=objects)
+    if arms is None:
+        return jax.vmap(lambda q, tt: one(q, scenario, tt))(qpos, t)
+    return jax.vmap(lambda q, tt, a: one(q, scenario, tt, arm=a))(qpos, t, arms)
 
 
-def make_features_fn(env: Env, config: LookaheadConfig = LookaheadConfig(kinematics="mjx")):
-    """``f(qpos (E, T, 3), t (E, T), scenarios (E,)) -> (spatial, temporal)``, ``(E, T, A, K)``.
+def make_features_fn(
+    env: Env,
+    config: LookaheadConfig = LookaheadConfig(kinematics="mjx"),
+    objects: Collection[str] = OBJECTS,
+):
+    """``f(qpos (E, T, 3), t (E, T), scenarios (E,), arms=None, mjx_model=None) -> (spatial,
+    temporal)``, ``(E, T, A, K)``.
 
     One call computes the features of every action at every timestep of every episode; jit it.
+    The dynamic rollout needs every state's ``ArmState`` (``arms``, ``(E, T, 3)`` leaves:
+    ``demo_arm_states``). Only ``objects``' distances are computed (the others are NaN).
     """
 
-    def features(qpos, t, scenarios):
-        return jax.vmap(lambda q, tt, s: features_of_states(env, q, tt, s, config))(
-            qpos, t, scenarios
+    def features(qpos, t, scenarios, arms=None, mjx_model=None):
+        states = functools.partial(features_of_states, env, config=config, objects=objects)
+        if arms is None:
+            return jax.vmap(lambda q, tt, s: states(q, tt, s, mjx_model=mjx_model))(
+                qpos, t, scenarios
+            )
+        return jax.vmap(lambda q, tt, s, a: states(q, tt, s, arms=a, mjx_model=mjx_model))(
+            qpos, t, scenarios, arms
         )
 
     return features
 
 
 def make_rows_features_fn(env: Env, config: LookaheadConfig = LookaheadConfig(kinematics="mjx")):
-    """``f(qpos (M, 3), t (M,), scenarios (M,)) -> (spatial, temporal)`` of ``(M, A, K)``.
+    """``f(qpos (M, 3), t (M,), scenarios (M,), arms=None) -> (spatial, temporal)`` of
+    ``(M, A, K)``.
 
     One row per state, each with its own scenario: the layout for demonstration sets, where only
-    the recorded (non-padding) timesteps need features.
+    the recorded (non-padding) timesteps need features. The dynamic rollout needs each row's
+    arm state (``arms``, an ``ArmState`` of ``(M, 3)`` leaves: ``demo_arm_states``).
     """
 
-    def features(qpos, t, scenarios):
-        return jax.vmap(lambda q, tt, s: lookahead(env, q, s, tt, config))(qpos, t, scenarios)
+    def features(qpos, t, scenarios, arms=None):
+        if arms is None:
+            return jax.vmap(lambda q, tt, s: lookahead(env, q, s, tt, config))(qpos, t, scenarios)
+        return jax.vmap(lambda q, tt, s, a: lookahead(env, q, s, tt, config, arm=a))(
+            qpos, t, scenarios, arms
+        )
 
     return features
+
+
+def demo_arm_states(env: Env, qpos: np.ndarray, obs: np.ndarray, actions: np.ndarray) -> ArmState:
+    """``ArmState`` of ``(E, T, 3)`` leaves: the arm's state before each recorded decision, what
+    the dynamic rollout starts from. The joint rates are the observation's (``OBS_FIELDS``); the
+    hydraulic valves' speeds follow from the actions alone (each decision's command, filtered
+    over ``decision_dt``: ``hydraulics.valve_speed``), from closed valves at the start."""
+    qvel = np.asarray(obs)[..., 3:6].astype(np.float32)
+    zeros = np.zeros_like(qvel)
+    if not env.hydraulic:
+        return ArmState(qpos=np.asarray(qpos, np.float32), qvel=qvel, ctrl=zeros)
+    commands = np.asarray(env.velocities)[np.asarray(actions)]  # (E, T, 3)
+    decay = np.exp(-env.config.decision_dt / np.asarray(env.hydraulics.valve_tau, np.float32))
+    valve = zeros.copy()
+    for t in range(1, valve.shape[1]):
+        valve[:, t] = commands[:, t - 1] + (valve[:, t - 1] - commands[:, t - 1]) * decay
+    return ArmState(qpos=np.asarray(qpos, np.float32), qvel=qvel, ctrl=zeros, act=valve)
 
 
 #: Rows are padded to a multiple of this, so datasets of similar size share one compilation.
@@ -308,8 +393,8 @@ _ROW_BLOCK = 512
 
 
 @functools.partial(jax.jit, static_argnames=("env", "config"))
-def _rows_features(qpos, t, scenarios, *, env: Env, config: LookaheadConfig):
-    return make_rows_features_fn(env, config)(qpos, t, scenarios)
+def _rows_features(qpos, t, scenarios, arms, *, env: Env, config: LookaheadConfig):
+    return make_rows_features_fn(env, config)(qpos, t, scenarios, arms)
 
 
 @functools.partial(jax.jit, static_argnames=("env", "config"))
@@ -339,7 +424,8 @@ def features_of_demos(
     """The ``FeatureDataset`` of a demonstration set, in one jitted call.
 
     ``demos`` is anything with the fields of ``demos.Demos`` this needs: ``scenarios`` ``(E,)``,
-    ``qpos`` ``(E, T, 3)``, ``masks`` ``(E, T, A)``, ``actions`` and ``valid`` ``(E, T)``. Only
+    ``qpos`` ``(E, T, 3)``, ``masks`` ``(E, T, A)``, ``actions`` and ``valid`` ``(E, T)`` (and
+    for the dynamic rollout ``obs``, whose joint rates it starts from: ``demo_arm_states``). Only
     recorded timesteps are computed; padding timesteps hold zeros (and ``valid`` False). One
     compiled function serves every set of similar size (rows padded to a multiple of 512).
     With ``path`` settings, the dump area's path distances too (``FeatureDataset.path``: one
@@ -352,10 +438,15 @@ def features_of_demos(
     episode_p, step_p = np.resize(episode, rows), np.resize(step, rows)
     scenarios = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[episode_p]), demos.scenarios)
     qpos_rows = jnp.asarray(demos.qpos[episode_p, step_p])
+    arms = None
+    if config.rollout == "dynamic":
+        states = demo_arm_states(env, demos.qpos, demos.obs, demos.actions)
+        arms = jax.tree.map(lambda x: jnp.asarray(x[episode_p, step_p]), states)
     spatial_rows, temporal_rows = _rows_features(
         qpos_rows,
         jnp.asarray(step_p, jnp.int32),
         scenarios,
+        arms,
         env=env,
         config=config,
     )
@@ -379,75 +470,9 @@ def features_of_demos(
     )
 
 
-#: Scene parameters ``make_scene_log_likelihood`` can differentiate with respect to.
-SCENE_PARAMETERS: tuple[str, ...] = (
-    "rock_xy",
-    "rock_radius",
-    "rover_xy",
-    "rover_heading",
-    "rover_speed",
-    "truck_xy",
-    "truck_yaw",
-)
-
-
-def make_scene_log_likelihood(
-    demos,
-    theta,
-    modules=None,
-    env: Env | None = None,
-    config: LookaheadConfig = LookaheadConfig(kinematics="mjx"),
-):
-    """The demonstrations' log-likelihood as a function of scene parameters, through the MJX lookahead.
-
-    For fixed demonstrations (joint angles, actions, masks) and fixed θ, the features are
-    recomputed from the scene with the given parameters replaced, so ``jax.grad`` tells how the
-    fit would change had the rock (or the rover, or the truck) been elsewhere.
-
-    Args:
-      demos: a demonstration set.
-      theta: θ, ``{"r", "gamma", "eta"}`` constrained.
-      modules: the reward's modules (the paper's two if None).
-      env: the environment (the default one if None).
-      config: lookahead settings (MJX kinematics by default).
-
-    Returns:
-      ``f(overrides) -> scalar`` where ``overrides`` maps names in ``SCENE_PARAMETERS`` to arrays
-      shaped like the demos' scenario fields (``(E, 2)`` or ``(E,)``).
-    """
-    env = env or default_env()
-    modules = tuple(default_modules() if modules is None else modules)
-    base = jax.tree.map(jnp.asarray, demos.scenarios)
-    num_t = demos.actions.shape[1]
-    qpos = jnp.asarray(demos.qpos[:, :num_t])
-    t = jnp.broadcast_to(jnp.arange(num_t, dtype=jnp.int32), demos.actions.shape)
-    mask = jnp.asarray(demos.masks)
-    onehot = jax.nn.one_hot(jnp.asarray(demos.actions), NUM_ACTIONS)
-    valid = jnp.asarray(demos.valid)
-    theta = {k: jnp.asarray(v, jnp.float32) for k, v in theta.items()}
-    unit = jnp.asarray([m.unit_reward for m in modules], jnp.float32)
-    owner = pair_owners(modules)
-    features = make_features_fn(env, config)
-
-    def log_likelihood(overrides):
-        unknown = set(overrides) - set(SCENE_PARAMETERS)
-        if unknown:
-            raise InputError(
-                f"scene parameters: unknown {sorted(unknown)}; expected {SCENE_PARAMETERS}"
-            )
-        scenarios = base.replace(**overrides)
-        spatial, temporal = features(qpos, t, scenarios)
-        dist = pair_distances(modules, spatial, temporal)  # (P, E, T, A)
-        q = q_values(theta["r"], jnp.log(theta["gamma"]), dist, owner, unit)  # (E, T, A)
-        logp = masked_log_softmax(q / theta["eta"], mask)
-        return jnp.sum(jnp.where(valid, jnp.sum(onehot * logp, -1), 0.0))
-
-    return log_likelihood
-
-
 __all__ = [
     "OBJECTS",
-    "SCENE_PARAMETERS",
+    "demo_arm_states",
     "LookaheadConfig",
     "features_of_demos",
     "features_of_states",
@@ -457,5 +482,4 @@ __all__ = [
     "lookahead_to_dict",
     "make_features_fn",
     "make_rows_features_fn",
-    "make_scene_log_likelihood",
 ]

@@ -131,6 +131,7 @@ def collect_demos(
         "seed": int(seed),
         "decoding": policy.decoding,
         "mask": env.config.mask if mask is None else mask,
+        "dynamics": env.config.dynamics,
         "format_version": FORMAT_VERSION,
     }
     info.update(meta or {})

@@ -19,7 +19,7 @@ from excavator_jax.irl.likelihood import make_log_likelihood
 from excavator_jax.irl.modules import Module, default_modules
 from excavator_jax.irl.path import PathConfig, off_field
 from excavator_jax.runs.demos import Demos
-from excavator_jax.sim.env import Env
+from excavator_jax.sim.env import Env, default_env
 
 __all__ = ["fit_demos", "log_likelihood_of_demos", "path_summary"]
 
@@ -66,6 +66,7 @@ def fit_demos(
     result = result._replace(timing=timing)
     record = inference.fit_to_json(result, modules, inference.data_info(dataset))
     record["data"]["lookahead"] = lookahead_to_dict(lookahead)
+    record["dynamics"] = (env or default_env()).config.dynamics
     if path is not None:
         record["data"]["path"] = path_summary(dataset, path)
     return result, record

@@ -9,10 +9,10 @@ from __future__ import annotations
 import dataclasses
 
 from excavator_jax.core.errors import InputError
-from excavator_jax.core.names import MASKS
+from excavator_jax.core.names import DYNAMICS, MASKS
 from excavator_jax.sim import terrain
 
-__all__ = ["MASKS", "EnvConfig"]
+__all__ = ["DYNAMICS", "MASKS", "EnvConfig"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,6 +30,9 @@ class EnvConfig:
       mask: which colliders the action mask keeps the arm away from, one of :data:`MASKS`
         (``env.MASK_COLLIDERS`` lists them). It is the default of every episode; a run may give
         each episode its own (``env.reset(scenario, mask=...)``), at no extra compilation.
+      dynamics: the machine, one of :data:`DYNAMICS`: ``"servo"`` (the paper's protocol: the
+        arm moves at the commanded speed) or ``"hydraulic"`` (gravity, valve lag, flow and
+        pressure limits, each episode's payload; ``sim.hydraulics``).
     """
 
     decision_dt: float = 0.1
@@ -37,10 +40,15 @@ class EnvConfig:
     mask_margin: float = 0.15
     terrain: terrain.TerrainConfig = terrain.TerrainConfig()
     mask: str = "oracle"
+    dynamics: str = "servo"
 
     def __post_init__(self) -> None:
         if self.mask not in MASKS:
             raise InputError(f"mask: expected one of {', '.join(MASKS)}, got {self.mask!r}")
+        if self.dynamics not in DYNAMICS:
+            raise InputError(
+                f"dynamics: expected one of {', '.join(DYNAMICS)}, got {self.dynamics!r}"
+            )
 
     @property
     def episode_seconds(self) -> float:

@@ -29,8 +29,16 @@ from flax import struct
 
 from excavator_jax.core.errors import InputError
 from excavator_jax.core.names import ACTIONS, NOOP, NUM_ACTIONS
-from excavator_jax.sim import collision, terrain
-from excavator_jax.sim.config import MASKS, EnvConfig
+from excavator_jax.sim import collision, hydraulics, motion, terrain
+from excavator_jax.sim.config import MASKS as MASKS
+from excavator_jax.sim.config import EnvConfig
+
+# Re-exported: the mask variants and the kinematic hold are the environment's vocabulary.
+from excavator_jax.sim.masks import MASK_COLLIDERS as MASK_COLLIDERS
+from excavator_jax.sim.masks import checked_colliders as checked_colliders
+from excavator_jax.sim.masks import episode_checked as episode_checked
+from excavator_jax.sim.motion import hold_action as hold_action
+from excavator_jax.sim.motion import hold_target as hold_target
 from excavator_jax.sim.scenarios import Scenarios, scene_poses, validate_scenarios
 from excavator_jax.sim.scene import Scene, arm_points, make_scene, mjx
 
@@ -49,49 +57,6 @@ _DIRECTIONS: dict[str, tuple[int, int, int]] = {
 #: ``(NUM_ACTIONS, 3)`` float32, the rows of ``_DIRECTIONS`` in the order of ``ACTIONS``.
 ACTION_DIRECTIONS = np.array([_DIRECTIONS[a] for a in ACTIONS], dtype=np.float32)
 
-#: The colliders each action-mask variant (``EnvConfig.mask``) keeps the arm away from. The
-#: machine's own body is masked wherever the truck is (``oracle``, ``no_rover``,
-#: ``no_obstacles``): like the truck it is part of the worksite the operator's machine protects,
-#: not one of the paper's obstacles; ``limits`` masks joint ranges only.
-MASK_COLLIDERS: dict[str, tuple[str, ...]] = {
-    "oracle": collision.COLLIDERS,
-    "no_rover": tuple(c for c in collision.COLLIDERS if c != "rover"),
-    "no_obstacles": tuple(c for c in collision.COLLIDERS if c not in ("rock", "rover")),
-    "limits": (),
-}
-assert set(MASK_COLLIDERS) == set(MASKS)
-
-
-def checked_colliders(mask) -> np.ndarray:
-    """``(len(COLLIDERS),)`` bool: the colliders mask variant ``mask`` (a name of ``MASKS``) checks.
-
-    Raises:
-      InputError: an unknown variant.
-    """
-    if mask not in MASK_COLLIDERS:
-        raise InputError(f"mask: expected one of {', '.join(MASKS)}, got {mask!r}")
-    return np.array([c in MASK_COLLIDERS[mask] for c in collision.COLLIDERS])
-
-
-def episode_checked(masks, n: int) -> np.ndarray | None:
-    """``(n, len(COLLIDERS))`` bool: the colliders the mask variants of ``n`` episodes check (a
-    name of ``MASKS`` for all, one name per episode, or the flags themselves; see
-    ``rollout.ChunkRunner``)."""
-    if masks is None:
-        return None
-    if isinstance(masks, str):
-        return np.tile(checked_colliders(masks), (n, 1))
-    masks = np.asarray(masks)
-    if masks.dtype.kind in "US":
-        masks = np.stack([checked_colliders(str(m)) for m in masks.reshape(-1)])
-    if masks.shape != (n, len(collision.COLLIDERS)) or masks.dtype.kind not in "bu":
-        raise InputError(
-            f"masks: expected {n} mask names or a ({n}, {len(collision.COLLIDERS)}) bool array, got "
-            f"shape {masks.shape} of {masks.dtype}"
-        )
-    return masks.astype(bool)
-
-
 #: Layout of the observation vector (what an operator sees), in order, with sizes.
 OBS_FIELDS: tuple[tuple[str, int], ...] = (
     ("qpos", 3),  # swing, boom, stick angles, radians
@@ -108,13 +73,16 @@ OBS_SIZE = sum(size for _, size in OBS_FIELDS)
 @struct.dataclass
 class ArmState:
     """What the arm's next physics step reads, ``(3,)`` each: joint angles ``qpos``, rates
-    ``qvel``, servo targets ``ctrl``. The arm's dynamics has no contacts, constraints, mocap
-    bodies or actuator states, so ``mjx.step`` computes the rest of ``mjx.Data`` from these
-    (``Env.physics_data``): 3 arrays per episode instead of 84 for a pool to copy and scatter."""
+    ``qvel``, the actuators' ``ctrl`` (the servos' targets; the hydraulic drives' torques) and,
+    on the hydraulic machine, the valves' speeds ``act`` (``sim.hydraulics``; None on the servo
+    machine). The arm's dynamics has no contacts, constraints or mocap bodies, so ``mjx.step``
+    computes the rest of ``mjx.Data`` from these (``Env.physics_data``): 3 or 4 arrays per
+    episode instead of 84 for a pool to copy and scatter."""
 
     qpos: jax.Array
     qvel: jax.Array
     ctrl: jax.Array
+    act: jax.Array | None = None
 
 
 @struct.dataclass
@@ -163,46 +131,6 @@ class State:
         return self.data.qpos
 
 
-def hold_target(env: Env, qpos: jax.Array, actions: jax.Array, decisions) -> jax.Array:
-    """``(..., 3)`` commanded joint angles after holding actions, before the end stops clip them.
-
-    ``qpos + direction * speed * decisions * decision_dt`` (see :func:`hold_action`, which clips
-    it); past a range end this is where the command points, so a joint's signed margin to its
-    range end crosses zero when the joint reaches its stop (the lookahead's ``joint_limits``).
-    """
-    velocity = env.velocities[actions]  # (..., 3)
-    return qpos + velocity * (
-        jnp.asarray(decisions, jnp.float32)[..., None] * env.config.decision_dt
-    )
-
-
-def hold_action(
-    env: Env, qpos: jax.Array, actions: jax.Array, decisions
-) -> tuple[jax.Array, jax.Array]:
-    """Joint angles after holding actions for a number of decisions, and whether they stay in range.
-
-    The one "hold action a for k decisions" of the library: the mask (k = 1), the lookahead
-    (k = 0..horizon) and the expert's plans (one decision at a time) all move the arm with it.
-    Commanded motion is integrated as ``qpos + direction * speed * k * decision_dt`` and stopped
-    at the joint ranges (the hydraulic end stops); the servos track the command within a few
-    hundredths of a second, which the mask's margin covers.
-
-    Args:
-      env: the environment (speeds, ranges, ``decision_dt``).
-      qpos: ``(..., 3)`` joint angles, radians.
-      actions: int action indices, broadcastable against ``qpos``'s leading axes.
-      decisions: number of decisions held (float or int, broadcastable like ``actions``).
-
-    Returns:
-      ``(q, within)``: ``(..., 3)`` angles clipped to the joint ranges, and ``(...)`` bool, True
-      where the unclipped motion stays within every range.
-    """
-    target = hold_target(env, qpos, actions, decisions)
-    q = jnp.clip(target, env.arm.lower, env.arm.upper)
-    within = jnp.all((target >= env.arm.lower) & (target <= env.arm.upper), axis=-1)
-    return q, within
-
-
 class _Substep(NamedTuple):
     """What ``Env.step`` carries from one physics substep to the next."""
 
@@ -238,6 +166,19 @@ class Env:
             )
         self.dem = None if dem is None else terrain.validate_dem(dem, config.terrain)
         self.velocities = jnp.asarray(ACTION_DIRECTIONS) * self.arm.speed  # (NUM_ACTIONS, 3) rad/s
+        if scene.dynamics != config.dynamics:
+            raise InputError(
+                f"dynamics: the config asks for {config.dynamics!r}, the scene's MJCF is a "
+                f"{scene.dynamics!r} machine"
+            )
+        self.hydraulics = (
+            hydraulics.hydraulics_of(scene.physics_mj_model) if self.hydraulic else None
+        )
+        self.braking = (
+            hydraulics.braking_bounds(scene.physics_mj_model, self.hydraulics)
+            if self.hydraulic
+            else None
+        )
         # ``reset`` and ``step`` trace their bodies once per environment and argument shapes:
         # every program that steps this environment (each policy's pool, the tests' many
         # programs) then reuses the traced physics instead of tracing it again (the compiler
@@ -246,7 +187,14 @@ class Env:
         self._step_traced = jax.jit(self._step)
 
     @property
+    def hydraulic(self) -> bool:
+        """Whether this is the hydraulic machine (``EnvConfig.dynamics``)."""
+        return self.config.dynamics == "hydraulic"
+
+    @property
     def mj_model(self) -> mujoco.MjModel:
+        """The whole scene's MuJoCo model (of the hydraulic machine when ``dynamics`` is
+        ``"hydraulic"``: step it with ``mujoco.mj_step``)."""
         return self.scene.mj_model
 
     @property
@@ -260,6 +208,27 @@ class Env:
         everything else in it)."""
         data = mjx.make_data(self.scene.physics_mjx_model)
         return data.replace(qpos=arm.qpos, qvel=arm.qvel, ctrl=arm.ctrl)
+
+    def physics_model(self, scenario: Scenarios, mjx_model: mjx.Model | None = None) -> mjx.Model:
+        """The MJX model of the arm's dynamics in ``scenario``'s episode: on the hydraulic
+        machine, with its payload (``hydraulics.with_payload``); ``mjx_model`` replaces the
+        scene's (a model with other fields, for gradients)."""
+        model = self.scene.physics_mjx_model if mjx_model is None else mjx_model
+        if not self.hydraulic:
+            return model
+        return hydraulics.with_payload(model, self.hydraulics, scenario.payload_kg)
+
+    def physics_substep(self, model: mjx.Model, arm: ArmState, command: jax.Array) -> ArmState:
+        """One physics step of the arm commanded at joint speeds ``command``
+        (``motion.physics_substep``)."""
+        return motion.physics_substep(self, model, arm, command)
+
+    def hold_rollout(
+        self, model: mjx.Model, arm: ArmState, actions: jax.Array, decisions: int
+    ) -> tuple[jax.Array, ArmState]:
+        """Hold each of ``actions`` for ``decisions`` decisions through the arm's dynamics
+        (``motion.hold_rollout``): ``(B, decisions + 1, 3)`` joint angles, ``(B,)`` end states."""
+        return motion.hold_rollout(self, model, arm, actions, decisions)
 
     def time_s(self, state: State) -> jax.Array:
         """Seconds since the start of the episode."""
@@ -306,13 +275,22 @@ class Env:
             ]
         ).astype(jnp.float32)
 
-    def _allowed(self, qpos, scenario, heights, flatness, t, checked) -> jax.Array:
+    def _allowed(self, arm: ArmState, scenario, heights, flatness, t, checked) -> jax.Array:
         """Actions that stay within the joint ranges and keep ``mask_margin`` from the ``checked``
-        colliders at the end of the next decision."""
-        q_next, within = hold_action(self, qpos, jnp.arange(NUM_ACTIONS), 1)  # (A, 3), (A,)
+        colliders at the end of the next decision (on the hydraulic machine: and all the way
+        until the arm could stop after it, ``_braking_poses``)."""
+        actions = jnp.arange(NUM_ACTIONS)
+        q_next, within = hold_action(self, arm.qpos, actions, 1)  # (A, 3), (A,)
+        if self.hydraulic:
+            model = self.physics_model(scenario)
+            path, ends = self.hold_rollout(model, arm, actions, 1)
+            q_next = path[:, 1]
+            poses = motion.braking_poses(self, q_next, ends)  # (A, P, 3)
+        else:
+            poses = q_next[:, None]
         time_next = (t + 1).astype(jnp.float32) * self.config.decision_dt
-        clear = self.clearances(q_next, scenario, heights, time_next, flatness)  # (A, COLLIDERS)
-        safe = jnp.all((clear > self.config.mask_margin) | ~checked, axis=-1)
+        clear = self.clearances(poses, scenario, heights, time_next, flatness)  # (A, P, COLL)
+        safe = jnp.all((clear > self.config.mask_margin) | ~checked, axis=(-2, -1))
         return (within & safe).at[NOOP].set(True)
 
     # -- the environment API ----------------------------------------------------------------
@@ -338,14 +316,17 @@ class Env:
         flatness = terrain.flatness(heights, self.config.terrain)
         model = self.scene.physics_mjx_model  # at rest, the servos' targets zero
         still = lambda size: jnp.zeros((size,), jnp.float32)
-        data = ArmState(scenario.start_qpos.astype(jnp.float32), still(model.nv), still(model.nu))
+        valve = still(model.nu) if self.hydraulic else None  # closed
+        data = ArmState(
+            scenario.start_qpos.astype(jnp.float32), still(model.nv), still(model.nu), valve
+        )
         t = jnp.zeros((), jnp.int32)
         clear = self.clearances(data.qpos, scenario, heights, 0.0, flatness)
         false = jnp.zeros((), bool)
         return State(
             data=data,
             obs=self._observe(data, scenario, 0.0),
-            allowed=self._allowed(data.qpos, scenario, heights, flatness, t, checked),
+            allowed=self._allowed(data, scenario, heights, flatness, t, checked),
             done=false,
             success=false,
             collided=false,
@@ -399,17 +380,16 @@ class Env:
 
     def _step(self, state: State, action: jax.Array) -> State:
         scenario, heights, flatness = state.scenario, state.heights, state.flatness
-        model = self.scene.physics_mjx_model
+        model = self.physics_model(scenario)
         sub_dt = self.config.decision_dt / self.substeps
         t0 = state.t.astype(jnp.float32) * self.config.decision_dt
-        arm = state.data.replace(ctrl=self.velocities[action])
+        command = self.velocities[action]
+        arm = state.data
         bucket0 = arm_points(arm.qpos, self.arm)[3]
 
         def substep(c: _Substep, k):
-            data = mjx.step(model, self.physics_data(c.arm))
-            # Hydraulic end stops: the mask keeps commanded motion within range; servo lag is
-            # absorbed here.
-            qpos = jnp.clip(data.qpos, self.arm.lower, self.arm.upper)
+            next_arm = self.physics_substep(model, c.arm, command)
+            qpos = next_arm.qpos
             time_k = t0 + (k + 1) * sub_dt
             points = arm_points(qpos, self.arm)
             poses = self.poses(scenario, time_k)
@@ -419,7 +399,7 @@ class Env:
             in_dump = collision.dump_sdf(points[3], poses, self.objects) < 0.0
             collided_with = c.collided_with | (clear < 0.0)
             return _Substep(
-                arm=c.arm.replace(qpos=qpos, qvel=data.qvel),
+                arm=next_arm,
                 bucket=points[3],
                 path_length=c.path_length + jnp.linalg.norm(points[3] - c.bucket),
                 collided_with=collided_with,
@@ -452,7 +432,7 @@ class Env:
         new = State(
             data=arm,
             obs=self._observe(arm, scenario, time_s),
-            allowed=self._allowed(arm.qpos, scenario, heights, flatness, t, state.checked),
+            allowed=self._allowed(arm, scenario, heights, flatness, t, state.checked),
             done=success | collided | timed_out,
             success=success,
             collided=collided,
@@ -488,7 +468,7 @@ def make_env(
     """
     if isinstance(dem, str):
         dem = terrain.load_dem(dem, config.terrain)
-    return Env(scene or make_scene(), config, dem)
+    return Env(scene or make_scene(dynamics=config.dynamics), config, dem)
 
 
 @functools.lru_cache(maxsize=1)

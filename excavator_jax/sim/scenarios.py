@@ -30,6 +30,7 @@ from excavator_jax.core import fileio
 from excavator_jax.core.errors import InputError
 from excavator_jax.sim import collision, terrain
 from excavator_jax.sim.config import EnvConfig
+from excavator_jax.sim.hydraulics import DEFAULT_PAYLOAD_KG, PAYLOAD_RANGE_KG
 from excavator_jax.sim.scene import ArmGeometry, arm_points, make_scene
 
 
@@ -47,6 +48,10 @@ class Scenarios:
       rover_speed: ``(n,)`` metres per second.
       start_qpos: ``(n, 3)`` start angles of swing, boom and stick, radians.
       terrain_seed: ``(n,)`` int32 seed of the generated terrain.
+      payload_kg: ``(n,)`` kilograms of regolith in the bucket (``hydraulics.PAYLOAD_RANGE_KG``;
+        the hydraulic machine carries it, the servo machine's arm is gravity compensated and
+        does not feel it). Drawn from a stream of its own, so every other field is what it was
+        before the field existed; files without it read ``hydraulics.DEFAULT_PAYLOAD_KG``.
     """
 
     truck_xy: jax.Array
@@ -58,6 +63,7 @@ class Scenarios:
     rover_speed: jax.Array
     start_qpos: jax.Array
     terrain_seed: jax.Array
+    payload_kg: jax.Array
 
     def __len__(self) -> int:
         return int(np.shape(self.rock_radius)[0])
@@ -80,7 +86,15 @@ FIELDS: dict[str, tuple[tuple[int, ...], float, float]] = {
     "rover_speed": ((), 0.0, 3.0),
     "start_qpos": ((3,), -np.pi, np.pi),
     "terrain_seed": ((), 0, 2**31 - 1),
+    "payload_kg": ((), 0.0, 10000.0),
 }
+
+#: Fields that a scenario file may lack, and the value each then reads.
+FIELD_DEFAULTS: dict[str, float] = {"payload_kg": DEFAULT_PAYLOAD_KG}
+
+#: Entropy of the payload's stream, mixed with the seed: the payloads of ``sample_scenarios(n,
+#: seed)`` are ``default_rng([seed, PAYLOAD_STREAM]).uniform(*PAYLOAD_RANGE_KG, n)``.
+PAYLOAD_STREAM = 45
 
 
 @dataclasses.dataclass(frozen=True)
@@ -165,6 +179,7 @@ def _lhs_to_scenarios(
         rover_speed=f32(speed),
         start_qpos=f32(start),
         terrain_seed=seeds,
+        payload_kg=np.full(len(seeds), DEFAULT_PAYLOAD_KG, np.float32),  # sample_scenarios draws it
     )
 
 
@@ -360,7 +375,8 @@ def sample_scenarios(
         kept.append(good)
         have += len(good)
     out = jax.tree.map(lambda *xs: np.concatenate(xs)[:n], *kept)
-    return out
+    payload = np.random.default_rng([seed, PAYLOAD_STREAM]).uniform(*PAYLOAD_RANGE_KG, n)
+    return out.replace(payload_kg=payload.astype(np.float32))
 
 
 def paper_split(seed: int = 0) -> tuple[Scenarios, Scenarios]:
@@ -376,6 +392,10 @@ def validate_scenarios(scenarios: Scenarios | dict, name: str = "scenarios") -> 
       InputError: naming the field (and the first offending episode) that is wrong.
     """
     fields = dataclasses.asdict(scenarios) if isinstance(scenarios, Scenarios) else dict(scenarios)
+    if fields and all(f in fields for f in FIELDS if f not in FIELD_DEFAULTS):
+        count = np.shape(fields["rock_radius"])[:1]
+        for field, value in FIELD_DEFAULTS.items():
+            fields.setdefault(field, np.full(count, value, np.float32))
     missing = [f for f in FIELDS if f not in fields]
     if missing:
         raise InputError(f"{name}: missing field(s) {', '.join(missing)}")

@@ -1,6 +1,7 @@
 """The MJX excavator scene: the MJCF asset, its ids, and the arm's kinematic chain.
 
-The asset ``assets/excavator.xml`` holds the machine (three hinges: cab swing, boom, stick; the
+The asset ``assets/excavator.xml`` (the servo machine; ``assets/excavator_hydraulic.xml`` for the
+hydraulic one, ``sim.hydraulics``) holds the machine (three hinges: cab swing, boom, stick; the
 bucket at a fixed loaded curl), the truck, the rock, the rover and the terrain heightfield. This
 module loads it once, looks ids up once, and extracts the arm's kinematic chain (pivot offsets,
 link lengths, bucket offset, capsule radii) from the compiled model, so that the same geometry is
@@ -38,14 +39,23 @@ JOINTS: tuple[str, ...] = ("swing", "boom", "stick")
 ARM_SITES: tuple[str, ...] = ("boom_base", "stick_base", "stick_tip", "bucket")
 
 
-def asset_path() -> str:
-    """Path of the packaged MJCF scene."""
-    return str(resources.files("excavator_jax") / "assets" / "excavator.xml")
+#: The packaged MJCF scene of each machine (``config.DYNAMICS``).
+ASSETS: dict[str, str] = {"servo": "excavator.xml", "hydraulic": "excavator_hydraulic.xml"}
+
+
+def asset_path(dynamics: str = "servo") -> str:
+    """Path of the packaged MJCF scene of the ``dynamics`` machine."""
+    return str(resources.files("excavator_jax") / "assets" / ASSETS[dynamics])
 
 
 def load_model(path: str | None = None) -> mujoco.MjModel:
     """Compile the MJCF scene into a ``mujoco.MjModel``."""
     return mujoco.MjModel.from_xml_path(path or asset_path())
+
+
+def is_hydraulic(model: mujoco.MjModel) -> bool:
+    """Whether ``model`` is a hydraulic machine (its drives' numerics, ``sim.hydraulics``)."""
+    return any(model.numeric(i).name == "flow_limit" for i in range(model.nnumeric))
 
 
 def load_physics_model(
@@ -83,7 +93,9 @@ def load_physics_model(
             body.explicitinertial = True
     # The bodies without joints (the undercarriage, the bucket) merge into their parents: the
     # same composite inertia on a shorter chain, which MJX's tree passes walk level by level.
-    spec.compiler.fusestatic = True
+    # The hydraulic machine keeps its payload a body of its own, so that each episode can set
+    # its mass (``hydraulics.with_payload``): its chain stays unfused (about 30 % more per step).
+    spec.compiler.fusestatic = not is_hydraulic(full)
     return spec.compile()
 
 
@@ -135,7 +147,10 @@ def arm_geometry(model: mujoco.MjModel) -> ArmGeometry:
     bucket = model.site("bucket").pos
     bucket_body = body("bucket").pos
     ranges = np.stack([model.joint(j).range for j in JOINTS])
-    speeds = np.array([model.actuator(j).ctrlrange[1] for j in JOINTS])
+    if is_hydraulic(model):  # the drives' flow limits; their ctrl is a torque
+        speeds = np.asarray(model.numeric("flow_limit").data)
+    else:  # the velocity servos' commanded speed range
+        speeds = np.array([model.actuator(j).ctrlrange[1] for j in JOINTS])
     cab = body("cab").pos + body("undercarriage").pos
     return ArmGeometry(
         cab_origin=tuple(float(v) for v in cab),
@@ -201,9 +216,16 @@ class Scene:
     mocap_rock: int
     mocap_rover: int
 
+    @property
+    def dynamics(self) -> str:
+        """``"hydraulic"`` or ``"servo"``: the machine this scene's MJCF describes."""
+        return "hydraulic" if is_hydraulic(self.mj_model) else "servo"
 
-def make_scene(path: str | None = None) -> Scene:
-    """Load the MJCF scene and put it on the device."""
+
+def make_scene(path: str | None = None, dynamics: str = "servo") -> Scene:
+    """Load the MJCF scene (``path``, else the packaged one of ``dynamics``) and put it on the
+    device."""
+    path = path or asset_path(dynamics)
     model = load_model(path)
     physics = load_physics_model(path, model)
     return Scene(

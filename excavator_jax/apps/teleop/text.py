@@ -12,6 +12,7 @@ from excavator_jax.apps.teleop import keys as teleop_keys
 from excavator_jax.apps.teleop import recorder as teleop_recorder
 from excavator_jax.sim import collision
 from excavator_jax.sim.env import ACTIONS
+from excavator_jax.sim.scene import JOINTS
 
 __all__ = ["help_text", "outcome_text", "overlay_text"]
 
@@ -30,7 +31,8 @@ def overlay_text(
 
     Rows: the seconds until control starts (``countdown_s``, during the overview), the held
     action and what set it, the decision count, the time left, the nearest obstacle (rock or
-    rover) and the arm's clearance from every collider, a note when the last decision's held
+    rover) and the arm's clearance from every collider, on the hydraulic machine its payload
+    and the joints' speeds (the lag and the swing's inertia made visible), a note when the last decision's held
     action was masked, and the gamepad in use (``gamepad``, its name).
     """
     env = recorder.env
@@ -56,6 +58,12 @@ def overlay_text(
     rows.append(("Nearest obstacle", f"{collision.COLLIDERS[nearest]} {clear[nearest]:.2f} m"))
     listed = "  ".join(f"{c} {v:.2f}" for c, v in zip(collision.COLLIDERS, clear, strict=True))
     rows.append(("Clearances", listed + " m"))
+    if env.hydraulic:  # what the operator feels: the load, and how fast the arm moves now
+        speeds = "  ".join(
+            f"{j} {v:+.2f}" for j, v in zip(JOINTS, np.asarray(recorder.state.data.qvel))
+        )
+        rows.append(("Machine", f"hydraulic, payload {float(recorder.scenario.payload_kg):.0f} kg"))
+        rows.append(("Joint speeds", speeds + " rad/s"))
     if recorder.fallbacks and recorder.fallbacks[-1] == n - 1 and held is not None:
         rows.append(("Masked", f"{_action_name(held)} is not allowed here: no-op taken"))
     if gamepad:

@@ -41,7 +41,8 @@ from excavator_jax.irl import inference
 from excavator_jax.irl.modules import default_modules, modules_by_name
 from excavator_jax.runs import artefacts, fitting
 from excavator_jax.runs import demos as demos_lib
-from excavator_jax.sim.env import Env, default_env
+from excavator_jax.sim.config import EnvConfig
+from excavator_jax.sim.env import Env, default_env, make_env
 from excavator_jax.sim.scenarios import (
     Scenarios,
     load_scenarios,
@@ -152,7 +153,7 @@ class _Tables(NamedTuple):
     by_decoding: dict[str, dict]  # ``{decoding: {"paper" | "lhs": {agent: summary}}}``
 
 
-def _start_run(out_dir, quick, seed, progress, mask, modules) -> _Run:
+def _start_run(out_dir, quick, seed, progress, mask, modules, dynamics="servo") -> _Run:
     """The configuration, the modules and the stage folder of a run (its arguments stamped, so
     that a rerun with others starts afresh)."""
     config = ReproduceConfig.quick() if quick else ReproduceConfig()
@@ -162,8 +163,10 @@ def _start_run(out_dir, quick, seed, progress, mask, modules) -> _Run:
     args = {"quick": quick, "seed": seed, "mask": mask, "config": dataclasses.asdict(config)}
     if modules is not None:
         args["modules"] = [m.name for m in chosen]
+    if dynamics != "servo":  # a servo run's stamp is what it was before the machines were two
+        args["dynamics"] = dynamics
     stages = Stages(out_dir, args)
-    env = default_env()
+    env = default_env() if dynamics == "servo" else make_env(EnvConfig(dynamics=dynamics))
     start = time.perf_counter()
     bar = tqdm(total=6, desc="reproduce", disable=not progress, unit="stage")
     return _Run(out_dir, config, chosen, quick, seed, mask, progress, stages, env, start, bar)
@@ -428,6 +431,7 @@ def _results(
             "seed": run.seed,
             "scenario_seeds": {"paper_split": run.seed, "lhs": run.seed + 1},
             "quick": run.quick,
+            "dynamics": run.env.config.dynamics,
         },
         "paper": {k: strip(v) for k, v in tables.paper.items()},
         "lhs": {k: strip(v) for k, v in tables.lhs.items()},
@@ -450,6 +454,7 @@ def reproduce(
     progress: bool = True,
     mask: str | None = None,
     modules=None,
+    dynamics: str = "servo",
 ) -> dict[str, Any]:
     """Run the protocol; write ``results.json``, ``report.md`` and figures into ``out_dir``.
 
@@ -462,11 +467,13 @@ def reproduce(
     Args:
       modules: the IRL reward's modules, names of ``modules.available_modules()`` (a sequence or
         one comma-separated string); the paper's two when None.
+      dynamics: the machine every stage runs on (``EnvConfig.dynamics``); the IRL agent's
+        lookahead stays kinematic (``fit --lookahead dynamic`` fits one through the dynamics).
 
     Returns:
       The ``results.json`` record.
     """
-    run = _start_run(out_dir, quick, seed, progress, mask, modules)
+    run = _start_run(out_dir, quick, seed, progress, mask, modules, dynamics)
     starts = _prior_starts(run)
     sets = _scenarios_stage(run)
     plan = _plan(run, sets)

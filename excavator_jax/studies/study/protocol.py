@@ -70,8 +70,8 @@ from excavator_jax.irl import inference
 from excavator_jax.irl.features import features_of_demos
 from excavator_jax.irl.modules import modules_by_name
 from excavator_jax.runs import artefacts, demos, fitting
-from excavator_jax.sim.config import MASKS
-from excavator_jax.sim.env import Env, default_env
+from excavator_jax.sim.config import MASKS, EnvConfig
+from excavator_jax.sim.env import Env, default_env, make_env
 from excavator_jax.sim.scenarios import (
     Scenarios,
     load_scenarios,
@@ -281,7 +281,9 @@ def _resolved_config(quick, seeds, episodes, masks, human) -> tuple[StudyConfig,
     return dataclasses.replace(config, human_masks=human_masks), masks
 
 
-def _start_study(out_dir: str, config: StudyConfig, masks, seed: int, progress: bool) -> _Study:
+def _start_study(
+    out_dir: str, config: StudyConfig, masks, seed: int, progress: bool, dynamics: str = "servo"
+) -> _Study:
     """The study's folder and stages (its arguments stamped, so that a rerun with others starts
     afresh)."""
     os.makedirs(out_dir, exist_ok=True)
@@ -290,8 +292,10 @@ def _start_study(out_dir: str, config: StudyConfig, masks, seed: int, progress: 
     args = {"seed": seed, "masks": list(masks), "config": dataclasses.asdict(config)}
     # Who plays: a folder of a study with other agents (an earlier library's) starts afresh.
     args["agents"] = {"expert_source": list(AGENTS), "human_source": HUMAN_MODULE_SETS}
+    if dynamics != "servo":  # a servo study's stamp is what it was before the machines were two
+        args["dynamics"] = dynamics
     stages = Stages(out_dir, args)
-    env = default_env()
+    env = default_env() if dynamics == "servo" else make_env(EnvConfig(dynamics=dynamics))
     start = time.perf_counter()
     bar = tqdm(total=config.seeds + 3, desc="study", disable=not progress, unit="stage")
     return _Study(out_dir, config, masks, seed, eval_seed, stages, env, start, bar)
@@ -426,6 +430,7 @@ def _report_stage(study: _Study, pipelines, outcomes) -> dict[str, Any]:
             study.config, study.masks, study.seed, study.eval_seed, pipelines, outcomes
         )
         this_run = round(time.perf_counter() - study.start, 3)
+        record["protocol"]["dynamics"] = study.env.config.dynamics
         record["timing_s"] = dict(study.stages.timing, this_run=this_run)
         record["versions"] = versions()
         with fileio.atomic_open(os.path.join(out_dir, "episodes.npz")) as f:
@@ -452,6 +457,7 @@ def run_study(
     masks: tuple[str, ...] | None = None,
     progress: bool = True,
     human: bool = True,
+    dynamics: str = "servo",
 ) -> dict[str, Any]:
     """Run the study into ``out_dir``; returns the ``study.json`` record (see the module doc).
 
@@ -466,9 +472,11 @@ def run_study(
       masks: the mask variants to evaluate (every one of ``MASKS`` by default).
       progress: a progress bar over the stages.
       human: the human-like operator as a second data source (``StudyConfig.human``).
+      dynamics: the machine every stage runs on (``EnvConfig.dynamics``; ``protocol.dynamics``
+        of ``study.json``); its agents' lookaheads are kinematic.
     """
     config, masks = _resolved_config(quick, seeds, episodes, masks, human)
-    study = _start_study(out_dir, config, masks, seed, progress)
+    study = _start_study(out_dir, config, masks, seed, progress, dynamics)
     heldout = _heldout_stage(study)
     shared = _shared_program(study.env, config)
     pipelines = _seed_stages(study, shared)

@@ -290,7 +290,8 @@ def _verdicts_section(record: dict, found: list[dict]) -> list[str]:
         f"split, {proto['train_episodes']} demonstrations ({proto['demonstrator']}), NUTS fit "
         f"and BC grid ({proto['bc_grid']}); every agent on the same {proto['heldout_episodes']} "
         f"held-out LHS episodes (eval seed {proto['eval_seed']}; the expert on the first "
-        f"{proto['expert_episodes']}), under every decoding and mask variant.",
+        f"{proto['expert_episodes']}), under every decoding and mask variant, on the "
+        f"{proto.get('dynamics', 'servo')} machine.",
         "",
         "## Verdicts",
         "",

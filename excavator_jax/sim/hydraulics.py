@@ -1,0 +1,270 @@
+"""The hydraulic machine's drives: valve lag, flow and pressure limits, load holding, payload.
+
+The hydraulic scene (``assets/excavator_hydraulic.xml``, whose comments give every number's
+source) has gravity acting on the arm and MuJoCo motor actuators whose force range is each drive's
+pressure limit. This module is the drive law that sets those motors' torques, one physics step at
+a time, and the payload that each episode writes into the MJX model:
+
+1. **valve** (:func:`valve_speed`): the commanded joint speed (an action's direction times the
+   drive's flow limit) passes a first-order filter of time constant ``valve_tau``, integrated
+   exactly over the step. Its state is the environment's ``ArmState.act``.
+2. **drive torques** (:func:`drive_torque`): the torques that bring the joints to the valves'
+   speeds within one step, from the arm's equations of motion ``tau = M(q) qacc + bias(q, qvel)``
+   (MuJoCo's mass matrix and bias forces, gravity included). A drive whose torque would pass its
+   pressure limit exerts the limit and its joint falls short of its speed, while the other
+   joints still reach theirs (a mixed solve: the torques of the limited joints and the
+   accelerations of the others are given). A joint at its end stop, commanded into it, rests on
+   the stop: its acceleration stops it, and the stop, not the drive, exerts the torque that
+   takes (``qfrc_applied``). At no-op the valves' speeds are zero and the torques are the
+   gravity torques: the drives hold the load. Where a limit binds (the swing, whose 74 kN m
+   move the upper structure's 10^5 kg m^2), the joint accelerates and brakes over seconds.
+3. **step** (:func:`physics_step`): ``mjx.step`` with those torques as ``ctrl`` (its stages in
+   its order, the drive law between the velocity and the actuation stages).
+
+Everything is a pure function of arrays and differentiable in the model's fields (the payload's
+mass, the valve's time constant, the limits), so the lookahead through these dynamics is too.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from excavator_jax.core.errors import InputError
+from excavator_jax.sim.scene import JOINTS, mjx
+
+#: Documented range of the bucket's load, kilograms: a 1 m^3 bucket filled 60-100 % with
+#: regolith of bulk density 1,000-1,900 kg/m^3 (loose surface regolith to compacted; Carrier,
+#: Olhoeft and Mendell, "Physical properties of the lunar surface", Lunar Sourcebook ch. 9, 1991).
+PAYLOAD_RANGE_KG: tuple[float, float] = (600.0, 1900.0)
+
+#: Payload of scenarios that carry none (files written before the field existed), kilograms:
+#: the middle of ``PAYLOAD_RANGE_KG``, and the hydraulic MJCF's default.
+DEFAULT_PAYLOAD_KG: float = 1250.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Hydraulics:
+    """The drives' parameters, read from the hydraulic model (``hydraulics_of``).
+
+    Attributes:
+      flow_limit: ``(3,)`` rad/s, the joint speed each drive reaches (swing, boom, stick).
+      valve_tau: ``(3,)`` seconds, each valve's first-order time constant (the actuators'
+        ``dynprm[0]``).
+      torque_limit: ``(3,)`` N m, each drive's pressure limit (its motor's force range).
+      payload_body: id of the payload's body in the model the environment steps.
+      payload_inertia_per_kg: kg m^2 per kg, the payload's inertia (a uniform ball) per its mass.
+    """
+
+    flow_limit: tuple[float, float, float]
+    valve_tau: tuple[float, float, float]
+    torque_limit: tuple[float, float, float]
+    payload_body: int
+    payload_inertia_per_kg: float
+
+
+def hydraulics_of(model: mujoco.MjModel) -> Hydraulics:
+    """Read the drives' parameters from a compiled hydraulic model.
+
+    Raises:
+      InputError: the model is not a hydraulic one (no ``flow_limit`` numeric or no ``payload``
+        body).
+    """
+    try:
+        flow = model.numeric("flow_limit").data
+        payload = model.body("payload")
+    except KeyError as err:
+        raise InputError(f"hydraulic model: {err.args[0]}") from None
+    limits = np.array([model.actuator(j).forcerange[1] for j in JOINTS])
+    mass = float(payload.mass[0])
+    return Hydraulics(
+        flow_limit=tuple(float(v) for v in flow),
+        valve_tau=tuple(float(model.actuator(j).dynprm[0]) for j in JOINTS),
+        torque_limit=tuple(float(v) for v in limits),
+        payload_body=int(payload.id),
+        payload_inertia_per_kg=float(payload.inertia[0]) / mass,
+    )
+
+
+def with_payload(model: mjx.Model, hydraulics: Hydraulics, payload_kg) -> mjx.Model:
+    """``model`` with the payload body's mass and inertia set for ``payload_kg`` kilograms.
+
+    Traced ``payload_kg`` gives a traced model: under ``vmap`` every episode its own load (the
+    way MuJoCo Playground's domain randomisation batches model fields), and ``jax.grad`` with
+    respect to the load.
+    """
+    i = hydraulics.payload_body
+    mass = jnp.asarray(payload_kg, model.body_mass.dtype)
+    inertia = jnp.full((3,), hydraulics.payload_inertia_per_kg, model.body_inertia.dtype) * mass
+    return model.replace(
+        body_mass=model.body_mass.at[i].set(mass),
+        body_inertia=model.body_inertia.at[i].set(inertia),
+    )
+
+
+def valve_speed(act: jax.Array, command: jax.Array, dt: float, tau) -> jax.Array:
+    """The valve's speed after ``dt`` seconds of ``command``: the exact first-order filter,
+    ``command + (act - command) exp(-dt / tau)``."""
+    return command + (act - command) * jnp.exp(-dt / tau)
+
+
+def drive_torque(
+    model: mjx.Model, data: mjx.Data, speed: jax.Array, lower: jax.Array, upper: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """The drives' torques and the end stops' reactions that bring the joints from
+    ``data.qvel`` to ``speed`` within one step of ``model.opt.timestep``, as far as the pressure
+    limits (``model.actuator_forcerange``) allow.
+
+    Joint ``j`` either reaches its target acceleration ``a*_j`` (``(speed_j - qvel_j) / dt``; to
+    rest for a joint at its stop commanded into it, which the stop holds as long as it pushes
+    rather than pulls) or, where that needs more torque than its limit, exerts the limit. With ``F`` the joints of given acceleration and ``S`` those of given
+    torque, ``tau = M qacc + bias`` is solved for ``(tau_F, qacc_S)``; a joint whose torque then
+    passes its limit joins ``S`` (three rounds settle three joints).
+
+    Returns:
+      ``(torque, reaction)``, ``(3,)`` N m each: the drives' torques (within their limits) and
+      the end stops' generalized forces (nonzero only on joints resting on a stop).
+    """
+    return _drive(
+        model, mjx.fwd_velocity(model, mjx.fwd_position(model, data)), speed, lower, upper
+    )
+
+
+def _drive(model, data, speed, lower, upper) -> tuple[jax.Array, jax.Array]:
+    """:func:`drive_torque` from ``data`` whose position and velocity stages are computed."""
+    dt = model.opt.timestep
+    mass = mjx.full_m(model, data)
+    bias = data.qfrc_bias
+    limit = model.actuator_forcerange[:, 1].astype(bias.dtype)
+    at_lower, at_upper = data.qpos <= lower, data.qpos >= upper
+    eye = jnp.eye(bias.shape[0], dtype=bias.dtype)
+
+    def solve(target, fixed, fixed_torque):
+        # Unknowns: the torque of each joint of given acceleration, the acceleration of each
+        # joint of given torque. Row i of tau = M qacc + bias, the unknowns moved left.
+        a = jnp.where(fixed[None, :], -mass, eye)
+        rhs = mass @ jnp.where(fixed, 0.0, target) + bias - jnp.where(fixed, fixed_torque, 0.0)
+        return jnp.where(fixed, fixed_torque, jnp.linalg.solve(a, rhs))
+
+    def rounds(locked):
+        target = jnp.where(locked, -data.qvel, speed - data.qvel) / dt
+        fixed = jnp.zeros_like(locked)
+        fixed_torque = jnp.zeros_like(bias)
+        torque = solve(target, fixed, fixed_torque)
+        for _ in range(bias.shape[0]):
+            over = ~fixed & ~locked & (jnp.abs(torque) > limit)
+            fixed_torque = jnp.where(over, jnp.sign(torque) * limit, fixed_torque)
+            fixed = fixed | over
+            torque = solve(target, fixed, fixed_torque)
+        return torque
+
+    # A joint at its stop, commanded into it, rests on it; but a stop only pushes: where it
+    # would have to pull the joint (the others' reaction or gravity draw it away), the joint
+    # is its drive's again.
+    locked = (at_lower & (speed <= 0)) | (at_upper & (speed >= 0))
+    torque = rounds(locked)
+    locked = locked & ~((at_lower & (torque < 0)) | (at_upper & (torque > 0)))
+    torque = rounds(locked)
+    return jnp.where(locked, 0.0, torque), jnp.where(locked, torque, 0.0)
+
+
+def valve_tau(model: mjx.Model) -> jax.Array:
+    """``(3,)`` seconds, the valves' time constants: the actuators' ``dynprm[0]`` of ``model``
+    (a model with others, traced, differentiates with respect to them)."""
+    return model.actuator_dynprm[:, 0]
+
+
+#: ``mjx.step``'s integrators, by the model's ``opt.integrator``.
+_INTEGRATE = {
+    mjx.IntegratorType.EULER: mjx.euler,
+    mjx.IntegratorType.IMPLICITFAST: mjx.implicit,
+    mjx.IntegratorType.RK4: mjx.rungekutta4,
+}
+
+
+def physics_step(
+    model: mjx.Model,
+    data: mjx.Data,
+    valve: jax.Array,
+    command: jax.Array,
+    lower: jax.Array,
+    upper: jax.Array,
+) -> tuple[mjx.Data, jax.Array]:
+    """One physics step of the hydraulic arm: the valves move towards ``command`` (``(3,)``
+    rad/s), the drives exert their torques and the end stops theirs, and MJX integrates: what
+    ``mjx.step`` does with those torques as ``ctrl`` and ``qfrc_applied``, its stages called in
+    its order with the drive law between them (``tests/test_hydraulic.py`` checks it against
+    ``mjx.step`` itself).
+
+    The valves' time constants, the pressure limits and the payload are fields of ``model``
+    (the actuators' ``dynprm[0]`` and ``forcerange``, the payload body's mass): a model with
+    other values (``model.replace``, traced) steps, and differentiates, with them.
+
+    Args:
+      model: the hydraulic MJX model (with the episode's payload, ``with_payload``).
+      data: the arm's ``mjx.Data``.
+      valve: ``(3,)`` rad/s, the valves' speeds before the step (``ArmState.act``).
+      command: ``(3,)`` rad/s, the commanded joint speeds.
+      lower, upper: ``(3,)`` radians, the joints' end stops.
+
+    Returns:
+      ``(data, valve)``: the next ``mjx.Data`` (its ``ctrl`` the drives' torques,
+      ``qfrc_applied`` the stops') and the valves' new speeds.
+    """
+    speed = valve_speed(valve, command, model.opt.timestep, valve_tau(model))
+    # mjx.step's stages in its order (``mjx.forward``, then the integrator), the drive law
+    # between the velocity and the actuation stages, where a controller in the loop sits: the
+    # torques read the mass matrix and bias forces of this very step, and nothing is computed
+    # twice. (The arm's dynamics has no sensors and no constraints: qacc is qacc_smooth.)
+    data = mjx.fwd_velocity(model, mjx.fwd_position(model, data))
+    torque, reaction = _drive(model, data, speed, lower, upper)
+    data = data.replace(ctrl=torque, qfrc_applied=reaction)
+    data = mjx.fwd_acceleration(model, mjx.fwd_actuation(model, data))
+    data = data.replace(qacc=data.qacc_smooth)
+    return _INTEGRATE[model.opt.integrator](model, data), speed
+
+
+#: Relative margin on the largest inertia and gravity torque found on ``braking_bounds``' grid:
+#: both are smooth in the angles, and between the grid's points they exceed its largest values
+#: by 0.3 % at most (``tests/test_hydraulic.py`` searches the worst poses).
+BRAKING_MARGIN = 0.03
+
+
+def braking_bounds(model: mujoco.MjModel, hydraulics: Hydraulics, grid: int = 17) -> np.ndarray:
+    """``(3,)`` rad/s², a lower bound on each joint's braking deceleration at its pressure limit:
+    ``(limit - |gravity torque|) / inertia`` at the largest inertia and gravity torque over a
+    grid of the boom's and the stick's ranges with the heaviest payload (MuJoCo's mass matrix
+    and ``qfrc_bias`` of ``model``, the arm's dynamics), each raised by ``BRAKING_MARGIN``."""
+    model = copy.deepcopy(model)
+    i = hydraulics.payload_body
+    scale = PAYLOAD_RANGE_KG[1] / model.body_mass[i]
+    model.body_mass[i] *= scale
+    model.body_inertia[i] *= scale
+    data = mujoco.MjData(model)
+    lower, upper = model.jnt_range[:, 0], model.jnt_range[:, 1]
+    inertia, gravity = np.zeros(3), np.zeros(3)
+    full = np.zeros((model.nv, model.nv))
+    for boom in np.linspace(lower[1], upper[1], grid):
+        for stick in np.linspace(lower[2], upper[2], grid):
+            data.qpos[:] = (0.0, boom, stick)
+            data.qvel[:] = 0.0
+            mujoco.mj_forward(model, data)
+            mujoco.mj_fullM(model, data, full)
+            inertia = np.maximum(inertia, np.diag(full))
+            gravity = np.maximum(gravity, np.abs(data.qfrc_bias))
+    limit = np.asarray(hydraulics.torque_limit)
+    return (limit - gravity * (1 + BRAKING_MARGIN)) / (inertia * (1 + BRAKING_MARGIN))
+
+
+def stopping_offsets(qvel: jax.Array, valve: jax.Array, bounds, tau: float) -> jax.Array:
+    """``(..., 3)`` radians, a bound on how far each joint still travels once commanded to stop:
+    while the valve closes (``tau``) at most ``max(|qvel|, |valve|) tau``, then braking at no
+    less than ``bounds`` (``braking_bounds``) ``qvel² / (2 bounds)``; signed as ``qvel``."""
+    speed = jnp.maximum(jnp.abs(qvel), jnp.abs(valve))
+    reach = speed * tau + speed**2 / (2.0 * jnp.asarray(bounds, qvel.dtype))
+    return jnp.sign(jnp.where(qvel != 0, qvel, valve)) * reach

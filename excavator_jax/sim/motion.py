@@ -1,0 +1,138 @@
+"""How the arm moves: holding an action, kinematically or through either machine's dynamics.
+
+* :func:`hold_target` / :func:`hold_action`: the joints at the commanded speed (the paper's
+  kinematic lookahead, the servo machine's mask, the expert's plans);
+* :func:`physics_substep`: one physics step of the servo or the hydraulic machine
+  (``sim.hydraulics``), the joints stopped at their ranges;
+* :func:`hold_rollout`: each action held for some decisions through those steps, the dynamic
+  lookahead's rollout and the hydraulic mask's;
+* :func:`braking_poses`: where the hydraulic arm could still travel once commanded to stop, which
+  its mask keeps clear.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import jax
+import jax.numpy as jnp
+
+from excavator_jax.sim import hydraulics
+from excavator_jax.sim.scene import mjx
+
+if TYPE_CHECKING:
+    from excavator_jax.sim.env import ArmState, Env
+
+
+def hold_target(env: Env, qpos: jax.Array, actions: jax.Array, decisions) -> jax.Array:
+    """``(..., 3)`` commanded joint angles after holding actions, before the end stops clip them.
+
+    ``qpos + direction * speed * decisions * decision_dt`` (see :func:`hold_action`, which clips
+    it); past a range end this is where the command points, so a joint's signed margin to its
+    range end crosses zero when the joint reaches its stop (the lookahead's ``joint_limits``).
+    """
+    velocity = env.velocities[actions]  # (..., 3)
+    return qpos + velocity * (
+        jnp.asarray(decisions, jnp.float32)[..., None] * env.config.decision_dt
+    )
+
+
+def hold_action(
+    env: Env, qpos: jax.Array, actions: jax.Array, decisions
+) -> tuple[jax.Array, jax.Array]:
+    """Joint angles after holding actions for a number of decisions, and whether they stay in range.
+
+    The one "hold action a for k decisions" of the library: the mask (k = 1), the lookahead
+    (k = 0..horizon) and the expert's plans (one decision at a time) all move the arm with it.
+    Commanded motion is integrated as ``qpos + direction * speed * k * decision_dt`` and stopped
+    at the joint ranges (the hydraulic end stops); the servos track the command within a few
+    hundredths of a second, which the mask's margin covers.
+
+    Args:
+      env: the environment (speeds, ranges, ``decision_dt``).
+      qpos: ``(..., 3)`` joint angles, radians.
+      actions: int action indices, broadcastable against ``qpos``'s leading axes.
+      decisions: number of decisions held (float or int, broadcastable like ``actions``).
+
+    Returns:
+      ``(q, within)``: ``(..., 3)`` angles clipped to the joint ranges, and ``(...)`` bool, True
+      where the unclipped motion stays within every range.
+    """
+    target = hold_target(env, qpos, actions, decisions)
+    q = jnp.clip(target, env.arm.lower, env.arm.upper)
+    within = jnp.all((target >= env.arm.lower) & (target <= env.arm.upper), axis=-1)
+    return q, within
+
+
+def physics_substep(env: Env, model: mjx.Model, arm: ArmState, command: jax.Array) -> ArmState:
+    """One physics step of the arm commanded at joint speeds ``command`` (``(3,)`` rad/s),
+    the joint angles stopped at their ranges (the hydraulic end stops).
+
+    The servo machine's velocity servos take ``command`` as their target; the hydraulic
+    machine's valves filter it and its drives exert their limited torques
+    (``hydraulics.physics_step``), and a joint at its end stop loses its speed into it.
+    """
+    if not env.hydraulic:
+        data = mjx.step(model, env.physics_data(arm.replace(ctrl=command)))
+        # Hydraulic end stops: the mask keeps commanded motion within range; servo lag is
+        # absorbed here.
+        qpos = jnp.clip(data.qpos, env.arm.lower, env.arm.upper)
+        return arm.replace(qpos=qpos, qvel=data.qvel, ctrl=command)
+    data = mjx.make_data(model).replace(qpos=arm.qpos, qvel=arm.qvel)
+    lower, upper = env.arm.lower, env.arm.upper
+    data, valve = hydraulics.physics_step(model, data, arm.act, command, lower, upper)
+    qpos = jnp.clip(data.qpos, env.arm.lower, env.arm.upper)
+    stopped = ((qpos <= env.arm.lower) & (data.qvel < 0)) | (
+        (qpos >= env.arm.upper) & (data.qvel > 0)
+    )
+    qvel = jnp.where(stopped, 0.0, data.qvel)
+    return arm.replace(qpos=qpos, qvel=qvel, ctrl=data.ctrl, act=valve)
+
+
+def hold_rollout(
+    env: Env, model: mjx.Model, arm: ArmState, actions: jax.Array, decisions: int
+) -> tuple[jax.Array, ArmState]:
+    """Hold each of ``actions`` for ``decisions`` decisions through the arm's dynamics.
+
+    Args:
+      model: the episode's physics model (``physics_model``).
+      arm: the arm's state now.
+      actions: ``(B,)`` action indices.
+      decisions: how many decisions to roll (static).
+
+    Returns:
+      ``(qpos, arms)``: ``(B, decisions + 1, 3)`` joint angles at the decisions' ends (index
+      0 is now) and the ``(B,)`` arm states at the end.
+    """
+
+    dtype = model.body_mass.dtype  # a float64 model (gradient checks) rolls in float64
+    arm = jax.tree.map(lambda x: jnp.asarray(x, dtype), arm)
+
+    def one(action):
+        command = env.velocities[action].astype(dtype)
+
+        def sub(a, _):
+            a = physics_substep(env, model, a, command)
+            return a, a.qpos
+
+        # One scan over every substep (the decisions' ends picked after): its gradient
+        # compiles in a fraction of a scan of decisions over a scan of substeps.
+        end, path = jax.lax.scan(sub, arm, None, length=decisions * env.substeps)
+        ends = path[env.substeps - 1 :: env.substeps]
+        return jnp.concatenate([arm.qpos[None], ends]), end
+
+    return jax.vmap(one)(actions)
+
+
+#: Fractions of the stopping distance at which the hydraulic mask checks the arm's clearance.
+BRAKING_FRACTIONS = (0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0)
+
+
+def braking_poses(env: Env, qpos: jax.Array, arms: ArmState) -> jax.Array:
+    """``(..., P, 3)`` joint angles along the way the arm could still travel if commanded to
+    stop at ``qpos`` (``hydraulics.stopping_offsets``, a bound), clipped to the ranges."""
+    tau = jnp.asarray(env.hydraulics.valve_tau, jnp.float32)
+    offset = hydraulics.stopping_offsets(arms.qvel, arms.act, env.braking, tau)
+    fractions = jnp.asarray(BRAKING_FRACTIONS, jnp.float32)[:, None]
+    poses = qpos[..., None, :] + fractions * offset[..., None, :]
+    return jnp.clip(poses, env.arm.lower, env.arm.upper)

@@ -1,0 +1,91 @@
+"""What the lookahead through the dynamics costs on the hydraulic machine, beside the kinematic one.
+
+In one process, on the hydraulic machine, alternating the two lookaheads so that the machine's
+load moves both alike:
+
+* **features**: ``features_of_demos`` of a demonstration set (``--demos``, e.g. 40 expert
+  demonstrations recorded with ``--dynamics hydraulic``) under the kinematic and the dynamic
+  rollout; the first call (with its compilation) and the median of ``--repeats`` calls after it;
+* **evaluation**: the IRL agents of two fits of those demonstrations (``--fit-kinematic``,
+  ``--fit-dynamic``: ``excavator-jax fit`` with ``--lookahead kinematic`` and ``dynamic``)
+  evaluated greedily on ``--n`` LHS scenarios of seed 1, ``--repeats`` times each (the first
+  compiles): seconds, and their success rates.
+
+The figures are the dynamic side's time over the kinematic side's (issue 45's targets: ≤ 4× for
+the features, ≤ 3× for the evaluation). Run from the repository root::
+
+    python -m experiments.bench_dynamics --demos D.npz --fit-kinematic K.json \\
+        --fit-dynamic Y.json [--n 1000] [--repeats 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--demos", required=True)
+    parser.add_argument("--fit-kinematic", required=True)
+    parser.add_argument("--fit-dynamic", required=True)
+    parser.add_argument("--n", type=int, default=1000, help="evaluation episodes (1000)")
+    parser.add_argument("--repeats", type=int, default=3, help="timed calls of each (3)")
+    args = parser.parse_args(argv)
+
+    import jax
+    import numpy as np
+
+    from excavator_jax.irl.features import LookaheadConfig, features_of_demos
+    from excavator_jax.runs import artefacts, demos, evaluation
+    from excavator_jax.sim.config import EnvConfig
+    from excavator_jax.sim.env import make_env
+    from excavator_jax.sim.scenarios import sample_scenarios
+
+    env = make_env(EnvConfig(dynamics="hydraulic"))
+    recorded = demos.load_demos(args.demos)
+    sides = ("kinematic", "dynamic")
+    configs = {r: LookaheadConfig(rollout=r) for r in sides}
+    times = {r: [] for r in sides}
+    for _ in range(args.repeats + 1):
+        for r in sides:
+            start = time.perf_counter()
+            jax.block_until_ready(features_of_demos(recorded, env, configs[r]).spatial)
+            times[r].append(time.perf_counter() - start)
+    decisions = int(np.sum(recorded.valid))
+    out = {"decisions": decisions, "features_s": {}, "evaluation": {}}
+    for r in sides:
+        out["features_s"][r] = {"first": times[r][0], "median": float(np.median(times[r][1:]))}
+    f = out["features_s"]
+    out["features_ratio"] = f["dynamic"]["median"] / f["kinematic"]["median"]
+
+    scenarios = sample_scenarios(args.n, 1)
+    fits = {"kinematic": args.fit_kinematic, "dynamic": args.fit_dynamic}
+    agents = {
+        r: artefacts.irl_agent(artefacts.load_fit(p), env, decoding="greedy")
+        for r, p in fits.items()
+    }
+    runs = {r: [] for r in sides}
+    rates = {}
+    for _ in range(args.repeats):
+        for r in sides:
+            start = time.perf_counter()
+            summary, _ = evaluation.evaluate(agents[r], scenarios, 0, env=env, progress=False)
+            runs[r].append(time.perf_counter() - start)
+            rates[r] = summary["success_rate"]
+    for r in sides:
+        later = runs[r][1:] or runs[r]
+        out["evaluation"][r] = {
+            "first_s": runs[r][0],
+            "median_s": float(np.median(later)),
+            "success_rate": rates[r],
+        }
+    e = out["evaluation"]
+    out["evaluation_ratio"] = e["dynamic"]["median_s"] / e["kinematic"]["median_s"]
+    print(json.dumps(out, indent=2))
+    return out
+
+
+if __name__ == "__main__":
+    main()
