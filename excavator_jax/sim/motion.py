@@ -12,19 +12,17 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import jax
 import jax.numpy as jnp
 
 from excavator_jax.sim import hydraulics
 from excavator_jax.sim.scene import mjx
 
-if TYPE_CHECKING:
-    from excavator_jax.sim.env import ArmState, Env
+# ``env`` below is a ``sim.env.Env`` and ``arm`` its ``ArmState``: that module imports this one,
+# so their names are not imported here (the package's import graph has no cycle).
 
 
-def hold_target(env: Env, qpos: jax.Array, actions: jax.Array, decisions) -> jax.Array:
+def hold_target(env, qpos: jax.Array, actions: jax.Array, decisions) -> jax.Array:
     """``(..., 3)`` commanded joint angles after holding actions, before the end stops clip them.
 
     ``qpos + direction * speed * decisions * decision_dt`` (see :func:`hold_action`, which clips
@@ -37,9 +35,7 @@ def hold_target(env: Env, qpos: jax.Array, actions: jax.Array, decisions) -> jax
     )
 
 
-def hold_action(
-    env: Env, qpos: jax.Array, actions: jax.Array, decisions
-) -> tuple[jax.Array, jax.Array]:
+def hold_action(env, qpos: jax.Array, actions: jax.Array, decisions) -> tuple[jax.Array, jax.Array]:
     """Joint angles after holding actions for a number of decisions, and whether they stay in range.
 
     The one "hold action a for k decisions" of the library: the mask (k = 1), the lookahead
@@ -64,7 +60,7 @@ def hold_action(
     return q, within
 
 
-def physics_substep(env: Env, model: mjx.Model, arm: ArmState, command: jax.Array) -> ArmState:
+def physics_substep(env, model: mjx.Model, arm, command: jax.Array):
     """One physics step of the arm commanded at joint speeds ``command`` (``(3,)`` rad/s),
     the joint angles stopped at their ranges (the hydraulic end stops).
 
@@ -90,8 +86,8 @@ def physics_substep(env: Env, model: mjx.Model, arm: ArmState, command: jax.Arra
 
 
 def hold_rollout(
-    env: Env, model: mjx.Model, arm: ArmState, actions: jax.Array, decisions: int
-) -> tuple[jax.Array, ArmState]:
+    env, model: mjx.Model, arm, actions: jax.Array, decisions: int
+) -> tuple[jax.Array, object]:
     """Hold each of ``actions`` for ``decisions`` decisions through the arm's dynamics.
 
     Args:
@@ -128,7 +124,7 @@ def hold_rollout(
 BRAKING_FRACTIONS = (0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0)
 
 
-def braking_poses(env: Env, qpos: jax.Array, arms: ArmState) -> jax.Array:
+def braking_poses(env, qpos: jax.Array, arms) -> jax.Array:
     """``(..., P, 3)`` joint angles along the way the arm could still travel if commanded to
     stop at ``qpos`` (``hydraulics.stopping_offsets``, a bound), clipped to the ranges."""
     tau = jnp.asarray(env.hydraulics.valve_tau, jnp.float32)
