@@ -107,7 +107,7 @@ class BCAct:
             inputs = state.obs
         else:
             spatial, temporal = features.lookahead(
-                self.env, state.data.qpos, state.scenario, state.t, self.lookahead
+                self.env, state.data.qpos, state.scenario, state.t, self.lookahead, arm=state.data
             )
             inputs = lookahead_inputs(spatial, temporal)
         logits = bc_logits(self.graphdef, weights, inputs, state.allowed)
