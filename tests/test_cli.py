@@ -450,3 +450,52 @@ def test_the_top_level_help_lists_the_commands_and_runnable_workflows():
     for example in examples:  # every workflow shown parses as it is written
         args = parser.parse_args(shlex.split(example)[1:])
         assert args.command == shlex.split(example)[1]
+
+
+def test_dynamics_reaches_every_command_and_its_outputs(tmp_path, capsys, monkeypatch, still_demos):
+    """``--dynamics hydraulic`` builds the hydraulic environment for ``demos``, ``fit`` and
+    ``evaluate`` and reaches ``reproduce`` and ``study`` (each stopped before it compiles
+    anything); ``evaluate`` on two episodes writes the machine into ``E.json``; ``fit
+    --lookahead dynamic`` reaches the fit's lookahead."""
+    from excavator_jax.runs import demos, fitting
+    from excavator_jax.studies.reproduce import protocol as reproduce
+    from excavator_jax.studies.study import protocol as study
+
+    class Stop(Exception):
+        pass
+
+    seen = {}
+
+    def capture(name, key):
+        def stop(*args, **kwargs):
+            value = kwargs[key]
+            seen[name] = value if isinstance(value, str) else value.config.dynamics
+            if name == "fit":
+                seen["rollout"] = kwargs["lookahead"].rollout
+            raise Stop
+
+        return stop
+
+    s, d = str(tmp_path / "s.npz"), str(tmp_path / "d.npz")
+    assert main(["scenarios", "--n", "2", "--seed", "4", "--out", s]) == 0
+    demos.save_demos(d, still_demos)
+    monkeypatch.setattr(demos, "collect_demos", capture("demos", "env"))
+    monkeypatch.setattr(fitting, "fit_demos", capture("fit", "env"))
+    monkeypatch.setattr(reproduce, "reproduce", capture("reproduce", "dynamics"))
+    monkeypatch.setattr(study, "run_study", capture("study", "dynamics"))
+    hydraulic = ["--dynamics", "hydraulic"]
+    for argv in (
+        ["demos", "--scenarios", s, "--policy", "random", "--out", str(tmp_path / "x.npz")],
+        ["fit", "--demos", d, "--out", str(tmp_path / "x.json"), "--lookahead", "dynamic"],
+        ["reproduce", "--out", str(tmp_path / "r")],
+        ["study", "--out", str(tmp_path / "st")],
+    ):
+        with pytest.raises(Stop):
+            main(argv + hydraulic)
+    assert seen == dict.fromkeys(("demos", "fit", "reproduce", "study"), "hydraulic") | {
+        "rollout": "dynamic"
+    }
+    e = str(tmp_path / "e.json")
+    argv = ["evaluate", "--policy", "random", "--scenarios", s, "--out", e, *hydraulic]
+    assert main(argv) == 0
+    assert json.loads(open(e).read())["dynamics"] == "hydraulic"

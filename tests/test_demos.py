@@ -26,6 +26,7 @@ def test_collect_records_valid_episodes(env, recorded):
     chosen = np.take_along_axis(recorded.masks, recorded.actions[..., None], -1)[..., 0]
     assert np.all(chosen[valid])  # every recorded action was allowed
     assert recorded.meta["demonstrator"] == "random" and recorded.meta["seed"] == 7
+    assert recorded.meta["dynamics"] == "servo"  # the machine, recorded
     demos_lib.validate_demos(recorded)
 
 
