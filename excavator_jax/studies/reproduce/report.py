@@ -143,7 +143,7 @@ def _decodings_table(results: dict) -> list[str]:
     return lines + [
         "",
         f"Action mask of the evaluations: `{lhs['irl']['mask']}` (the demonstrations: `oracle`).",
-        f"Machine: `{results['protocol'].get('dynamics', 'servo')}` (`--dynamics`).",
+        f"The excavator's dynamics: `{results['protocol'].get('dynamics', 'servo')}` (`--dynamics`).",
         "`excavator-jax study` tests the paper's claims over seeds, masks and ablations, with",
         "paired tests on shared episodes.",
     ]
