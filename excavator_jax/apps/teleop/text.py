@@ -60,7 +60,8 @@ def overlay_text(
     rows.append(("Clearances", listed + " m"))
     if env.hydraulic:  # what the operator feels: the load, and how fast the arm moves now
         speeds = "  ".join(
-            f"{j} {v:+.2f}" for j, v in zip(JOINTS, np.asarray(recorder.state.data.qvel))
+            f"{j} {v if abs(v) >= 0.005 else 0.0:+.2f}"  # no "-0.00" at rest
+            for j, v in zip(JOINTS, np.asarray(recorder.state.data.qvel), strict=True)
         )
         rows.append(("Machine", f"hydraulic, payload {float(recorder.scenario.payload_kg):.0f} kg"))
         rows.append(("Joint speeds", speeds + " rad/s"))
