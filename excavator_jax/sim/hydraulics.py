@@ -1,9 +1,10 @@
 """The hydraulic machine's drives: valve lag, flow and pressure limits, load holding, payload.
 
 The hydraulic scene (``assets/excavator_hydraulic.xml``, whose comments give every number's
-source) has gravity acting on the arm and MuJoCo motor actuators whose force range is each drive's
-pressure limit. This module is the drive law that sets those motors' torques, one physics step at
-a time, and the payload that each episode writes into the MJX model:
+source) has gravity acting on the arm and MuJoCo actuators (a fixed gain of 1: their ``ctrl`` is a
+torque) whose force range is each drive's pressure limit. This module is the drive law that sets
+those torques, one physics step at a time, and the payload that each episode writes into the MJX
+model:
 
 1. **valve** (:func:`valve_speed`): the commanded joint speed (an action's direction times the
    drive's flow limit) passes a first-order filter of time constant ``valve_tau``, integrated
@@ -15,7 +16,8 @@ a time, and the payload that each episode writes into the MJX model:
    joints still reach theirs (a mixed solve: the torques of the limited joints and the
    accelerations of the others are given). A joint at its end stop, commanded into it, rests on
    the stop: its acceleration stops it, and the stop, not the drive, exerts the torque that
-   takes (``qfrc_applied``). At no-op the valves' speeds are zero and the torques are the
+   takes (``qfrc_applied``), as long as that torque pushes (a stop cannot pull: else the
+   joint's drive holds it). At no-op the valves' speeds are zero and the torques are the
    gravity torques: the drives hold the load. Where a limit binds (the swing, whose 74 kN m
    move the upper structure's 10^5 kg m^2), the joint accelerates and brakes over seconds.
 3. **step** (:func:`physics_step`): ``mjx.step`` with those torques as ``ctrl`` (its stages in
