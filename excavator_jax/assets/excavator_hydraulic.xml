@@ -11,7 +11,7 @@
     structure with counterweight 12 t (its centre of mass behind the swing axis, as the
     counterweight puts it), boom 2 t, stick 1 t, an empty 1 m^3 general-duty bucket 0.9 t
     (Caterpillar's 1.0-1.2 m^3 buckets for the 320 weigh 0.8-1.0 t). MuJoCo then gives the upper
-    structure 110,000-240,000 kg m^2 about the swing axis, with the arm folded or stretched and
+    structure 81,000-366,000 kg m^2 about the swing axis, with the arm folded or stretched and
     the bucket empty or full.
   * The payload is a body of its own ("payload", in the bucket) whose mass each episode sets from
     its scenario's payload_kg (the environment writes it into the batched MJX model; the default
