@@ -360,3 +360,38 @@ def test_drive_torque_matches_the_numpy_mixed_solve(henv):
         saturated = ~locked & (np.abs(ref) == limit)
         kinds += (locked.sum(), saturated.sum(), (~locked & ~saturated).sum())
     assert np.all(kinds > 10)
+
+
+def test_physics_step_is_mjx_step_with_the_drive_torques(henv):
+    """``hydraulics.physics_step`` (the drive law, then the arm advanced from the accelerations
+    it gives) equals ``mjx.step`` itself with the same torques as ``ctrl`` and the stops' as
+    ``qfrc_applied``, at 64 random states of the heaviest payload (a third of the joints at a
+    stop, speeds up to 1.5 times the flow limits): angles within 1e-6 rad, speeds within 1e-5
+    rad/s (float32)."""
+    m = henv.mj_model
+    lo, hi = m.jnt_range[:, 0], m.jnt_range[:, 1]
+    flow = m.numeric("flow_limit").data
+    rng = np.random.default_rng(1)
+    qpos = rng.uniform(lo, hi, (64, 3))
+    at_stop = rng.random((64, 3)) < 1 / 3
+    qpos = np.where(at_stop, np.where(rng.random((64, 3)) < 0.5, lo, hi), qpos)
+    qvel, valve, command = (rng.uniform(-1.5, 1.5, (3, 64, 3)) * flow).astype(np.float32)
+    model = hydraulics.with_payload(henv.scene.physics_mjx_model, henv.hydraulics, HEAVY)
+    lower, upper = henv.arm.lower, henv.arm.upper
+
+    @jax.jit
+    @jax.vmap
+    def both(q, v, a, c):
+        data = mjx.make_data(model).replace(qpos=q, qvel=v)
+        ours, speed = hydraulics.physics_step(model, data, a, c, lower, upper)
+        torque, reaction = hydraulics.drive_torque(model, data, speed, lower, upper)
+        theirs = mjx.step(model, data.replace(ctrl=torque, qfrc_applied=reaction))
+        return ours.qpos, ours.qvel, ours.ctrl, theirs.qpos, theirs.qvel, torque
+
+    q, v, ctrl, q_ref, v_ref, torque = (
+        np.asarray(x) for x in both(qpos.astype(np.float32), qvel, valve, command)
+    )
+    assert np.abs(q - q_ref).max() < 1e-6
+    assert np.abs(v - v_ref).max() < 1e-5
+    assert np.array_equal(ctrl, torque)
+    assert np.abs(v - qvel).max() > 0.01  # the states move: the comparison is not of rest

@@ -20,8 +20,10 @@ model:
    joint's drive holds it). At no-op the valves' speeds are zero and the torques are the
    gravity torques: the drives hold the load. Where a limit binds (the swing, whose 74 kN m
    move the upper structure's 10^5 kg m^2), the joint accelerates and brakes over seconds.
-3. **step** (:func:`physics_step`): ``mjx.step`` with those torques as ``ctrl`` (its stages in
-   its order, the drive law between the velocity and the actuation stages).
+3. **step** (:func:`physics_step`): ``mjx.step`` with those torques as ``ctrl``: its position
+   and velocity stages, the drive law, and the accelerations the drive law solved for
+   integrated as ``mjx.step``'s ``implicitfast`` integrates this arm (no constraints, damping
+   or velocity-dependent forces: semi-implicit Euler), which :func:`hydraulics_of` checks.
 
 Everything is a pure function of arrays and differentiable in the model's fields (the payload's
 mass, the valve's time constant, the limits), so the lookahead through these dynamics is too.
@@ -70,18 +72,31 @@ class Hydraulics:
     payload_inertia_per_kg: float
 
 
+_IMPLICITFAST = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+
+
 def hydraulics_of(model: mujoco.MjModel) -> Hydraulics:
     """Read the drives' parameters from a compiled hydraulic model.
 
     Raises:
       InputError: the model is not a hydraulic one (no ``flow_limit`` numeric or no ``payload``
-        body).
+        body), or one :func:`physics_step` does not integrate as ``mjx.step`` would (damping,
+        an actuator bias, another integrator).
     """
     try:
         flow = model.numeric("flow_limit").data
         payload = model.body("payload")
     except KeyError as err:
         raise InputError(f"hydraulic model: {err.args[0]}") from None
+    if (
+        model.opt.integrator not in (mujoco.mjtIntegrator.mjINT_EULER, _IMPLICITFAST)
+        or np.any(model.dof_damping != 0)
+        or np.any(model.actuator_biastype != 0)
+    ):
+        raise InputError(
+            "hydraulic model: the drive law integrates an arm without damping or actuator "
+            "bias under the euler or implicitfast integrator"
+        )
     limits = np.array([model.actuator(j).forcerange[1] for j in JOINTS])
     mass = float(payload.mass[0])
     return Hydraulics(
@@ -124,21 +139,31 @@ def drive_torque(
 
     Joint ``j`` either reaches its target acceleration ``a*_j`` (``(speed_j - qvel_j) / dt``; to
     rest for a joint at its stop commanded into it, which the stop holds as long as it pushes
-    rather than pulls) or, where that needs more torque than its limit, exerts the limit. With ``F`` the joints of given acceleration and ``S`` those of given
-    torque, ``tau = M qacc + bias`` is solved for ``(tau_F, qacc_S)``; a joint whose torque then
-    passes its limit joins ``S`` (three rounds settle three joints).
+    rather than pulls) or, where that needs more torque than its limit, exerts the limit. With
+    ``F`` the joints of given acceleration and ``S`` those of given torque,
+    ``tau = M qacc + bias`` is solved for ``(tau_F, qacc_S)``; a joint whose torque then passes
+    its limit joins ``S`` (three rounds settle three joints).
 
     Returns:
       ``(torque, reaction)``, ``(3,)`` N m each: the drives' torques (within their limits) and
       the end stops' generalized forces (nonzero only on joints resting on a stop).
     """
-    return _drive(
-        model, mjx.fwd_velocity(model, mjx.fwd_position(model, data)), speed, lower, upper
-    )
+    data = mjx.fwd_velocity(model, mjx.fwd_position(model, data))
+    torque, reaction, _ = _drive(model, data, speed, lower, upper)
+    return torque, reaction
 
 
-def _drive(model, data, speed, lower, upper) -> tuple[jax.Array, jax.Array]:
-    """:func:`drive_torque` from ``data`` whose position and velocity stages are computed."""
+def _solve3(a: jax.Array, b: jax.Array) -> jax.Array:
+    """``a^-1 b`` for a ``(3, 3)`` matrix by its adjugate (Cramer's rule): a few dozen
+    multiplications, where a batched LU factorisation of 3 x 3 matrices costs several times
+    the whole physics step on a CPU."""
+    rows = (jnp.cross(a[1], a[2]), jnp.cross(a[2], a[0]), jnp.cross(a[0], a[1]))
+    return jnp.stack(rows, axis=1) @ b / (a[0] @ rows[0])
+
+
+def _drive(model, data, speed, lower, upper) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """:func:`drive_torque` from ``data`` whose position and velocity stages are computed, and
+    the joints' accelerations those torques give: ``(torque, reaction, qacc)``."""
     dt = model.opt.timestep
     mass = mjx.full_m(model, data)
     bias = data.qfrc_bias
@@ -151,42 +176,35 @@ def _drive(model, data, speed, lower, upper) -> tuple[jax.Array, jax.Array]:
         # joint of given torque. Row i of tau = M qacc + bias, the unknowns moved left.
         a = jnp.where(fixed[None, :], -mass, eye)
         rhs = mass @ jnp.where(fixed, 0.0, target) + bias - jnp.where(fixed, fixed_torque, 0.0)
-        return jnp.where(fixed, fixed_torque, jnp.linalg.solve(a, rhs))
+        x = _solve3(a, rhs)
+        return jnp.where(fixed, fixed_torque, x), jnp.where(fixed, x, target)
 
     def rounds(locked):
         target = jnp.where(locked, -data.qvel, speed - data.qvel) / dt
         fixed = jnp.zeros_like(locked)
         fixed_torque = jnp.zeros_like(bias)
-        torque = solve(target, fixed, fixed_torque)
+        torque, qacc = solve(target, fixed, fixed_torque)
         for _ in range(bias.shape[0]):
             over = ~fixed & ~locked & (jnp.abs(torque) > limit)
             fixed_torque = jnp.where(over, jnp.sign(torque) * limit, fixed_torque)
             fixed = fixed | over
-            torque = solve(target, fixed, fixed_torque)
-        return torque
+            torque, qacc = solve(target, fixed, fixed_torque)
+        return torque, qacc
 
     # A joint at its stop, commanded into it, rests on it; but a stop only pushes: where it
     # would have to pull the joint (the others' reaction or gravity draw it away), the joint
     # is its drive's again.
     locked = (at_lower & (speed <= 0)) | (at_upper & (speed >= 0))
-    torque = rounds(locked)
+    torque, _ = rounds(locked)
     locked = locked & ~((at_lower & (torque < 0)) | (at_upper & (torque > 0)))
-    torque = rounds(locked)
-    return jnp.where(locked, 0.0, torque), jnp.where(locked, torque, 0.0)
+    torque, qacc = rounds(locked)
+    return jnp.where(locked, 0.0, torque), jnp.where(locked, torque, 0.0), qacc
 
 
 def valve_tau(model: mjx.Model) -> jax.Array:
     """``(3,)`` seconds, the valves' time constants: the actuators' ``dynprm[0]`` of ``model``
     (a model with others, traced, differentiates with respect to them)."""
     return model.actuator_dynprm[:, 0]
-
-
-#: ``mjx.step``'s integrators, by the model's ``opt.integrator``.
-_INTEGRATE = {
-    mjx.IntegratorType.EULER: mjx.euler,
-    mjx.IntegratorType.IMPLICITFAST: mjx.implicit,
-    mjx.IntegratorType.RK4: mjx.rungekutta4,
-}
 
 
 def physics_step(
@@ -198,10 +216,11 @@ def physics_step(
     upper: jax.Array,
 ) -> tuple[mjx.Data, jax.Array]:
     """One physics step of the hydraulic arm: the valves move towards ``command`` (``(3,)``
-    rad/s), the drives exert their torques and the end stops theirs, and MJX integrates: what
-    ``mjx.step`` does with those torques as ``ctrl`` and ``qfrc_applied``, its stages called in
-    its order with the drive law between them (``tests/test_hydraulic.py`` checks it against
-    ``mjx.step`` itself).
+    rad/s), the drives exert their torques and the end stops theirs, and the arm advances: what
+    ``mjx.step`` does with those torques as ``ctrl`` and ``qfrc_applied`` (its position and
+    velocity stages, then the accelerations the drive law has solved for, integrated as its
+    ``implicitfast`` integrator integrates this arm; ``tests/test_hydraulic.py`` checks the step
+    against ``mjx.step`` itself).
 
     The valves' time constants, the pressure limits and the payload are fields of ``model``
     (the actuators' ``dynprm[0]`` and ``forcerange``, the payload body's mass): a model with
@@ -219,16 +238,25 @@ def physics_step(
       ``qfrc_applied`` the stops') and the valves' new speeds.
     """
     speed = valve_speed(valve, command, model.opt.timestep, valve_tau(model))
-    # mjx.step's stages in its order (``mjx.forward``, then the integrator), the drive law
-    # between the velocity and the actuation stages, where a controller in the loop sits: the
-    # torques read the mass matrix and bias forces of this very step, and nothing is computed
-    # twice. (The arm's dynamics has no sensors and no constraints: qacc is qacc_smooth.)
+    # mjx.step's position and velocity stages give the mass matrix and bias forces of this
+    # very step; the drive law then knows every joint's acceleration (the limited joints' from
+    # the mixed solve, the others' their targets), which is the acceleration mjx.step's
+    # actuation, acceleration and implicitfast stages would compute from those torques: the arm
+    # has no constraints, no damping and no velocity-dependent forces, so implicitfast is
+    # semi-implicit Euler (tests/test_hydraulic.py checks the step against mjx.step itself).
     data = mjx.fwd_velocity(model, mjx.fwd_position(model, data))
-    torque, reaction = _drive(model, data, speed, lower, upper)
-    data = data.replace(ctrl=torque, qfrc_applied=reaction)
-    data = mjx.fwd_acceleration(model, mjx.fwd_actuation(model, data))
-    data = data.replace(qacc=data.qacc_smooth)
-    return _INTEGRATE[model.opt.integrator](model, data), speed
+    torque, reaction, qacc = _drive(model, data, speed, lower, upper)
+    dt = model.opt.timestep
+    qvel = data.qvel + qacc * dt
+    data = data.replace(
+        ctrl=torque,
+        qfrc_applied=reaction,
+        qacc=qacc,
+        qvel=qvel,
+        qpos=data.qpos + qvel * dt,
+        time=data.time + dt,
+    )
+    return data, speed
 
 
 #: Relative margin on the largest inertia and gravity torque found on ``braking_bounds``' grid:
