@@ -150,6 +150,20 @@ def test_scene_gradient_matches_finite_differences(env, small_demos):
         f({"gravity": 1.0})
 
 
+def test_scene_likelihood_without_overrides_is_the_fits_likelihood(env, small_demos):
+    """The scene likelihood (one row per recorded decision) at the demonstrations' own scene is
+    the likelihood the fit samples (``likelihood.make_log_likelihood`` of ``features_of_demos``)."""
+    from excavator_jax.irl import likelihood
+
+    dataset = features.features_of_demos(small_demos, env, features.LookaheadConfig())
+    fit_value = likelihood.make_log_likelihood(dataset)(THETA)
+    scene = scene_likelihood.make_scene_log_likelihood(
+        small_demos, THETA, env=env, config=features.LookaheadConfig()
+    )
+    assert float(scene({})) == pytest.approx(float(fit_value), rel=1e-5)
+    assert np.sum(small_demos.valid) < small_demos.valid.size  # padding there is left out
+
+
 def _first_crossing_loop(s, cap):
     """The temporal distance's rule written as a loop: the interpolated first step at or below 0."""
     if s[0] <= 0:

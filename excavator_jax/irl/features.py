@@ -352,19 +352,26 @@ def make_features_fn(
     return features
 
 
-def make_rows_features_fn(env: Env, config: LookaheadConfig = LookaheadConfig(kinematics="mjx")):
-    """``f(qpos (M, 3), t (M,), scenarios (M,), arms=None) -> (spatial, temporal)`` of
-    ``(M, A, K)``.
+def make_rows_features_fn(
+    env: Env,
+    config: LookaheadConfig = LookaheadConfig(kinematics="mjx"),
+    objects: Collection[str] = OBJECTS,
+):
+    """``f(qpos (M, 3), t (M,), scenarios (M,), arms=None, mjx_model=None) -> (spatial,
+    temporal)`` of ``(M, A, K)``.
 
     One row per state, each with its own scenario: the layout for demonstration sets, where only
     the recorded (non-padding) timesteps need features. The dynamic rollout needs each row's
-    arm state (``arms``, an ``ArmState`` of ``(M, 3)`` leaves: ``demo_arm_states``).
+    arm state (``arms``, an ``ArmState`` of ``(M, 3)`` leaves: ``demo_arm_states``). Only
+    ``objects``' distances are computed (the others are NaN); ``mjx_model`` is passed to
+    :func:`lookahead`.
     """
+    one = functools.partial(lookahead, env, config=config, objects=objects)
 
-    def features(qpos, t, scenarios, arms=None):
+    def features(qpos, t, scenarios, arms=None, mjx_model=None):
         if arms is None:
-            return jax.vmap(lambda q, tt, s: lookahead(env, q, s, tt, config))(qpos, t, scenarios)
-        return jax.vmap(lambda q, tt, s, a: lookahead(env, q, s, tt, config, arm=a))(
+            return jax.vmap(lambda q, tt, s: one(q, s, tt, mjx_model=mjx_model))(qpos, t, scenarios)
+        return jax.vmap(lambda q, tt, s, a: one(q, s, tt, arm=a, mjx_model=mjx_model))(
             qpos, t, scenarios, arms
         )
 

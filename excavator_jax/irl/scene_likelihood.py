@@ -12,9 +12,10 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from excavator_jax.core.errors import InputError
-from excavator_jax.irl.features import LookaheadConfig, demo_arm_states, make_features_fn
+from excavator_jax.irl.features import LookaheadConfig, demo_arm_states, make_rows_features_fn
 from excavator_jax.irl.likelihood import masked_log_softmax, pair_distances, pair_owners, q_values
 from excavator_jax.irl.modules import default_modules
 from excavator_jax.sim.env import NUM_ACTIONS, Env, default_env
@@ -74,22 +75,25 @@ def make_scene_log_likelihood(
     modules = tuple(default_modules() if modules is None else modules)
     base = jax.tree.map(jnp.asarray, demos.scenarios)
     num_t = demos.actions.shape[1]
-    qpos = jnp.asarray(demos.qpos[:, :num_t])
-    t = jnp.broadcast_to(jnp.arange(num_t, dtype=jnp.int32), demos.actions.shape)
-    mask = jnp.asarray(demos.masks)
-    onehot = jax.nn.one_hot(jnp.asarray(demos.actions), NUM_ACTIONS)
-    valid = jnp.asarray(demos.valid)
+    # One row per recorded decision (the padding's timesteps would be computed, and
+    # differentiated, for nothing).
+    episode, step = np.nonzero(np.asarray(demos.valid))
+    qpos = jnp.asarray(np.asarray(demos.qpos)[episode, step])
+    t = jnp.asarray(step, jnp.int32)
+    mask = jnp.asarray(np.asarray(demos.masks)[episode, step])
+    onehot = jax.nn.one_hot(jnp.asarray(np.asarray(demos.actions)[episode, step]), NUM_ACTIONS)
+    rows = jnp.asarray(episode, jnp.int32)
     theta = {k: jnp.asarray(v, jnp.float32) for k, v in theta.items()}
     unit = jnp.asarray([m.unit_reward for m in modules], jnp.float32)
     owner = pair_owners(modules)
     # Only the distances the modules read (the others would be computed and differentiated for
     # nothing).
-    features = make_features_fn(env, config, {o for m in modules for o in m.objects})
+    features = make_rows_features_fn(env, config, {o for m in modules for o in m.objects})
     dynamic = config.rollout == "dynamic"
     arms = None
     if dynamic:
         states = demo_arm_states(env, demos.qpos[:, :num_t], demos.obs[:, :num_t], demos.actions)
-        arms = jax.tree.map(jnp.asarray, states)
+        arms = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[episode, step]), states)
     known = SCENE_PARAMETERS + (MACHINE_PARAMETERS if dynamic and env.hydraulic else ())
 
     def log_likelihood(overrides):
@@ -99,11 +103,12 @@ def make_scene_log_likelihood(
         machine = {k: v for k, v in overrides.items() if k in MACHINE_PARAMETERS}
         scenarios = base.replace(**{k: v for k, v in overrides.items() if k not in machine})
         model = _machine_model(env, machine) if machine else None
-        spatial, temporal = features(qpos, t, scenarios, arms, model)
-        dist = pair_distances(modules, spatial, temporal)  # (P, E, T, A)
-        q = q_values(theta["r"], jnp.log(theta["gamma"]), dist, owner, unit)  # (E, T, A)
+        row_scenarios = jax.tree.map(lambda x: x[rows], scenarios)
+        spatial, temporal = features(qpos, t, row_scenarios, arms, model)
+        dist = pair_distances(modules, spatial, temporal)  # (P, M, A)
+        q = q_values(theta["r"], jnp.log(theta["gamma"]), dist, owner, unit)  # (M, A)
         logp = masked_log_softmax(q / theta["eta"], mask)
-        return jnp.sum(jnp.where(valid, jnp.sum(onehot * logp, -1), 0.0))
+        return jnp.sum(onehot * logp)
 
     return log_likelihood
 
