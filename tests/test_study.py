@@ -12,6 +12,7 @@ import scipy.stats
 from excavator_jax.apps.cli import main
 from excavator_jax.core import stats
 from excavator_jax.sim.config import MASKS
+from excavator_jax.studies.study import protocol as study_protocol
 from excavator_jax.studies.study import record as study_record
 from excavator_jax.studies.study import report as study_report
 from excavator_jax.studies.study.record import (
@@ -34,10 +35,10 @@ TOP_KEYS = {
     "human_source",
 }
 
-#: The verdicts' claims: one ``module:<name>`` per added module and the path module.
-CLAIM_NAMES = {c for c in study_report.CLAIMS if c != "module:<name>"} | {
-    f"module:{m}" for m in (*ADDED_MODULES, "path_placement")
-}
+#: The verdicts' claims of a servo study: one ``module:<name>`` per added module and the path
+#: module (``dynamic_lookahead`` is the hydraulic machine's).
+CLAIM_NAMES = {c for c in study_report.CLAIMS if c not in ("module:<name>", "dynamic_lookahead")}
+CLAIM_NAMES |= {f"module:{m}" for m in (*ADDED_MODULES, "path_placement")}
 
 
 @pytest.fixture(scope="module")
@@ -320,6 +321,90 @@ def test_verdicts_follow_the_paired_tests():
     # Every test a verdict rests on is adjusted (Holm: at least its raw p), the rest are not.
     tests = [p["success_diff"] for p in weak["paired"]]
     assert all(t["p_adjusted"] >= t["p"] for t in tests)
+
+
+def test_the_dynamic_lookahead_verdict_follows_its_paired_test():
+    """A record with ``irl_dynamic`` (a study on the hydraulic machine) gains the verdict "a
+    lookahead through the dynamics beats a kinematic one", decided by irl_dynamic against irl."""
+    rates = {"greedy": (0.9, 0.4), "sample": (0.8, 0.5)}
+    record = _record(rates)
+    assert "dynamic_lookahead" not in {v["claim"] for v in study_report.verdicts(record)}
+    for claimed, expected in (((0.9, 0.4), "holds"), ((0.3, 0.9), "does not hold")):
+        record = _record(rates)
+        rng = np.random.default_rng(2)
+        both = {"greedy": claimed, "sample": claimed}
+        record["paired"] += _pairs(rng, "irl_dynamic", "irl", both)
+        found = {v["claim"]: v for v in study_report.verdicts(record)}
+        assert found["dynamic_lookahead"]["verdict"] == expected
+        assert found["dynamic_lookahead"]["mask"] == "oracle"
+        assert found["success"]["verdict"] == "holds"  # irl against bc, as before
+
+
+def test_a_hydraulic_study_record_has_the_dynamic_agent():
+    """``study_record`` on the hydraulic machine: ``irl_dynamic`` among the agents, paired with
+    every other, its fit in each seed's entry and ``protocol.dynamics``; a servo record as
+    before."""
+    rng = np.random.default_rng(3)
+    config = dataclasses.replace(
+        study_protocol.StudyConfig.quick(), human=False, efficiency_demos=(), expert_episodes=6
+    )
+    masks = ("oracle",)
+    outcomes = {}
+    for agent in study_record.study_agents("hydraulic"):
+        for d in ("greedy", "sample"):
+            for k in range(config.seeds):
+                outcomes[(agent, d, k, "oracle")] = {
+                    "success": rng.random(config.episodes) < 0.5,
+                    "collided": np.zeros(config.episodes, bool),
+                    "timed_out": np.zeros(config.episodes, bool),
+                    "path_length": rng.uniform(10, 20, config.episodes),
+                }
+    fit = {"params": {}, "posterior": {}, "diagnostics": {}}
+    pipelines = [
+        {"folder": "s", "fit": fit, "path_fit": fit, "efficiency": {}} for _ in range(config.seeds)
+    ]
+    args = (config, masks, 0, 10_000, pipelines, outcomes)
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(study_record.fileio, "read_json", lambda *_: {"best": {}})
+        servo = study_record.study_record(*args)
+        for p in pipelines:
+            p["dynamic_fit"] = dict(fit, params={"eta": 0.5})
+        hydraulic = study_record.study_record(*args, dynamics="hydraulic")
+    assert servo["protocol"]["dynamics"] == "servo" and set(servo["agents"]) == set(AGENTS)
+    assert "dynamic_fit" not in servo["seeds"][0]
+    assert hydraulic["protocol"]["dynamics"] == "hydraulic"
+    assert list(hydraulic["agents"]) == list(study_record.study_agents("hydraulic"))
+    assert set(hydraulic["agents"]) == set(AGENTS) | {"irl_dynamic"}
+    pairs = [(p["a"], p["b"]) for p in hydraulic["paired"] if "irl_dynamic" in (p["a"], p["b"])]
+    assert {b if a == "irl_dynamic" else a for a, b in pairs} == set(AGENTS)
+    assert len(pairs) == 2 * len(AGENTS)  # each pair under both decodings
+    assert hydraulic["seeds"][1]["dynamic_fit"]["params"] == {"eta": 0.5}
+    claims = {v["claim"] for v in study_report.verdicts(hydraulic)}
+    assert "dynamic_lookahead" in claims and "success" in claims
+
+
+def test_the_hydraulic_study_program_holds_the_dynamic_agent():
+    """On the hydraulic machine the study's shared program has the dynamic-lookahead IRL agent
+    as a member (the environment compiles once for it too), and its stamp names the agent."""
+    from excavator_jax.agents import modular
+    from excavator_jax.irl.modules import modules_by_name
+    from excavator_jax.sim.config import EnvConfig
+    from excavator_jax.sim.env import make_env
+    from excavator_jax.studies.study import players
+    from excavator_jax.studies.study.thetas import EXPERT_FULL_SET
+
+    env = make_env(EnvConfig(dynamics="hydraulic"))
+    config = dataclasses.replace(study_protocol.StudyConfig.quick(), human=False)
+    shared = players.shared_program(env, config)
+    full = modules_by_name(EXPERT_FULL_SET)
+    theta = {"r": np.full(3, 1 / 3), "gamma": np.full(3, 0.9), "eta": 0.1}
+    dynamic = modular.irl_policy(env, theta, full, lookahead_config=players.DYNAMIC_LOOKAHEAD)
+    kinematic = modular.irl_policy(env, theta, full)
+    assert shared.join(dynamic).act_fn is shared.act_fn
+    assert shared.join(kinematic).act_fn is shared.act_fn
+    assert shared.member(dynamic).weights[0] != shared.member(kinematic).weights[0]
+    servo = players.shared_program(make_env(EnvConfig()), config)
+    assert len(servo.templates) == len(shared.templates) - 1
 
 
 def test_the_human_source_verdicts_follow_its_paired_tests():

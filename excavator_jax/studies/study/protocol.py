@@ -13,6 +13,9 @@ decoding and every mask variant, with the same random key for episode ``i`` whoe
 * ``irl_target_only`` / ``irl_obstacle_only``: all weight on one module, fitted ``γ`` and ``η``;
 * ``irl_path``: ``obstacle_avoidance`` and ``path_placement`` (the dump area's distance along
   the free path, ``irl.path``) fitted to the same demonstrations: the path agent;
+* ``irl_dynamic`` (a study on the hydraulic machine, ``--dynamics hydraulic``): the paper's
+  modules fitted to the same demonstrations with the lookahead through the machine's dynamics
+  (``LookaheadConfig(rollout="dynamic")``), and acting with it;
 * ``bc``: the paper's baseline, its grid search on the seed's demonstrations;
 * ``bc_features``: the same network (BC's chosen configuration) trained on the IRL agent's
   lookahead features instead of the observation: a lookahead without a learned reward;
@@ -60,11 +63,10 @@ from typing import Any, NamedTuple
 import numpy as np
 from tqdm.auto import tqdm
 
-from excavator_jax.agents import bc, expert, human, modular
-from excavator_jax.agents.policy import DECODINGS, SharedProgram
+from excavator_jax.agents import bc, expert
+from excavator_jax.agents.policy import SharedProgram
 from excavator_jax.core import fileio
 from excavator_jax.core.errors import InputError
-from excavator_jax.core.keys import episode_keys
 from excavator_jax.core.stages import Stages, timed, versions
 from excavator_jax.irl import inference
 from excavator_jax.irl.features import features_of_demos
@@ -79,19 +81,26 @@ from excavator_jax.sim.scenarios import (
     sample_scenarios,
     save_scenarios,
 )
+from excavator_jax.studies.study import players
 from excavator_jax.studies.study import record as study_record
 from excavator_jax.studies.study import report as study_report
-from excavator_jax.studies.study.human_source import evaluate_human, human_pipeline, recorded_demos
+from excavator_jax.studies.study.human_source import human_pipeline, recorded_demos
 from excavator_jax.studies.study.record import (
     AGENTS,
-    HUMAN_FULL_SET,
     HUMAN_MODULE_SETS,
     PATH_MODULES,
 )
-from excavator_jax.studies.study.runs import FIELDS, Runs, evaluate_runs
+from excavator_jax.studies.study.runs import FIELDS
 from excavator_jax.studies.study.thetas import EXPERT_FULL_SET, IRL_AGENTS, study_thetas
 
-__all__ = ["AGENTS", "EXPERT_FULL_SET", "IRL_AGENTS", "StudyConfig", "run_study", "study_thetas"]
+__all__ = [
+    "AGENTS",
+    "EXPERT_FULL_SET",
+    "IRL_AGENTS",
+    "StudyConfig",
+    "run_study",
+    "study_thetas",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -164,7 +173,8 @@ def _seed_pipeline(
 
     Returns:
       ``{"folder", "fit": record, "posterior": Fit (thinned draws), "path_fit": record (the path
-      agent's), "efficiency": {n: (fit, bc)}, "human"}``.
+      agent's), "efficiency": {n: (fit, bc)}, "human"}``, and on the hydraulic machine
+      ``"dynamic_fit"`` (``DYNAMIC_AGENT``'s: the paper's modules, ``DYNAMIC_LOOKAHEAD``).
     """
     folder = os.path.join(out_dir, "seeds", str(k))
     os.makedirs(folder, exist_ok=True)
@@ -184,9 +194,11 @@ def _seed_pipeline(
         progress=False,
     )
 
-    def fit(name: str, subset: demos.Demos, modules=None) -> dict:
+    def fit(name: str, subset: demos.Demos, modules=None, lookahead=None) -> dict:
         if not os.path.exists(path(name)):
-            result, record = fitting.fit_demos(subset, modules, env=env, **nuts)
+            result, record = fitting.fit_demos(
+                subset, modules, env=env, lookahead=lookahead, **nuts
+            )
             inference.write_fit(path(name), result, record)
         return fileio.read_json(path(name), "study fit")
 
@@ -219,30 +231,11 @@ def _seed_pipeline(
     )
     out = {"folder": folder, "fit": record, "posterior": posterior, "efficiency": sweep}
     out["path_fit"] = path_record
+    if env.hydraulic:  # the paper's modules through the machine's dynamics: irl_dynamic
+        out["dynamic_fit"] = fit("fit_dynamic.json", recorded, lookahead=players.DYNAMIC_LOOKAHEAD)
     if config.human:
         out["human"] = human_pipeline(path, seed, config, env, chosen, nuts, shared)
     return out
-
-
-def _shared_program(env: Env, config: StudyConfig) -> SharedProgram:
-    """Every agent of the study as a member of one compiled pool program: the IRL agents
-    (``EXPERT_FULL_SET``; with ``human``, ``HUMAN_FULL_SET`` too; a template θ of equal weights
-    stands for their shapes), BC networks of each shape the grid may choose (the observation's
-    and the features'; untrained templates: the program exists before the demonstrations), the
-    expert and, with ``human``, the operator. The environment compiles once for all of them."""
-    sets = [modules_by_name(EXPERT_FULL_SET)]
-    if config.human:
-        sets.append(modules_by_name(HUMAN_FULL_SET))
-    templates = [modular.irl_template(env, m) for m in sets]
-    for width, depth in bc.grid_shapes(config.bc_grid):
-        templates.append(bc.bc_template(width, depth, placeholder=True))
-        templates.append(
-            bc.bc_template(width, depth, inputs="lookahead", env=env, placeholder=True)
-        )
-    templates.append(expert.expert_policy(env))
-    if config.human:
-        templates.append(human.human_policy(env))
-    return SharedProgram(templates)
 
 
 class _Study(NamedTuple):
@@ -291,7 +284,8 @@ def _start_study(
     eval_seed = seed + 10_000
     args = {"seed": seed, "masks": list(masks), "config": dataclasses.asdict(config)}
     # Who plays: a folder of a study with other agents (an earlier library's) starts afresh.
-    args["agents"] = {"expert_source": list(AGENTS), "human_source": HUMAN_MODULE_SETS}
+    agents = list(study_record.study_agents(dynamics))
+    args["agents"] = {"expert_source": agents, "human_source": HUMAN_MODULE_SETS}
     if dynamics != "servo":  # a servo study's stamp is what it was before the machines were two
         args["dynamics"] = dynamics
     stages = Stages(out_dir, args)
@@ -321,116 +315,21 @@ def _seed_stages(study: _Study, shared: SharedProgram) -> list[dict]:
     return pipelines
 
 
-def _evaluate_irl(study: _Study, pipelines, heldout, keys, join) -> dict[tuple, dict]:
-    """Every IRL agent of every seed (the sweep's too), both decodings, every mask: one
-    program, one call."""
-    config, env = study.config, study.env
-    everyone = np.arange(config.episodes)
-    eff_masks = (config.efficiency_mask,)
-    lookahead = artefacts.fit_from_record(pipelines[0]["fit"]).lookahead  # the study's fits'
-    full = modules_by_name(EXPERT_FULL_SET)
-    plan = Runs()
-    for d in DECODINGS:
-        for k, p in enumerate(pipelines):
-            fit = artefacts.fit_from_record(p["fit"])
-            path_fit = artefacts.fit_from_record(p["path_fit"])
-            for agent, theta in study_thetas(fit, p["posterior"], path_fit).items():
-                plan.add((agent, d, k), everyone, study.masks, theta, d == "greedy")
-            for n, (fit_name, _) in p["efficiency"].items():
-                swept = artefacts.load_fit(os.path.join(p["folder"], fit_name))
-                theta = modular.embed_theta(swept.theta, swept.modules, full)
-                plan.add((f"irl@{n}", d, k), everyone, eff_masks, theta, d == "greedy")
-    policy = join(
-        modular.irl_policy(
-            env,
-            plan.theta(),
-            full,
-            lookahead_config=lookahead,
-            episode_greedy=plan.greedy(),
-        )
-    )
-    return evaluate_runs(study.stages, "eval_irl", policy, heldout, plan, keys, config, env)
-
-
-def _evaluate_bc(study: _Study, pipelines, heldout, keys, join) -> dict[tuple, dict]:
-    """Each seed's BC networks (``bc``, ``bc_features``, the sweep's), both decodings: one call
-    each (their weights are data: one program per network shape)."""
-    config, env = study.config, study.env
-    everyone = np.arange(config.episodes)
-    eff_masks = (config.efficiency_mask,)
-    outcomes = {}
-    for k, p in enumerate(pipelines):
-        networks = {"bc": ("bc", study.masks), "bc_features": ("bc_features", study.masks)}
-        networks.update(
-            {f"bc@{n}": (folder, eff_masks) for n, (_, folder) in p["efficiency"].items()}
-        )
-        for agent, (folder, agent_masks) in networks.items():
-            plan = Runs()
-            for d in DECODINGS:
-                plan.add((agent, d, k), everyone, agent_masks, greedy=d == "greedy")
-            policy = join(
-                artefacts.bc_agent(
-                    os.path.join(p["folder"], folder), env, episode_greedy=plan.greedy()
-                )
-            )
-            name = f"eval_{agent.replace('@', '_')}_seed{k}"
-            outcomes.update(
-                evaluate_runs(study.stages, name, policy, heldout, plan, keys, config, env)
-            )
-    return outcomes
-
-
-def _evaluate_expert(study: _Study, heldout, keys, join) -> dict[tuple, dict]:
-    """The expert, once (under seed 0), on the first ``expert_episodes``, both decodings."""
-    config, env = study.config, study.env
-    plan = Runs()
-    for d in DECODINGS:
-        plan.add(
-            ("expert", d, 0), np.arange(config.expert_episodes), study.masks, greedy=d == "greedy"
-        )
-    flags = plan.greedy()
-    policy = join(
-        expert.expert_policy(env, [expert.ExpertStyle()] * flags.size, episode_greedy=flags)
-    )
-    return evaluate_runs(study.stages, "eval_expert", policy, heldout, plan, keys, config, env)
-
-
-def _evaluate_stage(study: _Study, pipelines, heldout, join) -> dict[tuple, dict]:
-    """Every agent on the held-out set, episode ``i`` with key ``i`` of ``eval_seed`` whoever
-    plays it; ``{(agent, decoding, seed k, mask): outcomes}``."""
-    config = study.config
-    keys = episode_keys(study.eval_seed, config.episodes)
-    outcomes: dict[tuple, dict] = {}
-    with timed(study.stages, "evaluate", study.bar):
-        outcomes.update(_evaluate_irl(study, pipelines, heldout, keys, join))
-        outcomes.update(_evaluate_bc(study, pipelines, heldout, keys, join))
-        if config.human:
-            outcomes.update(
-                evaluate_human(
-                    study.stages,
-                    pipelines,
-                    heldout,
-                    keys,
-                    config,
-                    config.human_masks,
-                    study.env,
-                    join,
-                )
-            )
-        outcomes.update(_evaluate_expert(study, heldout, keys, join))
-    return outcomes
-
-
 def _report_stage(study: _Study, pipelines, outcomes) -> dict[str, Any]:
     """``study.json`` (the record, its timings and verdicts), ``episodes.npz`` (every run's
     outcomes by ``agent/decoding/k/mask/field``) and the report."""
     out_dir = study.out_dir
     with timed(study.stages, "report", study.bar):
         record = study_record.study_record(
-            study.config, study.masks, study.seed, study.eval_seed, pipelines, outcomes
+            study.config,
+            study.masks,
+            study.seed,
+            study.eval_seed,
+            pipelines,
+            outcomes,
+            study.env.config.dynamics,
         )
         this_run = round(time.perf_counter() - study.start, 3)
-        record["protocol"]["dynamics"] = study.env.config.dynamics
         record["timing_s"] = dict(study.stages.timing, this_run=this_run)
         record["versions"] = versions()
         with fileio.atomic_open(os.path.join(out_dir, "episodes.npz")) as f:
@@ -473,14 +372,16 @@ def run_study(
       progress: a progress bar over the stages.
       human: the human-like operator as a second data source (``StudyConfig.human``).
       dynamics: the machine every stage runs on (``EnvConfig.dynamics``; ``protocol.dynamics``
-        of ``study.json``); its agents' lookaheads are kinematic.
+        of ``study.json``). On ``"hydraulic"`` the agents add ``irl_dynamic``
+        (``DYNAMIC_AGENT``: the paper's modules fitted, and acting, with the lookahead through
+        the machine's dynamics), beside the others' kinematic lookahead.
     """
     config, masks = _resolved_config(quick, seeds, episodes, masks, human)
     study = _start_study(out_dir, config, masks, seed, progress, dynamics)
     heldout = _heldout_stage(study)
-    shared = _shared_program(study.env, config)
+    shared = players.shared_program(study.env, config)
     pipelines = _seed_stages(study, shared)
-    outcomes = _evaluate_stage(study, pipelines, heldout, shared.join)
+    outcomes = players.evaluate_stage(study, pipelines, heldout, shared.join)
     record = _report_stage(study, pipelines, outcomes)
     study.bar.close()
     return record

@@ -26,6 +26,7 @@ from excavator_jax.core.stats import (
 __all__ = [
     "ADDED_MODULES",
     "AGENTS",
+    "DYNAMIC_AGENT",
     "BAR",
     "bar_target",
     "HUMAN_AGENTS",
@@ -36,6 +37,7 @@ __all__ = [
     "INFERENCE",
     "PAPER_MODULES",
     "human_source_record",
+    "study_agents",
     "study_record",
 ]
 
@@ -51,6 +53,19 @@ AGENTS: tuple[str, ...] = (
     "bc_features",
     "expert",
 )
+
+#: The agent a study on the hydraulic machine adds (``study_agents``): the paper's modules
+#: fitted, and acting, with the lookahead through the machine's dynamics
+#: (``LookaheadConfig(rollout="dynamic")``), beside ``irl``'s kinematic lookahead.
+DYNAMIC_AGENT = "irl_dynamic"
+
+
+def study_agents(dynamics: str = "servo") -> tuple[str, ...]:
+    """The expert source's agents of a study on ``dynamics``, in report order: :data:`AGENTS`,
+    and on the hydraulic machine :data:`DYNAMIC_AGENT` after the IRL agents."""
+    if dynamics != "hydraulic":
+        return AGENTS
+    return (*AGENTS[:6], DYNAMIC_AGENT, *AGENTS[6:])
 
 
 #: The paper's two modules, and the modules the library adds (``modules.available_modules``).
@@ -208,12 +223,12 @@ def _paired(a: str, b: str, decoding: str, mask: str, runs_a, runs_b, seed: int)
     }
 
 
-def _agents_section(config, masks, outcomes) -> dict:
-    """``{agent: {decoding: {mask: stats}}}`` for :data:`AGENTS`, over their seeds."""
+def _agents_section(config, masks, outcomes, names) -> dict:
+    """``{agent: {decoding: {mask: stats}}}`` for the agents ``names``, over their seeds."""
     runs = lambda agent, d, m: _runs(outcomes, config.seeds, agent, d, m)
     agents = {
         agent: {d: {m: _outcome_stats(runs(agent, d, m)) for m in masks} for d in DECODINGS}
-        for agent in AGENTS
+        for agent in names
     }
     for d in DECODINGS:
         for m in masks:
@@ -221,8 +236,9 @@ def _agents_section(config, masks, outcomes) -> dict:
     return agents
 
 
-def _paired_section(config, masks, seed, outcomes) -> list[dict]:
-    """Every pair of :data:`AGENTS` on the same episodes, under every decoding and mask."""
+def _paired_section(config, masks, seed, outcomes, names) -> list[dict]:
+    """Every pair of the agents ``names`` on the same episodes, under every decoding and
+    mask."""
 
     def pair_runs(agent, other, d, m):
         return _pair_runs(outcomes, config, agent, other, d, m)
@@ -231,8 +247,8 @@ def _paired_section(config, masks, seed, outcomes) -> list[dict]:
         _paired(a, b, d, m, pair_runs(a, b, d, m), pair_runs(b, a, d, m), seed)
         for d in DECODINGS
         for m in masks
-        for i, a in enumerate(AGENTS)
-        for b in AGENTS[i + 1 :]
+        for i, a in enumerate(names)
+        for b in names[i + 1 :]
     ]
 
 
@@ -292,21 +308,28 @@ def _protocol_section(config, masks, seed, eval_seed) -> dict:
 
 def _seeds_section(seed, pipelines) -> list[dict]:
     """Each seed's fit (parameters, posterior, diagnostics), its path agent's fit (parameters,
-    diagnostics) and BC's chosen configuration."""
+    diagnostics), on the hydraulic machine its dynamic-lookahead fit's (``dynamic_fit``), and
+    BC's chosen configuration."""
     grid = lambda p: fileio.read_json(os.path.join(p["folder"], "bc", "grid.json"), "study BC grid")
-    return [
-        {
+    seeds = []
+    for k, p in enumerate(pipelines):
+        entry = {
             "k": k,
             "seed": seed + k,
             "fit": {key: p["fit"][key] for key in ("params", "posterior", "diagnostics")},
             "path_fit": {key: p["path_fit"][key] for key in ("params", "diagnostics")},
-            "bc": grid(p)["best"],
         }
-        for k, p in enumerate(pipelines)
-    ]
+        if "dynamic_fit" in p:
+            entry["dynamic_fit"] = {
+                key: p["dynamic_fit"][key] for key in ("params", "posterior", "diagnostics")
+            }
+        seeds.append(dict(entry, bc=grid(p)["best"]))
+    return seeds
 
 
-def study_record(config, masks, seed, eval_seed, pipelines, outcomes) -> dict:
+def study_record(
+    config, masks, seed, eval_seed, pipelines, outcomes, dynamics: str = "servo"
+) -> dict:
     """The ``study.json`` record from the runs' outcomes.
 
     Args:
@@ -316,12 +339,15 @@ def study_record(config, masks, seed, eval_seed, pipelines, outcomes) -> dict:
       pipelines: per seed, ``{"folder", "fit", "efficiency"}`` as ``study`` built them.
       outcomes: ``{(agent, decoding, seed k, mask): {"success", "collided", "timed_out",
         "path_length"}}`` per held-out episode (the expert's under seed 0).
+      dynamics: the machine the study ran on (``protocol.dynamics``; its agents,
+        ``study_agents``).
     """
-    agents = _agents_section(config, masks, outcomes)
-    paired = _paired_section(config, masks, seed, outcomes)
+    names = study_agents(dynamics)
+    agents = _agents_section(config, masks, outcomes, names)
+    paired = _paired_section(config, masks, seed, outcomes, names)
     efficiency = _efficiency_section(config, seed, pipelines, outcomes)
     record = {
-        "protocol": _protocol_section(config, masks, seed, eval_seed),
+        "protocol": dict(_protocol_section(config, masks, seed, eval_seed), dynamics=dynamics),
         "seeds": _seeds_section(seed, pipelines),
         "agents": agents,
         "paired": paired,

@@ -44,6 +44,9 @@ CLAIMS: dict[str, str] = {
     "path_placement) succeeds more often than the added modules' agent.",
     "expert_path_agent": "Fitted to the expert, the path agent succeeds more often than the "
     "paper's two modules.",
+    "dynamic_lookahead": "On the hydraulic machine, a lookahead through the machine's dynamics "
+    "(irl_dynamic: fitted and acting with it) makes the IRL agent succeed more often than the "
+    "kinematic lookahead (irl).",
 }
 
 _ABLATIONS = ("irl_prior", "irl_target_only", "irl_obstacle_only", "bc_features")
@@ -154,12 +157,16 @@ def _claims(record: dict) -> list[_Claim]:
     claims = []
     # Records of studies before the path agent have no irl_path.
     path_agent = any("irl_path" in (p["a"], p["b"]) for p in record["paired"])
+    # Studies on the hydraulic machine have irl_dynamic.
+    dynamic = any("irl_dynamic" in (p["a"], p["b"]) for p in record["paired"])
     for mask in record["protocol"]["masks"]:
         claims.append(_Claim("success", mask, (("irl", "bc"),)))
         claims.append(_Claim("path_length", mask, (("irl", "bc"),), kind="path"))
         claims.append(_Claim("learned_reward", mask, tuple(("irl", b) for b in _ABLATIONS)))
         if path_agent:
             claims.append(_Claim("expert_path_agent", mask, (("irl_path", "irl"),)))
+        if dynamic:
+            claims.append(_Claim("dynamic_lookahead", mask, (("irl_dynamic", "irl"),)))
     claims += _human_claims(record)
     eff = record["data_efficiency"]
     if eff["demos"]:
