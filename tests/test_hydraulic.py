@@ -24,8 +24,9 @@ import mujoco
 import numpy as np
 import pytest
 
+from excavator_jax.core.errors import InputError
 from excavator_jax.core.names import ACTIONS
-from excavator_jax.sim import hydraulics
+from excavator_jax.sim import arm_dynamics, hydraulics
 from excavator_jax.sim.config import EnvConfig
 from excavator_jax.sim.env import ACTION_DIRECTIONS, ArmState, make_env
 from excavator_jax.sim.scenarios import sample_scenarios
@@ -342,7 +343,7 @@ def test_drive_torque_matches_the_numpy_mixed_solve(henv):
     @jax.vmap
     def library(q, v, s):
         data = mjx.make_data(model).replace(qpos=q, qvel=v)
-        return hydraulics.drive_torque(model, data, s, lower, upper)
+        return hydraulics.drive_torque(model, data, s, lower, upper, henv.hydraulics.chain)
 
     torque, reaction = (np.asarray(x) for x in library(qpos, qvel, speed))
     kinds = np.zeros(3, int)  # locked, saturated, free
@@ -383,8 +384,9 @@ def test_physics_step_is_mjx_step_with_the_drive_torques(henv):
     @jax.vmap
     def both(q, v, a, c):
         data = mjx.make_data(model).replace(qpos=q, qvel=v)
-        ours, speed = hydraulics.physics_step(model, data, a, c, lower, upper)
-        torque, reaction = hydraulics.drive_torque(model, data, speed, lower, upper)
+        chain = henv.hydraulics.chain
+        ours, speed = hydraulics.physics_step(model, data, a, c, lower, upper, chain)
+        torque, reaction = hydraulics.drive_torque(model, data, speed, lower, upper, chain)
         theirs = mjx.step(model, data.replace(ctrl=torque, qfrc_applied=reaction))
         return ours.qpos, ours.qvel, ours.ctrl, theirs.qpos, theirs.qvel, torque
 
@@ -395,3 +397,48 @@ def test_physics_step_is_mjx_step_with_the_drive_torques(henv):
     assert np.abs(v - v_ref).max() < 1e-5
     assert np.array_equal(ctrl, torque)
     assert np.abs(v - qvel).max() > 0.01  # the states move: the comparison is not of rest
+
+
+@pytest.mark.parametrize("kg", [LIGHT, HEAVY])
+def test_closed_form_mass_matrix_and_bias_are_mujocos(henv, kg):
+    """``arm_dynamics.mass_and_bias`` (float64, the MJX model with payload ``kg``) equals C's
+    ``mj_fullM`` and ``qfrc_bias`` on the compiled MJCF at 32 random angles and rates (rates up
+    to twice the flow limits, so that the velocity-product forces count), to 1e-7 relative (the
+    MJX model's fields are float32 copies of C's: 7e-10 seen)."""
+    m = payload_model(henv.mj_model, kg)
+    d, full = mujoco.MjData(m), np.zeros((m.nv, m.nv))
+    lo, hi = m.jnt_range[:, 0], m.jnt_range[:, 1]
+    flow = m.numeric("flow_limit").data
+    rng = np.random.default_rng(int(kg))
+    chain = henv.hydraulics.chain
+    with jax.enable_x64(True):
+        model = hydraulics.with_payload(henv.scene.physics_mjx_model, henv.hydraulics, kg)
+        model = jax.tree.map(lambda x: jnp.asarray(x, jnp.float64) if _floating(x) else x, model)
+        ours = jax.jit(lambda q, v: arm_dynamics.mass_and_bias(model, chain, q, v))
+        velocity_terms = 0.0
+        for _ in range(32):
+            d.qpos[:] = rng.uniform(lo, hi)
+            d.qvel[:] = rng.uniform(-2, 2, 3) * flow
+            mujoco.mj_forward(m, d)
+            mujoco.mj_fullM(m, d, full)
+            mass, bias = (np.asarray(x) for x in ours(d.qpos.copy(), d.qvel.copy()))
+            np.testing.assert_allclose(mass, full, rtol=1e-7, atol=1e-7 * np.abs(full).max())
+            scale = np.abs(d.qfrc_bias).max()
+            np.testing.assert_allclose(bias, d.qfrc_bias, rtol=1e-7, atol=1e-7 * scale)
+            d.qvel[:] = 0.0
+            mujoco.mj_forward(m, d)
+            velocity_terms = max(velocity_terms, np.abs(bias - d.qfrc_bias).max() / scale)
+    assert velocity_terms > 1e-3  # the rates' forces are part of what was compared
+
+
+def _floating(x) -> bool:
+    return isinstance(x, (np.ndarray, jax.Array)) and jnp.issubdtype(x.dtype, jnp.floating)
+
+
+def test_arm_dynamics_refuses_a_joint_that_is_not_a_hinge():
+    model = mujoco.MjModel.from_xml_string(
+        "<mujoco><worldbody><body><joint type='slide'/><geom size='0.1'/></body>"
+        "</worldbody></mujoco>"
+    )
+    with pytest.raises(InputError, match="hinge"):
+        arm_dynamics.chain_of(model)

@@ -11,7 +11,8 @@ model:
    exactly over the step. Its state is the environment's ``ArmState.act``.
 2. **drive torques** (:func:`drive_torque`): the torques that bring the joints to the valves'
    speeds within one step, from the arm's equations of motion ``tau = M(q) qacc + bias(q, qvel)``
-   (MuJoCo's mass matrix and bias forces, gravity included). A drive whose torque would pass its
+   (MuJoCo's mass matrix and bias forces, gravity included, in closed form for the arm's
+   hinges: ``arm_dynamics``, checked against MuJoCo's C engine). A drive whose torque would pass its
    pressure limit exerts the limit and its joint falls short of its speed, while the other
    joints still reach theirs (a mixed solve: the torques of the limited joints and the
    accelerations of the others are given). A joint at its end stop, commanded into it, rests on
@@ -20,10 +21,10 @@ model:
    joint's drive holds it). At no-op the valves' speeds are zero and the torques are the
    gravity torques: the drives hold the load. Where a limit binds (the swing, whose 74 kN m
    move the upper structure's 10^5 kg m^2), the joint accelerates and brakes over seconds.
-3. **step** (:func:`physics_step`): ``mjx.step`` with those torques as ``ctrl``: its position
-   and velocity stages, the drive law, and the accelerations the drive law solved for
-   integrated as ``mjx.step``'s ``implicitfast`` integrates this arm (no constraints, damping
-   or velocity-dependent forces: semi-implicit Euler), which :func:`hydraulics_of` checks.
+3. **step** (:func:`physics_step`): what ``mjx.step`` does with those torques as ``ctrl``: the
+   accelerations the drive law solved for, integrated as ``mjx.step``'s ``implicitfast``
+   integrates this arm (no constraints, damping or velocity-dependent forces: semi-implicit
+   Euler, which :func:`hydraulics_of` checks); a test checks the step against ``mjx.step``.
 
 Everything is a pure function of arrays and differentiable in the model's fields (the payload's
 mass, the valve's time constant, the limits), so the lookahead through these dynamics is too.
@@ -40,6 +41,7 @@ import mujoco
 import numpy as np
 
 from excavator_jax.core.errors import InputError
+from excavator_jax.sim import arm_dynamics
 from excavator_jax.sim.scene import JOINTS, mjx
 
 #: Documented range of the bucket's load, kilograms: a 1 m^3 bucket filled 60-100 % with
@@ -63,6 +65,8 @@ class Hydraulics:
       torque_limit: ``(3,)`` N m, each drive's pressure limit (its motor's force range).
       payload_body: id of the payload's body in the model the environment steps.
       payload_inertia_per_kg: kg m^2 per kg, the payload's inertia (a uniform ball) per its mass.
+      chain: the arm's hinges' constant geometry (``arm_dynamics.chain_of``), for its mass matrix
+        and bias forces.
     """
 
     flow_limit: tuple[float, float, float]
@@ -70,6 +74,7 @@ class Hydraulics:
     torque_limit: tuple[float, float, float]
     payload_body: int
     payload_inertia_per_kg: float
+    chain: arm_dynamics.Chain
 
 
 _IMPLICITFAST = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
@@ -105,6 +110,7 @@ def hydraulics_of(model: mujoco.MjModel) -> Hydraulics:
         torque_limit=tuple(float(v) for v in limits),
         payload_body=int(payload.id),
         payload_inertia_per_kg=float(payload.inertia[0]) / mass,
+        chain=arm_dynamics.chain_of(model),
     )
 
 
@@ -131,7 +137,12 @@ def valve_speed(act: jax.Array, command: jax.Array, dt: float, tau) -> jax.Array
 
 
 def drive_torque(
-    model: mjx.Model, data: mjx.Data, speed: jax.Array, lower: jax.Array, upper: jax.Array
+    model: mjx.Model,
+    data: mjx.Data,
+    speed: jax.Array,
+    lower: jax.Array,
+    upper: jax.Array,
+    chain: arm_dynamics.Chain,
 ) -> tuple[jax.Array, jax.Array]:
     """The drives' torques and the end stops' reactions that bring the joints from
     ``data.qvel`` to ``speed`` within one step of ``model.opt.timestep``, as far as the pressure
@@ -144,12 +155,13 @@ def drive_torque(
     ``tau = M qacc + bias`` is solved for ``(tau_F, qacc_S)``; a joint whose torque then passes
     its limit joins ``S`` (three rounds settle three joints).
 
+    ``chain`` is the arm's hinges (``Hydraulics.chain``), for its mass matrix and bias forces.
+
     Returns:
       ``(torque, reaction)``, ``(3,)`` N m each: the drives' torques (within their limits) and
       the end stops' generalized forces (nonzero only on joints resting on a stop).
     """
-    data = mjx.fwd_velocity(model, mjx.fwd_position(model, data))
-    torque, reaction, _ = _drive(model, data, speed, lower, upper)
+    torque, reaction, _ = _drive(model, chain, data.qpos, data.qvel, speed, lower, upper)
     return torque, reaction
 
 
@@ -161,14 +173,13 @@ def _solve3(a: jax.Array, b: jax.Array) -> jax.Array:
     return jnp.stack(rows, axis=1) @ b / (a[0] @ rows[0])
 
 
-def _drive(model, data, speed, lower, upper) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """:func:`drive_torque` from ``data`` whose position and velocity stages are computed, and
-    the joints' accelerations those torques give: ``(torque, reaction, qacc)``."""
+def _drive(model, chain, qpos, qvel, speed, lower, upper) -> tuple[jax.Array, ...]:
+    """:func:`drive_torque` at ``(qpos, qvel)``, and the joints' accelerations those torques
+    give: ``(torque, reaction, qacc)``."""
     dt = model.opt.timestep
-    mass = mjx.full_m(model, data)
-    bias = data.qfrc_bias
+    mass, bias = arm_dynamics.mass_and_bias(model, chain, qpos, qvel)
     limit = model.actuator_forcerange[:, 1].astype(bias.dtype)
-    at_lower, at_upper = data.qpos <= lower, data.qpos >= upper
+    at_lower, at_upper = qpos <= lower, qpos >= upper
     eye = jnp.eye(bias.shape[0], dtype=bias.dtype)
 
     def solve(target, fixed, fixed_torque):
@@ -180,7 +191,7 @@ def _drive(model, data, speed, lower, upper) -> tuple[jax.Array, jax.Array, jax.
         return jnp.where(fixed, fixed_torque, x), jnp.where(fixed, x, target)
 
     def rounds(locked):
-        target = jnp.where(locked, -data.qvel, speed - data.qvel) / dt
+        target = jnp.where(locked, -qvel, speed - qvel) / dt
         fixed = jnp.zeros_like(locked)
         fixed_torque = jnp.zeros_like(bias)
         torque, qacc = solve(target, fixed, fixed_torque)
@@ -214,13 +225,13 @@ def physics_step(
     command: jax.Array,
     lower: jax.Array,
     upper: jax.Array,
+    chain: arm_dynamics.Chain,
 ) -> tuple[mjx.Data, jax.Array]:
     """One physics step of the hydraulic arm: the valves move towards ``command`` (``(3,)``
     rad/s), the drives exert their torques and the end stops theirs, and the arm advances: what
-    ``mjx.step`` does with those torques as ``ctrl`` and ``qfrc_applied`` (its position and
-    velocity stages, then the accelerations the drive law has solved for, integrated as its
-    ``implicitfast`` integrator integrates this arm; ``tests/test_hydraulic.py`` checks the step
-    against ``mjx.step`` itself).
+    ``mjx.step`` does with those torques as ``ctrl`` and ``qfrc_applied`` (the accelerations the
+    drive law has solved for, integrated as its ``implicitfast`` integrator integrates this arm;
+    ``tests/test_hydraulic.py`` checks the step against ``mjx.step`` itself).
 
     The valves' time constants, the pressure limits and the payload are fields of ``model``
     (the actuators' ``dynprm[0]`` and ``forcerange``, the payload body's mass): a model with
@@ -232,20 +243,20 @@ def physics_step(
       valve: ``(3,)`` rad/s, the valves' speeds before the step (``ArmState.act``).
       command: ``(3,)`` rad/s, the commanded joint speeds.
       lower, upper: ``(3,)`` radians, the joints' end stops.
+      chain: the arm's hinges (``Hydraulics.chain``).
 
     Returns:
       ``(data, valve)``: the next ``mjx.Data`` (its ``ctrl`` the drives' torques,
       ``qfrc_applied`` the stops') and the valves' new speeds.
     """
     speed = valve_speed(valve, command, model.opt.timestep, valve_tau(model))
-    # mjx.step's position and velocity stages give the mass matrix and bias forces of this
-    # very step; the drive law then knows every joint's acceleration (the limited joints' from
-    # the mixed solve, the others' their targets), which is the acceleration mjx.step's
-    # actuation, acceleration and implicitfast stages would compute from those torques: the arm
-    # has no constraints, no damping and no velocity-dependent forces, so implicitfast is
-    # semi-implicit Euler (tests/test_hydraulic.py checks the step against mjx.step itself).
-    data = mjx.fwd_velocity(model, mjx.fwd_position(model, data))
-    torque, reaction, qacc = _drive(model, data, speed, lower, upper)
+    # The mass matrix and bias forces of this very step (``arm_dynamics``: MuJoCo's, in closed
+    # form); the drive law then knows every joint's acceleration (the limited joints' from the
+    # mixed solve, the others' their targets), which is the acceleration mjx.step's actuation,
+    # acceleration and implicitfast stages would compute from those torques: the arm has no
+    # constraints, no damping and no velocity-dependent forces, so implicitfast is semi-implicit
+    # Euler (tests/test_hydraulic.py checks the step against mjx.step itself).
+    torque, reaction, qacc = _drive(model, chain, data.qpos, data.qvel, speed, lower, upper)
     dt = model.opt.timestep
     qvel = data.qvel + qacc * dt
     data = data.replace(

@@ -76,7 +76,8 @@ def physics_substep(env, model: mjx.Model, arm, command: jax.Array):
         return arm.replace(qpos=qpos, qvel=data.qvel, ctrl=command)
     data = mjx.make_data(model).replace(qpos=arm.qpos, qvel=arm.qvel)
     lower, upper = env.arm.lower, env.arm.upper
-    data, valve = hydraulics.physics_step(model, data, arm.act, command, lower, upper)
+    chain = env.hydraulics.chain
+    data, valve = hydraulics.physics_step(model, data, arm.act, command, lower, upper, chain)
     qpos = jnp.clip(data.qpos, env.arm.lower, env.arm.upper)
     stopped = ((qpos <= env.arm.lower) & (data.qvel < 0)) | (
         (qpos >= env.arm.upper) & (data.qvel > 0)

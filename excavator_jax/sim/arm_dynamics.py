@@ -1,0 +1,220 @@
+"""The arm's equations of motion in closed form: MuJoCo's mass matrix and bias forces of a chain
+of hinges, from the MJX model's own fields.
+
+``tau = M(q) qacc + bias(q, qvel)`` is what the hydraulic drive law solves each physics step
+(``sim.hydraulics``). MJX computes ``M`` and ``bias`` with its general tree passes over every
+body (``mjx.fwd_position``, ``mjx.fwd_velocity``), most of the step's cost. For a few hinges the
+same quantities have a short closed form. The bodies below each hinge that have no joint of
+their own (the bucket and its payload ride on the stick) form one rigid **link** with it, of
+their composite mass, centre and inertia; then, summed over the links ``l`` (centre of mass
+``c_l``, mass ``m_l``, world inertia ``I_l``):
+
+* the Jacobians of the centre, ``Jv_l[:, j] = a_j x (c_l - p_j)``, and of the rotation,
+  ``Jw_l[:, j] = a_j``, for each hinge ``j`` at or above ``l`` (world axis ``a_j``, anchor
+  ``p_j``);
+* ``M = sum_l m_l Jv_l^T Jv_l + Jw_l^T I_l Jw_l`` (plus the joints' armature);
+* ``bias = sum_l Jv_l^T m_l (dJv_l qvel - g) + Jw_l^T (I_l dJw_l qvel + w_l x I_l w_l)``, with
+  ``w_l = Jw_l qvel``: the generalised forces at zero acceleration (MuJoCo's ``qfrc_bias``).
+  ``dJ qvel`` follows from the axes' and anchors' own motion (each is fixed in its parent link:
+  ``da_j/dt = w_parent x a_j``).
+
+The masses and inertias are the model's fields (``body_mass``, ``body_inertia``; traced under
+``vmap`` or ``jax.grad``: each episode its payload, gradients with respect to it). The chain's
+geometry (offsets, orientations, axes, anchors) is read once from the model as constants.
+``tests/test_hydraulic.py`` checks both against MuJoCo's C engine (``mj_fullM``, ``qfrc_bias``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from excavator_jax.core.errors import InputError
+from excavator_jax.sim.scene import mjx
+
+__all__ = ["Chain", "chain_of", "mass_and_bias"]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Chain:
+    """The constant geometry of a chain of hinges (:func:`chain_of`), one entry per link.
+
+    Attributes:
+      parent: each link's parent link (-1: the world).
+      rotation: ``(L, 3, 3)`` the link's frame in its parent link's at zero angle.
+      offset: ``(L, 3)`` the link's origin in its parent link's frame.
+      axis, anchor: ``(L, 3)`` the hinge's axis and anchor in the link's frame.
+      qpos0: ``(L,)`` the hinge's reference angle.
+      bodies: each link's bodies (the hinge's and the jointless ones below it).
+      body_rotation: ``(B, 3, 3)`` each of those bodies' inertia frame in its link's frame.
+      body_com: ``(B, 3)`` each body's centre of mass in its link's frame.
+    """
+
+    parent: tuple[int, ...]
+    rotation: np.ndarray
+    offset: np.ndarray
+    axis: np.ndarray
+    anchor: np.ndarray
+    qpos0: np.ndarray
+    bodies: tuple[tuple[int, ...], ...]
+    body_rotation: np.ndarray
+    body_com: np.ndarray
+
+
+def _quat(q) -> np.ndarray:
+    out = np.zeros(9)
+    mujoco.mju_quat2Mat(out, np.asarray(q, np.float64))
+    return out.reshape(3, 3)
+
+
+def chain_of(model: mujoco.MjModel) -> Chain:
+    """The constant geometry of ``model``'s hinges, link by link.
+
+    Raises:
+      InputError: a joint that is not a hinge, a body with several joints, or a hinge that is
+        not its body's (the chain's dofs in the order of its links).
+    """
+    if np.any(model.jnt_type != mujoco.mjtJoint.mjJNT_HINGE) or np.any(model.body_jntnum > 1):
+        raise InputError("arm dynamics: a tree of bodies with one hinge each, or none")
+    frame = {0: (np.eye(3), np.zeros(3))}  # body -> (rotation, origin) in its link's frame
+    parent, rotation, offset, axis, anchor, qpos0, bodies = [], [], [], [], [], [], []
+    body_rotation, body_com = [], []
+    link_of = {0: -1}
+    for b in range(1, model.nbody):
+        r_p, p_p = frame[model.body_parentid[b]]
+        r = r_p @ _quat(model.body_quat[b])
+        p = p_p + r_p @ model.body_pos[b]
+        link = link_of[model.body_parentid[b]]
+        if model.body_jntnum[b]:
+            j = model.body_jntadr[b]
+            if j != len(parent):
+                raise InputError("arm dynamics: the hinges in the order of the bodies")
+            parent.append(link)
+            rotation.append(r)
+            offset.append(p)
+            axis.append(model.jnt_axis[j].copy())
+            anchor.append(model.jnt_pos[j].copy())
+            qpos0.append(model.qpos0[model.jnt_qposadr[j]])
+            bodies.append(())
+            link, r, p = j, np.eye(3), np.zeros(3)
+        link_of[b] = link
+        frame[b] = (r, p)
+        if link >= 0:
+            bodies[link] = bodies[link] + (b,)
+            body_rotation.append(r @ _quat(model.body_iquat[b]))
+            body_com.append(p + r @ model.body_ipos[b])
+    return Chain(
+        parent=tuple(parent),
+        rotation=np.array(rotation),
+        offset=np.array(offset),
+        axis=np.array(axis),
+        anchor=np.array(anchor),
+        qpos0=np.array(qpos0),
+        bodies=tuple(bodies),
+        body_rotation=np.array(body_rotation),
+        body_com=np.array(body_com),
+    )
+
+
+def _links(chain: Chain, mass: jax.Array, inertia: jax.Array, dtype):
+    """Each link's composite mass ``(L,)``, centre ``(L, 3)`` and inertia about it ``(L, 3, 3)``
+    in its own frame, from its bodies' masses and principal inertias."""
+    masses, centres, inertias = [], [], []
+    start = 0
+    for bodies in chain.bodies:
+        rows = slice(start, start + len(bodies))
+        start += len(bodies)
+        index = np.asarray(bodies)
+        m = mass[index]
+        com = jnp.asarray(chain.body_com[rows], dtype)
+        frame = jnp.asarray(chain.body_rotation[rows], dtype)
+        total = jnp.sum(m)
+        centre = jnp.sum(m[:, None] * com, 0) / total
+        d = com - centre
+        own = jnp.einsum("bij,bj,bkj->ik", frame, inertia[index], frame)
+        shift = jnp.sum(m * jnp.sum(d * d, -1)) * jnp.eye(3, dtype=dtype)
+        shift = shift - jnp.einsum("b,bi,bj->ij", m, d, d)
+        masses.append(total)
+        centres.append(centre)
+        inertias.append(own + shift)
+    return jnp.stack(masses), jnp.stack(centres), jnp.stack(inertias)
+
+
+def _hinge(axis: np.ndarray, angle: jax.Array) -> jax.Array:
+    """The rotation by ``angle`` about the constant unit ``axis`` (Rodrigues)."""
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    s, c = jnp.sin(angle), jnp.cos(angle)
+    return jnp.asarray(np.eye(3), angle.dtype) + s * k.astype(angle.dtype) + (1 - c) * (k @ k)
+
+
+def mass_and_bias(
+    model: mjx.Model, chain: Chain, qpos: jax.Array, qvel: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """MuJoCo's ``M(q)`` (``(nv, nv)``, ``mj_fullM``) and ``qfrc_bias`` (``(nv,)``: gravity and
+    the velocity-product forces) of the chain of hinges ``chain`` (:func:`chain_of` of the model
+    ``model`` was compiled from), at ``qpos`` and ``qvel``, with ``model``'s masses and
+    inertias."""
+    dtype = qpos.dtype
+    nv = len(chain.parent)
+    mass, centre, inertia_local = _links(
+        chain, model.body_mass.astype(dtype), model.body_inertia.astype(dtype), dtype
+    )
+    zero = jnp.zeros(3, dtype)
+    rot, origin, spin = [], [], []  # per link, in the world: frame, origin, angular velocity
+    axes, anchors, axis_rate, anchor_vel = [], [], [], []
+    jv, jw, djv, djw, inertia = [], [], [], [], []
+    above: list[tuple[int, ...]] = []
+    for i, p in enumerate(chain.parent):
+        r_p = jnp.eye(3, dtype=dtype) if p < 0 else rot[p]
+        o_p = zero if p < 0 else origin[p]
+        w_p = zero if p < 0 else spin[p]
+        joints = (i,) if p < 0 else above[p] + (i,)
+        r0 = r_p @ jnp.asarray(chain.rotation[i], dtype)
+        o0 = o_p + r_p @ jnp.asarray(chain.offset[i], dtype)
+        a = r0 @ jnp.asarray(chain.axis[i], dtype)
+        x = o0 + r0 @ jnp.asarray(chain.anchor[i], dtype)
+        axes.append(a)
+        anchors.append(x)
+        axis_rate.append(jnp.cross(w_p, a))  # the axis is fixed in the parent link
+        moving = joints[:-1]
+        anchor_vel.append(sum((jnp.cross(axes[k], x - anchors[k]) * qvel[k] for k in moving), zero))
+        r = r0 @ _hinge(chain.axis[i], qpos[i] - chain.qpos0[i])
+        rot.append(r)
+        origin.append(x - r @ jnp.asarray(chain.anchor[i], dtype))
+        w = w_p + a * qvel[i]
+        spin.append(w)
+        above.append(joints)
+        c = origin[i] + r @ centre[i]
+        c_vel = sum((jnp.cross(axes[k], c - anchors[k]) * qvel[k] for k in joints), zero)
+        col = [jnp.cross(axes[j], c - anchors[j]) if j in joints else zero for j in range(nv)]
+        jv.append(jnp.stack(col, axis=1))
+        jw.append(jnp.stack([axes[j] if j in joints else zero for j in range(nv)], axis=1))
+        djv.append(
+            sum(
+                (
+                    (
+                        jnp.cross(axis_rate[j], c - anchors[j])
+                        + jnp.cross(axes[j], c_vel - anchor_vel[j])
+                    )
+                    * qvel[j]
+                    for j in joints
+                ),
+                zero,
+            )
+        )
+        djw.append(sum((axis_rate[j] * qvel[j] for j in joints), zero))
+        inertia.append(r @ inertia_local[i] @ r.T)
+    jv, jw, djv, djw = (jnp.stack(x) for x in (jv, jw, djv, djw))
+    inertia, w = jnp.stack(inertia), jnp.stack(spin)
+    m = jnp.einsum("l,lki,lkj->ij", mass, jv, jv) + jnp.einsum("lki,lkm,lmj->ij", jw, inertia, jw)
+    m = m + jnp.diag(model.dof_armature.astype(dtype))
+    force = mass[:, None] * (djv - model.opt.gravity.astype(dtype))  # (L, 3)
+    torque = jnp.einsum("lkm,lm->lk", inertia, djw) + jnp.cross(
+        w, jnp.einsum("lkm,lm->lk", inertia, w)
+    )
+    bias = jnp.einsum("lki,lk->i", jv, force) + jnp.einsum("lki,lk->i", jw, torque)
+    return m, bias
