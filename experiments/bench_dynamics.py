@@ -12,7 +12,8 @@ load moves both alike:
   compiles): seconds, and their success rates.
 
 The figures are the dynamic side's time over the kinematic side's (issue 45's targets: ≤ 4× for
-the features, ≤ 3× for the evaluation). Run from the repository root::
+the features, ≤ 3× for the evaluation), and the evaluation's per decision taken (the agents'
+episodes differ in length). Run from the repository root::
 
     python -m experiments.bench_dynamics --demos D.npz --fit-kinematic K.json \\
         --fit-dynamic Y.json [--n 1000] [--repeats 3]
@@ -67,22 +68,27 @@ def main(argv=None) -> dict:
         for r, p in fits.items()
     }
     runs = {r: [] for r in sides}
-    rates = {}
+    rates, decisions = {}, {}
     for _ in range(args.repeats):
         for r in sides:
             start = time.perf_counter()
-            summary, _ = evaluation.evaluate(agents[r], scenarios, 0, env=env, progress=False)
+            summary, results = evaluation.evaluate(agents[r], scenarios, 0, env=env, progress=False)
             runs[r].append(time.perf_counter() - start)
             rates[r] = summary["success_rate"]
+            decisions[r] = int(np.sum(results.decisions))
     for r in sides:
         later = runs[r][1:] or runs[r]
         out["evaluation"][r] = {
             "first_s": runs[r][0],
             "median_s": float(np.median(later)),
             "success_rate": rates[r],
+            "decisions": decisions[r],
         }
     e = out["evaluation"]
     out["evaluation_ratio"] = e["dynamic"]["median_s"] / e["kinematic"]["median_s"]
+    # The dynamic agent's episodes may be longer (more timeouts): its cost per decision.
+    per = {r: e[r]["median_s"] / e[r]["decisions"] for r in sides}
+    out["evaluation_ratio_per_decision"] = per["dynamic"] / per["kinematic"]
     print(json.dumps(out, indent=2))
     return out
 
