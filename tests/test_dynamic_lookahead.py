@@ -10,10 +10,12 @@
 
 from __future__ import annotations
 
+import copy
 from types import SimpleNamespace
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
 
@@ -49,6 +51,7 @@ def episodes(hydraulic):
     step = jax.jit(jax.vmap(hydraulic.step))
     state = jax.vmap(hydraulic.reset)(scenarios)
     qpos, obs, masks, arms = [], [], [], []
+    tipping = [np.asarray(state.tipping_margin)]
     actions = np.array([ACTIONS.index(a) for a in SCRIPT], np.int32)
     for a in actions:
         qpos.append(np.asarray(state.data.qpos))
@@ -56,6 +59,7 @@ def episodes(hydraulic):
         masks.append(np.asarray(state.allowed))
         arms.append(jax.tree.map(np.asarray, state.data))
         state = step(state, jnp.full((2,), a, jnp.int32))
+        tipping.append(np.asarray(state.tipping_margin))
     stack = lambda xs: np.stack(xs, 1)
     demos = SimpleNamespace(
         scenarios=scenarios,
@@ -64,6 +68,7 @@ def episodes(hydraulic):
         masks=np.ones_like(stack(masks)),  # every action counts in the softmax
         actions=np.tile(actions, (2, 1)),
         valid=np.ones((2, len(SCRIPT)), bool),
+        tipping=stack(tipping),  # (2, T + 1) each state's smallest tipping margin so far
     )
     return demos, jax.tree.map(lambda *xs: np.stack(xs, 1), *arms), step, state
 
@@ -165,3 +170,31 @@ def test_likelihood_gradient_through_the_machine_matches_central_differences(epi
             assert abs(analytic) > 1e-9, name  # the parameter moves the likelihood
             assert analytic == pytest.approx(float(fd), rel=1e-4), name
     assert jnp.ones(1).dtype == jnp.float32  # x64 restored
+
+
+def test_episodes_record_their_tipping_margin(hydraulic, episodes):
+    """Each state carries the episode's smallest tipping margin so far: at reset the margin of
+    the machine at rest, the tracks' half extents less the centre of mass's ground projection
+    (from C's body positions ``xipos`` and masses, with the episode's payload); then never
+    larger, and smaller once the swing's acceleration adds its reaction."""
+    demos = episodes[0]
+    m = hydraulic.mj_model
+    d = mujoco.MjData(m)
+    root = m.body("undercarriage").id
+    payload = m.body("payload").id
+    for e in range(2):
+        scenario = demos.scenarios[e]
+        model = copy.deepcopy(m)
+        model.body_inertia[payload] *= float(scenario.payload_kg) / model.body_mass[payload]
+        model.body_mass[payload] = float(scenario.payload_kg)
+        d = mujoco.MjData(model)
+        d.qpos[model.jnt_qposadr[:3]] = np.asarray(scenario.start_qpos, np.float64)
+        mujoco.mj_forward(model, d)
+        machine = model.body_rootid == root
+        mass = model.body_mass[machine]
+        centre = mass @ d.xipos[machine] / mass.sum()
+        at_rest = np.min(hydraulic.support - np.abs(centre[:2]))
+        margins = demos.tipping[e]
+        assert margins[0] == pytest.approx(at_rest, abs=1e-4)
+        assert np.all(np.isfinite(margins)) and np.all(np.diff(margins) <= 0)
+        assert margins[-1] < margins[0] - 1e-3

@@ -52,6 +52,23 @@ def test_summary_has_the_contract_keys(random_eval):
     assert set(summary["decisions"]) == {"mean", "median"}
 
 
+def test_the_tipping_margin_is_reported_where_the_machine_has_one(random_eval):
+    """The servo machine's episodes have no tipping margin (NaN): no summary key, no column.
+    The hydraulic machine's do: its smallest, median and the episodes that would have tipped,
+    and a ``tipping_margin_m`` column."""
+    summary, servo = random_eval
+    assert np.all(np.isnan(servo.tipping_margin))
+    assert "tipping_margin_m" not in summary
+    assert "tipping_margin_m" not in evaluation.episodes_csv(servo).splitlines()[0]
+    margins = np.linspace(-0.25, 1.5, servo.success.size).astype(np.float32)
+    hydraulic = servo._replace(tipping_margin=margins)
+    tipping = evaluation.summarize(hydraulic, "p")["tipping_margin_m"]
+    assert tipping["min"] == pytest.approx(-0.25) and tipping["tipped"] == 1  # 0.0 has not
+    assert tipping["median"] == pytest.approx(float(np.median(margins)), abs=1e-6)
+    rows = evaluation.episodes_csv(hydraulic).splitlines()
+    assert rows[0].endswith(",tipping_margin_m") and rows[1].endswith(",-0.2500")
+
+
 def test_deterministic_across_chunk_sizes(env, scenarios, random_eval):
     _, a = random_eval
     _, b = evaluation.evaluate(random_policy(), scenarios, 3, env=env, chunk_size=3, progress=False)

@@ -442,3 +442,32 @@ def test_arm_dynamics_refuses_a_joint_that_is_not_a_hinge():
     )
     with pytest.raises(InputError, match="hinge"):
         arm_dynamics.chain_of(model)
+
+
+def test_zero_moment_point_is_mujocos(henv):
+    """``arm_dynamics.zero_moment_point`` (float64) equals the point where C's reaction of the
+    world on the machine (``cfrc_int`` of its root after ``mj_rnePostConstraint``, with the
+    joints' accelerations set) has no horizontal moment, at 16 random angles, rates and
+    accelerations, to 1e-9 m."""
+    m = henv.mj_model
+    d = mujoco.MjData(m)
+    root = m.body("undercarriage").id
+    rng = np.random.default_rng(2)
+    chain = henv.hydraulics.chain
+    with jax.enable_x64(True):
+        model = jax.tree.map(
+            lambda x: jnp.asarray(x, jnp.float64) if _floating(x) else x,
+            henv.scene.physics_mjx_model,
+        )
+        ours = jax.jit(lambda q, v, a: arm_dynamics.zero_moment_point(model, chain, q, v, a))
+        for _ in range(16):
+            q = rng.uniform(m.jnt_range[:3, 0], m.jnt_range[:3, 1])
+            v, a = rng.normal(size=3) * 0.5, rng.normal(size=3)
+            d.qpos[m.jnt_qposadr[:3]], d.qvel[:3] = q, v
+            mujoco.mj_forward(m, d)
+            d.qacc[:3] = a
+            mujoco.mj_rnePostConstraint(m, d)
+            torque, force = d.cfrc_int[root][:3], d.cfrc_int[root][3:]
+            moment = torque + np.cross(d.subtree_com[root], force)  # about the world origin
+            expected = np.array([-moment[1], moment[0]]) / force[2]
+            np.testing.assert_allclose(np.asarray(ours(q, v, a)), expected, atol=1e-9)

@@ -10,7 +10,8 @@
     no part masses, so these are the library's estimates for a machine of that weight: upper
     structure with counterweight 12 t (its centre of mass behind the swing axis, as the
     counterweight puts it), boom 2 t, stick 1 t, an empty 1 m^3 general-duty bucket 0.9 t
-    (Caterpillar's 1.0-1.2 m^3 buckets for the 320 weigh 0.8-1.0 t). MuJoCo then gives the upper
+    (Caterpillar's 1.0-1.2 m^3 buckets for the 320 weigh 0.8-1.0 t), and the undercarriage the
+    rest of the operating weight, 6.1 t (it does not move: it enters only the tipping margin). MuJoCo then gives the upper
     structure 81,000-366,000 kg m^2 about the swing axis, with the arm folded or stretched and
     the bucket empty or full.
   * The payload is a body of its own ("payload", in the bucket) whose mass each episode sets from
@@ -43,6 +44,9 @@
     differentiates an actuator's velocity gain whether or not its force is clipped, which
     freezes a saturated drive; MuJoCo's C engine does not, so the two would disagree.
   * Joint armature 0 and no damping: the inertia is the links' own.
+  * The support is the tracks' footprint (the "tracks" box, 4.6 m x 3.2 m, as excavator.xml): the
+    environment records each episode's tipping margin, how far the machine's zero-moment point
+    (the weight and inertial reactions of the arm, the load and the rest) stays inside it.
 
   The solver runs contact-free (contacts and constraints disabled), as the servo machine does:
   collisions are events of analytic signed distances (excavator_jax/sim/collision.py), and the
@@ -72,6 +76,7 @@
 
     <!-- Geometry as in excavator.xml (its comments give the sources). -->
     <body name="undercarriage" pos="0 0 0">
+      <inertial pos="0 0 0.5" mass="6100" diaginertia="5700 11300 16000"/>
       <geom name="tracks" type="box" size="2.3 1.6 0.5" pos="0 0 0.5" rgba="0.2 0.2 0.2 1"/>
       <body name="cab" pos="0 0 1.0">
         <joint name="swing" type="hinge" axis="0 0 1" range="-3.0 3.0"/>

@@ -21,7 +21,6 @@ import dataclasses
 import hashlib
 import io
 import json
-import math
 import os
 import time
 from typing import Any, NamedTuple
@@ -33,6 +32,7 @@ from tqdm.auto import tqdm
 from excavator_jax.agents.policy import Policy, num_contexts
 from excavator_jax.core import fileio
 from excavator_jax.core.keys import episode_keys, take_keys
+from excavator_jax.core.stats import wilson_interval
 from excavator_jax.runs.pool import SLOTS, Trajectory
 from excavator_jax.runs.rollout import ChunkRunner
 from excavator_jax.sim import collision
@@ -53,6 +53,9 @@ class EpisodeResults(NamedTuple):
       decisions: int32 decisions taken.
       path_length: metres the bucket travelled.
       min_clearance: metres, smallest clearance of the arm from the rock and the rover.
+      tipping_margin: metres, on the hydraulic machine the episode's smallest tipping margin
+        (``motion.tipping_margin``; negative: it would have tipped); NaN on the servo machine,
+        and None where read from an evaluation written before the field existed.
     """
 
     success: np.ndarray
@@ -62,20 +65,7 @@ class EpisodeResults(NamedTuple):
     decisions: np.ndarray
     path_length: np.ndarray
     min_clearance: np.ndarray
-
-
-def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion (95 % by default)."""
-    if n == 0:
-        return (0.0, 1.0)
-    p = successes / n
-    denom = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    # At k = 0 and k = n the exact bounds are 0 and 1; avoid 0.9999999999999999.
-    lo = 0.0 if successes == 0 else max(0.0, centre - half)
-    hi = 1.0 if successes == n else min(1.0, centre + half)
-    return (lo, hi)
+    tipping_margin: np.ndarray | None = None
 
 
 #: Episodes per jitted call of ``evaluate`` (and per resumable chunk of the CLI). Every call ends
@@ -93,6 +83,7 @@ def _results(out) -> EpisodeResults:
         decisions=out.t,
         path_length=out.path_length,
         min_clearance=out.min_clearance,
+        tipping_margin=out.tipping_margin,
     )
 
 
@@ -139,6 +130,8 @@ class _Checkpoint:
             arrays = fileio.read_npz(path, "evaluation chunk")
         except ValueError:
             return None  # unreadable: run the chunk again
+        if any(f not in arrays for f in EpisodeResults._fields):
+            return None  # an earlier library's chunk, without a field: run it again
         results = EpisodeResults(*(arrays[f] for f in EpisodeResults._fields))
         traj = None
         if "traj.qpos" in arrays:
@@ -292,7 +285,31 @@ def summarize(
             for i, name in enumerate(collision.COLLIDERS)
         },
         "min_clearance_m": {"median": rnd(np.median(results.min_clearance))},
+        **_tipping_summary(results, rnd),
         "timing_s": dict(timing or {}),
+    }
+
+
+def _tipping(results: EpisodeResults) -> np.ndarray | None:
+    """The episodes' tipping margins, where the machine has them (the hydraulic one)."""
+    margin = results.tipping_margin
+    if margin is None or np.all(np.isnan(margin)):
+        return None
+    return np.asarray(margin)
+
+
+def _tipping_summary(results: EpisodeResults, rnd) -> dict:
+    """``{"tipping_margin_m": {"min", "median", "tipped"}}`` on the hydraulic machine (each
+    episode's smallest margin; ``tipped``: episodes whose margin went below 0), else nothing."""
+    margin = _tipping(results)
+    if margin is None:
+        return {}
+    return {
+        "tipping_margin_m": {
+            "min": rnd(np.min(margin)),
+            "median": rnd(np.median(margin)),
+            "tipped": int(np.sum(margin < 0)),
+        }
     }
 
 
@@ -417,6 +434,7 @@ def episodes_csv(results: EpisodeResults, draw: np.ndarray | None = None) -> str
     writer = csv.writer(out, lineterminator="\n")
     names = [f"collided_{c}" for c in collision.COLLIDERS]
     n_draws = 1 if draw is None else int(np.max(draw)) + 1
+    tipping = _tipping(results)  # a column on the hydraulic machine only
     writer.writerow(
         [
             "episode",
@@ -428,6 +446,7 @@ def episodes_csv(results: EpisodeResults, draw: np.ndarray | None = None) -> str
             "decisions",
             "path_length_m",
             "min_clearance_m",
+            *(["tipping_margin_m"] if tipping is not None else []),
         ]
     )
     for i in range(results.success.size):
@@ -442,6 +461,7 @@ def episodes_csv(results: EpisodeResults, draw: np.ndarray | None = None) -> str
                 int(results.decisions[i]),
                 f"{results.path_length[i]:.{DIGITS}f}",
                 f"{results.min_clearance[i]:.{DIGITS}f}",
+                *([f"{tipping[i]:.{DIGITS}f}"] if tipping is not None else []),
             ]
         )
     return out.getvalue()

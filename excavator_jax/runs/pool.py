@@ -54,6 +54,7 @@ class Outcome(NamedTuple):
       t: int32 decisions taken.
       path_length: metres the bucket travelled.
       min_clearance: metres, smallest clearance of the arm from the rock and the rover.
+      tipping_margin: metres, the hydraulic machine's smallest tipping margin (NaN: servo).
     """
 
     success: jax.Array
@@ -63,6 +64,7 @@ class Outcome(NamedTuple):
     t: jax.Array
     path_length: jax.Array
     min_clearance: jax.Array
+    tipping_margin: jax.Array
 
 
 def _outcome(states: State) -> Outcome:

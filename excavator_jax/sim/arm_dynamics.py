@@ -27,6 +27,7 @@ geometry (offsets, orientations, axes, anchors) is read once from the model as c
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -36,7 +37,7 @@ import numpy as np
 from excavator_jax.core.errors import InputError
 from excavator_jax.sim.scene import mjx
 
-__all__ = ["Chain", "chain_of", "mass_and_bias"]
+__all__ = ["Chain", "chain_of", "mass_and_bias", "zero_moment_point"]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -52,6 +53,8 @@ class Chain:
       bodies: each link's bodies (the hinge's and the jointless ones below it).
       body_rotation: ``(B, 3, 3)`` each of those bodies' inertia frame in its link's frame.
       body_com: ``(B, 3)`` each body's centre of mass in its link's frame.
+      fixed: the bodies below no hinge (the undercarriage), which do not move.
+      fixed_com: ``(F, 3)`` their centres of mass in the world.
     """
 
     parent: tuple[int, ...]
@@ -63,6 +66,8 @@ class Chain:
     bodies: tuple[tuple[int, ...], ...]
     body_rotation: np.ndarray
     body_com: np.ndarray
+    fixed: tuple[int, ...]
+    fixed_com: np.ndarray
 
 
 def _quat(q) -> np.ndarray:
@@ -82,7 +87,7 @@ def chain_of(model: mujoco.MjModel) -> Chain:
         raise InputError("arm dynamics: a tree of bodies with one hinge each, or none")
     frame = {0: (np.eye(3), np.zeros(3))}  # body -> (rotation, origin) in its link's frame
     parent, rotation, offset, axis, anchor, qpos0, bodies = [], [], [], [], [], [], []
-    body_rotation, body_com = [], []
+    body_rotation, body_com, fixed, fixed_com = [], [], [], []
     link_of = {0: -1}
     for b in range(1, model.nbody):
         r_p, p_p = frame[model.body_parentid[b]]
@@ -107,6 +112,9 @@ def chain_of(model: mujoco.MjModel) -> Chain:
             bodies[link] = bodies[link] + (b,)
             body_rotation.append(r @ _quat(model.body_iquat[b]))
             body_com.append(p + r @ model.body_ipos[b])
+        else:
+            fixed.append(b)
+            fixed_com.append(p + r @ model.body_ipos[b])
     return Chain(
         parent=tuple(parent),
         rotation=np.array(rotation),
@@ -117,6 +125,8 @@ def chain_of(model: mujoco.MjModel) -> Chain:
         bodies=tuple(bodies),
         body_rotation=np.array(body_rotation),
         body_com=np.array(body_com),
+        fixed=tuple(fixed),
+        fixed_com=np.array(fixed_com).reshape(-1, 3),
     )
 
 
@@ -151,13 +161,23 @@ def _hinge(axis: np.ndarray, angle: jax.Array) -> jax.Array:
     return jnp.asarray(np.eye(3), angle.dtype) + s * k.astype(angle.dtype) + (1 - c) * (k @ k)
 
 
-def mass_and_bias(
-    model: mjx.Model, chain: Chain, qpos: jax.Array, qvel: jax.Array
-) -> tuple[jax.Array, jax.Array]:
-    """MuJoCo's ``M(q)`` (``(nv, nv)``, ``mj_fullM``) and ``qfrc_bias`` (``(nv,)``: gravity and
-    the velocity-product forces) of the chain of hinges ``chain`` (:func:`chain_of` of the model
-    ``model`` was compiled from), at ``qpos`` and ``qvel``, with ``model``'s masses and
-    inertias."""
+class _Links(NamedTuple):
+    """Each link's motion in the world, ``(L, ...)`` per field: mass, centre of mass, inertia
+    about it, the ``(3, nv)`` Jacobians of the centre and of the rotation, their rates of change
+    times ``qvel`` (``dJ qvel``), and the angular velocity."""
+
+    mass: jax.Array
+    centre: jax.Array
+    inertia: jax.Array
+    jv: jax.Array
+    jw: jax.Array
+    djv: jax.Array
+    djw: jax.Array
+    spin: jax.Array
+
+
+def _motion(model: mjx.Model, chain: Chain, qpos: jax.Array, qvel: jax.Array) -> _Links:
+    """The links' motion at ``qpos`` and ``qvel`` (see the module doc)."""
     dtype = qpos.dtype
     nv = len(chain.parent)
     mass, centre, inertia_local = _links(
@@ -166,7 +186,7 @@ def mass_and_bias(
     zero = jnp.zeros(3, dtype)
     rot, origin, spin = [], [], []  # per link, in the world: frame, origin, angular velocity
     axes, anchors, axis_rate, anchor_vel = [], [], [], []
-    jv, jw, djv, djw, inertia = [], [], [], [], []
+    jv, jw, djv, djw, inertia, centres = [], [], [], [], [], []
     above: list[tuple[int, ...]] = []
     for i, p in enumerate(chain.parent):
         r_p = jnp.eye(3, dtype=dtype) if p < 0 else rot[p]
@@ -189,6 +209,7 @@ def mass_and_bias(
         spin.append(w)
         above.append(joints)
         c = origin[i] + r @ centre[i]
+        centres.append(c)
         c_vel = sum((jnp.cross(axes[k], c - anchors[k]) * qvel[k] for k in joints), zero)
         col = [jnp.cross(axes[j], c - anchors[j]) if j in joints else zero for j in range(nv)]
         jv.append(jnp.stack(col, axis=1))
@@ -208,8 +229,19 @@ def mass_and_bias(
         )
         djw.append(sum((axis_rate[j] * qvel[j] for j in joints), zero))
         inertia.append(r @ inertia_local[i] @ r.T)
-    jv, jw, djv, djw = (jnp.stack(x) for x in (jv, jw, djv, djw))
-    inertia, w = jnp.stack(inertia), jnp.stack(spin)
+    stack = (jnp.stack(x) for x in (centres, inertia, jv, jw, djv, djw, spin))
+    return _Links(mass, *stack)
+
+
+def mass_and_bias(
+    model: mjx.Model, chain: Chain, qpos: jax.Array, qvel: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """MuJoCo's ``M(q)`` (``(nv, nv)``, ``mj_fullM``) and ``qfrc_bias`` (``(nv,)``: gravity and
+    the velocity-product forces) of the chain of hinges ``chain`` (:func:`chain_of` of the model
+    ``model`` was compiled from), at ``qpos`` and ``qvel``, with ``model``'s masses and
+    inertias."""
+    dtype = qpos.dtype
+    mass, _, inertia, jv, jw, djv, djw, w = _motion(model, chain, qpos, qvel)
     m = jnp.einsum("l,lki,lkj->ij", mass, jv, jv) + jnp.einsum("lki,lkm,lmj->ij", jw, inertia, jw)
     m = m + jnp.diag(model.dof_armature.astype(dtype))
     force = mass[:, None] * (djv - model.opt.gravity.astype(dtype))  # (L, 3)
@@ -218,3 +250,30 @@ def mass_and_bias(
     )
     bias = jnp.einsum("lki,lk->i", jv, force) + jnp.einsum("lki,lk->i", jw, torque)
     return m, bias
+
+
+def zero_moment_point(
+    model: mjx.Model, chain: Chain, qpos: jax.Array, qvel: jax.Array, qacc: jax.Array
+) -> jax.Array:
+    """``(2,)`` metres: the point of the ground (the world's ``z = 0``) about which the whole
+    machine's gravity and inertial forces have no horizontal moment (its zero-moment point), at
+    ``qpos``, ``qvel`` and ``qacc``: every link's ``m (a - g)`` and ``I alpha + w x I w``, and the
+    fixed bodies' weight. Where it leaves the support polygon the machine tips; at rest it is
+    the centre of mass's ground projection."""
+    dtype = qpos.dtype
+    links = _motion(model, chain, qpos, qvel)
+    gravity = model.opt.gravity.astype(dtype)
+    accel = jnp.einsum("lki,i->lk", links.jv, qacc) + links.djv
+    alpha = jnp.einsum("lki,i->lk", links.jw, qacc) + links.djw
+    force = links.mass[:, None] * (accel - gravity)  # (L, 3): what the ground must supply
+    own = jnp.einsum("lkm,lm->lk", links.inertia, alpha) + jnp.cross(
+        links.spin, jnp.einsum("lkm,lm->lk", links.inertia, links.spin)
+    )
+    moment = jnp.sum(jnp.cross(links.centre, force) + own, 0)
+    total = jnp.sum(force, 0)
+    if chain.fixed:
+        fixed_mass = model.body_mass[np.asarray(chain.fixed)].astype(dtype)
+        weight = -fixed_mass[:, None] * gravity  # (F, 3)
+        moment = moment + jnp.sum(jnp.cross(jnp.asarray(chain.fixed_com, dtype), weight), 0)
+        total = total + jnp.sum(weight, 0)
+    return jnp.stack([-moment[1], moment[0]]) / total[2]

@@ -104,6 +104,9 @@ class State:
       t: decisions taken, int32.
       path_length: metres the bucket's centre has travelled.
       min_clearance: smallest clearance so far from the rock and the rover, metres.
+      tipping_margin: on the hydraulic machine, metres, the smallest tipping margin so far
+        (``motion.tipping_margin``: how far the zero-moment point stays inside the tracks'
+        footprint; negative, the machine would tip); NaN on the servo machine.
       scenario: the episode's scene parameters.
       heights: ``(rows, cols)`` terrain heights, metres.
       flatness: ``(rows, cols)`` the terrain's ``terrain.flatness`` (the collision check's bound
@@ -122,6 +125,7 @@ class State:
     t: jax.Array
     path_length: jax.Array
     min_clearance: jax.Array
+    tipping_margin: jax.Array
     scenario: Scenarios
     heights: jax.Array
     flatness: jax.Array
@@ -140,6 +144,7 @@ class _Substep(NamedTuple):
     collided_with: jax.Array  # (len(COLLIDERS),) bool
     arrived: jax.Array  # () bool: entered the dump area with nothing hit so far
     min_clearance: jax.Array  # () metres, rock and rover
+    tipping_margin: jax.Array  # () metres, smallest so far (NaN on the servo machine)
 
 
 class Env:
@@ -179,6 +184,8 @@ class Env:
             if self.hydraulic
             else None
         )
+        # The tracks' footprint: the support the tipping margin is measured against.
+        self.support = hydraulics.support_extents(scene.mj_model) if self.hydraulic else None
         # ``reset`` and ``step`` trace their bodies once per environment and argument shapes:
         # every program that steps this environment (each policy's pool, the tests' many
         # programs) then reuses the traced physics instead of tracing it again (the compiler
@@ -229,6 +236,14 @@ class Env:
         """Hold each of ``actions`` for ``decisions`` decisions through the arm's dynamics
         (``motion.hold_rollout``): ``(B, decisions + 1, 3)`` joint angles, ``(B,)`` end states."""
         return motion.hold_rollout(self, model, arm, actions, decisions)
+
+    def _tipping(self, model: mjx.Model, arm: ArmState, qacc) -> jax.Array:
+        """The tipping margin at ``arm`` with accelerations ``qacc`` (at rest if None), metres
+        (``motion.tipping_margin``); NaN on the servo machine."""
+        if not self.hydraulic:
+            return jnp.full((), jnp.nan, jnp.float32)
+        qacc = jnp.zeros_like(arm.qvel) if qacc is None else qacc
+        return motion.tipping_margin(self, model, arm, qacc)
 
     def time_s(self, state: State) -> jax.Array:
         """Seconds since the start of the episode."""
@@ -336,6 +351,7 @@ class Env:
             t=t,
             path_length=jnp.zeros((), jnp.float32),
             min_clearance=jnp.min(clear[:2]),
+            tipping_margin=self._tipping(self.physics_model(scenario), data, None),
             scenario=scenario,
             heights=heights,
             flatness=flatness,
@@ -389,6 +405,8 @@ class Env:
 
         def substep(c: _Substep, k):
             next_arm = self.physics_substep(model, c.arm, command)
+            qacc = (next_arm.qvel - c.arm.qvel) / sub_dt
+            tipping = jnp.minimum(c.tipping_margin, self._tipping(model, next_arm, qacc))
             qpos = next_arm.qpos
             time_k = t0 + (k + 1) * sub_dt
             points = arm_points(qpos, self.arm)
@@ -406,6 +424,7 @@ class Env:
                 # Arrival counts only if nothing was hit up to and including this substep.
                 arrived=c.arrived | (in_dump & ~jnp.any(collided_with)),
                 min_clearance=jnp.minimum(c.min_clearance, jnp.min(clear[:2])),
+                tipping_margin=tipping,
             ), None
 
         init = _Substep(
@@ -415,6 +434,7 @@ class Env:
             collided_with=state.collided_with,
             arrived=jnp.zeros((), bool),
             min_clearance=state.min_clearance,
+            tipping_margin=state.tipping_margin,
         )
         end, _ = jax.lax.scan(substep, init, jnp.arange(self.substeps, dtype=jnp.float32))
         arm, length, collided_with, min_clear = (
@@ -442,6 +462,7 @@ class Env:
             t=t,
             path_length=length,
             min_clearance=min_clear,
+            tipping_margin=end.tipping_margin,
             scenario=scenario,
             heights=heights,
             flatness=flatness,

@@ -270,6 +270,24 @@ def physics_step(
     return data, speed
 
 
+def support_extents(model: mujoco.MjModel) -> np.ndarray:
+    """``(2,)`` metres: the half-length and half-width of the machine's support, the footprint
+    of its tracks (the ``tracks`` geom of the whole scene's model, centred under the swing
+    axis).
+
+    Raises:
+      InputError: no ``tracks`` box, or one not centred under the swing axis.
+    """
+    try:
+        tracks = model.geom("tracks")
+    except KeyError:
+        raise InputError("hydraulic model: no 'tracks' geom (the machine's support)") from None
+    centre = model.body_pos[tracks.bodyid[0]][:2] + tracks.pos[:2]
+    if tracks.type[0] != mujoco.mjtGeom.mjGEOM_BOX or np.any(np.abs(centre) > 1e-9):
+        raise InputError("hydraulic model: 'tracks' must be a box centred under the swing axis")
+    return np.array(tracks.size[:2], np.float64)
+
+
 #: Relative margin on the largest inertia and gravity torque found on ``braking_bounds``' grid:
 #: both are smooth in the angles, and between the grid's points they exceed its largest values
 #: by 0.3 % at most (``tests/test_hydraulic.py`` searches the worst poses).

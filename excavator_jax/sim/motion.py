@@ -7,7 +7,8 @@
 * :func:`hold_rollout`: each action held for some decisions through those steps, the dynamic
   lookahead's rollout and the hydraulic mask's;
 * :func:`braking_poses`: where the hydraulic arm could still travel once commanded to stop, which
-  its mask keeps clear.
+  its mask keeps clear;
+* :func:`tipping_margin`: how far the hydraulic machine is from tipping over its tracks.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from excavator_jax.sim import hydraulics
+from excavator_jax.sim import arm_dynamics, hydraulics
 from excavator_jax.sim.scene import mjx
 
 # ``env`` below is a ``sim.env.Env`` and ``arm`` its ``ArmState``: that module imports this one,
@@ -133,3 +134,13 @@ def braking_poses(env, qpos: jax.Array, arms) -> jax.Array:
     fractions = jnp.asarray(BRAKING_FRACTIONS, jnp.float32)[:, None]
     poses = qpos[..., None, :] + fractions * offset[..., None, :]
     return jnp.clip(poses, env.arm.lower, env.arm.upper)
+
+
+def tipping_margin(env, model: mjx.Model, arm, qacc: jax.Array) -> jax.Array:
+    """Metres: how far the hydraulic machine's zero-moment point (``arm_dynamics``: the load's
+    and the arm's weight and inertial reactions, the fixed bodies' weight, under the model's
+    gravity) stays inside the tracks' footprint (``env.support``), at ``arm`` with joint
+    accelerations ``qacc``; negative where it has left it: the machine would tip."""
+    chain = env.hydraulics.chain
+    zmp = arm_dynamics.zero_moment_point(model, chain, arm.qpos, arm.qvel, qacc)
+    return jnp.min(jnp.asarray(env.support, zmp.dtype) - jnp.abs(zmp))
