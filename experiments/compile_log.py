@@ -31,6 +31,10 @@ import os
 import time
 
 _BACKEND = "/jax/core/compile/backend_compile_duration"
+_TRACE_LOWER = (
+    "/jax/core/compile/jaxpr_trace_duration",
+    "/jax/core/compile/jaxpr_to_mlir_module_duration",
+)
 _state = {"test": "<collect>", "file": None, "t0": time.time()}
 
 
@@ -116,7 +120,34 @@ def summarize(rows_by_worker: dict[str, list[dict]]) -> dict:
         n["programs"] += 1
         for key in ("compiles", "hits", "xla_s"):
             n[key] += p[key]
-    return {"events": dict(events), "files": dict(files), "programs": programs, "names": names}
+    return {
+        "events": dict(events),
+        "files": dict(files),
+        "budgets": _budgets(rows_by_worker),
+        "programs": programs,
+        "names": names,
+    }
+
+
+def _budgets(rows_by_worker: dict[str, list[dict]]) -> dict[str, dict]:
+    """``{file: {"programs", "backend_compile_s", "trace_lower_s"}}``: each test file's compile
+    budget, as ``results.json``'s ``compile`` counts a command's (``core.compile_budget``:
+    ``programs`` are XLA compilations and persistent-cache retrievals alike)."""
+    out: dict[str, dict] = {}
+    for rows in rows_by_worker.values():
+        for row in rows:
+            if row["event"] != _BACKEND and row["event"] not in _TRACE_LOWER:
+                continue
+            name = row["test"].split("::")[0]
+            b = out.setdefault(
+                name, {"programs": 0, "backend_compile_s": 0.0, "trace_lower_s": 0.0}
+            )
+            if row["event"] == _BACKEND:
+                b["programs"] += 1
+                b["backend_compile_s"] += row["s"]
+            else:
+                b["trace_lower_s"] += row["s"]
+    return out
 
 
 def read_logs(prefix: str) -> dict[str, list[dict]]:
@@ -139,9 +170,14 @@ def main(argv=None) -> int:
     summary = summarize(logs)
     for event, s in sorted(summary["events"].items(), key=lambda kv: -kv[1]):
         print(f"{s:8.1f} s  {event}")
-    print("--- XLA seconds per test file")
-    for name, s in sorted(summary["files"].items(), key=lambda kv: -kv[1]):
-        print(f"{s:8.1f} s  {name}")
+    print("--- compile budget per test file: XLA seconds, programs, trace and lowering seconds")
+    budgets = sorted(summary["budgets"].items(), key=lambda kv: -kv[1]["backend_compile_s"])
+    for name, b in budgets:
+        print(
+            f"{b['backend_compile_s']:8.1f} s  {b['programs']:5d}  {b['trace_lower_s']:7.1f} s  {name}"
+        )
+    total = {k: sum(b[k] for _, b in budgets) for k in ("programs", "backend_compile_s")}
+    print(f"{total['backend_compile_s']:8.1f} s  {total['programs']:5d}  (the suite)")
     print("--- function names by XLA seconds (programs, compilations, cache hits)")
     by_name = sorted(summary["names"].items(), key=lambda kv: -kv[1]["xla_s"])
     for name, n in by_name[: args.top]:

@@ -27,6 +27,9 @@ def test_summary_pairs_each_compiling_line_with_its_compilation_or_cache_hit():
     summary = compile_log.summarize(rows)
     assert summary["events"] == {compile_log._BACKEND: 6.5}
     assert summary["files"] == {"tests/test_a.py": 6.5}
+    a = summary["budgets"]["tests/test_a.py"]
+    assert a == {"programs": 3, "backend_compile_s": 6.5, "trace_lower_s": 0.0}
+    assert "tests/test_b.py" not in summary["budgets"]  # a cache hit logged without its event
     by_shapes = sorted(summary["programs"].values(), key=lambda p: -p["xla_s"])
     three, four = by_shapes
     assert (three["compiles"], three["hits"], three["xla_s"]) == (2, 1, 3.5)
@@ -54,4 +57,6 @@ def test_the_plugin_logs_a_suites_compilations(tmp_path):
     lambdas = [p for p in summary["programs"].values() if p["name"] == "jit(<lambda>)"]
     assert len(lambdas) == 1 and lambdas[0]["compiles"] == 1 and lambdas[0]["xla_s"] > 0
     assert list(lambdas[0]["files"]) == ["test_tiny.py*"]  # test ids are relative to the root
+    budget = summary["budgets"]["test_tiny.py"]
+    assert budget["programs"] >= 1 and budget["trace_lower_s"] > 0
     assert compile_log.main([prefix, "--top", "3"]) == 0

@@ -29,7 +29,12 @@ def test_reproduce_quick_writes_results_report_and_resumes(
         "bc_grid",
         "timing_s",
         "versions",
+        "compile",
     ]
+    # What it compiled (the suite's other tests compiled some of its programs already).
+    budget = results["compile"]
+    assert set(budget) == {"programs", "backend_compile_s", "trace_lower_s", "cache_hits"}
+    assert budget["programs"] >= len(programs) and budget["backend_compile_s"] > 0
     agents = {"irl", "irl_target_only", "bc", "expert"}
     assert set(results["paper"]) == agents == set(results["lhs"])
     # Both decodings of every agent, on the same 30 and LHS episodes; the paper's table keeps
@@ -68,6 +73,7 @@ def test_reproduce_quick_writes_results_report_and_resumes(
         assert again[key] == results[key]
     # The rerun only picked the results up; each stage's time still says what it cost.
     assert again["timing_s"]["this_run"] < results["timing_s"]["this_run"]
+    assert again["compile"]["programs"] < budget["programs"]
     for stage, seconds in results["timing_s"].items():
         if stage != "this_run":
             assert again["timing_s"][stage] >= seconds

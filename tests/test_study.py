@@ -33,6 +33,7 @@ TOP_KEYS = {
     "versions",
     "verdicts",
     "human_source",
+    "compile",
 }
 
 #: The verdicts' claims of a servo study: one ``module:<name>`` per added module and the path
@@ -55,6 +56,7 @@ def quick_study(tmp_path_factory, pool_programs):
 def test_quick_study_writes_the_whole_contract(quick_study):
     out, record = quick_study
     assert set(record) == TOP_KEYS
+    assert record["compile"]["programs"] > 0 and record["compile"]["trace_lower_s"] > 0
     assert record["protocol"]["eval_seed"] == 10_000 and record["protocol"]["seeds"] == 2
     assert len(record["seeds"]) == 2
     assert set(record["agents"]) == set(AGENTS)

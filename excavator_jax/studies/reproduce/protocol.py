@@ -36,6 +36,7 @@ from excavator_jax.agents import bc, expert, modular
 from excavator_jax.agents.policy import DECODINGS, SharedProgram
 from excavator_jax.core import fileio
 from excavator_jax.core.cache import relieve_memory_maps
+from excavator_jax.core.compile_budget import CompileBudget
 from excavator_jax.core.stages import Stages, timed, versions
 from excavator_jax.irl import inference
 from excavator_jax.irl.modules import default_modules, modules_by_name
@@ -471,19 +472,23 @@ def reproduce(
         lookahead stays kinematic (``fit --lookahead dynamic`` fits one through the dynamics).
 
     Returns:
-      The ``results.json`` record.
+      The ``results.json`` record; its ``compile`` (``CompileBudget``) is what this run
+      compiled, as ``timing_s.this_run`` is its time (a resumed run compiles less).
     """
-    run = _start_run(out_dir, quick, seed, progress, mask, modules, dynamics)
-    starts = _prior_starts(run)
-    sets = _scenarios_stage(run)
-    plan = _plan(run, sets)
-    recorded = _demos_stage(run, sets.train, plan)
-    evaluated = _fit_and_evaluate(run, plan, recorded, starts)
-    tables = _tables(plan, evaluated.done)
-    with timed(run.stages, "figures", run.bar):
-        write_figures(out_dir, run.stages, run.env, sets.test, sets.lhs, tables.paper, tables.lhs)
-    run.bar.close()
-    results = _results(run, sets, tables, evaluated, _timing(run))
+    with CompileBudget() as budget:
+        run = _start_run(out_dir, quick, seed, progress, mask, modules, dynamics)
+        starts = _prior_starts(run)
+        sets = _scenarios_stage(run)
+        plan = _plan(run, sets)
+        recorded = _demos_stage(run, sets.train, plan)
+        evaluated = _fit_and_evaluate(run, plan, recorded, starts)
+        tables = _tables(plan, evaluated.done)
+        with timed(run.stages, "figures", run.bar):
+            write_figures(
+                out_dir, run.stages, run.env, sets.test, sets.lhs, tables.paper, tables.lhs
+            )
+        run.bar.close()
+    results = dict(_results(run, sets, tables, evaluated, _timing(run)), compile=budget.as_dict())
     fileio.write_json(os.path.join(out_dir, "results.json"), results)
     with fileio.atomic_open(os.path.join(out_dir, "report.md"), "w") as f:
         f.write(report_markdown(results))

@@ -66,6 +66,7 @@ from tqdm.auto import tqdm
 from excavator_jax.agents import bc, expert
 from excavator_jax.agents.policy import SharedProgram
 from excavator_jax.core import fileio
+from excavator_jax.core.compile_budget import CompileBudget
 from excavator_jax.core.errors import InputError
 from excavator_jax.core.stages import Stages, timed, versions
 from excavator_jax.irl import inference
@@ -315,7 +316,7 @@ def _seed_stages(study: _Study, shared: SharedProgram) -> list[dict]:
     return pipelines
 
 
-def _report_stage(study: _Study, pipelines, outcomes) -> dict[str, Any]:
+def _report_stage(study: _Study, pipelines, outcomes, budget: CompileBudget) -> dict[str, Any]:
     """``study.json`` (the record, its timings and verdicts), ``episodes.npz`` (every run's
     outcomes by ``agent/decoding/k/mask/field``) and the report."""
     out_dir = study.out_dir
@@ -331,6 +332,7 @@ def _report_stage(study: _Study, pipelines, outcomes) -> dict[str, Any]:
         )
         this_run = round(time.perf_counter() - study.start, 3)
         record["timing_s"] = dict(study.stages.timing, this_run=this_run)
+        record["compile"] = budget.as_dict()  # this run's, up to its report
         record["versions"] = versions()
         with fileio.atomic_open(os.path.join(out_dir, "episodes.npz")) as f:
             np.savez(
@@ -377,11 +379,12 @@ def run_study(
         the machine's dynamics), beside the others' kinematic lookahead.
     """
     config, masks = _resolved_config(quick, seeds, episodes, masks, human)
-    study = _start_study(out_dir, config, masks, seed, progress, dynamics)
-    heldout = _heldout_stage(study)
-    shared = players.shared_program(study.env, config)
-    pipelines = _seed_stages(study, shared)
-    outcomes = players.evaluate_stage(study, pipelines, heldout, shared.join)
-    record = _report_stage(study, pipelines, outcomes)
+    with CompileBudget() as budget:
+        study = _start_study(out_dir, config, masks, seed, progress, dynamics)
+        heldout = _heldout_stage(study)
+        shared = players.shared_program(study.env, config)
+        pipelines = _seed_stages(study, shared)
+        outcomes = players.evaluate_stage(study, pipelines, heldout, shared.join)
+        record = _report_stage(study, pipelines, outcomes, budget)
     study.bar.close()
     return record
