@@ -170,7 +170,7 @@ def _solve3(a: jax.Array, b: jax.Array) -> jax.Array:
     multiplications, where a batched LU factorisation of 3 x 3 matrices costs several times
     the whole physics step on a CPU."""
     rows = (jnp.cross(a[1], a[2]), jnp.cross(a[2], a[0]), jnp.cross(a[0], a[1]))
-    return jnp.stack(rows, axis=1) @ b / (a[0] @ rows[0])
+    return sum(r * b_i for r, b_i in zip(rows, b, strict=True)) / jnp.sum(a[0] * rows[0])
 
 
 def _drive(model, chain, qpos, qvel, speed, lower, upper) -> tuple[jax.Array, ...]:
