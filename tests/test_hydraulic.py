@@ -471,3 +471,33 @@ def test_zero_moment_point_is_mujocos(henv):
             moment = torque + np.cross(d.subtree_com[root], force)  # about the world origin
             expected = np.array([-moment[1], moment[0]]) / force[2]
             np.testing.assert_allclose(np.asarray(ours(q, v, a)), expected, atol=1e-9)
+
+
+def test_tipping_margin_is_the_zero_moment_points_distance_inside_the_tracks(henv):
+    """``motion.tipping_margin``: where the ground pushes up (``F_z > 0``), the zero-moment
+    point's distance inside the tracks' footprint times ``F_z`` over the machine's weight; where
+    the arm's acceleration unloads the tracks entirely (``F_z <= 0``), negative."""
+    from excavator_jax.sim import motion
+    from excavator_jax.sim.env import ArmState
+
+    model = hydraulics.with_payload(henv.scene.physics_mjx_model, henv.hydraulics, HEAVY)
+    chain = henv.hydraulics.chain
+    weight = float(np.sum(model.body_mass)) * 1.62
+    rng = np.random.default_rng(4)
+    lo, hi = henv.mj_model.jnt_range[:3, 0], henv.mj_model.jnt_range[:3, 1]
+    seen = set()
+    for scale in (0.2, 0.2, 0.2, 30.0, 30.0, 30.0):
+        q = jnp.asarray(rng.uniform(lo, hi), jnp.float32)
+        v = jnp.asarray(rng.normal(size=3) * 0.3, jnp.float32)
+        a = jnp.asarray(rng.normal(size=3) * scale, jnp.float32)
+        arm = ArmState(qpos=q, qvel=v, ctrl=jnp.zeros(3), act=jnp.zeros(3))
+        margin = float(motion.tipping_margin(henv, model, arm, a))
+        force, _ = arm_dynamics.ground_reaction(model, chain, q, v, a)
+        if force[2] > 0:
+            zmp = np.asarray(arm_dynamics.zero_moment_point(model, chain, q, v, a))
+            inside = np.min(henv.support - np.abs(zmp))
+            assert margin == pytest.approx(inside * float(force[2]) / weight, rel=1e-4, abs=1e-4)
+        else:
+            assert margin < 0
+        seen.add(bool(force[2] > 0))
+    assert seen == {True, False}  # both cases met

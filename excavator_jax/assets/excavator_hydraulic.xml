@@ -45,8 +45,9 @@
     freezes a saturated drive; MuJoCo's C engine does not, so the two would disagree.
   * Joint armature 0 and no damping: the inertia is the links' own.
   * The support is the tracks' footprint (the "tracks" box, 4.6 m x 3.2 m, as excavator.xml): the
-    environment records each episode's tipping margin, how far the machine's zero-moment point
-    (the weight and inertial reactions of the arm, the load and the rest) stays inside it.
+    environment records each episode's tipping margin, the moment about the footprint's edges
+    that the ground's reaction (the weight and inertial reactions of the arm, the load and the
+    rest) needs there, per the machine's weight.
 
   The solver runs contact-free (contacts and constraints disabled), as the servo machine does:
   collisions are events of analytic signed distances (excavator_jax/sim/collision.py), and the

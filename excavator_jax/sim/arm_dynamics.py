@@ -37,7 +37,7 @@ import numpy as np
 from excavator_jax.core.errors import InputError
 from excavator_jax.sim.scene import mjx
 
-__all__ = ["Chain", "chain_of", "mass_and_bias", "zero_moment_point"]
+__all__ = ["Chain", "chain_of", "ground_reaction", "mass_and_bias", "zero_moment_point"]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -252,20 +252,19 @@ def mass_and_bias(
     return m, bias
 
 
-def zero_moment_point(
+def ground_reaction(
     model: mjx.Model, chain: Chain, qpos: jax.Array, qvel: jax.Array, qacc: jax.Array
-) -> jax.Array:
-    """``(2,)`` metres: the point of the ground (the world's ``z = 0``) about which the whole
-    machine's gravity and inertial forces have no horizontal moment (its zero-moment point), at
-    ``qpos``, ``qvel`` and ``qacc``: every link's ``m (a - g)`` and ``I alpha + w x I w``, and the
-    fixed bodies' weight. Where it leaves the support polygon the machine tips; at rest it is
-    the centre of mass's ground projection."""
+) -> tuple[jax.Array, jax.Array]:
+    """``(force, moment)``, ``(3,)`` each: what the ground must exert on the whole machine (its
+    resultant force, and its moment about the world's origin) for the arm to move with ``qacc``
+    at ``qpos`` and ``qvel``: every link's ``m (a - g)`` and ``I alpha + w x I w``, and the fixed
+    bodies' weight (MuJoCo's ``cfrc_int`` of the machine's root)."""
     dtype = qpos.dtype
     links = _motion(model, chain, qpos, qvel)
     gravity = model.opt.gravity.astype(dtype)
     accel = jnp.einsum("lki,i->lk", links.jv, qacc) + links.djv
     alpha = jnp.einsum("lki,i->lk", links.jw, qacc) + links.djw
-    force = links.mass[:, None] * (accel - gravity)  # (L, 3): what the ground must supply
+    force = links.mass[:, None] * (accel - gravity)  # (L, 3)
     own = jnp.einsum("lkm,lm->lk", links.inertia, alpha) + jnp.cross(
         links.spin, jnp.einsum("lkm,lm->lk", links.inertia, links.spin)
     )
@@ -276,4 +275,15 @@ def zero_moment_point(
         weight = -fixed_mass[:, None] * gravity  # (F, 3)
         moment = moment + jnp.sum(jnp.cross(jnp.asarray(chain.fixed_com, dtype), weight), 0)
         total = total + jnp.sum(weight, 0)
-    return jnp.stack([-moment[1], moment[0]]) / total[2]
+    return total, moment
+
+
+def zero_moment_point(
+    model: mjx.Model, chain: Chain, qpos: jax.Array, qvel: jax.Array, qacc: jax.Array
+) -> jax.Array:
+    """``(2,)`` metres: the point of the ground (the world's ``z = 0``) about which the ground's
+    reaction on the machine (:func:`ground_reaction`) has no horizontal moment, its zero-moment
+    point; at rest the centre of mass's ground projection. (Where the vertical reaction vanishes,
+    the machine lifting off, the point runs off to infinity.)"""
+    force, moment = ground_reaction(model, chain, qpos, qvel, qacc)
+    return jnp.stack([-moment[1], moment[0]]) / force[2]

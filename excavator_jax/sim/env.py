@@ -105,8 +105,8 @@ class State:
       path_length: metres the bucket's centre has travelled.
       min_clearance: smallest clearance so far from the rock and the rover, metres.
       tipping_margin: on the hydraulic machine, metres, the smallest tipping margin so far
-        (``motion.tipping_margin``: how far the zero-moment point stays inside the tracks'
-        footprint; negative, the machine would tip); NaN on the servo machine.
+        (``motion.tipping_margin``: the moment about the tracks' edges their contacts must
+        give, per the machine's weight; negative, it would tip); NaN on the servo machine.
       scenario: the episode's scene parameters.
       heights: ``(rows, cols)`` terrain heights, metres.
       flatness: ``(rows, cols)`` the terrain's ``terrain.flatness`` (the collision check's bound

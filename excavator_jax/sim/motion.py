@@ -137,10 +137,29 @@ def braking_poses(env, qpos: jax.Array, arms) -> jax.Array:
 
 
 def tipping_margin(env, model: mjx.Model, arm, qacc: jax.Array) -> jax.Array:
-    """Metres: how far the hydraulic machine's zero-moment point (``arm_dynamics``: the load's
-    and the arm's weight and inertial reactions, the fixed bodies' weight, under the model's
-    gravity) stays inside the tracks' footprint (``env.support``), at ``arm`` with joint
-    accelerations ``qacc``; negative where it has left it: the machine would tip."""
+    """Metres: how far the hydraulic machine is from tipping over an edge of its tracks'
+    footprint (``env.support``), at ``arm`` with joint accelerations ``qacc``.
+
+    For each of the footprint's four edges, the moment about it that the ground's reaction
+    (``arm_dynamics.ground_reaction``: the weight and inertial reactions of the arm, the load
+    and the rest, under the model's gravity) needs, with the sign that the footprint's contacts
+    can give (they push, they do not pull), per the machine's weight; the smallest of the four.
+    At rest it is the centre of mass's distance to the nearest edge; moving, the zero-moment
+    point's distance inside the footprint times the vertical reaction over the weight, so that
+    it stays finite where the reaction vanishes. Negative: the machine would tip (or lift off).
+    """
     chain = env.hydraulics.chain
-    zmp = arm_dynamics.zero_moment_point(model, chain, arm.qpos, arm.qvel, qacc)
-    return jnp.min(jnp.asarray(env.support, zmp.dtype) - jnp.abs(zmp))
+    force, moment = arm_dynamics.ground_reaction(model, chain, arm.qpos, arm.qvel, qacc)
+    half = jnp.asarray(env.support, force.dtype)
+    weight = jnp.sum(model.body_mass) * jnp.linalg.norm(model.opt.gravity)
+    # The reaction's zero-moment point p (x = -M_y / F_z, y = M_x / F_z) lies inside the edge
+    # x = +h_x where h_x F_z + M_y >= 0, and so on.
+    edges = jnp.stack(
+        [
+            half[0] * force[2] + moment[1],
+            half[0] * force[2] - moment[1],
+            half[1] * force[2] - moment[0],
+            half[1] * force[2] + moment[0],
+        ]
+    )
+    return jnp.min(edges) / weight.astype(force.dtype)
