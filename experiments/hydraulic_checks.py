@@ -10,8 +10,9 @@ of held actions (each action held ``--hold`` decisions, a range, drawn uniformly
 in all), and reports, as JSON, the largest and median over episodes of each episode's largest
 joint-angle difference (radians), the largest per joint, and the largest difference of the
 drives' torques as a fraction of the pressure limit. With the defaults (20 episodes of 60
-decisions, seed 0): 9.6e-7 rad at most (the stick's), 1.9e-7 rad the median, torques within
-5.4e-6 of the limit; with ``--decisions 150``: 1.8e-6 rad, 3.9e-7 rad, 2.1e-5.
+decisions, seed 0; the mass matrix in closed form, ``sim.arm_dynamics``): 9.6e-7 rad at most (the
+stick's), 2.1e-7 rad the median, torques within 7.8e-6 of the limit; with ``--decisions 150``:
+1.8e-6 rad, 5.1e-7 rad, 2.1e-5.
 
 Run from the repository root::
 
