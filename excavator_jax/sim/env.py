@@ -405,8 +405,9 @@ class Env:
 
         def substep(c: _Substep, k):
             next_arm = self.physics_substep(model, c.arm, command)
+            # The step's accelerations (an end stop's arrest included), at the state they act in.
             qacc = (next_arm.qvel - c.arm.qvel) / sub_dt
-            tipping = jnp.minimum(c.tipping_margin, self._tipping(model, next_arm, qacc))
+            tipping = jnp.minimum(c.tipping_margin, self._tipping(model, c.arm, qacc))
             qpos = next_arm.qpos
             time_k = t0 + (k + 1) * sub_dt
             points = arm_points(qpos, self.arm)
