@@ -31,8 +31,9 @@ a field over the arm's joint space where each action leads (``irl.path``; one fi
 
 Each action's future is rolled one of two ways (``LookaheadConfig.rollout``): ``"kinematic"``,
 the joints at the commanded speed (``env.hold_action``: exact on the servo machine, whose arm
-moves at the commanded speed), or ``"dynamic"``, ``mjx.step`` through the machine's dynamics
-from the current joint angles, rates and valve states (``Env.hold_rollout``: on the hydraulic
+moves at the commanded speed), or ``"dynamic"``, through the machine's dynamics (the
+environment's physics step, equal to ``mjx.step`` with the drive law's torques) from the current
+joint angles, rates and valve states (``Env.hold_rollout``: on the hydraulic
 machine, the lag, the limits and the payload; every action of every timestep in one jitted call).
 
 The kinematic rollout's poses are placed either through ``mjx.kinematics`` on the MJX model (``kinematics="mjx"``, used
