@@ -4,7 +4,8 @@ lookahead.
 For fixed demonstrations and a fixed θ, :func:`make_scene_log_likelihood` recomputes the
 lookahead features (``irl.features``) with scene parameters replaced (the rock, the rover, the
 truck, the payload) and, under the dynamic rollout on the hydraulic machine, the machine's own
-(the valves' time constants, the pressure limits: fields of the MJX model ``mjx.step`` steps), so
+(the valves' time constants, the pressure limits: fields of the MJX model the hydraulic physics
+step reads, ``hydraulics.physics_step``), so
 that ``jax.grad`` tells how the demonstrations' likelihood moves with each.
 """
 
@@ -56,7 +57,7 @@ def make_scene_log_likelihood(
     recomputed from the scene with the given parameters replaced, so ``jax.grad`` tells how the
     fit would change had the rock (or the rover, or the truck) been elsewhere. Under the dynamic
     rollout on the hydraulic machine, the payload (``payload_kg``) and the machine's
-    ``MACHINE_PARAMETERS`` enter through ``mjx.step``: the demonstrations' likelihood as a
+    ``MACHINE_PARAMETERS`` enter through the physics step: the demonstrations' likelihood as a
     function of the machine's physics.
 
     Args:
