@@ -5,8 +5,8 @@ For fixed demonstrations and a fixed θ, :func:`make_scene_log_likelihood` recom
 lookahead features (``irl.features``) with scene parameters replaced (the rock, the rover, the
 truck, the payload) and, under the dynamic rollout on the hydraulic machine, the machine's own
 (the valves' time constants, the pressure limits: fields of the MJX model the hydraulic physics
-step reads, ``hydraulics.physics_step``), so
-that ``jax.grad`` tells how the demonstrations' likelihood moves with each.
+step reads, ``hydraulics.physics_step``), so that ``jax.grad`` tells how the demonstrations'
+likelihood moves with each.
 """
 
 from __future__ import annotations
