@@ -106,6 +106,7 @@ def test_peer_clearances_match_collision(env, scenarios):
     assert (mine < 0).any() and (mine > 0).any()
 
 
+@pytest.mark.slow
 def test_bench_quick_writes_the_contract(tmp_path, capsys):
     out = str(tmp_path / "B.json")
     assert main(["bench", "--quick", "--out", out]) == 0

@@ -14,6 +14,7 @@ from excavator_jax.studies import calibrate
 TINY = dict(draws=9, bins=5, chains=2, warmup=40, samples=30, pad_to=64)
 
 
+@pytest.mark.slow
 def test_calibrate_writes_the_contract_and_the_rank_histograms(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(
         calibrate, "CalibrateConfig", functools.partial(calibrate.CalibrateConfig, **TINY)

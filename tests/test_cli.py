@@ -274,6 +274,7 @@ def test_a_bug_is_not_reported_as_bad_input(monkeypatch, tmp_path):
         main(["scenarios", "--n", "2", "--out", str(tmp_path / "x.npz")])
 
 
+@pytest.mark.slow
 def test_command_line_gives_jax_one_cpu_device_per_core_or_as_asked(tmp_path):
     script = (
         "from excavator_jax.apps.cli import _use_host_cores; _use_host_cores(); "

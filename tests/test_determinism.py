@@ -13,11 +13,14 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 import excavator_jax
 from excavator_jax.apps.cli import main
 from excavator_jax.irl.inference.netcdf import read_draws
 from excavator_jax.runs import demos
+
+pytestmark = pytest.mark.slow  # end to end: left out of the fast tier
 
 
 def _twice(argv, folder, monkeypatch):

@@ -130,6 +130,7 @@ atexit.register(lambda: print(
 """
 
 
+@pytest.mark.slow
 def test_two_forced_devices_match_one(random_eval, scenarios, tmp_path):
     """Sharded over two CPU devices, five episodes padded into a queue of 16 (parts of 8: 3 and
     2 episodes) give the episodes of the single-device run in this process, and the reset and
@@ -185,6 +186,7 @@ _KILLED_AFTER_ONE_CHUNK = _COUNT_POOL_COMPILES + textwrap.dedent(
 )
 
 
+@pytest.mark.slow
 def test_evaluate_resumes_after_kill_9(tmp_path, scenarios, random_eval):
     """Killed mid-run, a rerun with the same arguments finishes the remaining chunks only, and
     its outputs equal an uninterrupted run's."""

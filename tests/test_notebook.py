@@ -3,7 +3,10 @@
 import os
 
 import nbformat
+import pytest
 from nbclient import NotebookClient
+
+pytestmark = pytest.mark.slow  # end to end: left out of the fast tier
 
 HERE = os.path.dirname(__file__)
 

@@ -10,6 +10,8 @@ import pytest
 from excavator_jax.apps.cli import main
 from excavator_jax.runs import fitting
 
+pytestmark = pytest.mark.slow  # end to end: left out of the fast tier
+
 
 def test_reproduce_quick_writes_results_report_and_resumes(
     tmp_path, capsys, pool_programs, monkeypatch

@@ -53,6 +53,7 @@ def quick_study(tmp_path_factory, pool_programs):
         return out, json.load(f)
 
 
+@pytest.mark.slow
 def test_quick_study_writes_the_whole_contract(quick_study):
     out, record = quick_study
     assert set(record) == TOP_KEYS
@@ -113,6 +114,7 @@ def test_quick_study_writes_the_whole_contract(quick_study):
     assert "## Verdicts" in text and "irl_target_only" in text
 
 
+@pytest.mark.slow
 def test_the_human_source_is_in_the_study(quick_study):
     out, record = quick_study
     source = record["human_source"]
@@ -168,6 +170,7 @@ def _evaluate_greedy_no_obstacles(fit: str, out: str, record: dict, tmp_path) ->
     return summary
 
 
+@pytest.mark.slow
 def test_an_ablated_module_set_is_what_evaluate_gives(quick_study, tmp_path):
     """The study runs ``human_irl_added-body`` as the full module set with body's weight 0;
     ``evaluate`` runs its own 4-module agent: the same episodes' outcomes."""
@@ -178,6 +181,7 @@ def test_an_ablated_module_set_is_what_evaluate_gives(quick_study, tmp_path):
     assert summary["success_rate"] == entry["success_rate"]["per_seed"][0]
 
 
+@pytest.mark.slow
 def test_the_path_agent_is_what_evaluate_gives(quick_study, tmp_path):
     """The study runs ``irl_path`` in the expert source's program of three modules
     (``EXPERT_FULL_SET``, ``targeted_placement`` at weight 0); ``evaluate`` runs the fit's own
@@ -188,6 +192,7 @@ def test_the_path_agent_is_what_evaluate_gives(quick_study, tmp_path):
     assert summary["success_rate"] == entry["success_rate"]["per_seed"][0]
 
 
+@pytest.mark.slow
 def test_a_per_seed_number_is_what_evaluate_gives(quick_study, tmp_path):
     """The fitted IRL agent of seed 1, greedy, under the no_obstacles mask."""
     out, record = quick_study
@@ -196,6 +201,7 @@ def test_a_per_seed_number_is_what_evaluate_gives(quick_study, tmp_path):
     assert summary["success_rate"] == study_rate
 
 
+@pytest.mark.slow
 def test_a_rerun_resumes_from_the_finished_stages(quick_study):
     out, record = quick_study
     kept = [os.path.join("seeds", "0", "fit.json"), os.path.join("stages", "eval_irl.npz")]

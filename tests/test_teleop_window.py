@@ -23,6 +23,8 @@ import pytest
 import excavator_jax as ex
 from excavator_jax.sim.env import NOOP
 
+pytestmark = pytest.mark.slow  # end to end: left out of the fast tier
+
 TITLE = "excavator-jax teleop"
 
 

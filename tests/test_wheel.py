@@ -14,6 +14,8 @@ import zipfile
 import pytest
 from test_bench import CONTRACT
 
+pytestmark = pytest.mark.slow  # end to end: left out of the fast tier
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 #: What setuptools builds the wheel from (README.md is its long description).
