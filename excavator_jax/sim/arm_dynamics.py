@@ -233,6 +233,15 @@ def _motion(model: mjx.Model, chain: Chain, qpos: jax.Array, qvel: jax.Array) ->
     return _Links(mass, *stack)
 
 
+def _wrenches(links: _Links, gravity: jax.Array, accel: jax.Array, alpha: jax.Array):
+    """Each link's ``(L, 3)`` force ``m (a - g)`` and torque ``I alpha + w x I w``: what moves it
+    with centre acceleration ``accel`` and angular acceleration ``alpha`` against gravity."""
+    force = links.mass[:, None] * (accel - gravity)
+    spin = jnp.einsum("lkm,lm->lk", links.inertia, links.spin)
+    torque = jnp.einsum("lkm,lm->lk", links.inertia, alpha) + jnp.cross(links.spin, spin)
+    return force, torque
+
+
 def mass_and_bias(
     model: mjx.Model, chain: Chain, qpos: jax.Array, qvel: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
@@ -241,13 +250,14 @@ def mass_and_bias(
     ``model`` was compiled from), at ``qpos`` and ``qvel``, with ``model``'s masses and
     inertias."""
     dtype = qpos.dtype
-    mass, _, inertia, jv, jw, djv, djw, w = _motion(model, chain, qpos, qvel)
-    m = jnp.einsum("l,lki,lkj->ij", mass, jv, jv) + jnp.einsum("lki,lkm,lmj->ij", jw, inertia, jw)
+    links = _motion(model, chain, qpos, qvel)
+    jv, jw = links.jv, links.jw
+    m = jnp.einsum("l,lki,lkj->ij", links.mass, jv, jv)
+    m = m + jnp.einsum("lki,lkm,lmj->ij", jw, links.inertia, jw)
     m = m + jnp.diag(model.dof_armature.astype(dtype))
-    force = mass[:, None] * (djv - model.opt.gravity.astype(dtype))  # (L, 3)
-    torque = jnp.einsum("lkm,lm->lk", inertia, djw) + jnp.cross(
-        w, jnp.einsum("lkm,lm->lk", inertia, w)
-    )
+    # The forces at zero acceleration: the links' accelerations are dJ qvel alone.
+    gravity = model.opt.gravity.astype(dtype)
+    force, torque = _wrenches(links, gravity, links.djv, links.djw)
     bias = jnp.einsum("lki,lk->i", jv, force) + jnp.einsum("lki,lk->i", jw, torque)
     return m, bias
 
@@ -264,11 +274,8 @@ def ground_reaction(
     gravity = model.opt.gravity.astype(dtype)
     accel = jnp.einsum("lki,i->lk", links.jv, qacc) + links.djv
     alpha = jnp.einsum("lki,i->lk", links.jw, qacc) + links.djw
-    force = links.mass[:, None] * (accel - gravity)  # (L, 3)
-    own = jnp.einsum("lkm,lm->lk", links.inertia, alpha) + jnp.cross(
-        links.spin, jnp.einsum("lkm,lm->lk", links.inertia, links.spin)
-    )
-    moment = jnp.sum(jnp.cross(links.centre, force) + own, 0)
+    force, torque = _wrenches(links, gravity, accel, alpha)  # (L, 3) each
+    moment = jnp.sum(jnp.cross(links.centre, force) + torque, 0)
     total = jnp.sum(force, 0)
     if chain.fixed:
         fixed_mass = model.body_mass[np.asarray(chain.fixed)].astype(dtype)

@@ -77,7 +77,8 @@ class Hydraulics:
     chain: arm_dynamics.Chain
 
 
-_IMPLICITFAST = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+#: The integrators under which ``physics_step`` advances the arm as ``mjx.step`` would.
+_INTEGRATORS = (mujoco.mjtIntegrator.mjINT_EULER, mujoco.mjtIntegrator.mjINT_IMPLICITFAST)
 
 
 def hydraulics_of(model: mujoco.MjModel) -> Hydraulics:
@@ -94,7 +95,7 @@ def hydraulics_of(model: mujoco.MjModel) -> Hydraulics:
     except KeyError as err:
         raise InputError(f"hydraulic model: {err.args[0]}") from None
     if (
-        model.opt.integrator not in (mujoco.mjtIntegrator.mjINT_EULER, _IMPLICITFAST)
+        model.opt.integrator not in _INTEGRATORS
         or np.any(model.dof_damping != 0)
         or np.any(model.actuator_biastype != 0)
     ):

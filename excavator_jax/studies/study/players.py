@@ -48,9 +48,8 @@ def shared_program(env: Env, config) -> SharedProgram:
     if config.human:
         sets.append(modules_by_name(HUMAN_FULL_SET))
     templates = [modular.irl_template(env, m) for m in sets]
-    if env.hydraulic:
-        full = modules_by_name(EXPERT_FULL_SET)
-        templates.append(modular.irl_template(env, full, lookahead_config=DYNAMIC_LOOKAHEAD))
+    if env.hydraulic:  # the expert source's modules, through the dynamics
+        templates.append(modular.irl_template(env, sets[0], lookahead_config=DYNAMIC_LOOKAHEAD))
     for width, depth in bc.grid_shapes(config.bc_grid):
         templates.append(bc.bc_template(width, depth, placeholder=True))
         templates.append(

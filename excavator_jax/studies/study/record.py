@@ -65,7 +65,8 @@ def study_agents(dynamics: str = "servo") -> tuple[str, ...]:
     and on the hydraulic machine :data:`DYNAMIC_AGENT` after the IRL agents."""
     if dynamics != "hydraulic":
         return AGENTS
-    return (*AGENTS[:6], DYNAMIC_AGENT, *AGENTS[6:])
+    after = AGENTS.index("bc")  # the IRL agents come first
+    return (*AGENTS[:after], DYNAMIC_AGENT, *AGENTS[after:])
 
 
 #: The paper's two modules, and the modules the library adds (``modules.available_modules``).
