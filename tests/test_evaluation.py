@@ -166,15 +166,15 @@ def test_two_forced_devices_match_one(random_eval, scenarios, tmp_path):
 _KILLED_AFTER_ONE_CHUNK = _COUNT_POOL_COMPILES + textwrap.dedent(
     """
     import os, signal, sys
-    from excavator_jax.runs import evaluation, rollout
+    from excavator_jax.runs import chunks, rollout
     from excavator_jax.apps.cli import main
 
     if sys.argv[1] == "kill":
-        save = evaluation._Checkpoint.save
+        save = chunks.Checkpoint.save
         def save_then_die(self, *args):
             save(self, *args)
             os.kill(os.getpid(), signal.SIGKILL)  # kill -9 once one chunk is on disk
-        evaluation._Checkpoint.save = save_then_die
+        chunks.Checkpoint.save = save_then_die
     else:
         run = rollout.ChunkRunner.__call__
         def counted(self, start):

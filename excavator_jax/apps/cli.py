@@ -12,14 +12,16 @@ import argparse
 import os
 import sys
 import textwrap
+import traceback
 
-from excavator_jax.apps import commands
+from excavator_jax.apps import commands, supervise
 from excavator_jax.apps.arguments import Parser as _Parser
 from excavator_jax.apps.arguments import index as _index
 from excavator_jax.apps.arguments import int_at_least, names_from, positive_float
 from excavator_jax.apps.arguments import positive_int as _positive_int
 from excavator_jax.apps.arguments import seed as _seed
 from excavator_jax.apps.teleop import keys as teleop_keys
+from excavator_jax.core import processes
 from excavator_jax.core.devices import use_host_cores as _use_host_cores
 from excavator_jax.core.errors import InputError, UsageError
 from excavator_jax.core.names import (
@@ -33,6 +35,7 @@ from excavator_jax.core.names import (
     OVERHEAD_SECONDS,
     SPEC_HELP,
 )
+from excavator_jax.core.processes import LostProcess
 
 __all__ = ["UsageError", "build_parser", "main"]
 
@@ -66,6 +69,27 @@ def _add_modules(parser) -> None:
         metavar="NAME,NAME,...",
         help=f"the reward's modules by name, of {', '.join(MODULE_NAMES)}; default: the "
         "paper's two (obstacle_avoidance,targeted_placement)",
+    )
+
+
+def _add_processes(parser) -> None:
+    group = parser.add_argument_group(
+        "many processes",
+        "start the same command once per process (jax.distributed; on a Slurm, Open MPI or "
+        "Kubernetes job the three are read from the job's environment): each runs its share, "
+        "process 0 writes the outputs; see docs/distributed.md",
+    )
+    group.add_argument(
+        "--coordinator",
+        default=None,
+        metavar="HOST:PORT",
+        help="process 0's address and a free port",
+    )
+    group.add_argument(
+        "--num-processes", type=_positive_int, default=None, help="how many processes run it"
+    )
+    group.add_argument(
+        "--process-id", type=int, default=None, metavar="I", help="this process, 0 .. N-1"
     )
 
 
@@ -218,6 +242,7 @@ def _evaluate(sub) -> None:
         "and iterations) each on every scenario, in one compiled program",
     )
     _add_dynamics(p)
+    _add_processes(p)
     p.set_defaults(func=commands.cmd_evaluate)
 
 
@@ -274,6 +299,7 @@ def _study(sub) -> None:
         help="leave out the human-like operator as a second data source (its fits and agents)",
     )
     _add_dynamics(p)
+    _add_processes(p)
     p.set_defaults(func=commands.cmd_study)
 
 
@@ -297,6 +323,7 @@ def _calibrate(sub) -> None:
         default="calibrate.json",
         help="output .json (rank histograms _ranks.png beside it)",
     )
+    _add_processes(p)
     p.set_defaults(func=commands.cmd_calibrate)
 
 
@@ -376,25 +403,65 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _watched_or_joined(args, argv: list[str]) -> int | None:
+    """A command of many processes: the exit status of its watched child (in the process the
+    user started, ``apps.supervise``), or None to run it here (joined to the others, in the
+    child; or a single process)."""
+    if not hasattr(args, "num_processes"):
+        return None
+    processes.check_flags(args.coordinator, args.num_processes, args.process_id)
+    if os.environ.get(supervise.CHILD) == "1":
+        if processes.connect(args.coordinator, args.num_processes, args.process_id).count > 1:
+            sys.stderr.buffer.write(supervise.JOINED)
+            sys.stderr.flush()
+        return None
+    count, index, coordinator = args.num_processes, args.process_id, args.coordinator
+    if count is None and (found := processes.detected()) is not None:
+        coordinator, count, index = found
+    if count is None or count == 1:
+        return None
+    return supervise.run_watched(
+        argv, f"process {index} of {count}", processes.unjoined(coordinator, count, index)
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``excavator-jax`` console script; returns the exit status."""
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+    argv = sys.argv[1:] if argv is None else list(argv)
+    status, joined = 0, False
     try:
         # First: once JAX's backend starts, its device count is fixed. (The parser imports no
         # JAX, so ``--help`` and usage errors answer at once.)
         _use_host_cores()
         args = build_parser().parse_args(argv)
+        if (watched := _watched_or_joined(args, argv)) is not None:
+            return watched
+        joined = os.environ.get(supervise.CHILD) == "1"
         from excavator_jax.core.cache import enable_compilation_cache
 
         enable_compilation_cache()
         args.func(args)
     except (UsageError, InputError) as err:
         print(f"error: {err}".replace("\n", " "), file=sys.stderr)
-        return 2
+        status = 2
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)
-        return 130
-    return 0
+        status = 130
+    except LostProcess as err:
+        print(f"error: {err}".replace("\n", " "), file=sys.stderr)
+        status = 1
+    except BaseException:
+        if not joined:
+            raise
+        traceback.print_exc()  # a bug: its traceback, then out at once, as below
+        status = 1
+    if joined and status:
+        # A process of a run that stops on an error leaves at once: JAX's exit would wait for
+        # the others at its shutdown barrier, and they learn of it from its missing heartbeats.
+        sys.stderr.flush()
+        os._exit(status)
+    return status
 
 
 if __name__ == "__main__":

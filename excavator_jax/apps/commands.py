@@ -97,12 +97,20 @@ def cmd_fit(args) -> None:
 
 
 def cmd_calibrate(args) -> None:
-    fileio.check_writable(args.out)
+    from excavator_jax.core import processes
+
+    procs = processes.current()
+    if procs.main:
+        fileio.check_writable(args.out)
     from excavator_jax.studies import calibrate
 
-    fileio.check_writable(calibrate.ranks_png(args.out))
+    if procs.main:
+        fileio.check_writable(calibrate.ranks_png(args.out))
     config = calibrate.CalibrateConfig(n=args.n, episodes=args.episodes, seed=args.seed)
     record = calibrate.calibrate(args.out, config)
+    if not procs.main:
+        print(f"process {procs.index} of {procs.count}: done; process 0 writes {args.out}")
+        return
     p, cover = record["uniformity_p"], record["coverage90"].values()
     print(
         f"calibrate: uniformity p >= {min(p.values()):.3f}, 90 % coverage {min(cover):.2f}-"
@@ -136,7 +144,11 @@ def _decoding(args) -> str | None:
 
 
 def cmd_evaluate(args) -> None:
-    fileio.check_writable(args.out)
+    from excavator_jax.core import processes
+
+    procs = processes.current()
+    if procs.main:  # process 0 writes the outputs (and keeps the finished chunks)
+        fileio.check_writable(args.out)
     from excavator_jax.runs import artefacts, evaluation, registry
     from excavator_jax.sim import scenarios
 
@@ -171,6 +183,10 @@ def cmd_evaluate(args) -> None:
         summary, results = evaluation.evaluate(policy, batch, args.seed, **options)
     summary["policy"] = args.policy
     summary["dynamics"] = env.config.dynamics
+    if not procs.main:
+        print(f"process {procs.index} of {procs.count}: done; process 0 writes {args.out}")
+        return
+    summary.update(processes.processes_record())
     csv_path = evaluation.write_evaluation(args.out, summary, results, draw)
     shutil.rmtree(partial, ignore_errors=True)
     lo, hi = summary["success_ci95"]

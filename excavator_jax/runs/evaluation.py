@@ -20,19 +20,17 @@ import csv
 import dataclasses
 import hashlib
 import io
-import json
-import os
 import time
 from typing import Any, NamedTuple
 
 import jax
 import numpy as np
-from tqdm.auto import tqdm
 
 from excavator_jax.agents.policy import Policy, num_contexts
-from excavator_jax.core import fileio
+from excavator_jax.core import fileio, processes
 from excavator_jax.core.keys import episode_keys, take_keys
 from excavator_jax.core.stats import wilson_interval
+from excavator_jax.runs import chunks
 from excavator_jax.runs.pool import SLOTS, Trajectory
 from excavator_jax.runs.rollout import ChunkRunner
 from excavator_jax.sim import collision
@@ -93,57 +91,6 @@ def _scenario_digest(scenarios: Scenarios) -> str:
         digest.update(name.encode())
         digest.update(np.ascontiguousarray(value).tobytes())
     return digest.hexdigest()
-
-
-class _Checkpoint:
-    """Finished chunks kept in a folder, so that a killed evaluation resumes where it stopped.
-
-    ``stamp`` identifies the run (policy, scenarios, seed, chunk size, and whatever the caller
-    adds); chunks of a run with another stamp are discarded. Each chunk file appears atomically.
-    """
-
-    def __init__(self, folder: str, stamp: dict):
-        self.folder = folder
-        os.makedirs(folder, exist_ok=True)
-        path = os.path.join(folder, "stamp.json")
-        previous = None
-        if os.path.exists(path):
-            try:
-                with open(path) as f:
-                    previous = json.load(f)
-            except (OSError, ValueError):
-                previous = None
-        if previous != stamp:
-            # Another run's chunks: not ours to reuse.
-            for name in os.listdir(folder):
-                os.remove(os.path.join(folder, name))
-            fileio.write_json(path, stamp)
-
-    def _path(self, start: int) -> str:
-        return os.path.join(self.folder, f"chunk_{start:08d}.npz")
-
-    def load(self, start: int):
-        path = self._path(start)
-        if not os.path.exists(path):
-            return None
-        try:
-            arrays = fileio.read_npz(path, "evaluation chunk")
-        except ValueError:
-            return None  # unreadable: run the chunk again
-        if any(f not in arrays for f in EpisodeResults._fields):
-            return None  # an earlier library's chunk, without a field: run it again
-        results = EpisodeResults(*(arrays[f] for f in EpisodeResults._fields))
-        traj = None
-        if "traj.qpos" in arrays:
-            traj = Trajectory(*(arrays[f"traj.{f}"] for f in Trajectory._fields))
-        return results, traj
-
-    def save(self, start: int, results: EpisodeResults, traj) -> None:
-        arrays = dict(results._asdict())
-        if traj is not None:
-            arrays.update({f"traj.{f}": v for f, v in traj._asdict().items()})
-        with fileio.atomic_open(self._path(start)) as f:
-            np.savez(f, **arrays)
 
 
 def _tree_digest(*trees) -> str:
@@ -209,7 +156,7 @@ def rollout_episodes(
         env, policy, scenarios, seed, chunk_size, slots=slots, keys=keys, masks=mask, queue=queue
     )
     store = None
-    if checkpoint is not None:
+    if checkpoint is not None and processes.current().main:  # process 0 keeps the chunks
         run = {
             "policy": policy.name,
             "decoding": policy.decoding,
@@ -222,21 +169,16 @@ def rollout_episodes(
             "trajectories": int(trajectories) if type(trajectories) is int else bool(trajectories),
             **(stamp or {}),
         }
-        store = _Checkpoint(checkpoint, run)
+        store = chunks.Checkpoint(checkpoint, run, EpisodeResults)
     kept = runner.n if trajectories is True else int(trajectories)
-    parts, trajs = [], []
-    for start in tqdm(
-        runner.starts, desc="evaluate", disable=not progress, unit="chunk", leave=False
-    ):
-        done = store.load(start) if store is not None else None
-        if done is None:
-            out, traj = runner(start)
-            done = (_results(out), traj if start < kept else None)
-            if store is not None:
-                store.save(start, *done)
-        parts.append(done[0])
-        if done[1] is not None:
-            trajs.append(done[1])
+
+    def run(start):
+        out, traj = runner(start)
+        return _results(out), traj if start < kept else None
+
+    done = chunks.run_chunks(runner.starts, run, store, EpisodeResults, progress)
+    parts = [done[start][0] for start in runner.starts]
+    trajs = [done[start][1] for start in runner.starts if done[start][1] is not None]
     results = EpisodeResults(*(np.concatenate(xs) for xs in zip(*parts)))
     if trajectories is False:
         return results

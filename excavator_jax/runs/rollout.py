@@ -239,8 +239,10 @@ def run_pool(
 
 
 def default_mesh():
-    """A one-axis mesh (``"episodes"``) over every JAX device, or ``None`` with one device."""
-    devices = jax.devices()
+    """A one-axis mesh (``"episodes"``) over this process's JAX devices, or ``None`` with one
+    device. (In a run over several processes, each runs its own chunks on its own devices:
+    ``core.processes``.)"""
+    devices = jax.local_devices()
     if len(devices) < 2:
         return None
     from jax.sharding import Mesh

@@ -228,11 +228,14 @@ def make_scene(path: str | None = None, dynamics: str = "servo") -> Scene:
     path = path or asset_path(dynamics)
     model = load_model(path)
     physics = load_physics_model(path, model)
+    # This process's own first device (MJX's default is the run's first, which in a run over
+    # several processes only process 0 can read: ``core.processes``).
+    device = jax.local_devices()[0]
     return Scene(
         mj_model=model,
-        mjx_model=mjx.put_model(model),
+        mjx_model=mjx.put_model(model, device=device),
         physics_mj_model=physics,
-        physics_mjx_model=mjx.put_model(physics),
+        physics_mjx_model=mjx.put_model(physics, device=device),
         geometry=arm_geometry(model),
         site_ids=tuple(model.site(name).id for name in ARM_SITES),
         mocap_truck=int(model.body("truck").mocapid[0]),

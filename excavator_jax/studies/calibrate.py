@@ -18,6 +18,7 @@ to the largest number of timesteps with steps that contribute exactly 0, ``likel
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import os
 import time
@@ -28,7 +29,7 @@ import numpy as np
 from scipy import stats
 
 from excavator_jax.agents.modular import irl_policy
-from excavator_jax.core import fileio
+from excavator_jax.core import fileio, processes
 from excavator_jax.core.errors import InputError
 from excavator_jax.irl import inference
 from excavator_jax.irl.dataset import FeatureDataset
@@ -150,6 +151,10 @@ def _designs(config: CalibrateConfig, dataset: FeatureDataset, modules):
     return [pad_design(d, size) for d in designs], timesteps
 
 
+#: The diagnostics recorded of every fit.
+DIAGNOSTICS = ("rhat_max", "ess_bulk_min", "divergences", "steps_per_draw")
+
+
 class _Fits(NamedTuple):
     """What the fits of every θ recorded, in θ's order."""
 
@@ -176,28 +181,39 @@ def _fit_each(config: CalibrateConfig, modules, designs, timesteps, truth, key_f
     sampler = inference.build_sampler(
         log_posterior, starts(0), designs[0], warmup=config.warmup, samples=config.samples
     )
-    ranks = {name: [] for name in names}
-    covered = {name: [] for name in names}
-    fits = {"rhat_max": [], "ess_bulk_min": [], "divergences": [], "steps_per_draw": []}
-    t1 = time.perf_counter()
-    for k in range(config.n):
+
+    def fit(k: int) -> dict:
         trace = inference.run_sampler(
             sampler, jax.random.fold_in(keys[k], 1), starts(k), designs[k]
         )
         result = inference.fit_result(trace, config.prior, sample_eta=True)
         draws = _scalars(inference.thin_draws(inference.fit_draws(result), config.draws))
-        summary = _scalars({p: result.summary[p]["q05"] for p in ("r", "gamma", "eta")})
+        lower = _scalars({p: result.summary[p]["q05"] for p in ("r", "gamma", "eta")})
         upper = _scalars({p: result.summary[p]["q95"] for p in ("r", "gamma", "eta")})
+        value = {name: float(truth[name][k]) for name in names}
+        return {
+            "ranks": {name: int(np.sum(draws[name] < value[name])) for name in names},
+            "covered": {name: bool(lower[name] <= value[name] <= upper[name]) for name in names},
+            "diagnostics": {stat: float(result.diagnostics[stat]) for stat in DIAGNOSTICS},
+        }
+
+    ranks = {name: [] for name in names}
+    covered = {name: [] for name in names}
+    fits = {stat: [] for stat in DIAGNOSTICS}
+    t1 = time.perf_counter()
+    # The fits are shared over the run's processes (``core.processes``), each fit whole.
+    encode = lambda record: json.dumps(record).encode()
+    shared = processes.current().share(range(config.n), fit, encode, json.loads, "calibrate/fits")
+    for k, record in enumerate(shared):
         for name in names:
-            value = float(truth[name][k])
-            ranks[name].append(int(np.sum(draws[name] < value)))
-            covered[name].append(bool(summary[name] <= value <= upper[name]))
+            ranks[name].append(record["ranks"][name])
+            covered[name].append(record["covered"][name])
         for stat in fits:
-            fits[stat].append(float(result.diagnostics[stat]))
+            fits[stat].append(record["diagnostics"][stat])
         if progress:
             print(
                 f"  calibrate: fit {k + 1}/{config.n}, {timesteps[k]} timesteps, R-hat "
-                f"{result.diagnostics['rhat_max']:.3f}",
+                f"{record['diagnostics']['rhat_max']:.3f}",
                 end="\r",
                 flush=True,
             )
@@ -239,6 +255,7 @@ def _record(config: CalibrateConfig, thetas, demos, timesteps, fits: _Fits, timi
         },
         "thetas": {k: np.asarray(v).tolist() for k, v in thetas.items()},
         "load_average": list(os.getloadavg()),
+        **processes.processes_record(),
     }
 
 
@@ -318,9 +335,12 @@ def calibrate(
     the settings, the fits' diagnostics, the true θ and the load average.
     """
     png = ranks_png(out)
-    fileio.check_writable(out)
-    fileio.check_writable(png)
-    record = run_calibration(config, progress=progress)
-    plot_ranks(record, png)
-    fileio.write_json(out, record)
+    main = processes.current().main  # process 0 writes the outputs
+    if main:
+        fileio.check_writable(out)
+        fileio.check_writable(png)
+    record = run_calibration(config, progress=progress and main)
+    if main:
+        plot_ranks(record, png)
+        fileio.write_json(out, record)
     return record

@@ -140,7 +140,7 @@ def _over_chains(fn: Callable, chain_method: str, chains: int) -> Callable:
     if chain_method == "devices":
         count = _device_share(chains)
         if count > 1:
-            mesh = Mesh(np.asarray(jax.devices()[:count]), ("chains",))
+            mesh = Mesh(np.asarray(jax.local_devices()[:count]), ("chains",))
             return jax.shard_map(
                 mapped,
                 mesh=mesh,
@@ -152,8 +152,9 @@ def _over_chains(fn: Callable, chain_method: str, chains: int) -> Callable:
 
 
 def _device_share(chains: int) -> int:
-    """The largest number of devices, at most ``jax.device_count()``, that divides ``chains``."""
-    return max(d for d in range(1, jax.device_count() + 1) if chains % d == 0)
+    """The largest number of this process's devices (``jax.local_device_count()``) that divides
+    ``chains``."""
+    return max(d for d in range(1, jax.local_device_count() + 1) if chains % d == 0)
 
 
 #: The smallest loop capacity: warm-ups and sampling blocks up to this length share a program.
