@@ -7,72 +7,18 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
+import tempfile
 import textwrap
 import time
 
+import launch
 import pytest
 
 from excavator_jax.apps.cli import main
 from excavator_jax.core import processes
 from excavator_jax.core.errors import UsageError
-
-#: What every child process gets: one CPU device, quick fault detection.
-ENV = dict(
-    os.environ,
-    EXCAVATOR_JAX_CPU_DEVICES="1",
-    EXCAVATOR_JAX_HEARTBEAT_S="4",
-    EXCAVATOR_JAX_CONNECT_S="60",
-)
-
-
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _start(argv, count: int, cwd, env=ENV) -> list[subprocess.Popen]:
-    """``excavator-jax ARGV`` as ``count`` processes of one run."""
-    flags = ["--coordinator", f"127.0.0.1:{_port()}", "--num-processes", str(count)]
-    return [
-        subprocess.Popen(
-            [sys.executable, "-m", "excavator_jax", *argv, *flags, "--process-id", str(i)],
-            cwd=cwd,
-            env=env,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        for i in range(count)
-    ]
-
-
-def _finish(procs, timeout=600) -> list[tuple[int, str, str]]:
-    return [(p.wait(timeout), *p.communicate()) for p in procs]
-
-
-def _run(argv, count, cwd) -> list[tuple[int, str, str]]:
-    if count == 1:
-        done = subprocess.run(
-            [sys.executable, "-m", "excavator_jax", *argv],
-            cwd=cwd,
-            env=ENV,
-            capture_output=True,
-            text=True,
-            timeout=600,
-        )
-        return [(done.returncode, done.stdout, done.stderr)]
-    return _finish(_start(argv, count, cwd))
-
-
-def _without_run_facts(record: dict) -> dict:
-    """A record less what differs between runs by design: times, load, process counts."""
-    drop = {"timing_s", "load_average", "processes", "devices"}
-    return {k: v for k, v in record.items() if k not in drop}
-
 
 # -- flags ---------------------------------------------------------------------------------
 
@@ -105,9 +51,16 @@ def test_bad_process_flags_exit_2_with_one_line_and_write_nothing(tmp_path, caps
 
 def test_a_coordinator_that_cannot_be_reached_exits_2_with_one_line(tmp_path):
     # Process 1 of 2 on a port where no coordinator listens.
-    env = dict(ENV, EXCAVATOR_JAX_CONNECT_S="3")
+    env = dict(launch.ENV, EXCAVATOR_JAX_CONNECT_S="3")
     argv = [sys.executable, "-m", "excavator_jax", "evaluate", "--policy", "random"]
-    argv += ["--scenarios", "s.npz", "--out", "e.json", "--coordinator", f"127.0.0.1:{_port()}"]
+    argv += [
+        "--scenarios",
+        "s.npz",
+        "--out",
+        "e.json",
+        "--coordinator",
+        f"127.0.0.1:{launch.port()}",
+    ]
     argv += ["--num-processes", "2", "--process-id", "1"]
     done = subprocess.run(argv, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
     assert done.returncode == 2, done.stderr
@@ -138,19 +91,17 @@ SHARE = textwrap.dedent(
 
 @pytest.mark.parametrize("count", [2, 3])
 def test_shared_loops_run_each_item_once_and_give_every_process_all(tmp_path, count):
-    port = _port()
-    procs = [
-        subprocess.Popen(
-            [sys.executable, "-c", SHARE, str(port), str(count), str(i)],
-            env=ENV,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
+    port = launch.port()
+    procs = []
+    for i in range(count):
+        files = tempfile.TemporaryFile("w+"), tempfile.TemporaryFile("w+")
+        argv = [sys.executable, "-c", SHARE, str(port), str(count), str(i)]
+        procs.append(
+            subprocess.Popen(argv, env=launch.ENV, text=True, stdout=files[0], stderr=files[1])
         )
-        for i in range(count)
-    ]
+        procs[-1].files = files
     records = []
-    for rc, out, err in _finish(procs, timeout=120):
+    for rc, out, err in launch.finish(procs, timeout=120):
         assert rc == 0, err
         records.append(json.loads(out.strip().splitlines()[-1]))
     for index, r in enumerate(records):
@@ -177,7 +128,7 @@ def one_process(scenario_file, tmp_path_factory):
     folder = tmp_path_factory.mktemp("one")
     argv = ["evaluate", "--policy", "random", "--scenarios", scenario_file, "--out", "e.json"]
     argv += ["--chunk-size", "2"]  # ten chunks
-    ((rc, _, err),) = _run(argv, 1, folder)
+    ((rc, _, err),) = launch.run(argv, 1, folder)
     assert rc == 0, err
     return argv, folder
 
@@ -186,7 +137,7 @@ def one_process(scenario_file, tmp_path_factory):
 @pytest.mark.parametrize("count", [2, 3])
 def test_evaluate_over_processes_equals_one_process(one_process, tmp_path, count):
     argv, reference = one_process
-    runs = _run(argv, count, tmp_path)
+    runs = launch.run(argv, count, tmp_path)
     for rc, _, err in runs:
         assert rc == 0, err
     assert "wrote e.json" in runs[0][1]
@@ -195,7 +146,7 @@ def test_evaluate_over_processes_equals_one_process(one_process, tmp_path, count
     many = json.loads((tmp_path / "e.json").read_text())
     assert (one["processes"], many["processes"]) == (1, count)
     assert (one["devices"], many["devices"]) == (1, count)
-    assert _without_run_facts(many) == _without_run_facts(one)
+    assert launch.without_run_facts(many) == launch.without_run_facts(one)
     assert (tmp_path / "e_episodes.csv").read_text() == (reference / "e_episodes.csv").read_text()
     assert sorted(os.listdir(tmp_path)) == ["e.json", "e_episodes.csv"]  # the chunks removed
 
@@ -213,12 +164,12 @@ def _first_chunk_kept(procs, folder):
 @pytest.mark.slow
 def test_a_killed_process_stops_the_others_with_one_line_and_a_rerun_resumes(one_process, tmp_path):
     argv, reference = one_process
-    procs = _start(argv, 2, tmp_path)
+    procs = launch.start(argv, 2, tmp_path)
     partial = _first_chunk_kept(procs, tmp_path)
     procs[1].send_signal(signal.SIGKILL)
-    start = time.time()
-    (rc, _, err), _ = _finish(procs, timeout=120)
-    assert time.time() - start < 60  # within the heartbeat's 4 s and the runtime's polling
+    began = time.time()
+    (rc, _, err), _ = launch.finish(procs, timeout=120)
+    assert time.time() - began < 60  # within the heartbeat's 4 s and the runtime's polling
     assert rc == 1
     lines = err.strip().splitlines()
     assert lines[-1].startswith("error: process 0 of 2: the run stopped"), lines[-1]
@@ -226,24 +177,24 @@ def test_a_killed_process_stops_the_others_with_one_line_and_a_rerun_resumes(one
     kept = sorted(n for n in os.listdir(partial) if n.startswith("chunk_"))
     assert kept and not (tmp_path / "e.json").exists()
     # The rerun keeps the finished chunks and gives the uninterrupted result.
-    rerun = _run(argv, 2, tmp_path)
+    rerun = launch.run(argv, 2, tmp_path)
     for rc, _, err in rerun:
         assert rc == 0, err
     assert f"resuming: {len(kept)} of 10 chunks finished" in rerun[0][2]
     assert (tmp_path / "e_episodes.csv").read_text() == (reference / "e_episodes.csv").read_text()
     one = json.loads((reference / "e.json").read_text())
-    assert _without_run_facts(json.loads((tmp_path / "e.json").read_text())) == (
-        _without_run_facts(one)
+    assert launch.without_run_facts(json.loads((tmp_path / "e.json").read_text())) == (
+        launch.without_run_facts(one)
     )
 
 
 @pytest.mark.slow
 def test_a_killed_coordinator_stops_the_others_with_one_line(one_process, tmp_path):
     argv, _ = one_process
-    procs = _start(argv, 3, tmp_path)
+    procs = launch.start(argv, 3, tmp_path)
     _first_chunk_kept(procs, tmp_path)
     procs[0].send_signal(signal.SIGKILL)
-    for index, (rc, _, err) in enumerate(_finish(procs, timeout=120)[1:], start=1):
+    for index, (rc, _, err) in enumerate(launch.finish(procs, timeout=120)[1:], start=1):
         assert rc == 1
         last = err.strip().splitlines()[-1]
         assert last.startswith(f"error: process {index} of 3: the run stopped"), last
@@ -267,11 +218,11 @@ def test_evaluate_draws_over_processes_equals_one_process(scenario_file, fit_fil
     (one, _), (many, _) = (tmp_path / "one", 1), (tmp_path / "two", 2)
     for folder, count in ((one, 1), (many, 2)):
         folder.mkdir()
-        for rc, _, err in _run(argv, count, folder):
+        for rc, _, err in launch.run(argv, count, folder):
             assert rc == 0, err
     a, b = (json.loads((f / "e.json").read_text()) for f in (one, many))
     assert a["n_episodes"] == 40 and a["draws"]["n"] == 2
-    assert _without_run_facts(a) == _without_run_facts(b)
+    assert launch.without_run_facts(a) == launch.without_run_facts(b)
     assert (one / "e_episodes.csv").read_text() == (many / "e_episodes.csv").read_text()
 
 
@@ -281,10 +232,10 @@ def test_calibrate_over_processes_equals_one_process(tmp_path):
     (one, _), (many, _) = (tmp_path / "one", 1), (tmp_path / "two", 2)
     for folder, count in ((one, 1), (many, 2)):
         folder.mkdir()
-        runs = _run(argv, count, folder)
+        runs = launch.run(argv, count, folder)
         for rc, _, err in runs:
             assert rc == 0, err
     a, b = (json.loads((f / "c.json").read_text()) for f in (one, many))
     assert (a["processes"], b["processes"]) == (1, 2)
-    assert _without_run_facts(a) == _without_run_facts(b)
+    assert launch.without_run_facts(a) == launch.without_run_facts(b)
     assert sorted(os.listdir(many)) == ["c.json", "c_ranks.png"]

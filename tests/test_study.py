@@ -5,6 +5,7 @@ import dataclasses
 import json
 import os
 
+import launch
 import numpy as np
 import pytest
 import scipy.stats
@@ -51,6 +52,24 @@ def quick_study(tmp_path_factory, pool_programs):
     assert len(programs) == 1
     with open(os.path.join(out, "study.json")) as f:
         return out, json.load(f)
+
+
+@pytest.mark.slow
+def test_a_quick_study_over_two_processes_equals_one_process(quick_study, tmp_path):
+    out, one = quick_study
+    runs = launch.run(["study", "--quick", "--out", "s"], 2, tmp_path)
+    for rc, _, err in runs:
+        assert rc == 0, err
+    assert "process 0 writes s" in runs[1][1]
+    with open(tmp_path / "s" / "study.json") as f:
+        two = json.load(f)
+    assert (one["processes"], two["processes"]) == (1, 2)
+    assert launch.without_run_facts(two) == launch.without_run_facts(one)
+    assert set(two["timing_s"]) == set(one["timing_s"])  # each seed's time, from its process
+    with np.load(os.path.join(out, "episodes.npz")) as a, np.load(tmp_path / "s/episodes.npz") as b:
+        assert sorted(a.files) == sorted(b.files)
+        for name in a.files:
+            np.testing.assert_array_equal(a[name], b[name], err_msg=name)
 
 
 @pytest.mark.slow

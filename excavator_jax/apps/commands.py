@@ -235,7 +235,11 @@ def cmd_reproduce(args) -> None:
 
 
 def cmd_study(args) -> None:
-    fileio.check_writable_folder(args.out)
+    from excavator_jax.core import processes
+
+    procs = processes.current()
+    if procs.main:
+        fileio.check_writable_folder(args.out)
     from excavator_jax.studies.study import protocol as study
 
     masks = None if args.mask is None else tuple(m.strip() for m in args.mask.split(","))
@@ -249,6 +253,9 @@ def cmd_study(args) -> None:
         human=not args.no_human,
         dynamics=args.dynamics,
     )
+    if not procs.main:
+        print(f"process {procs.index} of {procs.count}: done; process 0 writes {args.out}")
+        return
     held = sum(v["verdict"] == "holds" for v in record["verdicts"])
     print(
         f"{len(record['verdicts'])} verdicts ({held} hold) over {record['protocol']['seeds']} "

@@ -51,11 +51,16 @@ class Stages:
 
     A stage's time is the seconds spent on it over every run that worked on it (kept in
     ``stages/timing.json``), so a resumed run reports what its results cost, not only the time
-    the last run needed to pick them up.
+    the last run needed to pick them up. Without ``write`` (the processes of a run other than
+    process 0) nothing is written, the times kept in memory.
     """
 
-    def __init__(self, out_dir: str, args: dict):
-        self.dir = os.path.join(out_dir, "stages")
+    def __init__(self, out_dir: str, args: dict, *, write: bool = True):
+        self.dir, self.write = os.path.join(out_dir, "stages"), write
+        self._lock = threading.Lock()
+        self.timing: dict[str, float] = {}
+        if not write:  # a process of a run other than process 0: it reads, process 0 keeps
+            return
         os.makedirs(self.dir, exist_ok=True)
         stamp = os.path.join(self.dir, "args.json")
         args = json.loads(json.dumps(args))  # as the stamp reads back: tuples are lists there
@@ -66,8 +71,6 @@ class Stages:
                     for name in os.listdir(self.dir):
                         remove(os.path.join(self.dir, name))
         fileio.write_json(stamp, args)
-        self._lock = threading.Lock()
-        self.timing: dict[str, float] = {}
         if os.path.exists(self.path("timing.json")):
             with open(self.path("timing.json")) as f:
                 self.timing = json.load(f)
@@ -75,7 +78,8 @@ class Stages:
     def add_time(self, name: str, seconds: float) -> None:
         with self._lock:  # stages may run in threads side by side
             self.timing[name] = round(self.timing.get(name, 0.0) + seconds, 3)
-            fileio.write_json(self.path("timing.json"), self.timing)
+            if self.write:
+                fileio.write_json(self.path("timing.json"), self.timing)
 
     def path(self, name: str) -> str:
         return os.path.join(self.dir, name)

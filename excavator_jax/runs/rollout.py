@@ -31,8 +31,10 @@ from jax.sharding import NamedSharding, PartitionSpec
 from tqdm.auto import tqdm
 
 from excavator_jax.agents.policy import Policy, num_contexts, vmap_act, vmap_init
+from excavator_jax.core import processes
 from excavator_jax.core.keys import episode_keys, take_keys
-from excavator_jax.runs.pool import SLOTS, Trajectory, _take, make_pool_from_starts_fn
+from excavator_jax.runs import chunks
+from excavator_jax.runs.pool import SLOTS, Outcome, Trajectory, _take, make_pool_from_starts_fn
 from excavator_jax.sim.env import NOOP, Env, episode_checked
 from excavator_jax.sim.scenarios import Scenarios
 from excavator_jax.sim.scene import arm_points
@@ -363,11 +365,18 @@ def run_chunks(
 ):
     """Roll every scenario out, chunk by chunk; yields ``(start, stop, outcome, trajectory)``.
 
-    See :class:`ChunkRunner`: results depend only on ``seed`` and each episode's index.
+    See :class:`ChunkRunner`: results depend only on ``seed`` and each episode's index. Over
+    many processes (``core.processes``) the chunks are shared, each process yielding all.
     """
     runner = ChunkRunner(
         env, policy, scenarios, seed, chunk_size, slots=slots, masks=masks, queue=queue
     )
-    for start in tqdm(runner.starts, desc=desc, disable=not progress, unit="chunk", leave=False):
-        out, traj = runner(start)
+    starts = list(runner.starts)
+    encode = lambda chunk: processes.arrays_to_bytes(chunks.chunk_arrays(chunk))
+    decode = lambda data: chunks.chunk_from_arrays(processes.arrays_from_bytes(data), Outcome)
+    shared = processes.current().share(starts, runner, encode, decode, desc)
+    bar = tqdm(
+        shared, desc=desc, total=len(starts), disable=not progress, unit="chunk", leave=False
+    )
+    for start, (out, traj) in zip(starts, bar):
         yield start, min(start + runner.size, runner.n), out, traj

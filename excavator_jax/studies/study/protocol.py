@@ -56,6 +56,7 @@ gives on ``DIR/heldout.npz`` with that seed's fit or checkpoint, the recorded de
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import time
 from typing import Any, NamedTuple
@@ -65,7 +66,7 @@ from tqdm.auto import tqdm
 
 from excavator_jax.agents import bc, expert
 from excavator_jax.agents.policy import SharedProgram
-from excavator_jax.core import fileio
+from excavator_jax.core import fileio, processes
 from excavator_jax.core.compile_budget import CompileBudget
 from excavator_jax.core.errors import InputError
 from excavator_jax.core.stages import Stages, timed, versions
@@ -280,8 +281,10 @@ def _start_study(
 ) -> _Study:
     """The study's folder and stages (its arguments stamped, so that a rerun with others starts
     afresh)."""
-    os.makedirs(out_dir, exist_ok=True)
-    fileio.check_writable(os.path.join(out_dir, "study.json"))
+    procs = processes.current()
+    if procs.main:
+        os.makedirs(out_dir, exist_ok=True)
+        fileio.check_writable(os.path.join(out_dir, "study.json"))
     eval_seed = seed + 10_000
     args = {"seed": seed, "masks": list(masks), "config": dataclasses.asdict(config)}
     # Who plays: a folder of a study with other agents (an earlier library's) starts afresh.
@@ -289,7 +292,9 @@ def _start_study(
     args["agents"] = {"expert_source": agents, "human_source": HUMAN_MODULE_SETS}
     if dynamics != "servo":  # a servo study's stamp is what it was before the machines were two
         args["dynamics"] = dynamics
-    stages = Stages(out_dir, args)
+    stages = Stages(out_dir, args) if procs.main else None
+    procs.barrier("study/stages")  # process 0 has kept, or cleared, the folder's stages
+    stages = stages or Stages(out_dir, args, write=False)
     env = default_env() if dynamics == "servo" else make_env(EnvConfig(dynamics=dynamics))
     start = time.perf_counter()
     bar = tqdm(total=config.seeds + 3, desc="study", disable=not progress, unit="stage")
@@ -298,22 +303,54 @@ def _start_study(
 
 def _heldout_stage(study: _Study) -> Scenarios:
     """The held-out LHS set every agent plays (``DIR/heldout.npz``, seed ``eval_seed``)."""
+    procs = processes.current()
     with timed(study.stages, "heldout", study.bar):
         heldout_path = os.path.join(study.out_dir, "heldout.npz")
-        if not os.path.exists(heldout_path):
+        if procs.main and not os.path.exists(heldout_path):
             save_scenarios(heldout_path, sample_scenarios(study.config.episodes, study.eval_seed))
+        procs.barrier("study/heldout")
+        _check_shared(heldout_path)
         return load_scenarios(heldout_path)
+
+
+def _check_shared(path: str) -> None:
+    """Over many processes: ``path``, written by another one, is here too (the study's folder
+    is one that every process sees)."""
+    procs = processes.current()
+    if procs.count > 1 and not os.path.exists(path):
+        raise InputError(
+            f"{path}: written by another process of the run but not found by process "
+            f"{procs.index}: a study over many processes needs its --out folder on a "
+            "filesystem that every process sees"
+        )
 
 
 def _seed_stages(study: _Study, shared: SharedProgram) -> list[dict]:
     """Every seed's pipeline (``_seed_pipeline``), one stage each."""
-    s, pipelines = study, []
+    s, procs = study, processes.current()
+    pipeline = lambda k: _seed_pipeline(s.stages, s.out_dir, k, s.seed + k, s.config, s.env, shared)
+    pipelines = {}
+    # Over many processes each runs its seeds alone (seed k on process k mod N) into the
+    # shared folder, then reads the others' from it: what a rerun of a finished seed does.
     for k in range(s.config.seeds):
-        with timed(s.stages, f"seed_{k}", s.bar):
-            pipelines.append(
-                _seed_pipeline(s.stages, s.out_dir, k, s.seed + k, s.config, s.env, shared)
-            )
-    return pipelines
+        if procs.owner(k) == procs.index:
+            with processes.alone(), timed(s.stages, f"seed_{k}", s.bar):
+                pipelines[k] = pipeline(k)
+    procs.barrier("study/seeds")
+    for k in range(s.config.seeds):
+        if k not in pipelines:
+            _check_shared(os.path.join(s.out_dir, "seeds", str(k), "fit.json"))
+            with processes.alone():
+                pipelines[k] = pipeline(k)
+            s.bar.update(1)
+    # The seeds' times, from the processes that ran them, for process 0's record.
+    times = {name: t for name, t in s.stages.timing.items() if name.startswith("seed_")}
+    encode = lambda timing: json.dumps(timing).encode()
+    for timing in procs.share(range(procs.count), lambda _: times, encode, json.loads, "times"):
+        for name, t in timing.items():
+            if procs.owner(int(name.removeprefix("seed_"))) != procs.index:
+                s.stages.add_time(name, t)
+    return [pipelines[k] for k in range(s.config.seeds)]
 
 
 def _report_stage(study: _Study, pipelines, outcomes, budget: CompileBudget) -> dict[str, Any]:
@@ -334,6 +371,9 @@ def _report_stage(study: _Study, pipelines, outcomes, budget: CompileBudget) -> 
         record["timing_s"] = dict(study.stages.timing, this_run=this_run)
         record["compile"] = budget.as_dict()  # this run's, up to its report
         record["versions"] = versions()
+        record.update(processes.processes_record())
+        if not processes.current().main:  # process 0 writes the outputs
+            return record
         with fileio.atomic_open(os.path.join(out_dir, "episodes.npz")) as f:
             np.savez(
                 f,

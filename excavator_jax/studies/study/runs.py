@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from excavator_jax.core import fileio
+from excavator_jax.core import fileio, processes
 from excavator_jax.core.cache import relieve_memory_maps
 from excavator_jax.core.keys import take_keys
 from excavator_jax.core.stages import remove
@@ -85,27 +85,32 @@ class Runs:
 
 
 def evaluate_runs(stages, name, policy, heldout, runs, keys, config, env) -> dict:
-    """Roll the planned runs out (resuming from finished chunks) into ``stages/NAME.npz``."""
+    """Roll the planned runs out (resuming from finished chunks) into ``stages/NAME.npz``.
+
+    Over many processes (``core.processes``) the chunks are shared, process 0 decides whether
+    the stage is done and writes it."""
+    procs = processes.current()
     path = stages.path(f"{name}.npz")
-    if not os.path.exists(path):
-        relieve_memory_maps()  # a study compiles many programs in one process
-        index, run_keys, masks = runs.layout(keys)
-        results = evaluation.rollout_episodes(
-            policy,
-            heldout[index],
-            0,
-            env=env,
-            chunk_size=config.chunk_size,
-            slots=config.slots,
-            queue=config.chunk_size,  # every call of the study on one program
-            progress=False,
-            checkpoint=stages.path(f"{name}.partial"),
-            keys=run_keys,
-            mask=masks,
-        )
+    if procs.broadcast(os.path.exists(path), f"study/{name}"):
+        with np.load(path) as f:
+            return runs.split(evaluation.EpisodeResults(**{k: f[k] for k in f.files}))
+    relieve_memory_maps()  # a study compiles many programs in one process
+    index, run_keys, masks = runs.layout(keys)
+    results = evaluation.rollout_episodes(
+        policy,
+        heldout[index],
+        0,
+        env=env,
+        chunk_size=config.chunk_size,
+        slots=config.slots,
+        queue=config.chunk_size,  # every call of the study on one program
+        progress=False,
+        checkpoint=stages.path(f"{name}.partial"),
+        keys=run_keys,
+        mask=masks,
+    )
+    if procs.main:
         with fileio.atomic_open(path) as f:
             np.savez(f, **{k: np.asarray(v) for k, v in results._asdict().items()})
         remove(stages.path(f"{name}.partial"))
-    with np.load(path) as f:
-        results = evaluation.EpisodeResults(**{k: f[k] for k in f.files})
     return runs.split(results)
