@@ -13,7 +13,7 @@ import tempfile
 ENV = dict(
     os.environ,
     EXCAVATOR_JAX_CPU_DEVICES="1",
-    EXCAVATOR_JAX_HEARTBEAT_S="4",
+    EXCAVATOR_JAX_HEARTBEAT_S="10",
     EXCAVATOR_JAX_CONNECT_S="60",
 )
 

@@ -70,6 +70,25 @@ def test_a_coordinator_that_cannot_be_reached_exits_2_with_one_line(tmp_path):
     assert os.listdir(tmp_path) == []
 
 
+def test_a_slurm_job_step_is_detected_and_a_plain_shell_is_not(monkeypatch):
+    for name in processes.LAUNCHERS:
+        monkeypatch.delenv(name, raising=False)
+    assert processes.detected() is None  # no launcher: a single process, JAX not asked
+    slurm = dict(
+        SLURM_JOB_ID="4242",
+        SLURM_STEP_NODELIST="node[007-009],gpu1",
+        SLURM_NTASKS="3",
+        SLURM_PROCID="2",
+        SLURM_LOCALID="0",
+    )
+    for name, value in slurm.items():
+        monkeypatch.setenv(name, value)
+    # JAX's own detection: the first node, a port derived from the job id.
+    assert processes.detected() == (f"node007:{4242 % 4096 + 61440}", 3, 2)
+    monkeypatch.setenv("SLURM_NTASKS", "1")
+    assert processes.detected() is None  # a job of one task runs alone
+
+
 # -- the runtime's collectives, on their own -----------------------------------------------
 
 SHARE = textwrap.dedent(
@@ -109,6 +128,35 @@ def test_shared_loops_run_each_item_once_and_give_every_process_all(tmp_path, co
         assert r["seen"] == [i for i in range(7) if i % count == index]  # computed here only
         assert r["first"] == [-5, -6]
         assert r["told"] == {"from": 0}
+
+
+CACHED = textwrap.dedent(
+    """
+    import sys
+    import jax, jax.numpy as jnp
+    from excavator_jax.core import processes
+    from excavator_jax.core.cache import enable_compilation_cache
+    port, index = sys.argv[1:]
+    processes.connect(f"127.0.0.1:{port}", 2, int(index))
+    enable_compilation_cache()
+    jax.jit(lambda x: jnp.sin(x) * 3.0 + x)(jnp.arange(5.0)).block_until_ready()
+    processes.current().barrier("compiled")
+    """
+)
+
+
+def test_every_process_writes_its_programs_to_the_persistent_cache(tmp_path):
+    # On a CPU a process's programs hold its own devices: JAX alone would cache process 0's only.
+    env = dict(launch.ENV, EXCAVATOR_JAX_CACHE=str(tmp_path / "cache"))
+    port = launch.port()
+    procs = []
+    for i in range(2):
+        argv = [sys.executable, "-c", CACHED, str(port), str(i)]
+        procs.append(subprocess.Popen(argv, env=env, stderr=subprocess.DEVNULL))
+    assert [p.wait(120) for p in procs] == [0, 0]
+    names = os.listdir(tmp_path / "cache")
+    entries = [n for n in names if n.startswith("jit__lambda") and n.endswith("-cache")]
+    assert len(entries) == 2, names  # one per process: their keys differ
 
 
 # -- the commands ----------------------------------------------------------------------------
@@ -169,7 +217,7 @@ def test_a_killed_process_stops_the_others_with_one_line_and_a_rerun_resumes(one
     procs[1].send_signal(signal.SIGKILL)
     began = time.time()
     (rc, _, err), _ = launch.finish(procs, timeout=120)
-    assert time.time() - began < 60  # within the heartbeat's 4 s and the runtime's polling
+    assert time.time() - began < 60  # within the heartbeat's 10 s and the runtime's polling
     assert rc == 1
     lines = err.strip().splitlines()
     assert lines[-1].startswith("error: process 0 of 2: the run stopped"), lines[-1]

@@ -35,6 +35,8 @@ TOP_KEYS = {
     "verdicts",
     "human_source",
     "compile",
+    "processes",
+    "devices",
 }
 
 #: The verdicts' claims of a servo study: one ``module:<name>`` per added module and the path

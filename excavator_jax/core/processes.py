@@ -150,9 +150,12 @@ class Processes:
         """
         items = list(items)
         if self.count == 1:
-            yield from map(compute, items)
-            return
-        base = self._key(name)
+            return map(compute, items)
+        # The key now, not when the loop first runs: every process numbers its calls alike
+        # however it consumes them.
+        return self._rounds(items, compute, encode, decode, name, self._key(name), main)
+
+    def _rounds(self, items, compute, encode, decode, name, base, main) -> Iterator:
         owner = (lambda i: 0) if main else self.owner
         for first in range(0, len(items), self.count):
             block = range(first, min(first + self.count, len(items)))
@@ -327,8 +330,46 @@ def connect(
     # Arrays made without a device (the environment's constants, ...) go to this process's
     # own first device, not to the run's first (process 0's, which no other process can read).
     jax.config.update("jax_default_device", jax.local_devices()[0])
+    if jax.default_backend() == "cpu":
+        _cache_on_every_process()
     _current = Processes(num_processes, process_id, distributed.global_state.client, wait_s)
     return _current
+
+
+def _cache_on_every_process() -> None:
+    """Let every process write its programs to JAX's persistent compilation cache.
+
+    JAX writes the cache from process 0 only (``jax._src.compiler._cache_write``), so that many
+    hosts do not write one entry to a shared filesystem. That suits accelerators, whose cache
+    key leaves the device assignment out, so process 0's entries serve everyone. On a CPU the key
+    holds the device assignment, so the programs of process ``i`` (on its own devices) never match
+    process 0's entries, and without this it would compile them afresh in every run (measured:
+    the IRL agent's evaluation, 84 s of its first chunk in a rerun, against 20 s on process 0).
+    Their keys differ from process to process, so no two processes write one entry.
+    """
+    from jax._src import compilation_cache, compiler, distributed
+    from jax._src import config as jax_config
+
+    if getattr(compiler._cache_write, "every_process", False):
+        return
+    write_on_process_0 = compiler._cache_write
+
+    def write(cache_key, compile_time_secs, module_name, backend, executable, host_callbacks):
+        minimum = jax_config.persistent_cache_min_compile_time_secs.value
+        first = distributed.global_state.process_id == 0
+        if first or host_callbacks or compile_time_secs < minimum:
+            return write_on_process_0(
+                cache_key, compile_time_secs, module_name, backend, executable, host_callbacks
+            )
+        try:
+            compilation_cache.put_executable_and_time(
+                cache_key, module_name, executable, backend, int(compile_time_secs)
+            )
+        except Exception:  # as JAX's own: a failed write only costs a compilation later
+            pass
+
+    write.every_process = True
+    compiler._cache_write = write
 
 
 def arrays_to_bytes(arrays: dict[str, Any]) -> bytes:

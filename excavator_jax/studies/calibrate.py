@@ -332,7 +332,8 @@ def calibrate(
     one of :func:`parameter_names`), ``uniformity_p`` (``{PARAM: p}`` of a chi-square test of the
     ranks in ``bins`` equal bins), ``coverage90`` (``{PARAM: fraction of truths inside the 90 %
     interval}``), ``timing_s`` (``simulate``, ``features``, ``compile``, ``fits``, ``total``), then
-    the settings, the fits' diagnostics, the true θ and the load average.
+    the settings, the fits' diagnostics, the true θ, the load average, and ``processes`` and
+    ``devices`` (the run's process count and all of their devices, ``core.processes``).
     """
     png = ranks_png(out)
     main = processes.current().main  # process 0 writes the outputs
