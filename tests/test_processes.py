@@ -14,6 +14,7 @@ import textwrap
 import time
 
 import launch
+import numpy as np
 import pytest
 
 from excavator_jax.apps.cli import main
@@ -277,13 +278,32 @@ def test_evaluate_draws_over_processes_equals_one_process(scenario_file, fit_fil
 @pytest.mark.slow
 def test_calibrate_over_processes_equals_one_process(tmp_path):
     argv = ["calibrate", "--n", "3", "--episodes", "2", "--out", "c.json"]
-    (one, _), (many, _) = (tmp_path / "one", 1), (tmp_path / "two", 2)
-    for folder, count in ((one, 1), (many, 2)):
+    records = {}
+    for count in (1, 2, 3):
+        folder = tmp_path / str(count)
         folder.mkdir()
-        runs = launch.run(argv, count, folder)
-        for rc, _, err in runs:
+        for rc, _, err in launch.run(argv, count, folder):
             assert rc == 0, err
-    a, b = (json.loads((f / "c.json").read_text()) for f in (one, many))
-    assert (a["processes"], b["processes"]) == (1, 2)
-    assert launch.without_run_facts(a) == launch.without_run_facts(b)
-    assert sorted(os.listdir(many)) == ["c.json", "c_ranks.png"]
+        records[count] = json.loads((folder / "c.json").read_text())
+        assert records[count]["processes"] == count
+        assert sorted(os.listdir(folder)) == ["c.json", "c_ranks.png"]
+    one = launch.without_run_facts(records[1])
+    assert launch.without_run_facts(records[2]) == one
+    assert launch.without_run_facts(records[3]) == one  # one fit each
+
+
+@pytest.mark.slow
+def test_a_study_over_three_processes_equals_one_process(tmp_path):
+    # Two seeds over three processes: process 2 runs no seed, only its share of the chunks.
+    argv = ["study", "--quick", "--no-human", "--mask", "oracle", "--episodes", "8", "--out", "s"]
+    for count in (1, 3):
+        (tmp_path / str(count)).mkdir()
+        for rc, _, err in launch.run(argv, count, tmp_path / str(count)):
+            assert rc == 0, err
+    one, three = (json.loads((tmp_path / f"{c}/s/study.json").read_text()) for c in (1, 3))
+    assert (one["processes"], three["processes"]) == (1, 3)
+    assert launch.without_run_facts(three) == launch.without_run_facts(one)
+    with np.load(tmp_path / "1/s/episodes.npz") as a, np.load(tmp_path / "3/s/episodes.npz") as b:
+        assert sorted(a.files) == sorted(b.files)
+        for name in a.files:
+            np.testing.assert_array_equal(a[name], b[name], err_msg=name)
