@@ -91,8 +91,12 @@ def run_watched(argv: list[str], label: str, unjoined: str) -> int:
     watch = _Filter(child.stderr)
     reader = threading.Thread(target=watch.run, daemon=True)
     reader.start()
-    forwarded = (signal.SIGINT, signal.SIGTERM)
-    previous = {s: signal.signal(s, lambda sig, _: child.send_signal(sig)) for s in forwarded}
+    # Ctrl-C reaches the child from the terminal itself (one process group): not sent twice.
+    # A termination (a scheduler's, a ``kill``) is passed on.
+    previous = {
+        signal.SIGINT: signal.signal(signal.SIGINT, signal.SIG_IGN),
+        signal.SIGTERM: signal.signal(signal.SIGTERM, lambda sig, _: child.send_signal(sig)),
+    }
     try:
         status = child.wait()
     finally:
