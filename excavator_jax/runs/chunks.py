@@ -23,7 +23,14 @@ from tqdm.auto import tqdm
 from excavator_jax.core import fileio, processes
 from excavator_jax.runs.pool import Trajectory
 
-__all__ = ["Checkpoint", "chunk_arrays", "chunk_from_arrays", "run_chunks"]
+__all__ = [
+    "Checkpoint",
+    "chunk_arrays",
+    "chunk_from_arrays",
+    "chunk_from_bytes",
+    "chunk_to_bytes",
+    "run_chunks",
+]
 
 
 def chunk_arrays(chunk) -> dict[str, np.ndarray]:
@@ -50,6 +57,16 @@ def chunk_from_arrays(arrays, results_type) -> tuple:
     if "traj.qpos" in arrays:
         traj = Trajectory(*(arrays[f"traj.{f}"] for f in Trajectory._fields))
     return results, traj
+
+
+def chunk_to_bytes(chunk) -> bytes:
+    """A finished chunk as ``.npz`` bytes, what another process receives."""
+    return processes.arrays_to_bytes(chunk_arrays(chunk))
+
+
+def chunk_from_bytes(data: bytes, results_type) -> tuple:
+    """The chunk of :func:`chunk_to_bytes`, its results a ``results_type``."""
+    return chunk_from_arrays(processes.arrays_from_bytes(data), results_type)
 
 
 class Checkpoint:
@@ -112,8 +129,7 @@ def run_chunks(
         print(
             f"evaluate: resuming: {len(finished)} of {len(starts)} chunks finished", file=sys.stderr
         )
-    encode = lambda chunk: processes.arrays_to_bytes(chunk_arrays(chunk))
-    decode = lambda data: chunk_from_arrays(processes.arrays_from_bytes(data), results_type)
+    encode, decode = chunk_to_bytes, lambda data: chunk_from_bytes(data, results_type)
     shared = procs.share(finished, kept.get, encode, decode, "chunks/kept", main=True)
     done = dict(zip(finished, shared))
     todo = [s for s in starts if s not in done]

@@ -372,9 +372,8 @@ def run_chunks(
         env, policy, scenarios, seed, chunk_size, slots=slots, masks=masks, queue=queue
     )
     starts = list(runner.starts)
-    encode = lambda chunk: processes.arrays_to_bytes(chunks.chunk_arrays(chunk))
-    decode = lambda data: chunks.chunk_from_arrays(processes.arrays_from_bytes(data), Outcome)
-    shared = processes.current().share(starts, runner, encode, decode, desc)
+    decode = lambda data: chunks.chunk_from_bytes(data, Outcome)
+    shared = processes.current().share(starts, runner, chunks.chunk_to_bytes, decode, desc)
     bar = tqdm(
         shared, desc=desc, total=len(starts), disable=not progress, unit="chunk", leave=False
     )
