@@ -131,6 +131,42 @@ def test_shared_loops_run_each_item_once_and_give_every_process_all(tmp_path, co
         assert r["told"] == {"from": 0}
 
 
+class _Silent:
+    """A key-value client whose waits fail as the runtime's do."""
+
+    def __init__(self, message):
+        self.message = message
+
+    def blocking_key_value_get_bytes(self, key, timeout_ms):
+        raise RuntimeError(self.message)
+
+    wait_at_barrier = blocking_key_value_get_bytes
+
+
+@pytest.mark.parametrize(
+    "message, cause",
+    [
+        ("DEADLINE_EXCEEDED: Deadline Exceeded", "gave up waiting for {} after 5 s"),
+        (
+            "UNAVAILABLE: recvmsg:Connection reset by peer",
+            "the coordinator was lost while waiting for {}",
+        ),
+    ],
+)
+def test_a_wait_that_fails_says_the_run_stopped_and_why(message, cause):
+    procs = processes.Processes(count=3, index=1, client=_Silent(message), wait_s=5)
+    waits = {
+        "ready from process 0": lambda: procs.broadcast(1, "ready"),
+        "the others at end": lambda: procs.barrier("end"),
+    }
+    for what, wait in waits.items():
+        with pytest.raises(processes.LostProcess) as caught:
+            wait()
+        line = str(caught.value)
+        assert line.startswith(f"process 1 of 3: the run stopped ({cause.format(what)}"), line
+        assert message in line and line.endswith("on every process to resume")
+
+
 CACHED = textwrap.dedent(
     """
     import sys

@@ -18,6 +18,8 @@ import subprocess
 import sys
 import threading
 
+from excavator_jax.core.processes import run_stopped
+
 __all__ = ["CHILD", "JOINED", "run_watched"]
 
 #: Set in the child's environment: it runs the command itself.
@@ -117,9 +119,5 @@ def run_watched(argv: list[str], label: str, unjoined: str) -> int:
         cause = f"JAX's distributed runtime stopped it: {watch.cause()}"
     else:
         cause = f"killed by signal {-status}" if status < 0 else f"exit status {status}"
-    print(
-        f"error: {label}: the run stopped ({cause}); another process of the run died or the "
-        "coordinator went away: rerun the same command on every process to resume",
-        file=sys.stderr,
-    )
+    print(f"error: {run_stopped(label, cause)}", file=sys.stderr)
     return 1

@@ -95,6 +95,19 @@ class LostProcess(RuntimeError):
     """Another process of the run is gone (or silent past the waits' timeout): this one stops."""
 
 
+def run_stopped(label: str, cause: str) -> str:
+    """The line a process prints when the run stops under it (``label``: "process I of N")."""
+    return (
+        f"{label}: the run stopped ({cause}); another process of the run died or the "
+        "coordinator went away: rerun the same command on every process to resume"
+    )
+
+
+def _timed_out(err: Exception) -> bool:
+    """Whether the runtime's error is its wait running out (else the coordinator is gone)."""
+    return "DEADLINE_EXCEEDED" in str(err)
+
+
 @dataclasses.dataclass
 class Processes:
     """This process's place in a run over ``count`` processes (``index`` 0 the main one).
@@ -126,10 +139,15 @@ class Processes:
         try:
             return self.client.blocking_key_value_get_bytes(key, int(self.wait_s * 1000))
         except Exception as err:  # the runtime's own error type
-            raise LostProcess(
-                f"process {self.index} of {self.count}: gave up waiting for {what} after "
-                f"{self.wait_s:g} s (EXCAVATOR_JAX_WAIT_S): {str(err).splitlines()[0]}"
-            ) from None
+            raise self._lost(err, f"waiting for {what}") from None
+
+    def _lost(self, err: Exception, doing: str) -> LostProcess:
+        first = str(err).splitlines()[0]
+        if _timed_out(err):
+            cause = f"gave up {doing} after {self.wait_s:g} s, EXCAVATOR_JAX_WAIT_S: {first}"
+        else:
+            cause = f"the coordinator was lost while {doing}: {first}"
+        return LostProcess(run_stopped(f"process {self.index} of {self.count}", cause))
 
     def share(
         self,
@@ -189,10 +207,7 @@ class Processes:
         try:
             self.client.wait_at_barrier(key, int(self.wait_s * 1000))
         except Exception as err:
-            raise LostProcess(
-                f"process {self.index} of {self.count}: the others did not reach {name} within "
-                f"{self.wait_s:g} s: {str(err).splitlines()[0]}"
-            ) from None
+            raise self._lost(err, f"waiting for the others at {name}") from None
 
 
 _current = Processes()
