@@ -23,7 +23,9 @@ import sys
 import numpy as np
 
 #: Keys whose values differ between any two runs of the same code.
-SKIPPED_KEYS = frozenset({"timing_s", "versions", "seconds", "wall_s"})
+SKIPPED_KEYS = frozenset(
+    {"timing_s", "versions", "seconds", "wall_s", "backend_compile_s", "trace_lower_s"}
+)
 
 #: Files that hold timings or free text only.
 SKIPPED_SUFFIXES = (".png", ".md", ".csv", ".nc", ".log")

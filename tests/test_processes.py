@@ -167,6 +167,46 @@ def test_a_wait_that_fails_says_the_run_stopped_and_why(message, cause):
         assert message in line and line.endswith("on every process to resume")
 
 
+def test_an_error_starts_on_a_line_of_its_own_after_a_progress_bar(capsys):
+    from tqdm.auto import tqdm
+
+    from excavator_jax.apps import cli, supervise
+
+    bar = tqdm(total=10, desc="evaluate", leave=False)  # left open, as an exception leaves it
+    bar.update(1)
+    cli._print_error("process 1 of 3: the run stopped (why)")
+    assert capsys.readouterr().err.splitlines()[-1] == (
+        "error: process 1 of 3: the run stopped (why)"
+    )
+    read, write = os.pipe()
+    os.write(write, b"a line\n\revaluate:  10%|#   | 1/10")
+    os.close(write)
+    watch = supervise._Filter(os.fdopen(read, "rb"))
+    watch.run()
+    assert watch.mid_line  # so the watcher's own line begins with a line end
+    assert capsys.readouterr().err == "a line\n\revaluate:  10%|#   | 1/10"
+    assert not watch.ended_by_itself(-9) and watch.ended_by_itself(1)  # a signal; a traceback
+
+
+def test_the_runtime_ending_a_process_is_told_from_its_own_failure(capsys):
+    from excavator_jax.apps import supervise
+
+    runtime = b"E1224 17:45:49.477568   25738 agent.cc:289] Polled an error. Details follow\n"
+    read, write = os.pipe()
+    os.write(write, b"\revaluate:  10%|#   | 1/10" + runtime + b"more of the runtime\n")
+    os.close(write)
+    watch = supervise._Filter(os.fdopen(read, "rb"))
+    watch.run()
+    # The runtime's line, though it follows the bar on one line, is held back, and all after it.
+    assert capsys.readouterr().err == "\revaluate:  10%|#   | 1/10"
+    assert watch.held == [runtime, b"more of the runtime\n"] and watch.mid_line
+    assert watch.cause() == "Polled an error"
+    # The runtime ends a process with status 1 and no error of the process's own: not by itself.
+    assert not watch.ended_by_itself(1) and watch.ended_by_itself(0)
+    watch.held.append(b"error: process 1 of 3: the run stopped (...)\n")
+    assert watch.ended_by_itself(1)  # the process's own error, after the runtime's lines
+
+
 CACHED = textwrap.dedent(
     """
     import sys

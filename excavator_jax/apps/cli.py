@@ -425,6 +425,17 @@ def _watched_or_joined(args, argv: list[str]) -> int | None:
     )
 
 
+def _print_error(message) -> None:
+    """``error: MESSAGE`` on one line of standard error, after closing the progress bars that
+    the error left open, so that the line starts on a line of its own."""
+    if "tqdm" in sys.modules:
+        from tqdm.std import tqdm
+
+        for bar in list(getattr(tqdm, "_instances", ())):
+            bar.close()
+    print(f"error: {message}".replace("\n", " "), file=sys.stderr)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``excavator-jax`` console script; returns the exit status."""
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
@@ -443,13 +454,13 @@ def main(argv: list[str] | None = None) -> int:
         enable_compilation_cache()
         args.func(args)
     except (UsageError, InputError) as err:
-        print(f"error: {err}".replace("\n", " "), file=sys.stderr)
+        _print_error(err)
         status = 2
     except KeyboardInterrupt:
-        print("error: interrupted", file=sys.stderr)
+        _print_error("interrupted")
         status = 130
     except LostProcess as err:
-        print(f"error: {err}".replace("\n", " "), file=sys.stderr)
+        _print_error(err)
         status = 1
     except BaseException:
         if not joined:

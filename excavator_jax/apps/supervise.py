@@ -27,7 +27,9 @@ CHILD = "EXCAVATOR_JAX_WATCHED"
 #: The line the child writes to standard error once it has joined the run (not passed on).
 JOINED = b"excavator-jax: joined the run\n"
 
-_RUNTIME_LINE = re.compile(rb"^[EF]\d{4} \d\d:\d\d:\d\d\.\d+\s+\d+ [\w.+-]+:\d+\] ")
+#: A line of the runtime's log (``E1224 12:00:00.000000 123 file.cc:45] ...``); it may follow an
+#: unfinished line of the child's (a progress bar) on the same line.
+_RUNTIME_LINE = re.compile(rb"[EF]\d{4} \d\d:\d\d:\d\d\.\d+\s+\d+ [\w.+-]+:\d+\] ")
 
 
 def _die_with_parent() -> None:
@@ -47,6 +49,8 @@ class _Filter:
 
     def __init__(self, source):
         self.source, self.held, self.first, self.joined = source, [], None, False
+        self.mid_line = False  # whether what was passed on ends within a line (a progress bar)
+        self.errored = False  # whether the child printed its own one-line error
 
     def run(self) -> None:
         pending = b""
@@ -58,6 +62,14 @@ class _Filter:
         if pending:
             self._line(pending)
 
+    def ended_by_itself(self, status: int) -> bool:
+        """Whether the child, ended with ``status``, ended by itself: successfully (the runtime's
+        lines were not fatal after all), or saying why (its one-line error, passed on or held),
+        or failing with no word from the runtime (a traceback, passed on). Else the runtime
+        ended it (its lines, and no error of the child's), or a signal did."""
+        said = self.errored or any(x.startswith(b"error: ") for x in self.held)
+        return status == 0 or (status > 0 and (self.first is None or said))
+
     def cause(self) -> str:
         """The first sentence of the runtime's fatal line (else of its first line)."""
         fatal = [x for x in self.held if x.startswith(b"F") and _RUNTIME_LINE.match(x)]
@@ -68,13 +80,18 @@ class _Filter:
         if line == JOINED:
             self.joined = True
             return
-        if self.first is None and _RUNTIME_LINE.match(line):
+        if self.first is None and (found := _RUNTIME_LINE.search(line)):
+            if found.start() > 0:  # after a line of the child's that has no end
+                self._line(line[: found.start()])
+                line = line[found.start() :]
             self.first = line
         if self.first is not None:
             self.held.append(line)
             return
         sys.stderr.buffer.write(line)
         sys.stderr.buffer.flush()
+        self.mid_line = not line.endswith((b"\n", b"\r"))
+        self.errored |= line.startswith(b"error: ")
 
 
 def run_watched(argv: list[str], label: str, unjoined: str) -> int:
@@ -105,19 +122,18 @@ def run_watched(argv: list[str], label: str, unjoined: str) -> int:
         for s, handler in previous.items():
             signal.signal(s, handler)
     reader.join(timeout=5)
-    if status >= 0 and (status in (0, 1, 2, 130) or watch.first is None):
-        # The child ended by itself: the runtime's lines were not fatal after all (success), or
-        # the child's own one-line error is among the held lines.
-        ours = watch.held if status == 0 else [x for x in watch.held if x.startswith(b"error: ")]
+    if watch.ended_by_itself(status):
+        ours = [x for x in watch.held if status == 0 or x.startswith(b"error: ")]
         sys.stderr.buffer.write(b"".join(ours))
         sys.stderr.flush()
         return status
+    start = "\n" if watch.mid_line else ""  # the watcher's line on a line of its own
     if not watch.joined:
-        print(f"error: {unjoined}", file=sys.stderr)
+        print(f"{start}error: {unjoined}", file=sys.stderr)
         return 2
     if watch.first is not None:
         cause = f"JAX's distributed runtime stopped it: {watch.cause()}"
     else:
         cause = f"killed by signal {-status}" if status < 0 else f"exit status {status}"
-    print(f"error: {run_stopped(label, cause)}", file=sys.stderr)
+    print(f"{start}error: {run_stopped(label, cause)}", file=sys.stderr)
     return 1
