@@ -7,6 +7,7 @@ as a fresh process with an empty persistent compilation cache, as a fresh clone'
 * ``tier``: the fast tier of the test suite (``python -m pytest tests -m "not slow"``), its
   outcome each test's (a JUnit report), compared with the default setting's;
 * ``suite``: the whole test line, the same way (long: about 15 CPU-minutes a run here);
+  ``--tests FILE ...`` runs some test files instead of all, for either;
 * ``quick``: ``excavator-jax reproduce --quick``, its outcome every field it writes
   (``experiments.compare_outputs``: exactly, and within ``--rtol``), compared with the
   default's.
@@ -17,7 +18,7 @@ its children (pytest's workers), the load average, and whether the outcome equal
 The record gives each setting's median CPU over the default's, per target.
 
     python -m experiments.compile_flags [--targets tier,quick] [--settings a,b]
-        [--rounds 1] [--work DIR] [--out F.json]
+        [--rounds 1] [--tests FILE ...] [--work DIR] [--out F.json]
 """
 
 from __future__ import annotations
@@ -66,9 +67,9 @@ def test_outcomes(report: str) -> dict[str, str]:
     return outcomes
 
 
-def run_tests(work: str, name: str, target: str, round_: int) -> tuple[dict, dict]:
+def run_tests(work: str, name: str, target: str, round_: int, paths) -> tuple[dict, dict]:
     report = os.path.join(work, f"{target}_{name}_{round_}.xml")
-    argv = [sys.executable, "-m", "pytest", "tests", "-p", "no:cacheprovider"]
+    argv = [sys.executable, "-m", "pytest", *paths, "-p", "no:cacheprovider"]
     argv += [f"--junitxml={report}"] + (["-m", "not slow"] if target == "tier" else [])
     log = os.path.join(work, f"{target}_{name}_{round_}.log")
     run = run_process(argv, os.getcwd(), environment(work, name), log)
@@ -103,6 +104,9 @@ def main(argv=None) -> dict:
     parser.add_argument("--targets", default="tier,quick", help="of tier, suite, quick")
     parser.add_argument("--settings", default=",".join(SETTINGS), help="of " + ", ".join(SETTINGS))
     parser.add_argument("--rounds", type=int, default=1)
+    parser.add_argument(
+        "--tests", nargs="+", default=["tests"], help="the test files of tier and suite (tests)"
+    )
     parser.add_argument("--rtol", type=float, default=1e-4, help="quick's tolerance (1e-4)")
     parser.add_argument("--work", default=None, help="scratch folder (a new temporary one)")
     parser.add_argument("--out", default=None, help="the record (JSON)")
@@ -126,7 +130,7 @@ def main(argv=None) -> dict:
                     reference.setdefault(target, out)
                     outcome = compare_quick(out, reference[target], args.rtol)
                 else:
-                    run, outcomes = run_tests(work, name, target, round_)
+                    run, outcomes = run_tests(work, name, target, round_, args.tests)
                     reference.setdefault(target, outcomes)
                     outcome = compare_tests(outcomes, reference[target])
                 entry = {"target": target, "setting": name, "round": round_, **run, **outcome}
