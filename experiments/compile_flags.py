@@ -122,7 +122,7 @@ def main(argv=None) -> dict:
     record = {"commit": commit.stdout.strip() or None, "cpus": os.cpu_count(), "runs": []}
     reference: dict[str, object] = {}
     for round_ in range(args.rounds):
-        order = names if round_ % 2 == 0 else ["default", *reversed(names[1:])]
+        order = names if round_ % 2 == 0 else names[::-1]
         for target in targets:
             for name in order:
                 if target == "quick":
