@@ -57,6 +57,7 @@ __all__ = [
     "detected",
     "unjoined",
     "processes_record",
+    "run_stopped",
 ]
 
 #: Seconds a process waits for the others to join (``jax.distributed``'s initialization).
