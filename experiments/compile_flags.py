@@ -6,7 +6,7 @@ as a fresh process with an empty persistent compilation cache, as a fresh clone'
 
 * ``tier``: the fast tier of the test suite (``python -m pytest tests -m "not slow"``), its
   outcome each test's (a JUnit report), compared with the default setting's;
-* ``suite``: the whole test line, the same way (long: about 15 CPU-minutes a run here);
+* ``suite``: the whole test line, the same way (long: 15-30 CPU-minutes a run on 2 cores);
   ``--tests FILE ...`` runs some test files instead of all, for either;
 * ``quick``: ``excavator-jax reproduce --quick``, its outcome every field it writes
   (``experiments.compare_outputs``: exactly, and within ``--rtol``), compared with the
