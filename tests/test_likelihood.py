@@ -141,6 +141,23 @@ def test_log_likelihood_does_not_retrace(design):
         value_and_grad(_theta([r0, 1 - r0], [0.5, 0.7], 0.15))
 
 
+def test_a_design_is_laid_out_and_padded_on_the_host(dataset, design):
+    """Neither the layout nor the padding compiles a program: a fit's setup compiled a dozen
+    small ones per data set size, eagerly. The padded design's likelihood is the design's."""
+    from excavator_jax.core.compile_budget import CompileBudget
+    from excavator_jax.irl.likelihood import pad_design
+
+    with CompileBudget() as budget:
+        again = design_tensor(dataset)
+        padded = pad_design(again, again.dist.shape[-1] + 13)
+    assert budget.programs == 0
+    np.testing.assert_array_equal(np.asarray(again.dist), np.asarray(design.dist))
+    assert padded.dist.shape[-1] == design.dist.shape[-1] + 13
+    theta = _theta([0.3, 0.7], [0.5, 0.8], 0.2)
+    f, g = log_likelihood_fn(design), log_likelihood_fn(padded)
+    np.testing.assert_allclose(float(g(theta)), float(f(theta)), rtol=1e-6)
+
+
 @settings(max_examples=20, deadline=None)
 @given(
     r0=st.floats(0.0, 1.0),

@@ -20,10 +20,11 @@ from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
 import jax
-import jax.numpy as jnp
+import numpy as np
 
 from excavator_jax.agents.policy import Policy, greedy_flags
 from excavator_jax.core.errors import InputError
+from excavator_jax.core.host import to_device
 from excavator_jax.sim.env import Env, State
 
 __all__ = ["Demonstrator", "StyledAct", "StyledInit", "styled_policy", "styles_meta"]
@@ -102,9 +103,7 @@ def styled_policy(
     if not styles:
         raise InputError(f"styles: expected at least one {demonstrator.name} style")
     planner = demonstrator.planner(env, demonstrator.config if config is None else config)
-    stacked = jax.tree.map(
-        lambda *xs: jnp.stack([jnp.asarray(x, jnp.float32) for x in xs]), *styles
-    )
+    stacked = jax.tree.map(lambda *xs: to_device(np.stack(xs), np.float32), *styles)
     flags, label = greedy_flags(decoding, len(styles), episode_greedy)
     return Policy(
         demonstrator.name,

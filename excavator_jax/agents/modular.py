@@ -23,6 +23,7 @@ import numpy as np
 
 from excavator_jax.agents.policy import Policy, carry_context, decode, greedy_flags, vmap_act
 from excavator_jax.core.errors import InputError
+from excavator_jax.core.host import to_device
 from excavator_jax.irl.dataset import OBJECTS
 from excavator_jax.irl.features import LookaheadConfig, lookahead
 from excavator_jax.irl.likelihood import pair_distances, pair_owners, q_values, validate_theta
@@ -256,7 +257,7 @@ def stack_thetas(thetas, num_modules: int) -> Theta:
             validate_theta({k: v[i] for k, v in arrays.items()}, num_modules)
         except InputError as err:
             raise InputError(f"theta {i}: {err}") from None
-    return {k: jnp.asarray(v, jnp.float32) for k, v in arrays.items()}
+    return {k: to_device(v, np.float32) for k, v in arrays.items()}
 
 
 def irl_policy(

@@ -44,6 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from excavator_jax.core.errors import InputError
+from excavator_jax.core.host import to_device
 from excavator_jax.core.names import DECODINGS
 from excavator_jax.irl.likelihood import masked_logits
 from excavator_jax.sim.env import NOOP, NUM_ACTIONS, State
@@ -168,10 +169,10 @@ def greedy_flags(decoding: str, count: int, episode_greedy=None) -> tuple[jax.Ar
     """
     if episode_greedy is None:
         decoding = check_decoding(decoding)
-        return jnp.full((count,), decoding == "greedy"), decoding
+        return to_device(np.full((count,), decoding == "greedy")), decoding
     flags = np.broadcast_to(np.asarray(episode_greedy, bool), (count,))
     label = PER_EPISODE if flags.any() and not flags.all() else DECODINGS[0 if flags.all() else 1]
-    return jnp.asarray(flags), label
+    return to_device(flags), label
 
 
 def masked_sample(key: jax.Array, logits: jax.Array, allowed: jax.Array) -> jax.Array:
@@ -337,7 +338,7 @@ class SharedProgram:
         return policy._replace(
             init_fn=self.init_fn,
             act_fn=self.act_fn,
-            weights=(jnp.asarray(index, jnp.int32), parts),
+            weights=(to_device(index, np.int32), parts),
             contexts=contexts,
             act_block=None,  # each member's own, inside the shared act
         )

@@ -53,6 +53,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from excavator_jax.core.errors import InputError
+from excavator_jax.core.host import to_device
 from excavator_jax.core.names import LOOKAHEADS
 from excavator_jax.irl.dataset import OBJECTS, FeatureDataset
 from excavator_jax.irl.path import PathConfig, action_path_distances, path_fields
@@ -444,15 +445,15 @@ def features_of_demos(
     episode, step = np.nonzero(valid)
     rows = int(np.ceil(max(episode.size, 1) / _ROW_BLOCK) * _ROW_BLOCK)
     episode_p, step_p = np.resize(episode, rows), np.resize(step, rows)
-    scenarios = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[episode_p]), demos.scenarios)
-    qpos_rows = jnp.asarray(demos.qpos[episode_p, step_p])
+    scenarios = jax.tree.map(lambda x: to_device(np.asarray(x)[episode_p]), demos.scenarios)
+    qpos_rows = to_device(demos.qpos[episode_p, step_p])
     arms = None
     if config.rollout == "dynamic":
         states = demo_arm_states(env, demos.qpos, demos.obs, demos.actions)
-        arms = jax.tree.map(lambda x: jnp.asarray(x[episode_p, step_p]), states)
+        arms = jax.tree.map(lambda x: to_device(np.asarray(x)[episode_p, step_p]), states)
     spatial_rows, temporal_rows = _rows_features(
         qpos_rows,
-        jnp.asarray(step_p, jnp.int32),
+        to_device(step_p, np.int32),
         scenarios,
         arms,
         env=env,

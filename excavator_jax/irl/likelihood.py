@@ -9,9 +9,9 @@ action ``a``::
     log L(theta)  = sum_t log pi(a_t | s_t)
 
 :func:`q_values` is the library's one implementation of ``Q``: the likelihood, the IRL agent
-(``excavator_jax.agents.modular``) and the scene-gradient study (``excavator_jax.irl.features``) all call it. It
-runs on distances laid out by (module, object) *pair*: :func:`pair_distances` picks each module's
-distance to each of its objects from the lookahead features, so ``Q`` is a short unrolled sum of
+(``agents.modular``) and the scene-gradient study (``irl.features``) all call it. It runs on
+distances laid out by (module, object) *pair*: :func:`pair_distances` picks each module's distance
+to each of its objects from the lookahead features, so ``Q`` is a short unrolled sum of
 ``r u exp(d log gamma)`` terms with no padding objects.
 
 The features do not depend on ``theta``, so :func:`design_tensor` lays a dataset out once, pairs
@@ -21,8 +21,7 @@ instead of a gather. Masked actions enter as :data:`MASKED_LOGIT`, a large negat
 never ``-inf``, so neither the value nor the gradient can become ``NaN``.
 
 All validation happens here, on concrete arrays, before anything is traced: a bad dataset or a
-parameter outside its domain raises ``InputError`` naming what is wrong instead of producing a
-silent ``NaN`` likelihood.
+parameter outside its domain raises ``InputError`` naming what is wrong, not a silent ``NaN``.
 """
 
 from __future__ import annotations
@@ -35,6 +34,7 @@ import numpy as np
 from flax import struct
 
 from excavator_jax.core.errors import InputError
+from excavator_jax.core.host import to_device
 from excavator_jax.irl.dataset import OBJECTS, FeatureDataset
 from excavator_jax.irl.modules import Module, default_modules
 
@@ -299,14 +299,14 @@ def design_tensor(dataset: FeatureDataset, modules: Sequence[Module] | None = No
     _check_distances(modules, spatial, temporal, path, checked)
     dist = pair_distances(modules, spatial, temporal, path).astype(np.float64)  # (P, E, T, A)
     dist = np.where(checked, dist, 0.0)[:, valid]  # (P, M, A)
-    dtype = jnp.asarray(np.zeros((), np.float64)).dtype  # float32, or float64 under x64
+    dtype = jax.dtypes.canonicalize_dtype(np.float64)  # float32, or float64 under x64
     onehot = np.eye(mask.shape[-1])[safe_actions[valid]]  # (M, A)
     return Design(
-        dist=jnp.asarray(np.swapaxes(dist, 1, 2), dtype),
+        dist=to_device(np.swapaxes(dist, 1, 2), dtype),
         owner=pair_owners(modules),
-        unit_reward=jnp.asarray([m.unit_reward for m in modules], dtype),
-        bias=jnp.asarray(np.where(mask[valid], 0.0, MASKED_LOGIT).T, dtype),
-        actions_onehot=jnp.asarray(onehot.T, dtype),
+        unit_reward=to_device([m.unit_reward for m in modules], dtype),
+        bias=to_device(np.where(mask[valid], 0.0, MASKED_LOGIT).T, dtype),
+        actions_onehot=to_device(onehot.T, dtype),
     )
 
 
@@ -376,7 +376,7 @@ def pad_design(design: Design, timesteps: int) -> Design:
 
     A padding timestep allows one action and demonstrates it, so its ``log pi`` is exactly 0 and
     so is its gradient. Designs padded to one size share one compiled sampler (the design is a
-    traced argument of it), as ``excavator_jax.studies.calibrate`` does for its many fits.
+    traced argument of it), as ``studies.calibrate`` does for its many fits. Built on the host.
 
     Raises:
       InputError: ``timesteps`` is smaller than the design's.
@@ -385,13 +385,14 @@ def pad_design(design: Design, timesteps: int) -> Design:
     if timesteps < m:
         raise InputError(f"pad_design: {timesteps} timesteps is fewer than the design's {m}")
     extra = timesteps - m
-    a = design.bias.shape[0]
-    bias = jnp.full((a, extra), MASKED_LOGIT, design.bias.dtype).at[0].set(0.0)
-    onehot = jnp.zeros((a, extra), design.actions_onehot.dtype).at[0].set(1.0)
+    bias, onehot = np.asarray(design.bias), np.asarray(design.actions_onehot)
+    pad_bias = np.full((bias.shape[0], extra), MASKED_LOGIT, bias.dtype)
+    pad_bias[0] = 0.0
+    pad_onehot = (pad_bias == 0.0).astype(onehot.dtype)  # the one allowed action, demonstrated
     return design.replace(
-        dist=jnp.pad(design.dist, ((0, 0), (0, 0), (0, extra))),
-        bias=jnp.concatenate([design.bias, bias], axis=1),
-        actions_onehot=jnp.concatenate([design.actions_onehot, onehot], axis=1),
+        dist=to_device(np.pad(np.asarray(design.dist), ((0, 0), (0, 0), (0, extra)))),
+        bias=to_device(np.concatenate([bias, pad_bias], axis=1)),
+        actions_onehot=to_device(np.concatenate([onehot, pad_onehot], axis=1)),
     )
 
 

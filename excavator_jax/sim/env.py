@@ -28,6 +28,7 @@ import numpy as np
 from flax import struct
 
 from excavator_jax.core.errors import InputError
+from excavator_jax.core.host import to_device
 from excavator_jax.core.names import ACTIONS, NOOP, NUM_ACTIONS
 from excavator_jax.sim import collision, hydraulics, motion, terrain
 from excavator_jax.sim.config import MASKS as MASKS
@@ -170,7 +171,8 @@ class Env:
                 f"timestep {timestep} s"
             )
         self.dem = None if dem is None else terrain.validate_dem(dem, config.terrain)
-        self.velocities = jnp.asarray(ACTION_DIRECTIONS) * self.arm.speed  # (NUM_ACTIONS, 3) rad/s
+        speed = np.asarray(self.arm.joint_speed, np.float32)
+        self.velocities = to_device(ACTION_DIRECTIONS * speed)  # (NUM_ACTIONS, 3) rad/s
         if scene.dynamics != config.dynamics:
             raise InputError(
                 f"dynamics: the config asks for {config.dynamics!r}, the scene's MJCF is a "
@@ -188,8 +190,7 @@ class Env:
         self.support = hydraulics.support_extents(scene.mj_model) if self.hydraulic else None
         # ``reset`` and ``step`` trace their bodies once per environment and argument shapes:
         # every program that steps this environment (each policy's pool, the tests' many
-        # programs) then reuses the traced physics instead of tracing it again (the compiler
-        # inlines the call, so the compiled code is the same).
+        # programs) reuses the traced physics (inlined by the compiler: the same compiled code).
         self._reset_traced = jax.jit(self._reset)
         self._step_traced = jax.jit(self._step)
 

@@ -31,7 +31,7 @@ from excavator_jax.core.errors import InputError
 from excavator_jax.sim import collision, terrain
 from excavator_jax.sim.config import EnvConfig
 from excavator_jax.sim.hydraulics import DEFAULT_PAYLOAD_KG, PAYLOAD_RANGE_KG
-from excavator_jax.sim.scene import ArmGeometry, arm_points, make_scene
+from excavator_jax.sim.scene import ArmGeometry, arm_points, arm_points_on_host, make_scene
 
 
 @struct.dataclass
@@ -219,7 +219,7 @@ def _reach_table(arm: ArmGeometry, samples: int = 61) -> np.ndarray:
     stick = np.linspace(arm.joint_lower[2], arm.joint_upper[2], samples)
     b, s = np.meshgrid(boom, stick)
     q = np.stack([np.zeros_like(b), b, s], -1).reshape(-1, 3)
-    pts = np.asarray(arm_points(jnp.asarray(q, jnp.float32), arm))[:, 3]
+    pts = arm_points_on_host(q, arm)[:, 3]
     return np.stack([pts[:, 0], pts[:, 2]], -1)
 
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import io
 from importlib import resources
 
@@ -199,6 +200,23 @@ def arm_points(qpos: jax.Array, geometry: ArmGeometry) -> jax.Array:
     y = cy + s * radial + c * lateral
     z = cz + height
     return jnp.stack([x, y, z], axis=-1)
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _arm_points_compiled(qpos: jax.Array, geometry: ArmGeometry) -> jax.Array:
+    return arm_points(qpos, geometry)
+
+
+def arm_points_on_host(qpos, geometry: ArmGeometry) -> np.ndarray:
+    """:func:`arm_points` of host joint angles ``(n, 3)``, as a NumPy ``(n, 4, 3)`` array.
+
+    One compiled program per power of two of ``n`` (at least 16; the angles padded with their
+    last row), where the same operations run eagerly compile a score of small ones for every
+    ``n``: for the host's own uses (the scenarios' reach table, figures)."""
+    q = np.asarray(qpos, np.float32).reshape(-1, 3)
+    rows = max(16, 1 << max(0, len(q) - 1).bit_length())
+    padded = np.concatenate([q, np.repeat(q[-1:], rows - len(q), 0)]) if len(q) else q
+    return np.asarray(_arm_points_compiled(padded, geometry))[: len(q)]
 
 
 @dataclasses.dataclass(frozen=True)

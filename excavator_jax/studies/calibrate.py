@@ -31,6 +31,7 @@ from scipy import stats
 from excavator_jax.agents.modular import irl_policy
 from excavator_jax.core import fileio, processes
 from excavator_jax.core.errors import InputError
+from excavator_jax.core.keys import split_seed
 from excavator_jax.irl import inference
 from excavator_jax.irl.dataset import FeatureDataset
 from excavator_jax.irl.features import LookaheadConfig, features_of_demos
@@ -270,7 +271,7 @@ def run_calibration(
     env = env or default_env()
     modules = tuple(default_modules() if modules is None else modules)
     start = time.perf_counter()
-    key_theta, key_fits = jax.random.split(jax.random.key(config.seed))
+    key_theta, key_fits = split_seed(config.seed)
     thetas = jax.tree.map(
         np.asarray, inference.sample_prior(key_theta, config.prior, len(modules), config.n)
     )

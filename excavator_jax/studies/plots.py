@@ -8,6 +8,7 @@ from __future__ import annotations
 import functools
 
 import jax
+import jax.numpy as jnp
 import matplotlib
 
 matplotlib.use("Agg")
@@ -16,7 +17,8 @@ import numpy as np
 
 from excavator_jax.core import fileio
 from excavator_jax.sim import collision
-from excavator_jax.sim.scene import arm_points
+from excavator_jax.sim.scenarios import scene_poses
+from excavator_jax.sim.scene import arm_points_on_host
 
 COLOURS = {"expert": "tab:green", "irl": "tab:blue", "bc": "tab:orange", "random": "tab:grey"}
 
@@ -28,8 +30,18 @@ def _save(fig, path: str) -> None:
         plt.close(fig)
 
 
+@functools.partial(jax.jit, static_argnums=1)
+def _truck_at_start(scenario, objects):
+    """The truck's boxes and its dump area's centre at time 0: one compiled program, where the
+    poses computed eagerly compile a dozen small ones."""
+    poses = scene_poses(scenario, 0.0, objects)
+    dump = poses.truck_centre + collision.rotate_z(
+        jnp.asarray(objects.dump_centre, jnp.float32), scenario.truck_yaw
+    )
+    return collision.truck_box_poses(poses, objects), dump
+
+
 def _scene_top(ax, env, scenario) -> None:
-    poses = env.poses(scenario, 0.0)
     rock = plt.Circle(
         np.asarray(scenario.rock_xy),
         float(scenario.rock_radius),
@@ -38,15 +50,17 @@ def _scene_top(ax, env, scenario) -> None:
         label="rock",
     )
     ax.add_patch(rock)
-    for centre, half in collision.truck_box_poses(poses, env.objects):
+    boxes, dump = _truck_at_start(scenario, env.objects)
+    for centre, half in boxes:
         _box(
             ax, np.asarray(centre)[:2], np.asarray(half)[:2], float(scenario.truck_yaw), "slategrey"
         )
-    dump = np.asarray(poses.truck_centre) + np.asarray(
-        collision.rotate_z(np.asarray(env.objects.dump_centre), scenario.truck_yaw)
-    )
     _box(
-        ax, dump[:2], np.asarray(env.objects.dump_half)[:2], float(scenario.truck_yaw), "limegreen"
+        ax,
+        np.asarray(dump)[:2],
+        np.asarray(env.objects.dump_half)[:2],
+        float(scenario.truck_yaw),
+        "limegreen",
     )
     heading = float(scenario.rover_heading)
     start = np.asarray(scenario.rover_xy)
@@ -62,20 +76,9 @@ def _box(ax, centre, half, yaw, colour) -> None:
     ax.fill(pts[:, 0], pts[:, 1], color=colour, alpha=0.35)
 
 
-@functools.partial(jax.jit, static_argnums=1)
-def _bucket_centres(qpos, geometry):
-    return arm_points(qpos, geometry)[..., 3, :]
-
-
 def bucket_path(env, qpos: np.ndarray, length: int) -> np.ndarray:
-    """``(length, 3)`` bucket centres for the first ``length`` recorded joint angles.
-
-    One compiled program per power of two of ``length`` (the angles padded with their last row),
-    rather than a score of small eager ones for every episode's length."""
-    q = np.asarray(qpos[:length], np.float32)
-    rows = max(16, 1 << max(0, len(q) - 1).bit_length())
-    padded = np.concatenate([q, np.repeat(q[-1:], rows - len(q), 0)]) if len(q) else q
-    return np.asarray(_bucket_centres(padded, env.arm))[: len(q)]
+    """``(length, 3)`` bucket centres for the first ``length`` recorded joint angles."""
+    return arm_points_on_host(qpos[:length], env.arm)[:, 3]
 
 
 def plot_trajectories(

@@ -15,11 +15,11 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from excavator_jax.agents.bc.model import NUM_ACTIONS
 from excavator_jax.core.errors import InputError
+from excavator_jax.core.host import to_device
 
 __all__ = ["split_episodes"]
 
@@ -129,7 +129,7 @@ def _prepare(demos: _Demos, val_fraction: float, seed: int) -> _Prepared:
     std = np.where(std < _MIN_STD, 1.0, std)
     split = _Split(
         *(
-            jnp.asarray(a)
+            to_device(a)
             for a in (
                 train_obs,
                 demos.actions[train_idx],
@@ -140,4 +140,4 @@ def _prepare(demos: _Demos, val_fraction: float, seed: int) -> _Prepared:
             )
         )
     )
-    return _Prepared(split, jnp.asarray(mean), jnp.asarray(std), train_idx.size, val_idx.size)
+    return _Prepared(split, to_device(mean), to_device(std), train_idx.size, val_idx.size)

@@ -12,7 +12,6 @@ from collections.abc import Sequence
 from typing import Any, Literal, NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 from tqdm.auto import tqdm
@@ -30,6 +29,8 @@ from excavator_jax.agents.bc.train import (
     _shape_of,
 )
 from excavator_jax.core.errors import InputError
+from excavator_jax.core.host import to_device
+from excavator_jax.core.keys import stack_keys
 
 __all__ = [
     "PAPER_GRID",
@@ -123,15 +124,15 @@ def _train_group(configs: Sequence[BCConfig], prep: _Prepared, in_features: int,
         results = []
         for c in configs:
             init_key, train_key = _keys(c)
-            ms, os_ = init(init_key, jnp.float32(c.learning_rate), prep.obs_mean, prep.obs_std)
-            out = run(ms, os_, jnp.float32(c.dropout), train_key, prep.split, *_limits(c))
+            ms, os_ = init(init_key, np.float32(c.learning_rate), prep.obs_mean, prep.obs_std)
+            out = run(ms, os_, np.float32(c.dropout), train_key, prep.split, *_limits(c))
             results.append((out.best, _history(out)))
         return results
     keys = [_keys(c) for c in configs]
-    init_keys = jnp.stack([k[0] for k in keys])
-    train_keys = jnp.stack([k[1] for k in keys])
-    lrs = jnp.asarray([c.learning_rate for c in configs], jnp.float32)
-    rates = jnp.asarray([c.dropout for c in configs], jnp.float32)
+    init_keys = stack_keys([k[0] for k in keys])
+    train_keys = stack_keys([k[1] for k in keys])
+    lrs = to_device([c.learning_rate for c in configs], np.float32)
+    rates = to_device([c.dropout for c in configs], np.float32)
     ms, os_ = init(init_keys, lrs, prep.obs_mean, prep.obs_std)
     out = run(ms, os_, rates, train_keys, prep.split, *_limits(configs[0]))
     return [
@@ -298,9 +299,7 @@ def train_bc_features_from_demos(
 
     valid = np.asarray(demos.valid)
     episode_ids = np.broadcast_to(np.arange(valid.shape[0])[:, None], valid.shape)[valid]
-    inputs = np.asarray(
-        lookahead_inputs(jnp.asarray(dataset.spatial), jnp.asarray(dataset.temporal))
-    )
+    inputs = np.asarray(lookahead_inputs(to_device(dataset.spatial), to_device(dataset.temporal)))
     result = grid_search(
         inputs[valid],
         demos.actions[valid],

@@ -25,6 +25,7 @@ from flax import nnx
 from excavator_jax.agents.bc.data import _prepare, _Split, _validate
 from excavator_jax.agents.bc.model import MLP
 from excavator_jax.core.errors import InputError
+from excavator_jax.core.keys import split_seed
 
 __all__ = ["BCConfig", "epoch_capacity", "train_bc"]
 
@@ -288,14 +289,14 @@ def _shape_of(config: BCConfig, in_features: int, n_train: int) -> _Shape:
     )
 
 
-def _limits(config: BCConfig) -> tuple[jax.Array, jax.Array]:
+def _limits(config: BCConfig) -> tuple[np.int32, np.int32]:
     """``(max_epochs, patience)``, the run's traced stopping limits."""
-    return jnp.int32(config.max_epochs), jnp.int32(config.patience)
+    return np.int32(config.max_epochs), np.int32(config.patience)
 
 
 def _keys(config: BCConfig):
     """``(init_key, train_key)`` derived from the seed."""
-    return tuple(jax.random.split(jax.random.key(config.seed)))
+    return split_seed(config.seed)
 
 
 def _history(out: _RunOut, i: int | None = None) -> dict[str, Any]:

@@ -13,6 +13,7 @@ import numpy as np
 import optax
 
 from excavator_jax.core.errors import InputError
+from excavator_jax.core.keys import split_seed
 from excavator_jax.irl.dataset import FeatureDataset
 from excavator_jax.irl.inference.diagnostics import summarize
 from excavator_jax.irl.inference.nuts import NUTSTrace, build_sampler, run_sampler
@@ -106,7 +107,7 @@ def prior_starts(
     their program) before its demonstrations exist, and pass them as ``init``: the same fit.
     """
     coordinates = _coordinates(sample_eta, coordinates)
-    key_init, _ = jax.random.split(jax.random.key(seed))
+    key_init, _ = split_seed(seed)
     return initial_positions(
         key_init, prior, num_modules, chains, sample_eta=sample_eta, coordinates=coordinates
     )
@@ -267,7 +268,7 @@ def fit_nuts(
     jax.block_until_ready(design)
     t_features = time.perf_counter() - t_start
 
-    _, key_run = jax.random.split(jax.random.key(seed))
+    _, key_run = split_seed(seed)
     if init is None:
         init = prior_starts(
             seed,
@@ -316,7 +317,7 @@ def fit_map(
     """
     design = _as_design(dataset, modules)
     num_modules = design.num_modules
-    k_r, k_g, k_e = jax.random.split(jax.random.key(seed), 3)
+    k_r, k_g, k_e = split_seed(seed, 3)
     dtype = design.dist.dtype
     init = {
         "r_logits": jax.random.uniform(k_r, (num_modules - 1,), dtype, -0.5, 0.5),

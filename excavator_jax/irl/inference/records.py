@@ -7,11 +7,11 @@ import os
 from collections.abc import Sequence
 from typing import Any
 
-import jax.numpy as jnp
 import numpy as np
 
 from excavator_jax.core import fileio
 from excavator_jax.core.errors import InputError
+from excavator_jax.core.host import to_device
 from excavator_jax.irl.dataset import FeatureDataset
 from excavator_jax.irl.inference.diagnostics import _scalar_components
 from excavator_jax.irl.inference.fit import FitResult
@@ -163,7 +163,7 @@ def theta_from_json(d: dict[str, Any]) -> tuple[Theta, tuple[Module, ...]]:
         except (TypeError, ValueError, OverflowError):
             raise InputError(f"params['{k}']: expected numbers, got {raw[k]!r}") from None
     validate_theta(theta, len(modules), name="params")  # the file's key
-    return {k: jnp.asarray(v) for k, v in theta.items()}, modules
+    return {k: to_device(v) for k, v in theta.items()}, modules
 
 
 def plot_traces(result: FitResult, path: str) -> None:

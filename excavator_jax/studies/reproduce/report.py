@@ -11,7 +11,7 @@ import os
 
 import numpy as np
 
-from excavator_jax.sim.scene import arm_points
+from excavator_jax.sim.scene import arm_points_on_host
 from excavator_jax.studies import plots
 
 __all__ = ["report_markdown", "write_figures"]
@@ -48,7 +48,7 @@ def write_figures(out_dir, stages, env, test, lhs, paper, lhs_eval) -> None:
     # Success against scene difficulty on the LHS episodes.
     rock_r = np.hypot(lhs.rock_xy[:, 0], lhs.rock_xy[:, 1])
 
-    bucket_r = np.hypot(*np.asarray(arm_points(np.asarray(lhs.start_qpos), env.arm)[:, 3, :2]).T)
+    bucket_r = np.hypot(*arm_points_on_host(lhs.start_qpos, env.arm)[:, 3, :2].T)
     measures = {
         "rock's radial offset from the bucket's start radius (m)": np.abs(rock_r - bucket_r),
         "rover speed (m/s)": np.asarray(lhs.rover_speed),
