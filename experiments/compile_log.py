@@ -8,15 +8,18 @@ Run the suite with the plugin and a log prefix, then summarise the logs::
 Each process (each ``pytest-xdist`` worker) appends to ``PREFIX.<worker>.jsonl``: every duration
 JAX reports through ``jax.monitoring`` (tracing, lowering, XLA compilation, persistent-cache
 reads) with the test that was running, and every ``Compiling ...`` line of JAX's
-``jax_log_compiles``, which names the program and its argument shapes. A program is the hash of
-that line: two compilations with one hash are one function and shapes compiled twice (static
-arguments differ, or two workers compiled it at once), a cache hit is a compilation another test
-paid for. Without ``COMPILE_LOG`` the plugin does nothing.
+``jax_log_compiles``, which names the program and its argument shapes, with the site that
+asked for it (the innermost frame of the package or the tests, outside the libraries). A
+program is the hash of that line: two compilations with one hash are one function and shapes
+compiled twice (static arguments differ, or two workers compiled it at once), a cache hit is a
+compilation another test paid for. Without ``COMPILE_LOG`` the plugin does nothing.
 
 The summary: seconds per event, XLA seconds per test file, the function names by XLA seconds (all
 the programs of one name: every pool program is ``jit(run_pool_from_starts)``, every queue reset
-``jit(reset_queue)``), and the programs by XLA seconds with their compilations, cache hits and
-files (``*``: the file that compiled it).
+``jit(reset_queue)``), the number of distinct programs and the sites that asked for most (an
+eager ``jnp`` operation outside a jitted function is a program of its own for every new shape:
+``core.host``), and the programs by XLA seconds with their compilations, cache hits and files
+(``*``: the file that compiled it).
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ import json
 import logging
 import os
 import time
+import traceback
 
 _BACKEND = "/jax/core/compile/backend_compile_duration"
 _TRACE_LOWER = (
@@ -48,10 +52,25 @@ def _on_duration(event: str, seconds: float, **kw) -> None:
         _write(event=event, fun=kw.get("fun_name"), s=round(seconds, 4))
 
 
+def _site() -> str:
+    """The innermost frame that asked for the compilation (``file:line:function``): of the
+    package, or of any code outside the installed libraries and this plugin (tests,
+    experiments)."""
+    for frame in reversed(traceback.extract_stack()):
+        path = frame.filename.replace(os.sep, "/")
+        library = "/site-packages/" in path or "/lib/python3" in path or path.startswith("<")
+        if path.endswith("compile_log.py") or (library and "/excavator_jax/" not in path):
+            continue
+        return f"{path.rsplit('/', 1)[-1]}:{frame.lineno}:{frame.name}"
+    return "?"
+
+
 class _CompileLines(logging.Handler):
     def emit(self, record: logging.LogRecord) -> None:
         message = record.getMessage()
-        if message.startswith("Compiling") or "cache hit" in message:
+        if message.startswith("Compiling"):
+            _write(event="log", msg=message[:4000], site=_site())
+        elif "cache hit" in message:
             _write(event="log", msg=message[:4000])
 
 
@@ -80,7 +99,8 @@ def pytest_runtest_teardown(item) -> None:
 
 def summarize(rows_by_worker: dict[str, list[dict]]) -> dict:
     """``{"events": {event: s}, "files": {file: XLA s}, "programs": {hash: {...}}, "names":
-    {function: {...}}}`` of logs (``names``: the programs of one function name together).
+    {function: {...}}, "sites": {site: programs}}`` of logs (``names``: the programs of one
+    function name together; ``sites``: the distinct programs each site asked for first).
 
     Within each worker's rows, a ``Compiling`` line is paired with the next XLA compilation (its
     seconds) or the next cache hit; a program's ``files`` count its compilations (``file*``) and
@@ -104,7 +124,15 @@ def summarize(rows_by_worker: dict[str, list[dict]]) -> dict:
             key = hashlib.md5(line["msg"].encode()).hexdigest()[:8]
             name = line["msg"].split(" with ")[0].removeprefix("Compiling ")
             p = programs.setdefault(
-                key, {"name": name, "compiles": 0, "hits": 0, "xla_s": 0.0, "files": {}}
+                key,
+                {
+                    "name": name,
+                    "site": line.get("site", "?"),
+                    "compiles": 0,
+                    "hits": 0,
+                    "xla_s": 0.0,
+                    "files": {},
+                },
             )
             where = line["test"].split("::")[0] + ("" if hit else "*")
             p["files"][where] = p["files"].get(where, 0) + 1
@@ -120,12 +148,14 @@ def summarize(rows_by_worker: dict[str, list[dict]]) -> dict:
         n["programs"] += 1
         for key in ("compiles", "hits", "xla_s"):
             n[key] += p[key]
+    sites = collections.Counter(p["site"] for p in programs.values())
     return {
         "events": dict(events),
         "files": dict(files),
         "budgets": _budgets(rows_by_worker),
         "programs": programs,
         "names": names,
+        "sites": dict(sites),
     }
 
 
@@ -182,6 +212,9 @@ def main(argv=None) -> int:
     by_name = sorted(summary["names"].items(), key=lambda kv: -kv[1]["xla_s"])
     for name, n in by_name[: args.top]:
         print(f"{n['xla_s']:8.1f} s  {n['programs']:4d} {n['compiles']:4d} {n['hits']:4d}  {name}")
+    print(f"--- {len(summary['programs'])} distinct programs; the sites that asked for most")
+    for site, count in collections.Counter(summary["sites"]).most_common(args.top):
+        print(f"{count:5d}  {site}")
     print("--- programs by XLA seconds (compilations, cache hits; * the file that compiled)")
     ranked = sorted(summary["programs"].items(), key=lambda kv: -kv[1]["xla_s"])
     for key, p in ranked[: args.top]:

@@ -36,6 +36,7 @@ def test_summary_pairs_each_compiling_line_with_its_compilation_or_cache_hit():
     assert three["files"] == {"tests/test_a.py*": 2, "tests/test_b.py": 1}
     assert (four["compiles"], four["hits"], four["xla_s"], four["name"]) == (1, 0, 3.0, "jit(f)")
     assert summary["names"] == {"jit(f)": {"programs": 2, "compiles": 3, "hits": 1, "xla_s": 6.5}}
+    assert summary["sites"] == {"?": 2}  # lines logged without their site
 
 
 def test_the_plugin_logs_a_suites_compilations(tmp_path):
@@ -57,6 +58,7 @@ def test_the_plugin_logs_a_suites_compilations(tmp_path):
     lambdas = [p for p in summary["programs"].values() if p["name"] == "jit(<lambda>)"]
     assert len(lambdas) == 1 and lambdas[0]["compiles"] == 1 and lambdas[0]["xla_s"] > 0
     assert list(lambdas[0]["files"]) == ["test_tiny.py*"]  # test ids are relative to the root
+    assert lambdas[0]["site"] == "test_tiny.py:3:test_sin"  # the line that asked for it
     budget = summary["budgets"]["test_tiny.py"]
     assert budget["programs"] >= 1 and budget["trace_lower_s"] > 0
     assert compile_log.main([prefix, "--top", "3"]) == 0
