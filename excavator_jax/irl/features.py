@@ -418,9 +418,9 @@ def _path_of_rows(scenarios, qpos, episode, env: Env, config: PathConfig) -> np.
     field per episode. Episodes are padded to a multiple of 16 (with copies of the first), so
     sets of similar size share one compiled pass, as the rows do."""
     count = int(np.ceil(np.shape(scenarios.rock_radius)[0] / 16) * 16)
-    resize = lambda x: jnp.asarray(np.resize(np.asarray(x), (count,) + np.shape(x)[1:]))
+    resize = lambda x: to_device(np.resize(np.asarray(x), (count,) + np.shape(x)[1:]))
     padded = jax.tree.map(resize, scenarios)
-    index = jnp.asarray(episode, jnp.int32)
+    index = to_device(episode, np.int32)
     return np.asarray(_rows_path(qpos, index, padded, env=env, config=config))
 
 

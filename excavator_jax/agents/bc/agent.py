@@ -83,8 +83,10 @@ def bc_action_fn(model: MLP, *, sample: bool = False):
 #: A four-configuration grid for quick runs (same stages and outputs as the paper grid).
 def lookahead_inputs(spatial: jax.Array, temporal: jax.Array) -> jax.Array:
     """The input vector of a ``bc_features`` network: every action's spatial and temporal
-    lookahead distances, ``(..., A, K)`` each, flattened to ``(..., 2 * A * K)``."""
-    both = jnp.stack([spatial, temporal], axis=-3)  # (..., 2, A, K)
+    lookahead distances, ``(..., A, K)`` each, flattened to ``(..., 2 * A * K)`` (a NumPy array
+    for NumPy arrays: a layout, exact either way, with no program to compile on the host)."""
+    host = isinstance(spatial, np.ndarray) and isinstance(temporal, np.ndarray)
+    both = (np if host else jnp).stack([spatial, temporal], axis=-3)  # (..., 2, A, K)
     return both.reshape(both.shape[:-3] + (-1,))
 
 

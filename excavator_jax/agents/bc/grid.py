@@ -299,7 +299,9 @@ def train_bc_features_from_demos(
 
     valid = np.asarray(demos.valid)
     episode_ids = np.broadcast_to(np.arange(valid.shape[0])[:, None], valid.shape)[valid]
-    inputs = np.asarray(lookahead_inputs(to_device(dataset.spatial), to_device(dataset.temporal)))
+    inputs = lookahead_inputs(
+        *(np.asarray(x, np.float32) for x in (dataset.spatial, dataset.temporal))
+    )
     result = grid_search(
         inputs[valid],
         demos.actions[valid],

@@ -8,11 +8,11 @@ from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import optax
 
 from excavator_jax.core.errors import InputError
+from excavator_jax.core.host import to_device
 from excavator_jax.core.keys import split_seed
 from excavator_jax.irl.dataset import FeatureDataset
 from excavator_jax.irl.inference.diagnostics import summarize
@@ -89,7 +89,7 @@ def initial_positions(
     """
     drawn = -(-int(chains) // CHAIN_BUCKET) * CHAIN_BUCKET
     starts = _prior_starts(key, prior, num_modules, drawn, sample_eta, coordinates)
-    return jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[:chains]), starts)  # no program
+    return jax.tree.map(lambda x: to_device(np.asarray(x)[:chains]), starts)
 
 
 def prior_starts(

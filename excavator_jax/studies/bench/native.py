@@ -39,12 +39,12 @@ from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
-import jax.numpy as jnp
 import mujoco
 import mujoco.batch
 import numpy as np
 
 from excavator_jax.core.errors import InputError
+from excavator_jax.core.host import to_device
 from excavator_jax.irl.features import LookaheadConfig
 from excavator_jax.irl.modules import Module, default_modules
 from excavator_jax.sim import terrain
@@ -114,7 +114,7 @@ def heightfields(env: Env, scenarios: Scenarios) -> np.ndarray:
     seeds = np.asarray(scenarios.terrain_seed)
     blocks = -(-len(seeds) // HEIGHTFIELD_BLOCK)
     padded = np.resize(seeds, blocks * HEIGHTFIELD_BLOCK).reshape(blocks, HEIGHTFIELD_BLOCK)
-    out = [np.asarray(_heightfield_block(jnp.asarray(b), env.config.terrain)) for b in padded]
+    out = [np.asarray(_heightfield_block(to_device(b), env.config.terrain)) for b in padded]
     return np.concatenate(out)[: len(seeds)]
 
 
@@ -126,7 +126,7 @@ def _heightfield_block(seeds, config):
 def flatness_maps(env: Env, heights: np.ndarray) -> np.ndarray:
     """``(E, rows, cols)`` uint8 ``terrain.flatness`` of the terrains, by the library's function
     (terrain data, as the heights are: computed once, outside the timed loop)."""
-    return np.asarray(_flatness(jnp.asarray(heights, jnp.float32), env.config.terrain))
+    return np.asarray(_flatness(to_device(heights, np.float32), env.config.terrain))
 
 
 @functools.partial(jax.jit, static_argnums=1)
