@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from excavator_jax.core.compile_budget import CompileBudget
-from excavator_jax.core.host import to_device, tree_to_device
+from excavator_jax.core.host import padded_count, to_device
 
 # Shapes no other test makes: eagerly, each would be a new program.
 VALUES = [
@@ -31,15 +31,20 @@ def test_to_device_is_jnp_asarray_without_a_program(value):
     np.testing.assert_array_equal(np.asarray(moved), np.asarray(expected))
 
 
-def test_to_device_converts_on_the_host_and_trees_move_whole():
+def test_to_device_converts_on_the_host():
     x = np.linspace(-2.0, 2.0, 47)
     with CompileBudget() as budget:
         as_f32 = to_device(x, np.float32)
-        tree = tree_to_device({"a": x, "b": (np.arange(3), [1.0, 2.0])}, np.float32)
+        as_i32 = to_device([0.0, 1.0, 2.0], np.int32)
     assert budget.programs == 0
     np.testing.assert_array_equal(np.asarray(as_f32), x.astype(np.float32))
-    assert {leaf.dtype for leaf in jax.tree.leaves(tree)} == {np.dtype(np.float32)}
-    np.testing.assert_array_equal(np.asarray(tree["b"][0]), [0.0, 1.0, 2.0])
+    assert as_i32.dtype == np.int32
+    np.testing.assert_array_equal(np.asarray(as_i32), [0, 1, 2])
+
+
+def test_padded_counts_are_powers_of_two_at_least_the_floor():
+    assert [padded_count(n, 16) for n in (0, 1, 16, 17, 33)] == [16, 16, 16, 32, 64]
+    assert padded_count(1000, 64) == 1024 and padded_count(5, 48) == 48
 
 
 def test_arm_points_on_host_are_arm_points_from_one_program_per_power_of_two(env):

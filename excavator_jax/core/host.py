@@ -6,7 +6,8 @@ a command's setup (its scenarios, designs, flags and figures) met dozens of them
 compilation the persistent cache must also store. ``jax.device_put`` of a NumPy array copies it
 with none, so the host's arrays are built with NumPy and moved with :func:`to_device`. The values
 are the same: the conversion to ``dtype`` happens in NumPy, as JAX's own does (64-bit types
-become 32-bit ones unless ``jax_enable_x64`` is on).
+become 32-bit ones unless ``jax_enable_x64`` is on). Where a host array must pass through a
+jitted function, :func:`padded_count` gives the size it is padded to.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from __future__ import annotations
 import jax
 import numpy as np
 
-__all__ = ["to_device", "tree_to_device"]
+__all__ = ["padded_count", "to_device"]
 
 
 def to_device(x, dtype=None) -> jax.Array:
@@ -23,6 +24,7 @@ def to_device(x, dtype=None) -> jax.Array:
     return jax.device_put(np.asarray(x, dtype))
 
 
-def tree_to_device(tree, dtype=None):
-    """:func:`to_device` of every leaf of ``tree``."""
-    return jax.tree.map(lambda x: to_device(x, dtype), tree)
+def padded_count(n: int, least: int) -> int:
+    """The next power of two of ``n``, at least ``least``: the size host arrays of ``n`` rows are
+    padded to, so that sets of similar sizes share one compiled program."""
+    return max(int(least), 1 << max(0, int(n) - 1).bit_length())

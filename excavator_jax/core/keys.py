@@ -14,6 +14,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from excavator_jax.core.host import padded_count
+
 __all__ = ["concat_keys", "episode_keys", "split_seed", "stack_keys", "take_keys"]
 
 
@@ -23,7 +25,7 @@ def episode_keys(seed: int, n: int) -> jax.Array:
     Drawn for the next power of two of ``n`` (at least 16) and cut on the host, so that every
     ``n`` of one power of two shares one small program."""
     n = int(n)
-    drawn = max(16, 1 << max(0, n - 1).bit_length())
+    drawn = padded_count(n, 16)
     return take_keys(_fold_in_each(jax.random.key(seed), drawn), np.arange(n))
 
 

@@ -32,6 +32,7 @@ from tqdm.auto import tqdm
 
 from excavator_jax.agents.policy import Policy, num_contexts, vmap_act, vmap_init
 from excavator_jax.core import processes
+from excavator_jax.core.host import padded_count
 from excavator_jax.core.keys import episode_keys, take_keys
 from excavator_jax.runs import chunks
 from excavator_jax.runs.pool import SLOTS, Outcome, Trajectory, _take, make_pool_from_starts_fn
@@ -254,7 +255,7 @@ def default_mesh():
 
 def pool_slots(n: int, chunk_size: int, slots: int = SLOTS, devices: int = 1) -> int:
     """Slots of the episode pool for ``n`` episodes in chunks of ``chunk_size`` (see ``SLOTS``)."""
-    fit = max(MIN_SLOTS, 1 << max(0, int(n) - 1).bit_length())
+    fit = padded_count(n, MIN_SLOTS)
     pool = min(slots, fit, chunk_size)
     return int(math.ceil(pool / devices) * devices)
 
@@ -305,7 +306,7 @@ class ChunkRunner:
         # A set smaller than a chunk runs as one queue of the next power of two (at least
         # ``MIN_SLOTS``): every queued episode is reset up front, so the queue is kept short, and
         # sets of similar size share one compiled function.
-        fit = max(MIN_SLOTS, 1 << max(0, self.n - 1).bit_length())
+        fit = padded_count(self.n, MIN_SLOTS)
         size = min(int(chunk_size), fit) if queue is None else int(queue)
         self.size = int(math.ceil(size / self.devices) * self.devices)
         self.starts = range(0, self.n, self.size)

@@ -28,6 +28,8 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from excavator_jax.core.host import padded_count
+
 # MJX prints a note to stdout when its optional Warp backend is absent (it is, on CPU); keep the
 # command line's output to what the library says.
 with contextlib.redirect_stdout(io.StringIO()):
@@ -214,7 +216,7 @@ def arm_points_on_host(qpos, geometry: ArmGeometry) -> np.ndarray:
     last row), where the same operations run eagerly compile a score of small ones for every
     ``n``: for the host's own uses (the scenarios' reach table, figures)."""
     q = np.asarray(qpos, np.float32).reshape(-1, 3)
-    rows = max(16, 1 << max(0, len(q) - 1).bit_length())
+    rows = padded_count(len(q), 16)
     padded = np.concatenate([q, np.repeat(q[-1:], rows - len(q), 0)]) if len(q) else q
     return np.asarray(_arm_points_compiled(padded, geometry))[: len(q)]
 
