@@ -203,8 +203,12 @@ def test_the_runtime_ending_a_process_is_told_from_its_own_failure(capsys):
     assert watch.cause() == "Polled an error"
     # The runtime ends a process with status 1 and no error of the process's own: not by itself.
     assert not watch.ended_by_itself(1) and watch.ended_by_itself(0)
-    watch.held.append(b"error: process 1 of 3: the run stopped (...)\n")
+    error = b"error: process 1 of 3: the run stopped (...)\n"
+    watch.held.append(error)
     assert watch.ended_by_itself(1)  # the process's own error, after the runtime's lines
+    # Its error alone is passed on, on a line of its own after the bar.
+    assert watch.kept(1) == b"\n" + error
+    assert watch.kept(0) == b"\n" + runtime + b"more of the runtime\n" + error
 
 
 CACHED = textwrap.dedent(

@@ -76,6 +76,13 @@ class _Filter:
         line = (fatal or [self.held[0]])[0].split(b"] ", 1)[1].decode(errors="replace")
         return line.strip().split(". ")[0].rstrip(".")
 
+    def kept(self, status: int) -> bytes:
+        """What of the held lines reaches our standard error when the child ended by itself with
+        ``status``: all of them on success, else its one-line error alone; on a line of its own
+        (after a line end when what was passed on stopped within a line, a progress bar)."""
+        ours = b"".join(x for x in self.held if status == 0 or x.startswith(b"error: "))
+        return b"\n" + ours if ours and self.mid_line else ours
+
     def _line(self, line: bytes) -> None:
         if line == JOINED:
             self.joined = True
@@ -123,8 +130,7 @@ def run_watched(argv: list[str], label: str, unjoined: str) -> int:
             signal.signal(s, handler)
     reader.join(timeout=5)
     if watch.ended_by_itself(status):
-        ours = [x for x in watch.held if status == 0 or x.startswith(b"error: ")]
-        sys.stderr.buffer.write(b"".join(ours))
+        sys.stderr.buffer.write(watch.kept(status))
         sys.stderr.flush()
         return status
     start = "\n" if watch.mid_line else ""  # the watcher's line on a line of its own
