@@ -23,6 +23,19 @@ def test_heightfield_is_seeded_and_lunar_like():
     np.testing.assert_allclose(np.asarray(a)[np.asarray(pad)], 0.0, atol=1e-6)
 
 
+def test_a_host_seed_past_int32_is_its_uint32():
+    """The queries are jitted: a Python seed of ``2**31`` or more (the scenarios' seeds are
+    ``uint32``) reaches the draw as the same ``uint32`` a device seed is."""
+    big = 2**32 - 5
+    np.testing.assert_array_equal(
+        terrain.generate_heightfield(big), terrain.generate_heightfield(jnp.uint32(big))
+    )
+    x, y = np.float32(6.0), np.float32(-5.0)
+    assert float(terrain.terrain_height(big, x, y)) == float(
+        terrain.terrain_height(jnp.uint32(big), x, y)
+    )
+
+
 def test_crater_sizes_follow_the_power_law():
     d = np.concatenate([np.asarray(terrain._draw(s, CFG)[0]) for s in range(200)])
     assert d.min() >= CFG.min_diameter - 1e-5 and d.max() <= CFG.max_diameter + 1e-5

@@ -14,11 +14,16 @@ sees, not a smoother one (bilinear interpolation differs from it by up to about 
 nodes of the generated terrains). The surface is piecewise planar, so the slope of each triangle
 is exact and :func:`flatness` can bound the distance to the ground from the vertical gap under a
 point. Every query is differentiable in the point and in the grid.
+
+The queries are jitted, the layout (``config``) static: called from the host each is one program
+per shape of its arguments, where its operations run one by one would compile a program each;
+called within a jitted function, each is traced into it.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import jax
@@ -117,6 +122,13 @@ def _draw(seed: jax.Array | int, config: TerrainConfig) -> _Craters:
     return _Craters(diameters, centres, freqs, phases, amps)
 
 
+def _seed_arg(seed: jax.Array | int) -> jax.Array | np.ndarray:
+    """A host seed (a Python or NumPy integer, any up to ``2**32 - 1``) as the ``uint32`` the
+    draw keys on, before it enters a jitted function (where a Python integer of ``2**31`` or
+    more would not fit the ``int32`` it is traced as); a device or traced seed as it is."""
+    return seed if isinstance(seed, jax.Array) else np.asarray(seed).astype(np.uint32)
+
+
 def terrain_height(
     seed: jax.Array | int, x: jax.Array, y: jax.Array, config: TerrainConfig = TerrainConfig()
 ) -> jax.Array:
@@ -125,6 +137,11 @@ def terrain_height(
     ``generate_heightfield`` evaluates this on the grid; the environment then queries the grid's
     triangles (``height_at``), which differ from this by the interpolation error.
     """
+    return _terrain_height(_seed_arg(seed), x, y, config)
+
+
+@functools.partial(jax.jit, static_argnames=("config",))
+def _terrain_height(seed, x, y, config: TerrainConfig) -> jax.Array:
     craters = _draw(seed, config)
     freqs, phases = craters.freqs, craters.phases
     x, y = jnp.asarray(x)[..., None], jnp.asarray(y)[..., None]
@@ -153,9 +170,14 @@ def generate_heightfield(
     Returns:
       ``(rows, cols)`` float32 heights, metres.
     """
+    return _heightfield(_seed_arg(seed), config)
+
+
+@functools.partial(jax.jit, static_argnames=("config",))
+def _heightfield(seed, config: TerrainConfig) -> jax.Array:
     xs = jnp.linspace(-config.half_extent, config.half_extent, config.cols)
     ys = jnp.linspace(-config.half_extent, config.half_extent, config.rows)
-    return terrain_height(seed, xs[None, :], ys[:, None], config)
+    return _terrain_height(seed, xs[None, :], ys[:, None], config)
 
 
 def validate_dem(heights: np.ndarray, config: TerrainConfig = TerrainConfig()) -> np.ndarray:
@@ -190,6 +212,7 @@ def load_dem(path: str, config: TerrainConfig = TerrainConfig()) -> np.ndarray:
     return validate_dem(heights, config)
 
 
+@functools.partial(jax.jit, static_argnames=("config",))
 def height_at(
     heights: jax.Array, xy: jax.Array, config: TerrainConfig = TerrainConfig()
 ) -> jax.Array:
@@ -242,6 +265,7 @@ def _on_triangles(flat: jax.Array, cell: _Cell, cols: int) -> jax.Array:
     return h00 + big * (corner - h00) + small * (h11 - corner)
 
 
+@functools.partial(jax.jit, static_argnames=("config",))
 def height_at_xy(
     heights: jax.Array, x: jax.Array, y: jax.Array, config: TerrainConfig = TerrainConfig()
 ) -> jax.Array:
@@ -263,6 +287,7 @@ def flatness_reach(config: TerrainConfig = TerrainConfig()) -> float:
 FLATNESS_STEPS = 255
 
 
+@functools.partial(jax.jit, static_argnames=("config",))
 def flatness(heights: jax.Array, config: TerrainConfig = TerrainConfig()) -> jax.Array:
     """Per cell, the cosine of the steepest slope of the surface near it, in 255ths.
 
@@ -300,6 +325,7 @@ def flatness(heights: jax.Array, config: TerrainConfig = TerrainConfig()) -> jax
     return jnp.pad(steps, ((0, 1), (0, 1)), constant_values=FLATNESS_STEPS).astype(jnp.uint8)
 
 
+@functools.partial(jax.jit, static_argnames=("config",))
 def ground_distance(
     heights: jax.Array,
     flatness: jax.Array,
