@@ -72,12 +72,14 @@ def test_physics_model_moves_the_arm_as_the_whole_scene_does(env):
 
         return jax.lax.scan(decision, data, commands)[1]
 
-    d_arm = jax.vmap(lambda q: mjx.make_data(env.scene.physics_mjx_model).replace(qpos=q))(qpos)
+    d_arm = jax.jit(jax.vmap(lambda q: mjx.make_data(env.scene.physics_mjx_model).replace(qpos=q)))(
+        qpos
+    )
     q_arm, v_arm = jax.jit(jax.vmap(run))(d_arm, jnp.asarray(ctrl))
     # The whole scene, on MuJoCo's own engine: every body, the mocap bodies where the episode's
     # scenario puts them.
-    mocap_pos = np.asarray(jax.vmap(lambda s: env._mocap_pos(s, 0.0))(scenarios))
-    mocap_quat = np.asarray(jax.vmap(env._mocap_quat)(scenarios))
+    mocap_pos = np.asarray(jax.jit(jax.vmap(lambda s: env._mocap_pos(s, 0.0)))(scenarios))
+    mocap_quat = np.asarray(jax.jit(jax.vmap(env._mocap_quat))(scenarios))
     q_full, v_full = np.zeros(ctrl.shape), np.zeros(ctrl.shape)
     data = mujoco.MjData(full)
     for e in range(len(qpos)):

@@ -26,7 +26,8 @@ What is exact and what is a bound (``tests/test_geometry_vs_mujoco.py`` checks b
   curves).
 
 Every function is pure, batched by broadcasting over leading axes, and differentiable almost
-everywhere. Positive clearance means apart, negative penetration.
+everywhere. Positive clearance means apart, negative penetration. The clearances are jitted, the
+geometry static: from the host, one program per shape of the points.
 """
 
 from __future__ import annotations
@@ -178,6 +179,7 @@ def truck_box_poses(
     return out
 
 
+@functools.partial(jax.jit, static_argnames=("objects",))
 def dump_sdf(p: jax.Array, poses: ScenePoses, objects: ObjectGeometry) -> jax.Array:
     """Signed distance from ``(..., 3)`` points to the dump-area box, metres (negative inside)."""
     centre = poses.truck_centre + rotate_z(jnp.asarray(objects.dump_centre), poses.truck_yaw)
@@ -251,6 +253,7 @@ def arm_box_clearance(
     return _parts_box_clearance(local, arm, half, ARM_PARTS)
 
 
+@functools.partial(jax.jit, static_argnames=("arm",))
 def rock_clearance(points: jax.Array, poses: ScenePoses, arm: ArmGeometry) -> jax.Array:
     """Signed clearance of the arm (boom and stick capsules, bucket sphere) from the rock."""
     base, elbow, tip, bucket = _points_of(tuple(points[..., i] for i in range(3)))
@@ -268,6 +271,7 @@ def rock_clearance(points: jax.Array, poses: ScenePoses, arm: ArmGeometry) -> ja
     )
 
 
+@functools.partial(jax.jit, static_argnames=("arm", "objects"))
 def rover_clearance(
     points: jax.Array, poses: ScenePoses, arm: ArmGeometry, objects: ObjectGeometry
 ) -> jax.Array:
@@ -275,6 +279,7 @@ def rover_clearance(
     return arm_box_clearance(points, arm, poses.rover_centre, poses.rover_yaw, objects.rover_half)
 
 
+@functools.partial(jax.jit, static_argnames=("arm", "objects"))
 def truck_clearance(
     points: jax.Array, poses: ScenePoses, arm: ArmGeometry, objects: ObjectGeometry
 ) -> jax.Array:
@@ -291,6 +296,7 @@ def truck_clearance(
     return functools.reduce(jnp.minimum, clearances)
 
 
+@functools.partial(jax.jit, static_argnames=("arm", "objects"))
 def object_clearances(
     points: jax.Array, poses: ScenePoses, arm: ArmGeometry, objects: ObjectGeometry
 ) -> jax.Array:
@@ -367,6 +373,7 @@ def covering_slack(arm: ArmGeometry) -> dict[str, float]:
     }
 
 
+@functools.partial(jax.jit, static_argnames=("arm", "terrain_config"))
 def terrain_clearance(
     points: jax.Array,
     heights: jax.Array,
@@ -400,6 +407,7 @@ def _terrain_gap(x, y, z, radii, heights, flatness, terrain_config) -> jax.Array
     return functools.reduce(jnp.minimum, [clearance[..., i] for i in range(len(radii))])
 
 
+@functools.partial(jax.jit, static_argnames=("arm", "objects"))
 def body_clearance(points: jax.Array, arm: ArmGeometry, objects: ObjectGeometry) -> jax.Array:
     """Signed clearance of the arm from the machine's own tracks and cab (self-collision).
 
@@ -435,6 +443,7 @@ def body_clearance(points: jax.Array, arm: ArmGeometry, objects: ObjectGeometry)
     return jnp.minimum(tracks, cab)
 
 
+@functools.partial(jax.jit, static_argnames=("arm", "objects", "terrain_config"))
 def arm_clearances(
     points: jax.Array,
     poses: ScenePoses,

@@ -20,6 +20,7 @@ import jax.numpy as jnp
 _BIG = 1e9
 
 
+@jax.jit
 def segment_point_distance(a, b, p) -> jax.Array:
     """Distance from points ``p`` to the segments ``a``–``b``, each an ``(x, y, z)`` tuple of
     ``(...)`` arrays, metres."""

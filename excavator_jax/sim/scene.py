@@ -170,8 +170,10 @@ def arm_geometry(model: mujoco.MjModel) -> ArmGeometry:
     )
 
 
+@functools.partial(jax.jit, static_argnames=("geometry",))
 def arm_points(qpos: jax.Array, geometry: ArmGeometry) -> jax.Array:
-    """Closed-form forward kinematics of the arm.
+    """Closed-form forward kinematics of the arm (jitted, ``geometry`` static: from the host, one
+    program per shape of ``qpos``).
 
     Args:
       qpos: ``(..., 3)`` joint angles (swing, boom, stick), radians.
@@ -204,11 +206,6 @@ def arm_points(qpos: jax.Array, geometry: ArmGeometry) -> jax.Array:
     return jnp.stack([x, y, z], axis=-1)
 
 
-@functools.partial(jax.jit, static_argnums=1)
-def _arm_points_compiled(qpos: jax.Array, geometry: ArmGeometry) -> jax.Array:
-    return arm_points(qpos, geometry)
-
-
 def arm_points_on_host(qpos, geometry: ArmGeometry) -> np.ndarray:
     """:func:`arm_points` of host joint angles ``(n, 3)``, as a NumPy ``(n, 4, 3)`` array.
 
@@ -218,7 +215,7 @@ def arm_points_on_host(qpos, geometry: ArmGeometry) -> np.ndarray:
     q = np.asarray(qpos, np.float32).reshape(-1, 3)
     rows = padded_count(len(q), 16)
     padded = np.concatenate([q, np.repeat(q[-1:], rows - len(q), 0)]) if len(q) else q
-    return np.asarray(_arm_points_compiled(padded, geometry))[: len(q)]
+    return np.asarray(arm_points(padded, geometry))[: len(q)]
 
 
 @dataclasses.dataclass(frozen=True)
