@@ -27,6 +27,7 @@ geometry (offsets, orientations, axes, anchors) is read once from the model as c
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import jax
@@ -242,6 +243,7 @@ def _wrenches(links: _Links, gravity: jax.Array, accel: jax.Array, alpha: jax.Ar
     return force, torque
 
 
+@functools.partial(jax.jit, static_argnames=("chain",))
 def mass_and_bias(
     model: mjx.Model, chain: Chain, qpos: jax.Array, qvel: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
@@ -262,6 +264,7 @@ def mass_and_bias(
     return m, bias
 
 
+@functools.partial(jax.jit, static_argnames=("chain",))
 def ground_reaction(
     model: mjx.Model, chain: Chain, qpos: jax.Array, qvel: jax.Array, qacc: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
@@ -285,6 +288,7 @@ def ground_reaction(
     return total, moment
 
 
+@functools.partial(jax.jit, static_argnames=("chain",))
 def zero_moment_point(
     model: mjx.Model, chain: Chain, qpos: jax.Array, qvel: jax.Array, qacc: jax.Array
 ) -> jax.Array:

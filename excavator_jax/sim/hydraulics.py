@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -137,6 +138,7 @@ def valve_speed(act: jax.Array, command: jax.Array, dt: float, tau) -> jax.Array
     return command + (act - command) * jnp.exp(-dt / tau)
 
 
+@functools.partial(jax.jit, static_argnames=("chain",))
 def drive_torque(
     model: mjx.Model,
     data: mjx.Data,
@@ -219,6 +221,7 @@ def valve_tau(model: mjx.Model) -> jax.Array:
     return model.actuator_dynprm[:, 0]
 
 
+@functools.partial(jax.jit, static_argnames=("chain",))
 def physics_step(
     model: mjx.Model,
     data: mjx.Data,

@@ -17,6 +17,7 @@ and keeps only layouts that satisfy the constraints, re-drawing until exactly ``
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 from functools import partial
 
@@ -183,6 +184,7 @@ def _lhs_to_scenarios(
     )
 
 
+@functools.partial(jax.jit, static_argnames=("objects",))
 def scene_poses(
     scenario: Scenarios, time_s: jax.Array, objects: collision.ObjectGeometry
 ) -> collision.ScenePoses:
