@@ -258,7 +258,13 @@ def lookahead(
       ``(spatial, temporal)``, each ``(NUM_ACTIONS, K)`` with ``K = len(OBJECTS)``: metres and
       decisions.
     """
-    objects = frozenset(objects)
+    return _lookahead(env, qpos, scenario, t, config, mjx_model, frozenset(objects), arm)
+
+
+# Jitted (the environment, the configuration and the objects static): from the host, one program
+# per shape of the state; within a jitted function, traced into it.
+@functools.partial(jax.jit, static_argnames=("env", "config", "objects"))
+def _lookahead(env, qpos, scenario, t, config, mjx_model, objects, arm):
     dt = env.config.decision_dt
     h = config.horizon
     steps = jnp.arange(h + 1, dtype=jnp.float32)  # 0 = now

@@ -22,7 +22,8 @@ decisions: trilinear between the 8 nodes around the pose, a node of no distance 
 :data:`BLOCKED_STEP` cells more than the nearest of them that has one; a pose none of whose
 nodes has a distance is *off the field* and reads exactly ``PathConfig.unreachable`` (finite, so
 that ``gamma ** d`` stays a number; :func:`off_field`).
-``experiments/path_bar.py`` measures its cost and a greedy agent on it.
+``experiments/path_bar.py`` measures its cost and a greedy agent on it. The public functions are
+jitted, the environment and the configuration static.
 """
 
 from __future__ import annotations
@@ -135,6 +136,7 @@ def _decode(search: _Search, shape: tuple[int, ...]) -> jax.Array:
     return jnp.where(reached, code, UNREACHED).astype(jnp.uint8).reshape(shape)
 
 
+@functools.partial(jax.jit, static_argnames=("env", "config"))
 def path_field(env: Env, scenario, heights: jax.Array, config: PathConfig = PathConfig()):
     """The field of one scenario (vmap for batches; :func:`path_fields` for many at once).
 
@@ -150,6 +152,7 @@ def path_field(env: Env, scenario, heights: jax.Array, config: PathConfig = Path
     return _decode(_search(_pack(free, shape), _pack(goal, shape), shape[1]), shape)
 
 
+@functools.partial(jax.jit, static_argnames=("env", "config"))
 def path_fields(env: Env, scenarios, heights: jax.Array, config: PathConfig = PathConfig()):
     """The fields of a batch of scenarios, ``(N, S, B, K)`` ``uint8``: one scenario after the
     other (``lax.map``), so that each one's grids stay in the CPU's caches (vectorised over
@@ -161,6 +164,7 @@ def path_fields(env: Env, scenarios, heights: jax.Array, config: PathConfig = Pa
     return jax.lax.map(lambda x: path_field(env, x[0], x[1], config), (scenarios, heights))
 
 
+@functools.partial(jax.jit, static_argnames=("env", "config"))
 def path_distance(env: Env, field: jax.Array, qpos: jax.Array, config: PathConfig = PathConfig()):
     """The path distance of poses, decisions: the field read by trilinear interpolation.
 
@@ -209,6 +213,7 @@ def path_distance(env: Env, field: jax.Array, qpos: jax.Array, config: PathConfi
     return jnp.where(off, jnp.float32(config.unreachable), total * cell)
 
 
+@functools.partial(jax.jit, static_argnames=("env", "config"))
 def action_path_distances(
     env: Env, field: jax.Array, qpos: jax.Array, config: PathConfig = PathConfig()
 ) -> jax.Array:
