@@ -152,7 +152,7 @@ def test_contrast_log_jacobian_matches_slogdet_of_jacfwd():
             t = to_constrained(unravel(x))
             return jnp.concatenate([t["r"][:-1], t["gamma"], t["eta"][None]])
 
-        expected = jnp.linalg.slogdet(jax.jacfwd(theta)(flat))[1]
+        expected = np.linalg.slogdet(np.asarray(jax.jit(jax.jacfwd(theta))(flat)))[1]
         np.testing.assert_allclose(float(log_jacobian(z)), float(expected), rtol=1e-10)
 
 

@@ -41,6 +41,7 @@ logit, ``sum log r + sum log gamma (1 - gamma) [+ log eta]``; contrast,
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -206,6 +207,10 @@ def _samples_eta(position: Position) -> bool:
     return "log_contrast" in position or "log_eta" in position
 
 
+# The three public maps are jitted (``eta``, ``sample_eta`` and ``coordinates`` static): called
+# from the host, each is one program per position's shapes instead of one per operation; called
+# within a jitted function, it is traced into it as before.
+@functools.partial(jax.jit, static_argnames=("eta",))
 def to_constrained(position: Position, eta: float = DEFAULT_ETA) -> Theta:
     """Maps an unconstrained position (either coordinate system) to ``{"r", "gamma", "eta"}``.
 
@@ -226,6 +231,7 @@ def to_constrained(position: Position, eta: float = DEFAULT_ETA) -> Theta:
     return {"r": jnp.exp(logs.log_r), "gamma": jnp.exp(logs.log_gamma), "eta": eta_value}
 
 
+@functools.partial(jax.jit, static_argnames=("sample_eta", "coordinates"))
 def to_unconstrained(
     theta: Theta, sample_eta: bool = False, *, coordinates: str = "logit"
 ) -> Position:
@@ -271,6 +277,7 @@ def _log_jacobian(position: Position, logs: _Logs) -> jax.Array:
     return out
 
 
+@jax.jit
 def log_jacobian(position: Position) -> jax.Array:
     """``log |det d theta / d z|`` of :func:`to_constrained`, a scalar.
 
