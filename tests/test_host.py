@@ -1,5 +1,5 @@
 """Host arrays reach the device without a compiled program, with ``jnp.asarray``'s values and
-dtypes."""
+dtypes; the library's entry points are one program on the host and inlined where traced."""
 
 import jax
 import jax.numpy as jnp
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from excavator_jax.core.compile_budget import CompileBudget
-from excavator_jax.core.host import padded_count, to_device
+from excavator_jax.core.host import entry_point, padded_count, to_device
 
 # Shapes no other test makes: eagerly, each would be a new program.
 VALUES = [
@@ -60,3 +60,19 @@ def test_arm_points_on_host_are_arm_points_from_one_program_per_power_of_two(env
     assert points.shape == (29, 4, 3)
     np.testing.assert_array_equal(first, points[:19])
     np.testing.assert_allclose(points, np.asarray(arm_points(jnp.asarray(q), env.arm)), atol=1e-5)
+
+
+def test_an_entry_point_is_one_program_on_the_host_and_inlined_where_traced():
+    @entry_point("scale")
+    def f(x, scale):
+        return jnp.sin(x) * scale + jnp.cos(x)
+
+    x = np.linspace(0.0, 1.0, 29, dtype=np.float32)
+    with CompileBudget() as budget:
+        np.testing.assert_allclose(f(x, 3.0), np.sin(x) * 3.0 + np.cos(x), rtol=1e-6)
+        f(x + 1.0, 3.0)  # the same shape and static argument: the same program
+    assert budget.programs == 1
+    # Traced by a caller, its operations are the caller's own: no nested call remains.
+    names = [e.primitive.name for e in jax.make_jaxpr(lambda y: f(y, 3.0) + 1.0)(x).eqns]
+    assert "jit" not in names and "pjit" not in names
+    assert names.count("sin") == 1 and names.count("cos") == 1

@@ -53,7 +53,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from excavator_jax.core.errors import InputError
-from excavator_jax.core.host import to_device
+from excavator_jax.core.host import entry_point, to_device
 from excavator_jax.core.names import LOOKAHEADS
 from excavator_jax.irl.dataset import OBJECTS, FeatureDataset
 from excavator_jax.irl.path import PathConfig, action_path_distances, path_fields
@@ -263,7 +263,7 @@ def lookahead(
 
 # Jitted (the environment, the configuration and the objects static): from the host, one program
 # per shape of the state; within a jitted function, traced into it.
-@functools.partial(jax.jit, static_argnames=("env", "config", "objects"))
+@entry_point("env", "config", "objects")
 def _lookahead(env, qpos, scenario, t, config, mjx_model, objects, arm):
     dt = env.config.decision_dt
     h = config.horizon

@@ -35,6 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from excavator_jax.core.host import entry_point
 from excavator_jax.irl.free_space import PathConfig, free_and_goal, grid_axes, path_grid
 from excavator_jax.sim.env import NUM_ACTIONS, Env, hold_action
 
@@ -136,7 +137,7 @@ def _decode(search: _Search, shape: tuple[int, ...]) -> jax.Array:
     return jnp.where(reached, code, UNREACHED).astype(jnp.uint8).reshape(shape)
 
 
-@functools.partial(jax.jit, static_argnames=("env", "config"))
+@entry_point("env", "config")
 def path_field(env: Env, scenario, heights: jax.Array, config: PathConfig = PathConfig()):
     """The field of one scenario (vmap for batches; :func:`path_fields` for many at once).
 
@@ -152,7 +153,7 @@ def path_field(env: Env, scenario, heights: jax.Array, config: PathConfig = Path
     return _decode(_search(_pack(free, shape), _pack(goal, shape), shape[1]), shape)
 
 
-@functools.partial(jax.jit, static_argnames=("env", "config"))
+@entry_point("env", "config")
 def path_fields(env: Env, scenarios, heights: jax.Array, config: PathConfig = PathConfig()):
     """The fields of a batch of scenarios, ``(N, S, B, K)`` ``uint8``: one scenario after the
     other (``lax.map``), so that each one's grids stay in the CPU's caches (vectorised over
@@ -164,7 +165,7 @@ def path_fields(env: Env, scenarios, heights: jax.Array, config: PathConfig = Pa
     return jax.lax.map(lambda x: path_field(env, x[0], x[1], config), (scenarios, heights))
 
 
-@functools.partial(jax.jit, static_argnames=("env", "config"))
+@entry_point("env", "config")
 def path_distance(env: Env, field: jax.Array, qpos: jax.Array, config: PathConfig = PathConfig()):
     """The path distance of poses, decisions: the field read by trilinear interpolation.
 
@@ -213,7 +214,7 @@ def path_distance(env: Env, field: jax.Array, qpos: jax.Array, config: PathConfi
     return jnp.where(off, jnp.float32(config.unreachable), total * cell)
 
 
-@functools.partial(jax.jit, static_argnames=("env", "config"))
+@entry_point("env", "config")
 def action_path_distances(
     env: Env, field: jax.Array, qpos: jax.Array, config: PathConfig = PathConfig()
 ) -> jax.Array:

@@ -27,7 +27,6 @@ geometry (offsets, orientations, axes, anchors) is read once from the model as c
 from __future__ import annotations
 
 import dataclasses
-import functools
 from typing import NamedTuple
 
 import jax
@@ -36,6 +35,7 @@ import mujoco
 import numpy as np
 
 from excavator_jax.core.errors import InputError
+from excavator_jax.core.host import entry_point
 from excavator_jax.sim.scene import mjx
 
 __all__ = ["Chain", "chain_of", "ground_reaction", "mass_and_bias", "zero_moment_point"]
@@ -243,7 +243,7 @@ def _wrenches(links: _Links, gravity: jax.Array, accel: jax.Array, alpha: jax.Ar
     return force, torque
 
 
-@functools.partial(jax.jit, static_argnames=("chain",))
+@entry_point("chain")
 def mass_and_bias(
     model: mjx.Model, chain: Chain, qpos: jax.Array, qvel: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
@@ -264,7 +264,7 @@ def mass_and_bias(
     return m, bias
 
 
-@functools.partial(jax.jit, static_argnames=("chain",))
+@entry_point("chain")
 def ground_reaction(
     model: mjx.Model, chain: Chain, qpos: jax.Array, qvel: jax.Array, qacc: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
@@ -288,7 +288,7 @@ def ground_reaction(
     return total, moment
 
 
-@functools.partial(jax.jit, static_argnames=("chain",))
+@entry_point("chain")
 def zero_moment_point(
     model: mjx.Model, chain: Chain, qpos: jax.Array, qvel: jax.Array, qacc: jax.Array
 ) -> jax.Array:

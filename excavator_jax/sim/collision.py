@@ -42,6 +42,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from excavator_jax.core.host import entry_point
 from excavator_jax.sim import distance
 from excavator_jax.sim import terrain as terrain_lib
 from excavator_jax.sim.scene import ArmGeometry
@@ -179,7 +180,7 @@ def truck_box_poses(
     return out
 
 
-@functools.partial(jax.jit, static_argnames=("objects",))
+@entry_point("objects")
 def dump_sdf(p: jax.Array, poses: ScenePoses, objects: ObjectGeometry) -> jax.Array:
     """Signed distance from ``(..., 3)`` points to the dump-area box, metres (negative inside)."""
     centre = poses.truck_centre + rotate_z(jnp.asarray(objects.dump_centre), poses.truck_yaw)
@@ -253,7 +254,7 @@ def arm_box_clearance(
     return _parts_box_clearance(local, arm, half, ARM_PARTS)
 
 
-@functools.partial(jax.jit, static_argnames=("arm",))
+@entry_point("arm")
 def rock_clearance(points: jax.Array, poses: ScenePoses, arm: ArmGeometry) -> jax.Array:
     """Signed clearance of the arm (boom and stick capsules, bucket sphere) from the rock."""
     base, elbow, tip, bucket = _points_of(tuple(points[..., i] for i in range(3)))
@@ -271,7 +272,7 @@ def rock_clearance(points: jax.Array, poses: ScenePoses, arm: ArmGeometry) -> ja
     )
 
 
-@functools.partial(jax.jit, static_argnames=("arm", "objects"))
+@entry_point("arm", "objects")
 def rover_clearance(
     points: jax.Array, poses: ScenePoses, arm: ArmGeometry, objects: ObjectGeometry
 ) -> jax.Array:
@@ -279,7 +280,7 @@ def rover_clearance(
     return arm_box_clearance(points, arm, poses.rover_centre, poses.rover_yaw, objects.rover_half)
 
 
-@functools.partial(jax.jit, static_argnames=("arm", "objects"))
+@entry_point("arm", "objects")
 def truck_clearance(
     points: jax.Array, poses: ScenePoses, arm: ArmGeometry, objects: ObjectGeometry
 ) -> jax.Array:
@@ -296,7 +297,7 @@ def truck_clearance(
     return functools.reduce(jnp.minimum, clearances)
 
 
-@functools.partial(jax.jit, static_argnames=("arm", "objects"))
+@entry_point("arm", "objects")
 def object_clearances(
     points: jax.Array, poses: ScenePoses, arm: ArmGeometry, objects: ObjectGeometry
 ) -> jax.Array:
@@ -373,7 +374,7 @@ def covering_slack(arm: ArmGeometry) -> dict[str, float]:
     }
 
 
-@functools.partial(jax.jit, static_argnames=("arm", "terrain_config"))
+@entry_point("arm", "terrain_config")
 def terrain_clearance(
     points: jax.Array,
     heights: jax.Array,
@@ -407,7 +408,7 @@ def _terrain_gap(x, y, z, radii, heights, flatness, terrain_config) -> jax.Array
     return functools.reduce(jnp.minimum, [clearance[..., i] for i in range(len(radii))])
 
 
-@functools.partial(jax.jit, static_argnames=("arm", "objects"))
+@entry_point("arm", "objects")
 def body_clearance(points: jax.Array, arm: ArmGeometry, objects: ObjectGeometry) -> jax.Array:
     """Signed clearance of the arm from the machine's own tracks and cab (self-collision).
 
@@ -443,7 +444,7 @@ def body_clearance(points: jax.Array, arm: ArmGeometry, objects: ObjectGeometry)
     return jnp.minimum(tracks, cab)
 
 
-@functools.partial(jax.jit, static_argnames=("arm", "objects", "terrain_config"))
+@entry_point("arm", "objects", "terrain_config")
 def arm_clearances(
     points: jax.Array,
     poses: ScenePoses,

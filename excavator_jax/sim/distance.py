@@ -16,11 +16,13 @@ import functools
 import jax
 import jax.numpy as jnp
 
+from excavator_jax.core.host import entry_point
+
 #: A stand-in for infinity in the closed-form minima (finite, so that products with 0 are 0).
 _BIG = 1e9
 
 
-@jax.jit
+@entry_point()
 def segment_point_distance(a, b, p) -> jax.Array:
     """Distance from points ``p`` to the segments ``a``–``b``, each an ``(x, y, z)`` tuple of
     ``(...)`` arrays, metres."""

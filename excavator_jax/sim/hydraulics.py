@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -42,6 +41,7 @@ import mujoco
 import numpy as np
 
 from excavator_jax.core.errors import InputError
+from excavator_jax.core.host import entry_point
 from excavator_jax.sim import arm_dynamics
 from excavator_jax.sim.scene import JOINTS, mjx
 
@@ -138,7 +138,7 @@ def valve_speed(act: jax.Array, command: jax.Array, dt: float, tau) -> jax.Array
     return command + (act - command) * jnp.exp(-dt / tau)
 
 
-@functools.partial(jax.jit, static_argnames=("chain",))
+@entry_point("chain")
 def drive_torque(
     model: mjx.Model,
     data: mjx.Data,
@@ -221,7 +221,7 @@ def valve_tau(model: mjx.Model) -> jax.Array:
     return model.actuator_dynprm[:, 0]
 
 
-@functools.partial(jax.jit, static_argnames=("chain",))
+@entry_point("chain")
 def physics_step(
     model: mjx.Model,
     data: mjx.Data,

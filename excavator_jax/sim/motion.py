@@ -15,11 +15,10 @@ Each is jitted, the environment static: from the host, one program per shape of 
 
 from __future__ import annotations
 
-import functools
-
 import jax
 import jax.numpy as jnp
 
+from excavator_jax.core.host import entry_point
 from excavator_jax.sim import arm_dynamics, hydraulics
 from excavator_jax.sim.scene import mjx
 
@@ -27,7 +26,7 @@ from excavator_jax.sim.scene import mjx
 # so their names are not imported here (the package's import graph has no cycle).
 
 
-@functools.partial(jax.jit, static_argnames=("env",))
+@entry_point("env")
 def hold_target(env, qpos: jax.Array, actions: jax.Array, decisions) -> jax.Array:
     """``(..., 3)`` commanded joint angles after holding actions, before the end stops clip them.
 
@@ -41,7 +40,7 @@ def hold_target(env, qpos: jax.Array, actions: jax.Array, decisions) -> jax.Arra
     )
 
 
-@functools.partial(jax.jit, static_argnames=("env",))
+@entry_point("env")
 def hold_action(env, qpos: jax.Array, actions: jax.Array, decisions) -> tuple[jax.Array, jax.Array]:
     """Joint angles after holding actions for a number of decisions, and whether they stay in range.
 
@@ -67,7 +66,7 @@ def hold_action(env, qpos: jax.Array, actions: jax.Array, decisions) -> tuple[ja
     return q, within
 
 
-@functools.partial(jax.jit, static_argnames=("env",))
+@entry_point("env")
 def physics_substep(env, model: mjx.Model, arm, command: jax.Array):
     """One physics step of the arm commanded at joint speeds ``command`` (``(3,)`` rad/s),
     the joint angles stopped at their ranges (the hydraulic end stops).
@@ -94,7 +93,7 @@ def physics_substep(env, model: mjx.Model, arm, command: jax.Array):
     return arm.replace(qpos=qpos, qvel=qvel, ctrl=data.ctrl, act=valve)
 
 
-@functools.partial(jax.jit, static_argnames=("env", "decisions"))
+@entry_point("env", "decisions")
 def hold_rollout(
     env, model: mjx.Model, arm, actions: jax.Array, decisions: int
 ) -> tuple[jax.Array, object]:
@@ -134,7 +133,7 @@ def hold_rollout(
 BRAKING_FRACTIONS = (0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0)
 
 
-@functools.partial(jax.jit, static_argnames=("env",))
+@entry_point("env")
 def braking_poses(env, qpos: jax.Array, arms) -> jax.Array:
     """``(..., P, 3)`` joint angles along the way the arm could still travel if commanded to
     stop at ``qpos`` (``hydraulics.stopping_offsets``, a bound), clipped to the ranges."""
@@ -145,7 +144,7 @@ def braking_poses(env, qpos: jax.Array, arms) -> jax.Array:
     return jnp.clip(poses, env.arm.lower, env.arm.upper)
 
 
-@functools.partial(jax.jit, static_argnames=("env",))
+@entry_point("env")
 def tipping_margin(env, model: mjx.Model, arm, qacc: jax.Array) -> jax.Array:
     """Metres: how far the hydraulic machine is from tipping over an edge of its tracks'
     footprint (``env.support``), at ``arm`` with joint accelerations ``qacc``.

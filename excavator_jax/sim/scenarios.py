@@ -17,7 +17,6 @@ and keeps only layouts that satisfy the constraints, re-drawing until exactly ``
 from __future__ import annotations
 
 import dataclasses
-import functools
 import os
 from functools import partial
 
@@ -29,6 +28,7 @@ from scipy.stats import qmc
 
 from excavator_jax.core import fileio
 from excavator_jax.core.errors import InputError
+from excavator_jax.core.host import entry_point
 from excavator_jax.sim import collision, terrain
 from excavator_jax.sim.config import EnvConfig
 from excavator_jax.sim.hydraulics import DEFAULT_PAYLOAD_KG, PAYLOAD_RANGE_KG
@@ -184,7 +184,7 @@ def _lhs_to_scenarios(
     )
 
 
-@functools.partial(jax.jit, static_argnames=("objects",))
+@entry_point("objects")
 def scene_poses(
     scenario: Scenarios, time_s: jax.Array, objects: collision.ObjectGeometry
 ) -> collision.ScenePoses:

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import functools
 import io
 from importlib import resources
 
@@ -28,7 +27,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from excavator_jax.core.host import padded_count
+from excavator_jax.core.host import entry_point, padded_count
 
 # MJX prints a note to stdout when its optional Warp backend is absent (it is, on CPU); keep the
 # command line's output to what the library says.
@@ -170,7 +169,7 @@ def arm_geometry(model: mujoco.MjModel) -> ArmGeometry:
     )
 
 
-@functools.partial(jax.jit, static_argnames=("geometry",))
+@entry_point("geometry")
 def arm_points(qpos: jax.Array, geometry: ArmGeometry) -> jax.Array:
     """Closed-form forward kinematics of the arm (jitted, ``geometry`` static: from the host, one
     program per shape of ``qpos``).

@@ -23,7 +23,6 @@ called within a jitted function, each is traced into it.
 from __future__ import annotations
 
 import dataclasses
-import functools
 from typing import NamedTuple
 
 import jax
@@ -32,6 +31,7 @@ import numpy as np
 
 from excavator_jax.core import rng
 from excavator_jax.core.errors import InputError
+from excavator_jax.core.host import entry_point
 
 
 @dataclasses.dataclass(frozen=True)
@@ -140,7 +140,7 @@ def terrain_height(
     return _terrain_height(_seed_arg(seed), x, y, config)
 
 
-@functools.partial(jax.jit, static_argnames=("config",))
+@entry_point("config")
 def _terrain_height(seed, x, y, config: TerrainConfig) -> jax.Array:
     craters = _draw(seed, config)
     freqs, phases = craters.freqs, craters.phases
@@ -173,7 +173,7 @@ def generate_heightfield(
     return _heightfield(_seed_arg(seed), config)
 
 
-@functools.partial(jax.jit, static_argnames=("config",))
+@entry_point("config")
 def _heightfield(seed, config: TerrainConfig) -> jax.Array:
     xs = jnp.linspace(-config.half_extent, config.half_extent, config.cols)
     ys = jnp.linspace(-config.half_extent, config.half_extent, config.rows)
@@ -212,7 +212,7 @@ def load_dem(path: str, config: TerrainConfig = TerrainConfig()) -> np.ndarray:
     return validate_dem(heights, config)
 
 
-@functools.partial(jax.jit, static_argnames=("config",))
+@entry_point("config")
 def height_at(
     heights: jax.Array, xy: jax.Array, config: TerrainConfig = TerrainConfig()
 ) -> jax.Array:
@@ -265,7 +265,7 @@ def _on_triangles(flat: jax.Array, cell: _Cell, cols: int) -> jax.Array:
     return h00 + big * (corner - h00) + small * (h11 - corner)
 
 
-@functools.partial(jax.jit, static_argnames=("config",))
+@entry_point("config")
 def height_at_xy(
     heights: jax.Array, x: jax.Array, y: jax.Array, config: TerrainConfig = TerrainConfig()
 ) -> jax.Array:
@@ -287,7 +287,7 @@ def flatness_reach(config: TerrainConfig = TerrainConfig()) -> float:
 FLATNESS_STEPS = 255
 
 
-@functools.partial(jax.jit, static_argnames=("config",))
+@entry_point("config")
 def flatness(heights: jax.Array, config: TerrainConfig = TerrainConfig()) -> jax.Array:
     """Per cell, the cosine of the steepest slope of the surface near it, in 255ths.
 
@@ -325,7 +325,7 @@ def flatness(heights: jax.Array, config: TerrainConfig = TerrainConfig()) -> jax
     return jnp.pad(steps, ((0, 1), (0, 1)), constant_values=FLATNESS_STEPS).astype(jnp.uint8)
 
 
-@functools.partial(jax.jit, static_argnames=("config",))
+@entry_point("config")
 def ground_distance(
     heights: jax.Array,
     flatness: jax.Array,

@@ -41,7 +41,6 @@ logit, ``sum log r + sum log gamma (1 - gamma) [+ log eta]``; contrast,
 
 from __future__ import annotations
 
-import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -52,6 +51,7 @@ import jax.numpy as jnp
 from jax.scipy.special import betaln, gammaln
 
 from excavator_jax.core.errors import InputError
+from excavator_jax.core.host import entry_point
 from excavator_jax.irl.likelihood import Design, log_likelihood_from_weights
 
 __all__ = [
@@ -210,7 +210,7 @@ def _samples_eta(position: Position) -> bool:
 # The three public maps are jitted (``eta``, ``sample_eta`` and ``coordinates`` static): called
 # from the host, each is one program per position's shapes instead of one per operation; called
 # within a jitted function, it is traced into it as before.
-@functools.partial(jax.jit, static_argnames=("eta",))
+@entry_point("eta")
 def to_constrained(position: Position, eta: float = DEFAULT_ETA) -> Theta:
     """Maps an unconstrained position (either coordinate system) to ``{"r", "gamma", "eta"}``.
 
@@ -231,7 +231,7 @@ def to_constrained(position: Position, eta: float = DEFAULT_ETA) -> Theta:
     return {"r": jnp.exp(logs.log_r), "gamma": jnp.exp(logs.log_gamma), "eta": eta_value}
 
 
-@functools.partial(jax.jit, static_argnames=("sample_eta", "coordinates"))
+@entry_point("sample_eta", "coordinates")
 def to_unconstrained(
     theta: Theta, sample_eta: bool = False, *, coordinates: str = "logit"
 ) -> Position:
@@ -277,7 +277,7 @@ def _log_jacobian(position: Position, logs: _Logs) -> jax.Array:
     return out
 
 
-@jax.jit
+@entry_point()
 def log_jacobian(position: Position) -> jax.Array:
     """``log |det d theta / d z|`` of :func:`to_constrained`, a scalar.
 
