@@ -29,21 +29,29 @@ TITLE = "excavator-jax teleop"
 
 
 @pytest.fixture(scope="module")
-def display():
-    """A fresh Xvfb server's display name (``:N``, a free number chosen by Xvfb)."""
+def x_server(tmp_path_factory):
+    """A fresh Xvfb server: its process, display name (``:N``, chosen by Xvfb) and log file.
+
+    The server writes its messages to a file, not a pipe that nobody reads once it runs (a full
+    pipe would block the server). ``-noreset`` keeps it from resetting each time its last
+    client closes: the module's tests open the display one after another.
+    """
     exe = shutil.which("Xvfb")
     if exe is None:
         pytest.skip("no X server can be started: Xvfb is not installed (.ci/run installs it)")
     for tool, package in (("xdotool", "xdotool"), ("import", "imagemagick")):
         if shutil.which(tool) is None:
             pytest.fail(f"{tool} is missing: install {package} (.ci/run does)")
+    log = tmp_path_factory.mktemp("xvfb") / "xvfb.log"
     read_fd, write_fd = os.pipe()
-    server = subprocess.Popen(
-        [exe, "-displayfd", str(write_fd), "-screen", "0", "1280x1024x24", "-nolisten", "tcp"],
-        pass_fds=(write_fd,),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-    )
+    with open(log, "wb") as log_file:
+        server = subprocess.Popen(
+            [exe, "-displayfd", str(write_fd), "-screen", "0", "1280x1024x24"]
+            + ["-nolisten", "tcp", "-noreset"],
+            pass_fds=(write_fd,),
+            stdout=subprocess.DEVNULL,
+            stderr=log_file,
+        )
     os.close(write_fd)
     number = b""
     deadline = time.monotonic() + 20
@@ -57,12 +65,35 @@ def display():
     os.close(read_fd)
     if not number.strip().isdigit():
         server.kill()
-        _, err = server.communicate(timeout=10)
-        reason = err.decode(errors="replace").strip().splitlines()[-1:] or ["no display number"]
-        pytest.skip(f"no X server can be started: Xvfb failed ({reason[0]})")
-    yield f":{number.decode().strip()}"
+        server.wait(timeout=10)
+        reason = _tail(log) or "no display number"
+        pytest.skip(f"no X server can be started: Xvfb failed ({reason})")
+    yield server, f":{number.decode().strip()}", log
     server.terminate()
     server.wait(timeout=10)
+
+
+def _tail(log) -> str:
+    lines = log.read_text(errors="replace").strip().splitlines()
+    return lines[-1] if lines else ""
+
+
+@pytest.fixture
+def display(x_server):
+    """The server's display name, once a client can open it (checked before each test)."""
+    server, name, log = x_server
+    deadline = time.monotonic() + 20
+    while True:
+        if server.poll() is not None:
+            pytest.fail(f"Xvfb on {name} exited with {server.returncode}: {_tail(log)}")
+        probe = subprocess.run(
+            ["xdotool", "getdisplaygeometry"], env=_env(name), capture_output=True, text=True
+        )
+        if probe.returncode == 0:
+            return name
+        if time.monotonic() > deadline:
+            pytest.fail(f"Xvfb on {name} runs but no client can open it: {probe.stderr.strip()}")
+        time.sleep(0.2)
 
 
 @pytest.fixture(scope="module")
