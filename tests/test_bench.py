@@ -245,3 +245,24 @@ def test_heightfields_in_blocks_are_each_scenarios_terrain(env, scenarios, monke
     for i in range(5):
         expected = terrain.generate_heightfield(int(subset.terrain_seed[i]), env.config.terrain)
         np.testing.assert_allclose(heights[i], np.asarray(expected), rtol=0, atol=1e-6)
+
+
+def test_the_numpyro_side_counts_its_gradients_without_changing_its_draws():
+    """``statistics=True`` returns every iteration's leapfrog steps (warm-up first) and the kept
+    draws' acceptance and divergences beside the same draws."""
+    from excavator_jax.studies.bench.nuts import make_numpyro_nuts
+
+    def logdensity(p):
+        return -0.5 * jnp.sum((p["x"] / jnp.array([1.0, 3.0])) ** 2)
+
+    keys = jax.random.split(jax.random.key(0), 2)
+    starts = {"x": jnp.array([[1.0, -2.0], [0.5, 4.0]])}
+    plain = make_numpyro_nuts(logdensity, 30, 40)(keys, starts)
+    draws, stats = make_numpyro_nuts(logdensity, 30, 40, 0.7, statistics=True)(keys, starts)
+    assert plain["x"].shape == draws["x"].shape == (2, 40, 2)
+    assert stats["num_steps"].shape == (2, 70) and int(stats["num_steps"].min()) >= 1
+    assert stats["accept_prob"].shape == stats["diverging"].shape == (2, 40)
+    assert 0.0 <= float(stats["accept_prob"].min()) <= float(stats["accept_prob"].max()) <= 1.0
+    same_target = make_numpyro_nuts(logdensity, 30, 40, statistics=True)(keys, starts)[0]
+    np.testing.assert_allclose(np.asarray(same_target["x"]), np.asarray(plain["x"]), rtol=1e-6)
+    assert not np.allclose(np.asarray(draws["x"]), np.asarray(plain["x"]))  # the target counts

@@ -139,26 +139,46 @@ def _padded(design: Design, config: NutsConfig) -> Design:
     return design if config.bucket is None else pad_to_bucket(design, config.bucket)
 
 
-def make_numpyro_nuts(logdensity_fn: Callable, warmup: int, samples: int):
+def make_numpyro_nuts(
+    logdensity_fn: Callable,
+    warmup: int,
+    samples: int,
+    target_accept_prob: float = NUMPYRO_SETTINGS["target_accept_prob"],
+    statistics: bool = False,
+):
     """``f(keys (C,), positions (C, ...)) -> draws (C, samples, ...)`` by NumPyro's NUTS kernel.
 
     NumPyro's own kernel and warm-up (:data:`NUMPYRO_SETTINGS`), chains by ``lax.map`` like the
     BlackJAX side. ``MCMC.run`` would recompile on every call, so the kernel is driven by a
-    ``lax.scan`` compiled once.
+    ``lax.scan`` compiled once. With ``statistics``, ``f`` returns ``(draws, stats)``, ``stats``
+    holding every iteration's ``num_steps`` (leapfrog steps: gradient evaluations; warm-up
+    iterations first), and the kept draws' ``accept_prob`` and ``diverging``, each ``(C, ...)``.
     """
     from numpyro.infer.hmc import hmc
 
     init_kernel, sample_kernel = hmc(potential_fn=lambda p: -logdensity_fn(p), algo="NUTS")
 
     def one_chain(key, position):
-        state = init_kernel(position, num_warmup=warmup, rng_key=key, dense_mass=True)
+        state = init_kernel(
+            position,
+            num_warmup=warmup,
+            rng_key=key,
+            dense_mass=True,
+            target_accept_prob=target_accept_prob,
+        )
 
         def body(state, _):
             state = sample_kernel(state)
-            return state, state.z
+            if not statistics:
+                return state, state.z
+            return state, (state.z, state.num_steps, state.accept_prob, state.diverging)
 
-        _, draws = jax.lax.scan(body, state, None, length=warmup + samples)
-        return jax.tree.map(lambda x: x[warmup:], draws)
+        _, rows = jax.lax.scan(body, state, None, length=warmup + samples)
+        if not statistics:
+            return jax.tree.map(lambda x: x[warmup:], rows)
+        draws, steps, accept, diverging = rows
+        kept = {"accept_prob": accept[warmup:], "diverging": diverging[warmup:]}
+        return jax.tree.map(lambda x: x[warmup:], draws), {"num_steps": steps, **kept}
 
     return jax.jit(lambda keys, positions: jax.lax.map(lambda a: one_chain(*a), (keys, positions)))
 
