@@ -11,9 +11,10 @@ Two log densities:
 
 :func:`compare` runs both samplers on one log density from the same starts (one prior draw per
 chain, as ``inference.fit_nuts`` starts), 4 chains x (200 warm-up + 1,000 draws), both compiled
-ahead of time with their chains by ``lax.map``, and reports effective samples per second (the
-smallest bulk ESS over the coordinates sampled / seconds of warm-up and draws) beside each
-side's largest R-hat: a chain stuck somewhere is not a fast sampler.
+ahead of time with their chains by ``lax.map`` and the design a constant of both programs, and
+reports effective samples per second (the smallest bulk ESS over the coordinates sampled /
+seconds of warm-up and draws) beside each side's largest R-hat: a chain stuck somewhere is not
+a fast sampler.
 
 NumPyro runs as its users would, with its NUTS defaults (Stan's windowed adaptation of step size
 and mass matrix, target acceptance 0.8, tree depth 10) plus the two settings of ours it offers:
@@ -207,15 +208,18 @@ def compare(
 ) -> dict:
     """Both samplers on ``logdensity(position, design)`` from ``positions`` ``(C, ...)``."""
     c = config
+    # Both programs close over the design, as NumPyro's users' do (``MCMC`` compiles for its
+    # data by default): the library's fits pass it as traced data instead, one program for every
+    # data set of a shape, at about 6 % more per gradient (docs/performance.md).
     sampler = inference.build_sampler(
-        logdensity, positions, design, warmup=c.warmup, samples=c.samples
+        lambda p, _: logdensity(p, design), positions, (), warmup=c.warmup, samples=c.samples
     )
     numpyro_fn = make_numpyro_nuts(lambda p: logdensity(p, design), c.warmup, c.samples)
     keys = jax.random.split(jax.random.key(c.seed), c.chains)
     numpyro_compiled = numpyro_fn.lower(keys, positions).compile()
 
     def blackjax(seed):
-        trace = inference.run_sampler(sampler, jax.random.key(seed), positions, design)
+        trace = inference.run_sampler(sampler, jax.random.key(seed), positions)
         return trace.timing["sampling"], trace.position
 
     def numpyro(seed):
