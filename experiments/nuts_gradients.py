@@ -34,7 +34,6 @@ from jax.flatten_util import ravel_pytree
 
 from excavator_jax.irl import inference
 from excavator_jax.irl.inference.warmup import find_mode
-from excavator_jax.irl.likelihood import design_tensor
 from excavator_jax.studies.bench import nuts as bench
 
 #: The ``weak`` density's synthetic data: few decisions, one module far from the other.
@@ -44,23 +43,8 @@ WEAK = {"episodes": 4, "steps": 30, "r": (0.9, 0.1), "gamma": (0.3, 0.95)}
 def density(name: str, config: bench.NutsConfig):
     """``(design, starts)`` of density ``name``, as the bench builds them."""
     if name == "fit":
-        design = bench.expert_design(config)
-        starts = inference.initial_positions(
-            jax.random.key(config.seed), inference.Prior(), design.num_modules, config.chains
-        )
-        return design, starts
-    if name == "weak":
-        config = replace(config, **WEAK)
-    design = design_tensor(bench.make_dataset(config))
-    starts = inference.initial_positions(
-        jax.random.key(config.seed),
-        inference.Prior(),
-        len(config.r),
-        config.chains,
-        sample_eta=False,
-        coordinates="logit",
-    )
-    return design, starts
+        return bench.fit_density(config)
+    return bench.synthetic_density(replace(config, **WEAK) if name == "weak" else config)
 
 
 def mode_search_evaluations(logdensity, starts, steps: int) -> int:

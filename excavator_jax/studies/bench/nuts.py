@@ -32,6 +32,7 @@ import importlib.util
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -255,8 +256,8 @@ def compare(
     return out
 
 
-def synthetic_pair(config: NutsConfig, progress=print) -> dict:
-    """:func:`compare` on the synthetic log density (``eta`` fixed, logit coordinates)."""
+def synthetic_density(config: NutsConfig) -> tuple[Design, Any]:
+    """``(design, starts)`` of the synthetic log density (``eta`` fixed, logit coordinates)."""
     design = _padded(design_tensor(make_dataset(config)), config)
     positions = inference.initial_positions(
         jax.random.key(config.seed),
@@ -266,13 +267,26 @@ def synthetic_pair(config: NutsConfig, progress=print) -> dict:
         sample_eta=False,
         coordinates="logit",
     )
-    return compare(inference.log_posterior_fn(None), design, positions, config, progress)
+    return design, positions
 
 
-def fit_pair(config: NutsConfig, env=None, progress=print) -> dict:
-    """:func:`compare` on the real fit's log density (``eta`` sampled, contrast coordinates)."""
+def fit_density(config: NutsConfig, env=None) -> tuple[Design, Any]:
+    """``(design, starts)`` of the real fit's log density (``eta`` sampled, contrast
+    coordinates)."""
     design = _padded(expert_design(config, env), config)
     positions = inference.initial_positions(
         jax.random.key(config.seed), inference.Prior(), design.num_modules, config.chains
     )
+    return design, positions
+
+
+def synthetic_pair(config: NutsConfig, progress=print) -> dict:
+    """:func:`compare` on the synthetic log density (:func:`synthetic_density`)."""
+    design, positions = synthetic_density(config)
+    return compare(inference.log_posterior_fn(None), design, positions, config, progress)
+
+
+def fit_pair(config: NutsConfig, env=None, progress=print) -> dict:
+    """:func:`compare` on the real fit's log density (:func:`fit_density`)."""
+    design, positions = fit_density(config, env)
     return compare(inference.log_posterior_fn(None), design, positions, config, progress)
