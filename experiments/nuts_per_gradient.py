@@ -9,7 +9,9 @@ In one process, alternating, ``--pairs`` times (medians printed, µs per gradien
 * ``library_block``: one sampling block of the library's sampler (``inference.build_sampler``,
   the design traced), from states its warm-up tuned;
 * ``bare_scan``: a ``lax.scan`` of ``blackjax.nuts`` steps from the same states and parameters,
-  closing over the design, recording the same per-draw statistics.
+  closing over the design, recording the same per-draw statistics;
+* ``numpyro_run``: the bench's NumPyro side (warm-up and draws, closing over the design) over
+  its leapfrog steps.
 
     python -m experiments.nuts_per_gradient [--pairs 7]
 """
@@ -86,7 +88,13 @@ def main(argv=None) -> dict:
     bare = jax.jit(_bare_scan(logdensity, design, config.samples))
     bare = bare.lower(keys, states, parameters).compile()
 
-    times = {k: [] for k in ("density_traced", "density_closed", "library_block", "bare_scan")}
+    numpyro = bench.make_numpyro_nuts(
+        lambda p: logdensity(p, design), config.warmup, config.samples, statistics=True
+    )
+    numpyro = numpyro.lower(keys, starts).compile()
+
+    names = ("density_traced", "density_closed", "library_block", "bare_scan", "numpyro_run")
+    times = {k: [] for k in names}
     for pair in range(args.pairs):
         times["density_traced"].append(_timed(traced, start, design)[0] / length)
         times["density_closed"].append(_timed(closed, start)[0] / length)
@@ -95,6 +103,8 @@ def main(argv=None) -> dict:
         times["library_block"].append(seconds / int(np.sum(rows.num_integration_steps)))
         seconds, out = _timed(bare, block_keys, states, parameters)
         times["bare_scan"].append(seconds / int(np.sum(out[1])))
+        seconds, (_, stats) = _timed(numpyro, block_keys, starts)
+        times["numpyro_run"].append(seconds / int(np.sum(stats["num_steps"])))
     record = {k: 1e6 * float(np.median(v)) for k, v in times.items()}
     record["pairs"] = args.pairs
     print(json.dumps(record, indent=2))

@@ -211,7 +211,7 @@ def compare(
     c = config
     # Both programs close over the design, as NumPyro's users' do (``MCMC`` compiles for its
     # data by default): the library's fits pass it as traced data instead, one program for every
-    # data set of a shape, at about 6 % more per gradient (docs/performance.md).
+    # data set of a shape, about 6 % more per gradient on an idle machine (docs/performance.md).
     sampler = inference.build_sampler(
         lambda p, _: logdensity(p, design), positions, (), warmup=c.warmup, samples=c.samples
     )
