@@ -266,3 +266,12 @@ def test_the_numpyro_side_counts_its_gradients_without_changing_its_draws():
     same_target = make_numpyro_nuts(logdensity, 30, 40, statistics=True)(keys, starts)[0]
     np.testing.assert_allclose(np.asarray(same_target["x"]), np.asarray(plain["x"]), rtol=1e-6)
     assert not np.allclose(np.asarray(draws["x"]), np.asarray(plain["x"]))  # the target counts
+
+
+def test_the_nuts_sides_take_turns_one_pair_per_seed():
+    from excavator_jax.studies.bench.nuts import alternate
+
+    calls = []
+    sides = {name: (lambda seed, name=name: calls.append((name, seed)) or seed) for name in "ab"}
+    assert alternate(sides, 3, 10) == {"a": [10, 11, 12], "b": [10, 11, 12]}
+    assert calls == [("a", 10), ("b", 10), ("a", 11), ("b", 11), ("a", 12), ("b", 12)]

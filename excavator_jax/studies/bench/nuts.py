@@ -83,7 +83,8 @@ class NutsConfig:
     Attributes:
       episodes, steps: the synthetic dataset's episodes and decisions per episode.
       chains, warmup, samples: of both samplers (the library's fit defaults).
-      repeats: timed runs per side (the median is reported), after an untimed first run.
+      repeats: timed runs per side, the sides alternating (the median is reported), after an
+        untimed first run of each.
       expert_episodes: training scenarios of the real fit's demonstrations (40: the protocol).
       styles: expert styles of those demonstrations.
       seed: seed of the data, the starts and the samplers.
@@ -204,6 +205,17 @@ def max_rhat(draws) -> float:
     return float(max(np.inf if np.isnan(v) else v for v in values))
 
 
+def alternate(sides: dict[str, Callable], repeats: int, seed: int) -> dict[str, list]:
+    """``{name: [run(seed), run(seed + 1), ...]}``, ``repeats`` runs of each side, the sides
+    taking turns (one pair per seed), so that a machine whose speed drifts during the comparison
+    slows both alike."""
+    runs = {name: [] for name in sides}
+    for r in range(repeats):
+        for name, run in sides.items():
+            runs[name].append(run(seed + r))
+    return runs
+
+
 def compare(
     logdensity: Callable, design: Design, positions, config: NutsConfig, progress=print
 ) -> dict:
@@ -231,9 +243,9 @@ def compare(
 
     blackjax(c.seed)  # first runs untimed
     numpyro(c.seed)
+    timed = alternate({"blackjax": blackjax, "numpyro": numpyro}, c.repeats, c.seed + 1)
     sides = {}
-    for name, run in (("blackjax", blackjax), ("numpyro", numpyro)):
-        runs = [run(c.seed + 1 + r) for r in range(c.repeats)]
+    for name, runs in timed.items():
         rates = [min_ess(d) / s for s, d in runs]
         i = int(np.argsort(rates)[len(rates) // 2])  # the median run
         sides[name] = {
