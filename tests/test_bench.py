@@ -275,3 +275,51 @@ def test_the_nuts_sides_take_turns_one_pair_per_seed():
     sides = {name: (lambda seed, name=name: calls.append((name, seed)) or seed) for name in "ab"}
     assert alternate(sides, 3, 10) == {"a": [10, 11, 12], "b": [10, 11, 12]}
     assert calls == [("a", 10), ("b", 10), ("a", 11), ("b", 11), ("a", 12), ("b", 12)]
+
+
+def test_the_env_comparison_steps_a_random_allowed_action(env, scenarios, reset_fn, step_fn):
+    from excavator_jax.studies.bench.env_steps import make_random_step, prepare_batched
+
+    states = reset_fn(scenarios)
+    keys = jax.random.split(jax.random.key(0), len(scenarios))
+    stepped = jax.jit(jax.vmap(make_random_step(env)))(states, keys)
+    logits = jnp.where(states.allowed, 0.0, -jnp.inf)
+    actions = jax.vmap(jax.random.categorical)(keys, logits)
+    chosen = np.take_along_axis(np.asarray(states.allowed), np.asarray(actions)[:, None], 1)
+    assert chosen.all()
+    expected = step_fn(states, actions)
+    np.testing.assert_allclose(stepped.qpos, expected.qpos, atol=1e-6)
+    np.testing.assert_array_equal(stepped.t, expected.t)
+    run, compile_s = prepare_batched(make_random_step(env), states, len(scenarios))
+    assert compile_s > 0 and run() > 0 and run() > 0  # each call times one decision of the batch
+
+
+def test_the_scaling_curves_take_their_points_in_order_and_plot_both(tmp_path):
+    import dataclasses
+
+    from excavator_jax.studies.bench.config import EVAL_HORIZON
+    from excavator_jax.studies.bench.scaling import plot_scaling, scaling_curves, scaling_png
+
+    small = dataclasses.replace(
+        config.BenchConfig(),
+        scaling_episodes=(10, 30),
+        scaling_horizons=(2, 4),
+        horizon_episodes=10,
+        repeats=2,
+    )
+    calls = []
+
+    def measure(n, h):
+        calls.append((n, h))
+        return {"jax_s": n * h / 100, "native_s": n * h / 10, "pair_ratios": [10.0, 10.0]}
+
+    curves = scaling_curves(measure, small, progress=lambda _: None)
+    assert calls == [(10, EVAL_HORIZON), (30, EVAL_HORIZON), (10, 2), (10, 4)]
+    assert curves["episodes"]["n"] == [10, 30] and curves["episodes"]["repeats"] == [2, 2]
+    assert curves["episodes"]["native_s"] == [10 * EVAL_HORIZON / 10, 30 * EVAL_HORIZON / 10]
+    assert curves["horizon"]["h"] == [2, 4] and curves["horizon"]["episodes"] == 10
+    png = scaling_png(str(tmp_path / "B.json"))
+    assert png == str(tmp_path / "B_scaling.png")
+    plot_scaling(curves, png)
+    with open(png, "rb") as f:
+        assert f.read(8) == b"\x89PNG\r\n\x1a\n"

@@ -5,6 +5,7 @@ import dataclasses
 import json
 import os
 
+import jax
 import launch
 import numpy as np
 import pytest
@@ -594,3 +595,84 @@ def test_the_human_source_bar_names_its_target_in_words():
     assert path_bar["success"] == pytest.approx(np.mean([np.mean(r["success"]) for r in greedy]))
     shifted = dict(BAR, success_at_least=0.5, collisions_at_most=0.2)
     assert "at least 50%" in bar_target(shifted) and "at most 20%" in bar_target(shifted)
+
+
+# -- the study's parts, unit by unit ---------------------------------------------------------
+
+
+def test_a_run_plan_lays_out_its_blocks_mask_major_and_splits_results_back():
+    from excavator_jax.core.keys import episode_keys
+    from excavator_jax.runs.evaluation import EpisodeResults
+    from excavator_jax.studies.study.runs import Runs
+
+    plan = Runs()
+    theta = {"r": [[0.2, 0.8], [0.6, 0.4]], "gamma": [[0.9, 0.8], [0.7, 0.6]], "eta": [0.1, 0.2]}
+    plan.add(("irl", "sample", 0), np.array([0, 1, 2]), ("oracle", "none"), theta)
+    one = {"r": [1.0, 0.0], "gamma": [0.5, 0.5], "eta": 0.3}
+    plan.add(("irl", "greedy", 1), np.array([4, 5]), ("oracle",), one, greedy=True)
+    keys = episode_keys(7, 6)
+    index, run_keys, masks = plan.layout(keys)
+    np.testing.assert_array_equal(index, [0, 1, 2, 0, 1, 2, 4, 5])
+    assert list(masks) == ["oracle"] * 3 + ["none"] * 3 + ["oracle"] * 2
+    np.testing.assert_array_equal(
+        jax.random.key_data(run_keys), jax.random.key_data(keys)[index]
+    )  # run i plays its episode with that episode's key: runs on one episode pair up
+    np.testing.assert_array_equal(plan.greedy(), [False] * 6 + [True] * 2)
+    # Episode i of a batch of K θ acts with θ[i mod K]; a single θ is one row for every run.
+    np.testing.assert_array_equal(plan.theta()["eta"], [0.1, 0.2, 0.1, 0.1, 0.2, 0.1, 0.3, 0.3])
+    n = len(index)
+    results = EpisodeResults(
+        success=np.arange(n) % 2 == 0,
+        collided=np.arange(n) % 2 == 1,
+        timed_out=np.zeros(n, bool),
+        collided_with=np.zeros((n, 3), bool),
+        decisions=np.arange(n),
+        path_length=np.arange(n) * 1.5,
+        min_clearance=np.zeros(n),
+        tipping_margin=np.zeros(n),
+    )
+    split = plan.split(results)
+    assert list(split) == [
+        ("irl", "sample", 0, "oracle"),
+        ("irl", "sample", 0, "none"),
+        ("irl", "greedy", 1, "oracle"),
+    ]
+    np.testing.assert_array_equal(split[("irl", "sample", 0, "none")]["path_length"], [4.5, 6, 7.5])
+    np.testing.assert_array_equal(split[("irl", "greedy", 1, "oracle")]["success"], [True, False])
+
+
+def test_the_study_s_irl_thetas_embed_each_agent_in_the_full_module_set():
+    from excavator_jax.irl.modules import modules_by_name
+    from excavator_jax.runs.artefacts import Fit
+    from excavator_jax.studies.study.thetas import EXPERT_FULL_SET, IRL_AGENTS, study_thetas
+
+    paper = modules_by_name(study_record.PAPER_MODULES)
+    fit = Fit({"r": [0.3, 0.7], "gamma": [0.9, 0.6], "eta": 0.05}, paper, None, {})
+    draws = {"r": [[0.2, 0.8], [0.4, 0.6], [0.5, 0.5]], "gamma": [[0.8, 0.7]] * 3, "eta": [0.1] * 3}
+    posterior = Fit(draws, paper, None, {})
+    path_modules = modules_by_name("obstacle_avoidance,path_placement")
+    path_fit = Fit({"r": [0.4, 0.6], "gamma": [0.7, 0.95], "eta": 0.02}, path_modules, None, {})
+    thetas = study_thetas(fit, posterior, path_fit)
+    assert tuple(thetas) == IRL_AGENTS
+    assert EXPERT_FULL_SET[2] == "path_placement"
+    np.testing.assert_allclose(thetas["irl"]["r"], [0.3, 0.7, 0.0])  # no weight on the path
+    np.testing.assert_allclose(thetas["irl_posterior"]["r"][:, :2], draws["r"])
+    np.testing.assert_allclose(thetas["irl_prior"]["r"], [0.5, 0.5, 0.0])
+    np.testing.assert_allclose(thetas["irl_target_only"]["r"], [0.0, 1.0, 0.0])
+    np.testing.assert_allclose(thetas["irl_obstacle_only"]["r"], [1.0, 0.0, 0.0])
+    np.testing.assert_allclose(thetas["irl_path"]["r"], [0.4, 0.0, 0.6])  # none on the target
+    np.testing.assert_allclose(thetas["irl_path"]["gamma"][[0, 2]], [0.7, 0.95])
+    assert all(t["eta"] == fit.theta["eta"] for a, t in thetas.items() if a in ("irl", "irl_prior"))
+
+
+def test_recorded_demonstrations_are_recorded_once_then_read(tmp_path, still_demos):
+    from excavator_jax.runs import demos
+    from excavator_jax.studies.study.human_source import recorded_demos
+
+    file = str(tmp_path / "human" / "demos.npz")
+    os.makedirs(os.path.dirname(file))
+    demos.save_demos(file, still_demos)
+    # With the file there, nothing is recorded: no demonstrator, environment or program needed.
+    again = recorded_demos(file, None, 0, None, None, None)
+    np.testing.assert_array_equal(again.actions, still_demos.actions)
+    np.testing.assert_array_equal(again.lengths, still_demos.lengths)
