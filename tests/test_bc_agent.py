@@ -12,6 +12,7 @@ from excavator_jax.agents.policy import random_policy
 from excavator_jax.runs import demos, evaluation, registry
 
 
+@pytest.mark.slow
 def test_bc_from_demos_acts_within_the_mask(env, scenarios, tmp_path):
     recorded = demos.collect_demos(random_policy(), scenarios[:4], 0, env=env, progress=False)
     out = bc.train_bc_from_demos(
@@ -36,6 +37,7 @@ def test_bc_from_demos_acts_within_the_mask(env, scenarios, tmp_path):
     assert np.all(chosen[sampled.valid])
 
 
+@pytest.mark.slow
 def test_cli_train_bc(env, scenarios, tmp_path, capsys):
     from excavator_jax.apps.cli import main
 

@@ -201,6 +201,7 @@ def test_measure_warms_each_program_and_horizon_once_and_measures_each_point_onc
     assert calls[:2] == [("warm", k, 2, 128), ("native", k, 2)]  # not the whole set
 
 
+@pytest.mark.slow
 def test_bench_only_runs_the_comparisons_named(tmp_path, capsys, monkeypatch):
     """``--only env`` runs that comparison alone, and needs no NumPyro."""
     monkeypatch.setitem(sys.modules, "numpyro", None)  # ``import numpyro`` now fails

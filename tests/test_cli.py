@@ -12,6 +12,7 @@ from excavator_jax.apps.cli import main
 from excavator_jax.irl.inference.netcdf import read_draws
 
 
+@pytest.mark.slow
 def test_scenarios_demos_fit(tmp_path, capsys):
     s, d, f = (str(tmp_path / n) for n in ("s.npz", "d.npz", "fit.json"))
     assert main(["scenarios", "--n", "3", "--seed", "4", "--out", s]) == 0
@@ -94,6 +95,7 @@ def test_scenarios_demos_fit(tmp_path, capsys):
     ]
 
 
+@pytest.mark.slow
 def test_fit_with_named_modules_round_trips_through_the_fit_json(tmp_path, capsys, monkeypatch):
     from excavator_jax.agents.policy import num_contexts
     from excavator_jax.irl.inference import theta_from_json
@@ -378,6 +380,7 @@ def test_the_parser_s_names_are_the_library_s():
         )
 
 
+@pytest.mark.slow
 def test_fit_fixes_eta_only_when_asked(tmp_path, capsys, still_demos):
     """``fit`` samples eta by default; ``--fix-eta VALUE`` fixes it, as the old default did."""
     from excavator_jax.runs import demos
@@ -453,6 +456,7 @@ def test_the_top_level_help_lists_the_commands_and_runnable_workflows():
         assert args.command == shlex.split(example)[1]
 
 
+@pytest.mark.slow
 def test_dynamics_reaches_every_command_and_its_outputs(tmp_path, capsys, monkeypatch, still_demos):
     """``--dynamics hydraulic`` builds the hydraulic environment for ``demos``, ``fit`` and
     ``evaluate`` and reaches ``reproduce`` and ``study`` (each stopped before it compiles

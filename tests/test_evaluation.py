@@ -97,6 +97,7 @@ def test_trajectories_of_the_first_episodes_only(env, scenarios, random_eval):
     assert none is None
 
 
+@pytest.mark.slow
 def test_cli_evaluate_writes_json_and_csv(tmp_path, capsys):
     s, e = str(tmp_path / "s.npz"), str(tmp_path / "e.json")
     assert main(["scenarios", "--n", "3", "--out", s]) == 0

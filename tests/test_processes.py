@@ -50,6 +50,7 @@ def test_bad_process_flags_exit_2_with_one_line_and_write_nothing(tmp_path, caps
     assert os.listdir(tmp_path) == []
 
 
+@pytest.mark.slow
 def test_a_coordinator_that_cannot_be_reached_exits_2_with_one_line(tmp_path):
     # Process 1 of 2 on a port where no coordinator listens.
     env = dict(launch.ENV, EXCAVATOR_JAX_CONNECT_S="3")
@@ -226,6 +227,7 @@ CACHED = textwrap.dedent(
 )
 
 
+@pytest.mark.slow
 def test_every_process_writes_its_programs_to_the_persistent_cache(tmp_path):
     # On a CPU a process's programs hold its own devices: JAX alone would cache process 0's only.
     env = dict(launch.ENV, EXCAVATOR_JAX_CACHE=str(tmp_path / "cache"))

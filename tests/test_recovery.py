@@ -4,6 +4,8 @@ import importlib.util
 import os
 import sys
 
+import pytest
+
 
 def _load():
     path = os.path.join(os.path.dirname(__file__), "..", "experiments", "parameter_recovery.py")
@@ -14,6 +16,7 @@ def _load():
     return module
 
 
+@pytest.mark.slow
 def test_known_theta_is_recovered_from_environment_demos():
     rec = _load()
     config = rec.RecoveryConfig(

@@ -1,0 +1,70 @@
+"""``experiments.tier_coverage``: a module counts as touched when a line of its functions ran."""
+
+import textwrap
+
+from experiments import tier_coverage
+
+SOURCE = textwrap.dedent(
+    '''
+    """A module."""
+    import math
+
+    LIMIT = 3
+
+
+    def f(x):
+        """Its docstring."""
+        y = x + 1
+        return y
+
+
+    class A:
+        def g(self):
+            def inner():
+                return 2
+
+            return inner()
+    '''
+)
+
+
+def test_body_lines_are_the_statements_inside_functions_without_docstrings():
+    lines = tier_coverage.body_lines(SOURCE)
+    source = SOURCE.splitlines()
+    assert {source[i - 1].strip() for i in lines} == {
+        "y = x + 1",
+        "return y",
+        "def inner():",
+        "return 2",
+        "return inner()",
+    }
+
+
+def test_an_imported_module_is_not_touched_until_a_function_body_runs():
+    source = SOURCE.splitlines()
+    at_import = {i + 1 for i, line in enumerate(source) if line and not line.startswith(" ")}
+    assert not tier_coverage.touched(SOURCE, at_import)
+    inner = next(i + 1 for i, line in enumerate(source) if "return 2" in line)
+    assert tier_coverage.touched(SOURCE, at_import | {inner})
+
+
+def test_a_module_of_constants_is_touched_when_imported():
+    assert tier_coverage.touched("X = 1\n", {1})
+    assert tier_coverage.touched("", set())  # an empty __init__.py, imported
+    assert not tier_coverage.touched("X = 1\n", None)
+
+
+def test_verdicts_name_every_package_module(tmp_path):
+    package = tmp_path / "pkg"
+    (package / "sub").mkdir(parents=True)
+    (package / "__init__.py").write_text("")
+    (package / "sub" / "m.py").write_text(SOURCE)
+    (package / "sub" / "n.py").write_text("def h():\n    return 1\n")
+    body = next(i + 1 for i, line in enumerate(SOURCE.splitlines()) if "y = x + 1" in line)
+    files = {package / "__init__.py": [], package / "sub" / "m.py": [body]}
+    report = {"files": {str(path): {"executed_lines": lines} for path, lines in files.items()}}
+    assert tier_coverage.verdicts(report, package) == {
+        "pkg/__init__.py": True,
+        "pkg/sub/m.py": True,
+        "pkg/sub/n.py": False,
+    }
