@@ -10,7 +10,7 @@ tested; the lines of function bodies are what a test exercises.
 
 ``--json`` reads a coverage report written before (``pytest --cov=excavator_jax
 --cov-report=json:COV.json``) instead of running the tier. The exit status is 0 when every
-module is touched, 1 when one is not (they are listed).
+module is touched (and the tier, when run here, passed), 1 when one is not (they are listed).
 """
 
 from __future__ import annotations
@@ -82,6 +82,7 @@ def main(argv=None) -> int:
     parser.add_argument("--json", type=pathlib.Path, help="a coverage JSON report to read")
     parser.add_argument("--out", type=pathlib.Path, help="write the verdicts here (JSON)")
     args = parser.parse_args(argv)
+    code = None  # pytest's exit status, when the tier ran here
     with tempfile.TemporaryDirectory() as folder:
         path = args.json
         if path is None:
@@ -93,10 +94,11 @@ def main(argv=None) -> int:
         result = verdicts(json.loads(path.read_text()))
     missing = sorted(name for name, ok in result.items() if not ok)
     summary = {"modules": len(result), "touched": len(result) - len(missing), "missing": missing}
+    summary["pytest_exit"] = code  # a failing tier may have stopped short of some modules
     print(json.dumps(summary, indent=1))
     if args.out:
         args.out.write_text(json.dumps({**summary, "modules_touched": result}, indent=1) + "\n")
-    return 0 if not missing else 1
+    return 0 if not missing and code in (None, 0) else 1
 
 
 if __name__ == "__main__":

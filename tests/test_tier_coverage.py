@@ -1,5 +1,6 @@
 """``experiments.tier_coverage``: a module counts as touched when a line of its functions ran."""
 
+import json
 import textwrap
 
 from experiments import tier_coverage
@@ -68,3 +69,20 @@ def test_verdicts_name_every_package_module(tmp_path):
         "pkg/sub/m.py": True,
         "pkg/sub/n.py": False,
     }
+
+
+def test_the_command_passes_only_when_every_package_module_is_touched(tmp_path):
+    every = {
+        str(path): {"executed_lines": sorted(tier_coverage.body_lines(path.read_text()))}
+        for path in tier_coverage.modules()
+    }
+    report, out = tmp_path / "coverage.json", tmp_path / "verdicts.json"
+    report.write_text(json.dumps({"files": every}))
+    assert tier_coverage.main(["--json", str(report), "--out", str(out)]) == 0
+    verdicts = json.loads(out.read_text())
+    assert verdicts["touched"] == verdicts["modules"] == len(every) and verdicts["missing"] == []
+    left_out = min(every, key=lambda name: "fitting.py" not in name)  # runs/fitting.py
+    report.write_text(json.dumps({"files": {k: v for k, v in every.items() if k != left_out}}))
+    assert tier_coverage.main(["--json", str(report)]) == 1
+    assert tier_coverage.main(["--json", str(report), "--out", str(out)]) == 1
+    assert json.loads(out.read_text())["missing"] == ["excavator_jax/runs/fitting.py"]
