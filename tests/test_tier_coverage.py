@@ -1,4 +1,5 @@
-"""``experiments.tier_coverage``: a module counts as touched when a line of its functions ran."""
+"""The fast tier's checks: `experiments.tier_coverage` (a module counts as touched when a line of
+its functions ran) and `experiments.tier_share` (its share of the suite's CPU)."""
 
 import json
 import textwrap
@@ -86,3 +87,17 @@ def test_the_command_passes_only_when_every_package_module_is_touched(tmp_path):
     assert tier_coverage.main(["--json", str(report)]) == 1
     assert tier_coverage.main(["--json", str(report), "--out", str(out)]) == 1
     assert json.loads(out.read_text())["missing"] == ["excavator_jax/runs/fitting.py"]
+
+
+def test_the_tier_s_share_is_its_median_cpu_over_the_full_line_s():
+    from experiments.targets import Run
+    from experiments.tier_share import order, share
+
+    assert order(3) == ["tier", "full", "full", "tier", "tier", "full"]
+    run = lambda rc, user, system: Run(rc, 1.0, user, system, [0.0] * 3, [0.0] * 3)
+    runs = {"tier": [run(0, 90, 10), run(0, 150, 10)], "full": [run(0, 900, 100), run(0, 700, 100)]}
+    out = share(runs)
+    assert out["tier_cpu_s"] == 130 and out["full_cpu_s"] == 900 and out["share"] == 0.1444
+    assert out["status"] == "met" and out["passed"]
+    runs["tier"][0] = run(1, 90, 10)  # a failing run is no figure
+    assert share(runs)["status"] == "missed"
