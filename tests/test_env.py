@@ -268,3 +268,39 @@ def test_every_program_that_steps_an_environment_shares_one_trace(monkeypatch, s
         jax.jit(jax.vmap(program)).trace(states, actions)
     jax.jit(jax.vmap(env.reset)).trace(scenarios)
     assert traced == {"reset": 1, "step": 1}
+
+
+def test_a_step_reads_the_clearances_at_every_substep_and_masks_at_the_next_poses(
+    env, scenarios, reset_fn, step_fn
+):
+    """The step computes its substeps' clearances and the next decision's mask in one call: the
+    same as the clearances at each substep's pose, replayed one by one, and the mask of the
+    clearances at each action's next pose."""
+    states = reset_fn(scenarios)
+    actions = jnp.arange(len(scenarios)) % ex.NUM_ACTIONS
+    out = step_fn(states, actions)
+    sub_dt = env.config.decision_dt / env.substeps
+
+    def replay(state, action):
+        model, arm = env.physics_model(state.scenario), state.data
+        where, clears = (state.scenario, state.heights), []
+        for k in range(env.substeps):
+            arm = env.physics_substep(model, arm, env.velocities[action])
+            time_k = (k + 1) * sub_dt
+            clears.append(env.clearances(arm.qpos, *where, time_k, state.flatness))
+        q_next, within = ex.hold_action(env, arm.qpos, jnp.arange(ex.NUM_ACTIONS), 1)
+        ahead = env.clearances(q_next, *where, 2 * env.config.decision_dt, state.flatness)
+        return jnp.stack(clears), ahead, within
+
+    clears, ahead, within = jax.jit(jax.vmap(replay))(states, actions)
+    clears, ahead = np.asarray(clears), np.asarray(ahead)
+    np.testing.assert_array_equal(
+        out.collided_with, np.asarray(states.collided_with) | (clears < 0).any(1)
+    )
+    first = np.minimum(np.asarray(states.min_clearance), clears[:, :, :2].min(axis=(1, 2)))
+    np.testing.assert_allclose(out.min_clearance, first, atol=1e-6)
+    safe = ((ahead > env.config.mask_margin) | ~np.asarray(states.checked)[:, None]).all(-1)
+    mask = np.asarray(within) & safe
+    mask[:, NOOP] = True
+    np.testing.assert_array_equal(out.allowed, mask)
+    assert (clears[:, :, :2] < 2.0).any()  # some arm passes near the rock or the rover

@@ -29,13 +29,15 @@ from flax import struct
 
 from excavator_jax.core.errors import InputError
 from excavator_jax.core.host import to_device
-from excavator_jax.core.names import ACTIONS, NOOP, NUM_ACTIONS
+from excavator_jax.core.names import ACTIONS, NUM_ACTIONS
+from excavator_jax.core.names import NOOP as NOOP  # re-exported: the agents import it from here
 from excavator_jax.sim import collision, hydraulics, motion, terrain
 from excavator_jax.sim.config import MASKS as MASKS
 from excavator_jax.sim.config import EnvConfig
 
 # Re-exported: the mask variants and the kinematic hold are the environment's vocabulary.
 from excavator_jax.sim.masks import MASK_COLLIDERS as MASK_COLLIDERS
+from excavator_jax.sim.masks import allowed_actions
 from excavator_jax.sim.masks import checked_colliders as checked_colliders
 from excavator_jax.sim.masks import episode_checked as episode_checked
 from excavator_jax.sim.motion import hold_action as hold_action
@@ -142,9 +144,6 @@ class _Substep(NamedTuple):
     arm: ArmState
     bucket: jax.Array  # (3,) bucket centre, metres
     path_length: jax.Array  # () metres so far
-    collided_with: jax.Array  # (len(COLLIDERS),) bool
-    arrived: jax.Array  # () bool: entered the dump area with nothing hit so far
-    min_clearance: jax.Array  # () metres, rock and rover
     tipping_margin: jax.Array  # () metres, smallest so far (NaN on the servo machine)
 
 
@@ -291,23 +290,29 @@ class Env:
             ]
         ).astype(jnp.float32)
 
-    def _allowed(self, arm: ArmState, scenario, heights, flatness, t, checked) -> jax.Array:
-        """Actions that stay within the joint ranges and keep ``mask_margin`` from the ``checked``
-        colliders at the end of the next decision (on the hydraulic machine: and all the way
-        until the arm could stop after it, ``_braking_poses``)."""
+    def _mask_poses(self, arm: ArmState, scenario) -> tuple[jax.Array, jax.Array]:
+        """``(poses, within)``: each action's ``(A, P, 3)`` poses that the mask checks (the end of
+        the next decision; on the hydraulic machine, and all the way until the arm could stop
+        after it, ``motion.braking_poses``), and whether it stays within the joint ranges."""
         actions = jnp.arange(NUM_ACTIONS)
         q_next, within = hold_action(self, arm.qpos, actions, 1)  # (A, 3), (A,)
-        if self.hydraulic:
-            model = self.physics_model(scenario)
-            path, ends = self.hold_rollout(model, arm, actions, 1)
-            q_next = path[:, 1]
-            poses = motion.braking_poses(self, q_next, ends)  # (A, P, 3)
-        else:
-            poses = q_next[:, None]
+        if not self.hydraulic:
+            return q_next[:, None], within
+        path, ends = self.hold_rollout(self.physics_model(scenario), arm, actions, 1)
+        return motion.braking_poses(self, path[:, 1], ends), within
+
+    def _clearances_and_mask(self, qpos, times, arm, scenario, heights, flatness, t, checked):
+        """``(clear, allowed)``: the ``(R, len(COLLIDERS))`` clearances at ``qpos`` ``(R, 3)``,
+        ``times`` ``(R,)`` seconds, and the actions allowed at ``arm`` at decision ``t`` (keeping
+        ``mask_margin`` from the ``checked`` colliders at its mask poses). Both from one call of
+        the clearances, most of a step's program, so that it is compiled once, not twice."""
+        poses, within = self._mask_poses(arm, scenario)
         time_next = (t + 1).astype(jnp.float32) * self.config.decision_dt
-        clear = self.clearances(poses, scenario, heights, time_next, flatness)  # (A, P, COLL)
-        safe = jnp.all((clear > self.config.mask_margin) | ~checked, axis=(-2, -1))
-        return (within & safe).at[NOOP].set(True)
+        rows = jnp.concatenate([qpos, poses.reshape(-1, 3)])
+        at = jnp.concatenate([times, jnp.broadcast_to(time_next, (len(rows) - len(qpos),))])
+        clear = self.clearances(rows, scenario, heights, at, flatness)
+        ahead = clear[len(qpos) :].reshape(*poses.shape[:2], -1)
+        return clear[: len(qpos)], allowed_actions(ahead, within, checked, self.config.mask_margin)
 
     # -- the environment API ----------------------------------------------------------------
 
@@ -337,12 +342,15 @@ class Env:
             scenario.start_qpos.astype(jnp.float32), still(model.nv), still(model.nu), valve
         )
         t = jnp.zeros((), jnp.int32)
-        clear = self.clearances(data.qpos, scenario, heights, 0.0, flatness)
+        at_start = (data.qpos[None], jnp.zeros((1,), jnp.float32))
+        clear, allowed = self._clearances_and_mask(
+            *at_start, data, scenario, heights, flatness, t, checked
+        )
         false = jnp.zeros((), bool)
         return State(
             data=data,
             obs=self._observe(data, scenario, 0.0),
-            allowed=self._allowed(data, scenario, heights, flatness, t, checked),
+            allowed=allowed,
             done=false,
             success=false,
             collided=false,
@@ -351,7 +359,7 @@ class Env:
             checked=checked,
             t=t,
             path_length=jnp.zeros((), jnp.float32),
-            min_clearance=jnp.min(clear[:2]),
+            min_clearance=jnp.min(clear[0, :2]),
             tipping_margin=self._tipping(self.physics_model(scenario), data, None),
             scenario=scenario,
             heights=heights,
@@ -409,44 +417,25 @@ class Env:
             # The step's accelerations (an end stop's arrest included), at the state they act in.
             qacc = (next_arm.qvel - c.arm.qvel) / sub_dt
             tipping = jnp.minimum(c.tipping_margin, self._tipping(model, c.arm, qacc))
-            qpos = next_arm.qpos
-            time_k = t0 + (k + 1) * sub_dt
-            points = arm_points(qpos, self.arm)
-            poses = self.poses(scenario, time_k)
-            clear = collision.arm_clearances(
-                points, poses, heights, self.arm, self.objects, self.config.terrain, flatness
-            )
-            in_dump = collision.dump_sdf(points[3], poses, self.objects) < 0.0
-            collided_with = c.collided_with | (clear < 0.0)
-            return _Substep(
-                arm=next_arm,
-                bucket=points[3],
-                path_length=c.path_length + jnp.linalg.norm(points[3] - c.bucket),
-                collided_with=collided_with,
-                # Arrival counts only if nothing was hit up to and including this substep.
-                arrived=c.arrived | (in_dump & ~jnp.any(collided_with)),
-                min_clearance=jnp.minimum(c.min_clearance, jnp.min(clear[:2])),
-                tipping_margin=tipping,
-            ), None
+            bucket = arm_points(next_arm.qpos, self.arm)[3]
+            poses = self.poses(scenario, t0 + (k + 1) * sub_dt)
+            in_dump = collision.dump_sdf(bucket, poses, self.objects) < 0.0
+            length = c.path_length + jnp.linalg.norm(bucket - c.bucket)
+            return _Substep(next_arm, bucket, length, tipping), (next_arm.qpos, in_dump)
 
-        init = _Substep(
-            arm=arm,
-            bucket=bucket0,
-            path_length=state.path_length,
-            collided_with=state.collided_with,
-            arrived=jnp.zeros((), bool),
-            min_clearance=state.min_clearance,
-            tipping_margin=state.tipping_margin,
+        init = _Substep(arm, bucket0, state.path_length, state.tipping_margin)
+        ks = jnp.arange(self.substeps, dtype=jnp.float32)
+        end, (path, in_dump) = jax.lax.scan(substep, init, ks)
+        arm, length, t = end.arm, end.path_length, state.t + 1
+        # The substeps' clearances, after the loop: with the next decision's mask in one call.
+        clear, allowed = self._clearances_and_mask(
+            path, t0 + (ks + 1) * sub_dt, arm, scenario, heights, flatness, t, state.checked
         )
-        end, _ = jax.lax.scan(substep, init, jnp.arange(self.substeps, dtype=jnp.float32))
-        arm, length, collided_with, min_clear = (
-            end.arm,
-            end.path_length,
-            end.collided_with,
-            end.min_clearance,
-        )
-        inside = end.arrived
-        t = state.t + 1
+        hit_so_far = state.collided_with | (jnp.cumsum(clear < 0.0, axis=0) > 0)  # (S, COLL)
+        collided_with = hit_so_far[-1]
+        min_clear = jnp.minimum(state.min_clearance, jnp.min(clear[:, :2]))
+        # Arrival counts only if nothing was hit up to and including its substep.
+        inside = jnp.any(in_dump & ~jnp.any(hit_so_far, axis=-1))
         collided = jnp.any(collided_with)
         success = inside & ~collided
         timed_out = ~success & ~collided & (t >= self.config.max_decisions)
@@ -454,7 +443,7 @@ class Env:
         new = State(
             data=arm,
             obs=self._observe(arm, scenario, time_s),
-            allowed=self._allowed(arm, scenario, heights, flatness, t, state.checked),
+            allowed=allowed,
             done=success | collided | timed_out,
             success=success,
             collided=collided,

@@ -6,13 +6,15 @@ colliders its variant checks (``State.checked``), so the episodes of one batch m
 
 from __future__ import annotations
 
+import jax.numpy as jnp
 import numpy as np
 
 from excavator_jax.core.errors import InputError
+from excavator_jax.core.names import NOOP
 from excavator_jax.sim import collision
 from excavator_jax.sim.config import MASKS
 
-__all__ = ["MASK_COLLIDERS", "checked_colliders", "episode_checked"]
+__all__ = ["MASK_COLLIDERS", "allowed_actions", "checked_colliders", "episode_checked"]
 
 
 #: The colliders each action-mask variant (``EnvConfig.mask``) keeps the arm away from. The
@@ -56,3 +58,11 @@ def episode_checked(masks, n: int) -> np.ndarray | None:
             f"shape {masks.shape} of {masks.dtype}"
         )
     return masks.astype(bool)
+
+
+def allowed_actions(clear, within, checked, margin: float):
+    """``(A,)`` bool: the actions whose poses keep ``margin`` metres from the ``checked``
+    colliders (``clear``: ``(A, P, len(COLLIDERS))``, the clearances of each action's ``P``
+    poses) and stay ``within`` the joint ranges; the no-op always."""
+    safe = jnp.all((clear > margin) | ~checked, axis=(-2, -1))
+    return (within & safe).at[NOOP].set(True)
