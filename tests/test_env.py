@@ -275,8 +275,13 @@ def test_a_step_reads_the_clearances_at_every_substep_and_masks_at_the_next_pose
 ):
     """The step computes its substeps' clearances and the next decision's mask in one call: the
     same as the clearances at each substep's pose, replayed one by one, and the mask of the
-    clearances at each action's next pose."""
-    states = reset_fn(scenarios)
+    clearances at each action's next pose. Every other episode starts with the rock on its
+    bucket, so that the step collides and the mask closes actions."""
+    bucket = np.asarray(ex.arm_points(jnp.asarray(scenarios.start_qpos), env.arm)[:, 3])
+    rock_xy, radius = np.array(scenarios.rock_xy), np.array(scenarios.rock_radius)
+    rock_xy[::2] = bucket[::2, :2]
+    radius[::2] = np.maximum(1.0, bucket[::2, 2] / env.objects.rock_embed)
+    states = reset_fn(scenarios.replace(rock_xy=rock_xy, rock_radius=radius))
     actions = jnp.arange(len(scenarios)) % ex.NUM_ACTIONS
     out = step_fn(states, actions)
     sub_dt = env.config.decision_dt / env.substeps
@@ -303,4 +308,4 @@ def test_a_step_reads_the_clearances_at_every_substep_and_masks_at_the_next_pose
     mask = np.asarray(within) & safe
     mask[:, NOOP] = True
     np.testing.assert_array_equal(out.allowed, mask)
-    assert (clears[:, :, :2] < 2.0).any()  # some arm passes near the rock or the rover
+    assert np.asarray(out.collided_with)[::2, 0].all() and not mask[::2].all()  # not vacuous
