@@ -82,7 +82,7 @@ def test_the_command_passes_only_when_every_package_module_is_touched(tmp_path):
     assert tier_coverage.main(["--json", str(report), "--out", str(out)]) == 0
     verdicts = json.loads(out.read_text())
     assert verdicts["touched"] == verdicts["modules"] == len(every) and verdicts["missing"] == []
-    left_out = min(every, key=lambda name: "fitting.py" not in name)  # runs/fitting.py
+    left_out = next(name for name in every if name.endswith("runs/fitting.py"))
     report.write_text(json.dumps({"files": {k: v for k, v in every.items() if k != left_out}}))
     assert tier_coverage.main(["--json", str(report)]) == 1
     assert tier_coverage.main(["--json", str(report), "--out", str(out)]) == 1
