@@ -1,5 +1,7 @@
 """Self-collision: the body collider against a brute-force computation, and its events in ``env``."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -152,3 +154,52 @@ def test_segment_box_sdf_is_the_smallest_signed_distance_along_the_segment():
     for idx in [(0, 3, 0), (1, 5, 2), (0, 11, 1), (1, 17, 0)]:
         fd = (total(ab.at[idx].add(eps)) - total(ab.at[idx].add(-eps))) / (2 * eps)
         assert grad[idx] == pytest.approx(float(fd), abs=2e-2), idx
+
+
+def _one_check_pair_by_pair(check, a):
+    """A box check's clearance the way it was computed before the stacking: one distance call
+    per capsule and per bucket."""
+    base, elbow, tip, bucket = collision._points_of(check.local)
+    t = check.boom_from
+    foot = tuple(p + t * (e - p) for p, e in zip(base, elbow))
+    values = {
+        "boom": distance.segment_box_sdf(foot, elbow, check.half) - a.boom_radius,
+        "stick": distance.segment_box_sdf(elbow, tip, check.half) - a.stick_radius,
+        "bucket": distance.point_box_sdf(*bucket, check.half) - a.bucket_radius,
+    }
+    return functools.reduce(jnp.minimum, [values[name] for name in check.parts])
+
+
+def test_boxes_checked_in_one_stacked_call_equal_one_call_per_pair(env):
+    """``box_checks_clearance`` stacks every check's capsules and buckets into one call of each
+    distance; its values are those of a call per pair to float32 rounding (the compiler may
+    fuse the two differently: a few in a hundred differ in their last bit), and
+    ``box_clearances`` equals each box collider's own function."""
+    rng = np.random.default_rng(5)
+    a = env.arm
+    q = jnp.asarray(rng.uniform(a.joint_lower, a.joint_upper, size=(48, 3)), jnp.float32)
+    scenarios = ex.sample_scenarios(48, seed=2)
+
+    @jax.jit
+    def both(q, scenarios):
+        points = ex.arm_points(q, a)
+        poses = env.poses(scenarios, 0.0)
+        checks = collision._truck_checks(points, poses, a, env.objects)
+        checks += collision._body_checks(points, poses, a, env.objects)
+        stacked = collision.box_checks_clearance(checks, a)
+        one_by_one = [_one_check_pair_by_pair(check, a) for check in checks]
+        boxes = collision.box_clearances(points, poses, a, env.objects, ("rover", "truck", "body"))
+        own = {
+            "rover": collision.rover_clearance(points, poses, a, env.objects),
+            "truck": collision.truck_clearance(points, poses, a, env.objects),
+            "body": collision.body_clearance(points, a, env.objects),
+        }
+        return stacked, one_by_one, boxes, own
+
+    stacked, one_by_one, boxes, own = both(q, scenarios)
+    assert len(stacked) == 4
+    for mine, theirs in zip(stacked, one_by_one):
+        np.testing.assert_allclose(np.asarray(mine), np.asarray(theirs), rtol=1e-6, atol=1e-6)
+    for name in own:
+        np.testing.assert_allclose(np.asarray(boxes[name]), np.asarray(own[name]), rtol=1e-6)
+    assert (np.asarray(boxes["body"]) < 0).any() and (np.asarray(boxes["truck"]) > 0).any()

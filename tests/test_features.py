@@ -54,15 +54,16 @@ _lookahead = jax.jit(features.lookahead, static_argnums=0, static_argnames=("con
     "objects", [("rock", "dump"), ("joint_limits",), ("rover", "body", "truck")]
 )
 def test_a_lookahead_of_some_objects_is_the_full_one_on_those(env, scenarios, objects):
-    """The agent asks only for its modules' objects: those columns are the full lookahead's,
-    the others NaN (never silently zero)."""
+    """The agent asks only for its modules' objects: those columns are the full lookahead's
+    (to float32 rounding: the two are programs of their own, whose fusions may round a last bit
+    otherwise), the others NaN (never silently zero)."""
     s = scenarios[2]
     q = jnp.asarray(s.start_qpos)
     full = _lookahead(env, q, s, 5)
     some = _lookahead(env, q, s, 5, objects=objects)
     asked = np.array([o in objects for o in OBJECTS])
     for x, y in zip(full, some):
-        np.testing.assert_array_equal(np.asarray(y)[:, asked], np.asarray(x)[:, asked])
+        np.testing.assert_allclose(np.asarray(y)[:, asked], np.asarray(x)[:, asked], rtol=1e-6)
         assert np.all(np.isnan(np.asarray(y)[:, ~asked]))
 
 

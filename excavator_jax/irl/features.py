@@ -217,14 +217,15 @@ def _signed_events(points, poses, env: Env, objects: frozenset[str]) -> dict[str
     """Signed distances, metres, each ``(...)``, of those of ``objects`` that are arm events: the
     arm's clearance from the rock, the rover, the truck and the machine's body, and the bucket's
     distance to the dump area. Only what is asked for is computed."""
-    events = {
-        "rock": lambda: collision.rock_clearance(points, poses, env.arm),
-        "rover": lambda: collision.rover_clearance(points, poses, env.arm, env.objects),
-        "truck": lambda: collision.truck_clearance(points, poses, env.arm, env.objects),
-        "dump": lambda: collision.dump_sdf(points[..., 3, :], poses, env.objects),
-        "body": lambda: collision.body_clearance(points, env.arm, env.objects),
-    }
-    return {name: distance() for name, distance in events.items() if name in objects}
+    boxes = tuple(name for name in ("rover", "truck", "body") if name in objects)
+    # The boxes asked for in one call (``collision.box_clearances``: one program's worth of
+    # operations for all of them).
+    events = collision.box_clearances(points, poses, env.arm, env.objects, boxes) if boxes else {}
+    if "rock" in objects:
+        events["rock"] = collision.rock_clearance(points, poses, env.arm)
+    if "dump" in objects:
+        events["dump"] = collision.dump_sdf(points[..., 3, :], poses, env.objects)
+    return events
 
 
 def lookahead(

@@ -211,30 +211,72 @@ def _points_of(local) -> list[tuple[jax.Array, jax.Array, jax.Array]]:
     return [(x[..., i], y[..., i], z[..., i]) for i in range(4)]
 
 
-def _parts_box_clearance(local, arm: ArmGeometry, half, parts: tuple[str, ...], boom_from=0.0):
-    """Smallest clearance, ``(...)``, of the arm's ``parts`` (of :data:`ARM_PARTS`) from a box.
+class BoxCheck(NamedTuple):
+    """One box to check the arm against, seen from the box's frame.
 
-    Args:
+    Attributes:
       local: the x, y, z (``(..., 4)`` each) of the 4 reference points in the box's frame.
-      arm: the arm's geometry (radii).
-      half: the box's half sizes.
-      parts: the parts checked.
+      half: the box's half sizes (floats), metres.
+      parts: the parts checked (of :data:`ARM_PARTS`).
       boom_from: the boom's capsule is checked from this fraction of its length on.
     """
-    base, elbow, tip, bucket = _points_of(local)
-    out = []
-    if "boom" in parts:
-        foot = (
-            base
-            if boom_from == 0.0
-            else tuple(p + boom_from * (q - p) for p, q in zip(base, elbow))
-        )
-        out.append(distance.segment_box_sdf(foot, elbow, half) - arm.boom_radius)
-    if "stick" in parts:
-        out.append(distance.segment_box_sdf(elbow, tip, half) - arm.stick_radius)
-    if "bucket" in parts:
-        out.append(distance.point_box_sdf(*bucket, half) - arm.bucket_radius)
-    return functools.reduce(jnp.minimum, out)
+
+    local: tuple[jax.Array, jax.Array, jax.Array]
+    half: tuple[float, float, float]
+    parts: tuple[str, ...] = ARM_PARTS
+    boom_from: float = 0.0
+
+
+def _stacked(rows: list[tuple[jax.Array, ...]]) -> tuple[jax.Array, ...]:
+    """Rows of equal-length tuples of arrays, each position stacked along a new leading axis
+    (the arrays broadcast to one shape first)."""
+    shape = jnp.broadcast_shapes(*(x.shape for row in rows for x in row))
+    return tuple(jnp.stack([jnp.broadcast_to(x, shape) for x in xs]) for xs in zip(*rows))
+
+
+def _column(values, like: jax.Array) -> jax.Array:
+    """Numbers ``(P,)`` as an array of ``like``'s dtype shaped ``(P, 1, ..., 1)`` against
+    ``like``'s ``(P, ...)`` (rounded once to that precision, as a Python float would be)."""
+    values = np.asarray(values, np.float64).reshape((-1,) + (1,) * (like.ndim - 1))
+    return jnp.asarray(values.astype(like.dtype))
+
+
+def box_checks_clearance(checks: list[BoxCheck], arm: ArmGeometry) -> list[jax.Array]:
+    """Each check's smallest clearance ``(...)`` of its parts from its box, metres (negative:
+    penetration).
+
+    The capsules of every check go through one :func:`distance.segment_box_sdf` and the buckets
+    through one :func:`distance.point_box_sdf`, stacked along a leading axis of pairs with each
+    pair's half sizes: the same elementwise arithmetic as a call per pair (and so the same
+    values), in a fraction of the operations, which is what the programs holding the
+    environment's step spend their compilation on (``docs/performance.md``).
+    """
+    segments, buckets = [], []  # (check, radius, a, b, half) and (check, radius, point, half)
+    for k, check in enumerate(checks):
+        base, elbow, tip, bucket = _points_of(check.local)
+        if "boom" in check.parts:
+            t = check.boom_from
+            foot = base if t == 0.0 else tuple(p + t * (q - p) for p, q in zip(base, elbow))
+            segments.append((k, arm.boom_radius, foot, elbow, check.half))
+        if "stick" in check.parts:
+            segments.append((k, arm.stick_radius, elbow, tip, check.half))
+        if "bucket" in check.parts:
+            buckets.append((k, arm.bucket_radius, bucket, check.half))
+    found = [[] for _ in checks]
+    if segments:
+        a = _stacked([row[2] for row in segments])
+        b = _stacked([row[3] for row in segments])
+        half = tuple(_column([row[4][i] for row in segments], a[0]) for i in range(3))
+        sdf = distance.segment_box_sdf(a, b, half) - _column([row[1] for row in segments], a[0])
+        for i, row in enumerate(segments):
+            found[row[0]].append(sdf[i])
+    if buckets:
+        x = _stacked([row[2] for row in buckets])
+        half = tuple(_column([row[3][i] for row in buckets], x[0]) for i in range(3))
+        sdf = distance.point_box_sdf(*x, half) - _column([row[1] for row in buckets], x[0])
+        for i, row in enumerate(buckets):
+            found[row[0]].append(sdf[i])
+    return [functools.reduce(jnp.minimum, values) for values in found]
 
 
 def arm_box_clearance(
@@ -251,7 +293,67 @@ def arm_box_clearance(
       ``(...)`` metres, exact; negative means penetration.
     """
     local = _in_frame(points, centre, jnp.cos(yaw), jnp.sin(yaw))
-    return _parts_box_clearance(local, arm, half, ARM_PARTS)
+    return box_checks_clearance([BoxCheck(local, tuple(half))], arm)[0]
+
+
+def _rover_checks(points, poses: ScenePoses, arm, objects: ObjectGeometry) -> list[BoxCheck]:
+    yaw = poses.rover_yaw
+    return [
+        BoxCheck(
+            _in_frame(points, poses.rover_centre, jnp.cos(yaw), jnp.sin(yaw)), objects.rover_half
+        )
+    ]
+
+
+def _truck_checks(points, poses: ScenePoses, arm, objects: ObjectGeometry) -> list[BoxCheck]:
+    """The truck's bed and cab, both seen from the truck's frame (one rotation of the 4
+    reference points)."""
+    yaw = poses.truck_yaw
+    x, y, z = _in_frame(points, poses.truck_centre, jnp.cos(yaw), jnp.sin(yaw))
+    return [BoxCheck((x - cx, y - cy, z - cz), half) for (cx, cy, cz), half in objects.truck_boxes]
+
+
+def _body_checks(points, poses, arm: ArmGeometry, objects: ObjectGeometry) -> list[BoxCheck]:
+    """The tracks' box (fixed in the world) and the cab's (turned by the swing angle)."""
+    del poses
+    (tx, ty, tz), tracks_half = objects.tracks_box
+    x, y, z = (points[..., i] for i in range(3))
+    tracks = BoxCheck((x - tx, y - ty, z - tz), tracks_half, ARM_PARTS, BODY_TRACKS_FROM)
+    # The swing angle from the boom pivot's bearing about the swing axis (the pivot sits at the
+    # fixed bearing ``atan2(boom_offset)`` in the cab's frame): its cosine and sine directly.
+    ox, oy, oz = arm.cab_origin
+    fx, fy = points[..., 0, 0] - ox, points[..., 0, 1] - oy
+    norm = jnp.sqrt(fx * fx + fy * fy)
+    bearing = math.atan2(arm.boom_offset[1], arm.boom_offset[0])
+    cb, sb = math.cos(bearing), math.sin(bearing)
+    c = (fx * cb + fy * sb) / norm
+    s = (fy * cb - fx * sb) / norm
+    lx, ly = _turn(x - ox, y - oy, c[..., None], s[..., None])
+    (cx, cy, cz), cab_half = objects.cab_box
+    cab = BoxCheck((lx - cx, ly - cy, z - oz - cz), cab_half, ARM_PARTS[BODY_CAB_FROM:])
+    return [tracks, cab]
+
+
+#: The colliders that are boxes, and the boxes each checks.
+_BOX_COLLIDERS = {"rover": _rover_checks, "truck": _truck_checks, "body": _body_checks}
+
+
+@entry_point("arm", "objects", "colliders")
+def box_clearances(
+    points: jax.Array,
+    poses: ScenePoses | None,
+    arm: ArmGeometry,
+    objects: ObjectGeometry,
+    colliders: tuple[str, ...],
+) -> dict[str, jax.Array]:
+    """``{collider: (...) clearance}`` of the box colliders named (of ``"rover"``, ``"truck"``,
+    ``"body"``), every box of every one in one :func:`box_checks_clearance` call."""
+    groups = [_BOX_COLLIDERS[name](points, poses, arm, objects) for name in colliders]
+    values = iter(box_checks_clearance([check for group in groups for check in group], arm))
+    return {
+        name: functools.reduce(jnp.minimum, [next(values) for _ in group])
+        for name, group in zip(colliders, groups)
+    }
 
 
 @entry_point("arm")
@@ -277,24 +379,15 @@ def rover_clearance(
     points: jax.Array, poses: ScenePoses, arm: ArmGeometry, objects: ObjectGeometry
 ) -> jax.Array:
     """Signed clearance of the arm from the rover's box."""
-    return arm_box_clearance(points, arm, poses.rover_centre, poses.rover_yaw, objects.rover_half)
+    return box_clearances(points, poses, arm, objects, ("rover",))["rover"]
 
 
 @entry_point("arm", "objects")
 def truck_clearance(
     points: jax.Array, poses: ScenePoses, arm: ArmGeometry, objects: ObjectGeometry
 ) -> jax.Array:
-    """Signed clearance of the arm from the truck's bed and cab.
-
-    Both boxes are checked in the truck's frame (one rotation of the 4 reference points).
-    """
-    yaw = poses.truck_yaw
-    x, y, z = _in_frame(points, poses.truck_centre, jnp.cos(yaw), jnp.sin(yaw))
-    clearances = [
-        _parts_box_clearance((x - cx, y - cy, z - cz), arm, half, ARM_PARTS)
-        for (cx, cy, cz), half in objects.truck_boxes
-    ]
-    return functools.reduce(jnp.minimum, clearances)
+    """Signed clearance of the arm from the truck's bed and cab."""
+    return box_clearances(points, poses, arm, objects, ("truck",))["truck"]
 
 
 @entry_point("arm", "objects")
@@ -311,14 +404,8 @@ def object_clearances(
     Returns:
       ``(..., 3)`` clearance in metres (rock, rover, truck); negative means penetration.
     """
-    return jnp.stack(
-        [
-            rock_clearance(points, poses, arm),
-            rover_clearance(points, poses, arm, objects),
-            truck_clearance(points, poses, arm, objects),
-        ],
-        axis=-1,
-    )
+    boxes = box_clearances(points, poses, arm, objects, ("rover", "truck"))
+    return jnp.stack([rock_clearance(points, poses, arm), boxes["rover"], boxes["truck"]], axis=-1)
 
 
 def covering_layout(arm: ArmGeometry) -> tuple[np.ndarray, np.ndarray]:
@@ -424,24 +511,7 @@ def body_clearance(points: jax.Array, arm: ArmGeometry, objects: ObjectGeometry)
     Returns:
       ``(...)`` clearance in metres; negative means penetration.
     """
-    (tx, ty, tz), half = objects.tracks_box
-    x, y, z = (points[..., i] for i in range(3))
-    tracks = _parts_box_clearance((x - tx, y - ty, z - tz), arm, half, ARM_PARTS, BODY_TRACKS_FROM)
-    # The swing angle from the boom pivot's bearing about the swing axis (the pivot sits at the
-    # fixed bearing ``atan2(boom_offset)`` in the cab's frame): its cosine and sine directly.
-    ox, oy, oz = arm.cab_origin
-    fx, fy = points[..., 0, 0] - ox, points[..., 0, 1] - oy
-    norm = jnp.sqrt(fx * fx + fy * fy)
-    bearing = math.atan2(arm.boom_offset[1], arm.boom_offset[0])
-    cb, sb = math.cos(bearing), math.sin(bearing)
-    c = (fx * cb + fy * sb) / norm
-    s = (fy * cb - fx * sb) / norm
-    lx, ly = _turn(x - ox, y - oy, c[..., None], s[..., None])
-    (cx, cy, cz), half = objects.cab_box
-    cab = _parts_box_clearance(
-        (lx - cx, ly - cy, z - oz - cz), arm, half, ARM_PARTS[BODY_CAB_FROM:]
-    )
-    return jnp.minimum(tracks, cab)
+    return box_clearances(points, None, arm, objects, ("body",))["body"]
 
 
 @entry_point("arm", "objects", "terrain_config")
@@ -463,7 +533,7 @@ def arm_clearances(
       arm, objects, terrain_config: geometry.
       flatness: ``terrain.flatness(heights, terrain_config)`` (see :func:`terrain_clearance`).
     """
-    objs = object_clearances(points, poses, arm, objects)
+    boxes = box_clearances(points, poses, arm, objects, ("rover", "truck", "body"))
     ground = terrain_clearance(points, heights, arm, terrain_config, flatness)
-    body = body_clearance(points, arm, objects)
-    return jnp.concatenate([objs, ground[..., None], body[..., None]], axis=-1)
+    rock = rock_clearance(points, poses, arm)
+    return jnp.stack([rock, boxes["rover"], boxes["truck"], ground, boxes["body"]], axis=-1)

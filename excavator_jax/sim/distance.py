@@ -33,14 +33,21 @@ def segment_point_distance(a, b, p) -> jax.Array:
     return jnp.sqrt(sum(jnp.square(e - t * d) for d, e in zip(ab, ap)) + 1e-12)
 
 
+def _halves(half) -> tuple:
+    """The three half sizes: numbers as Python floats (weakly typed: they take the points'
+    precision), arrays (one box per point) as they are."""
+    return tuple(h if isinstance(h, jax.Array) else float(h) for h in half)
+
+
 def _excess(p, h):
     """How far ``p`` lies beyond ``[-h, h]`` (signed; 0 within)."""
     return p - jnp.clip(p, -h, h)
 
 
 def point_box_sdf(x, y, z, half) -> jax.Array:
-    """Signed distance of points ``x, y, z`` (box frame) to the box of half sizes ``half``."""
-    qx, qy, qz = (jnp.abs(v) - float(h) for v, h in zip((x, y, z), half))
+    """Signed distance of points ``x, y, z`` (box frame) to the box of half sizes ``half``
+    (three floats, or three arrays that broadcast with the points: one box per point)."""
+    qx, qy, qz = (jnp.abs(v) - h for v, h in zip((x, y, z), _halves(half)))
     outside = jnp.sqrt(
         jnp.square(jnp.maximum(qx, 0.0))
         + jnp.square(jnp.maximum(qy, 0.0))
@@ -73,12 +80,13 @@ def segment_box_sdf(a, b, half) -> jax.Array:
 
     Args:
       a, b: ``(x, y, z)`` tuples of ``(...)`` arrays, the segments' ends in the box's frame.
-      half: the box's three half sizes (floats), metres.
+      half: the box's three half sizes, metres: floats, or arrays that broadcast with the
+        segments' ends (one box per segment: many pairs in one call, ``collision``'s checks).
 
     Returns:
       ``(...)`` metres, negative where the segment enters the box.
     """
-    half = tuple(float(h) for h in half)
+    half = _halves(half)
     v = [bi - ai for ai, bi in zip(a, b)]
     zero = jnp.zeros(jnp.broadcast_shapes(*(vi.shape for vi in v)), v[0].dtype)
     candidates = [zero, zero + 1.0]
@@ -110,7 +118,9 @@ def segment_box_sdf(a, b, half) -> jax.Array:
     speed = [jnp.abs(vi) for vi in v]
     rise = [si * ai - h for si, ai, h in zip(sign, a, half)]
     fall = [-si * ai - h for si, ai, h in zip(sign, a, half)]
-    terms = rise + [f - sf for f, sf in zip(fall, speed)] + [zero - min(half)]
+    terms = (
+        rise + [f - sf for f, sf in zip(fall, speed)] + [zero - functools.reduce(jnp.minimum, half)]
+    )
     for i, j in ((0, 1), (0, 2), (1, 2)):
         # As r + σ (f - r) / (σ + φ): the value at t = 0 where neither line moves.
         inverse = 1.0 / (speed[i] + speed[j] + 1e-12)
