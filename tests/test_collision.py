@@ -9,7 +9,7 @@ import pytest
 from brute_force import brute_body_clearance
 
 import excavator_jax as ex
-from excavator_jax.sim import collision, distance
+from excavator_jax.sim import boxes, collision, distance
 from excavator_jax.sim.collision import ARM_PARTS, BODY_CAB_FROM, BODY_TRACKS_FROM, COLLIDERS
 
 BODY = COLLIDERS.index("body")
@@ -46,8 +46,8 @@ def test_what_the_body_collider_skips_and_what_it_can_reach(env):
         centre = jnp.asarray(a.cab_origin) + collision.rotate_z(
             jnp.asarray(env.objects.cab_box[0]), swing
         )
-        local = collision._in_frame(points, centre, jnp.cos(swing), jnp.sin(swing))
-        base, elbow, tip, bucket = collision._points_of(local)
+        local = boxes.in_frame(points, centre, jnp.cos(swing), jnp.sin(swing))
+        base, elbow, tip, bucket = boxes.points_of(local)
 
         def boom_from(fraction):  # the boom's capsule beyond a fraction of its length
             foot = tuple(p + fraction * (e - p) for p, e in zip(base, elbow))
@@ -159,7 +159,7 @@ def test_segment_box_sdf_is_the_smallest_signed_distance_along_the_segment():
 def _one_check_pair_by_pair(check, a):
     """A box check's clearance the way it was computed before the stacking: one distance call
     per capsule and per bucket."""
-    base, elbow, tip, bucket = collision._points_of(check.local)
+    base, elbow, tip, bucket = boxes.points_of(check.local)
     t = check.boom_from
     foot = tuple(p + t * (e - p) for p, e in zip(base, elbow))
     values = {

@@ -25,6 +25,10 @@ What is exact and what is a bound (``tests/test_geometry_vs_mujoco.py`` checks b
   (``terrain.ground_distance``: exact over a plane, below the true distance where the ground
   curves).
 
+The boxes are checked together (``sim.boxes``): every capsule-box pair of the colliders asked for
+goes through one stacked call of :func:`distance.segment_box_sdf`, every bucket-box pair through
+one of :func:`distance.point_box_sdf` (:func:`box_clearances`).
+
 Every function is pure, batched by broadcasting over leading axes, and differentiable almost
 everywhere. Positive clearance means apart, negative penetration. The clearances are jitted, the
 geometry static: from the host, one program per shape of the points.
@@ -45,15 +49,20 @@ import numpy as np
 from excavator_jax.core.host import entry_point
 from excavator_jax.sim import distance
 from excavator_jax.sim import terrain as terrain_lib
+from excavator_jax.sim.boxes import (
+    ARM_PARTS,
+    BoxCheck,
+    box_checks_clearance,
+    in_frame,
+    points_of,
+    turn,
+)
 from excavator_jax.sim.scene import ArmGeometry
 
 #: Things the arm can collide with, in the order of the ``collided_with`` flags. ``"body"`` is the
 #: machine itself: its tracks and its cab (a bucket or boom driven into them is a collision).
 COLLIDERS: tuple[str, ...] = ("rock", "rover", "truck", "terrain", "body")
 
-#: The arm's collision shapes, the MJCF's geoms: the boom's and the stick's capsules (axes from
-#: the boom pivot to the stick pivot and on to the stick tip) and the bucket's sphere.
-ARM_PARTS: tuple[str, ...] = ("boom", "stick", "bucket")
 
 #: Intervals of the boom's and the stick's axes between the terrain check's covering spheres
 #: (:func:`covering_spheres`).
@@ -187,98 +196,6 @@ def dump_sdf(p: jax.Array, poses: ScenePoses, objects: ObjectGeometry) -> jax.Ar
     return box_sdf(p, centre, poses.truck_yaw, jnp.asarray(objects.dump_half))
 
 
-# The checks keep the x, y and z of points as separate arrays (``(...)`` or ``(..., K)`` each)
-# rather than one ``(..., K, 3)``, and their minima as chains of elementwise minima rather than
-# reductions over a short last axis: either defeats the CPU compiler's vectorisation
-# (``distance``'s docstring; experiments/profile_expert.py measures the layouts).
-
-
-def _in_frame(points: jax.Array, centre: jax.Array, cos: jax.Array, sin: jax.Array):
-    """The x, y, z, each ``(..., K)``, of ``(..., K, 3)`` points in the frame at ``centre``
-    ``(..., 3)`` turned about z by the angle whose cosine and sine are ``cos``, ``sin``."""
-    d = points - centre[..., None, :]
-    return (*_turn(d[..., 0], d[..., 1], cos[..., None], sin[..., None]), d[..., 2])
-
-
-def _turn(x, y, c, s):
-    """``x, y`` seen from a frame turned about z by the angle of cosine ``c`` and sine ``s``."""
-    return c * x + s * y, c * y - s * x
-
-
-def _points_of(local) -> list[tuple[jax.Array, jax.Array, jax.Array]]:
-    """The 4 reference points ``(x, y, z)`` from their coordinates ``(..., 4)`` each."""
-    x, y, z = local
-    return [(x[..., i], y[..., i], z[..., i]) for i in range(4)]
-
-
-class BoxCheck(NamedTuple):
-    """One box to check the arm against, seen from the box's frame.
-
-    Attributes:
-      local: the x, y, z (``(..., 4)`` each) of the 4 reference points in the box's frame.
-      half: the box's half sizes (floats), metres.
-      parts: the parts checked (of :data:`ARM_PARTS`).
-      boom_from: the boom's capsule is checked from this fraction of its length on.
-    """
-
-    local: tuple[jax.Array, jax.Array, jax.Array]
-    half: tuple[float, float, float]
-    parts: tuple[str, ...] = ARM_PARTS
-    boom_from: float = 0.0
-
-
-def _stacked(rows: list[tuple[jax.Array, ...]]) -> tuple[jax.Array, ...]:
-    """Rows of equal-length tuples of arrays, each position stacked along a new leading axis
-    (the arrays broadcast to one shape first)."""
-    shape = jnp.broadcast_shapes(*(x.shape for row in rows for x in row))
-    return tuple(jnp.stack([jnp.broadcast_to(x, shape) for x in xs]) for xs in zip(*rows))
-
-
-def _column(values, like: jax.Array) -> jax.Array:
-    """Numbers ``(P,)`` as an array of ``like``'s dtype shaped ``(P, 1, ..., 1)`` against
-    ``like``'s ``(P, ...)`` (rounded once to that precision, as a Python float would be)."""
-    values = np.asarray(values, np.float64).reshape((-1,) + (1,) * (like.ndim - 1))
-    return jnp.asarray(values.astype(like.dtype))
-
-
-def box_checks_clearance(checks: list[BoxCheck], arm: ArmGeometry) -> list[jax.Array]:
-    """Each check's smallest clearance ``(...)`` of its parts from its box, metres (negative:
-    penetration).
-
-    The capsules of every check go through one :func:`distance.segment_box_sdf` and the buckets
-    through one :func:`distance.point_box_sdf`, stacked along a leading axis of pairs with each
-    pair's half sizes: the same elementwise arithmetic as a call per pair (and so the same
-    values), in a fraction of the operations, which is what the programs holding the
-    environment's step spend their compilation on (``docs/performance.md``).
-    """
-    segments, buckets = [], []  # (check, radius, a, b, half) and (check, radius, point, half)
-    for k, check in enumerate(checks):
-        base, elbow, tip, bucket = _points_of(check.local)
-        if "boom" in check.parts:
-            t = check.boom_from
-            foot = base if t == 0.0 else tuple(p + t * (q - p) for p, q in zip(base, elbow))
-            segments.append((k, arm.boom_radius, foot, elbow, check.half))
-        if "stick" in check.parts:
-            segments.append((k, arm.stick_radius, elbow, tip, check.half))
-        if "bucket" in check.parts:
-            buckets.append((k, arm.bucket_radius, bucket, check.half))
-    found = [[] for _ in checks]
-    if segments:
-        a = _stacked([row[2] for row in segments])
-        b = _stacked([row[3] for row in segments])
-        half = tuple(_column([row[4][i] for row in segments], a[0]) for i in range(3))
-        sdf = distance.segment_box_sdf(a, b, half) - _column([row[1] for row in segments], a[0])
-        for i, row in enumerate(segments):
-            found[row[0]].append(sdf[i])
-    if buckets:
-        x = _stacked([row[2] for row in buckets])
-        half = tuple(_column([row[3][i] for row in buckets], x[0]) for i in range(3))
-        sdf = distance.point_box_sdf(*x, half) - _column([row[1] for row in buckets], x[0])
-        for i, row in enumerate(buckets):
-            found[row[0]].append(sdf[i])
-    return [functools.reduce(jnp.minimum, values) for values in found]
-
-
 def arm_box_clearance(
     points: jax.Array, arm: ArmGeometry, centre: jax.Array, yaw: jax.Array, half
 ) -> jax.Array:
@@ -292,7 +209,7 @@ def arm_box_clearance(
     Returns:
       ``(...)`` metres, exact; negative means penetration.
     """
-    local = _in_frame(points, centre, jnp.cos(yaw), jnp.sin(yaw))
+    local = in_frame(points, centre, jnp.cos(yaw), jnp.sin(yaw))
     return box_checks_clearance([BoxCheck(local, tuple(half))], arm)[0]
 
 
@@ -300,7 +217,7 @@ def _rover_checks(points, poses: ScenePoses, arm, objects: ObjectGeometry) -> li
     yaw = poses.rover_yaw
     return [
         BoxCheck(
-            _in_frame(points, poses.rover_centre, jnp.cos(yaw), jnp.sin(yaw)), objects.rover_half
+            in_frame(points, poses.rover_centre, jnp.cos(yaw), jnp.sin(yaw)), objects.rover_half
         )
     ]
 
@@ -309,7 +226,7 @@ def _truck_checks(points, poses: ScenePoses, arm, objects: ObjectGeometry) -> li
     """The truck's bed and cab, both seen from the truck's frame (one rotation of the 4
     reference points)."""
     yaw = poses.truck_yaw
-    x, y, z = _in_frame(points, poses.truck_centre, jnp.cos(yaw), jnp.sin(yaw))
+    x, y, z = in_frame(points, poses.truck_centre, jnp.cos(yaw), jnp.sin(yaw))
     return [BoxCheck((x - cx, y - cy, z - cz), half) for (cx, cy, cz), half in objects.truck_boxes]
 
 
@@ -328,7 +245,7 @@ def _body_checks(points, poses, arm: ArmGeometry, objects: ObjectGeometry) -> li
     cb, sb = math.cos(bearing), math.sin(bearing)
     c = (fx * cb + fy * sb) / norm
     s = (fy * cb - fx * sb) / norm
-    lx, ly = _turn(x - ox, y - oy, c[..., None], s[..., None])
+    lx, ly = turn(x - ox, y - oy, c[..., None], s[..., None])
     (cx, cy, cz), cab_half = objects.cab_box
     cab = BoxCheck((lx - cx, ly - cy, z - oz - cz), cab_half, ARM_PARTS[BODY_CAB_FROM:])
     return [tracks, cab]
@@ -359,7 +276,7 @@ def box_clearances(
 @entry_point("arm")
 def rock_clearance(points: jax.Array, poses: ScenePoses, arm: ArmGeometry) -> jax.Array:
     """Signed clearance of the arm (boom and stick capsules, bucket sphere) from the rock."""
-    base, elbow, tip, bucket = _points_of(tuple(points[..., i] for i in range(3)))
+    base, elbow, tip, bucket = points_of(tuple(points[..., i] for i in range(3)))
     rock = tuple(poses.rock_centre[..., i] for i in range(3))
     to_bucket = jnp.sqrt(sum(jnp.square(p - q) for p, q in zip(bucket, rock)) + 1e-12)
     return (
