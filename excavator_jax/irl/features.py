@@ -216,10 +216,8 @@ def _bucket_surface_distances(bucket, poses, env: Env) -> dict[str, jax.Array]:
 def _signed_events(points, poses, env: Env, objects: frozenset[str]) -> dict[str, jax.Array]:
     """Signed distances, metres, each ``(...)``, of those of ``objects`` that are arm events: the
     arm's clearance from the rock, the rover, the truck and the machine's body, and the bucket's
-    distance to the dump area. Only what is asked for is computed."""
+    distance to the dump area. Only what is asked for is computed, the boxes in one call."""
     boxes = tuple(name for name in ("rover", "truck", "body") if name in objects)
-    # The boxes asked for in one call (``collision.box_clearances``: one program's worth of
-    # operations for all of them).
     events = collision.box_clearances(points, poses, env.arm, env.objects, boxes) if boxes else {}
     if "rock" in objects:
         events["rock"] = collision.rock_clearance(points, poses, env.arm)
