@@ -25,6 +25,14 @@ D = 12
 # Small, fast settings shared by most tests (one compiled program per distinct shape).
 SMALL = bc.BCConfig(width=32, depth=2, dropout=0.1, learning_rate=3e-3, max_epochs=40, patience=5)
 
+#: The evaluation-mode logits compiled once per shape (called eagerly, the module compiles a
+#: program per operation and shape).
+_jit_logits = jax.jit(bc.bc_logits, static_argnums=0)
+
+
+def _logits(model, obs, mask):
+    return _jit_logits(*nnx.split(model), obs, mask)
+
 
 class Expert:
     """Deterministic synthetic expert: the allowed action maximising ``z @ weights``.
@@ -182,7 +190,9 @@ def test_checkpoint_round_trip(tmp_path, small_run, small_demos):
     assert sorted(os.listdir(tmp_path / "ckpt")) == ["config.json", "params.npz"]
     loaded, config = bc.load_bc(tmp_path / "ckpt")
     assert config == SMALL
-    np.testing.assert_array_equal(np.asarray(loaded(obs, mask)), np.asarray(model(obs, mask)))
+    np.testing.assert_array_equal(
+        np.asarray(_logits(loaded, obs, mask)), np.asarray(_logits(model, obs, mask))
+    )
     np.testing.assert_array_equal(loaded.obs_std[...], model.obs_std[...])
     meta = json.loads((tmp_path / "ckpt" / "config.json").read_text())
     assert meta["in_features"] == D
@@ -203,8 +213,8 @@ def test_early_stopping_restores_the_best_epoch(small_demos):
     # The returned model is the best-epoch checkpoint, not the last epoch's weights.
     obs, actions, mask, episode_ids = small_demos
     _, val_idx = bc.split_episodes(episode_ids, config.val_fraction, config.seed)
-    logits = model(obs[val_idx], mask[val_idx])
-    val_loss = optax.softmax_cross_entropy_with_integer_labels(logits, actions[val_idx]).mean()
+    loss = jax.jit(lambda z, y: optax.softmax_cross_entropy_with_integer_labels(z, y).mean())
+    val_loss = loss(_logits(model, obs[val_idx], mask[val_idx]), actions[val_idx])
     np.testing.assert_allclose(val_loss, history["val_loss"][best], rtol=1e-4)
 
 

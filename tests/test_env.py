@@ -188,14 +188,13 @@ def test_the_arm_state_is_all_a_physics_step_reads(env, scenarios):
     step = jax.jit(jax.vmap(lambda d: mjx.step(model, d)))
     qpos = jnp.asarray(scenarios.start_qpos, jnp.float32)
     ctrl = jnp.tile(jnp.asarray(env.velocities[4] + env.velocities[0]), (len(scenarios), 1))
-    carried = jax.vmap(lambda q, c: env.physics_data(ArmState(q, q * 0.0, c)))(qpos, ctrl)
+    data_of = jax.jit(jax.vmap(env.physics_data))  # one program (eagerly: one an operation)
+    carried = data_of(ArmState(qpos, qpos * 0.0, ctrl))
     # Committed to the device, as the step's outputs are: one program for every call below.
     carried = jax.device_put(carried, jax.devices()[0])
     for _ in range(12):
         carried = step(carried)
-    rebuilt = jax.vmap(lambda a: env.physics_data(a))(
-        ArmState(carried.qpos, carried.qvel, carried.ctrl)
-    )
+    rebuilt = data_of(ArmState(carried.qpos, carried.qvel, carried.ctrl))
     assert not np.array_equal(carried.time, rebuilt.time)  # what the rebuilt data lacks
     a, b = step(carried), step(rebuilt)
     assert float(jnp.abs(a.qvel).max()) > 0.01  # the arm moves

@@ -157,13 +157,14 @@ def test_shared_poses_are_those_of_equal_plan_prefixes():
 def test_a_plan_costs_the_same_whether_its_poses_are_shared_or_not(env, reset_fn, episodes):
     """The drawn rows' poses are all checked: put structured plans there, same costs."""
     cost = jax.jit(plan_cost_fn(env, CONFIG))
-    state = jax.tree.map(lambda x: x[0], reset_fn(episodes))
+    # Indexed on the host: eagerly, each leaf's slice and the update would compile a program.
+    state = jax.tree.map(lambda x: x[0], jax.device_get(reset_fn(episodes)))
     carry = expert_init(state, jax.random.key(0), CONFIG)
-    plans = candidate_plans(carry, jax.random.key(3), CONFIG)
+    plans = np.array(candidate_plans(carry, jax.random.key(3), CONFIG))
     structured = len(_structured_plans(CONFIG))
     drawn = CONFIG.num_candidates - structured
     picked = np.random.default_rng(0).choice(structured, drawn, replace=False)
-    plans = plans.at[structured:].set(plans[picked])
+    plans[structured:] = plans[picked]
     costs = np.asarray(cost(_style(safety_margin=0.7), plans, jnp.int32(ex.NOOP), state))
     assert np.all(np.isfinite(costs)) and np.ptp(costs) > 0
     np.testing.assert_array_equal(costs[structured:], costs[picked])

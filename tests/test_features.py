@@ -24,13 +24,13 @@ def small_demos(env, scenarios):
 
 def test_first_crossing_interpolates_and_caps():
     s = jnp.array([[2.0, 1.0, -1.0, -2.0], [1.0, 1.0, 1.0, 1.0], [-0.5, 1.0, 1.0, 1.0]])
-    out = _first_crossing(s, cap=4.0)
+    out = jax.jit(lambda s: _first_crossing(s, cap=4.0))(s)  # one program, not one an operation
     np.testing.assert_allclose(out, [1.5, 4.0, 0.0])
 
 
 def test_first_crossing_is_differentiable_in_the_distances():
     s = jnp.array([2.0, 1.0, -1.0, -2.0])
-    g = jax.grad(lambda x: _first_crossing(x, 4.0))(s)
+    g = jax.jit(jax.grad(lambda x: _first_crossing(x, 4.0)))(s)
     # t = 1 + s1 / (s1 - s2): dt/ds1 = -s2/(s1-s2)^2 = 0.25, dt/ds2 = s1/(s1-s2)^2 = 0.25
     np.testing.assert_allclose(g, [0.0, 0.25, 0.25, 0.0], atol=1e-6)
 

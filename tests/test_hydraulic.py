@@ -415,7 +415,7 @@ def test_closed_form_mass_matrix_and_bias_are_mujocos(henv, kg):
     chain = henv.hydraulics.chain
     with jax.enable_x64(True):
         model = hydraulics.with_payload(henv.scene.physics_mjx_model, henv.hydraulics, kg)
-        model = jax.tree.map(lambda x: jnp.asarray(x, jnp.float64) if _floating(x) else x, model)
+        model = jax.tree.map(_widened, model)
         ours = jax.jit(lambda q, v: arm_dynamics.mass_and_bias(model, chain, q, v))
         velocity_terms = 0.0
         for _ in range(32):
@@ -435,6 +435,12 @@ def test_closed_form_mass_matrix_and_bias_are_mujocos(henv, kg):
 
 def _floating(x) -> bool:
     return isinstance(x, (np.ndarray, jax.Array)) and jnp.issubdtype(x.dtype, jnp.floating)
+
+
+def _widened(x):
+    """A floating leaf of an MJX model in float64, widened on the host (a conversion on the
+    device would compile a program per leaf's shape); other leaves as they are."""
+    return jnp.asarray(np.asarray(x, np.float64)) if _floating(x) else x
 
 
 def test_arm_dynamics_refuses_a_joint_that_is_not_a_hinge():
@@ -457,10 +463,7 @@ def test_zero_moment_point_is_mujocos(henv):
     rng = np.random.default_rng(2)
     chain = henv.hydraulics.chain
     with jax.enable_x64(True):
-        model = jax.tree.map(
-            lambda x: jnp.asarray(x, jnp.float64) if _floating(x) else x,
-            henv.scene.physics_mjx_model,
-        )
+        model = jax.tree.map(_widened, henv.scene.physics_mjx_model)
         ours = jax.jit(lambda q, v, a: arm_dynamics.zero_moment_point(model, chain, q, v, a))
         for _ in range(16):
             q = rng.uniform(m.jnt_range[:3, 0], m.jnt_range[:3, 1])
