@@ -440,7 +440,7 @@ def _floating(x) -> bool:
 def _widened(x):
     """A floating leaf of an MJX model in float64, widened on the host (a conversion on the
     device would compile a program per leaf's shape); other leaves as they are."""
-    return jnp.asarray(np.asarray(x, np.float64)) if _floating(x) else x
+    return jax.device_put(np.asarray(x, np.float64)) if _floating(x) else x
 
 
 def test_arm_dynamics_refuses_a_joint_that_is_not_a_hinge():

@@ -89,8 +89,8 @@ def box_checks_clearance(checks: list[BoxCheck], arm: ArmGeometry) -> list[jax.A
     The capsules of every check go through one :func:`distance.segment_box_sdf` and the buckets
     through one :func:`distance.point_box_sdf`, stacked along a leading axis of pairs with each
     pair's half sizes: the same elementwise arithmetic as a call per pair, in a fraction of the
-    operations. The values equal a call per pair's to float32 rounding (the compiler fuses the
-    stacked call otherwise, and may round a last bit otherwise).
+    operations. The values equal a call per pair's to float32 rounding: compiled into another
+    program, the stacked call may be fused differently and round a last bit differently.
     """
     segments, buckets = [], []  # (check, radius, a, b, half) and (check, radius, point, half)
     for k, check in enumerate(checks):
