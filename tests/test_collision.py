@@ -173,7 +173,7 @@ def _one_check_pair_by_pair(check, a):
 def test_boxes_checked_in_one_stacked_call_equal_one_call_per_pair(env):
     """``box_checks_clearance`` stacks every check's capsules and buckets into one call of each
     distance; its values are those of a call per pair to float32 rounding (the compiler may
-    fuse the two differently: a few in a hundred differ in their last bit), and
+    fuse the two differently: 1 of the 48 values here differed in its last bit), and
     ``box_clearances`` equals each box collider's own function."""
     rng = np.random.default_rng(5)
     a = env.arm
@@ -186,20 +186,22 @@ def test_boxes_checked_in_one_stacked_call_equal_one_call_per_pair(env):
         poses = env.poses(scenarios, 0.0)
         checks = collision._truck_checks(points, poses, a, env.objects)
         checks += collision._body_checks(points, poses, a, env.objects)
-        stacked = collision.box_checks_clearance(checks, a)
+        stacked = boxes.box_checks_clearance(checks, a)
         one_by_one = [_one_check_pair_by_pair(check, a) for check in checks]
-        boxes = collision.box_clearances(points, poses, a, env.objects, ("rover", "truck", "body"))
+        grouped = collision.box_clearances(
+            points, poses, a, env.objects, ("rover", "truck", "body")
+        )
         own = {
             "rover": collision.rover_clearance(points, poses, a, env.objects),
             "truck": collision.truck_clearance(points, poses, a, env.objects),
             "body": collision.body_clearance(points, a, env.objects),
         }
-        return stacked, one_by_one, boxes, own
+        return stacked, one_by_one, grouped, own
 
-    stacked, one_by_one, boxes, own = both(q, scenarios)
+    stacked, one_by_one, grouped, own = both(q, scenarios)
     assert len(stacked) == 4
     for mine, theirs in zip(stacked, one_by_one):
         np.testing.assert_allclose(np.asarray(mine), np.asarray(theirs), rtol=1e-6, atol=1e-6)
     for name in own:
-        np.testing.assert_allclose(np.asarray(boxes[name]), np.asarray(own[name]), rtol=1e-6)
-    assert (np.asarray(boxes["body"]) < 0).any() and (np.asarray(boxes["truck"]) > 0).any()
+        np.testing.assert_allclose(np.asarray(grouped[name]), np.asarray(own[name]), rtol=1e-6)
+    assert (np.asarray(grouped["body"]) < 0).any() and (np.asarray(grouped["truck"]) > 0).any()
